@@ -1,0 +1,203 @@
+"""Validated configuration: the UAV, the farm, the environment, the learner and the run.
+
+Every number of SPEC §1 is a field here with the paper's value as its default; the derived
+numbers (move length, spray area, battery and reserve in actions) are computed from the UAV
+figures, never typed in. `PRESETS` holds `paper` (the paper's experiment) and `small` (10
+tasks, for tests and demos). Files are YAML or TOML with the same nesting as `RunConfig`.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+ACTIONS = ("f", "b", "l", "r", "p", "e")
+MARKER = 6
+ALGOS = ("q", "asm", "asm-bootstrap")
+
+
+class ConfigError(ValueError):
+    """A configuration problem, worded as one line for the user."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class UAVSpec(_Model):
+    """The MG-1P figures of the paper's Tables 4-5 and §5.1.3."""
+
+    flight_speed_m_s: float = Field(12.0, gt=0, description="speed when not spraying (Table 5)")
+    spray_rate_m2_per_min: float = Field(3000.0, gt=0, description="area sprayed (Table 5)")
+    endurance_min: float = Field(30.0, gt=0, description="working time per charge (§5.1.1)")
+    return_reserve_s: float = Field(75.0, ge=0, description="flight time kept to fly home")
+    action_s: float = Field(10.0, gt=0, description="duration of one action (§5.1.3)")
+
+    @property
+    def move_length_m(self) -> float:
+        return self.flight_speed_m_s * self.action_s
+
+    @property
+    def spray_area_m2(self) -> float:
+        return self.spray_rate_m2_per_min / 60.0 * self.action_s
+
+    @property
+    def battery_actions(self) -> int:
+        return math.floor(self.endurance_min * 60.0 / self.action_s + 1e-9)
+
+    @property
+    def reserve_actions(self) -> int:
+        return math.ceil(self.return_reserve_s / self.action_s - 1e-9)
+
+    @model_validator(mode="after")
+    def _energy_is_usable(self) -> UAVSpec:
+        if self.reserve_actions < 1:
+            raise ValueError("return_reserve_s must leave a reserve of at least one action")
+        if self.reserve_actions >= self.battery_actions:
+            raise ValueError(
+                f"the reserve ({self.reserve_actions} actions) must be below the battery "
+                f"({self.battery_actions} actions)"
+            )
+        if self.battery_actions > 30000:
+            raise ValueError("endurance_min / action_s gives more than 30000 actions per charge")
+        return self
+
+
+class FarmSpec(_Model):
+    """The farm of §5.1.2-5.1.3: how many fields, how large, how far from their base point."""
+
+    tasks: int = Field(80, ge=1, le=10000)
+    area_min_m2: float = Field(250.0, gt=0)
+    area_max_m2: float = Field(750.0, gt=0)
+    distance_min_m: float = Field(300.0, gt=0)
+    distance_max_m: float = Field(900.0, gt=0)
+    layout: Literal["2d", "1d"] = Field("2d", description="1d: every field straight ahead")
+
+    @model_validator(mode="after")
+    def _ranges_are_ordered(self) -> FarmSpec:
+        if self.area_min_m2 > self.area_max_m2:
+            raise ValueError("area_min_m2 must not exceed area_max_m2")
+        if self.distance_min_m > self.distance_max_m:
+            raise ValueError("distance_min_m must not exceed distance_max_m")
+        return self
+
+
+class EnvConfig(_Model):
+    max_steps: int = Field(6000, ge=1, le=1_000_000, description="step cap per episode (§5.3)")
+
+
+class LearnerConfig(_Model):
+    algo: Literal["q", "asm", "asm-bootstrap"] = "asm"
+    alpha: float = Field(0.1, gt=0, le=1, description="learning rate (the paper gives none)")
+    exploit: float = Field(0.9, ge=0, le=1, description="probability of the greedy action")
+    similarity: Literal["exact", "sampled"] = "exact"
+    match_limit: int = Field(200, ge=1, description="past states examined in sampled mode")
+
+
+class RunConfig(_Model):
+    uav: UAVSpec = UAVSpec()
+    farm: FarmSpec = FarmSpec()
+    env: EnvConfig = EnvConfig()
+    learner: LearnerConfig = LearnerConfig()
+    episodes: int = Field(10000, ge=1)
+    seed: int = Field(0, ge=0, description="the learner's random stream")
+    dataset_seed: int = Field(0, ge=0, description="the task generator's seed")
+
+    @model_validator(mode="after")
+    def _fields_are_reachable(self) -> RunConfig:
+        # The farthest field must be reachable and sprayable on one charge, or no plan exists.
+        worst = 2 * math.ceil(self.farm.distance_max_m / self.uav.move_length_m - 1e-9) + 1
+        usable = self.uav.battery_actions - self.uav.reserve_actions
+        if worst > usable:
+            raise ValueError(
+                f"a field up to {self.farm.distance_max_m:g} m away needs up to {worst} actions "
+                f"on one charge, but only {usable} are usable (battery minus reserve)"
+            )
+        return self
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "small": {"farm": {"tasks": 10}, "env": {"max_steps": 2000}, "episodes": 50},
+}
+
+
+def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def set_path(data: dict[str, Any], dotted: str, value: Any) -> dict[str, Any]:
+    """Return `data` with `a.b.c = value` set, creating the sections on the way."""
+    keys = dotted.split(".")
+    patch: dict[str, Any] = {keys[-1]: value}
+    for key in reversed(keys[:-1]):
+        patch = {key: patch}
+    return _merge(data, patch)
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """The raw mapping of a YAML (.yaml/.yml) or TOML (.toml) config file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    text = path.read_text()
+    try:
+        if path.suffix == ".toml":
+            data = tomllib.loads(text)
+        elif path.suffix in (".yaml", ".yml"):
+            data = yaml.safe_load(text) or {}
+        else:
+            raise ConfigError(f"config file must end in .yaml, .yml or .toml: {path}")
+    except (tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise ConfigError(f"cannot parse {path}: {first}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file must hold a mapping at the top: {path}")
+    return data
+
+
+def describe_validation_error(exc: ValidationError) -> str:
+    """The first problem of a pydantic error as one line naming the field."""
+    err = exc.errors()[0]
+    field = ".".join(str(part) for part in err["loc"]) or "config"
+    message = err["msg"].removeprefix("Value error, ")
+    if "input" in err and err["type"] not in ("missing",) and not isinstance(err["input"], dict):
+        message += f" (got {err['input']!r})"
+    more = len(exc.errors()) - 1
+    suffix = f" (+{more} more)" if more else ""
+    return f"invalid config: {field}: {message}{suffix}"
+
+
+def build_config(
+    preset: str = "paper",
+    file: str | Path | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> RunConfig:
+    """Preset, then file, then overrides (dotted keys), validated; raises ConfigError."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+    data = dict(PRESETS[preset])
+    if file is not None:
+        data = _merge(data, read_config_file(file))
+    for dotted, value in (overrides or {}).items():
+        data = set_path(data, dotted, value)
+    try:
+        return RunConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(describe_validation_error(exc)) from None
+
+
+def preset(name: str, **overrides: Any) -> RunConfig:
+    """A preset with dotted-key overrides: `preset("small", **{"learner.algo": "q"})`."""
+    return build_config(name, overrides=overrides)

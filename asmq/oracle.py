@@ -1,0 +1,164 @@
+"""The exact oracle of SPEC §3: C* (fewest actions to finish), Π* (optimal actions), E(s, a).
+
+Why it is small: within a task only three things matter, the Manhattan distance d to the
+field, the sprays still needed s and the energy used u. Moving away from the field or
+spraying off it never helps, and `e` from anywhere lands on the same state (the base point,
+u = 0), so from any state a plan either recharges now or flies straight to the field:
+
+    C*(d, s, u) = min(1 + X[s], d + L[s](u + d))     (the second only if u + d <= T)
+
+where T = battery - reserve (non-e actions need u < T), L[s](u) is the cost at the field and
+X[s] the cost from a fresh battery at the base point. L, X and W (the cost at the start of
+a task) are filled backwards from the last task in O(tasks x sprays x battery).
+
+`tests/test_oracle.py` checks all of it against a breadth-first search over the real step
+rule on many small random instances.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from asmq.dataset import task_arrays
+from asmq.env import E, Physical, is_insufficient, physical_step
+from asmq.kernels import step_physical
+
+INF = 1 << 40
+IMPOSSIBLE_SCORE = -50
+WRONG_SCORE = -1
+OPTIMAL_SCORE = 1
+
+
+class OracleTables:
+    """The per-dataset tables behind C*; build once, query in O(1)."""
+
+    def __init__(self, tasks, battery_actions: int, reserve_actions: int):
+        self.tasks = tuple(tasks)
+        self.battery = int(battery_actions)
+        self.reserve = int(reserve_actions)
+        self.forward, self.right, self.need = task_arrays(self.tasks)
+        self.at_field, self.fresh = build_tables(
+            self.forward, self.right, self.need, self.battery, self.reserve
+        )
+
+    def optimal_steps(self, physical) -> int:
+        k, y, x, sprays, used = physical
+        value = c_star(
+            self.at_field, self.fresh, self.forward, self.right, self.need,
+            self.battery - self.reserve, k, y, x, sprays, used,
+        )
+        if value >= INF:
+            raise ValueError(f"no plan completes the tasks from {tuple(physical)}")
+        return int(value)
+
+    def optimal_actions(self, physical) -> set[int]:
+        physical = Physical(*physical)
+        if physical.task_index >= len(self.tasks):
+            return set()
+        here = self.optimal_steps(physical)
+        best = set()
+        for action in range(6):
+            if action != E and is_insufficient(physical.used, self.battery, self.reserve):
+                continue
+            nxt, *_ = physical_step(self.tasks, physical, action, self.battery, self.reserve)
+            if 1 + self.optimal_steps(nxt) == here:
+                best.add(action)
+        return best
+
+    def evaluate(self, physical, action: int) -> int:
+        """E(s, a) of SPEC §3."""
+        if action in self.optimal_actions(physical):
+            return OPTIMAL_SCORE
+        if action != E and is_insufficient(physical[4], self.battery, self.reserve):
+            return IMPOSSIBLE_SCORE
+        return WRONG_SCORE
+
+
+def optimal_steps(tasks, physical, battery_actions: int = 180, reserve_actions: int = 8) -> int:
+    """C*: the fewest actions that complete every remaining task from `physical`."""
+    return OracleTables(tasks, battery_actions, reserve_actions).optimal_steps(physical)
+
+
+def optimal_actions(tasks, physical, battery_actions: int = 180, reserve_actions: int = 8):
+    """Π*: every action after which the plan can still finish in C* - 1 more actions."""
+    return OracleTables(tasks, battery_actions, reserve_actions).optimal_actions(physical)
+
+
+def evaluate(tasks, physical, action, battery_actions: int = 180, reserve_actions: int = 8):
+    """E(s, a): +1 optimal, -50 a non-e action on insufficient energy, -1 otherwise."""
+    return OracleTables(tasks, battery_actions, reserve_actions).evaluate(physical, action)
+
+
+def build_tables(forward, right, need, battery: int, reserve: int):
+    """at_field[k, s, u]: cost at task k's field with s sprays to go and u used;
+    fresh[k, s]: cost from task k's base point on a fresh battery with s sprays to go."""
+    n_tasks = len(forward)
+    top = battery - reserve  # non-e actions need u < top
+    width = battery + 2
+    at_field = np.full((n_tasks, int(need.max()) + 1, width), INF, dtype=np.int64)
+    fresh = np.full((n_tasks, int(need.max()) + 1), INF, dtype=np.int64)
+    u = np.arange(width)
+    next_start = np.zeros(width + 1, dtype=np.int64)  # after the last task: nothing to do
+    for k in range(n_tasks - 1, -1, -1):
+        moves = int(forward[k] + right[k])
+        for s in range(1, int(need[k]) + 1):
+            after = at_field[k, s - 1] if s > 1 else next_start[:width]
+            after_shift = np.append(after[1:], INF)  # after(u + 1)
+            if moves < top:
+                fresh[k, s] = min(INF, moves + 1 + after[moves + 1])
+            spray = np.where(u < top, 1 + after_shift, INF)
+            at_field[k, s] = np.minimum(np.minimum(spray, 1 + fresh[k, s]), INF)
+        s = int(need[k])
+        reach = np.full(width + 1, INF, dtype=np.int64)
+        ok = np.arange(width + 1) + moves <= top
+        idx = np.nonzero(ok)[0]
+        reach[idx] = moves + at_field[k, s, idx + moves]
+        next_start = np.minimum(np.minimum(reach, 1 + fresh[k, s]), INF)
+    return at_field, fresh
+
+
+@numba.njit(cache=True)
+def c_star(at_field, fresh, forward, right, need, top, k, y, x, sprays, used):
+    if k >= len(forward):
+        return 0
+    s = need[k] - sprays
+    d = abs(y - forward[k]) + abs(x - right[k])
+    best = 1 + fresh[k, s]
+    if used + d <= top:
+        straight = d + at_field[k, s, used + d]
+        if straight < best:
+            best = straight
+    return min(best, INF)
+
+
+@numba.njit(cache=True)
+def score_steps(at_field, fresh, forward, right, need, battery, reserve, k, y, x, sp, used, act):
+    """E(s, a), the Π* bitmask and C* for every step of arrays of physical states."""
+    n = len(act)
+    top = battery - reserve
+    scores = np.empty(n, dtype=np.int16)
+    optimal = np.empty(n, dtype=np.uint8)
+    remaining = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        here = c_star(at_field, fresh, forward, right, need, top, k[i], y[i], x[i], sp[i], used[i])
+        remaining[i] = here
+        insufficient = battery - used[i] <= reserve
+        mask = 0
+        if k[i] < len(forward):
+            for a in range(6):
+                if insufficient and a != 5:
+                    continue
+                nk, ny, nx, ns, nu, _, _, _, _ = step_physical(
+                    forward, right, need, battery, reserve, k[i], y[i], x[i], sp[i], used[i], a
+                )
+                if 1 + c_star(at_field, fresh, forward, right, need, top, nk, ny, nx, ns, nu) == here:
+                    mask |= 1 << a
+        optimal[i] = mask
+        if mask & (1 << act[i]):
+            scores[i] = 1
+        elif insufficient and act[i] != 5:
+            scores[i] = -50
+        else:
+            scores[i] = -1
+    return scores, optimal, remaining

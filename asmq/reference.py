@@ -1,0 +1,171 @@
+"""The plain-Python learners: the same rules as `asmq.fast`, written to be read.
+
+Dictionaries instead of arrays, `PlantProtectionEnv` instead of the compiled step, and the
+same random stream (`SplitMix64`) drawn in the same order (see `asmq.fast`'s docstring), so
+that on identical seeds both produce the same actions, rewards and Q values. Q is stored
+rounded to float32, as in the compiled tables. It is slow; the tests use it on small runs
+and the benchmark reports how much faster the compiled loop is.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from asmq.config import MARKER, RunConfig
+from asmq.dataset import Dataset
+from asmq.env import E, PlantProtectionEnv
+from asmq.records import STEP_DTYPE
+from asmq.rng import SplitMix64
+from asmq.tree import child_keys
+
+
+def as_float32(value: float) -> float:
+    return float(np.float32(value))
+
+
+def argmax_ties(values, rng: SplitMix64) -> int:
+    best = max(values)
+    ties = [a for a in range(6) if values[a] == best]
+    return ties[rng.below(len(ties))] if len(ties) > 1 else ties[0]
+
+
+class ReferenceLearner:
+    """`q`, `asm` or `asm-bootstrap` over history states, literally."""
+
+    def __init__(self, config: RunConfig, dataset: Dataset):
+        self.config = config
+        self.learner = config.learner
+        self.env = PlantProtectionEnv(
+            dataset.tasks, dataset.battery_actions, dataset.reserve_actions, config.env.max_steps
+        )
+        self.rng = SplitMix64(config.seed)
+        self.children: dict[tuple[int, int], int] = {}
+        self.q: list[list[float]] = [[0.0] * 6]
+        self.keys: list[tuple[int, int, int, int]] = [(0, 0, 0, 0)]
+        self.visited_order: list[int] = []
+        self.ene: dict[int, list] = {}  # energy key -> [count, sums of Q]
+        self.pos: dict[tuple[int, int, int], list] = {}  # (task, v, h) -> [count, sums of Q+]
+        self.markers: list[int] = [0]  # node of k markers
+        self.visited: set[int] = set()
+        self._visit(0)
+
+    # -- the tree and the index ------------------------------------------------------
+    def _child(self, node: int, symbol: int) -> int:
+        if (node, symbol) not in self.children:
+            self.children[(node, symbol)] = len(self.q)
+            self.q.append([0.0] * 6)
+            self.keys.append(child_keys(self.keys[node], symbol))
+        return self.children[(node, symbol)]
+
+    def _pos_key(self, node: int) -> tuple[int, int, int]:
+        energy, vertical, horizontal, task = self.keys[node]
+        return task, vertical, horizontal
+
+    def _visit(self, node: int) -> None:
+        if node in self.visited:
+            return
+        self.visited.add(node)
+        self.visited_order.append(node)
+        self.ene.setdefault(self.keys[node][0], [0, [0.0] * 6])[0] += 1
+        self.pos.setdefault(self._pos_key(node), [0, [0.0] * 6])[0] += 1
+
+    def guided(self, node: int) -> bool:
+        return any(value != 0 for value in self.q[node])
+
+    def temporary_tables(self, node: int):
+        """(T1, T2, |S_ene|, |S_pos|) for an unguided state."""
+        if self.learner.similarity == "exact":
+            n_ene, ene_sums = self.ene[self.keys[node][0]]
+            n_pos, pos_sums = self.pos[self._pos_key(node)]
+            return ([v / n_ene for v in ene_sums], [v / n_pos for v in pos_sums], n_ene, n_pos)
+        n_visited = len(self.visited_order)
+        limit = self.learner.match_limit
+        if n_visited <= limit:
+            examined = list(self.visited_order)
+        else:
+            examined = [self.visited_order[self.rng.below(n_visited)] for _ in range(limit)]
+        same_energy = [o for o in examined if self.keys[o][0] == self.keys[node][0]]
+        same_place = [o for o in examined if self._pos_key(o) == self._pos_key(node)]
+        t1, t2 = [0.0] * 6, [0.0] * 6
+        for other in same_energy:
+            for a in range(6):
+                t1[a] += self.q[other][a]
+        for other in same_place:
+            for a in range(6):
+                t2[a] += max(self.q[other][a], 0.0)
+        if same_energy:
+            t1 = [v / len(same_energy) for v in t1]
+        if same_place:
+            t2 = [v / len(same_place) for v in t2]
+        return t1, t2, len(same_energy), len(same_place)
+
+    def _update(self, node: int, action: int, target: float) -> None:
+        old = self.q[node][action]
+        new = as_float32(old + self.learner.alpha * (target - old))
+        self.q[node][action] = new
+        if new != old:
+            self.ene[self.keys[node][0]][1][action] += new - old
+            self.pos[self._pos_key(node)][1][action] += max(new, 0.0) - max(old, 0.0)
+
+    # -- one episode -------------------------------------------------------------------
+    def run_episode(self, episode: int) -> np.ndarray:
+        env, rng, algo = self.env, self.rng, self.learner.algo
+        env.reset()
+        node = 0
+        rows = []
+        while not env.done:
+            guided = self.guided(node)
+            t1 = t2 = [float("nan")] * 6
+            n_ene = n_pos = 0
+            if algo != "q" and not guided:
+                t1, t2, n_ene, n_pos = self.temporary_tables(node)
+            explore = rng.random() >= self.learner.exploit
+            if explore:
+                action = rng.below(6)
+            elif algo == "q" or guided:
+                action = argmax_ties(self.q[node], rng)
+            else:
+                action = argmax_ties(t1, rng)
+                if action != E:
+                    action = argmax_ties(t2, rng)
+            before = env.physical
+            row = dict(
+                episode=episode, step=env.steps, node=node, history_length=len(env.history),
+                action=action, random=explore, guided=guided,
+                energy_key=self.keys[node][0], vertical_key=self.keys[node][1],
+                horizontal_key=self.keys[node][2], task_key=self.keys[node][3],
+                task=before.task_index, y=before.y, x=before.x, sprays=before.sprays_done,
+                used=before.used, q=list(self.q[node]), t1=t1, t2=t2,
+                ene_size=n_ene, pos_size=n_pos,
+            )
+            out = env.step(action)
+            row.update(reward=out.reward, bootstrap=out.bootstrap, completed=out.completed,
+                       crashed=out.crashed)
+            rows.append(row)
+
+            nxt = self._child(node, action)
+            if out.completed:
+                nxt = self._child(nxt, MARKER)
+            if out.crashed:
+                while len(self.markers) <= env.physical.task_index:
+                    self.markers.append(self._child(self.markers[-1], MARKER))
+                nxt = self.markers[env.physical.task_index]
+            self._visit(nxt)
+
+            target = float(out.reward)
+            if out.bootstrap:
+                if algo == "asm-bootstrap" and not self.guided(nxt):
+                    target += max(self.temporary_tables(nxt)[1])
+                else:
+                    target += max(self.q[nxt])
+            self._update(node, action, target)
+            node = nxt
+        return rows_to_records(rows)
+
+
+def rows_to_records(rows: list[dict]) -> np.ndarray:
+    records = np.zeros(len(rows), dtype=STEP_DTYPE)
+    for i, row in enumerate(rows):
+        for name, value in row.items():
+            records[i][name] = value
+    return records

@@ -1,0 +1,216 @@
+"""The `asmq` command line: one subcommand per job.
+
+Every command validates its inputs up front and exits with status 2 and one line on
+stderr when they are wrong; a traceback means a bug.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """Bad input from the user: printed as one line, exit status 2."""
+
+
+def _parse_set(pairs: list[str]) -> dict[str, object]:
+    import yaml
+
+    out: dict[str, object] = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise UsageError(f"--set expects KEY=VALUE (e.g. farm.tasks=20), got {pair!r}")
+        key, value = pair.split("=", 1)
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def _run_config(args):
+    from asmq.config import ConfigError, build_config
+
+    overrides = _parse_set(args.set or [])
+    for flag, dotted in (("algo", "learner.algo"), ("episodes", "episodes"), ("seed", "seed")):
+        value = getattr(args, flag, None)
+        if value is not None:
+            overrides[dotted] = value
+    try:
+        return build_config(args.preset, args.config, overrides)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _load_dataset(args, config):
+    from asmq.dataset import Dataset, DatasetError, generate_dataset
+
+    if not getattr(args, "dataset", None):
+        return generate_dataset(config)
+    try:
+        return Dataset.load(args.dataset)
+    except DatasetError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _check_writable(path: str | None) -> Path | None:
+    if path is None:
+        return None
+    out = Path(path)
+    if not out.parent.exists():
+        raise UsageError(f"cannot write {out}: folder {out.parent} does not exist")
+    if out.is_dir():
+        raise UsageError(f"cannot write {out}: it is a folder")
+    return out
+
+
+def cmd_train(args) -> int:
+    from tqdm import tqdm
+
+    from asmq.metrics import Scorer
+    from asmq.train import Trainer
+
+    config = _run_config(args)
+    summary_path = _check_writable(args.summary)
+    dataset = _load_dataset(args, config)
+    trainer = Trainer(config, dataset)
+    scorer = Scorer.for_dataset(trainer.dataset)
+    episodes = []
+    total_steps = 0
+    started = time.perf_counter()
+    bar = tqdm(
+        total=config.episodes, unit="ep", desc=f"train {config.learner.algo}",
+        file=sys.stderr, disable=args.quiet, dynamic_ncols=True,
+    )
+    interrupted = False
+    try:
+        for _ in range(config.episodes):
+            result = trainer.run_episode(copy_records=False)
+            scored = scorer.score_episode(result.records)
+            row = scored.as_dict() | {"history_nodes": result.summary.history_nodes}
+            episodes.append(row)
+            total_steps += result.summary.total_steps
+            elapsed = time.perf_counter() - started
+            bar.update(1)
+            bar.set_postfix(
+                steps_s=f"{total_steps / max(elapsed, 1e-9):,.0f}",
+                tasks=f"{row['tasks_completed']}/{len(dataset.tasks)}",
+                avg=f"{row['average_score']:.3f}",
+            )
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    elapsed = time.perf_counter() - started
+    if summary_path is not None:
+        payload = {"config": config.model_dump(mode="json"), "episodes": episodes}
+        tmp = summary_path.with_name(summary_path.name + ".tmp")
+        tmp.write_text(json.dumps(payload, indent=1))
+        tmp.replace(summary_path)
+    _print_train_report(config, dataset, episodes, total_steps, elapsed, summary_path, interrupted)
+    return 130 if interrupted else 0
+
+
+def _print_train_report(config, dataset, episodes, total_steps, elapsed, summary, interrupted):
+    n_tasks = len(dataset.tasks)
+    first_all = next((e["episode"] for e in episodes if e["tasks_completed"] == n_tasks), None)
+    verb = "stopped after" if interrupted else "trained"
+    print(
+        f"{verb} {config.learner.algo} for {len(episodes)} episodes "
+        f"({total_steps:,} steps, {total_steps / max(elapsed, 1e-9):,.0f} steps/s, "
+        f"seed {config.seed}, dataset seed {dataset.seed}, {n_tasks} tasks)"
+    )
+    if episodes:
+        last = episodes[-1]
+        print(
+            f"last episode: {last['tasks_completed']}/{n_tasks} tasks in {last['total_steps']} "
+            f"steps (optimal {last['optimal_steps']}), total score {last['total_score']}, "
+            f"average score {last['average_score']:.3f}, {last['crashes']} crashes"
+        )
+        print(
+            "first episode with every task done: "
+            + (str(first_all) if first_all is not None else "none yet")
+        )
+    if summary is not None:
+        print(f"summary written to {summary}")
+
+
+def cmd_dataset(args) -> int:
+    from asmq.dataset import generate_dataset
+
+    config = _run_config(args)
+    out = _check_writable(args.output)
+    dataset = generate_dataset(config)
+    dataset.save(out)
+    moves = [t.moves for t in dataset.tasks]
+    print(
+        f"wrote {len(dataset.tasks)} tasks (seed {dataset.seed}, {min(moves)}-{max(moves)} moves "
+        f"from base, {sum(t.sprays for t in dataset.tasks)} sprays) to {out}"
+    )
+    return 0
+
+
+def cmd_theory(args) -> int:
+    from asmq import theory
+
+    try:
+        print(theory.main(args.max_length))
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return 0
+
+
+def _add_config_flags(parser: argparse.ArgumentParser, with_learner: bool = True) -> None:
+    from asmq.config import ALGOS, PRESETS
+
+    parser.add_argument("--preset", default="paper", choices=sorted(PRESETS),
+                        help="starting point for the config (default: paper)")
+    parser.add_argument("--config", metavar="FILE", help="YAML or TOML file over the preset")
+    parser.add_argument("--set", action="append", metavar="KEY=VALUE",
+                        help="override one field, e.g. --set learner.alpha=0.2 (repeatable)")
+    if with_learner:
+        parser.add_argument("--algo", choices=ALGOS, help="learner (default: asm)")
+        parser.add_argument("--episodes", type=int, help="number of episodes")
+        parser.add_argument("--seed", type=int, help="the learner's random seed")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="asmq",
+        description="Approximate State Matching Q-learning for a plant-protection UAV.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("train", help="train a learner headless, with a progress bar")
+    _add_config_flags(p)
+    p.add_argument("--dataset", metavar="FILE", help="a dataset file from `asmq dataset`")
+    p.add_argument("--summary", metavar="FILE", help="write per-episode metrics as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("dataset", help="generate the task list and save it as JSON")
+    _add_config_flags(p, with_learner=False)
+    p.add_argument("-o", "--output", required=True, metavar="FILE")
+    p.set_defaults(func=cmd_dataset)
+
+    p = sub.add_parser("theory", help="check the paper's Theorems 2 and 3 by enumeration")
+    p.add_argument("--max-length", type=int, default=8, help="longest history enumerated")
+    p.set_defaults(func=cmd_theory)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except UsageError as exc:
+        print(f"asmq {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())
