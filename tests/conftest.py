@@ -1,0 +1,32 @@
+"""Shared fixtures: small worlds that exercise every rule quickly."""
+
+from __future__ import annotations
+
+import pytest
+
+from asmq.config import build_config
+from asmq.dataset import generate_dataset
+
+
+def short_battery_config(**overrides):
+    """Five near fields and a 30-action battery: completions and crashes both happen."""
+    base = {
+        "uav.endurance_min": 5.0,
+        "farm.tasks": 5,
+        "farm.distance_min_m": 120.0,
+        "farm.distance_max_m": 360.0,
+        "env.max_steps": 1000,
+        "learner.exploit": 0.3,
+    }
+    base.update(overrides)
+    return build_config("small", overrides=base)
+
+
+@pytest.fixture
+def small_config():
+    return build_config("small")
+
+
+@pytest.fixture
+def small_dataset(small_config):
+    return generate_dataset(small_config)

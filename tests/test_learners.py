@@ -1,0 +1,94 @@
+"""The compiled loop against the plain-Python learners, and the tree's invariants."""
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from asmq.config import build_config
+from asmq.dataset import generate_dataset
+from asmq.reference import ReferenceLearner
+from asmq.train import Trainer, train
+from asmq.tree import child_keys, history_keys
+from tests.conftest import short_battery_config
+
+CASES = [(algo, sim) for algo in ("q", "asm", "asm-bootstrap") for sim in ("exact", "sampled")]
+
+
+def assert_same_records(fast, plain):
+    assert fast.dtype == plain.dtype and len(fast) == len(plain)
+    for name in fast.dtype.names:
+        np.testing.assert_array_equal(fast[name], plain[name], err_msg=name)
+
+
+@pytest.mark.parametrize("algo, similarity", CASES)
+def test_fast_loop_matches_reference_step_for_step(algo, similarity):
+    overrides = {"learner.algo": algo, "learner.similarity": similarity,
+                 "learner.match_limit": 50, "seed": 11}
+    config = short_battery_config(**overrides)
+    dataset = generate_dataset(config)
+    fast, plain = Trainer(config, dataset), ReferenceLearner(config, dataset)
+    completed = crashed = 0
+    for episode in range(4):
+        a = fast.run_episode().records
+        b = plain.run_episode(episode)
+        assert_same_records(a, b)
+        completed += a["completed"].sum()
+        crashed += a["crashed"].sum()
+    # the comparison covered every branch of the step rule
+    assert completed > 0 and crashed > 0
+    np.testing.assert_array_equal(fast.state.q[: fast.state.n_nodes], np.array(plain.q, np.float32))
+
+
+def test_same_seed_same_run_other_seed_other_run():
+    config = build_config("small", overrides={"episodes": 2, "learner.algo": "asm"})
+    first = [r.records for r in train(config)]
+    again = [r.records for r in train(config)]
+    other = [r.records for r in train(config.model_copy(update={"seed": 1}))]
+    for a, b in zip(first, again):
+        assert_same_records(a, b)
+    assert not np.array_equal(first[0]["action"], other[0]["action"])
+
+
+@given(st.lists(st.integers(0, 6), max_size=60))
+def test_incremental_keys_equal_keys_read_off_the_history(history):
+    keys = (0, 0, 0, 0)
+    for symbol in history:
+        keys = child_keys(keys, symbol)
+    assert keys == history_keys(history)
+
+
+def test_tree_nodes_hold_their_histories_keys_and_the_index_sums_are_exact():
+    config = short_battery_config(**{"learner.algo": "asm"})
+    trainer = Trainer(config)
+    records = np.concatenate([trainer.run_episode().records for _ in range(3)])
+    st_ = trainer.state
+    for r in records[:: max(1, len(records) // 300)]:
+        history = st_.history(int(r["node"]))
+        assert len(history) == r["history_length"]
+        assert history_keys(history) == tuple(int(r[k]) for k in (
+            "energy_key", "vertical_key", "horizontal_key", "task_key"))
+        assert history_keys(history) == tuple(int(v) for v in st_.keys[r["node"]])
+    visited = st_.order[: st_.n_visited]
+    q = st_.q[visited].astype(np.float64)
+    keys = st_.keys[visited]
+    for energy in np.unique(keys[:, 0]):
+        members = keys[:, 0] == energy
+        assert st_.ene_count[energy] == members.sum()
+        np.testing.assert_allclose(st_.ene_sum[energy], q[members].sum(axis=0), atol=1e-9)
+    # T1 in the records is the mean of Q over S_ene at that moment: at least its size is right
+    unguided = records[~records["guided"]]
+    assert (unguided["ene_size"] >= 1).all() and (unguided["pos_size"] >= 1).all()
+    assert np.isnan(records[records["guided"]]["t1"]).all()
+
+
+def test_memory_per_node_is_at_most_64_bytes():
+    trainer = Trainer(build_config("small"))
+    trainer.run_episode()
+    assert trainer.state.bytes_per_node() <= 64
+
+
+def test_q_learning_never_builds_temporary_tables():
+    trainer = Trainer(build_config("small", overrides={"learner.algo": "q"}))
+    records = trainer.run_episode().records
+    assert np.isnan(records["t1"]).all() and (records["ene_size"] == 0).all()
