@@ -12,9 +12,25 @@ from asmq.oracle import evaluate, optimal_actions, optimal_steps
 from asmq.train import EpisodeResult, LearnerSummary, Trainer, train
 
 __all__ = [
-    "PRESETS", "ConfigError", "Dataset", "EpisodeResult", "EpisodeScore", "LearnerSummary",
-    "PlantProtectionEnv", "RunConfig", "Scorer", "StepOutcome", "Task", "Trainer",
-    "build_config", "evaluate", "generate_dataset", "optimal_actions", "optimal_steps",
-    "preset", "score", "train",
+    "PRESETS",
+    "ConfigError",
+    "Dataset",
+    "EpisodeResult",
+    "EpisodeScore",
+    "LearnerSummary",
+    "PlantProtectionEnv",
+    "RunConfig",
+    "Scorer",
+    "StepOutcome",
+    "Task",
+    "Trainer",
+    "build_config",
+    "evaluate",
+    "generate_dataset",
+    "optimal_actions",
+    "optimal_steps",
+    "preset",
+    "score",
+    "train",
 ]
 __version__ = "0.1.0"

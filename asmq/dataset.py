@@ -37,7 +37,9 @@ class Task:
 
     def __post_init__(self):
         if self.forward < 0 or self.right < 0:
-            raise ValueError(f"task moves must be >= 0, got forward={self.forward}, right={self.right}")
+            raise ValueError(
+                f"task moves must be >= 0, got forward={self.forward}, right={self.right}"
+            )
         if self.forward + self.right < 1:
             raise ValueError("a task's field must be at least one move from its base point")
         if self.sprays < 1:

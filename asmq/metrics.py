@@ -52,10 +52,19 @@ class Scorer:
         """(E per step, Π* bitmask per step) for any step records."""
         t = self.tables
         scores, optimal, _ = score_steps(
-            t.at_field, t.fresh, t.forward, t.right, t.need, t.battery, t.reserve,
-            records["task"].astype(np.int64), records["y"].astype(np.int64),
-            records["x"].astype(np.int64), records["sprays"].astype(np.int64),
-            records["used"].astype(np.int64), records["action"].astype(np.int64),
+            t.at_field,
+            t.fresh,
+            t.forward,
+            t.right,
+            t.need,
+            t.battery,
+            t.reserve,
+            records["task"].astype(np.int64),
+            records["y"].astype(np.int64),
+            records["x"].astype(np.int64),
+            records["sprays"].astype(np.int64),
+            records["used"].astype(np.int64),
+            records["action"].astype(np.int64),
         )
         return scores, optimal
 

@@ -45,8 +45,17 @@ class OracleTables:
     def optimal_steps(self, physical) -> int:
         k, y, x, sprays, used = physical
         value = c_star(
-            self.at_field, self.fresh, self.forward, self.right, self.need,
-            self.battery - self.reserve, k, y, x, sprays, used,
+            self.at_field,
+            self.fresh,
+            self.forward,
+            self.right,
+            self.need,
+            self.battery - self.reserve,
+            k,
+            y,
+            x,
+            sprays,
+            used,
         )
         if value >= INF:
             raise ValueError(f"no plan completes the tasks from {tuple(physical)}")
@@ -152,7 +161,10 @@ def score_steps(at_field, fresh, forward, right, need, battery, reserve, k, y, x
                 nk, ny, nx, ns, nu, _, _, _, _ = step_physical(
                     forward, right, need, battery, reserve, k[i], y[i], x[i], sp[i], used[i], a
                 )
-                if 1 + c_star(at_field, fresh, forward, right, need, top, nk, ny, nx, ns, nu) == here:
+                if (
+                    1 + c_star(at_field, fresh, forward, right, need, top, nk, ny, nx, ns, nu)
+                    == here
+                ):
                     mask |= 1 << a
         optimal[i] = mask
         if mask & (1 << act[i]):

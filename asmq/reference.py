@@ -130,17 +130,35 @@ class ReferenceLearner:
                     action = argmax_ties(t2, rng)
             before = env.physical
             row = dict(
-                episode=episode, step=env.steps, node=node, history_length=len(env.history),
-                action=action, random=explore, guided=guided,
-                energy_key=self.keys[node][0], vertical_key=self.keys[node][1],
-                horizontal_key=self.keys[node][2], task_key=self.keys[node][3],
-                task=before.task_index, y=before.y, x=before.x, sprays=before.sprays_done,
-                used=before.used, q=list(self.q[node]), t1=t1, t2=t2,
-                ene_size=n_ene, pos_size=n_pos,
+                episode=episode,
+                step=env.steps,
+                node=node,
+                history_length=len(env.history),
+                action=action,
+                random=explore,
+                guided=guided,
+                energy_key=self.keys[node][0],
+                vertical_key=self.keys[node][1],
+                horizontal_key=self.keys[node][2],
+                task_key=self.keys[node][3],
+                task=before.task_index,
+                y=before.y,
+                x=before.x,
+                sprays=before.sprays_done,
+                used=before.used,
+                q=list(self.q[node]),
+                t1=t1,
+                t2=t2,
+                ene_size=n_ene,
+                pos_size=n_pos,
             )
             out = env.step(action)
-            row.update(reward=out.reward, bootstrap=out.bootstrap, completed=out.completed,
-                       crashed=out.crashed)
+            row.update(
+                reward=out.reward,
+                bootstrap=out.bootstrap,
+                completed=out.completed,
+                crashed=out.crashed,
+            )
             rows.append(row)
 
             nxt = self._child(node, action)

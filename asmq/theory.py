@@ -26,10 +26,10 @@ counts here are over single-task histories (no markers).
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from math import comb
-from typing import Iterable, Iterator, Sequence
 
 F, B, L_, R, P, E = 0, 1, 2, 3, 4, 5
 MARKER = 6
@@ -118,7 +118,9 @@ def _check_length(name: str, value: int, limit: int = MAX_LENGTH) -> None:
 # ---------------------------------------------------------------- enumeration
 
 
-def brute_force_histories(max_length: int, actions: Sequence[int] = ALL_ACTIONS) -> Iterator[tuple[int, ...]]:
+def brute_force_histories(
+    max_length: int, actions: Sequence[int] = ALL_ACTIONS
+) -> Iterator[tuple[int, ...]]:
     """Every history of length 0..max_length, literally; only for checking the DP."""
     _check_length("max_length", max_length, MAX_BRUTE_FORCE_LENGTH)
     for length in range(max_length + 1):
@@ -145,7 +147,9 @@ def energy_counts(max_length: int, actions: Sequence[int] = ALL_ACTIONS) -> list
     return cumulative
 
 
-def suffix_counts(max_length: int, max_f: int, actions: Sequence[int] = ALL_ACTIONS) -> list[dict[tuple[int, int], int]]:
+def suffix_counts(
+    max_length: int, max_f: int, actions: Sequence[int] = ALL_ACTIONS
+) -> list[dict[tuple[int, int], int]]:
     """counts[L][(C, d)]: histories of length <= L with C f's after the last e and vertical key d.
 
     DP over (suffix f count, vertical key): e resets both, f adds one to both,
@@ -244,7 +248,11 @@ def theorem3_bound(c: int, d: int) -> int:
     if target < 0:
         return 0
     a = theorem3_coefficients()
-    return sum(a[n] * comb((target - n) // 6 + 2, 2) for n in range(len(a)) if n <= target and (target - n) % 6 == 0)
+    return sum(
+        a[n] * comb((target - n) // 6 + 2, 2)
+        for n in range(len(a))
+        if n <= target and (target - n) % 6 == 0
+    )
 
 
 def partitions_into_1_2_3(m: int) -> int:
@@ -275,8 +283,16 @@ def check_theorem2(max_length: int) -> list[Row]:
             cases = [
                 (MODEL_2_FULL, full[length][energy], paper),
                 (MODEL_2_ONE_D, one_d[length][energy], paper),
-                (MODEL_2_PROOF_SUM, one_d[length][energy], Fraction(theorem2_proof_sum(length, energy))),
-                (MODEL_2_CORRECTED, full[length][energy], Fraction(theorem2_corrected(length, energy))),
+                (
+                    MODEL_2_PROOF_SUM,
+                    one_d[length][energy],
+                    Fraction(theorem2_proof_sum(length, energy)),
+                ),
+                (
+                    MODEL_2_CORRECTED,
+                    full[length][energy],
+                    Fraction(theorem2_corrected(length, energy)),
+                ),
             ]
             for model, enumerated, formula in cases:
                 rows.append(Row(2, model, params, enumerated, formula, enumerated == formula))
@@ -327,7 +343,9 @@ def _verdict(rows: Sequence[Row], model: str, relation: str) -> str:
     if bad is None:
         return line + "; no mismatch"
     where = ", ".join(f"{n}={v}" for n, v in bad.params)
-    return line + f"; first mismatch {where}: enumerated {bad.enumerated}, formula {_fmt(bad.formula)}"
+    return (
+        line + f"; first mismatch {where}: enumerated {bad.enumerated}, formula {_fmt(bad.formula)}"
+    )
 
 
 def _table(rows: Sequence[Row]) -> list[str]:
@@ -342,14 +360,20 @@ def _table(rows: Sequence[Row]) -> list[str]:
         right = []
         for m in models:
             r = per_model.get(m)
-            right.append("" if r is None else f"{r.enumerated} vs {_fmt(r.formula)} {'ok' if r.holds else 'NO'}")
+            right.append(
+                ""
+                if r is None
+                else f"{r.enumerated} vs {_fmt(r.formula)} {'ok' if r.holds else 'NO'}"
+            )
         cells.append((left, right))
     widths = [max([len(m)] + [len(c[1][i]) for c in cells]) for i, m in enumerate(models)]
     left_w = max([len(c[0]) for c in cells] + [6])
     lines = [" " * left_w + " | " + " | ".join(m.ljust(w) for m, w in zip(models, widths))]
     lines.append("-" * len(lines[0]))
     for left, right in cells:
-        lines.append(left.ljust(left_w) + " | " + " | ".join(x.ljust(w) for x, w in zip(right, widths)))
+        lines.append(
+            left.ljust(left_w) + " | " + " | ".join(x.ljust(w) for x, w in zip(right, widths))
+        )
     return lines
 
 
@@ -358,7 +382,9 @@ def format_report(rows2: Sequence[Row], rows3: Sequence[Row]) -> str:
     out = ["Theorem 2: states of length <= L with energy key l; paper: 3^(L-1) + 2*3^(l-1)"]
     out += _table(rows2) if rows2 else ["(no cases)"]
     out.append("")
-    out.append("Theorem 3: C f's after the last e, vertical key d; paper: >= sum a_n*binom(k+2,2), 6k+n=C-d")
+    out.append(
+        "Theorem 3: C f's after the last e, vertical key d; paper: >= sum a_n*binom(k+2,2), 6k+n=C-d"
+    )
     out += _table(rows3) if rows3 else ["(no cases)"]
     out.append("")
     out.append("Verdicts:")
@@ -373,13 +399,27 @@ def format_report(rows2: Sequence[Row], rows3: Sequence[Row]) -> str:
     verdict = "agrees" if not wrong else "differs at " + ", ".join(f"a_{n}" for n in wrong)
     out.append(f"Theorem 3 [Equation (4)]: computed {computed}; paper states {stated}; {verdict}")
     out.append("")
-    out.append("Notes: the proof of Theorem 2 counts 3^l suffixes and 1 + 1 + 4 + ... + 4^(L-l-1) prefixes,")
-    out.append("i.e. the 1-D world (f, b, p, e); that sum is right, but its closed form (3^(L-l)-1)/3 + 1")
-    out.append("should be (4^(L-l)-1)/3 + 1, so the printed formula holds in the 1-D world only when l = L,")
-    out.append("and with all 6 actions only at L = 0. Theorem 3's bound is the number of partitions of")
-    out.append("C-d into parts 1, 2, 3; with a length bound L the 6-action count is 0 whenever 2C - d > L,")
-    out.append("so there the bound fails for want of length, not because the argument is wrong. The bound")
-    out.append("uses the computed a_n (a_6 = 4, which Eq. (10) requires); with the paper's a_6 = 3 it would")
+    out.append(
+        "Notes: the proof of Theorem 2 counts 3^l suffixes and 1 + 1 + 4 + ... + 4^(L-l-1) prefixes,"
+    )
+    out.append(
+        "i.e. the 1-D world (f, b, p, e); that sum is right, but its closed form (3^(L-l)-1)/3 + 1"
+    )
+    out.append(
+        "should be (4^(L-l)-1)/3 + 1, so the printed formula holds in the 1-D world only when l = L,"
+    )
+    out.append(
+        "and with all 6 actions only at L = 0. Theorem 3's bound is the number of partitions of"
+    )
+    out.append(
+        "C-d into parts 1, 2, 3; with a length bound L the 6-action count is 0 whenever 2C - d > L,"
+    )
+    out.append(
+        "so there the bound fails for want of length, not because the argument is wrong. The bound"
+    )
+    out.append(
+        "uses the computed a_n (a_6 = 4, which Eq. (10) requires); with the paper's a_6 = 3 it would"
+    )
     out.append("undercount the partitions for C - d = 6, 12, ...")
     return "\n".join(out)
 

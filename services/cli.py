@@ -82,8 +82,12 @@ def cmd_train(args) -> int:
     total_steps = 0
     started = time.perf_counter()
     bar = tqdm(
-        total=config.episodes, unit="ep", desc=f"train {config.learner.algo}",
-        file=sys.stderr, disable=args.quiet, dynamic_ncols=True,
+        total=config.episodes,
+        unit="ep",
+        desc=f"train {config.learner.algo}",
+        file=sys.stderr,
+        disable=args.quiet,
+        dynamic_ncols=True,
     )
     interrupted = False
     try:
@@ -166,11 +170,19 @@ def cmd_theory(args) -> int:
 def _add_config_flags(parser: argparse.ArgumentParser, with_learner: bool = True) -> None:
     from asmq.config import ALGOS, PRESETS
 
-    parser.add_argument("--preset", default="paper", choices=sorted(PRESETS),
-                        help="starting point for the config (default: paper)")
+    parser.add_argument(
+        "--preset",
+        default="paper",
+        choices=sorted(PRESETS),
+        help="starting point for the config (default: paper)",
+    )
     parser.add_argument("--config", metavar="FILE", help="YAML or TOML file over the preset")
-    parser.add_argument("--set", action="append", metavar="KEY=VALUE",
-                        help="override one field, e.g. --set learner.alpha=0.2 (repeatable)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override one field, e.g. --set learner.alpha=0.2 (repeatable)",
+    )
     if with_learner:
         parser.add_argument("--algo", choices=ALGOS, help="learner (default: asm)")
         parser.add_argument("--episodes", type=int, help="number of episodes")

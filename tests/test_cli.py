@@ -8,20 +8,45 @@ import pytest
 
 
 def asmq(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=300,
+    )
 
 
 def test_train_writes_the_summary(tmp_path):
     out = tmp_path / "summary.json"
-    proc = asmq("train", "--preset", "small", "--episodes", "3", "--algo", "asm-bootstrap",
-                "--seed", "4", "--summary", str(out), "--quiet")
+    proc = asmq(
+        "train",
+        "--preset",
+        "small",
+        "--episodes",
+        "3",
+        "--algo",
+        "asm-bootstrap",
+        "--seed",
+        "4",
+        "--summary",
+        str(out),
+        "--quiet",
+    )
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
     assert data["config"]["learner"]["algo"] == "asm-bootstrap" and data["config"]["seed"] == 4
     assert len(data["episodes"]) == 3
-    keys = {"episode", "total_steps", "total_score", "average_score", "tasks_completed",
-            "crashes", "optimal_steps", "history_nodes"}
+    keys = {
+        "episode",
+        "total_steps",
+        "total_score",
+        "average_score",
+        "tasks_completed",
+        "crashes",
+        "optimal_steps",
+        "history_nodes",
+    }
     assert all(set(e) == keys for e in data["episodes"])
     assert [e["episode"] for e in data["episodes"]] == [0, 1, 2]
     assert data["episodes"][2]["history_nodes"] > data["episodes"][0]["history_nodes"]
@@ -30,20 +55,26 @@ def test_train_writes_the_summary(tmp_path):
 
 def test_dataset_file_feeds_training(tmp_path):
     path = tmp_path / "ds.json"
-    assert asmq("dataset", "--preset", "small", "--set", "farm.tasks=4", "-o", str(path)).returncode == 0
+    assert (
+        asmq("dataset", "--preset", "small", "--set", "farm.tasks=4", "-o", str(path)).returncode
+        == 0
+    )
     proc = asmq("train", "--preset", "small", "--episodes", "1", "--dataset", str(path), "--quiet")
     assert proc.returncode == 0 and "4 tasks" in proc.stdout
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["train", "--set", "learner.alpha=5"], "learner.alpha"),
-    (["train", "--episodes", "0"], "episodes"),
-    (["train", "--config", "missing.yaml"], "not found"),
-    (["train", "--dataset", "missing.json"], "not found"),
-    (["train", "--set", "novalue"], "KEY=VALUE"),
-    (["train", "--summary", "/no/such/folder/out.json"], "does not exist"),
-    (["theory", "--max-length", "99"], "max"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["train", "--set", "learner.alpha=5"], "learner.alpha"),
+        (["train", "--episodes", "0"], "episodes"),
+        (["train", "--config", "missing.yaml"], "not found"),
+        (["train", "--dataset", "missing.json"], "not found"),
+        (["train", "--set", "novalue"], "KEY=VALUE"),
+        (["train", "--summary", "/no/such/folder/out.json"], "does not exist"),
+        (["theory", "--max-length", "99"], "max"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, needle):
     proc = asmq(*args, cwd=tmp_path)
     assert proc.returncode == 2

@@ -1,4 +1,5 @@
 import pytest
+from pydantic import ValidationError
 
 from asmq.config import ConfigError, RunConfig, UAVSpec, build_config
 
@@ -25,26 +26,37 @@ def test_small_preset_and_overrides():
     assert cfg.farm.tasks == 4 and cfg.learner.algo == "q" and cfg.env.max_steps == 2000
 
 
-@pytest.mark.parametrize("suffix, text", [
-    (".yaml", "learner:\n  algo: asm-bootstrap\n  alpha: 0.25\nepisodes: 7\n"),
-    (".toml", "episodes = 7\n[learner]\nalgo = 'asm-bootstrap'\nalpha = 0.25\n"),
-])
+@pytest.mark.parametrize(
+    "suffix, text",
+    [
+        (".yaml", "learner:\n  algo: asm-bootstrap\n  alpha: 0.25\nepisodes: 7\n"),
+        (".toml", "episodes = 7\n[learner]\nalgo = 'asm-bootstrap'\nalpha = 0.25\n"),
+    ],
+)
 def test_config_files(tmp_path, suffix, text):
     path = tmp_path / f"run{suffix}"
     path.write_text(text)
     cfg = build_config("small", path, {"seed": 3})
-    assert (cfg.learner.algo, cfg.learner.alpha, cfg.episodes, cfg.seed) == ("asm-bootstrap", 0.25, 7, 3)
+    assert (cfg.learner.algo, cfg.learner.alpha, cfg.episodes, cfg.seed) == (
+        "asm-bootstrap",
+        0.25,
+        7,
+        3,
+    )
 
 
-@pytest.mark.parametrize("overrides, needle", [
-    ({"learner.alpha": 2}, "learner.alpha"),
-    ({"learner.algo": "sarsa"}, "learner.algo"),
-    ({"farm.tasks": 0}, "farm.tasks"),
-    ({"farm.colour": "green"}, "farm.colour"),
-    ({"farm.area_min_m2": 900}, "area_min_m2 must not exceed"),
-    ({"uav.endurance_min": 1.0}, "reserve"),
-    ({"farm.distance_max_m": 20000.0}, "usable"),
-])
+@pytest.mark.parametrize(
+    "overrides, needle",
+    [
+        ({"learner.alpha": 2}, "learner.alpha"),
+        ({"learner.algo": "sarsa"}, "learner.algo"),
+        ({"farm.tasks": 0}, "farm.tasks"),
+        ({"farm.colour": "green"}, "farm.colour"),
+        ({"farm.area_min_m2": 900}, "area_min_m2 must not exceed"),
+        ({"uav.endurance_min": 1.0}, "reserve"),
+        ({"farm.distance_max_m": 20000.0}, "usable"),
+    ],
+)
 def test_bad_fields_give_one_line_naming_the_field(overrides, needle):
     with pytest.raises(ConfigError) as err:
         build_config("small", overrides=overrides)
@@ -70,5 +82,5 @@ def test_bad_files(tmp_path):
 def test_configs_are_frozen_and_round_trip():
     cfg = build_config("small")
     assert RunConfig.model_validate(cfg.model_dump()) == cfg
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         cfg.episodes = 3

@@ -40,13 +40,19 @@ def test_save_and_load_round_trip(tmp_path):
     assert json.loads(path.read_text())["format"] == "asmq-dataset"
 
 
-@pytest.mark.parametrize("content, needle", [
-    ("not json", "not valid JSON"),
-    ('{"tasks": []}', "not an asmq dataset"),
-    ('{"format": "asmq-dataset", "version": 9}', "unsupported dataset version"),
-    ('{"format": "asmq-dataset", "version": 1, "seed": 0, "uav": {}, "farm": {}, '
-     '"tasks": [{"forward": 0, "right": 0, "sprays": 1}]}', "invalid dataset"),
-])
+@pytest.mark.parametrize(
+    "content, needle",
+    [
+        ("not json", "not valid JSON"),
+        ('{"tasks": []}', "not an asmq dataset"),
+        ('{"format": "asmq-dataset", "version": 9}', "unsupported dataset version"),
+        (
+            '{"format": "asmq-dataset", "version": 1, "seed": 0, "uav": {}, "farm": {}, '
+            '"tasks": [{"forward": 0, "right": 0, "sprays": 1}]}',
+            "invalid dataset",
+        ),
+    ],
+)
 def test_bad_dataset_files(tmp_path, content, needle):
     path = tmp_path / "ds.json"
     path.write_text(content)

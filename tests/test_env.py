@@ -2,14 +2,18 @@ import pytest
 
 from asmq import PlantProtectionEnv, Task
 from asmq.config import MARKER
-from asmq.env import B, E, F, L, P, R, Physical, physical_step
+from asmq.env import B, E, F, L, P, Physical, R, physical_step
 
 TASKS = [Task(forward=2, right=1, sprays=2), Task(forward=1, right=0, sprays=1)]
 
 
 def make(**kw):
-    return PlantProtectionEnv(tasks=TASKS, battery_actions=kw.pop("battery", 20),
-                              reserve_actions=kw.pop("reserve", 3), max_steps=kw.pop("cap", 100))
+    return PlantProtectionEnv(
+        tasks=TASKS,
+        battery_actions=kw.pop("battery", 20),
+        reserve_actions=kw.pop("reserve", 3),
+        max_steps=kw.pop("cap", 100),
+    )
 
 
 def test_moves_clamp_at_the_base_point_and_cost_energy():

@@ -110,7 +110,14 @@ def test_extra_info_only_when_asked(small):
     assert set(info) == {"bootstrap", "completed", "crashed", "physical", "optimal_actions"}
     assert tuple(info["physical"]) == (0, 0, 0, 0, 0)
     info = full.step(0)[4]
-    assert set(info) == {"bootstrap", "completed", "crashed", "physical", "optimal_actions", "score"}
+    assert set(info) == {
+        "bootstrap",
+        "completed",
+        "crashed",
+        "physical",
+        "optimal_actions",
+        "score",
+    }
     assert tuple(info["physical"]) == (0, 1, 0, 0, 1)
 
 

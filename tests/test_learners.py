@@ -23,8 +23,12 @@ def assert_same_records(fast, plain):
 
 @pytest.mark.parametrize("algo, similarity", CASES)
 def test_fast_loop_matches_reference_step_for_step(algo, similarity):
-    overrides = {"learner.algo": algo, "learner.similarity": similarity,
-                 "learner.match_limit": 50, "seed": 11}
+    overrides = {
+        "learner.algo": algo,
+        "learner.similarity": similarity,
+        "learner.match_limit": 50,
+        "seed": 11,
+    }
     config = short_battery_config(**overrides)
     dataset = generate_dataset(config)
     fast, plain = Trainer(config, dataset), ReferenceLearner(config, dataset)
@@ -66,8 +70,9 @@ def test_tree_nodes_hold_their_histories_keys_and_the_index_sums_are_exact():
     for r in records[:: max(1, len(records) // 300)]:
         history = st_.history(int(r["node"]))
         assert len(history) == r["history_length"]
-        assert history_keys(history) == tuple(int(r[k]) for k in (
-            "energy_key", "vertical_key", "horizontal_key", "task_key"))
+        assert history_keys(history) == tuple(
+            int(r[k]) for k in ("energy_key", "vertical_key", "horizontal_key", "task_key")
+        )
         assert history_keys(history) == tuple(int(v) for v in st_.keys[r["node"]])
     visited = st_.order[: st_.n_visited]
     q = st_.q[visited].astype(np.float64)

@@ -84,8 +84,11 @@ def test_optimal_steps_and_actions_match_brute_force(world):
     truth = brute_force_steps(tasks, battery, reserve)
     for state in walk_states(tasks, battery, reserve, walk):
         assert tables.optimal_steps(state) == truth[state]
-        best = {a for a, nxt in legal_moves(tasks, state, battery, reserve)
-                if 1 + truth[nxt] == truth[state]}
+        best = {
+            a
+            for a, nxt in legal_moves(tasks, state, battery, reserve)
+            if 1 + truth[nxt] == truth[state]
+        }
         if state.task_index >= len(tasks):
             best = set()
         assert tables.optimal_actions(state) == best
@@ -143,8 +146,13 @@ def test_compiled_scorer_agrees_with_the_plain_evaluation():
     rng = np.random.default_rng(5)
     records = empty_records(400)
     for r in records:
-        state = Physical(int(rng.integers(0, 2)), int(rng.integers(0, 5)), int(rng.integers(0, 5)),
-                         0, int(rng.integers(0, 12)))
+        state = Physical(
+            int(rng.integers(0, 2)),
+            int(rng.integers(0, 5)),
+            int(rng.integers(0, 5)),
+            0,
+            int(rng.integers(0, 12)),
+        )
         state = state._replace(sprays_done=int(rng.integers(0, tasks[state.task_index].sprays)))
         r["task"], r["y"], r["x"], r["sprays"], r["used"] = state
         r["action"] = rng.integers(0, 6)

@@ -17,7 +17,9 @@ def _draws(state, n, bound):
 def test_compiled_and_plain_streams_agree():
     compiled = _draws(new_state(2021), 1000, 6)
     plain = SplitMix64(2021)
-    expected = np.array([[plain.next_u64() >> 40, plain.random(), plain.below(6)] for _ in range(1000)])
+    expected = np.array(
+        [[plain.next_u64() >> 40, plain.random(), plain.below(6)] for _ in range(1000)]
+    )
     np.testing.assert_array_equal(compiled, expected)
 
 

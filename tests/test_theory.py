@@ -1,5 +1,6 @@
 """Tests for asmq.theory: the enumerators, the key functions, the formulas and the report."""
 
+import dataclasses
 import itertools
 from collections import Counter
 from fractions import Fraction
@@ -8,7 +9,7 @@ from math import comb
 import pytest
 
 from asmq import theory
-from asmq.theory import B, E, F, L_, MARKER, P, R
+from asmq.theory import L_, MARKER, B, E, F, P, R
 
 # ------------------------------------------------------------------ key functions
 
@@ -54,7 +55,8 @@ def test_suffix_dp_matches_brute_force():
     dp = theory.suffix_counts(max_length, max_f)
     for length in range(max_length + 1):
         brute = Counter(
-            (theory.suffix_f_count(h), theory.vertical_key(h)) for h in theory.brute_force_histories(length)
+            (theory.suffix_f_count(h), theory.vertical_key(h))
+            for h in theory.brute_force_histories(length)
         )
         assert dp[length] == dict(brute)
 
@@ -143,15 +145,24 @@ def test_report_has_verdict_lines_for_both_theorems():
     t2 = [ln for ln in lines if ln.startswith("Theorem 2 [")]
     t3 = [ln for ln in lines if ln.startswith("Theorem 3 [")]
     assert len(t2) == 4 and len(t3) == 3
-    assert "Theorem 3 [Equation (4)]: computed a_0=1, a_6=4, a_12=1; paper states a_0=1, a_6=3, a_12=1; differs at a_6" in report
-    assert "Theorem 2 [6 actions, paper formula]: formula matches 1 of 15 (L, l) cases; first mismatch L=1, l=0" in report
-    assert "Theorem 3 [f,b only, every b moves]: bound holds in 15 of 15 (C, d) cases; no mismatch" in report
+    assert (
+        "Theorem 3 [Equation (4)]: computed a_0=1, a_6=4, a_12=1; paper states a_0=1, a_6=3, a_12=1; differs at a_6"
+        in report
+    )
+    assert (
+        "Theorem 2 [6 actions, paper formula]: formula matches 1 of 15 (L, l) cases; first mismatch L=1, l=0"
+        in report
+    )
+    assert (
+        "Theorem 3 [f,b only, every b moves]: bound holds in 15 of 15 (C, d) cases; no mismatch"
+        in report
+    )
     assert "ok" in report and "NO" in report
 
 
 def test_row_is_frozen():
     row = theory.check_theorem2(0)[0]
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         row.holds = False
 
 

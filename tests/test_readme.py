@@ -1,0 +1,28 @@
+"""The README's two set-up commands are the contract with users and with CI."""
+
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def setup_commands():
+    lines = (ROOT / "README.md").read_text().splitlines()
+    commands = [line.strip() for line in lines[:12] if line.startswith("    ")]
+    assert len(commands) == 2, commands
+    return commands
+
+
+def test_ci_runs_the_readme_test_command():
+    _, test_command = setup_commands()
+    assert "pytest" in test_command
+    assert test_command in (ROOT / ".ci" / "run").read_text()
+
+
+def test_readme_main_command_names_real_flags():
+    from services.cli import build_parser
+
+    run_command, _ = setup_commands()
+    args = run_command.split("&&", 1)[1].split()
+    assert args[0] == "asmq"
+    parsed = build_parser().parse_args(args[1:])
+    assert parsed.command == "train" and parsed.algo == "asm-bootstrap"
