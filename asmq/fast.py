@@ -126,24 +126,8 @@ def visit(node, side, counters, keys, visited, order, ene_count, pos_map, pos_co
 
 
 @numba.njit(cache=True, inline="always")
-def temporary_tables(
-    node,
-    side,
-    sampled,
-    match_limit,
-    rng,
-    counters,
-    q,
-    keys,
-    order,
-    ene_count,
-    ene_sum,
-    pos_map,
-    pos_count,
-    pos_sum,
-    t1,
-    t2,
-):
+def temporary_tables(node, side, sampled, match_limit, rng, counters, q, keys, order,
+                     ene_count, ene_sum, pos_map, pos_count, pos_sum, t1, t2):
     """Fill T1 (mean Q over S_ene) and T2 (sum of max(Q, 0) over S_pos / |S_pos|).
 
     Returns (|S_ene|, |S_pos|) as examined."""
@@ -170,11 +154,8 @@ def temporary_tables(
             n_ene += 1
             for a in range(6):
                 t1[a] += q[other, a]
-        if (
-            keys[other, 1] == keys[node, 1]
-            and keys[other, 2] == keys[node, 2]
-            and keys[other, 3] == keys[node, 3]
-        ):
+        if keys[other, 1] == keys[node, 1] and keys[other, 2] == keys[node, 2] \
+                and keys[other, 3] == keys[node, 3]:
             n_pos += 1
             for a in range(6):
                 value = np.float64(q[other, a])
@@ -189,37 +170,10 @@ def temporary_tables(
 
 
 @numba.njit(cache=True)
-def run_episode(
-    counters,
-    parent,
-    symbol,
-    first_child,
-    next_sibling,
-    q,
-    keys,
-    visited,
-    order,
-    marker_chain,
-    ene_count,
-    ene_sum,
-    pos_map,
-    pos_count,
-    pos_sum,
-    forward,
-    right,
-    need,
-    battery,
-    reserve,
-    max_steps,
-    algo,
-    sampled,
-    match_limit,
-    alpha,
-    exploit,
-    rng,
-    episode,
-    rec,
-):
+def run_episode(counters, parent, symbol, first_child, next_sibling, q, keys, visited, order,
+                marker_chain, ene_count, ene_sum, pos_map, pos_count, pos_sum,
+                forward, right, need, battery, reserve, max_steps,
+                algo, sampled, match_limit, alpha, exploit, rng, episode, rec):
     """Run one learning episode from the empty history; fill `rec[:steps]`.
 
     Returns (steps, total_reward, tasks_completed, crashes)."""
@@ -244,24 +198,9 @@ def run_episode(
         n_ene = 0
         n_pos = 0
         if algo != 0 and not guided:
-            n_ene, n_pos = temporary_tables(
-                s,
-                side,
-                sampled,
-                match_limit,
-                rng,
-                counters,
-                q,
-                keys,
-                order,
-                ene_count,
-                ene_sum,
-                pos_map,
-                pos_count,
-                pos_sum,
-                t1,
-                t2,
-            )
+            n_ene, n_pos = temporary_tables(s, side, sampled, match_limit, rng, counters, q,
+                                            keys, order, ene_count, ene_sum, pos_map,
+                                            pos_count, pos_sum, t1, t2)
         explore = random01(rng) >= exploit
         if explore:
             a = below(rng, 6)
@@ -317,41 +256,17 @@ def run_episode(
             hlen = k
             for j in range(1, k + 1):
                 if marker_chain[j] < 0:
-                    marker_chain[j] = child(
-                        marker_chain[j - 1],
-                        MARKER,
-                        counters,
-                        parent,
-                        symbol,
-                        first_child,
-                        next_sibling,
-                        q,
-                        keys,
-                    )
+                    marker_chain[j] = child(marker_chain[j - 1], MARKER, counters, parent,
+                                            symbol, first_child, next_sibling, q, keys)
             nxt = marker_chain[k]
         visit(nxt, side, counters, keys, visited, order, ene_count, pos_map, pos_count, pos_sum)
 
         target = np.float64(reward)
         if boot:
             if algo == 2 and not is_guided(q, nxt):
-                temporary_tables(
-                    nxt,
-                    side,
-                    sampled,
-                    match_limit,
-                    rng,
-                    counters,
-                    q,
-                    keys,
-                    order,
-                    ene_count,
-                    ene_sum,
-                    pos_map,
-                    pos_count,
-                    pos_sum,
-                    t1,
-                    t2_next,
-                )
+                temporary_tables(nxt, side, sampled, match_limit, rng, counters, q, keys,
+                                 order, ene_count, ene_sum, pos_map, pos_count, pos_sum,
+                                 t1, t2_next)
                 best = t2_next[0]
                 for j in range(1, 6):
                     if t2_next[j] > best:

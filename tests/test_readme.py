@@ -26,3 +26,12 @@ def test_readme_main_command_names_real_flags():
     assert args[0] == "asmq"
     parsed = build_parser().parse_args(args[1:])
     assert parsed.command == "train" and parsed.algo == "asm-bootstrap"
+
+
+def test_readme_python_example_runs(capsys):
+    text = (ROOT / "README.md").read_text()
+    block = text.split("```python\n", 1)[1].split("```", 1)[0]
+    namespace: dict = {}
+    exec(compile(block, "README.md", "exec"), namespace)
+    assert namespace["optimal_actions"](namespace["env"].tasks, (0, 0, 0, 0, 0)) == {0, 3}
+    assert len(capsys.readouterr().out.splitlines()) == 20
