@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
+from hypothesis import settings
 
 from asmq.config import build_config
 from asmq.dataset import generate_dataset
+
+# CI explores the same examples every run, so a landing never hangs on a fresh random draw;
+# locally each run draws new ones and can find new counterexamples.
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 
 def short_battery_config(**overrides):

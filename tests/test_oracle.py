@@ -84,13 +84,14 @@ def test_optimal_steps_and_actions_match_brute_force(world):
     truth = brute_force_steps(tasks, battery, reserve)
     for state in walk_states(tasks, battery, reserve, walk):
         assert tables.optimal_steps(state) == truth[state]
-        best = {
-            a
-            for a, nxt in legal_moves(tasks, state, battery, reserve)
-            if 1 + truth[nxt] == truth[state]
-        }
         if state.task_index >= len(tasks):
             best = set()
+        else:
+            best = {
+                a
+                for a, nxt in legal_moves(tasks, state, battery, reserve)
+                if 1 + truth[nxt] == truth[state]
+            }
         assert tables.optimal_actions(state) == best
 
 
