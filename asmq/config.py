@@ -19,6 +19,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 ACTIONS = ("f", "b", "l", "r", "p", "e")
 MARKER = 6
 ALGOS = ("q", "asm", "asm-bootstrap")
+# The similarity index maps (task, vertical, horizontal) through one int32 slot each.
+POSITION_SLOTS_LIMIT = 1 << 26
 
 
 class ConfigError(ValueError):
@@ -118,6 +120,12 @@ class RunConfig(_Model):
                 f"a field up to {self.farm.distance_max_m:g} m away needs up to {worst} actions "
                 f"on one charge, but only {usable} are usable (battery minus reserve)"
             )
+        slots = (self.farm.tasks + 1) * (self.uav.battery_actions + 1) ** 2
+        if slots > POSITION_SLOTS_LIMIT:
+            raise ValueError(
+                f"farm.tasks x battery^2 is too large for the position index ({slots:,} slots, "
+                f"limit {POSITION_SLOTS_LIMIT:,}): use fewer tasks or a shorter battery"
+            )
         return self
 
 
@@ -170,13 +178,14 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
 def describe_validation_error(exc: ValidationError) -> str:
     """The first problem of a pydantic error as one line naming the field."""
     err = exc.errors()[0]
-    field = ".".join(str(part) for part in err["loc"]) or "config"
+    field = ".".join(str(part) for part in err["loc"])
     message = err["msg"].removeprefix("Value error, ")
     if "input" in err and err["type"] not in ("missing",) and not isinstance(err["input"], dict):
         message += f" (got {err['input']!r})"
     more = len(exc.errors()) - 1
     suffix = f" (+{more} more)" if more else ""
-    return f"invalid config: {field}: {message}{suffix}"
+    where = f"{field}: " if field else ""
+    return f"invalid config: {where}{message}{suffix}"
 
 
 def build_config(

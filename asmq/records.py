@@ -39,8 +39,6 @@ STEP_DTYPE = np.dtype(
     ]
 )
 
-SCORED_FIELDS = ("task", "y", "x", "sprays", "used", "action")
-
 
 def empty_records(n: int) -> np.ndarray:
     return np.zeros(n, dtype=STEP_DTYPE)

@@ -31,6 +31,8 @@ from dataclasses import dataclass
 from fractions import Fraction
 from math import comb
 
+from asmq.tree import history_keys
+
 F, B, L_, R, P, E = 0, 1, 2, 3, 4, 5
 MARKER = 6
 
@@ -69,26 +71,12 @@ class Row:
 
 def energy_key(history: Iterable[int]) -> int:
     """Actions since the last e (markers do not count); the whole length if no e."""
-    key = 0
-    for symbol in history:
-        if symbol == E:
-            key = 0
-        elif symbol != MARKER:
-            key += 1
-    return key
+    return history_keys(history)[0]
 
 
 def vertical_key(history: Iterable[int]) -> int:
     """Advance distance: +1 on f, -1 on b unless at the base, reset on e and on a marker."""
-    key = 0
-    for symbol in history:
-        if symbol == F:
-            key += 1
-        elif symbol == B:
-            key = max(0, key - 1)
-        elif symbol in (E, MARKER):
-            key = 0
-    return key
+    return history_keys(history)[1]
 
 
 def suffix_f_count(history: Sequence[int]) -> int:

@@ -19,7 +19,7 @@ from asmq.env import PlantProtectionEnv
 from asmq.fast import ALGO_CODES, run_episode
 from asmq.records import empty_records
 from asmq.rng import new_state
-from asmq.tree import N_GROUPS, LearnerState
+from asmq.tree import LearnerState
 
 
 @dataclass(frozen=True)
@@ -121,10 +121,6 @@ class Trainer:
         )
         self.episode += 1
         return EpisodeResult(self.episode - 1, records, summary)
-
-    @property
-    def n_groups(self) -> int:
-        return int(self.state.counters[N_GROUPS])
 
 
 def train(config: RunConfig, dataset: Dataset | None = None) -> Iterator[EpisodeResult]:

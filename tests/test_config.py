@@ -55,6 +55,7 @@ def test_config_files(tmp_path, suffix, text):
         ({"farm.area_min_m2": 900}, "area_min_m2 must not exceed"),
         ({"uav.endurance_min": 1.0}, "reserve"),
         ({"farm.distance_max_m": 20000.0}, "usable"),
+        ({"farm.tasks": 5000}, "position index"),
     ],
 )
 def test_bad_fields_give_one_line_naming_the_field(overrides, needle):
