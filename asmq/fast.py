@@ -4,12 +4,22 @@ Rules: SPEC §2 (through `asmq.kernels.step_physical`) and §4. The plain-Python
 `asmq.reference`; `tests/test_fast_vs_reference.py` holds the two to the same actions,
 rewards and Q values, step for step, on identical seeds.
 
+The loop runs in blocks: `run_steps` advances the episode held in `ep` by at most `limit`
+steps and returns, so the trainer can publish a block of at most 1024 steps at a time.
+
 The order of random draws in a step, which both implementations follow:
 1. if the learner matches states and s is not guided: build the temporary tables T1, T2
    (in sampled mode this draws `match_limit` past states);
-2. one uniform draw: at or above `exploit` -> a random action (one more draw);
+2. learning episodes only: one uniform draw; at or above `exploit` -> a random action (one
+   more draw);
 3. otherwise the greedy action, ties broken by one draw when there are several;
-4. asm-bootstrap only: T2(s') for an unguided next state (sampled mode draws again).
+4. learning episodes of asm-bootstrap only: T2(s') for an unguided next state (sampled mode
+   draws again).
+
+A greedy episode (`learn=False`) is frozen: no exploration, no update, and no new nodes. A
+state it reaches that the tree does not hold has node -1 and Q = 0; its keys are carried
+along in `ep`, so the temporary tables still work. It draws its tie-breaks from its own
+stream, so greedy episodes leave the learning run exactly as it would be without them.
 """
 
 from __future__ import annotations
@@ -22,6 +32,10 @@ from asmq.rng import below, random01
 
 ALGO_CODES = {"q": 0, "asm": 1, "asm-bootstrap": 2}
 MARKER = 6
+# ep[...]: the episode in progress
+EP_FIELDS = ("task", "y", "x", "sprays", "used", "node", "history_length", "total_reward",
+             "crashes", "steps", "energy_key", "vertical_key", "horizontal_key", "task_key")
+(K, Y, X, SPRAYS, USED, NODE, HLEN, REWARD, CRASHES, STEPS, KE, KV, KH, KT) = range(len(EP_FIELDS))
 
 
 @numba.njit(cache=True, inline="always")
@@ -45,10 +59,43 @@ def argmax_ties(values, rng):
 
 @numba.njit(cache=True, inline="always")
 def is_guided(q, node):
+    if node < 0:
+        return False
     for a in range(6):
         if q[node, a] != 0:
             return True
     return False
+
+
+@numba.njit(cache=True)
+def next_keys(energy, vertical, horizontal, task, sym):
+    """SPEC §4's keys of history + [sym] from those of history (as `tree.child_keys`)."""
+    if sym == MARKER:
+        return energy, 0, 0, task + 1
+    if sym == 5:
+        return 0, 0, 0, task
+    if sym == 0:
+        vertical += 1
+    elif sym == 1:
+        vertical = max(vertical - 1, 0)
+    elif sym == 3:
+        horizontal += 1
+    elif sym == 2:
+        horizontal = max(horizontal - 1, 0)
+    return energy + 1, vertical, horizontal, task
+
+
+@numba.njit(cache=True, inline="always")
+def find_child(node, sym, symbol, first_child, next_sibling):
+    """The child of `node` through `sym`, or -1 if the tree does not hold it."""
+    if node < 0:
+        return -1
+    c = first_child[node]
+    while c >= 0:
+        if symbol[c] == sym:
+            return c
+        c = next_sibling[c]
+    return -1
 
 
 @numba.njit(cache=True, inline="always")
@@ -59,11 +106,9 @@ def pos_slot(side, task, vertical, horizontal):
 @numba.njit(cache=True, inline="always")
 def child(node, sym, counters, parent, symbol, first_child, next_sibling, q, keys):
     """The child of `node` through `sym`, made (with its keys) if it is new."""
-    c = first_child[node]
-    while c >= 0:
-        if symbol[c] == sym:
-            return c
-        c = next_sibling[c]
+    c = find_child(node, sym, symbol, first_child, next_sibling)
+    if c >= 0:
+        return c
     c = counters[0]
     counters[0] = c + 1
     parent[c] = node
@@ -73,34 +118,11 @@ def child(node, sym, counters, parent, symbol, first_child, next_sibling, q, key
     first_child[node] = c
     for a in range(6):
         q[c, a] = 0.0
-    e = keys[node, 0]
-    v = keys[node, 1]
-    h = keys[node, 2]
-    t = keys[node, 3]
-    if sym == MARKER:
-        v = 0
-        h = 0
-        t += 1
-    elif sym == 5:
-        e = 0
-        v = 0
-        h = 0
-    else:
-        e += 1
-        if sym == 0:
-            v += 1
-        elif sym == 1:
-            if v > 0:
-                v -= 1
-        elif sym == 3:
-            h += 1
-        elif sym == 2:
-            if h > 0:
-                h -= 1
-    keys[c, 0] = e
-    keys[c, 1] = v
-    keys[c, 2] = h
-    keys[c, 3] = t
+    ce, cv, ch, ct = next_keys(keys[node, 0], keys[node, 1], keys[node, 2], keys[node, 3], sym)
+    keys[c, 0] = ce
+    keys[c, 1] = cv
+    keys[c, 2] = ch
+    keys[c, 3] = ct
     return c
 
 
@@ -126,27 +148,30 @@ def visit(node, side, counters, keys, visited, order, ene_count, pos_map, pos_co
 
 
 @numba.njit(cache=True, inline="always")
-def temporary_tables(node, side, sampled, match_limit, rng, counters, q, keys, order,
-                     ene_count, ene_sum, pos_map, pos_count, pos_sum, t1, t2):
-    """Fill T1 (mean Q over S_ene) and T2 (sum of max(Q, 0) over S_pos / |S_pos|).
-
-    Returns (|S_ene|, |S_pos|) as examined."""
-    e = keys[node, 0]
+def temporary_tables(e, v, h, t, side, sampled, match_limit, rng, tree, index, t1, t2):
+    """Fill T1 (mean Q over S_ene) and T2 (sum of max(Q, 0) over S_pos / |S_pos|) for the
+    state with keys (e, v, h, t). Returns (|S_ene|, |S_pos|) as examined."""
+    counters, q, keys, order = tree[0], tree[5], tree[6], tree[8]
+    ene_count, ene_sum, pos_map, pos_count, pos_sum = index
+    for a in range(6):
+        t1[a] = 0.0
+        t2[a] = 0.0
     if not sampled:
-        g = pos_map[pos_slot(side, keys[node, 3], keys[node, 1], keys[node, 2])]
         n_ene = ene_count[e]
-        n_pos = pos_count[g]
-        for a in range(6):
-            t1[a] = ene_sum[e, a] / n_ene
-            t2[a] = pos_sum[g, a] / n_pos
+        if n_ene > 0:
+            for a in range(6):
+                t1[a] = ene_sum[e, a] / n_ene
+        n_pos = 0
+        g = pos_map[pos_slot(side, t, v, h)]
+        if g >= 0:
+            n_pos = pos_count[g]
+            for a in range(6):
+                t2[a] = pos_sum[g, a] / n_pos
         return n_ene, n_pos
     n_visited = counters[1]
     n_draws = n_visited if n_visited <= match_limit else match_limit
     n_ene = 0
     n_pos = 0
-    for a in range(6):
-        t1[a] = 0.0
-        t2[a] = 0.0
     for i in range(n_draws):
         j = i if n_visited <= match_limit else below(rng, n_visited)
         other = order[j]
@@ -154,8 +179,7 @@ def temporary_tables(node, side, sampled, match_limit, rng, counters, q, keys, o
             n_ene += 1
             for a in range(6):
                 t1[a] += q[other, a]
-        if keys[other, 1] == keys[node, 1] and keys[other, 2] == keys[node, 2] \
-                and keys[other, 3] == keys[node, 3]:
+        if keys[other, 1] == v and keys[other, 2] == h and keys[other, 3] == t:
             n_pos += 1
             for a in range(6):
                 value = np.float64(q[other, a])
@@ -170,71 +194,66 @@ def temporary_tables(node, side, sampled, match_limit, rng, counters, q, keys, o
 
 
 @numba.njit(cache=True)
-def run_episode(counters, parent, symbol, first_child, next_sibling, q, keys, visited, order,
-                marker_chain, ene_count, ene_sum, pos_map, pos_count, pos_sum,
-                forward, right, need, battery, reserve, max_steps,
-                algo, sampled, match_limit, alpha, exploit, rng, episode, rec):
-    """Run one learning episode from the empty history; fill `rec[:steps]`.
+def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, match_limit,
+              alpha, exploit, learn, rng, episode, ep, limit, rec):
+    """Advance the episode in `ep` by at most `limit` steps; fill `rec[:n]`; return n.
 
-    Returns (steps, total_reward, tasks_completed, crashes)."""
+    tree = (counters, parent, symbol, first_child, next_sibling, q, keys, visited, order,
+    marker_chain), index = (ene_count, ene_sum, pos_map, pos_count, pos_sum),
+    world = (forward, right, need)."""
+    counters, parent, symbol, first_child, next_sibling, q, keys, visited, order, chain = tree
+    ene_count, ene_sum, pos_map, pos_count, pos_sum = index
+    forward, right, need = world
     side = battery + 1
     n_tasks = len(forward)
     t1 = np.zeros(6)
     t2 = np.zeros(6)
     t2_next = np.zeros(6)
-    k = 0
-    y = 0
-    x = 0
-    sprays = 0
-    used = 0
-    s = 0
-    hlen = 0
-    total_reward = 0
-    crashes = 0
-    steps = 0
-    while steps < max_steps and k < n_tasks:
-        r = rec[steps]
+    q_here = np.zeros(6, dtype=np.float32)
+    k, y, x, sprays, used = ep[K], ep[Y], ep[X], ep[SPRAYS], ep[USED]
+    s, hlen, e, v, h, t = ep[NODE], ep[HLEN], ep[KE], ep[KV], ep[KH], ep[KT]
+    n = 0
+    while n < limit and ep[STEPS] < max_steps and k < n_tasks:
+        r = rec[n]
         guided = is_guided(q, s)
+        tabled = algo != 0 and not guided
         n_ene = 0
         n_pos = 0
-        if algo != 0 and not guided:
-            n_ene, n_pos = temporary_tables(s, side, sampled, match_limit, rng, counters, q,
-                                            keys, order, ene_count, ene_sum, pos_map,
-                                            pos_count, pos_sum, t1, t2)
-        explore = random01(rng) >= exploit
+        if tabled:
+            n_ene, n_pos = temporary_tables(e, v, h, t, side, sampled, match_limit, rng, tree,
+                                            index, t1, t2)
+        for j in range(6):
+            q_here[j] = q[s, j] if s >= 0 else 0.0
+        explore = learn and random01(rng) >= exploit
         if explore:
             a = below(rng, 6)
-        elif algo == 0 or guided:
-            a = argmax_ties(q[s], rng)
+        elif not tabled:
+            a = argmax_ties(q_here, rng)
         else:
             a = argmax_ties(t1, rng)
             if a != 5:
                 a = argmax_ties(t2, rng)
 
         r.episode = episode
-        r.step = steps
+        r.step = ep[STEPS]
         r.node = s
         r.history_length = hlen
         r.action = a
         r.random = explore
         r.guided = guided
-        r.energy_key = keys[s, 0]
-        r.vertical_key = keys[s, 1]
-        r.horizontal_key = keys[s, 2]
-        r.task_key = keys[s, 3]
+        r.energy_key = e
+        r.vertical_key = v
+        r.horizontal_key = h
+        r.task_key = t
         r.task = k
         r.y = y
         r.x = x
         r.sprays = sprays
         r.used = used
         for j in range(6):
-            r.q[j] = q[s, j]
-            if algo != 0 and not guided:
-                r.t1[j] = t1[j]
-                r.t2[j] = t2[j]
-            else:
-                r.t1[j] = np.nan
-                r.t2[j] = np.nan
+            r.q[j] = q_here[j]
+            r.t1[j] = t1[j] if tabled else np.nan
+            r.t2[j] = t2[j] if tabled else np.nan
         r.ene_size = n_ene
         r.pos_size = n_pos
 
@@ -246,46 +265,61 @@ def run_episode(counters, parent, symbol, first_child, next_sibling, q, keys, vi
         r.completed = completed
         r.crashed = crashed
 
-        nxt = child(s, a, counters, parent, symbol, first_child, next_sibling, q, keys)
+        e, v, h, t = next_keys(e, v, h, t, a)
         hlen += 1
+        if learn:
+            nxt = child(s, a, counters, parent, symbol, first_child, next_sibling, q, keys)
+        else:
+            nxt = find_child(s, a, symbol, first_child, next_sibling)
         if completed:
-            nxt = child(nxt, MARKER, counters, parent, symbol, first_child, next_sibling, q, keys)
+            e, v, h, t = next_keys(e, v, h, t, MARKER)
             hlen += 1
-        if crashed:
-            crashes += 1
-            hlen = k
-            for j in range(1, k + 1):
-                if marker_chain[j] < 0:
-                    marker_chain[j] = child(marker_chain[j - 1], MARKER, counters, parent,
-                                            symbol, first_child, next_sibling, q, keys)
-            nxt = marker_chain[k]
-        visit(nxt, side, counters, keys, visited, order, ene_count, pos_map, pos_count, pos_sum)
-
-        target = np.float64(reward)
-        if boot:
-            if algo == 2 and not is_guided(q, nxt):
-                temporary_tables(nxt, side, sampled, match_limit, rng, counters, q, keys,
-                                 order, ene_count, ene_sum, pos_map, pos_count, pos_sum,
-                                 t1, t2_next)
-                best = t2_next[0]
-                for j in range(1, 6):
-                    if t2_next[j] > best:
-                        best = t2_next[j]
+            if learn:
+                nxt = child(nxt, MARKER, counters, parent, symbol, first_child, next_sibling,
+                            q, keys)
             else:
-                best = np.float64(q[nxt, 0])
-                for j in range(1, 6):
-                    if q[nxt, j] > best:
-                        best = np.float64(q[nxt, j])
-            target += best
-        old = np.float64(q[s, a])
-        q[s, a] = np.float32(old + alpha * (target - old))
-        new = np.float64(q[s, a])
-        if algo != 0 and new != old:  # keep the index's running sums current
-            g = pos_map[pos_slot(side, keys[s, 3], keys[s, 1], keys[s, 2])]
-            ene_sum[keys[s, 0], a] += new - old
-            pos_sum[g, a] += max(new, 0.0) - max(old, 0.0)
+                nxt = find_child(nxt, MARKER, symbol, first_child, next_sibling)
+        if crashed:
+            ep[CRASHES] += 1
+            hlen = k
+            e, v, h, t = 0, 0, 0, k
+            if learn:
+                for j in range(1, k + 1):
+                    if chain[j] < 0:
+                        chain[j] = child(chain[j - 1], MARKER, counters, parent, symbol,
+                                         first_child, next_sibling, q, keys)
+            nxt = chain[k]
 
-        total_reward += reward
+        if learn:
+            visit(nxt, side, counters, keys, visited, order, ene_count, pos_map, pos_count,
+                  pos_sum)
+            target = np.float64(reward)
+            if boot:
+                if algo == 2 and not is_guided(q, nxt):
+                    temporary_tables(e, v, h, t, side, sampled, match_limit, rng, tree, index,
+                                     t1, t2_next)
+                    best = t2_next[0]
+                    for j in range(1, 6):
+                        if t2_next[j] > best:
+                            best = t2_next[j]
+                else:
+                    best = np.float64(q[nxt, 0])
+                    for j in range(1, 6):
+                        if q[nxt, j] > best:
+                            best = np.float64(q[nxt, j])
+                target += best
+            old = np.float64(q[s, a])
+            q[s, a] = np.float32(old + alpha * (target - old))
+            new = np.float64(q[s, a])
+            if algo != 0 and new != old:  # keep the index's running sums current
+                g = pos_map[pos_slot(side, keys[s, 3], keys[s, 1], keys[s, 2])]
+                ene_sum[keys[s, 0], a] += new - old
+                pos_sum[g, a] += max(new, 0.0) - max(old, 0.0)
+
+        ep[REWARD] += reward
+        ep[STEPS] += 1
         s = nxt
-        steps += 1
-    return steps, total_reward, k, crashes
+        n += 1
+    ep[K], ep[Y], ep[X], ep[SPRAYS], ep[USED] = k, y, x, sprays, used
+    ep[NODE], ep[HLEN], ep[KE], ep[KV], ep[KH], ep[KT] = s, hlen, e, v, h, t
+    return n

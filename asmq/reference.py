@@ -69,23 +69,30 @@ class ReferenceLearner:
         self.ene.setdefault(self.keys[node][0], [0, [0.0] * 6])[0] += 1
         self.pos.setdefault(self._pos_key(node), [0, [0.0] * 6])[0] += 1
 
-    def guided(self, node: int) -> bool:
-        return any(value != 0 for value in self.q[node])
+    def _known_child(self, node: int, symbol: int) -> int:
+        """A greedy episode adds nothing: -1 for a state the tree does not hold."""
+        return self.children.get((node, symbol), -1)
 
-    def temporary_tables(self, node: int):
-        """(T1, T2, |S_ene|, |S_pos|) for an unguided state."""
+    def guided(self, node: int) -> bool:
+        return node >= 0 and any(value != 0 for value in self.q[node])
+
+    def temporary_tables(self, keys, rng: SplitMix64):
+        """(T1, T2, |S_ene|, |S_pos|) for an unguided state with these keys."""
+        energy, vertical, horizontal, task = keys
         if self.learner.similarity == "exact":
-            n_ene, ene_sums = self.ene[self.keys[node][0]]
-            n_pos, pos_sums = self.pos[self._pos_key(node)]
-            return ([v / n_ene for v in ene_sums], [v / n_pos for v in pos_sums], n_ene, n_pos)
+            n_ene, ene_sums = self.ene.get(energy, [0, [0.0] * 6])
+            n_pos, pos_sums = self.pos.get((task, vertical, horizontal), [0, [0.0] * 6])
+            t1 = [v / n_ene for v in ene_sums] if n_ene else [0.0] * 6
+            t2 = [v / n_pos for v in pos_sums] if n_pos else [0.0] * 6
+            return t1, t2, n_ene, n_pos
         n_visited = len(self.visited_order)
         limit = self.learner.match_limit
         if n_visited <= limit:
             examined = list(self.visited_order)
         else:
-            examined = [self.visited_order[self.rng.below(n_visited)] for _ in range(limit)]
-        same_energy = [o for o in examined if self.keys[o][0] == self.keys[node][0]]
-        same_place = [o for o in examined if self._pos_key(o) == self._pos_key(node)]
+            examined = [self.visited_order[rng.below(n_visited)] for _ in range(limit)]
+        same_energy = [o for o in examined if self.keys[o][0] == energy]
+        same_place = [o for o in examined if self._pos_key(o) == (task, vertical, horizontal)]
         t1, t2 = [0.0] * 6, [0.0] * 6
         for other in same_energy:
             for a in range(6):
@@ -108,22 +115,25 @@ class ReferenceLearner:
             self.pos[self._pos_key(node)][1][action] += max(new, 0.0) - max(old, 0.0)
 
     # -- one episode -------------------------------------------------------------------
-    def run_episode(self, episode: int) -> np.ndarray:
-        env, rng, algo = self.env, self.rng, self.learner.algo
+    def run_episode(self, episode: int, greedy_rng: SplitMix64 | None = None) -> np.ndarray:
+        """A learning episode, or with `greedy_rng` a frozen greedy one (see `asmq.fast`)."""
+        learn = greedy_rng is None
+        env, rng, algo = self.env, (self.rng if learn else greedy_rng), self.learner.algo
         env.reset()
-        node = 0
+        node, keys = 0, (0, 0, 0, 0)
         rows = []
         while not env.done:
             guided = self.guided(node)
+            q_here = self.q[node] if node >= 0 else [0.0] * 6
             t1 = t2 = [float("nan")] * 6
             n_ene = n_pos = 0
             if algo != "q" and not guided:
-                t1, t2, n_ene, n_pos = self.temporary_tables(node)
-            explore = rng.random() >= self.learner.exploit
+                t1, t2, n_ene, n_pos = self.temporary_tables(keys, rng)
+            explore = learn and rng.random() >= self.learner.exploit
             if explore:
                 action = rng.below(6)
             elif algo == "q" or guided:
-                action = argmax_ties(self.q[node], rng)
+                action = argmax_ties(q_here, rng)
             else:
                 action = argmax_ties(t1, rng)
                 if action != E:
@@ -137,16 +147,16 @@ class ReferenceLearner:
                 action=action,
                 random=explore,
                 guided=guided,
-                energy_key=self.keys[node][0],
-                vertical_key=self.keys[node][1],
-                horizontal_key=self.keys[node][2],
-                task_key=self.keys[node][3],
+                energy_key=keys[0],
+                vertical_key=keys[1],
+                horizontal_key=keys[2],
+                task_key=keys[3],
                 task=before.task_index,
                 y=before.y,
                 x=before.x,
                 sprays=before.sprays_done,
                 used=before.used,
-                q=list(self.q[node]),
+                q=list(q_here),
                 t1=t1,
                 t2=t2,
                 ene_size=n_ene,
@@ -161,23 +171,28 @@ class ReferenceLearner:
             )
             rows.append(row)
 
-            nxt = self._child(node, action)
+            follow = self._child if learn else self._known_child
+            nxt, keys = follow(node, action), child_keys(keys, action)
             if out.completed:
-                nxt = self._child(nxt, MARKER)
+                nxt, keys = follow(nxt, MARKER), child_keys(keys, MARKER)
             if out.crashed:
-                while len(self.markers) <= env.physical.task_index:
+                k = env.physical.task_index
+                while learn and len(self.markers) <= k:
                     self.markers.append(self._child(self.markers[-1], MARKER))
-                nxt = self.markers[env.physical.task_index]
+                nxt = self.markers[k] if k < len(self.markers) else -1
+                keys = (0, 0, 0, k)
+            node = nxt
+            if not learn:
+                continue
             self._visit(nxt)
 
             target = float(out.reward)
             if out.bootstrap:
                 if algo == "asm-bootstrap" and not self.guided(nxt):
-                    target += max(self.temporary_tables(nxt)[1])
+                    target += max(self.temporary_tables(keys, rng)[1])
                 else:
                     target += max(self.q[nxt])
-            self._update(node, action, target)
-            node = nxt
+            self._update(row["node"], action, target)
         return rows_to_records(rows)
 
 

@@ -2,7 +2,9 @@
 
 Each episode yields its step records (`asmq.records.STEP_DTYPE`) and the learner's own
 summary; scoring against the oracle is separate (`asmq.score`), because in the services
-the evaluator does it in another process.
+the evaluator does it in another process. `Trainer` also runs an episode block by block
+(`start_episode`, `run_block`, `finish_episode`), which is how the trainer service
+publishes steps while an episode is still running.
 """
 
 from __future__ import annotations
@@ -16,10 +18,17 @@ import numpy as np
 from asmq.config import RunConfig
 from asmq.dataset import Dataset, generate_dataset
 from asmq.env import PlantProtectionEnv
-from asmq.fast import ALGO_CODES, run_episode
+from asmq.fast import ALGO_CODES, CRASHES, EP_FIELDS, NODE, REWARD, STEPS, K, run_steps
 from asmq.records import empty_records
 from asmq.rng import new_state
 from asmq.tree import LearnerState
+
+GREEDY_STREAM = 0x5851F42D4C957F2D
+
+
+def greedy_seed(seed: int, episode: int) -> int:
+    """A greedy episode's own random stream (tie-breaks only), apart from the learner's."""
+    return (seed ^ GREEDY_STREAM) + 7919 * (episode + 1)
 
 
 @dataclass(frozen=True)
@@ -27,6 +36,7 @@ class LearnerSummary:
     """What the learner knows about its own episode (no oracle involved)."""
 
     episode: int
+    greedy: bool
     total_steps: int
     total_reward: int
     tasks_completed: int
@@ -46,7 +56,7 @@ class EpisodeResult:
 
 
 class Trainer:
-    """The compiled learner with its state, advanced one episode at a time."""
+    """The compiled learner with its state, advanced one episode (or block) at a time."""
 
     def __init__(self, config: RunConfig, dataset: Dataset | None = None):
         self.config = config
@@ -58,69 +68,89 @@ class Trainer:
             self.dataset.reserve_actions,
             config.env.max_steps,
         )
-        self.forward, self.right, self.need = self.dataset.arrays()
+        self.world = self.dataset.arrays()
         self.state = LearnerState(len(self.dataset.tasks), self.dataset.battery_actions)
         self.rng = new_state(config.seed)
-        self.episode = 0
+        self.episode = 0  # learning episodes finished
+        self.ep = np.zeros(len(EP_FIELDS), dtype=np.int64)
+        self.greedy = False
+        self._episode_rng = self.rng
         self._records = empty_records(config.env.max_steps)
+        self._guided = self._random = 0
+        self._wall = 0.0
+        self._open = False
 
-    def run_episode(self, copy_records: bool = True) -> EpisodeResult:
-        """One learning episode. With `copy_records=False` the records are a view of a
-        buffer that the next episode overwrites (no copy: for consumers that are done with
-        them before asking for the next episode)."""
-        cfg, st = self.config, self.state
-        max_steps = cfg.env.max_steps
-        st.ensure_room(2 * max_steps + len(self.forward) + 2, max_steps + 1)
-        started = time.perf_counter()
-        steps, total_reward, tasks, crashes = run_episode(
-            st.counters,
-            st.parent,
-            st.symbol,
-            st.first_child,
-            st.next_sibling,
-            st.q,
-            st.keys,
-            st.visited,
-            st.order,
-            st.marker_chain,
-            st.ene_count,
-            st.ene_sum,
-            st.pos_map,
-            st.pos_count,
-            st.pos_sum,
-            self.forward,
-            self.right,
-            self.need,
-            self.dataset.battery_actions,
-            self.dataset.reserve_actions,
-            max_steps,
-            ALGO_CODES[cfg.learner.algo],
-            cfg.learner.similarity == "sampled",
-            cfg.learner.match_limit,
-            cfg.learner.alpha,
-            cfg.learner.exploit,
-            self.rng,
-            self.episode,
-            self._records,
+    # -- block by block ----------------------------------------------------------------
+    def start_episode(self, greedy: bool = False) -> None:
+        """Begin a learning episode, or a frozen greedy one (no exploration, no learning)."""
+        max_steps = self.config.env.max_steps
+        self.state.ensure_room(2 * max_steps + len(self.world[0]) + 2, max_steps + 1)
+        self.ep[:] = 0
+        self.ep[NODE] = 0
+        self.greedy = greedy
+        self._episode_rng = (
+            new_state(greedy_seed(self.config.seed, self.episode)) if greedy else self.rng
         )
-        wall = time.perf_counter() - started
-        records = self._records[:steps]
-        if copy_records:
-            records = records.copy()
+        self._guided = self._random = 0
+        self._wall = 0.0
+        self._open = True
+
+    @property
+    def episode_done(self) -> bool:
+        finished = self.ep[K] >= len(self.world[0])
+        return bool(finished or self.ep[STEPS] >= self.config.env.max_steps)
+
+    def run_block(self, limit: int, out: np.ndarray | None = None) -> np.ndarray:
+        """Run at most `limit` more steps of the open episode; return their records (a view
+        of `out`, or of an internal buffer that the next call overwrites)."""
+        if not self._open:
+            raise RuntimeError("start_episode() first")
+        out = self._records if out is None else out
+        cfg, st = self.config, self.state
+        started = time.perf_counter()
+        n = run_steps(
+            st.tree_arrays(), st.index_arrays(), self.world,
+            self.dataset.battery_actions, self.dataset.reserve_actions, cfg.env.max_steps,
+            ALGO_CODES[cfg.learner.algo], cfg.learner.similarity == "sampled",
+            cfg.learner.match_limit, cfg.learner.alpha, cfg.learner.exploit, not self.greedy,
+            self._episode_rng, self.episode, self.ep, min(limit, len(out)), out,
+        )  # fmt: skip
+        self._wall += time.perf_counter() - started
+        block = out[:n]
+        self._guided += int(block["guided"].sum())
+        self._random += int(block["random"].sum())
+        return block
+
+    def finish_episode(self) -> LearnerSummary:
         summary = LearnerSummary(
             episode=self.episode,
-            total_steps=int(steps),
-            total_reward=int(total_reward),
-            tasks_completed=int(tasks),
-            crashes=int(crashes),
-            guided_steps=int(records["guided"].sum()),
-            random_steps=int(records["random"].sum()),
-            history_nodes=st.n_nodes,
-            terminated=int(tasks) == len(self.forward),
-            wall_seconds=wall,
+            greedy=self.greedy,
+            total_steps=int(self.ep[STEPS]),
+            total_reward=int(self.ep[REWARD]),
+            tasks_completed=int(self.ep[K]),
+            crashes=int(self.ep[CRASHES]),
+            guided_steps=self._guided,
+            random_steps=self._random,
+            history_nodes=self.state.n_nodes,
+            terminated=int(self.ep[K]) == len(self.world[0]),
+            wall_seconds=self._wall,
         )
-        self.episode += 1
-        return EpisodeResult(self.episode - 1, records, summary)
+        if not self.greedy:
+            self.episode += 1
+        self._open = False
+        return summary
+
+    # -- whole episodes ----------------------------------------------------------------
+    def run_episode(self, copy_records: bool = True, greedy: bool = False) -> EpisodeResult:
+        """One episode. With `copy_records=False` the records are a view of a buffer that
+        the next episode overwrites (no copy: for consumers that are done with them before
+        asking for the next episode)."""
+        self.start_episode(greedy)
+        records = self.run_block(self.config.env.max_steps)
+        if copy_records:
+            records = records.copy()
+        summary = self.finish_episode()
+        return EpisodeResult(summary.episode, records, summary)
 
 
 def train(config: RunConfig, dataset: Dataset | None = None) -> Iterator[EpisodeResult]:

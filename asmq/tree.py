@@ -119,6 +119,24 @@ class LearnerState:
     def n_visited(self) -> int:
         return int(self.counters[N_VISITED])
 
+    def tree_arrays(self) -> tuple:
+        """The tree as the compiled loop takes it (rebuild after `ensure_room`)."""
+        return (
+            self.counters,
+            self.parent,
+            self.symbol,
+            self.first_child,
+            self.next_sibling,
+            self.q,
+            self.keys,
+            self.visited,
+            self.order,
+            self.marker_chain,
+        )
+
+    def index_arrays(self) -> tuple:
+        return (self.ene_count, self.ene_sum, self.pos_map, self.pos_count, self.pos_sum)
+
     def ensure_room(self, new_nodes: int, new_groups: int) -> None:
         """Grow the arrays (doubling) so that the next episode cannot run out of room."""
         need = self.n_nodes + new_nodes

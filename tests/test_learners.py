@@ -97,3 +97,43 @@ def test_q_learning_never_builds_temporary_tables():
     trainer = Trainer(build_config("small", overrides={"learner.algo": "q"}))
     records = trainer.run_episode().records
     assert np.isnan(records["t1"]).all() and (records["ene_size"] == 0).all()
+
+
+@pytest.mark.parametrize(
+    "algo, similarity", [("q", "exact"), ("asm", "exact"), ("asm-bootstrap", "sampled")]
+)
+def test_greedy_episodes_are_frozen_and_match_reference(algo, similarity):
+    from asmq.rng import SplitMix64
+    from asmq.train import greedy_seed
+
+    config = short_battery_config(**{"learner.algo": algo, "learner.similarity": similarity})
+    dataset = generate_dataset(config)
+    fast, plain, alone = (
+        Trainer(config, dataset),
+        ReferenceLearner(config, dataset),
+        Trainer(config, dataset),
+    )
+    for episode in range(3):
+        assert_same_records(fast.run_episode().records, plain.run_episode(episode))
+        alone.run_episode()
+        nodes, q = fast.state.n_nodes, fast.state.q.copy()
+        greedy = fast.run_episode(greedy=True)
+        assert greedy.summary.greedy and not greedy.records["random"].any()
+        assert fast.state.n_nodes == nodes and np.array_equal(fast.state.q, q)
+        expected = plain.run_episode(episode + 1, SplitMix64(greedy_seed(config.seed, episode + 1)))
+        assert_same_records(greedy.records, expected)
+    # the learning run is exactly what it would have been without the greedy episodes
+    assert_same_records(fast.run_episode().records, alone.run_episode().records)
+
+
+def test_blocks_join_up_to_the_whole_episode():
+    config = short_battery_config(**{"learner.algo": "asm-bootstrap"})
+    whole, blocks = Trainer(config), Trainer(config)
+    expected = whole.run_episode().records
+    blocks.start_episode()
+    parts = []
+    while not blocks.episode_done:
+        parts.append(blocks.run_block(97).copy())
+    blocks.finish_episode()
+    assert max(len(p) for p in parts) == 97
+    assert_same_records(np.concatenate(parts), expected)
