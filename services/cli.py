@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 
 EXIT_USAGE = 2
+# Each service module has `register(subparsers)`, adding its subcommand(s) with a `func`.
+SERVICE_MODULES = ()
 
 
 class UsageError(Exception):
@@ -211,17 +213,27 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("theory", help="check the paper's Theorems 2 and 3 by enumeration")
     p.add_argument("--max-length", type=int, default=8, help="longest history enumerated")
     p.set_defaults(func=cmd_theory)
+
+    import importlib
+
+    for name in SERVICE_MODULES:
+        importlib.import_module(name).register(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from services.transport import TransportError
+
     try:
         return args.func(args)
     except UsageError as exc:
         print(f"asmq {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except TransportError as exc:
+        print(f"asmq {args.command}: error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":
