@@ -127,7 +127,7 @@ def build_tables(forward, right, need, battery: int, reserve: int):
     return at_field, fresh
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def c_star(at_field, fresh, forward, right, need, top, k, y, x, sprays, used):
     if k >= len(forward):
         return 0

@@ -29,12 +29,13 @@ class RunConfig(_message.Message):
     def __init__(self, run_id: _Optional[str] = ..., config_json: _Optional[str] = ..., dataset_json: _Optional[str] = ..., asmq_version: _Optional[str] = ..., created_unix_ns: _Optional[int] = ..., segment: _Optional[int] = ..., start_episode: _Optional[int] = ..., start_seq: _Optional[int] = ..., greedy_every: _Optional[int] = ...) -> None: ...
 
 class StepBlock(_message.Message):
-    __slots__ = ("seq", "episode", "greedy", "first_step", "episode_done", "node", "history_length", "action", "random", "guided", "energy_key", "vertical_key", "horizontal_key", "task_key", "task", "y", "x", "sprays", "used", "reward", "bootstrap", "completed", "crashed", "q", "tabled", "t1", "t2", "ene_size", "pos_size")
+    __slots__ = ("seq", "episode", "greedy", "first_step", "episode_done", "steps", "node", "history_length", "action", "random", "guided", "energy_key", "vertical_key", "horizontal_key", "task_key", "task", "y", "x", "sprays", "used", "reward", "bootstrap", "completed", "crashed", "q", "tabled", "t1", "t2", "ene_size", "pos_size")
     SEQ_FIELD_NUMBER: _ClassVar[int]
     EPISODE_FIELD_NUMBER: _ClassVar[int]
     GREEDY_FIELD_NUMBER: _ClassVar[int]
     FIRST_STEP_FIELD_NUMBER: _ClassVar[int]
     EPISODE_DONE_FIELD_NUMBER: _ClassVar[int]
+    STEPS_FIELD_NUMBER: _ClassVar[int]
     NODE_FIELD_NUMBER: _ClassVar[int]
     HISTORY_LENGTH_FIELD_NUMBER: _ClassVar[int]
     ACTION_FIELD_NUMBER: _ClassVar[int]
@@ -64,6 +65,7 @@ class StepBlock(_message.Message):
     greedy: bool
     first_step: int
     episode_done: bool
+    steps: int
     node: _containers.RepeatedScalarFieldContainer[int]
     history_length: _containers.RepeatedScalarFieldContainer[int]
     action: _containers.RepeatedScalarFieldContainer[int]
@@ -88,14 +90,15 @@ class StepBlock(_message.Message):
     t2: _containers.RepeatedScalarFieldContainer[float]
     ene_size: _containers.RepeatedScalarFieldContainer[int]
     pos_size: _containers.RepeatedScalarFieldContainer[int]
-    def __init__(self, seq: _Optional[int] = ..., episode: _Optional[int] = ..., greedy: _Optional[bool] = ..., first_step: _Optional[int] = ..., episode_done: _Optional[bool] = ..., node: _Optional[_Iterable[int]] = ..., history_length: _Optional[_Iterable[int]] = ..., action: _Optional[_Iterable[int]] = ..., random: _Optional[_Iterable[bool]] = ..., guided: _Optional[_Iterable[bool]] = ..., energy_key: _Optional[_Iterable[int]] = ..., vertical_key: _Optional[_Iterable[int]] = ..., horizontal_key: _Optional[_Iterable[int]] = ..., task_key: _Optional[_Iterable[int]] = ..., task: _Optional[_Iterable[int]] = ..., y: _Optional[_Iterable[int]] = ..., x: _Optional[_Iterable[int]] = ..., sprays: _Optional[_Iterable[int]] = ..., used: _Optional[_Iterable[int]] = ..., reward: _Optional[_Iterable[int]] = ..., bootstrap: _Optional[_Iterable[bool]] = ..., completed: _Optional[_Iterable[bool]] = ..., crashed: _Optional[_Iterable[bool]] = ..., q: _Optional[_Iterable[float]] = ..., tabled: _Optional[_Iterable[bool]] = ..., t1: _Optional[_Iterable[float]] = ..., t2: _Optional[_Iterable[float]] = ..., ene_size: _Optional[_Iterable[int]] = ..., pos_size: _Optional[_Iterable[int]] = ...) -> None: ...
+    def __init__(self, seq: _Optional[int] = ..., episode: _Optional[int] = ..., greedy: _Optional[bool] = ..., first_step: _Optional[int] = ..., episode_done: _Optional[bool] = ..., steps: _Optional[int] = ..., node: _Optional[_Iterable[int]] = ..., history_length: _Optional[_Iterable[int]] = ..., action: _Optional[_Iterable[int]] = ..., random: _Optional[_Iterable[bool]] = ..., guided: _Optional[_Iterable[bool]] = ..., energy_key: _Optional[_Iterable[int]] = ..., vertical_key: _Optional[_Iterable[int]] = ..., horizontal_key: _Optional[_Iterable[int]] = ..., task_key: _Optional[_Iterable[int]] = ..., task: _Optional[_Iterable[int]] = ..., y: _Optional[_Iterable[int]] = ..., x: _Optional[_Iterable[int]] = ..., sprays: _Optional[_Iterable[int]] = ..., used: _Optional[_Iterable[int]] = ..., reward: _Optional[_Iterable[int]] = ..., bootstrap: _Optional[_Iterable[bool]] = ..., completed: _Optional[_Iterable[bool]] = ..., crashed: _Optional[_Iterable[bool]] = ..., q: _Optional[_Iterable[float]] = ..., tabled: _Optional[_Iterable[bool]] = ..., t1: _Optional[_Iterable[float]] = ..., t2: _Optional[_Iterable[float]] = ..., ene_size: _Optional[_Iterable[int]] = ..., pos_size: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class EvalStepBlock(_message.Message):
-    __slots__ = ("seq", "episode", "greedy", "first_step", "score", "optimal_mask", "remaining")
+    __slots__ = ("seq", "episode", "greedy", "first_step", "steps", "score", "optimal_mask", "remaining")
     SEQ_FIELD_NUMBER: _ClassVar[int]
     EPISODE_FIELD_NUMBER: _ClassVar[int]
     GREEDY_FIELD_NUMBER: _ClassVar[int]
     FIRST_STEP_FIELD_NUMBER: _ClassVar[int]
+    STEPS_FIELD_NUMBER: _ClassVar[int]
     SCORE_FIELD_NUMBER: _ClassVar[int]
     OPTIMAL_MASK_FIELD_NUMBER: _ClassVar[int]
     REMAINING_FIELD_NUMBER: _ClassVar[int]
@@ -103,10 +106,73 @@ class EvalStepBlock(_message.Message):
     episode: int
     greedy: bool
     first_step: int
+    steps: int
     score: _containers.RepeatedScalarFieldContainer[int]
     optimal_mask: _containers.RepeatedScalarFieldContainer[int]
     remaining: _containers.RepeatedScalarFieldContainer[int]
-    def __init__(self, seq: _Optional[int] = ..., episode: _Optional[int] = ..., greedy: _Optional[bool] = ..., first_step: _Optional[int] = ..., score: _Optional[_Iterable[int]] = ..., optimal_mask: _Optional[_Iterable[int]] = ..., remaining: _Optional[_Iterable[int]] = ...) -> None: ...
+    def __init__(self, seq: _Optional[int] = ..., episode: _Optional[int] = ..., greedy: _Optional[bool] = ..., first_step: _Optional[int] = ..., steps: _Optional[int] = ..., score: _Optional[_Iterable[int]] = ..., optimal_mask: _Optional[_Iterable[int]] = ..., remaining: _Optional[_Iterable[int]] = ...) -> None: ...
+
+class StepBlockHeader(_message.Message):
+    __slots__ = ("seq", "episode", "greedy", "first_step", "episode_done", "steps")
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_FIELD_NUMBER: _ClassVar[int]
+    GREEDY_FIELD_NUMBER: _ClassVar[int]
+    FIRST_STEP_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_DONE_FIELD_NUMBER: _ClassVar[int]
+    STEPS_FIELD_NUMBER: _ClassVar[int]
+    seq: int
+    episode: int
+    greedy: bool
+    first_step: int
+    episode_done: bool
+    steps: int
+    def __init__(self, seq: _Optional[int] = ..., episode: _Optional[int] = ..., greedy: _Optional[bool] = ..., first_step: _Optional[int] = ..., episode_done: _Optional[bool] = ..., steps: _Optional[int] = ...) -> None: ...
+
+class StepBlockForScoring(_message.Message):
+    __slots__ = ("seq", "episode", "greedy", "first_step", "episode_done", "steps", "action", "task", "y", "x", "sprays", "used", "completed", "crashed")
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_FIELD_NUMBER: _ClassVar[int]
+    GREEDY_FIELD_NUMBER: _ClassVar[int]
+    FIRST_STEP_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_DONE_FIELD_NUMBER: _ClassVar[int]
+    STEPS_FIELD_NUMBER: _ClassVar[int]
+    ACTION_FIELD_NUMBER: _ClassVar[int]
+    TASK_FIELD_NUMBER: _ClassVar[int]
+    Y_FIELD_NUMBER: _ClassVar[int]
+    X_FIELD_NUMBER: _ClassVar[int]
+    SPRAYS_FIELD_NUMBER: _ClassVar[int]
+    USED_FIELD_NUMBER: _ClassVar[int]
+    COMPLETED_FIELD_NUMBER: _ClassVar[int]
+    CRASHED_FIELD_NUMBER: _ClassVar[int]
+    seq: int
+    episode: int
+    greedy: bool
+    first_step: int
+    episode_done: bool
+    steps: int
+    action: _containers.RepeatedScalarFieldContainer[int]
+    task: _containers.RepeatedScalarFieldContainer[int]
+    y: _containers.RepeatedScalarFieldContainer[int]
+    x: _containers.RepeatedScalarFieldContainer[int]
+    sprays: _containers.RepeatedScalarFieldContainer[int]
+    used: _containers.RepeatedScalarFieldContainer[int]
+    completed: _containers.RepeatedScalarFieldContainer[bool]
+    crashed: _containers.RepeatedScalarFieldContainer[bool]
+    def __init__(self, seq: _Optional[int] = ..., episode: _Optional[int] = ..., greedy: _Optional[bool] = ..., first_step: _Optional[int] = ..., episode_done: _Optional[bool] = ..., steps: _Optional[int] = ..., action: _Optional[_Iterable[int]] = ..., task: _Optional[_Iterable[int]] = ..., y: _Optional[_Iterable[int]] = ..., x: _Optional[_Iterable[int]] = ..., sprays: _Optional[_Iterable[int]] = ..., used: _Optional[_Iterable[int]] = ..., completed: _Optional[_Iterable[bool]] = ..., crashed: _Optional[_Iterable[bool]] = ...) -> None: ...
+
+class EvalStepBlockHeader(_message.Message):
+    __slots__ = ("seq", "episode", "greedy", "first_step", "steps")
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_FIELD_NUMBER: _ClassVar[int]
+    GREEDY_FIELD_NUMBER: _ClassVar[int]
+    FIRST_STEP_FIELD_NUMBER: _ClassVar[int]
+    STEPS_FIELD_NUMBER: _ClassVar[int]
+    seq: int
+    episode: int
+    greedy: bool
+    first_step: int
+    steps: int
+    def __init__(self, seq: _Optional[int] = ..., episode: _Optional[int] = ..., greedy: _Optional[bool] = ..., first_step: _Optional[int] = ..., steps: _Optional[int] = ...) -> None: ...
 
 class LearnerEpisode(_message.Message):
     __slots__ = ("episode", "greedy", "total_steps", "total_reward", "tasks_completed", "crashes", "guided_steps", "random_steps", "history_nodes", "wall_seconds", "first_seq", "last_seq")

@@ -17,7 +17,8 @@ import numpy as np
 from asmq.records import STEP_DTYPE
 from schemas import asmq_v1_pb2 as pb
 
-# (record field, proto field name, kind): kind is how the column travels on the wire.
+# (record field, proto field name, kind): the integer and bool columns, as packed varints
+# (a packed bool is one byte 0/1, the same as a varint).
 STEP_COLUMNS = (
     ("node", "node", "int32"),
     ("history_length", "history_length", "uint32"),
@@ -44,24 +45,47 @@ _FIELD_NUMBER = {f.name: f.number for f in pb.StepBlock.DESCRIPTOR.fields}
 
 
 @numba.njit(cache=True)
-def _varints(values, zigzag):
-    """Packed varint bytes of an int64 array (two's complement 64-bit for negatives, as
-    protobuf writes int32; zigzag for sint32)."""
-    out = np.empty(len(values) * 10, dtype=np.uint8)
-    n = 0
-    for i in range(len(values)):
-        v = values[i]
-        if zigzag:
-            u = np.uint64((v << 1) ^ (v >> 63))
-        else:
-            u = np.uint64(v)
-        while u >= 0x80:
-            out[n] = np.uint8((u & np.uint64(0x7F)) | np.uint64(0x80))
-            u >>= np.uint64(7)
-            n += 1
-        out[n] = np.uint8(u)
+def _put_varint(out, n, u):
+    while u >= 0x80:
+        out[n] = np.uint8((u & np.uint64(0x7F)) | np.uint64(0x80))
+        u >>= np.uint64(7)
         n += 1
-    return out[:n]
+    out[n] = np.uint8(u)
+    return n + 1
+
+
+@numba.njit(cache=True)
+def _packed_fields(columns, numbers, zigzag):
+    """Every row of `columns` (int64, one column per row) as a packed varint field: tag,
+    length, values. Signed values are written as protobuf writes int32 (64-bit two's
+    complement) unless the field is zigzag (sint32)."""
+    n_cols, n = columns.shape
+    out = np.empty(n_cols * (n * 10 + 20), dtype=np.uint8)
+    body = np.empty(n * 10, dtype=np.uint8)
+    pos = 0
+    for c in range(n_cols):
+        size = 0
+        for i in range(n):
+            v = columns[c, i]
+            u = np.uint64((v << 1) ^ (v >> 63)) if zigzag[c] else np.uint64(v)
+            size = _put_varint(body, size, u)
+        if size == 0:
+            continue
+        pos = _put_varint(out, pos, np.uint64(numbers[c] << 3 | 2))
+        pos = _put_varint(out, pos, np.uint64(size))
+        out[pos : pos + size] = body[:size]
+        pos += size
+    return out[:pos]
+
+
+def _varints(values: np.ndarray, zigzag: bool) -> np.ndarray:
+    """Packed varint bytes (no tag) of one int64 array."""
+    field = _packed_fields(values.reshape(1, -1), np.array([0]), np.array([zigzag]))
+    # drop the tag (one byte for field 0) and the length varint
+    i = 1
+    while field[i] & 0x80:
+        i += 1
+    return field[i + 1 :]
 
 
 def _varint(value: int) -> bytes:
@@ -76,34 +100,37 @@ def _field(name: str, payload: bytes) -> bytes:
     return tag + _varint(len(payload)) + payload
 
 
-def _column_bytes(values: np.ndarray, kind: str) -> bytes:
-    if kind == "bool":
-        return values.astype(np.uint8).tobytes()
-    if kind == "float":
-        return np.ascontiguousarray(values, dtype="<f4").tobytes()
-    return _varints(values.astype(np.int64), kind == "sint32").tobytes()
+def _floats(values: np.ndarray) -> bytes:
+    return np.ascontiguousarray(values, dtype="<f4").tobytes()
+
+
+_STEP_NUMBERS = np.array([_FIELD_NUMBER[proto] for _, proto, _ in STEP_COLUMNS])
+_STEP_ZIGZAG = np.array([kind == "sint32" for _, _, kind in STEP_COLUMNS])
 
 
 def encode_step_block(records: np.ndarray, seq: int, episode: int, greedy: bool,
                       first_step: int, episode_done: bool) -> bytes:
     """One `StepBlock` from consecutive step records of one episode."""
     header = pb.StepBlock(seq=seq, episode=episode, greedy=greedy, first_step=first_step,
-                          episode_done=episode_done).SerializeToString()
-    parts = [header]
-    for name, proto, kind in STEP_COLUMNS:
-        parts.append(_field(proto, _column_bytes(records[name], kind)))
+                          episode_done=episode_done, steps=len(records)).SerializeToString()
+    columns = np.empty((len(STEP_COLUMNS), len(records)), dtype=np.int64)
+    for row, (name, _, _) in enumerate(STEP_COLUMNS):
+        columns[row] = records[name]
     tabled = ~np.isnan(records["t1"][:, 0])
-    parts.append(_field("q", _column_bytes(records["q"], "float")))
-    parts.append(_field("tabled", _column_bytes(tabled, "bool")))
-    parts.append(_field("t1", _column_bytes(records["t1"][tabled], "float")))
-    parts.append(_field("t2", _column_bytes(records["t2"][tabled], "float")))
-    return b"".join(parts)
+    return b"".join((
+        header,
+        _packed_fields(columns, _STEP_NUMBERS, _STEP_ZIGZAG).tobytes(),
+        _field("q", _floats(records["q"])),
+        _field("tabled", tabled.astype(np.uint8).tobytes()),
+        _field("t1", _floats(records["t1"][tabled])),
+        _field("t2", _floats(records["t2"][tabled])),
+    ))
 
 
 def decode_step_block(payload: bytes) -> tuple[pb.StepBlock, np.ndarray]:
     """The message and its steps as `STEP_DTYPE` records (episode and step filled in)."""
     msg = pb.StepBlock.FromString(payload)
-    n = len(msg.action)
+    n = msg.steps
     records = np.zeros(n, dtype=STEP_DTYPE)
     records["episode"] = msg.episode
     records["step"] = np.arange(msg.first_step, msg.first_step + n)
@@ -124,16 +151,15 @@ def decode_step_block(payload: bytes) -> tuple[pb.StepBlock, np.ndarray]:
 
 def encode_eval_block(seq: int, episode: int, greedy: bool, first_step: int,
                       scores: np.ndarray, optimal: np.ndarray, remaining: np.ndarray) -> bytes:
-    header = pb.EvalStepBlock(seq=seq, episode=episode, greedy=greedy,
-                              first_step=first_step).SerializeToString()
-    numbers = {f.name: f.number for f in pb.EvalStepBlock.DESCRIPTOR.fields}
-    parts = [header]
-    for name, values, zigzag in (("score", scores, True), ("optimal_mask", optimal, False),
-                                 ("remaining", remaining, False)):
-        payload = _varints(np.asarray(values, dtype=np.int64), zigzag).tobytes()
-        if payload:
-            parts.append(_varint(numbers[name] << 3 | 2) + _varint(len(payload)) + payload)
-    return b"".join(parts)
+    header = pb.EvalStepBlock(seq=seq, episode=episode, greedy=greedy, first_step=first_step,
+                              steps=len(scores)).SerializeToString()
+    columns = np.stack([scores, optimal, remaining]).astype(np.int64)
+    return header + _packed_fields(columns, _EVAL_NUMBERS, _EVAL_ZIGZAG).tobytes()
+
+
+_EVAL_FIELDS = {f.name: f.number for f in pb.EvalStepBlock.DESCRIPTOR.fields}
+_EVAL_NUMBERS = np.array([_EVAL_FIELDS[n] for n in ("score", "optimal_mask", "remaining")])
+_EVAL_ZIGZAG = np.array([True, False, False])
 
 
 def decode_eval_block(payload: bytes) -> pb.EvalStepBlock:

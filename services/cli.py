@@ -14,7 +14,8 @@ from pathlib import Path
 
 EXIT_USAGE = 2
 # Each service module has `register(subparsers)`, adding its subcommand(s) with a `func`.
-SERVICE_MODULES = ()
+SERVICE_MODULES = ("services.trainer", "services.evaluator", "services.recorder", "services.verify",
+                   "services.run", "services.router", "services.watch")
 
 
 class UsageError(Exception):
@@ -237,4 +238,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run as `python -m services.cli`, this file is `__main__`; the commands raise
+    # `services.cli.UsageError`, so hand over to that module's `main`.
+    from services.cli import main as _main
+
+    sys.exit(_main())

@@ -76,7 +76,8 @@ def make_config(endpoints: Endpoints) -> zenoh.Config:
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(endpoints.mode))
     listen = list(endpoints.listen)
-    if not listen and endpoints.mode in ("peer", "router") and not endpoints.connect:
+    if not listen and endpoints.mode in ("peer", "router"):
+        # Peers reach each other directly (gossip tells them where), so each one listens.
         listen = ["tcp/127.0.0.1:0"]
     config.insert_json5("listen/endpoints", json.dumps(listen))
     config.insert_json5("connect/endpoints", json.dumps(list(endpoints.connect)))

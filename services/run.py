@@ -1,0 +1,205 @@
+"""`asmq run`: the embedded default. Trainer, evaluator and recorder as three processes on
+loopback, one progress bar, one recording at the end.
+
+The trainer listens on a free port of 127.0.0.1, the others connect to it. The children
+run in their own process sessions, so Ctrl-C reaches only this process, which passes it on
+to the trainer: the trainer sends its end message, the evaluator scores up to it, the
+recorder finishes the file. If a child dies, the others are stopped the same way and the
+recording still closes cleanly; `--resume` continues the run from its last checkpoint
+into a new segment of the same recording.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from schemas import asmq_v1_pb2 as pb
+from services import checkpoint
+from services.transport import Endpoints, free_port, open_session, run_key
+
+CHILD_EXIT_WAIT_S = 120.0
+
+
+def _child(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "services.cli", *args],
+                            start_new_session=True)
+
+
+def _config_args(args) -> list[str]:
+    out = ["--preset", args.preset]
+    if args.config:
+        out += ["--config", args.config]
+    for pair in args.set or []:
+        out += ["--set", pair]
+    for flag in ("algo", "episodes", "seed"):
+        value = getattr(args, flag)
+        if value is not None:
+            out += [f"--{flag}", str(value)]
+    return out
+
+
+class Progress:
+    """One bar for the whole run, fed by the evaluator's episode scores."""
+
+    def __init__(self, session, prefix: str, run_id: str, total: int, start: int, quiet: bool):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, initial=start, unit="ep", desc=f"run {run_id}",
+                        file=sys.stderr, disable=quiet, dynamic_ncols=True)
+        self.started = time.perf_counter()
+        self.steps = 0
+        self.last: pb.EpisodeScore | None = None
+        self.greedy: pb.EpisodeScore | None = None
+        self.sub = session.declare_subscriber(run_key(prefix, run_id, "eval/episodes"), self._on)
+
+    def _on(self, sample) -> None:
+        score = pb.EpisodeScore.FromString(sample.payload.to_bytes())
+        self.steps += score.total_steps
+        if score.greedy:
+            self.greedy = score
+        else:
+            self.last = score
+            self.bar.update(1)
+        rate = self.steps / max(time.perf_counter() - self.started, 1e-9)
+        post = {"steps_s": f"{rate:,.0f}"}
+        if self.last is not None:
+            post |= {"tasks": self.last.tasks_completed, "avg": f"{self.last.average_score:.3f}"}
+        if self.greedy is not None:
+            post["greedy"] = self.greedy.total_score
+        self.bar.set_postfix(post)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def cmd_run(args) -> int:
+    from services.cli import UsageError, _run_config
+    from services.mcapio import RecordingError, read_recording, segment_paths
+    from services.verify import check
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_dir = out / "checkpoints"
+    if args.resume:
+        if not args.run:
+            raise UsageError("--resume needs --run RUN_ID")
+        path = checkpoint.checkpoint_path(ckpt_dir, args.run)
+        if not path.is_file():
+            raise UsageError(f"no checkpoint for run {args.run} in {ckpt_dir}")
+        run_id, total, start = args.run, None, None
+    else:
+        from services.trainer import default_run_id
+
+        config = _run_config(args)
+        run_id = args.run or default_run_id(config)
+        total, start = config.episodes, 0
+        if (out / f"{run_id}.mcap").exists():
+            raise UsageError(f"{out / (run_id + '.mcap')} exists; choose another --run")
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    trainer_args = ["trainer", "--listen", endpoint, "--run", run_id, "--checkpoint-dir",
+                    str(ckpt_dir), "--greedy-every", str(args.greedy_every),
+                    "--checkpoint-every", str(args.checkpoint_every),
+                    "--checkpoint-seconds", str(args.checkpoint_seconds), "--wait", str(args.wait)]
+    trainer_args += ["--resume"] + ([f"--episodes={args.episodes}"] if args.episodes else []) \
+        if args.resume else _config_args(args)
+    children = {"trainer": _child(trainer_args)}
+    common = ["--connect", endpoint, "--run", run_id]
+    children["evaluator"] = _child(["evaluator", *common])
+    children["recorder"] = _child(["recorder", *common, "--out", str(out)])
+
+    interrupted = []
+    signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
+    signal.signal(signal.SIGTERM, lambda *_: interrupted.append(True))
+    session = open_session(Endpoints(connect=(endpoint,)))
+    progress = None
+    try:
+        if total is None:  # resumed: the bar learns the budget from the config
+            total, start = _resumed_budget(ckpt_dir, run_id, args.episodes)
+        progress = Progress(session, "asmq", run_id, total, start, args.quiet)
+        forwarded = False
+        while children["trainer"].poll() is None:
+            if interrupted and not forwarded:
+                children["trainer"].send_signal(signal.SIGINT)
+                forwarded = True
+            if any(p.poll() not in (None, 0) for n, p in children.items() if n != "trainer"):
+                children["trainer"].send_signal(signal.SIGTERM)  # a consumer died
+                forwarded = True
+            time.sleep(0.1)
+        _wait_or_stop(children, CHILD_EXIT_WAIT_S)
+    finally:
+        if progress is not None:
+            progress.close()
+        session.close()
+        for proc in children.values():
+            if proc.poll() is None:
+                proc.kill()
+    codes = {name: proc.returncode for name, proc in children.items()}
+    recording = out / f"{run_id}.mcap"
+    report = None
+    if recording.exists():
+        try:
+            report = check(read_recording(segment_paths(recording)))
+        except RecordingError as exc:
+            print(f"recording: {exc}")
+    print(f"run {run_id}: trainer exit {codes['trainer']}, evaluator {codes['evaluator']}, "
+          f"recorder {codes['recorder']}")
+    if report is not None:
+        state = "complete" if report.ok else "; ".join(report.problems)
+        print(f"recording: {recording}: {report.summary()}: {state}")
+    if codes["trainer"] != 0:
+        print(f"resume with: asmq run --resume --run {run_id}")
+    if interrupted:
+        return 130
+    return 0 if all(c == 0 for c in codes.values()) and report is not None and report.ok else 1
+
+
+def _resumed_budget(ckpt_dir: Path, run_id: str, episodes: int | None) -> tuple[int, int]:
+    import json
+
+    import numpy as np
+
+    data = np.load(checkpoint.checkpoint_path(ckpt_dir, run_id))
+    meta = json.loads(data["meta"].tobytes())
+    return (episodes or meta["config"]["episodes"]), meta["episode"]
+
+
+def _wait_or_stop(children: dict, timeout: float) -> None:
+    """Let the consumers finish (they end on the end message); stop them if they do not."""
+    deadline = time.monotonic() + timeout
+    trainer_failed = children["trainer"].returncode not in (0, 130)
+    for name, proc in children.items():
+        if name == "trainer":
+            continue
+        if trainer_failed and proc.poll() is None:
+            time.sleep(1.0)  # a killed trainer sends no end: give the consumers a moment
+            proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+def register(sub) -> None:
+    from services.cli import _add_config_flags
+
+    p = sub.add_parser("run", help="trainer, evaluator and recorder on loopback, one command")
+    _add_config_flags(p)
+    p.add_argument("--run", metavar="RUN_ID", help="run id (default: algo, seed and time)")
+    p.add_argument("--out", default="recordings", help="where the recording goes")
+    p.add_argument("--greedy-every", type=int, default=10, metavar="N")
+    p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
+                   help="also checkpoint every N episodes (default: every 60 s)")
+    p.add_argument("--checkpoint-seconds", type=float, default=60.0, metavar="S")
+    p.add_argument("--resume", action="store_true", help="continue --run from its checkpoint")
+    p.add_argument("--wait", type=float, default=60.0, metavar="S")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_run)

@@ -1,0 +1,250 @@
+"""`asmq trainer`: runs the learner and publishes every step over Zenoh.
+
+What it publishes, below `{prefix}/run/{run_id}/` (see `schemas/asmq_v1.proto`): the run
+config once (and to anyone who asks later, through a queryable), step blocks of at most
+1024 steps with a sequence number (a block also closes at the episode's end; the compiled
+loop makes 1024 steps in well under the 50 ms bound), one learner summary per episode, a
+frozen greedy episode every `--greedy-every` episodes, and the end message. It holds the
+liveliness token `alive/trainer`, waits until an evaluator and a recorder are there, and
+after the end message waits for the recorder's acknowledgement before it closes, so the
+tail of the run is never lost in a closing socket.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from asmq import __version__
+from asmq.config import ConfigError
+from schemas import asmq_v1_pb2 as pb
+from schemas.codec import encode_step_block
+from services import checkpoint
+from services.transport import (
+    add_network_flags,
+    endpoints_from,
+    open_session,
+    publisher,
+    run_key,
+    wait_for_roles,
+)
+
+BLOCK_STEPS = 1024
+CONSUMERS = {"evaluator", "recorder"}
+
+
+def default_run_id(config) -> str:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return f"{config.learner.algo}-s{config.seed}-{stamp}"
+
+
+class Stop:
+    """Set by SIGINT/SIGTERM: finish the block in hand, send the end message, close."""
+
+    def __init__(self):
+        self.event = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: self.event.set())
+
+    def __bool__(self) -> bool:
+        return self.event.is_set()
+
+
+class TrainerService:
+    def __init__(self, session, prefix: str, trainer, progress, greedy_every: int,
+                 checkpoint_file: Path | None, checkpoint_every: int,
+                 checkpoint_seconds: float):
+        self.session = session
+        self.prefix = prefix
+        self.trainer = trainer
+        self.progress = progress
+        self.greedy_every = greedy_every
+        self.checkpoint_file = checkpoint_file
+        self.checkpoint_every = checkpoint_every
+        self.checkpoint_seconds = checkpoint_seconds
+        self.last_checkpoint = time.monotonic()
+        run = progress.run_id
+        self.keys = {t: run_key(prefix, run, t) for t in ("config", "steps", "episodes", "end")}
+        self.pubs = {t: publisher(session, k) for t, k in self.keys.items() if t != "config"}
+        self.start_episode = trainer.episode
+        self.config_msg = pb.RunConfig(
+            run_id=run,
+            config_json=trainer.config.model_dump_json(),
+            dataset_json=json.dumps(trainer.dataset.to_dict()),
+            asmq_version=__version__,
+            created_unix_ns=time.time_ns(),
+            segment=progress.segment,
+            start_episode=trainer.episode,
+            start_seq=progress.next_seq,
+            greedy_every=greedy_every,
+        ).SerializeToString()
+        self.queryable = session.declare_queryable(
+            self.keys["config"], lambda query: query.reply(self.keys["config"], self.config_msg)
+        )
+        self.acks: dict[str, pb.Ack] = {}
+        self.ack_sub = session.declare_subscriber(
+            run_key(prefix, run, "ack/*"), self._on_ack
+        )
+        self.token = session.liveliness().declare_token(run_key(prefix, run, "alive/trainer"))
+
+    def _on_ack(self, sample) -> None:
+        ack = pb.Ack.FromString(sample.payload.to_bytes())
+        self.acks[ack.role] = ack
+
+    def run_episode(self, greedy: bool, stop: Stop) -> bool:
+        """One episode, block by block; False if a stop cut it short."""
+        trainer, progress = self.trainer, self.progress
+        trainer.start_episode(greedy)
+        first_seq = progress.next_seq
+        first_step = 0
+        while not trainer.episode_done:
+            block = trainer.run_block(BLOCK_STEPS)
+            done = trainer.episode_done
+            payload = encode_step_block(block, progress.next_seq, trainer.episode, greedy,
+                                        first_step, done)
+            self.pubs["steps"].put(payload)
+            progress.next_seq += 1
+            progress.steps += len(block)
+            first_step += len(block)
+            if stop and not done:
+                return False
+        summary = trainer.finish_episode()
+        progress.greedy_episodes += greedy
+        self.pubs["episodes"].put(pb.LearnerEpisode(
+            episode=summary.episode, greedy=greedy, total_steps=summary.total_steps,
+            total_reward=summary.total_reward, tasks_completed=summary.tasks_completed,
+            crashes=summary.crashes, guided_steps=summary.guided_steps,
+            random_steps=summary.random_steps, history_nodes=summary.history_nodes,
+            wall_seconds=summary.wall_seconds, first_seq=first_seq,
+            last_seq=progress.next_seq - 1,
+        ).SerializeToString())
+        return True
+
+    def run(self, stop: Stop, wait: float) -> bool:
+        """Train to the episode budget (or until stopped); True if the run finished."""
+        wait_for_roles(self.session, self.prefix, self.progress.run_id, CONSUMERS, wait)
+        self.session.put(self.keys["config"], self.config_msg)
+        between_episodes = True
+        while self.trainer.episode < self.trainer.config.episodes and not stop:
+            between_episodes = self.run_episode(False, stop)
+            episode = self.trainer.episode
+            if between_episodes and self.greedy_every and episode % self.greedy_every == 0:
+                between_episodes = self.run_episode(True, stop)
+            if not between_episodes:
+                break
+            if self.checkpoint_due(episode):
+                self.save_checkpoint()
+        finished = self.trainer.episode >= self.trainer.config.episodes and between_episodes
+        # A stop inside an episode leaves a half-learned episode: keep the last checkpoint,
+        # from which a resume replays that episode exactly.
+        if self.checkpoint_file and between_episodes:
+            self.save_checkpoint()
+        self.pubs["end"].put(pb.RunEnd(
+            run_id=self.progress.run_id, episodes=self.trainer.episode,
+            greedy_episodes=self.progress.greedy_episodes, steps=self.progress.steps,
+            blocks=self.progress.next_seq, interrupted=not finished,
+            segment=self.progress.segment,
+        ).SerializeToString())
+        return finished
+
+    def checkpoint_due(self, episode: int) -> bool:
+        """Every N episodes if asked, and every so many seconds: a checkpoint costs O(tree),
+        so on long runs time, not episodes, is what bounds the work lost to a crash."""
+        if not self.checkpoint_file:
+            return False
+        by_episode = self.checkpoint_every > 0 and episode % self.checkpoint_every == 0
+        by_time = time.monotonic() - self.last_checkpoint >= self.checkpoint_seconds
+        return by_episode or by_time
+
+    def save_checkpoint(self) -> None:
+        checkpoint.save(self.checkpoint_file, self.trainer, self.progress)
+        self.last_checkpoint = time.monotonic()
+
+    def wait_for_ack(self, timeout: float) -> pb.Ack | None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and "recorder" not in self.acks:
+            time.sleep(0.05)
+        return self.acks.get("recorder")
+
+
+def build_trainer(args):
+    """(Trainer, RunProgress) from the flags: a fresh run or a resumed one."""
+    from asmq.train import Trainer
+    from services.cli import UsageError, _load_dataset, _run_config
+
+    folder = Path(args.checkpoint_dir)
+    if args.resume:
+        if not args.run:
+            raise UsageError("--resume needs --run RUN_ID (the run to continue)")
+        path = checkpoint.checkpoint_path(folder, args.run)
+        try:
+            trainer, progress = checkpoint.load(path, args.episodes)
+        except checkpoint.CheckpointError as exc:
+            raise UsageError(str(exc)) from None
+        progress.segment = checkpoint.next_segment(path, progress)
+        return trainer, progress
+    config = _run_config(args)
+    run_id = args.run or default_run_id(config)
+    if checkpoint.checkpoint_path(folder, run_id).exists():
+        raise UsageError(f"run {run_id} already has a checkpoint in {folder}; use --resume "
+                         "to continue it or another --run")
+    try:
+        trainer = Trainer(config, _load_dataset(args, config))
+    except (ConfigError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    return trainer, checkpoint.RunProgress(run_id=run_id)
+
+
+def cmd_trainer(args) -> int:
+    trainer, progress = build_trainer(args)
+    stop = Stop()
+    session = open_session(endpoints_from(args))
+    try:
+        folder = Path(args.checkpoint_dir)
+        service = TrainerService(session, args.prefix, trainer, progress, args.greedy_every,
+                                 checkpoint.checkpoint_path(folder, progress.run_id),
+                                 args.checkpoint_every, args.checkpoint_seconds)
+        print(f"trainer: run {progress.run_id} segment {progress.segment}, episodes "
+              f"{trainer.episode}..{trainer.config.episodes - 1}, waiting for evaluator and "
+              "recorder", file=sys.stderr, flush=True)
+        started = time.perf_counter()
+        finished = service.run(stop, args.wait)
+        ack = service.wait_for_ack(args.ack_timeout)
+        elapsed = time.perf_counter() - started
+        verb = "finished" if finished else "stopped"
+        print(f"trainer: {verb} run {progress.run_id} at episode {trainer.episode} "
+              f"({progress.steps:,} steps in {progress.next_seq} blocks, "
+              f"{progress.steps / max(elapsed, 1e-9):,.0f} steps/s); "
+              + (f"recorder has {ack.steps:,} steps in {ack.path}" if ack else
+                 "no acknowledgement from a recorder"), file=sys.stderr, flush=True)
+        if not ack:
+            return 1
+        return 0 if finished else 130
+    finally:
+        session.close()
+
+
+def register(sub) -> None:
+    from services.cli import _add_config_flags
+
+    p = sub.add_parser("trainer", help="run the learner and publish its steps over Zenoh")
+    _add_config_flags(p)
+    add_network_flags(p)
+    p.add_argument("--dataset", metavar="FILE", help="a dataset file from `asmq dataset`")
+    p.add_argument("--greedy-every", type=int, default=10, metavar="N",
+                   help="a frozen greedy episode after every N learning episodes (0: none)")
+    p.add_argument("--checkpoint-dir", default="recordings/checkpoints", metavar="DIR")
+    p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
+                   help="also save the learner every N episodes (default: by time only)")
+    p.add_argument("--checkpoint-seconds", type=float, default=60.0, metavar="S",
+                   help="save the learner at the first episode end after S seconds (default 60)")
+    p.add_argument("--resume", action="store_true", help="continue --run from its checkpoint")
+    p.add_argument("--wait", type=float, default=60.0, metavar="S",
+                   help="how long to wait for an evaluator and a recorder (default 60 s)")
+    p.add_argument("--ack-timeout", type=float, default=120.0, metavar="S",
+                   help="how long to wait for the recorder after the end (default 120 s)")
+    p.set_defaults(func=cmd_trainer)

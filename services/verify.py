@@ -1,0 +1,342 @@
+"""`asmq verify FILE...`: is a recording complete and consistent?
+
+Reads every segment of the run (given `RUN.mcap`, also `RUN.part1.mcap`, ...) as one run.
+A resumed segment starts at its RunConfig.start_seq; blocks of an earlier segment from that
+seq on were replayed by the resume and are superseded by the later segment's.
+
+Checks: every step seq from 0 to RunEnd.blocks - 1 present exactly once and in order; an
+eval block with the same seq and the same number of steps for each; the step total equals
+RunEnd.steps; the learning (and greedy) episodes counted equal RunEnd's; each episode's
+blocks continue one another (first_step) and end with its last block; each finished
+episode has its learner summary and its score; no file truncated; the end messages present.
+
+Exit status: 0 complete (`ok: ...`), 1 something missing (one line per problem), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from services.mcapio import (
+    BlockInfo,
+    Recording,
+    RecordingError,
+    read_recording,
+    segment_file_name,
+    segment_paths,
+)
+
+MAX_LISTED = 8
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "verify",
+        help="check that a recording is complete (every block, eval block, episode, end)",
+        description="Check a run's recording (all its segments). Exits 0 when complete, "
+        "1 when something is missing (each problem on its own line), 2 on bad input.",
+    )
+    p.add_argument(
+        "files",
+        nargs="+",
+        metavar="FILE",
+        help="a run's .mcap file; its other segments are found next to it",
+    )
+    p.set_defaults(func=cmd_verify)
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n:,} {word}" + ("" if n == 1 else "s")
+
+
+def ranges(values) -> str:
+    """[1, 2, 3, 7] -> '1-3, 7' (the first few ranges)."""
+    values = sorted(set(values))
+    out: list[str] = []
+    i = 0
+    while i < len(values):
+        j = i
+        while j + 1 < len(values) and values[j + 1] == values[j] + 1:
+            j += 1
+        out.append(str(values[i]) if i == j else f"{values[i]}-{values[j]}")
+        i = j + 1
+    if len(out) > MAX_LISTED:
+        out = out[:MAX_LISTED] + [f"... ({len(out) - MAX_LISTED} more ranges)"]
+    return ", ".join(out)
+
+
+def _listed(values, word: str) -> str:
+    return f"{ranges(values)} ({_plural(len(set(values)), word)})"
+
+
+@dataclass
+class Report:
+    run_id: str
+    segments: int
+    steps: int = 0
+    blocks: int = 0
+    episodes: int = 0
+    greedy_episodes: int = 0
+    superseded: int = 0  # blocks replayed by a later segment
+    interrupted: bool = False
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def summary(self) -> str:
+        text = (
+            f"{self.run_id}, {_plural(self.steps, 'step')} in {_plural(self.blocks, 'block')}, "
+            f"{_plural(self.episodes, 'episode')} (+{self.greedy_episodes} greedy), "
+            f"{_plural(self.segments, 'segment')}"
+        )
+        return text
+
+
+def _effective(blocks: list[BlockInfo], starts: list[int]):
+    """The blocks each segment contributes: seq in [its start_seq, the next one's)."""
+    kept, stray, superseded = [], [], 0
+    for b in blocks:
+        lo = starts[b.segment]
+        hi = starts[b.segment + 1] if b.segment + 1 < len(starts) else math.inf
+        if b.seq < lo:
+            stray.append(b)
+        elif b.seq >= hi:
+            superseded += 1
+        else:
+            kept.append(b)
+    return kept, stray, superseded
+
+
+def check(rec: Recording) -> Report:
+    files = rec.files
+    configs = [f.config for f in files]
+    report = Report(run_id=rec.run_id, segments=len(files))
+    problems = report.problems
+
+    # -- files and segments -------------------------------------------------------------
+    for f in files:
+        if f.truncated:
+            problems.append(f"file truncated: {f.path} (writer was killed)")
+    numbers = [c.segment for c in configs]
+    wanted = set(range(max(numbers) + 1))
+    absent = sorted(wanted - set(numbers))
+    if absent:
+        names = ", ".join(segment_file_name(rec.run_id, n) for n in absent[:MAX_LISTED])
+        problems.append(f"missing segment files: {names}")
+    starts = [c.start_seq for c in configs]
+    if starts[0] != 0 and numbers[0] == 0:
+        problems.append(f"segment 0 starts at seq {starts[0]}, not 0")
+    for k in range(1, len(starts)):
+        if starts[k] < starts[k - 1]:
+            problems.append(
+                f"segment {numbers[k]} starts at seq {starts[k]}, before segment "
+                f"{numbers[k - 1]} (seq {starts[k - 1]})"
+            )
+
+    last = files[-1]
+    end = last.run_end
+    if end is None:
+        if rec.run_end is not None:
+            problems.append(
+                f"no end message in the last segment ({last.path}): the run did not finish"
+            )
+        else:
+            problems.append("no end message: the run did not finish")
+    elif end.segment != configs[-1].segment:
+        problems.append(
+            f"the end message of {last.path} names segment {end.segment}, "
+            f"the file holds segment {configs[-1].segment}"
+        )
+    if last.eval_end is None:
+        problems.append("no eval end message: the evaluator did not finish")
+    report.interrupted = bool(end is not None and end.interrupted)
+
+    # -- step blocks --------------------------------------------------------------------
+    steps, stray, report.superseded = _effective(rec.steps, starts)
+    if stray:
+        problems.append(
+            f"step blocks before their segment's start_seq: "
+            f"{_listed([b.seq for b in stray], 'block')}"
+        )
+    seqs = [b.seq for b in steps]
+    total_blocks = end.blocks if end is not None else (max(seqs) + 1 if seqs else 0)
+    counts: dict[int, int] = defaultdict(int)
+    for s in seqs:
+        counts[s] += 1
+    missing = [s for s in range(total_blocks) if s not in counts]
+    duplicated = [s for s, n in counts.items() if n > 1]
+    beyond = [s for s in counts if s >= total_blocks]
+    if missing:
+        problems.append(f"missing step blocks {_listed(missing, 'block')}")
+    if duplicated:
+        problems.append(f"duplicate step blocks {_listed(duplicated, 'block')}")
+    if beyond:
+        problems.append(
+            f"step blocks beyond the end message's {total_blocks} blocks: "
+            f"{_listed(beyond, 'block')}"
+        )
+    disorder = next((b for a, b in zip(seqs, seqs[1:]) if b <= a), None)
+    if disorder is not None and not duplicated:
+        problems.append(f"step blocks out of order (seq {disorder} after a later one)")
+    report.blocks = len(counts)
+    report.steps = sum(b.steps for b in steps)
+    if end is not None and report.steps != end.steps:
+        problems.append(f"{report.steps:,} steps recorded, the end message says {end.steps:,}")
+
+    # -- eval blocks --------------------------------------------------------------------
+    evals, stray_evals, _ = _effective(rec.eval_steps, starts)
+    if stray_evals:
+        problems.append(
+            f"eval blocks before their segment's start_seq: "
+            f"{_listed([b.seq for b in stray_evals], 'block')}"
+        )
+    by_seq: dict[int, BlockInfo] = {}
+    eval_dups = []
+    for b in evals:
+        if b.seq in by_seq:
+            eval_dups.append(b.seq)
+        by_seq[b.seq] = b
+    if eval_dups:
+        problems.append(f"duplicate eval blocks {_listed(eval_dups, 'block')}")
+    unscored, mismatched = [], []
+    for b in steps:
+        e = by_seq.get(b.seq)
+        if e is None:
+            unscored.append(b.seq)
+        elif (e.steps, e.episode, e.greedy, e.first_step) != (
+            b.steps,
+            b.episode,
+            b.greedy,
+            b.first_step,
+        ):
+            mismatched.append(b.seq)
+    if unscored:
+        problems.append(f"step blocks without an eval block: {_listed(unscored, 'block')}")
+    if mismatched:
+        b = next(x for x in steps if x.seq == mismatched[0])
+        e = by_seq[mismatched[0]]
+        problems.append(
+            f"eval blocks that do not match their step block: "
+            f"{_listed(mismatched, 'block')} (first: seq {b.seq} has {b.steps} "
+            f"steps of episode {b.episode}, its eval block {e.steps} of "
+            f"episode {e.episode})"
+        )
+    orphans = sorted(set(by_seq) - set(counts))
+    if orphans:
+        problems.append(f"eval blocks without a step block: {_listed(orphans, 'block')}")
+
+    # -- episodes -----------------------------------------------------------------------
+    episodes: dict[tuple[int, bool], list[BlockInfo]] = defaultdict(list)
+    for b in sorted(steps, key=lambda x: x.seq):
+        episodes[(b.episode, b.greedy)].append(b)
+    finished: dict[tuple[int, bool], int] = {}
+    jumps, unfinished = [], []
+    last_key = max(episodes, key=lambda k: episodes[k][-1].seq) if episodes else None
+    for key, blocks in episodes.items():
+        expected = 0
+        for b in blocks:
+            if b.first_step != expected:
+                jumps.append((key, b, expected))
+                break
+            expected += b.steps
+        if blocks[-1].episode_done:
+            finished[key] = expected
+        elif not (key == last_key and (end is None or end.interrupted)):
+            unfinished.append(key)
+    for (episode, greedy), b, expected in jumps[:MAX_LISTED]:
+        kind = "greedy episode" if greedy else "episode"
+        problems.append(
+            f"{kind} {episode}: block {b.seq} starts at step {b.first_step}, expected {expected}"
+        )
+    if len(jumps) > MAX_LISTED:
+        problems.append(f"... and {len(jumps) - MAX_LISTED} more episodes whose steps jump")
+    if unfinished:
+        problems.append(f"episodes without their last block: {_episodes(unfinished)}")
+    learning = sum(1 for (_, g) in finished if not g)
+    greedy = sum(1 for (_, g) in finished if g)
+    report.episodes, report.greedy_episodes = learning, greedy
+    if end is not None:
+        if learning != end.episodes:
+            problems.append(
+                f"{learning} learning episodes recorded, the end message says {end.episodes}"
+            )
+        if greedy != end.greedy_episodes:
+            problems.append(
+                f"{greedy} greedy episodes recorded, the end message says {end.greedy_episodes}"
+            )
+
+    # Summaries and scores: a later segment's replaces an earlier one's (a replayed episode).
+    summaries = {(m.episode, m.greedy): m for m in rec.episodes}
+    scores = {(m.episode, m.greedy): m for m in rec.scores}
+    no_summary = [k for k in finished if k not in summaries]
+    no_score = [k for k in finished if k not in scores]
+    if no_summary:
+        problems.append(f"episodes without a learner summary: {_episodes(no_summary)}")
+    if no_score:
+        problems.append(f"episodes without a score: {_episodes(no_score)}")
+    wrong = [
+        k
+        for k, n in finished.items()
+        if (k in summaries and summaries[k].total_steps != n)
+        or (k in scores and scores[k].total_steps != n)
+    ]
+    if wrong:
+        problems.append(
+            f"episodes whose summary or score counts other steps than their "
+            f"blocks: {_episodes(wrong)}"
+        )
+    return report
+
+
+def _episodes(keys) -> str:
+    learning = [e for e, g in keys if not g]
+    greedy = [e for e, g in keys if g]
+    parts = []
+    if learning:
+        parts.append(ranges(learning))
+    if greedy:
+        parts.append(f"greedy {ranges(greedy)}")
+    return "; ".join(parts) + f" ({_plural(len(keys), 'episode')})"
+
+
+def _groups(files: list[str]) -> list[list[Path]]:
+    """The given files, each widened to every segment of its run, without repeats."""
+    groups: list[list[Path]] = []
+    seen: set[tuple[str, ...]] = set()
+    for name in files:
+        paths = segment_paths(name)
+        key = tuple(str(p.resolve()) for p in paths)
+        if key not in seen:
+            seen.add(key)
+            groups.append(paths)
+    return groups
+
+
+def cmd_verify(args) -> int:
+    from services.cli import UsageError
+
+    recordings = []
+    try:
+        for paths in _groups(args.files):
+            recordings.append(read_recording(paths))
+    except RecordingError as exc:
+        raise UsageError(str(exc)) from None
+    status = 0
+    for rec in recordings:
+        report = check(rec)
+        if report.ok:
+            note = ""
+            if report.interrupted:
+                note = " (interrupted: resume the trainer to continue)"
+            print(f"ok: {report.summary()}{note}")
+        else:
+            for line in report.problems:
+                print(line)
+            print(f"not ok: {report.summary()}: {_plural(len(report.problems), 'problem')}")
+            status = 1
+    return status

@@ -1,0 +1,74 @@
+"""The wire format: generated code is current, and blocks round-trip exactly."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from asmq.config import build_config
+from asmq.train import Trainer
+from schemas import asmq_v1_pb2 as pb
+from schemas.codec import decode_eval_block, decode_step_block, encode_eval_block, encode_step_block
+from tests.conftest import short_battery_config
+
+SCHEMAS = Path(__file__).resolve().parents[1] / "schemas"
+
+
+def test_regenerating_the_protobuf_code_changes_nothing(tmp_path):
+    subprocess.run(
+        [sys.executable, "-m", "grpc_tools.protoc", f"-I{SCHEMAS}", f"--python_out={tmp_path}",
+         f"--pyi_out={tmp_path}", str(SCHEMAS / "asmq_v1.proto")],
+        check=True,
+    )
+    for name in ("asmq_v1_pb2.py", "asmq_v1_pb2.pyi"):
+        assert (tmp_path / name).read_text() == (SCHEMAS / name).read_text(), name
+
+
+def test_step_blocks_round_trip_every_field():
+    trainer = Trainer(short_battery_config(**{"learner.algo": "asm", "seed": 11}))
+    records = np.concatenate([trainer.run_episode().records for _ in range(4)])
+    assert records["crashed"].any() and records["completed"].any() and (records["reward"] < 0).any()
+    for start in range(0, len(records), 1024):
+        block = records[start : start + 1024]
+        episode = int(block["episode"][0])
+        block = block[block["episode"] == episode]
+        payload = encode_step_block(block, 7, episode, False, int(block["step"][0]), True)
+        msg, back = decode_step_block(payload)
+        assert (msg.seq, msg.episode, msg.episode_done) == (7, episode, True)
+        for name in records.dtype.names:
+            np.testing.assert_array_equal(back[name], block[name], err_msg=name)
+
+
+def test_encoded_block_is_an_ordinary_protobuf_message():
+    trainer = Trainer(build_config("small", overrides={"learner.algo": "asm"}))
+    block = trainer.run_episode().records[:50]
+    msg = pb.StepBlock.FromString(encode_step_block(block, 1, 0, True, 0, False))
+    assert list(msg.action) == block["action"].tolist()
+    assert list(msg.node) == block["node"].tolist()
+    assert len(msg.q) == 6 * 50 and msg.greedy
+    # what the library writes, the fast decoder reads
+    again = pb.StepBlock()
+    again.CopyFrom(msg)
+    _, back = decode_step_block(again.SerializeToString())
+    np.testing.assert_array_equal(back["q"], block["q"])
+
+
+def test_greedy_nodes_and_negative_values_survive():
+    block = np.zeros(3, dtype=Trainer(build_config("small")).run_episode().records.dtype)
+    block["node"] = [-1, 5, -1]
+    block["reward"] = [-1, 0, 1]
+    block["t1"] = np.nan
+    block["t2"] = np.nan
+    _, back = decode_step_block(encode_step_block(block, 0, 0, True, 0, True))
+    assert back["node"].tolist() == [-1, 5, -1] and back["reward"].tolist() == [-1, 0, 1]
+
+
+def test_eval_blocks_round_trip():
+    scores = np.array([1, -1, -50, 1])
+    masks = np.array([3, 0, 32, 16])
+    remaining = np.array([10, 9, 9, 8])
+    msg = decode_eval_block(encode_eval_block(4, 2, False, 100, scores, masks, remaining))
+    assert (msg.seq, msg.episode, msg.first_step) == (4, 2, 100)
+    assert list(msg.score) == scores.tolist() and list(msg.optimal_mask) == masks.tolist()
+    assert list(msg.remaining) == remaining.tolist()

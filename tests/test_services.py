@@ -1,0 +1,153 @@
+"""The services end to end: separate processes, real Zenoh on 127.0.0.1, real MCAP files."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from asmq.config import build_config
+from asmq.train import Trainer
+from services.mcapio import read_recording, segment_paths
+from services.transport import free_port
+
+RERUN = Path(sys.executable).parent / "rerun"
+SMALL = ["--preset", "small", "--set", "env.max_steps=600", "--set", "farm.tasks=6"]
+
+
+def asmq(*args, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
+                          text=True, timeout=kw.pop("timeout", 240), **kw)
+
+
+def spawn(*args) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "services.cli", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def expected_steps(episodes: int, greedy_every: int, seed: int = 0) -> dict:
+    """What an uninterrupted in-process run produces: records per (greedy, episode)."""
+    config = build_config("small", overrides={"env.max_steps": 600, "farm.tasks": 6,
+                                              "episodes": episodes, "seed": seed})
+    trainer, out = Trainer(config), {}
+    while trainer.episode < episodes:
+        result = trainer.run_episode()
+        out[(False, result.episode)] = result.records
+        if greedy_every and trainer.episode % greedy_every == 0:
+            result = trainer.run_episode(greedy=True)
+            out[(True, result.episode)] = result.records
+    return out
+
+
+def recorded_steps(path: Path) -> dict:
+    """Records per (greedy, episode) read back from a recording, later segments winning."""
+    recording = read_recording(segment_paths(path))
+    blocks = {}
+    for msg, records in recording.iter_step_blocks():
+        blocks[msg.seq] = (msg, records)
+    assert sorted(blocks) == list(range(len(blocks))), "sequence numbers are not 0..n-1"
+    out: dict = {}
+    for seq in sorted(blocks):
+        msg, records = blocks[seq]
+        key = (msg.greedy, msg.episode)
+        out[key] = np.concatenate([out[key], records]) if key in out else records
+    return out
+
+
+def assert_same_steps(recorded: dict, expected: dict) -> None:
+    assert recorded.keys() == expected.keys()
+    for key, records in expected.items():
+        got = recorded[key]
+        for name in ("step", "node", "action", "random", "guided", "reward", "task", "used", "q"):
+            np.testing.assert_array_equal(got[name], records[name], err_msg=f"{key} {name}")
+
+
+def test_run_end_to_end_small_preset(tmp_path):
+    proc = asmq("run", *SMALL, "--episodes", "6", "--greedy-every", "3", "--run", "e2e",
+                "--out", str(tmp_path), "--quiet")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    path = tmp_path / "e2e.mcap"
+    assert_same_steps(recorded_steps(path), expected_steps(6, 3))
+    recording = read_recording([path])
+    scored = {b.seq: b.steps for b in recording.eval_steps}
+    assert scored == {b.seq: b.steps for b in recording.steps}, "a step block was not scored"
+    assert len([s for s in recording.scores if not s.greedy]) == 6
+    assert asmq("verify", str(path)).returncode == 0
+    check = subprocess.run([str(RERUN), "mcap", "check", str(path)], capture_output=True,
+                           text=True, timeout=120)
+    assert check.returncode == 0, check.stdout + check.stderr
+    assert "error" not in (check.stdout + check.stderr).lower()
+
+
+def test_kill_the_trainer_then_resume_gives_the_uninterrupted_run(tmp_path):
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    common = ["--run", "fault", "--connect", endpoint]
+    ckpt = tmp_path / "checkpoints"
+    trainer = spawn("trainer", *SMALL, "--episodes", "40", "--greedy-every", "4",
+                    "--checkpoint-every", "4", "--checkpoint-dir", str(ckpt), "--run", "fault",
+                    "--listen", endpoint)
+    evaluator = spawn("evaluator", *common)
+    recorder = spawn("recorder", *common, "--out", str(tmp_path))
+    # wait for the first checkpoint plus some more steps, then kill -9 the trainer
+    deadline = time.monotonic() + 60
+    while not (ckpt / "fault.ckpt.npz").exists():
+        assert time.monotonic() < deadline and trainer.poll() is None
+        time.sleep(0.02)
+    time.sleep(0.05)
+    trainer.send_signal(signal.SIGKILL)
+    trainer.wait(10)
+    for proc in (evaluator, recorder):  # what `asmq run` does when its trainer dies
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
+    first = tmp_path / "fault.mcap"
+    assert first.exists()
+    assert asmq("verify", str(first)).returncode == 1  # no end message yet: incomplete
+
+    resumed = asmq("run", "--resume", "--run", "fault", "--out", str(tmp_path), "--quiet",
+                   "--greedy-every", "4", "--checkpoint-every", "4")
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert (tmp_path / "fault.part1.mcap").exists()
+    verify = asmq("verify", str(first))
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    assert_same_steps(recorded_steps(first), expected_steps(40, 4))
+
+
+def test_bad_input_is_one_line_and_non_zero(tmp_path):
+    cases = [
+        (["run", "--set", "learner.alpha=9", "--out", str(tmp_path)], 2, "learner.alpha"),
+        (["run", "--resume", "--run", "nope", "--out", str(tmp_path)], 2, "no checkpoint"),
+        (["verify", str(tmp_path / "missing.mcap")], 2, "missing.mcap"),
+    ]
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"this is not an mcap file at all")
+    cases.append((["verify", str(bad)], 2, "bad.mcap"))
+    for args, code, needle in cases:
+        proc = asmq(*args)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == code, (args, proc.stderr)
+        assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr, args
+
+
+def test_a_port_in_use_is_one_line(tmp_path):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        proc = asmq("trainer", *SMALL, "--listen", f"tcp/127.0.0.1:{port}", "--run", "busy",
+                    "--checkpoint-dir", str(tmp_path), "--wait", "1")
+    assert proc.returncode == 1
+    assert proc.stderr.strip().count("\n") == 0 and "in use" in proc.stderr
+
+
+def test_trainer_waits_for_its_consumers_with_a_clear_message(tmp_path):
+    proc = asmq("trainer", *SMALL, "--run", "lonely", "--checkpoint-dir", str(tmp_path),
+                "--wait", "1.5")
+    assert proc.returncode == 1
+    assert "waited 1.5 s for evaluator, recorder" in proc.stderr
