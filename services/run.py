@@ -24,9 +24,10 @@ from services.transport import Endpoints, free_port, open_session, run_key
 CHILD_EXIT_WAIT_S = 120.0
 
 
-def _child(args: list[str]) -> subprocess.Popen:
+def _child(args: list[str], log) -> subprocess.Popen:
+    """A service process in its own session (so Ctrl-C reaches only us), logging to `log`."""
     return subprocess.Popen([sys.executable, "-m", "services.cli", *args],
-                            start_new_session=True)
+                            start_new_session=True, stdout=log, stderr=log)
 
 
 def _config_args(args) -> list[str]:
@@ -72,7 +73,11 @@ class Progress:
             post["greedy"] = self.greedy.total_score
         self.bar.set_postfix(post)
 
-    def close(self) -> None:
+    def close(self, episodes: int | None = None) -> None:
+        """Close the bar, first bringing it to the recorded count (the last scores can
+        arrive after the trainer has gone)."""
+        if episodes is not None and episodes > self.bar.n:
+            self.bar.update(episodes - self.bar.n)
         self.bar.close()
 
 
@@ -107,10 +112,12 @@ def cmd_run(args) -> int:
                     "--checkpoint-seconds", str(args.checkpoint_seconds), "--wait", str(args.wait)]
     trainer_args += ["--resume"] + ([f"--episodes={args.episodes}"] if args.episodes else []) \
         if args.resume else _config_args(args)
-    children = {"trainer": _child(trainer_args)}
+    log_path = out / f"{run_id}.log"
+    log = open(log_path, "a")
+    children = {"trainer": _child(trainer_args, log)}
     common = ["--connect", endpoint, "--run", run_id]
-    children["evaluator"] = _child(["evaluator", *common])
-    children["recorder"] = _child(["recorder", *common, "--out", str(out)])
+    children["evaluator"] = _child(["evaluator", *common], log)
+    children["recorder"] = _child(["recorder", *common, "--out", str(out)], log)
 
     interrupted = []
     signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
@@ -132,12 +139,11 @@ def cmd_run(args) -> int:
             time.sleep(0.1)
         _wait_or_stop(children, CHILD_EXIT_WAIT_S)
     finally:
-        if progress is not None:
-            progress.close()
         session.close()
         for proc in children.values():
             if proc.poll() is None:
                 proc.kill()
+        log.close()
     codes = {name: proc.returncode for name, proc in children.items()}
     recording = out / f"{run_id}.mcap"
     report = None
@@ -146,11 +152,15 @@ def cmd_run(args) -> int:
             report = check(read_recording(segment_paths(recording)))
         except RecordingError as exc:
             print(f"recording: {exc}")
+    if progress is not None:
+        progress.close(report.episodes if report is not None else None)
     print(f"run {run_id}: trainer exit {codes['trainer']}, evaluator {codes['evaluator']}, "
           f"recorder {codes['recorder']}")
     if report is not None:
         state = "complete" if report.ok else "; ".join(report.problems)
         print(f"recording: {recording}: {report.summary()}: {state}")
+    if any(codes.values()):
+        print(f"the services' own messages are in {log_path}")
     if codes["trainer"] != 0:
         print(f"resume with: asmq run --resume --run {run_id}")
     if interrupted:
