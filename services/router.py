@@ -1,0 +1,60 @@
+"""`asmq router`: a Zenoh router, for when the processes run apart (containers, hosts).
+
+No zenohd binary is packaged for this machine, so the router is a Zenoh session opened in
+mode "router" (the same transport defaults as every other session: multicast scouting off,
+`wait_before_close` raised). Clients (`--mode client --connect tcp/HOST:7447`) reach each
+other through it; it keeps no data and has nothing to do with the run itself.
+
+It prints one line with the locators it listens on, runs until SIGINT or SIGTERM and exits
+0; a port in use is one line on stderr and exit status 1.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+
+from services.transport import Endpoints, open_session
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+
+
+def _check_locator(locator: str) -> None:
+    from services.cli import UsageError
+
+    proto, sep, address = locator.partition("/")
+    if not sep or not proto or not address:
+        raise UsageError(f"--listen expects a Zenoh locator such as {DEFAULT_LISTEN}, "
+                         f"got {locator!r}")
+
+
+def cmd_router(args) -> int:
+    listen = tuple(args.listen or (DEFAULT_LISTEN,))
+    for locator in listen:
+        _check_locator(locator)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(Endpoints(listen=listen, mode="router"))
+    try:
+        print(f"asmq router: listening on {', '.join(listen)} (zid {session.zid()}); "
+              "Ctrl-C to stop", flush=True)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        session.close()
+    print("asmq router: stopped", file=sys.stderr, flush=True)
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "router",
+        help="a Zenoh router (a Python session in router mode) for clients to meet at",
+        description="Open a Zenoh session in router mode and relay between clients until "
+        "SIGINT/SIGTERM. Exits 0 when stopped, 1 when it cannot listen (port in use).",
+    )
+    p.add_argument("--listen", action="append", metavar="LOCATOR",
+                   help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN})")
+    p.set_defaults(func=cmd_router)

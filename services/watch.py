@@ -1,0 +1,292 @@
+"""`asmq watch`: print a live run's episodes as they are scored, and its end.
+
+What it listens to, below `{prefix}/run/{run_id}/` (prefix `asmq` by default; every payload
+is the protobuf-serialised message of package `asmq.v1`, `schemas/asmq_v1.proto`):
+
+| key             | message          | sent by   | when                                       |
+| --------------- | ---------------- | --------- | ------------------------------------------ |
+| `episodes`      | `LearnerEpisode` | trainer   | each episode's end: steps, reward, tasks   |
+| `eval/episodes` | `EpisodeScore`   | evaluator | each episode scored: total and average     |
+|                 |                  |           | score, tasks, crashes, T* (optimal_steps)  |
+| `end`           | `RunEnd`         | trainer   | the run's end: episode, step, block totals |
+| `eval/end`      | `EvalEnd`        | evaluator | everything up to RunEnd has been scored    |
+| `alive/trainer` | liveliness token | trainer   | while the trainer is up                    |
+
+The other keys of a run (`config`: RunConfig, `steps`: StepBlock, `eval/steps`:
+EvalStepBlock, `ack/{role}`: Ack) carry the step data; `asmq watch` leaves them alone: it
+declares one subscriber on `{prefix}/run/{run_id}/**/e$*` (`{prefix}/run/*/**/e$*` with
+`--all`), the keys whose last chunk starts with "e", so that what one process sends reaches
+it in order (zenoh-python runs each subscriber's callbacks on its own thread: with one
+subscriber per key, a RunEnd can overtake the LearnerEpisode sent just before it).
+Greedy (frozen-policy) episodes carry `greedy: true`; an episode is named by (episode,
+greedy). The watcher subscribes like any Zenoh client; nothing is
+replayed for late joiners, so it prints what happens from the moment it starts.
+
+Any Zenoh client can do the same; in Python (`schemas/asmq_v1_pb2.py` or your own `protoc
+--python_out` of the .proto), against a router or a trainer that listens on port 7447:
+
+    import zenoh
+    from schemas import asmq_v1_pb2 as pb
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", '["tcp/127.0.0.1:7447"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    with zenoh.open(conf) as session:
+        session.declare_subscriber("asmq/run/*/eval/episodes", lambda sample: print(
+            pb.EpisodeScore.FromString(sample.payload.to_bytes())))
+        input("watching; Enter to stop\\n")
+
+Output: one line per scored episode (run, episode, learning or greedy, steps, tasks,
+crashes, total score, average score, T*), then one line for the end; with `--json` one
+JSON object per message instead (`{"run", "topic", "key", "type", "message"}`, the message
+as `google.protobuf.json_format.MessageToDict` gives it, field names as in the .proto).
+With `--run` (or no run: the first run whose trainer is up) it exits 0 once the run has
+ended and every episode it saw is scored (or `--linger` seconds after the end without
+news); it exits 1 if the trainer leaves without an end message. With `--all` it watches
+every run under the prefix until Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+
+import zenoh
+from google.protobuf.json_format import MessageToDict
+from google.protobuf.message import DecodeError
+
+from schemas import asmq_v1_pb2 as pb
+from services.transport import add_network_flags, discover_run, endpoints_from, open_session
+
+MESSAGES = {
+    "episodes": pb.LearnerEpisode,
+    "eval/episodes": pb.EpisodeScore,
+    "end": pb.RunEnd,
+    "eval/end": pb.EvalEnd,
+}
+# Below the run: every key whose last chunk starts with "e" (episodes, eval/episodes, end,
+# eval/end), and not the step blocks.
+KEY_TAIL = "**/e$*"
+TRAINER_GONE_GRACE_S = 2.0  # the end message may still be on its way when the token goes
+
+
+def _kind(greedy: bool) -> str:
+    return "greedy" if greedy else "learn"
+
+
+def score_line(run: str, s: pb.EpisodeScore) -> str:
+    return (f"{run}  episode {s.episode:>5}  {_kind(s.greedy):<6}  steps {s.total_steps:>6}  "
+            f"tasks {s.tasks_completed:>3}  crashes {s.crashes:>2}  score {s.total_score:>8}  "
+            f"avg {s.average_score:7.3f}  T* {s.optimal_steps}")
+
+
+def unscored_line(run: str, e: pb.LearnerEpisode) -> str:
+    return (f"{run}  episode {e.episode:>5}  {_kind(e.greedy):<6}  steps {e.total_steps:>6}  "
+            f"tasks {e.tasks_completed:>3}  crashes {e.crashes:>2}  (no score received)")
+
+
+def end_line(run: str, end: pb.RunEnd) -> str:
+    how = "interrupted (resumable)" if end.interrupted else "finished"
+    return (f"{run}  end: {how}, {end.episodes} episodes (+{end.greedy_episodes} greedy), "
+            f"{end.steps:,} steps in {end.blocks:,} blocks, segment {end.segment}")
+
+
+def json_line(run: str, topic: str, key: str, msg) -> str:
+    body = MessageToDict(msg, preserving_proto_field_name=True,
+                         always_print_fields_with_no_presence=True,
+                         unquote_int64_if_possible=True)
+    return json.dumps({"run": run, "topic": topic, "key": key,
+                       "type": msg.DESCRIPTOR.full_name, "message": body})
+
+
+class RunState:
+    """What one run has shown so far: episodes waiting for their score, the end."""
+
+    def __init__(self):
+        self.pending: dict[tuple[int, bool], pb.LearnerEpisode] = {}
+        self.scored: set[tuple[int, bool]] = set()
+        self.end: pb.RunEnd | None = None
+        self.eval_end = False
+        self.last_news = time.monotonic()
+        self.gone_at: float | None = None
+        self.closed = False
+
+    def complete(self) -> bool:
+        return self.end is not None and (self.eval_end or not self.pending)
+
+
+class Watcher:
+    def __init__(self, prefix: str, run_id: str | None, as_json: bool, linger: float, out):
+        self.base = f"{prefix}/run/"
+        self.run_id = run_id  # None: every run
+        self.as_json = as_json
+        self.linger = linger
+        self.out = out
+        self.runs: dict[str, RunState] = {}
+        self.inbox: queue.Queue = queue.Queue()
+        self.result: int | None = None  # set when the watched run is over
+
+    # -- Zenoh side (callback threads): hand over, nothing else -------------------------
+    def on_sample(self, sample) -> None:
+        self.inbox.put(("msg", str(sample.key_expr), sample.payload.to_bytes()))
+
+    def on_alive(self, sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.inbox.put(("gone", str(sample.key_expr), b""))
+
+    def subscribe(self, session) -> list:
+        run = self.run_id or "*"
+        # One subscriber for the four topics, not four: each subscriber's callbacks run on
+        # their own thread, so with four an end could overtake the episode sent before it.
+        return [
+            session.declare_subscriber(f"{self.base}{run}/{KEY_TAIL}", self.on_sample),
+            session.liveliness().declare_subscriber(f"{self.base}{run}/alive/trainer",
+                                                    self.on_alive),
+        ]
+
+    # -- main thread ---------------------------------------------------------------------
+    def emit(self, line: str) -> None:
+        print(line, file=self.out, flush=True)
+
+    def split(self, key: str) -> tuple[str, str]:
+        run, _, topic = key[len(self.base):].partition("/")
+        return run, topic
+
+    def handle(self, what: str, key: str, payload: bytes) -> None:
+        run, topic = self.split(key)
+        msg = None
+        if what == "msg":
+            if topic not in MESSAGES:
+                return  # another key whose last chunk starts with "e"
+            try:
+                msg = MESSAGES[topic].FromString(payload)
+            except DecodeError:
+                print(f"asmq watch: skipped a message on {key} that is not a "
+                      f"{MESSAGES[topic].DESCRIPTOR.full_name}", file=sys.stderr)
+                return
+            if self.as_json:
+                self.emit(json_line(run, topic, key, msg))
+        state = self.runs.setdefault(run, RunState())
+        if state.closed:
+            if msg is None or topic not in ("episodes", "eval/episodes"):
+                return  # the tail of a run already closed (eval/end, its token going)
+            state = self.runs[run] = RunState()  # a resumed run: its next segment
+        state.last_news = time.monotonic()
+        if msg is None:  # the trainer's liveliness token went away
+            if state.end is None:
+                state.gone_at = time.monotonic()
+            return
+        ident = (getattr(msg, "episode", 0), getattr(msg, "greedy", False))
+        if topic == "episodes":
+            if ident in state.scored:
+                state.scored.discard(ident)  # its score came first and was printed
+            else:
+                state.pending[ident] = msg
+        elif topic == "eval/episodes":
+            if state.pending.pop(ident, None) is None:
+                state.scored.add(ident)
+            if not self.as_json:
+                self.emit(score_line(run, msg))
+        elif topic == "end":
+            state.end = msg
+        else:
+            state.eval_end = True
+        self.settle(run, state)
+
+    def settle(self, run: str, state: RunState, force: bool = False) -> None:
+        """Close a run that is complete (or forced): flush what never got a score."""
+        if state.closed or not (force or state.complete()):
+            return
+        state.closed = True
+        if not self.as_json:
+            for episode in sorted(state.pending.values(), key=lambda e: (e.episode, e.greedy)):
+                self.emit(unscored_line(run, episode))
+            if state.end is not None:
+                self.emit(end_line(run, state.end))
+        if self.run_id is not None:
+            self.result = 0
+
+    def tick(self) -> None:
+        """Time-outs: the end came but scores stopped; the trainer left without an end."""
+        now = time.monotonic()
+        for run, state in list(self.runs.items()):
+            if state.closed:
+                continue
+            if state.end is not None and now - state.last_news >= self.linger:
+                self.settle(run, state, force=True)
+            elif state.end is None and state.gone_at is not None \
+                    and now - state.gone_at >= TRAINER_GONE_GRACE_S:
+                print(f"asmq watch: the trainer of {run} left without an end message",
+                      file=sys.stderr, flush=True)
+                state.closed = True
+                if self.run_id is not None:
+                    self.result = 1
+
+    def loop(self, stop: threading.Event) -> int:
+        while self.result is None:
+            if stop.is_set():
+                return 0 if self.run_id is None else 130
+            try:
+                item = self.inbox.get(timeout=0.2)
+            except queue.Empty:
+                self.tick()
+                continue
+            self.handle(*item)
+            self.tick()
+        return self.result
+
+
+def cmd_watch(args) -> int:
+    from services.cli import UsageError
+
+    if args.run and args.all:
+        raise UsageError("give --run RUN_ID or --all, not both")
+    if args.linger < 0 or args.timeout <= 0:
+        raise UsageError("--linger must be >= 0 and --timeout > 0")
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(endpoints_from(args))
+    try:
+        run_id = None if args.all else (args.run or discover_run(session, args.prefix,
+                                                                 args.timeout))
+        watcher = Watcher(args.prefix, run_id, args.json, args.linger, sys.stdout)
+        subs = watcher.subscribe(session)
+        what = f"every run under {args.prefix}/run/" if run_id is None else f"run {run_id}"
+        print(f"asmq watch: watching {what}" + (" (Ctrl-C to stop)" if run_id is None else ""),
+              file=sys.stderr, flush=True)
+        try:
+            return watcher.loop(stop)
+        except BrokenPipeError:  # `asmq watch | head`: the reader has gone
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 0
+        finally:
+            for sub in subs:
+                sub.undeclare()
+    finally:
+        session.close()
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "watch",
+        help="print a live run's episodes (scores, tasks, T*) and its end",
+        description="Subscribe to a run's episodes, eval/episodes and end and print one "
+        "line per episode (or one JSON line per message). Exits 0 at the run's end; with "
+        "--all watches every run until Ctrl-C.",
+    )
+    add_network_flags(p)
+    p.add_argument("--all", action="store_true", help="every run under the prefix")
+    p.add_argument("--json", action="store_true",
+                   help="one JSON object per message (MessageToDict) instead of text")
+    p.add_argument("--linger", type=float, default=5.0, metavar="S",
+                   help="after the end, wait this long without news for missing scores "
+                   "(default 5 s)")
+    p.add_argument("--timeout", type=float, default=60.0, metavar="S",
+                   help="without --run/--all: how long to look for a run (default 60 s)")
+    p.set_defaults(func=cmd_watch)
