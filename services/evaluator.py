@@ -121,6 +121,11 @@ def cmd_evaluator(args) -> int:
                                        lambda s, t=topic: inbox.put((t, s.payload.to_bytes())))
             for topic in ("steps", "end")
         ]
+        acks: list[pb.Ack] = []
+        ack_sub = session.declare_subscriber(
+            run_key(args.prefix, run_id, "ack/recorder"),
+            lambda s: acks.append(pb.Ack.FromString(s.payload.to_bytes())),
+        )
         token = session.liveliness().declare_token(run_key(args.prefix, run_id, "alive/evaluator"))
         config = fetch_config(session, args.prefix, run_id, args.timeout)
         evaluator = Evaluator(session, args.prefix, run_id, config)
@@ -149,9 +154,15 @@ def cmd_evaluator(args) -> int:
             evaluator.finish()
             print(f"evaluator: scored {evaluator.steps:,} steps in {evaluator.blocks} blocks, "
                   f"{evaluator.episodes} episodes", file=sys.stderr, flush=True)
-        time.sleep(0.2)  # let the last puts leave before the session closes
-        del subs, token
-        return 0 if end is not None else 1
+            # What this session has put may still sit in its queues (a slow recorder holds
+            # them back): closing now would drop it. Stay until the recorder has it all.
+            deadline = time.monotonic() + args.ack_timeout
+            while not acks and not stopping and time.monotonic() < deadline:
+                time.sleep(0.05)
+            if not acks:
+                print("evaluator: no acknowledgement from a recorder", file=sys.stderr)
+        del subs, token, ack_sub
+        return 0 if end is not None and acks else 1
     finally:
         session.close()
 
@@ -162,4 +173,6 @@ def register(sub) -> None:
     p.add_argument("--timeout", type=float, default=60.0, metavar="S",
                    help="how long to wait for a run / a silent trainer (default 60 s)")
     p.add_argument("--queue", type=int, default=64, help="blocks held before the trainer waits")
+    p.add_argument("--ack-timeout", type=float, default=120.0, metavar="S",
+                   help="how long to wait for the recorder after the end (default 120 s)")
     p.set_defaults(func=cmd_evaluator)

@@ -128,6 +128,7 @@ class TrainerService:
         """Train to the episode budget (or until stopped); True if the run finished."""
         wait_for_roles(self.session, self.prefix, self.progress.run_id, CONSUMERS, wait)
         self.session.put(self.keys["config"], self.config_msg)
+        started = time.perf_counter()
         between_episodes = True
         while self.trainer.episode < self.trainer.config.episodes and not stop:
             between_episodes = self.run_episode(False, stop)
@@ -149,6 +150,7 @@ class TrainerService:
             blocks=self.progress.next_seq, interrupted=not finished,
             segment=self.progress.segment,
         ).SerializeToString())
+        self.publish_seconds = time.perf_counter() - started
         return finished
 
     def checkpoint_due(self, episode: int) -> bool:
@@ -217,8 +219,9 @@ def cmd_trainer(args) -> int:
         elapsed = time.perf_counter() - started
         verb = "finished" if finished else "stopped"
         print(f"trainer: {verb} run {progress.run_id} at episode {trainer.episode} "
-              f"({progress.steps:,} steps in {progress.next_seq} blocks, "
-              f"{progress.steps / max(elapsed, 1e-9):,.0f} steps/s); "
+              f"({progress.steps:,} steps in {progress.next_seq} blocks published in "
+              f"{service.publish_seconds:.2f} s, {progress.steps / max(elapsed, 1e-9):,.0f} "
+              "steps/s overall); "
               + (f"recorder has {ack.steps:,} steps in {ack.path}" if ack else
                  "no acknowledgement from a recorder"), file=sys.stderr, flush=True)
         if not ack:

@@ -25,7 +25,7 @@ def test_readme_main_command_names_real_flags():
     args = run_command.split("&&", 1)[1].split()
     assert args[0] == "asmq"
     parsed = build_parser().parse_args(args[1:])
-    assert parsed.command == "train" and parsed.algo == "asm-bootstrap"
+    assert parsed.command == "run" and parsed.algo == "asm-bootstrap"
 
 
 def test_readme_python_example_runs(capsys):

@@ -151,3 +151,28 @@ def test_trainer_waits_for_its_consumers_with_a_clear_message(tmp_path):
                 "--wait", "1.5")
     assert proc.returncode == 1
     assert "waited 1.5 s for evaluator, recorder" in proc.stderr
+
+
+def test_a_slow_recorder_makes_the_trainer_wait_and_loses_nothing(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--run", "slow", "--connect", endpoint]
+    throttle_s, episodes = 0.01, 300  # one 1024-step block per episode
+    trainer = spawn("trainer", "--preset", "small", "--set", "env.max_steps=1024", "--episodes",
+                    str(episodes), "--greedy-every", "0", "--run", "slow", "--listen", endpoint,
+                    "--checkpoint-dir", str(tmp_path))
+    evaluator = spawn("evaluator", *common)
+    recorder = spawn("recorder", *common, "--out", str(tmp_path), "--throttle-ms",
+                     str(throttle_s * 1000))
+    assert trainer.wait(120) == 0
+    assert recorder.wait(60) == 0 and evaluator.wait(60) == 0
+    report = trainer.stderr.read()
+    published = float(report.split("published in ")[1].split(" s")[0])
+    # Unthrottled, these episodes publish in about half a second. The recorder's queue and
+    # Zenoh's buffers take the first hundred or so blocks; after that a recorder needing
+    # 10 ms a block holds the trainer back, for most of the 3 s it needs in all.
+    assert published >= 0.3 * episodes * throttle_s, report
+    recording = read_recording([tmp_path / "slow.mcap"])
+    assert [b.seq for b in recording.steps] == list(range(episodes))
+    assert recording.total_steps == sum(b.steps for b in recording.steps)
+    assert recording.run_end.steps == recording.total_steps
+    assert asmq("verify", str(tmp_path / "slow.mcap")).returncode == 0
