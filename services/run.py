@@ -128,14 +128,15 @@ def cmd_run(args) -> int:
         if total is None:  # resumed: the bar learns the budget from the config
             total, start = _resumed_budget(ckpt_dir, run_id, args.episodes)
         progress = Progress(session, "asmq", run_id, total, start, args.quiet)
-        forwarded = False
+        forwarded = 0
         while children["trainer"].poll() is None:
-            if interrupted and not forwarded:
+            if len(interrupted) > forwarded:  # one Ctrl-C: end after this episode; two: now
                 children["trainer"].send_signal(signal.SIGINT)
-                forwarded = True
-            if any(p.poll() not in (None, 0) for n, p in children.items() if n != "trainer"):
+                forwarded += 1
+            if not forwarded and any(p.poll() not in (None, 0)
+                                     for n, p in children.items() if n != "trainer"):
                 children["trainer"].send_signal(signal.SIGTERM)  # a consumer died
-                forwarded = True
+                forwarded = 1
             time.sleep(0.1)
         _wait_or_stop(children, CHILD_EXIT_WAIT_S)
     finally:

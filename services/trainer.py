@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from schemas.codec import encode_step_block
 from services import checkpoint
 from services.transport import (
     add_network_flags,
+    alive_roles,
     endpoints_from,
     open_session,
     publisher,
@@ -43,15 +43,24 @@ def default_run_id(config) -> str:
 
 
 class Stop:
-    """Set by SIGINT/SIGTERM: finish the block in hand, send the end message, close."""
+    """SIGINT/SIGTERM: finish the episode in hand (a second signal: the block in hand),
+    save a checkpoint, send the end message, close."""
 
     def __init__(self):
-        self.event = threading.Event()
+        self.signals = 0
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: self.event.set())
+            signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, *_) -> None:
+        self.signals += 1
 
     def __bool__(self) -> bool:
-        return self.event.is_set()
+        return self.signals > 0
+
+    @property
+    def now(self) -> bool:
+        """Stop inside the episode too."""
+        return self.signals > 1
 
 
 class TrainerService:
@@ -110,7 +119,7 @@ class TrainerService:
             progress.next_seq += 1
             progress.steps += len(block)
             first_step += len(block)
-            if stop and not done:
+            if stop.now and not done:
                 return False
         summary = trainer.finish_episode()
         progress.greedy_episodes += greedy
@@ -167,9 +176,16 @@ class TrainerService:
         self.last_checkpoint = time.monotonic()
 
     def wait_for_ack(self, timeout: float) -> pb.Ack | None:
+        """The recorder's acknowledgement; None after `timeout`, or soon after the
+        recorder's liveliness token has gone (it died: nobody will answer)."""
         deadline = time.monotonic() + timeout
+        next_check = time.monotonic() + 1.0
         while time.monotonic() < deadline and "recorder" not in self.acks:
             time.sleep(0.05)
+            if time.monotonic() >= next_check:
+                next_check += 1.0
+                if "recorder" not in alive_roles(self.session, self.prefix, self.progress.run_id):
+                    break
         return self.acks.get("recorder")
 
 

@@ -176,3 +176,25 @@ def test_a_slow_recorder_makes_the_trainer_wait_and_loses_nothing(tmp_path):
     assert recording.total_steps == sum(b.steps for b in recording.steps)
     assert recording.run_end.steps == recording.total_steps
     assert asmq("verify", str(tmp_path / "slow.mcap")).returncode == 0
+
+
+def test_ctrl_c_stops_asmq_run_cleanly_with_a_usable_file(tmp_path):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "run", "--preset", "paper", "--episodes", "5000",
+         "--run", "stopped", "--out", str(tmp_path), "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    path = tmp_path / "stopped.mcap"
+    deadline = time.monotonic() + 60
+    while not (path.exists() and path.stat().st_size > 200_000):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, out + err
+    assert "resume with: asmq run --resume --run stopped" in out
+    verify = asmq("verify", str(path))
+    assert verify.returncode == 0 and "interrupted" in verify.stdout, verify.stdout
+    recording = read_recording([path])
+    assert recording.run_end.interrupted and recording.run_end.episodes < 5000
+    assert (tmp_path / "checkpoints" / "stopped.ckpt.npz").exists()
