@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 ACTIONS = ("f", "b", "l", "r", "p", "e")
 MARKER = 6
-ALGOS = ("q", "asm", "asm-bootstrap")
+ALGOS = ("q", "asm", "asm-bootstrap", "drqn")
 # The similarity index maps (task, vertical, horizontal) through one int32 slot each.
 POSITION_SLOTS_LIMIT = 1 << 26
 
@@ -93,12 +93,42 @@ class EnvConfig(_Model):
     max_steps: int = Field(6000, ge=1, le=1_000_000, description="step cap per episode (§5.3)")
 
 
+class DRQNConfig(_Model):
+    """The deep-RL baseline's hyperparameters (`learner.algo = "drqn"`, `asmq.drqn`).
+
+    Sized to run at a useful speed on one CPU core. A tick is one symbol fed to the LSTM: one
+    per step, one more for a task marker, and the markers again after a crash.
+    """
+
+    embedding: int = Field(16, ge=1, le=1024, description="symbol embedding size")
+    hidden: int = Field(64, ge=1, le=4096, description="LSTM hidden size")
+    lr: float = Field(5e-4, gt=0, le=1, description="Adam learning rate")
+    batch: int = Field(16, ge=1, le=4096, description="history segments per update")
+    segment: int = Field(32, ge=2, le=4096, description="ticks per replayed segment")
+    replay_capacity: int = Field(100_000, ge=1, description="replay size in ticks (about steps)")
+    learning_starts: int = Field(1000, ge=0, description="ticks stored before the first update")
+    train_every: int = Field(16, ge=1, description="one update every N learning steps")
+    target_every: int = Field(250, ge=1, description="copy to the target network every N updates")
+    device: Literal["auto", "cpu", "cuda"] = Field("cpu", description="auto: CUDA when available")
+    threads: int = Field(1, ge=0, le=1024, description="torch CPU threads (0: torch's default)")
+
+    @model_validator(mode="after")
+    def _replay_holds_segments(self) -> DRQNConfig:
+        if self.replay_capacity < 2 * (self.segment + 1):
+            raise ValueError(
+                f"replay_capacity ({self.replay_capacity}) must hold at least two segments of "
+                f"{self.segment} ticks"
+            )
+        return self
+
+
 class LearnerConfig(_Model):
-    algo: Literal["q", "asm", "asm-bootstrap"] = "asm"
+    algo: Literal["q", "asm", "asm-bootstrap", "drqn"] = "asm"
     alpha: float = Field(0.1, gt=0, le=1, description="learning rate (the paper gives none)")
     exploit: float = Field(0.9, ge=0, le=1, description="probability of the greedy action")
     similarity: Literal["exact", "sampled"] = "exact"
     match_limit: int = Field(200, ge=1, description="past states examined in sampled mode")
+    drqn: DRQNConfig = DRQNConfig()
 
 
 class RunConfig(_Model):

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from asmq.config import RunConfig
+from asmq.config import ConfigError, RunConfig
 from asmq.dataset import Dataset, generate_dataset
 from asmq.env import PlantProtectionEnv
 from asmq.fast import ALGO_CODES, CRASHES, EP_FIELDS, NODE, REWARD, STEPS, K, run_steps
@@ -55,7 +55,23 @@ class EpisodeResult:
     summary: LearnerSummary
 
 
-class Trainer:
+class WholeEpisodes:
+    """`run_episode` for any trainer with `start_episode`, `run_block` and
+    `finish_episode` (the compiled learners and `asmq.drqn.DRQNTrainer`)."""
+
+    def run_episode(self, copy_records: bool = True, greedy: bool = False) -> EpisodeResult:
+        """One episode. With `copy_records=False` the records are a view of a buffer that
+        the next episode overwrites (no copy: for consumers that are done with them before
+        asking for the next episode)."""
+        self.start_episode(greedy)
+        records = self.run_block(self.config.env.max_steps)
+        if copy_records:
+            records = records.copy()
+        summary = self.finish_episode()
+        return EpisodeResult(summary.episode, records, summary)
+
+
+class Trainer(WholeEpisodes):
     """The compiled learner with its state, advanced one episode (or block) at a time."""
 
     def __init__(self, config: RunConfig, dataset: Dataset | None = None):
@@ -140,21 +156,23 @@ class Trainer:
         self._open = False
         return summary
 
-    # -- whole episodes ----------------------------------------------------------------
-    def run_episode(self, copy_records: bool = True, greedy: bool = False) -> EpisodeResult:
-        """One episode. With `copy_records=False` the records are a view of a buffer that
-        the next episode overwrites (no copy: for consumers that are done with them before
-        asking for the next episode)."""
-        self.start_episode(greedy)
-        records = self.run_block(self.config.env.max_steps)
-        if copy_records:
-            records = records.copy()
-        summary = self.finish_episode()
-        return EpisodeResult(summary.episode, records, summary)
+
+def make_trainer(config: RunConfig, dataset: Dataset | None = None):
+    """The trainer for `config.learner.algo`: `asmq.drqn.DRQNTrainer` for drqn (imported
+    only then, so installs without torch never import it), `Trainer` otherwise."""
+    if config.learner.algo == "drqn":
+        try:
+            from asmq.drqn import DRQNTrainer
+        except ModuleNotFoundError as exc:
+            if exc.name != "torch":
+                raise
+            raise ConfigError("learner.algo drqn needs PyTorch: pip install 'asmq[drqn]'") from None
+        return DRQNTrainer(config, dataset)
+    return Trainer(config, dataset)
 
 
 def train(config: RunConfig, dataset: Dataset | None = None) -> Iterator[EpisodeResult]:
     """Yield one `EpisodeResult` per episode, `config.episodes` of them."""
-    trainer = Trainer(config, dataset)
+    trainer = make_trainer(config, dataset)
     for _ in range(config.episodes):
         yield trainer.run_episode()

@@ -16,7 +16,7 @@ import numpy as np
 
 from asmq.config import RunConfig
 from asmq.dataset import Dataset
-from asmq.train import Trainer
+from asmq.train import Trainer, make_trainer
 from asmq.tree import GROUP_ARRAYS, N_GROUPS, NODE_ARRAYS
 
 FORMAT = "asmq-checkpoint-1"
@@ -52,12 +52,7 @@ def next_segment(path: Path, progress: RunProgress) -> int:
     return segment
 
 
-def save(path: Path, trainer: Trainer, progress: RunProgress) -> Path:
-    st = trainer.state
-    n_nodes, n_groups = st.n_nodes, int(st.counters[N_GROUPS])
-    arrays = {name: getattr(st, name)[:n_nodes] for name in NODE_ARRAYS}
-    arrays |= {name: getattr(st, name)[:n_groups] for name in GROUP_ARRAYS}
-    arrays |= {name: getattr(st, name) for name in WHOLE_ARRAYS}
+def save(path: Path, trainer, progress: RunProgress) -> Path:
     meta = {
         "format": FORMAT,
         "episode": trainer.episode,
@@ -67,31 +62,67 @@ def save(path: Path, trainer: Trainer, progress: RunProgress) -> Path:
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
+    if trainer.config.learner.algo == "drqn":
+        _save_drqn(tmp, trainer, meta)
+    else:
+        _save_tabular(tmp, trainer, meta)
+    os.replace(tmp, path)
+    return path
+
+
+def _save_drqn(tmp: Path, trainer, meta: dict) -> None:
+    import torch
+
+    with open(tmp, "wb") as fh:
+        torch.save({"meta": json.dumps(meta), "learner": trainer.state_dict()}, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _save_tabular(tmp: Path, trainer: Trainer, meta: dict) -> None:
+    st = trainer.state
+    n_nodes, n_groups = st.n_nodes, int(st.counters[N_GROUPS])
+    arrays = {name: getattr(st, name)[:n_nodes] for name in NODE_ARRAYS}
+    arrays |= {name: getattr(st, name)[:n_groups] for name in GROUP_ARRAYS}
+    arrays |= {name: getattr(st, name) for name in WHOLE_ARRAYS}
     with open(tmp, "wb") as fh:
         np.savez(fh, rng=trainer.rng, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8),
                  **arrays)
         fh.flush()
         os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    return path
+
+
+def read_meta(path: Path) -> dict:
+    """The checkpoint's description (config, dataset, episode, progress) without the state."""
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}")
+    try:
+        with np.load(path) as data:  # both kinds are zip files; only ours has meta.npy
+            if "meta" in data.files:
+                return json.loads(data["meta"].tobytes())
+        import torch
+
+        return json.loads(torch.load(path, weights_only=True)["meta"])
+    except (OSError, ValueError, KeyError, RuntimeError, ImportError) as exc:
+        raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from None
 
 
 def load(path: Path, episodes: int | None = None) -> tuple[Trainer, RunProgress]:
     """A trainer that continues where the checkpoint left off (optionally with a new
     episode budget)."""
-    if not path.is_file():
-        raise CheckpointError(f"no checkpoint at {path}")
-    try:
-        data = np.load(path)
-        meta = json.loads(data["meta"].tobytes())
-    except (OSError, ValueError, KeyError) as exc:
-        raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from None
+    meta = read_meta(path)
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not an asmq checkpoint")
     config = RunConfig.model_validate(meta["config"])
     if episodes is not None:
         config = config.model_copy(update={"episodes": episodes})
-    trainer = Trainer(config, Dataset.from_dict(meta["dataset"]))
+    trainer = make_trainer(config, Dataset.from_dict(meta["dataset"]))
+    if config.learner.algo == "drqn":
+        import torch
+
+        trainer.load_state_dict(torch.load(path, weights_only=True)["learner"])
+        return trainer, RunProgress(**meta["progress"])
+    data = np.load(path)
     st = trainer.state
     n_nodes = len(data["parent"])
     n_groups = len(data["pos_count"])

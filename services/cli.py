@@ -15,7 +15,8 @@ from pathlib import Path
 EXIT_USAGE = 2
 # Each service module has `register(subparsers)`, adding its subcommand(s) with a `func`.
 SERVICE_MODULES = ("services.trainer", "services.evaluator", "services.recorder", "services.verify",
-                   "services.run", "services.router", "services.watch")
+                   "services.run", "services.router", "services.watch", "services.figures",
+                   "services.replay", "services.study")
 
 
 class UsageError(Exception):
@@ -73,13 +74,17 @@ def _check_writable(path: str | None) -> Path | None:
 def cmd_train(args) -> int:
     from tqdm import tqdm
 
+    from asmq.config import ConfigError
     from asmq.metrics import Scorer
-    from asmq.train import Trainer
+    from asmq.train import make_trainer
 
     config = _run_config(args)
     summary_path = _check_writable(args.summary)
     dataset = _load_dataset(args, config)
-    trainer = Trainer(config, dataset)
+    try:
+        trainer = make_trainer(config, dataset)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
     scorer = Scorer.for_dataset(trainer.dataset)
     episodes = []
     total_steps = 0

@@ -86,6 +86,20 @@ def segment_paths(path: str | Path) -> list[Path]:
     return [found[n] for n in sorted(found)]
 
 
+def recording_groups(files) -> list[list[Path]]:
+    """The given files, each widened to every segment of its run, without repeats (so
+    naming a run's first file, or all of its files, reads the run once)."""
+    groups: list[list[Path]] = []
+    seen: set[tuple[str, ...]] = set()
+    for name in files:
+        paths = segment_paths(name)
+        key = tuple(str(p.resolve()) for p in paths)
+        if key not in seen:
+            seen.add(key)
+            groups.append(paths)
+    return groups
+
+
 def glob_escape(text: str) -> str:
     return re.sub(r"([*?\[])", r"[\1]", text)
 

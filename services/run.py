@@ -170,12 +170,7 @@ def cmd_run(args) -> int:
 
 
 def _resumed_budget(ckpt_dir: Path, run_id: str, episodes: int | None) -> tuple[int, int]:
-    import json
-
-    import numpy as np
-
-    data = np.load(checkpoint.checkpoint_path(ckpt_dir, run_id))
-    meta = json.loads(data["meta"].tobytes())
+    meta = checkpoint.read_meta(checkpoint.checkpoint_path(ckpt_dir, run_id))
     return (episodes or meta["config"]["episodes"]), meta["episode"]
 
 

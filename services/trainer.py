@@ -191,7 +191,7 @@ class TrainerService:
 
 def build_trainer(args):
     """(Trainer, RunProgress) from the flags: a fresh run or a resumed one."""
-    from asmq.train import Trainer
+    from asmq.train import make_trainer
     from services.cli import UsageError, _load_dataset, _run_config
 
     folder = Path(args.checkpoint_dir)
@@ -211,7 +211,7 @@ def build_trainer(args):
         raise UsageError(f"run {run_id} already has a checkpoint in {folder}; use --resume "
                          "to continue it or another --run")
     try:
-        trainer = Trainer(config, _load_dataset(args, config))
+        trainer = make_trainer(config, _load_dataset(args, config))
     except (ConfigError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     return trainer, checkpoint.RunProgress(run_id=run_id)

@@ -18,15 +18,14 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from services.mcapio import (
     BlockInfo,
     Recording,
     RecordingError,
     read_recording,
+    recording_groups,
     segment_file_name,
-    segment_paths,
 )
 
 MAX_LISTED = 8
@@ -304,25 +303,12 @@ def _episodes(keys) -> str:
     return "; ".join(parts) + f" ({_plural(len(keys), 'episode')})"
 
 
-def _groups(files: list[str]) -> list[list[Path]]:
-    """The given files, each widened to every segment of its run, without repeats."""
-    groups: list[list[Path]] = []
-    seen: set[tuple[str, ...]] = set()
-    for name in files:
-        paths = segment_paths(name)
-        key = tuple(str(p.resolve()) for p in paths)
-        if key not in seen:
-            seen.add(key)
-            groups.append(paths)
-    return groups
-
-
 def cmd_verify(args) -> int:
     from services.cli import UsageError
 
     recordings = []
     try:
-        for paths in _groups(args.files):
+        for paths in recording_groups(args.files):
             recordings.append(read_recording(paths))
     except RecordingError as exc:
         raise UsageError(str(exc)) from None

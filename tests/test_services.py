@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from asmq.config import build_config
 from asmq.train import Trainer
@@ -198,3 +199,17 @@ def test_ctrl_c_stops_asmq_run_cleanly_with_a_usable_file(tmp_path):
     recording = read_recording([path])
     assert recording.run_end.interrupted and recording.run_end.episodes < 5000
     assert (tmp_path / "checkpoints" / "stopped.ckpt.npz").exists()
+
+
+def test_drqn_runs_through_the_services_and_resumes(tmp_path):
+    pytest.importorskip("torch")
+    args = ["--preset", "small", "--set", "env.max_steps=300", "--algo", "drqn", "--run", "dq",
+            "--out", str(tmp_path), "--quiet", "--greedy-every", "2"]
+    assert asmq("run", *args, "--episodes", "2").returncode == 0
+    resumed = asmq("run", "--resume", "--run", "dq", "--episodes", "4", "--out", str(tmp_path),
+                   "--quiet", "--greedy-every", "2")
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    verify = asmq("verify", str(tmp_path / "dq.mcap"))
+    assert verify.returncode == 0 and "4 episodes (+2 greedy), 2 segments" in verify.stdout
+    records = recorded_steps(tmp_path / "dq.mcap")
+    assert all((r["node"] == -1).all() and np.isnan(r["t1"]).all() for r in records.values())

@@ -1,0 +1,519 @@
+"""`asmq figures FILE... [--out DIR]`: the paper's Figures 2-7 (§5.3) from recordings.
+
+Each FILE is a run (its other segments are found next to it, as `asmq verify` does). The
+figures are drawn from the evaluator's episode scores (`/eval/episodes`); where a resumed
+run scored an episode twice, the later segment's score wins.
+
+Written to DIR (default: the folder of the first recording), always under these names:
+
+    total_score.png    total score per learning episode, one panel per algorithm (Figs 2-4)
+    total_steps.png    total steps per learning episode, the step cap dotted (Fig 6)
+    average_score.png  average score per learning episode, every run in one panel (Fig 7)
+    step_cap.png       the same algorithm under different env.max_steps (Figs 4 vs 5)
+    greedy.png         the greedy (frozen-policy) episodes' total score against T*
+    figures.md         what each figure shows and one table row per run
+
+Every figure draws each episode as a faint point and a moving average over it as a solid
+line. `step_cap.png` needs two runs of one algorithm with different caps and `greedy.png`
+greedy episodes; without them the figure is skipped (an old one removed) and `figures.md`
+says why.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from services.mcapio import (
+    Recording,
+    RecordingError,
+    read_recording,
+    recording_groups,
+)
+
+FIGURES = ("total_score.png", "total_steps.png", "average_score.png", "step_cap.png", "greedy.png")
+MARKDOWN = "figures.md"
+TAIL_FRACTION = 0.10  # the table's "last 10 % of episodes"
+MAX_WINDOW = 500
+DPI = 100
+AVERAGE_NOTE = (
+    "average score = total score / total steps; meaningful only where the total "
+    "score is > 0 (hollow points: total score <= 0)"
+)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "figures",
+        help="the paper's Figures 2-7 (PNG) and a summary table (figures.md) from recordings",
+        description="Draw total score, total steps and average score per episode, the "
+        "step-cap comparison and the greedy episodes' scores from one or more runs' "
+        "recordings, and write figures.md with one row per run.",
+    )
+    p.add_argument(
+        "files",
+        nargs="+",
+        metavar="FILE",
+        help="a run's .mcap file; its other segments are found next to it",
+    )
+    p.add_argument(
+        "--out", metavar="DIR", help="where the figures go (default: the first recording's folder)"
+    )
+    p.set_defaults(func=cmd_figures)
+
+
+# -- the data of one run -------------------------------------------------------------------
+
+
+@dataclass
+class Run:
+    run_id: str
+    path: Path
+    algo: str
+    seed: int
+    cap: int
+    tasks: int
+    optimal_steps: int | None  # T*
+    episode: np.ndarray  # learning episodes, in order
+    total_score: np.ndarray
+    total_steps: np.ndarray
+    average_score: np.ndarray
+    tasks_completed: np.ndarray
+    greedy_episode: np.ndarray
+    greedy_score: np.ndarray
+    label: str = ""
+    color: str = ""
+
+    @property
+    def episodes(self) -> int:
+        return len(self.episode)
+
+    def first_all_tasks(self) -> int | None:
+        done = np.flatnonzero(self.tasks_completed >= self.tasks)
+        return int(self.episode[done[0]]) if len(done) else None
+
+    def tail(self) -> slice:
+        n = self.episodes
+        k = max(1, math.ceil(n * TAIL_FRACTION)) if n else 0
+        return slice(n - k, n)
+
+
+def _int(value, default: int = 0) -> int:
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        return default
+
+
+def load_run(rec: Recording) -> Run:
+    path = rec.paths[0]
+    try:
+        config = json.loads(rec.configs[0].config_json or "{}")
+    except (IndexError, json.JSONDecodeError):
+        raise RecordingError(f"{path}: its run config is not readable JSON") from None
+    scores = {(s.episode, s.greedy): s for s in rec.scores}  # later segment wins
+    if not scores:
+        raise RecordingError(
+            f"{path}: no episode scores in this recording (was the evaluator running?)"
+        )
+    learning = sorted((s for (_, g), s in scores.items() if not g), key=lambda s: s.episode)
+    greedy = sorted((s for (_, g), s in scores.items() if g), key=lambda s: s.episode)
+    dataset = rec.dataset() or {}
+    tasks = len(dataset.get("tasks") or []) or _int(config.get("farm", {}).get("tasks"))
+    optimal = next((s.optimal_steps for s in scores.values() if s.optimal_steps), None)
+
+    def column(rows, name, dtype):
+        return np.array([getattr(s, name) for s in rows], dtype=dtype)
+
+    return Run(
+        run_id=rec.run_id,
+        path=path,
+        algo=str(config.get("learner", {}).get("algo", "?")),
+        seed=_int(config.get("seed")),
+        cap=_int(config.get("env", {}).get("max_steps")),
+        tasks=tasks,
+        optimal_steps=optimal,
+        episode=column(learning, "episode", np.int64),
+        total_score=column(learning, "total_score", np.int64),
+        total_steps=column(learning, "total_steps", np.int64),
+        average_score=column(learning, "average_score", np.float64),
+        tasks_completed=column(learning, "tasks_completed", np.int64),
+        greedy_episode=column(greedy, "episode", np.int64),
+        greedy_score=column(greedy, "total_score", np.int64),
+    )
+
+
+def _label_runs(runs: list[Run]) -> None:
+    """'algo seed N', with the cap where the caps differ and the run id where still equal."""
+    with_cap = len({r.cap for r in runs}) > 1
+    for r in runs:
+        r.label = f"{r.algo} seed {r.seed}" + (f", cap {r.cap}" if with_cap else "")
+    counts: dict[str, int] = {}
+    for r in runs:
+        counts[r.label] = counts.get(r.label, 0) + 1
+    for r in runs:
+        if counts[r.label] > 1:
+            r.label += f" ({r.run_id})"
+    palette = [f"C{i}" for i in range(10)]
+    for i, r in enumerate(runs):
+        r.color = palette[i % len(palette)]
+
+
+def moving_average(values, window: int) -> np.ndarray:
+    """Trailing mean over `window` points (fewer at the start), as floats."""
+    values = np.asarray(values, dtype=np.float64)
+    if len(values) == 0:
+        return values
+    window = max(1, int(window))
+    csum = np.concatenate([[0.0], np.cumsum(values)])
+    idx = np.arange(1, len(values) + 1)
+    lo = np.maximum(0, idx - window)
+    return (csum[idx] - csum[lo]) / (idx - lo)
+
+
+def window_for(n: int) -> int:
+    """The moving average's window for a curve of n episodes: about 5 %, at least 3."""
+    return max(1, min(n, MAX_WINDOW, max(3, n // 20)))
+
+
+def _algo_order(runs: list[Run]) -> list[str]:
+    from asmq.config import ALGOS
+
+    seen = list(dict.fromkeys(r.algo for r in runs))
+    return sorted(seen, key=lambda a: (ALGOS.index(a) if a in ALGOS else len(ALGOS), a))
+
+
+# -- drawing ---------------------------------------------------------------------------------
+
+
+def _figure(rows: int, cols: int = 1, height: float = 3.2, width: float = 10.0):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height * rows + 0.6), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, cols, squeeze=False)
+    return fig, axes
+
+
+def _curve(ax, x, y, run: Run, label: str | None = None, hollow=None) -> int:
+    """Faint points for each episode and the moving average as a solid line; the window."""
+    w = window_for(len(y))
+    if len(y) == 0:
+        return w
+    if hollow is None:
+        ax.plot(x, y, ".", color=run.color, alpha=0.35, markersize=4)
+    else:
+        filled = ~hollow
+        ax.plot(x[filled], y[filled], ".", color=run.color, alpha=0.45, markersize=5)
+        ax.plot(
+            x[hollow],
+            y[hollow],
+            "o",
+            color=run.color,
+            alpha=0.35,
+            markersize=3.5,
+            markerfacecolor="none",
+        )
+    ax.plot(
+        x,
+        moving_average(y, w),
+        "-",
+        color=run.color,
+        linewidth=1.6,
+        label=label if label is not None else run.label,
+    )
+    return w
+
+
+def _finish(ax, title: str, xlabel: str, ylabel: str, window: int) -> None:
+    ax.set_title(title, fontsize=10)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(
+            fontsize=8,
+            loc="best",
+            title=f"points: episodes; lines: moving average over {window}",
+            title_fontsize=7,
+        )
+
+
+def _save(fig, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    fig.savefig(tmp, format="png", metadata={"Software": None})
+    tmp.replace(path)
+
+
+def plot_per_algo(runs: list[Run], path: Path, metric: str, ylabel: str, title: str) -> None:
+    algos = _algo_order(runs)
+    fig, axes = _figure(len(algos))
+    for ax, algo in zip(axes[:, 0], algos):
+        window = 1
+        group = [r for r in runs if r.algo == algo]
+        for r in group:
+            window = max(window, _curve(ax, r.episode, getattr(r, metric), r))
+        if metric == "total_steps":
+            for cap in sorted({r.cap for r in group if r.cap}):
+                ax.axhline(cap, color="0.4", linestyle=":", linewidth=1)
+            ts = sorted({r.optimal_steps for r in group if r.optimal_steps})
+            for t in ts:
+                ax.axhline(t, color="0.4", linestyle="--", linewidth=1)
+            note = " (dotted: step cap; dashed: T*)"
+        else:
+            note = ""
+        _finish(ax, f"{algo}: {title}{note}", "episode", ylabel, window)
+    _save(fig, path)
+
+
+def plot_average(runs: list[Run], path: Path) -> None:
+    fig, axes = _figure(1, height=4.2)
+    ax = axes[0, 0]
+    window = 1
+    for r in runs:
+        window = max(window, _curve(ax, r.episode, r.average_score, r, hollow=r.total_score <= 0))
+    ax.axhline(1.0, color="0.4", linestyle="--", linewidth=1)
+    _finish(
+        ax, "Average score per episode (dashed: the optimum, 1)", "episode", "average score", window
+    )
+    fig.text(0.01, 0.005, AVERAGE_NOTE.capitalize(), fontsize=8, ha="left", va="bottom")
+    fig.get_layout_engine().set(rect=(0, 0.04, 1, 0.96))
+    _save(fig, path)
+
+
+def cap_groups(runs: list[Run]) -> dict[str, list[Run]]:
+    """The algorithms run under two or more step caps, each with its runs (by cap, high first)."""
+    out = {}
+    for algo in _algo_order(runs):
+        group = [r for r in runs if r.algo == algo]
+        if len({r.cap for r in group}) > 1:
+            out[algo] = sorted(group, key=lambda r: (-r.cap, r.seed, r.run_id))
+    return out
+
+
+def plot_step_cap(groups: dict[str, list[Run]], path: Path) -> None:
+    fig, axes = _figure(len(groups), 2, width=12.0)
+    for (algo, group), (left, right) in zip(groups.items(), axes):
+        wl = wr = 1
+        for r in group:
+            label = f"{r.label}" if f"cap {r.cap}" in r.label else f"{r.label}, cap {r.cap}"
+            wl = max(wl, _curve(left, r.episode, r.total_score, r, label=label))
+            steps = np.cumsum(r.total_steps)
+            wr = max(wr, _curve(right, steps, r.total_score, r, label=label))
+        caps = ", ".join(str(c) for c in sorted({r.cap for r in group}, reverse=True))
+        _finish(
+            left, f"{algo}: total score per episode, step caps {caps}", "episode", "total score", wl
+        )
+        _finish(
+            right,
+            f"{algo}: the same against the learning steps taken",
+            "learning steps",
+            "total score",
+            wr,
+        )
+    _save(fig, path)
+
+
+def plot_greedy(runs: list[Run], path: Path) -> None:
+    fig, axes = _figure(1, height=4.0)
+    ax = axes[0, 0]
+    window = 1
+    for r in runs:
+        if len(r.greedy_score):
+            ax.plot(r.greedy_episode, r.greedy_score, "o", color=r.color, alpha=0.5, markersize=4)
+            w = window_for(len(r.greedy_score))
+            window = max(window, w)
+            ax.plot(
+                r.greedy_episode,
+                moving_average(r.greedy_score, w),
+                "-",
+                color=r.color,
+                linewidth=1.6,
+                label=r.label,
+            )
+    for t in sorted({r.optimal_steps for r in runs if r.optimal_steps and len(r.greedy_score)}):
+        ax.axhline(t, color="0.4", linestyle="--", linewidth=1)
+    _finish(
+        ax,
+        "Greedy episodes (no exploration, no updates): total score "
+        "(dashed: T*, a perfect episode's score)",
+        "learning episodes before it",
+        "total score",
+        window,
+    )
+    _save(fig, path)
+
+
+# -- the table ------------------------------------------------------------------------------
+
+
+def _fmt(value: float, digits: int) -> str:
+    return f"{value:,.{digits}f}"
+
+
+def run_row(r: Run) -> list[str]:
+    tail = r.tail()
+    first = r.first_all_tasks()
+    if r.episodes:
+        ts = r.total_score[tail]
+        mean_score = _fmt(float(ts.mean()), 1)
+        mean_steps = _fmt(float(r.total_steps[tail].mean()), 1)
+        mean_avg = _fmt(float(r.average_score[tail].mean()), 3) + ("†" if (ts <= 0).any() else "")
+    else:
+        mean_score = mean_steps = mean_avg = "-"
+    t_star = str(r.optimal_steps) if r.optimal_steps else "?"
+    if len(r.greedy_score):
+        best = int(r.greedy_score.max())
+        at = int(r.greedy_episode[int(r.greedy_score.argmax())])
+        greedy = f"{best:,} / {t_star} (episode {at})"
+    else:
+        greedy = f"no greedy episodes (T* {t_star})"
+    return [
+        r.run_id,
+        r.algo,
+        str(r.seed),
+        str(r.cap),
+        str(r.episodes),
+        str(first) if first is not None else "none",
+        mean_score,
+        mean_steps,
+        mean_avg,
+        greedy,
+    ]
+
+
+TABLE_HEADER = [
+    "run",
+    "algo",
+    "seed",
+    "cap",
+    "episodes",
+    "first episode, all tasks done",
+    "last 10 %: total score",
+    "total steps",
+    "average score",
+    "best greedy score / T*",
+]
+
+
+def markdown(runs: list[Run], made: dict[str, str], skipped: dict[str, str]) -> str:
+    lines = [
+        "# Figures",
+        "",
+        "From " + ", ".join(f"`{r.path}`" for r in runs) + ".",
+        "",
+        "| file | paper | shows |",
+        "|---|---|---|",
+    ]
+    for name in FIGURES:
+        if name in made:
+            lines.append(f"| `{name}` | {made[name]} |")
+        else:
+            lines.append(f"| `{name}` | skipped | {skipped[name]} |")
+    lines += [
+        "",
+        "Each point is one episode's score from the evaluator (learning episodes unless "
+        "said otherwise); the solid lines are a trailing moving average over about 5 % "
+        "of the episodes (at least 3). "
+        f"In `average_score.png` the {AVERAGE_NOTE}.",
+        "",
+        "## Runs",
+        "",
+        f"Means over the last {TAIL_FRACTION:.0%} of each run's learning episodes; "
+        "T* is the optimal episode's number of steps, the total score of a perfect "
+        "episode.",
+        "",
+        "| " + " | ".join(TABLE_HEADER) + " |",
+        "|" + "---|" * len(TABLE_HEADER),
+    ]
+    for r in runs:
+        lines.append("| " + " | ".join(run_row(r)) + " |")
+    if any("†" in run_row(r)[8] for r in runs):
+        lines += [
+            "",
+            "† some of these episodes have a total score <= 0, where the average "
+            "score is not meaningful (§5.2).",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+# -- the command ----------------------------------------------------------------------------
+
+
+def make_figures(runs: list[Run], out: Path) -> tuple[dict[str, str], dict[str, str]]:
+    """Draw every figure that the runs allow into `out`; (made, skipped) by file name."""
+    _label_runs(runs)
+    made, skipped = {}, {}
+    plot_per_algo(
+        runs, out / "total_score.png", "total_score", "total score", "total score per episode"
+    )
+    made["total_score.png"] = "Figures 2, 3, 4 | total score per episode, one panel per algorithm"
+    plot_per_algo(
+        runs, out / "total_steps.png", "total_steps", "total steps", "total steps per episode"
+    )
+    made["total_steps.png"] = (
+        "Figure 6 | total steps per episode, one panel per algorithm; dotted: step cap, dashed: T*"
+    )
+    plot_average(runs, out / "average_score.png")
+    made["average_score.png"] = f"Figure 7 | every run in one panel; {AVERAGE_NOTE}"
+    groups = cap_groups(runs)
+    if groups:
+        plot_step_cap(groups, out / "step_cap.png")
+        made["step_cap.png"] = (
+            "Figures 4 vs 5 | total score of "
+            + ", ".join(groups)
+            + " under different env.max_steps, "
+            "per episode and per learning step"
+        )
+    else:
+        caps = sorted({r.cap for r in runs})
+        skipped["step_cap.png"] = (
+            "no algorithm was run with two different env.max_steps (caps here: "
+            + ", ".join(str(c) for c in caps)
+            + ")"
+        )
+    if any(len(r.greedy_score) for r in runs):
+        plot_greedy(runs, out / "greedy.png")
+        made["greedy.png"] = "- | greedy episodes' total score against T*"
+    else:
+        skipped["greedy.png"] = "no greedy episodes in these recordings (--greedy-every 0)"
+    for name in skipped:  # an old figure would not match this table
+        (out / name).unlink(missing_ok=True)
+    text = markdown(runs, made, skipped)
+    tmp = out / (MARKDOWN + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(out / MARKDOWN)
+    return made, skipped
+
+
+def cmd_figures(args) -> int:
+    from services.cli import UsageError
+
+    out = Path(args.out) if args.out else Path(args.files[0]).parent
+    runs = []
+    try:
+        for paths in recording_groups(args.files):
+            runs.append(load_run(read_recording(paths)))
+    except RecordingError as exc:
+        raise UsageError(str(exc)) from None
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot create it ({exc.strerror})") from None
+    made, skipped = make_figures(runs, out)
+    print(
+        f"{len(runs)} run{'s' if len(runs) != 1 else ''}: wrote "
+        + ", ".join(sorted(made))
+        + f" and {MARKDOWN} to {out}"
+    )
+    for name, why in skipped.items():
+        print(f"skipped {name}: {why}")
+    return 0

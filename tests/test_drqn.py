@@ -1,0 +1,264 @@
+"""The DRQN baseline (`asmq.drqn`): the records keep the rules, the actor is the network,
+runs are seeded, greedy episodes are frozen, and it learns a tiny world."""
+
+import io
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from asmq.config import ConfigError, build_config  # noqa: E402
+from asmq.drqn import START, DRQNTrainer  # noqa: E402
+from asmq.env import PlantProtectionEnv  # noqa: E402
+from asmq.train import EpisodeResult, Trainer, make_trainer, train  # noqa: E402
+from asmq.tree import history_keys  # noqa: E402
+from tests.conftest import short_battery_config  # noqa: E402
+
+# small and quick: updates start after a few dozen ticks
+FAST = {
+    "learner.algo": "drqn",
+    "learner.drqn.hidden": 16,
+    "learner.drqn.embedding": 8,
+    "learner.drqn.segment": 8,
+    "learner.drqn.batch": 4,
+    "learner.drqn.replay_capacity": 2000,
+    "learner.drqn.learning_starts": 50,
+    "learner.drqn.train_every": 4,
+    "learner.drqn.target_every": 10,
+}
+
+
+# fields one move ahead needing one or two sprays: completions and crashes in every episode
+NEAR = {"farm.layout": "1d", "farm.distance_max_m": 120.0, "farm.area_max_m2": 450.0}
+
+
+def drqn_config(**overrides):
+    return short_battery_config(**(FAST | {"env.max_steps": 400} | overrides))
+
+
+def assert_same_records(a, b):
+    assert a.dtype == b.dtype and len(a) == len(b)
+    for name in a.dtype.names:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def replay_through_env(trainer, records):
+    """Check every record against PlantProtectionEnv driven by the recorded actions."""
+    env = PlantProtectionEnv(
+        trainer.dataset.tasks,
+        trainer.dataset.battery_actions,
+        trainer.dataset.reserve_actions,
+        trainer.config.env.max_steps,
+    )
+    for i, r in enumerate(records):
+        assert r["step"] == i and r["node"] == -1
+        assert tuple(r[["task", "y", "x", "sprays", "used"]].item()) == tuple(env.physical)
+        assert r["history_length"] == len(env.history)
+        keys = tuple(r[["energy_key", "vertical_key", "horizontal_key", "task_key"]].item())
+        assert keys == history_keys(env.history)
+        out = env.step(int(r["action"]))
+        assert (r["reward"], r["bootstrap"], r["completed"], r["crashed"]) == (
+            out.reward,
+            out.bootstrap,
+            out.completed,
+            out.crashed,
+        )
+    assert env.done
+    assert np.isnan(records["t1"]).all() and np.isnan(records["t2"]).all()
+    assert (records["ene_size"] == 0).all() and (records["pos_size"] == 0).all()
+    np.testing.assert_array_equal(records["guided"], (records["q"] != 0).any(axis=1))
+    return env
+
+
+def test_records_obey_the_rules_and_carry_the_history_keys():
+    trainer = DRQNTrainer(drqn_config(**NEAR, **{"learner.exploit": 0.8, "seed": 1}))
+    completed = crashed = 0
+    for episode in range(3):
+        result = trainer.run_episode()
+        records = result.records
+        assert (records["episode"] == episode).all()
+        env = replay_through_env(trainer, records)
+        s = result.summary
+        assert s.total_steps == len(records) == env.steps
+        assert s.total_reward == records["reward"].sum()
+        assert s.tasks_completed == records["completed"].sum() and s.crashes == env.crashes
+        assert s.random_steps == records["random"].sum() and s.history_nodes == 0
+        completed += records["completed"].sum()
+        crashed += records["crashed"].sum()
+    assert completed > 0 and crashed > 0 and trainer.updates > 0
+    assert trainer.state.n_nodes == 0
+
+
+def test_the_actor_is_the_network_read_over_the_whole_history():
+    """Q in the records (the actor's carried LSTM state) equals the torch network run from a
+    zero state over the start symbol and the history, markers and crash resets included."""
+    config = drqn_config(
+        **NEAR, **{"learner.drqn.learning_starts": 10**6, "learner.exploit": 0.8, "seed": 1}
+    )  # no update: one network for the whole episode
+    trainer = DRQNTrainer(config)
+    records = trainer.run_episode().records
+    assert records["crashed"].sum() >= 3 and records["completed"].sum() >= 3
+    env = PlantProtectionEnv(trainer.dataset.tasks, 30, 8, config.env.max_steps)
+    hidden = config.learner.drqn.hidden
+    zero = (torch.zeros(1, 1, hidden), torch.zeros(1, 1, hidden))
+    checked = 0
+    for i, r in enumerate(records):
+        if i % 5 == 0 or r["crashed"] or (i and records["crashed"][i - 1]):
+            symbols = torch.tensor([[START, *env.history]])
+            with torch.no_grad():
+                q = trainer.online(symbols, zero)[0, -1].numpy()
+            np.testing.assert_allclose(r["q"], q, rtol=1e-4, atol=1e-5)
+            checked += 1
+        env.step(int(r["action"]))
+    assert checked > 20
+
+
+def test_same_seed_same_run_other_seed_other_run():
+    config = drqn_config()
+    first, again = DRQNTrainer(config), DRQNTrainer(config)
+    for _ in range(2):
+        assert_same_records(first.run_episode().records, again.run_episode().records)
+    assert first.updates > 0
+    assert all(
+        torch.equal(a, b) for a, b in zip(first.online.parameters(), again.online.parameters())
+    )
+    other = DRQNTrainer(config.model_copy(update={"seed": 5}))
+    other.run_episode()
+    assert not np.array_equal(
+        other.run_episode().records["action"], first.run_episode().records["action"]
+    )
+
+
+def test_blocks_join_up_to_the_whole_episode():
+    config = drqn_config()
+    whole, blocks = DRQNTrainer(config), DRQNTrainer(config)
+    whole.run_episode()
+    blocks.run_episode()
+    expected = whole.run_episode().records
+    blocks.start_episode()
+    parts = []
+    while not blocks.episode_done:
+        parts.append(blocks.run_block(37).copy())
+    blocks.finish_episode()
+    assert max(len(p) for p in parts) == 37
+    assert_same_records(np.concatenate(parts), expected)
+
+
+def parameters(trainer):
+    return {k: v.clone() for k, v in trainer.online.state_dict().items()} | {
+        "target." + k: v.clone() for k, v in trainer.target.state_dict().items()
+    }
+
+
+def test_greedy_episodes_are_frozen_and_leave_the_learning_run_unchanged():
+    config = drqn_config()
+    mixed, alone = DRQNTrainer(config), DRQNTrainer(config)
+    for _ in range(3):
+        assert_same_records(mixed.run_episode().records, alone.run_episode().records)
+        before = parameters(mixed)
+        counters = (mixed.head, mixed.learn_steps, mixed.updates, mixed.episode)
+        replay = mixed.r_symbol.copy(), mixed.r_action.copy()
+        rng = mixed.rng.bit_generator.state
+        greedy = mixed.run_episode(greedy=True)
+        assert greedy.summary.greedy and not greedy.records["random"].any()
+        assert greedy.summary.random_steps == 0
+        replay_through_env(mixed, greedy.records)
+        after = parameters(mixed)
+        assert all(torch.equal(before[k], after[k]) for k in before)
+        assert (mixed.head, mixed.learn_steps, mixed.updates, mixed.episode) == counters
+        assert np.array_equal(mixed.r_symbol, replay[0])
+        assert np.array_equal(mixed.r_action, replay[1])
+        assert mixed.rng.bit_generator.state == rng
+    assert_same_records(mixed.run_episode().records, alone.run_episode().records)
+
+
+def test_state_dict_round_trip_continues_the_run_exactly():
+    config = drqn_config()
+    straight, saved = DRQNTrainer(config), DRQNTrainer(config)
+    for _ in range(2):
+        straight.run_episode()
+        saved.run_episode()
+    buffer = io.BytesIO()
+    torch.save(saved.state_dict(), buffer)
+    buffer.seek(0)
+    resumed = DRQNTrainer(config)
+    resumed.load_state_dict(torch.load(buffer, weights_only=True))
+    assert resumed.episode == 2
+    for _ in range(2):
+        assert_same_records(resumed.run_episode().records, straight.run_episode().records)
+
+
+def tiny_world_config(seed):
+    """One field one move ahead, one spray, a 30-action battery, 100 steps per episode."""
+    return build_config(
+        "small",
+        overrides={
+            "learner.algo": "drqn",
+            "farm.tasks": 1,
+            "farm.layout": "1d",
+            "farm.distance_min_m": 120.0,
+            "farm.distance_max_m": 120.0,
+            "farm.area_min_m2": 300.0,
+            "farm.area_max_m2": 450.0,
+            "uav.endurance_min": 5.0,
+            "env.max_steps": 100,
+            "learner.drqn.hidden": 32,
+            "learner.drqn.segment": 16,
+            "learner.drqn.batch": 16,
+            "learner.drqn.learning_starts": 64,
+            "learner.drqn.train_every": 4,
+            "learner.drqn.target_every": 100,
+            "learner.drqn.lr": 5e-4,
+            "seed": seed,
+        },
+    )
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_learning_happens_on_a_tiny_world(seed):
+    config = tiny_world_config(seed)
+    trainer, untrained = DRQNTrainer(config), DRQNTrainer(config)
+    task = trainer.dataset.tasks[0]
+    assert (task.forward, task.right, task.sprays) == (1, 0, 1)
+    start = trainer.run_episode(greedy=True).summary
+    assert not start.terminated  # the untrained greedy policy never sprays the field
+    for _ in range(60):
+        trainer.run_episode()
+    learned = trainer.run_episode(greedy=True)
+    assert learned.summary.terminated and learned.summary.total_steps <= 10
+    # the spray that completes the task: its value rose toward its reward (1), above the rest
+    last = learned.records[-1]
+    assert last["completed"] and last["action"] == 4 and last["reward"] == 1
+    hidden = config.learner.drqn.hidden
+    zero = (torch.zeros(1, 1, hidden), torch.zeros(1, 1, hidden))
+    history = torch.tensor([[START, *learned.records["action"][:-1].tolist()]])
+    with torch.no_grad():
+        before = untrained.online(history, zero)[0, -1, 4].item()
+    others = np.delete(last["q"], 4)
+    assert last["q"][4] > before + 0.15 and last["q"][4] > others.max() + 0.15
+
+
+def test_train_and_make_trainer_pick_the_learner():
+    config = build_config(
+        "small", overrides=FAST | {"episodes": 2, "env.max_steps": 300, "farm.tasks": 3}
+    )
+    results = list(train(config))
+    assert len(results) == 2 and all(isinstance(r, EpisodeResult) for r in results)
+    assert [r.episode for r in results] == [0, 1] and len(results[0].records) > 0
+    assert isinstance(make_trainer(config), DRQNTrainer)
+    assert type(make_trainer(build_config("small"))) is Trainer
+
+
+def test_drqn_config_is_validated():
+    with pytest.raises(ConfigError, match="replay_capacity"):
+        build_config("small", overrides={"learner.drqn.replay_capacity": 10})
+    with pytest.raises(ConfigError, match="device"):
+        build_config("small", overrides={"learner.drqn.device": "tpu"})
+    with pytest.raises(ConfigError, match="lr"):
+        build_config("small", overrides={"learner.drqn.lr": 0})
+    if not torch.cuda.is_available():
+        config = drqn_config(**{"learner.drqn.device": "cuda"})
+        with pytest.raises(ValueError, match="CUDA"):
+            DRQNTrainer(config)
+        assert DRQNTrainer(drqn_config(**{"learner.drqn.device": "auto"})).device.type == "cpu"

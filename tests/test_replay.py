@@ -1,0 +1,356 @@
+"""`asmq replay`: real recordings from `asmq run`, real .rrd files checked with the `rerun`
+CLI (`rerun rrd verify`, `rerun rrd stats`) and read back with `rerun.chunk.RrdReader`."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from schemas import asmq_v1_pb2 as pb
+from services import replay
+from services.mcapio import read_recording
+
+RERUN = Path(sys.executable).parent / "rerun"
+# the CLI as `asmq` runs it (see tests/test_recorder.py for why not `python -m services.cli`)
+ASMQ = [sys.executable, "-c", "import sys; from services.cli import main; sys.exit(main())"]
+SMALL = ["--preset", "small", "--set", "env.max_steps=500", "--greedy-every", "2", "--quiet"]
+
+PER_EPISODE = [f"episodes/{name}" for _, name, _ in replay.SCORE_SERIES + replay.LEARNER_SERIES]
+GREEDY = [f"greedy/{name}" for name in replay.GREEDY_SERIES]
+MAP = ["map/base", "map/fields", "map/task", "map/path", "map/sprays", "map/recharges",
+       "map/greedy_path", "map/uav"]
+PER_STEP = ["steps/q", "steps/t1", "steps/t2", "steps/flags", "steps/score"]
+
+
+def asmq(*args, check=True):
+    result = subprocess.run([*ASMQ, *map(str, args)], capture_output=True, text=True,
+                            timeout=300)
+    if check and result.returncode != 0:
+        raise AssertionError(f"asmq {' '.join(map(str, args))} -> {result.returncode}\n"
+                             f"{result.stdout}\n{result.stderr}")
+    return result
+
+
+def make_run(out: Path, run: str, episodes: int = 3, *extra) -> Path:
+    asmq("run", *SMALL, "--episodes", episodes, "--run", run, "--out", out, *extra)
+    return out / f"{run}.mcap"
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Two small runs (3 learning episodes of 500 steps, greedy every 2) in one folder."""
+    out = tmp_path_factory.mktemp("runs")
+    return make_run(out, "alpha"), make_run(out, "beta", 3, "--seed", 7)
+
+
+def rrd_verify(path: Path) -> None:
+    result = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True,
+                            text=True, timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def rrd_stats(path: Path) -> tuple[dict[str, int], dict[str, int], str]:
+    """(chunks per entity, chunks per timeline, the whole report) from `rerun rrd stats`."""
+    result = subprocess.run([str(RERUN), "rrd", "stats", str(path)], capture_output=True,
+                            text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    text = result.stdout + result.stderr
+
+    def section(title: str) -> dict[str, int]:
+        body = text.split(title, 1)[1].split("\n\n", 1)[0]
+        return {m.group(1): int(m.group(2))
+                for m in re.finditer(r"^(\S+): (\d+)$", body, flags=re.M)}
+
+    return section("Num chunks per entity"), section("Num chunks per index"), text
+
+
+def read_rows(path: Path, static: bool = False) -> dict[str, list]:
+    """Entity path -> its temporal (or static) chunks' record batches, from the .rrd."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, list] = {}
+    for chunk in RrdReader(path).stream():
+        if chunk.is_static == static:
+            out.setdefault(str(chunk.entity_path), []).append(chunk.to_record_batch())
+    return out
+
+
+def column(batches, name: str) -> np.ndarray:
+    return np.concatenate([b.column(name).to_numpy(zero_copy_only=False) for b in batches])
+
+
+def scalars(batches) -> np.ndarray:
+    """The rows' scalars: (rows,) for one series, (rows, k) for k."""
+    rows = np.array([r for b in batches for r in b.column("Scalars:scalars").to_pylist()],
+                    dtype=float)
+    return rows[:, 0] if rows.shape[1] == 1 else rows
+
+
+# -- the .rrd of one run ----------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def alpha_rrd(runs):
+    alpha, _ = runs
+    result = asmq("replay", alpha)
+    out = alpha.with_suffix(".rrd")  # the default: next to the input
+    assert out.is_file(), result.stdout
+    assert f"wrote {out}" in result.stdout
+    return out
+
+
+def test_one_run_verifies_and_has_every_entity_and_timeline(alpha_rrd):
+    rrd_verify(alpha_rrd)
+    entities, timelines, report = rrd_stats(alpha_rrd)
+    for name in PER_EPISODE + GREEDY + MAP + PER_STEP:
+        assert f"/runs/alpha/{name}" in entities, name
+    for timeline in ("episode", "step", "episode_step"):
+        assert timeline in timelines, timeline
+    # the blueprint travels in the file
+    assert "StoreId(Blueprint" in report
+    assert "blueprint" in timelines
+
+
+def test_rows_match_the_recording(alpha_rrd, runs):
+    rec = read_recording(runs[0])
+    rows = read_rows(alpha_rrd)
+    base = "/runs/alpha"
+    total = rec.total_steps
+    evals = list(rec.iter_eval_blocks())
+
+    # only the three timelines, int64, on every temporal chunk
+    from rerun.chunk import RrdReader
+
+    for chunk in RrdReader(alpha_rrd).stream():
+        if chunk.is_static or str(chunk.entity_path).startswith("/__"):
+            continue
+        names = set(chunk.timeline_names)
+        assert {"episode", "step"} <= names <= {"episode", "step", "episode_step"}, (
+            chunk.entity_path, names)
+        batch = chunk.to_record_batch()
+        assert all(str(batch.schema.field(t).type) == "int64" for t in names)
+        if str(chunk.entity_path).startswith(f"{base}/steps/"):
+            assert "episode_step" in names
+
+    # per step: E(s, a) and the flags on every step, in step order on the global timeline
+    score = rows[f"{base}/steps/score"]
+    steps = column(score, "step")
+    assert steps.dtype == np.int64 and np.array_equal(np.sort(steps), np.arange(total))
+    order = np.argsort(steps)
+    expected = np.concatenate([np.array(e.score, dtype=float) for e in evals])
+    assert np.array_equal(scalars(score)[order], expected)
+    flags = rows[f"{base}/steps/flags"]
+    values = scalars(flags)
+    assert values.shape == (total, 3) and set(np.unique(values)) <= {0.0, 1.0}
+    records = rec.step_records()
+    values = values[np.argsort(column(flags, "step"))]
+    assert np.array_equal(values[:, 0], records["guided"])
+    assert np.array_equal(values[:, 1], records["random"])
+    masks = np.concatenate([np.array(e.optimal_mask) for e in evals])
+    assert np.array_equal(values[:, 2], (masks >> records["action"].astype(int)) & 1)
+    episode_step = column(flags, "episode_step")[np.argsort(column(flags, "step"))]
+    assert np.array_equal(episode_step, records["step"])
+
+    # per episode: one row per scored learning episode, on the episode timeline
+    learning = [s for s in rec.scores if not s.greedy]
+    total_score = rows[f"{base}/episodes/total_score"]
+    assert list(column(total_score, "episode")) == [s.episode for s in learning]
+    assert list(scalars(total_score)) == [float(s.total_score) for s in learning]
+    greedy = [s for s in rec.scores if s.greedy]
+    assert greedy, "the fixture runs greedy episodes"
+    assert list(scalars(rows[f"{base}/greedy/total_score"])) == [float(s.total_score)
+                                                                 for s in greedy]
+    nodes = rows[f"{base}/episodes/history_nodes"]
+    assert list(scalars(nodes)) == [float(e.history_nodes) for e in rec.episodes if not e.greedy]
+    assert list(scalars(rows[f"{base}/episodes/optimal_steps"])) == [
+        float(s.optimal_steps) for s in learning]
+
+    # the map: one path per episode, the fields of the dataset
+    paths = rows[f"{base}/map/path"]
+    assert sorted(column(paths, "episode")) == [s.episode for s in learning]
+    fields = read_rows(alpha_rrd, static=True)[f"{base}/map/fields"][0].column("Points2D:positions").to_pylist()[0]
+    tasks = rec.dataset()["tasks"]
+    assert [tuple(p) for p in fields] == [(t["right"], -t["forward"]) for t in tasks]
+
+    # bar charts: Q(s, .) rows where the chart changes, T1/T2 on the tabled steps
+    q = rows[f"{base}/steps/q"]
+    assert column(q, "step").max() < total
+    values = q[0].column("BarChart:values").to_pylist()[0][0]
+    assert values["shape"] == [6]
+
+
+def test_the_blueprint_names_the_views(alpha_rrd):
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(alpha_rrd)
+    (blueprint,) = reader.blueprints()
+    names = []
+    for chunk in reader.stream(store=blueprint):
+        batch = chunk.to_record_batch()
+        for field in batch.schema.names:
+            if field.endswith("display_name"):
+                names += [v for row in batch.column(field).to_pylist() for v in (row or [])]
+    for view in ("Total score E per episode", "History tree size", "alpha: field map",
+                 "alpha: Q(s, ·) f b l r p e", "alpha: T1 (S_ene)", "alpha: T2 (S_pos)"):
+        assert view in names, (view, names)
+
+
+# -- several runs, segments, options ---------------------------------------------------------
+
+
+def test_two_runs_side_by_side(runs, tmp_path):
+    out = tmp_path / "both.rrd"
+    asmq("replay", *runs, "-o", out)
+    rrd_verify(out)
+    entities, timelines, _ = rrd_stats(out)
+    for run in ("alpha", "beta"):
+        for name in PER_EPISODE + MAP + PER_STEP:
+            assert f"/runs/{run}/{name}" in entities, (run, name)
+    assert {"episode", "step", "episode_step"} <= set(timelines)
+
+
+def test_same_run_twice_is_one_tree_and_same_id_twice_gets_a_suffix(runs, tmp_path):
+    alpha, _ = runs
+    out = tmp_path / "once.rrd"
+    asmq("replay", alpha, alpha, "-o", out)
+    entities, _, _ = rrd_stats(out)
+    assert not any(e.startswith("/runs/alpha-2") for e in entities)
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    shutil.copy(alpha, copy / alpha.name)
+    out = tmp_path / "twice.rrd"
+    asmq("replay", alpha, copy / alpha.name, "-o", out, "--steps", "none")
+    entities, _, _ = rrd_stats(out)
+    assert "/runs/alpha/episodes/total_score" in entities
+    assert "/runs/alpha-2/episodes/total_score" in entities
+
+
+def test_steps_option(runs, tmp_path):
+    alpha, _ = runs
+    sizes = {}
+    for mode in ("none", "greedy", "all"):
+        out = tmp_path / f"{mode}.rrd"
+        asmq("replay", alpha, "-o", out, "--steps", mode)
+        sizes[mode] = out.stat().st_size
+        entities, _, _ = rrd_stats(out)
+        # the per-episode series and the map are always there
+        for name in PER_EPISODE + ["map/path", "map/fields"]:
+            assert f"/runs/alpha/{name}" in entities
+        has_steps = any(e.startswith("/runs/alpha/steps/") for e in entities)
+        assert has_steps == (mode != "none"), mode
+        if mode == "greedy":
+            rows = read_rows(out)
+            rec = read_recording(alpha)
+            greedy_steps = sum(b.steps for b in rec.steps if b.greedy)
+            assert len(column(rows["/runs/alpha/steps/score"], "step")) == greedy_steps
+    assert sizes["none"] < sizes["greedy"] < sizes["all"]
+
+
+def test_resumed_run_reads_every_segment(tmp_path):
+    out = tmp_path / "seg"
+    first = make_run(out, "seg", 2, "--checkpoint-every", "1")
+    asmq("run", "--run", "seg", "--resume", "--episodes", 4, "--out", out, "--quiet")
+    assert (out / "seg.part1.mcap").is_file()
+    rrd = tmp_path / "seg.rrd"
+    asmq("replay", first, "-o", rrd)
+    rrd_verify(rrd)
+    rows = read_rows(rrd)
+    rec = read_recording([out / "seg.mcap", out / "seg.part1.mcap"])
+    learning = sorted({s.episode for s in rec.scores if not s.greedy})
+    assert learning == [0, 1, 2, 3]
+    assert sorted(set(column(rows["/runs/seg/episodes/total_score"], "episode"))) == learning
+    steps = column(rows["/runs/seg/steps/score"], "step")
+    assert len(steps) == len(set(steps))  # a superseded block is not replayed twice
+    assert np.array_equal(np.sort(steps), np.arange(len(steps)))
+
+
+def test_truncated_recording_replays_up_to_the_truncation(runs, tmp_path):
+    alpha, _ = runs
+    data = alpha.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    result = asmq("replay", cut)
+    assert "truncated" in result.stderr
+    out = tmp_path / "cut.rrd"
+    rrd_verify(out)
+    entities, _, _ = rrd_stats(out)
+    assert "/runs/alpha/steps/q" in entities
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["missing.mcap"], "no such file"),
+        (["notes.txt"], "not an MCAP file"),
+        (["ok", "-o", "nowhere/out.rrd"], "does not exist"),
+        (["ok", "-o", "out.txt"], "must end in .rrd"),
+        (["ok", "--port", "9999"], "--port goes with --serve-web"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(runs, tmp_path, args, needle):
+    (tmp_path / "notes.txt").write_text("not a recording\n")
+    args = [str(runs[0]) if a == "ok" else a for a in args]
+    result = subprocess.run([*ASMQ, "replay", *args], capture_output=True, text=True,
+                            cwd=tmp_path, timeout=120)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], result.stderr
+    assert not list(tmp_path.glob("*.rrd"))
+
+
+def test_spawn_and_serve_web_are_exclusive(runs):
+    result = asmq("replay", runs[0], "--spawn", "--serve-web", check=False)
+    assert result.returncode == 2
+
+
+# -- the wire decoder -------------------------------------------------------------------------
+
+
+def test_wire_decoder_matches_protobuf():
+    """Replay reads the columns straight off the wire; protobuf itself is the reference,
+    multi-byte varints, negative numbers and zigzag included."""
+    rng = np.random.default_rng(1)
+    n = 257
+    m = pb.StepBlock(seq=300, episode=129, steps=n, first_step=4096, greedy=True,
+                     episode_done=True)
+    m.action.extend(rng.integers(0, 6, n).tolist())
+    for name in ("x", "y", "task"):
+        getattr(m, name).extend(rng.integers(0, 2**32, n).tolist())
+    m.node.extend(rng.integers(-1, 2**31, n).tolist())
+    m.reward.extend(rng.integers(-1, 2, n).tolist())
+    for name in ("guided", "random"):
+        getattr(m, name).extend(rng.integers(0, 2, n).astype(bool).tolist())
+    tabled = rng.integers(0, 2, n).astype(bool)
+    m.tabled.extend(tabled.tolist())
+    m.q.extend(rng.normal(size=6 * n).tolist())
+    m.t1.extend(rng.normal(size=6 * int(tabled.sum())).tolist())
+    m.t2.extend(rng.normal(size=6 * int(tabled.sum())).tolist())
+    data = m.SerializeToString()
+    replay._Wire(data)  # the fast path reads it (no fallback)
+    block = replay.decode_block(data)
+    assert (block.seq, block.episode, block.first_step, block.greedy, block.done) == (
+        300, 129, 4096, True, True)
+    for name in ("action", "x", "y", "task", "guided", "random", "tabled"):
+        assert np.array_equal(getattr(block, name), np.array(getattr(m, name))), name
+    assert np.array_equal(block.q, np.array(m.q, dtype=np.float32).reshape(n, 6))
+    assert np.array_equal(block.t1, np.array(m.t1, dtype=np.float32).reshape(-1, 6))
+    e = pb.EvalStepBlock(seq=300, steps=n)
+    e.score.extend(rng.integers(-2**31, 2**31, n).tolist())
+    e.optimal_mask.extend(rng.integers(0, 64, n).tolist())
+    seq, steps, score, mask = replay.decode_eval(e.SerializeToString())
+    assert (seq, steps) == (300, n)
+    assert np.array_equal(score, np.array(e.score)) and np.array_equal(mask,
+                                                                       np.array(e.optimal_mask))
+    # a block with no steps, and the fallback for a malformed one
+    empty = replay.decode_block(pb.StepBlock(seq=1).SerializeToString())
+    assert empty.steps == 0 and empty.seq == 1
+    from services.mcapio import RecordingError
+
+    with pytest.raises(RecordingError):
+        replay.decode_block(data[:-3])
