@@ -46,12 +46,20 @@ def main() -> None:
     wait_s = float(sys.argv[3]) if len(sys.argv) > 3 else 75.0
     web_port, devtools_port = free_port(), free_port()
     viewer = subprocess.Popen([sys.executable, "-m", "services.cli", "replay", str(recording),
-                               "--serve-web", "--port", str(web_port)])
+                               "--serve-web", "--port", str(web_port), "-o",
+                               str(Path(tempfile.mkdtemp()) / "replay.rrd")],
+                              stdout=subprocess.PIPE, text=True)
     profile = tempfile.mkdtemp(prefix="chromium-")
     browser = None
     try:
-        url = f"http://127.0.0.1:{web_port}"
-        wait_for_http(url, 60)
+        url = ""
+        for line in viewer.stdout:  # "web viewer: http://127.0.0.1:PORT/?url=... (Ctrl-C ...)"
+            if line.startswith("web viewer: "):
+                url = line.split()[2]
+                break
+        if not url.startswith("http://127.0.0.1:"):
+            raise SystemExit("asmq replay --serve-web did not print its viewer URL")
+        wait_for_http(f"http://127.0.0.1:{web_port}", 60)
         browser = subprocess.Popen([
             "chromium", "--headless", "--no-sandbox", "--disable-gpu-sandbox",
             "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",

@@ -2,47 +2,63 @@
 
 Reads each run's recording (every segment of it: given `RUN.mcap`, also `RUN.part1.mcap`,
 ...; a later segment supersedes an earlier one from its `start_seq` on, as in `asmq
-verify`), and writes one Rerun recording (.rrd) holding every run given, each under its own
-entity tree, with a blueprint stored in the file so the viewer opens on a useful layout.
+verify`; a truncated file is read up to the truncation) and writes one Rerun recording
+(.rrd) holding every run given, each under its own entity tree, with a blueprint stored in
+the file so that the viewer opens on a useful layout.
 
 Timelines (int64 sequences; every scalar is float64, as `rerun rrd verify` wants):
   `episode`       the episode number (a greedy episode k is the frozen policy after k
                   learning episodes: it shares k with learning episode k)
   `step`          the global step index across the run (all episodes, greedy ones included,
                   in block order); a per-episode row sits at its episode's first step
-  `episode_step`  the step within the episode (per-step rows only)
+  `episode_step`  the step within the episode (on the per-step rows; a per-episode value
+                  has no step within its episode)
 
-Entity tree, per run (`runs/{run}`, the run id; `-2`, `-3`, ... when two runs share one):
+Entity tree, per run (`runs/{run}`: the run id, `_` for anything but letters, digits and
+`_.-`, with `-2`, `-3`, ... when two inputs share an id):
   episodes/{total_score, average_score, total_steps, optimal_steps (T*), tasks_completed,
-            crashes, history_nodes, guided_steps, random_steps}      Scalars, per episode
+            crashes, history_nodes, guided_steps, random_steps}  Scalars, per learning episode
   greedy/{total_score, average_score, total_steps, tasks_completed, crashes}
-                                                       Scalars, per greedy episode
+                                                 Scalars, per greedy episode
   map/base, map/fields                  Points2D, static: the base at the origin, each
-                                        task's field at (right, forward)
-  map/task                              Points2D: the current task's field, when it changes
-  map/path, map/greedy_path             LineStrips2D per episode: the UAV's path (broken
-                                        where it jumps back to base), on `episode`
-  map/sprays, map/recharges             Points2D per episode: where it sprayed (p) and
-  map/greedy_sprays, map/greedy_recharges                     recharged (e)
+                                        task's field at (right, forward), labelled k
+  map/task                              Points2D: the current task's field, a row wherever
+                                        the task changes
+  map/path, map/greedy_path             LineStrips2D, a row per episode: the UAV's path
+                                        (broken where it jumps back to base)
+  map/sprays, map/recharges,            Points2D, a row per episode: where it sprayed (p)
+  map/greedy_sprays, map/greedy_recharges                   and recharged (e)
   map/uav                               Points2D per step: the UAV's position, its class
-                                        the action taken there (labelled f b l r p e by
-                                        the map's AnnotationContext)
-  steps/q                               BarChart per step: Q(s, .) over f b l r p e
-  steps/t1, steps/t2                    BarChart: the temporary table, on the steps whose
-                                        state was not guided (cleared on the next guided
-                                        step)
-  steps/flags                           Scalars per step: guided, random, optimal (the
-                                        action is in the evaluator's optimal set), 0 or 1
+                                        the action taken there (the map's AnnotationContext
+                                        labels and colours them)
+  steps/q                               BarChart: Q(s, .) over f b l r p e
+  steps/t1, steps/t2                    BarChart: the temporary tables from S_ene and S_pos,
+                                        on the steps whose state was not guided (an empty
+                                        row clears the chart on a guided step)
+  steps/flags                           Scalars per step, three series: guided, random,
+                                        optimal (the action is in the evaluator's optimal
+                                        set), 0 or 1
   steps/score                           Scalars per step: E(s, a)
+
+A bar chart shows the latest row at the time cursor, so its rows are logged only at the steps
+where it changes (Q(s, .) is all zeros on every unguided step): what the viewer shows at any
+step is the same as with a row on every step, for a fraction of the file.
 
 The map is drawn with forward pointing up: 2-D views draw y downward, so the positions are
 stored as (right, -forward).
 
-Everything is logged columnar (`send_columns`) in chunks of about 4096 rows, block by block
-as the recording is read: memory stays flat however long the run is (one episode's path is
-the largest thing held). `--steps` picks which episodes get per-step rows (`all`,
-`greedy`, `none`; `auto`, the default, is `all` up to 2 M steps and `greedy` beyond): the
-per-step rows are most of the file, about 60 bytes a step.
+Blueprint: on the left a grid of the per-episode curves, every run's series in the same
+views (learning episodes as lines, greedy ones as diamonds); then one column per run (tabs
+beyond three runs): the field map, Q(s, .), T1 and T2, and E(s, a) and the flags in a
+window of STEP_WINDOW steps either side of the time cursor. The time panel opens on the
+`episode` timeline; switch it to `step` to follow one step at a time.
+
+Everything is logged columnar (`send_columns`), block by block as the recording is read:
+bar charts in chunks of about 4096 rows, the per-step scalars and points in chunks of about
+16384, the map one row per episode. Memory stays flat however long the run is: a few chunks,
+one episode's path and a bounded backlog of the file writer. `--steps` picks which episodes
+get per-step rows (`all`, `greedy`, `none`; `auto`, the default, is `all` up to 2 M steps
+and `greedy` beyond); they are most of the file, about 60 bytes a step.
 """
 
 from __future__ import annotations
@@ -68,10 +84,10 @@ BAR_ROWS = 4096  # rows per BarChart chunk (rerun rrd verify slows down as they 
 SERIES_ROWS = 16384  # rows per chunk of the per-step scalars and points
 MAP_EPISODES = 256  # episodes per chunk of the map's paths and marks
 MAP_POINTS = 1 << 18  # ... or path points
+FLUSH_STEPS = 1048576  # per-step rows sent between two waits for the file writer
 AUTO_ALL_STEPS = 2_000_000  # --steps auto: per-step rows for every episode up to this
 STEP_MODES = ("auto", "all", "greedy", "none")
 DEFAULT_WEB_PORT = 9090
-ACTION_NAMES = ("f", "b", "l", "r", "p", "e")
 STEP_WINDOW = 300  # steps the per-step plot shows around the time cursor
 
 # one colour per run (the per-episode curves of several runs share their views)
@@ -227,6 +243,7 @@ class _Types:
             _empty_array(union.field(i).type) for i in range(union.num_fields)
         ]
         self.f32_index = names.index("F32")
+        self.fixed: dict[tuple[int, int], tuple] = {}  # tensor_array's parts, by (n, k)
 
     @classmethod
     def get(cls) -> _Types:
@@ -250,27 +267,26 @@ def tensor_array(values: np.ndarray):
     values = np.ascontiguousarray(values, dtype=np.float32)
     n, k = values.shape
     shape_f, names_f, buffer_f = (t.tensor.field(i) for i in range(3))
-    shape = pa.ListArray.from_arrays(
-        pa.array(np.arange(n + 1, dtype=np.int32)),
-        pa.array(np.full(n, k, np.uint64)),
-        type=shape_f.type,
-    )
-    names = pa.nulls(n, names_f.type)
+    fixed = t.fixed.get((n, k))
+    if fixed is None:  # what depends on n and k alone: the same for most chunks
+        fixed = (
+            pa.ListArray.from_arrays(pa.array(np.arange(n + 1, dtype=np.int32)),
+                                     pa.array(np.full(n, k, np.uint64)), type=shape_f.type),
+            pa.nulls(n, names_f.type),
+            pa.array(np.arange(0, n * k + 1, k, dtype=np.int32)),
+            [None, pa.py_buffer(np.full(n, t.f32_code, np.int8)),
+             pa.py_buffer(np.arange(n, dtype=np.int32))],
+        )
+        if len(t.fixed) > 64:
+            t.fixed.clear()
+        t.fixed[(n, k)] = fixed
+    shape, names, f32_offsets, buffers = fixed
     union = buffer_f.type
-    f32 = pa.ListArray.from_arrays(
-        pa.array(np.arange(0, n * k + 1, k, dtype=np.int32)),
-        pa.array(values.reshape(-1), type=pa.float32()),
-        type=union.field(t.f32_index).type,
-    )
+    f32 = pa.ListArray.from_arrays(f32_offsets, pa.array(values.reshape(-1), type=pa.float32()),
+                                   type=union.field(t.f32_index).type)
     children = list(t.union_children_empty)
     children[t.f32_index] = f32
-    buffer = pa.Array.from_buffers(
-        union,
-        n,
-        [None, pa.py_buffer(np.full(n, t.f32_code, np.int8)),
-         pa.py_buffer(np.arange(n, dtype=np.int32))],
-        children=children,
-    )
+    buffer = pa.Array.from_buffers(union, n, buffers, children=children)
     return pa.StructArray.from_arrays([shape, names, buffer], fields=[shape_f, names_f, buffer_f])
 
 
@@ -394,7 +410,14 @@ class _Wire:
             if wire == 0:
                 self.scalars[number], pos = _varint(data, pos, end)
             elif wire == 2:
-                length, pos = _varint(data, pos, end)
+                if pos + 1 < end and data[pos] < 0x80:  # lengths below 128
+                    length = data[pos]
+                    pos += 1
+                elif pos + 2 < end and data[pos + 1] < 0x80:  # ... and below 16384
+                    length = (data[pos] & 0x7F) | data[pos + 1] << 7
+                    pos += 2
+                else:
+                    length, pos = _varint(data, pos, end)
                 if pos + length > end:
                     raise ValueError("truncated field")
                 self.fields[number] = (pos, length)
@@ -412,7 +435,8 @@ class _Wire:
         return raw.view(bool)
 
     def floats(self, number: int, n: int) -> np.ndarray:
-        return self._bytes(number, 4 * n, n).view("<f4").astype(np.float32)
+        # a read-only view of the message (the columns are concatenated, so copied, later)
+        return self._bytes(number, 4 * n, n).view("<f4")
 
     def _bytes(self, number: int, size: int | None, n: int) -> np.ndarray:
         where = self.fields.get(number)
@@ -654,6 +678,15 @@ class _Rows:
         ])
 
 
+def _rows_equal(values: np.ndarray) -> np.ndarray:
+    """Whether each row of a (n, 6) float32 array is bitwise the row before (n - 1)."""
+    words = np.ascontiguousarray(values, dtype=np.float32).view(np.uint64)  # (n, 3)
+    same = words[1:, 0] == words[:-1, 0]
+    same &= words[1:, 1] == words[:-1, 1]
+    same &= words[1:, 2] == words[:-1, 2]
+    return same
+
+
 def _expand(values: np.ndarray, present: np.ndarray) -> np.ndarray:
     """Rows for the present steps -> one row per step (zeros where absent)."""
     if len(values) == len(present):
@@ -712,8 +745,8 @@ class _StepBuffer:
             last_present, last = self.last.get(name, (False, None))
             changed[0] = present[0] != last_present or (
                 present[0] and not np.array_equal(values[0], last))
-            changed[1:] = (present[1:] != present[:-1]) | (
-                present[1:] & np.any(values[1:] != values[:-1], axis=1))
+            same = _rows_equal(values)  # (bitwise: -0.0 and 0.0 differ, NaN equals NaN)
+            changed[1:] = (present[1:] != present[:-1]) | (present[1:] & ~same)
             self.last[name] = (bool(present[-1]), values[-1].copy())
             if not changed.any():
                 continue
@@ -1110,6 +1143,7 @@ def replay(runs: list[list[Path]] | list[Recording], out: str | Path, steps: str
             buffer = _StepBuffer(rr_rec, base)
             marks = _TaskMarks(rr_rec, base, fields)
             maps = _EpisodeMap(rr_rec, base)
+            unflushed = 0
             for block in reader.blocks():
                 stats.steps += block.steps
                 marks.add(block)
@@ -1117,6 +1151,12 @@ def replay(runs: list[list[Path]] | list[Recording], out: str | Path, steps: str
                 if mode == "all" or (mode == "greedy" and block.greedy):
                     buffer.add(block)
                     stats.step_rows += block.steps
+                    unflushed += block.steps
+                    if unflushed >= FLUSH_STEPS:
+                        # wait for the file writer now and then, so that what it has yet to
+                        # write stays bounded when it falls behind
+                        rr_rec.flush()
+                        unflushed = 0
             buffer.flush()
             marks.flush()
             maps.finish()
@@ -1167,11 +1207,13 @@ def cmd_replay(args) -> int:
         for path in stats.truncated:
             print(f"note: {path} is truncated (its writer was killed); replayed up to there",
                   file=sys.stderr)
-        modes = ", ".join(f"{run}: {m}" for run, m in stats.modes.items())
+        chosen = set(stats.modes.values())
+        modes = chosen.pop() if len(chosen) == 1 else ", ".join(
+            f"{run} {m}" for run, m in stats.modes.items())
         print(
             f"wrote {out} ({format_size(stats.bytes)}): {len(stats.runs)} "
             f"run{'s' if len(stats.runs) != 1 else ''}, {stats.steps:,} steps "
-            f"({stats.step_rows:,} with per-step rows; --steps {modes}), "
+            f"({stats.step_rows:,} with per-step rows: {modes}), "
             f"{stats.episodes:,} episodes (+{stats.greedy_episodes} greedy), "
             f"{stats.steps / max(stats.seconds, 1e-9):,.0f} steps/s"
         )

@@ -354,3 +354,33 @@ def test_wire_decoder_matches_protobuf():
 
     with pytest.raises(RecordingError):
         replay.decode_block(data[:-3])
+
+
+def test_spawn_and_serve_web_bind_loopback_only(runs, tmp_path, monkeypatch, capsys):
+    """The viewer and the web server get 127.0.0.1 and the written file (the processes
+    themselves are stand-ins here: no display, and no port left open by a test)."""
+    from services.cli import main
+
+    started = []
+
+    class FakeProcess:
+        pid = 4242
+
+        def __init__(self, cmd, **kwargs):
+            started.append(cmd)
+
+        def wait(self, timeout=None):
+            return 0
+
+    monkeypatch.setattr(replay.subprocess, "Popen", FakeProcess)
+    out = tmp_path / "view.rrd"
+    assert main(["replay", str(runs[0]), "-o", str(out), "--steps", "none", "--spawn"]) == 0
+    assert out.is_file()
+    assert main(["replay", str(runs[0]), "-o", str(out), "--steps", "none", "--serve-web",
+                 "--port", "19555"]) == 0
+    spawn, serve = started
+    assert spawn[-1] == str(out) and spawn[spawn.index("--bind") + 1] == "127.0.0.1"
+    assert "--serve-web" in serve and serve[serve.index("--bind") + 1] == "127.0.0.1"
+    assert serve[serve.index("--web-viewer-port") + 1] == "19555"
+    assert serve[serve.index("--port") + 1] == "19556" and serve[-1] == str(out)
+    assert "http://127.0.0.1:19555/?url=" in capsys.readouterr().out

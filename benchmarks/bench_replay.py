@@ -1,0 +1,120 @@
+"""Replay speed and memory: MCAP recording -> .rrd with every per-step row.
+
+    python benchmarks/bench_replay.py --episodes 40 200
+
+Records one paper-preset run per size with `asmq run` (greedy episodes every 10) into a
+temporary folder, then replays each in fresh subprocesses (`--steps all`, so every step
+gets its bar charts, flags, E(s, a) and UAV position), twice per process, and prints, per
+size: steps, the replay's own time (reading, decoding, logging and writing the .rrd;
+start-up and imports left out) and rate for the second ("warm") replay, its CPU time as a
+rate (the process's, all threads: the figure that other load on this 2-core machine
+disturbs least), the first ("cold") replay's rate, the bytes per step of the .rrd, and the
+process's peak resident memory beside its resident memory before any replay. Memory should
+stay flat: the larger recording should peak about where the smaller one does. Then the
+whole `asmq replay` command (start-up and imports included) on the largest size.
+Target (issue 4): at least 1 M steps/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+TARGET = 1_000_000
+
+# The child: imports first (not timed), then the replay twice (the first pays the one-time
+# costs: lazy imports inside rerun, the recording stream's threads), then its figures as JSON.
+CHILD = r"""
+import json, os, resource, sys, time
+import numpy, pyarrow, rerun, rerun.blueprint
+from services.mcapio import read_recording
+from services.replay import replay
+
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+rec = read_recording(sys.argv[1])
+out = {}
+for name in ("cold", "warm"):
+    path = f"{sys.argv[2]}.{name}.rrd"
+    c0 = cpu()
+    stats = replay([rec.paths], path, steps="all", recordings=[rec])
+    out[name] = {"seconds": stats.seconds, "cpu": cpu() - c0}
+    out["steps"], out["bytes"] = stats.steps, stats.bytes
+    os.unlink(path)
+out["rss_before_kib"] = before
+out["rss_peak_kib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps(out))
+"""
+
+
+def record(folder: Path, episodes: int) -> Path:
+    run = f"bench{episodes}"
+    subprocess.run(
+        [sys.executable, "-c", "import sys; from services.cli import main; sys.exit(main())",
+         "run", "--preset", "paper", "--episodes", str(episodes), "--run", run, "--out",
+         str(folder), "--quiet"],
+        check=True, capture_output=True,
+    )
+    return folder / f"{run}.mcap"
+
+
+def replay_in_child(mcap: Path, out: Path) -> dict:
+    result = subprocess.run([sys.executable, "-c", CHILD, str(mcap), str(out)],
+                            check=True, capture_output=True, text=True)
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, nargs="+", default=[40, 200],
+                        help="paper-preset recording sizes, in learning episodes")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="replays per size; the fastest is reported, memory is the most")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        rows = []
+        for episodes in args.episodes:
+            mcap = record(folder, episodes)
+            runs = [replay_in_child(mcap, folder / f"r{episodes}.{i}")
+                    for i in range(args.repeat)]
+            rows.append((
+                episodes, runs[0]["steps"], runs[0]["bytes"],
+                min(r["warm"]["seconds"] for r in runs), min(r["warm"]["cpu"] for r in runs),
+                min(r["cold"]["seconds"] for r in runs),
+                max(r["rss_peak_kib"] for r in runs), max(r["rss_before_kib"] for r in runs),
+            ))
+        started = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-c", "import sys; from services.cli import main; sys.exit(main())",
+             "replay", str(mcap), "-o", str(folder / "cli.rrd"), "--steps", "all", "--quiet"],
+            check=True,
+        )
+        cli_wall = time.perf_counter() - started
+    print(f"asmq replay, paper preset, --steps all; best of {args.repeat} processes "
+          "(warm: a second replay in the same process; memory: the highest peak)")
+    print(f"{'episodes':>8} {'steps':>11} {'warm s':>7} {'steps/s':>11} {'steps/cpu-s':>12} "
+          f"{'cold steps/s':>13} {'B/step':>7} {'peak RSS':>9} {'RSS before':>11} "
+          f"{'growth':>7}")
+    for episodes, steps, size, warm, cpu, cold, peak, before in rows:
+        print(f"{episodes:>8} {steps:>11,} {warm:>7.2f} {steps / warm:>11,.0f} "
+              f"{steps / cpu:>12,.0f} {steps / cold:>13,.0f} {size / steps:>7.1f} "
+              f"{peak / 1024:>6.0f} MB {before / 1024:>8.0f} MB {(peak - before) / 1024:>4.0f} MB")
+    steps = rows[-1][1]
+    print(f"whole `asmq replay` command, {steps:,} steps: {cli_wall:.2f} s "
+          f"({steps / cli_wall:,.0f} steps/s, start-up and imports included)")
+    rate = max(r[1] / r[3] for r in rows)
+    print(f"target {TARGET:,} steps/s: {'met' if rate >= TARGET else 'NOT met'} "
+          f"(best {rate:,.0f} steps/s, warm)")
+
+
+if __name__ == "__main__":
+    main()
