@@ -7,9 +7,10 @@ is made of ordinary recordings: everything in its report is computed from them, 
 
 - `quick`: the small preset, 300 episodes (drqn: 30), 3 seeds: minutes on two cores.
 - `paper`: the paper's world, 10,000 episodes, 3 seeds, plus the paper's side questions:
-  `asm` with a 5000-step cap, and `asm` with the paper's sampled similarity
-  (200 past states). `drqn` runs `--drqn-episodes` episodes (default 200): as many as the
-  budget allows on a CPU, stated in the report.
+  `asm` with a 5000-step cap, and `asm` with the paper's sampled similarity (200 past
+  states; 1,000 episodes, since its random look-ups make it ~30x slower). `drqn` runs
+  `--drqn-episodes` episodes (default 200): as many as the budget allows on a CPU, stated
+  in the report.
 """
 
 from __future__ import annotations
@@ -75,8 +76,10 @@ def plan(kind: str, seeds: int, episodes: int | None, drqn_episodes: int | None,
     if kind == "paper" and "asm" in learners:
         study.runs.append(RunSpec(f"{kind}-asm-cap5000-s0", "asm", 0, episodes, preset,
                                   ("--set", "env.max_steps=5000"), "5000-step cap"))
-        study.runs.append(RunSpec(f"{kind}-asm-sampled-s0", "asm", 0, episodes, preset,
-                                  ("--set", "learner.similarity=sampled"),
+        # Sampled mode draws 200 random past states per unguided step: random memory
+        # access over a tree of tens of millions of nodes, about 30x slower per step.
+        study.runs.append(RunSpec(f"{kind}-asm-sampled-s0", "asm", 0, min(episodes, 1000),
+                                  preset, ("--set", "learner.similarity=sampled"),
                                   "sampled similarity (200 past states)"))
     return study
 
