@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import pytest
 from hypothesis import settings
@@ -39,3 +41,9 @@ def small_config():
 @pytest.fixture
 def small_dataset(small_config):
     return generate_dataset(small_config)
+
+
+def run_asmq(*args, cwd=None, timeout: float = 300) -> subprocess.CompletedProcess:
+    """`asmq ARGS...` as a user runs it: a real process, its exit code and its output."""
+    return subprocess.run([sys.executable, "-m", "services.cli", *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd, timeout=timeout)

@@ -1,20 +1,10 @@
 """The `asmq` command as a user runs it: a real process, its exit code and its output."""
 
 import json
-import subprocess
-import sys
 
 import pytest
 
-
-def asmq(*args, cwd=None):
-    return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        timeout=300,
-    )
+from tests.conftest import run_asmq as asmq
 
 
 def test_train_writes_the_summary(tmp_path):

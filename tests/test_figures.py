@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from services.figures import FIGURES, Run, make_figures, moving_average, window_for
+from tests.conftest import run_asmq as asmq
 
 SMALL = ["--preset", "small", "--episodes", "6", "--greedy-every", "3", "--quiet"]
 RUNS = {  # run id -> (algo, step cap)
@@ -18,16 +19,6 @@ RUNS = {  # run id -> (algo, step cap)
     "q500": ("q", 500),
     "asm400": ("asm", 400),
 }
-
-
-def asmq(*args, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=kw.pop("timeout", 240),
-        **kw,
-    )
 
 
 @pytest.fixture(scope="module")

@@ -7,13 +7,13 @@ from __future__ import annotations
 import json
 import shlex
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from services.mcapio import read_recording
+from tests.conftest import run_asmq
 
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / "recordings" / "sample.mcap"
@@ -21,14 +21,7 @@ README = ROOT / "recordings" / "README.md"
 
 
 def asmq(*args, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=kw.pop("timeout", 240),
-        cwd=ROOT,
-        **kw,
-    )
+    return run_asmq(*args, cwd=ROOT, **kw)
 
 
 def readme_command() -> list[str]:

@@ -16,14 +16,10 @@ from asmq.config import build_config
 from asmq.train import Trainer
 from services.mcapio import read_recording, segment_paths
 from services.transport import free_port
+from tests.conftest import run_asmq as asmq
 
 RERUN = Path(sys.executable).parent / "rerun"
 SMALL = ["--preset", "small", "--set", "env.max_steps=600", "--set", "farm.tasks=6"]
-
-
-def asmq(*args, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
-                          text=True, timeout=kw.pop("timeout", 240), **kw)
 
 
 def spawn(*args) -> subprocess.Popen:

@@ -1,12 +1,6 @@
 """`asmq study`: real recorded runs, then a report computed from them alone."""
 
-import subprocess
-import sys
-
-
-def asmq(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
-                          text=True, timeout=300, cwd=cwd)
+from tests.conftest import run_asmq as asmq
 
 
 def test_quick_study_records_every_run_and_reports_from_the_recordings(tmp_path):
