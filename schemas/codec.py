@@ -78,18 +78,14 @@ def _packed_fields(columns, numbers, zigzag):
     return out[:pos]
 
 
-def _varints(values: np.ndarray, zigzag: bool) -> np.ndarray:
-    """Packed varint bytes (no tag) of one int64 array."""
-    field = _packed_fields(values.reshape(1, -1), np.array([0]), np.array([zigzag]))
-    # drop the tag (one byte for field 0) and the length varint
-    i = 1
-    while field[i] & 0x80:
-        i += 1
-    return field[i + 1 :]
-
-
 def _varint(value: int) -> bytes:
-    return _varints(np.array([value], dtype=np.int64), False).tobytes()
+    """One non-negative varint (a tag or a length)."""
+    out = bytearray()
+    while value >= 0x80:
+        out.append(value & 0x7F | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
 
 
 def _field(name: str, payload: bytes) -> bytes:
