@@ -37,6 +37,10 @@ class EpisodeScore:
         }
 
 
+# The fields the oracle needs per step: the physical state before the action, and the action.
+SCORED_COLUMNS = ("task", "y", "x", "sprays", "used", "action")
+
+
 class Scorer:
     """The oracle's tables for one dataset, reused for every episode."""
 
@@ -48,24 +52,17 @@ class Scorer:
     def for_dataset(cls, dataset: Dataset) -> Scorer:
         return cls(dataset.tasks, dataset.battery_actions, dataset.reserve_actions)
 
+    def score_columns(self, columns) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(E, Π* bitmask, C*) per step from the columns task, y, x, sprays, used and action
+        (a mapping of arrays: step records, or a block's decoded columns)."""
+        t = self.tables
+        physical = [np.asarray(columns[name], dtype=np.int64) for name in SCORED_COLUMNS]
+        return score_steps(t.at_field, t.fresh, t.forward, t.right, t.need, t.battery,
+                           t.reserve, *physical)
+
     def score_records(self, records: np.ndarray):
         """(E per step, Π* bitmask per step) for any step records."""
-        t = self.tables
-        scores, optimal, _ = score_steps(
-            t.at_field,
-            t.fresh,
-            t.forward,
-            t.right,
-            t.need,
-            t.battery,
-            t.reserve,
-            records["task"].astype(np.int64),
-            records["y"].astype(np.int64),
-            records["x"].astype(np.int64),
-            records["sprays"].astype(np.int64),
-            records["used"].astype(np.int64),
-            records["action"].astype(np.int64),
-        )
+        scores, optimal, _ = self.score_columns(records)
         return scores, optimal
 
     def score_episode(self, records: np.ndarray) -> EpisodeScore:

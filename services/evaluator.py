@@ -20,8 +20,7 @@ import time
 import numpy as np
 
 from asmq.dataset import Dataset
-from asmq.metrics import Scorer
-from asmq.oracle import score_steps
+from asmq.metrics import SCORED_COLUMNS, Scorer
 from schemas import asmq_v1_pb2 as pb
 from schemas.codec import encode_eval_block
 from services.transport import (
@@ -35,7 +34,6 @@ from services.transport import (
     run_key,
 )
 
-SCORED = ("task", "y", "x", "sprays", "used", "action")
 TRAINER_GONE_S = 3.0  # no steps and no trainer token this long: the trainer died
 
 
@@ -65,13 +63,8 @@ class Evaluator:
 
     def score_block(self, payload: bytes) -> None:
         msg = pb.StepBlockForScoring.FromString(payload)
-        columns = {name: np.array(getattr(msg, name), dtype=np.int64) for name in SCORED}
-        t = self.scorer.tables
-        scores, optimal, remaining = score_steps(
-            t.at_field, t.fresh, t.forward, t.right, t.need, t.battery, t.reserve,
-            columns["task"], columns["y"], columns["x"], columns["sprays"], columns["used"],
-            columns["action"],
-        )  # fmt: skip
+        columns = {name: getattr(msg, name) for name in SCORED_COLUMNS}
+        scores, optimal, remaining = self.scorer.score_columns(columns)
         self.pub_steps.put(encode_eval_block(msg.seq, msg.episode, msg.greedy, msg.first_step,
                                              scores, optimal, remaining))
         tally = self.tallies.setdefault((msg.episode, msg.greedy), EpisodeTally())
