@@ -153,7 +153,7 @@ def test_trainer_waits_for_its_consumers_with_a_clear_message(tmp_path):
 def test_a_slow_recorder_makes_the_trainer_wait_and_loses_nothing(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     common = ["--run", "slow", "--connect", endpoint]
-    throttle_s, episodes = 0.01, 300  # one 1024-step block per episode
+    throttle_s, episodes = 0.01, 1000  # one 1024-step block (~100 kB) per episode
     trainer = spawn("trainer", "--preset", "small", "--set", "env.max_steps=1024", "--episodes",
                     str(episodes), "--greedy-every", "0", "--run", "slow", "--listen", endpoint,
                     "--checkpoint-dir", str(tmp_path))
@@ -164,9 +164,10 @@ def test_a_slow_recorder_makes_the_trainer_wait_and_loses_nothing(tmp_path):
     assert recorder.wait(60) == 0 and evaluator.wait(60) == 0
     report = trainer.stderr.read()
     published = float(report.split("published in ")[1].split(" s")[0])
-    # Unthrottled, these episodes publish in about half a second. The recorder's queue and
-    # Zenoh's buffers take the first hundred or so blocks; after that a recorder needing
-    # 10 ms a block holds the trainer back, for most of the 3 s it needs in all.
+    # Unthrottled, these episodes publish in a second or two. The recorder's queue and
+    # Zenoh's buffers take a few hundred blocks (tens of MB); after that a recorder needing
+    # 10 ms a block holds the trainer back, for most of the 10 s it needs in all. (With
+    # 300 blocks the buffers alone could absorb the run, and the test was flaky.)
     assert published >= 0.3 * episodes * throttle_s, report
     recording = read_recording([tmp_path / "slow.mcap"])
     assert [b.seq for b in recording.steps] == list(range(episodes))
