@@ -32,8 +32,8 @@ TARGET = 1_000_000
 CHILD = r"""
 import json, os, resource, sys, time
 import numpy, pyarrow, rerun, rerun.blueprint
-from services.mcapio import read_recording
-from services.replay import replay
+from asmq.services.recording.reader import read_recording
+from asmq.services.tools.replay import replay
 
 def cpu():
     r = resource.getrusage(resource.RUSAGE_SELF)
@@ -58,7 +58,7 @@ print(json.dumps(out))
 def record(folder: Path, episodes: int) -> Path:
     run = f"bench{episodes}"
     subprocess.run(
-        [sys.executable, "-c", "import sys; from services.cli import main; sys.exit(main())",
+        [sys.executable, "-c", "import sys; from asmq.services.cli import main; sys.exit(main())",
          "run", "--preset", "paper", "--episodes", str(episodes), "--run", run, "--out",
          str(folder), "--quiet"],
         check=True, capture_output=True,
@@ -94,7 +94,7 @@ def main() -> None:
             ))
         started = time.perf_counter()
         subprocess.run(
-            [sys.executable, "-c", "import sys; from services.cli import main; sys.exit(main())",
+            [sys.executable, "-c", "import sys; from asmq.services.cli import main; sys.exit(main())",
              "replay", str(mcap), "-o", str(folder / "cli.rrd"), "--steps", "all", "--quiet"],
             check=True,
         )

@@ -20,9 +20,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from asmq.services.recording.reader import read_recording
+
 from asmq.config import build_config
 from asmq.train import Trainer
-from services.mcapio import read_recording
 
 
 def unrecorded_rate(algo: str, episodes: int) -> float:
@@ -38,7 +39,7 @@ def recorded_run(algo: str, episodes: int, out: Path) -> tuple[float, float, int
     """(steady steps/s, wall seconds, steps, bytes on disk) of one `asmq run`."""
     started = time.perf_counter()
     subprocess.run(
-        [sys.executable, "-m", "services.cli", "run", "--algo", algo, "--episodes", str(episodes),
+        [sys.executable, "-m", "asmq", "run", "--algo", algo, "--episodes", str(episodes),
          "--greedy-every", "0", "--run", "bench", "--out", str(out), "--quiet"],
         check=True, capture_output=True,
     )

@@ -45,7 +45,7 @@ def main() -> None:
     recording, out = Path(sys.argv[1]), Path(sys.argv[2])
     wait_s = float(sys.argv[3]) if len(sys.argv) > 3 else 75.0
     web_port, devtools_port = free_port(), free_port()
-    viewer = subprocess.Popen([sys.executable, "-m", "services.cli", "replay", str(recording),
+    viewer = subprocess.Popen([sys.executable, "-m", "asmq", "replay", str(recording),
                                "--serve-web", "--port", str(web_port), "-o",
                                str(Path(tempfile.mkdtemp()) / "replay.rrd")],
                               stdout=subprocess.PIPE, text=True)

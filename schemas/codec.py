@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from asmq.schemas import asmq_v1_pb2 as pb
 
 from asmq.records import STEP_DTYPE
-from schemas import asmq_v1_pb2 as pb
 
 # (record field, proto field name, kind): the integer and bool columns, as packed varints
 # (a packed bool is one byte 0/1, the same as a varint).

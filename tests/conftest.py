@@ -45,5 +45,5 @@ def small_dataset(small_config):
 
 def run_asmq(*args, cwd=None, timeout: float = 300) -> subprocess.CompletedProcess:
     """`asmq ARGS...` as a user runs it: a real process, its exit code and its output."""
-    return subprocess.run([sys.executable, "-m", "services.cli", *map(str, args)],
+    return subprocess.run([sys.executable, "-m", "asmq", *map(str, args)],
                           capture_output=True, text=True, cwd=cwd, timeout=timeout)

@@ -18,8 +18,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-
-from services.transport import free_port
+from asmq.services.transport import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = yaml.safe_load((ROOT / "compose.yaml").read_text())
@@ -67,7 +66,9 @@ def test_every_service_builds_from_the_repo_dockerfile():
     assert re.search(r"^RUN pip install \.", dockerfile, re.M)
     assert re.search(r'^ENTRYPOINT \["asmq"\]', dockerfile, re.M)
     ignored = (ROOT / ".dockerignore").read_text().split()
-    assert ".venv" in ignored and ".git" in ignored and "recordings" in ignored
+    assert ".venv" in ignored and ".git" in ignored and "recordings/*" in ignored
+    # ... except the sample, which the wheel ships as package data (asmq/data/sample.mcap)
+    assert "!recordings/sample.mcap" in ignored
 
 
 def localize(cmd: list[str], port: int, recordings: Path) -> list[str]:
@@ -81,7 +82,7 @@ def localize(cmd: list[str], port: int, recordings: Path) -> list[str]:
 
 
 def asmq(args: list[str], log: Path) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=ROOT,
+    return subprocess.Popen([sys.executable, "-m", "asmq", *args], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=log.open("w"), text=True)
 
 
@@ -123,7 +124,7 @@ def test_compose_commands_run_the_demo_end_to_end(tmp_path):
                 proc.wait()
     recording = recordings / f"{RUN_ID}.mcap"
     assert recording.is_file()
-    verify = subprocess.run([sys.executable, "-m", "services.cli", "verify", str(recording)],
+    verify = subprocess.run([sys.executable, "-m", "asmq", "verify", str(recording)],
                             cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert verify.returncode == 0, verify.stdout + verify.stderr
     assert verify.stdout.startswith("ok:"), verify.stdout

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from asmq.services.tools.figures import FIGURES, Run, make_figures, moving_average, window_for
 
-from services.figures import FIGURES, Run, make_figures, moving_average, window_for
 from tests.conftest import run_asmq as asmq
 
 SMALL = ["--preset", "small", "--episodes", "6", "--greedy-every", "3", "--quiet"]
@@ -29,7 +29,7 @@ def recordings(tmp_path_factory) -> dict[str, Path]:
             [
                 sys.executable,
                 "-m",
-                "services.cli",
+                "asmq",
                 "run",
                 *SMALL,
                 "--algo",

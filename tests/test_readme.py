@@ -19,7 +19,7 @@ def test_ci_runs_the_readme_test_command():
 
 
 def test_readme_main_command_names_real_flags():
-    from services.cli import build_parser
+    from asmq.services.cli import build_parser
 
     run_command, _ = setup_commands()
     args = run_command.split("&&", 1)[1].split()

@@ -18,25 +18,25 @@ import time
 from pathlib import Path
 
 import pytest
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.codec import encode_eval_block, encode_step_block
+from asmq.services import transport
+from asmq.services.cli import main as cli_main
+from asmq.services.recording.errors import RecordingError
+from asmq.services.recording.reader import read_recording
+from asmq.services.recording.segments import segment_paths
 
 from asmq import __version__
 from asmq.config import build_config
 from asmq.dataset import generate_dataset
 from asmq.metrics import Scorer
 from asmq.train import Trainer
-from schemas import asmq_v1_pb2 as pb
-from schemas.codec import encode_eval_block, encode_step_block
-from services import transport
-from services.cli import main as cli_main
-from services.mcapio import RecordingError, read_recording, segment_paths
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_ID = "rec-test"
 PREFIX = transport.DEFAULT_PREFIX
 RERUN = Path(sys.executable).parent / "rerun"
-# `python -m services.cli` would run the CLI as __main__, whose UsageError is another class
-# than the services.cli.UsageError the commands raise; import it the way `asmq` does.
-ASMQ = [sys.executable, "-c", "import sys; from services.cli import main; sys.exit(main())"]
+ASMQ = [sys.executable, "-c", "import sys; from asmq.services.cli import main; sys.exit(main())"]
 
 
 @functools.cache

@@ -11,14 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from schemas import asmq_v1_pb2 as pb
-from services import replay
-from services.mcapio import read_recording
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.services.recording.reader import read_recording
+from asmq.services.tools import replay
 
 RERUN = Path(sys.executable).parent / "rerun"
-# the CLI as `asmq` runs it (see tests/test_recorder.py for why not `python -m services.cli`)
-ASMQ = [sys.executable, "-c", "import sys; from services.cli import main; sys.exit(main())"]
+ASMQ = [sys.executable, "-c", "import sys; from asmq.services.cli import main; sys.exit(main())"]
 SMALL = ["--preset", "small", "--set", "env.max_steps=500", "--greedy-every", "2", "--quiet"]
 
 PER_EPISODE = [f"episodes/{name}" for _, name, _ in replay.SCORE_SERIES + replay.LEARNER_SERIES]
@@ -350,7 +348,7 @@ def test_wire_decoder_matches_protobuf():
     # a block with no steps, and the fallback for a malformed one
     empty = replay.decode_block(pb.StepBlock(seq=1).SerializeToString())
     assert empty.steps == 0 and empty.seq == 1
-    from services.mcapio import RecordingError
+    from asmq.services.recording.errors import RecordingError
 
     with pytest.raises(RecordingError):
         replay.decode_block(data[:-3])
@@ -359,7 +357,7 @@ def test_wire_decoder_matches_protobuf():
 def test_spawn_and_serve_web_bind_loopback_only(runs, tmp_path, monkeypatch, capsys):
     """The viewer and the web server get 127.0.0.1 and the written file (the processes
     themselves are stand-ins here: no display, and no port left open by a test)."""
-    from services.cli import main
+    from asmq.services.cli import main
 
     started = []
 

@@ -15,15 +15,14 @@ import time
 from pathlib import Path
 
 import pytest
-
-from schemas import asmq_v1_pb2 as pb
-from services.transport import Endpoints, free_port, open_session, publisher, run_key
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.services.transport import Endpoints, free_port, open_session, publisher, run_key
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def asmq(*args: str, **kwargs) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=ROOT,
+    return subprocess.Popen([sys.executable, "-m", "asmq", *args], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
 
 
@@ -88,7 +87,7 @@ def test_router_port_in_use_is_one_line_and_exit_1():
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        out = subprocess.run([sys.executable, "-m", "services.cli", "router", "--listen",
+        out = subprocess.run([sys.executable, "-m", "asmq", "router", "--listen",
                               f"tcp/127.0.0.1:{port}"], cwd=ROOT, capture_output=True,
                              text=True, timeout=30)
     assert out.returncode == 1
@@ -98,7 +97,7 @@ def test_router_port_in_use_is_one_line_and_exit_1():
 
 
 def test_router_rejects_a_bad_locator():
-    out = subprocess.run([sys.executable, "-m", "services.cli", "router", "--listen", "7447"],
+    out = subprocess.run([sys.executable, "-m", "asmq", "router", "--listen", "7447"],
                          cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
 
@@ -210,6 +209,6 @@ def test_watch_exits_1_when_the_trainer_leaves_without_an_end(fake_run):
 
 
 def test_watch_run_and_all_together_is_a_usage_error():
-    out = subprocess.run([sys.executable, "-m", "services.cli", "watch", "--run", "x", "--all"],
+    out = subprocess.run([sys.executable, "-m", "asmq", "watch", "--run", "x", "--all"],
                          cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1

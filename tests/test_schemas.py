@@ -5,11 +5,16 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.codec import (
+    decode_eval_block,
+    decode_step_block,
+    encode_eval_block,
+    encode_step_block,
+)
 
 from asmq.config import build_config
 from asmq.train import Trainer
-from schemas import asmq_v1_pb2 as pb
-from schemas.codec import decode_eval_block, decode_step_block, encode_eval_block, encode_step_block
 from tests.conftest import short_battery_config
 
 SCHEMAS = Path(__file__).resolve().parents[1] / "schemas"

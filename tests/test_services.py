@@ -11,11 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from asmq.services.recording.reader import read_recording
+from asmq.services.recording.segments import segment_paths
+from asmq.services.transport import free_port
 
 from asmq.config import build_config
 from asmq.train import Trainer
-from services.mcapio import read_recording, segment_paths
-from services.transport import free_port
 from tests.conftest import run_asmq as asmq
 
 RERUN = Path(sys.executable).parent / "rerun"
@@ -23,7 +24,7 @@ SMALL = ["--preset", "small", "--set", "env.max_steps=600", "--set", "farm.tasks
 
 
 def spawn(*args) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "services.cli", *args],
+    return subprocess.Popen([sys.executable, "-m", "asmq", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -178,7 +179,7 @@ def test_a_slow_recorder_makes_the_trainer_wait_and_loses_nothing(tmp_path):
 
 def test_ctrl_c_stops_asmq_run_cleanly_with_a_usable_file(tmp_path):
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "run", "--preset", "paper", "--episodes", "5000",
+        [sys.executable, "-m", "asmq", "run", "--preset", "paper", "--episodes", "5000",
          "--run", "stopped", "--out", str(tmp_path), "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )

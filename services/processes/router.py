@@ -15,13 +15,13 @@ import signal
 import sys
 import threading
 
-from services.transport import Endpoints, open_session
+from asmq.services.transport import Endpoints, open_session
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 
 def _check_locator(locator: str) -> None:
-    from services.cli import UsageError
+    from asmq.services.cli.common import UsageError
 
     proto, sep, address = locator.partition("/")
     if not sep or not proto or not address:

@@ -1,74 +1,18 @@
-"""The `asmq` command line: one subcommand per job.
-
-Every command validates its inputs up front and exits with status 2 and one line on
-stderr when they are wrong; a traceback means a bug.
-"""
+"""`asmq train`, `asmq dataset`, `asmq theory`: the science in this process, no services."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
-from pathlib import Path
 
-EXIT_USAGE = 2
-# Each service module has `register(subparsers)`, adding its subcommand(s) with a `func`.
-SERVICE_MODULES = ("services.trainer", "services.evaluator", "services.recorder", "services.verify",
-                   "services.run", "services.router", "services.watch", "services.figures",
-                   "services.replay", "services.study")
-
-
-class UsageError(Exception):
-    """Bad input from the user: printed as one line, exit status 2."""
-
-
-def _parse_set(pairs: list[str]) -> dict[str, object]:
-    import yaml
-
-    out: dict[str, object] = {}
-    for pair in pairs:
-        if "=" not in pair:
-            raise UsageError(f"--set expects KEY=VALUE (e.g. farm.tasks=20), got {pair!r}")
-        key, value = pair.split("=", 1)
-        out[key.strip()] = yaml.safe_load(value)
-    return out
-
-
-def _run_config(args):
-    from asmq.config import ConfigError, build_config
-
-    overrides = _parse_set(args.set or [])
-    for flag, dotted in (("algo", "learner.algo"), ("episodes", "episodes"), ("seed", "seed")):
-        value = getattr(args, flag, None)
-        if value is not None:
-            overrides[dotted] = value
-    try:
-        return build_config(args.preset, args.config, overrides)
-    except ConfigError as exc:
-        raise UsageError(str(exc)) from None
-
-
-def _load_dataset(args, config):
-    from asmq.dataset import Dataset, DatasetError, generate_dataset
-
-    if not getattr(args, "dataset", None):
-        return generate_dataset(config)
-    try:
-        return Dataset.load(args.dataset)
-    except DatasetError as exc:
-        raise UsageError(str(exc)) from None
-
-
-def _check_writable(path: str | None) -> Path | None:
-    if path is None:
-        return None
-    out = Path(path)
-    if not out.parent.exists():
-        raise UsageError(f"cannot write {out}: folder {out.parent} does not exist")
-    if out.is_dir():
-        raise UsageError(f"cannot write {out}: it is a folder")
-    return out
+from asmq.services.cli.common import (
+    UsageError,
+    add_config_flags,
+    check_writable,
+    load_dataset,
+    run_config,
+)
 
 
 def cmd_train(args) -> int:
@@ -78,9 +22,9 @@ def cmd_train(args) -> int:
     from asmq.metrics import Scorer
     from asmq.train import make_trainer
 
-    config = _run_config(args)
-    summary_path = _check_writable(args.summary)
-    dataset = _load_dataset(args, config)
+    config = run_config(args)
+    summary_path = check_writable(args.summary)
+    dataset = load_dataset(args, config)
     try:
         trainer = make_trainer(config, dataset)
     except ConfigError as exc:
@@ -153,8 +97,8 @@ def _print_train_report(config, dataset, episodes, total_steps, elapsed, summary
 def cmd_dataset(args) -> int:
     from asmq.dataset import generate_dataset
 
-    config = _run_config(args)
-    out = _check_writable(args.output)
+    config = run_config(args)
+    out = check_writable(args.output)
     dataset = generate_dataset(config)
     dataset.save(out)
     moves = [t.moves for t in dataset.tasks]
@@ -175,76 +119,19 @@ def cmd_theory(args) -> int:
     return 0
 
 
-def _add_config_flags(parser: argparse.ArgumentParser, with_learner: bool = True) -> None:
-    from asmq.config import ALGOS, PRESETS
-
-    parser.add_argument(
-        "--preset",
-        default="paper",
-        choices=sorted(PRESETS),
-        help="starting point for the config (default: paper)",
-    )
-    parser.add_argument("--config", metavar="FILE", help="YAML or TOML file over the preset")
-    parser.add_argument(
-        "--set",
-        action="append",
-        metavar="KEY=VALUE",
-        help="override one field, e.g. --set learner.alpha=0.2 (repeatable)",
-    )
-    if with_learner:
-        parser.add_argument("--algo", choices=ALGOS, help="learner (default: asm)")
-        parser.add_argument("--episodes", type=int, help="number of episodes")
-        parser.add_argument("--seed", type=int, help="the learner's random seed")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="asmq",
-        description="Approximate State Matching Q-learning for a plant-protection UAV.",
-    )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
+def register(sub) -> None:
     p = sub.add_parser("train", help="train a learner headless, with a progress bar")
-    _add_config_flags(p)
+    add_config_flags(p)
     p.add_argument("--dataset", metavar="FILE", help="a dataset file from `asmq dataset`")
     p.add_argument("--summary", metavar="FILE", help="write per-episode metrics as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("dataset", help="generate the task list and save it as JSON")
-    _add_config_flags(p, with_learner=False)
+    add_config_flags(p, with_learner=False)
     p.add_argument("-o", "--output", required=True, metavar="FILE")
     p.set_defaults(func=cmd_dataset)
 
     p = sub.add_parser("theory", help="check the paper's Theorems 2 and 3 by enumeration")
     p.add_argument("--max-length", type=int, default=8, help="longest history enumerated")
     p.set_defaults(func=cmd_theory)
-
-    import importlib
-
-    for name in SERVICE_MODULES:
-        importlib.import_module(name).register(sub)
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    from services.transport import TransportError
-
-    try:
-        return args.func(args)
-    except UsageError as exc:
-        print(f"asmq {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except TransportError as exc:
-        print(f"asmq {args.command}: error: {exc}", file=sys.stderr)
-        return 1
-
-
-if __name__ == "__main__":
-    # Run as `python -m services.cli`, this file is `__main__`; the commands raise
-    # `services.cli.UsageError`, so hand over to that module's `main`.
-    from services.cli import main as _main
-
-    sys.exit(_main())

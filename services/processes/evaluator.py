@@ -18,12 +18,9 @@ import sys
 import time
 
 import numpy as np
-
-from asmq.dataset import Dataset
-from asmq.metrics import SCORED_COLUMNS, Scorer
-from schemas import asmq_v1_pb2 as pb
-from schemas.codec import encode_eval_block
-from services.transport import (
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.codec import encode_eval_block
+from asmq.services.transport import (
     TransportError,
     add_network_flags,
     alive_roles,
@@ -33,6 +30,9 @@ from services.transport import (
     publisher,
     run_key,
 )
+
+from asmq.dataset import Dataset
+from asmq.metrics import SCORED_COLUMNS, Scorer
 
 TRAINER_GONE_S = 3.0  # no steps and no trainer token this long: the trainer died
 

@@ -19,14 +19,9 @@ import math
 from collections import defaultdict
 from dataclasses import dataclass, field
 
-from services.mcapio import (
-    BlockInfo,
-    Recording,
-    RecordingError,
-    read_recording,
-    recording_groups,
-    segment_file_name,
-)
+from asmq.services.recording.errors import RecordingError
+from asmq.services.recording.reader import BlockInfo, Recording, read_recording
+from asmq.services.recording.segments import recording_groups, segment_file_name
 
 MAX_LISTED = 8
 
@@ -304,7 +299,7 @@ def _episodes(keys) -> str:
 
 
 def cmd_verify(args) -> int:
-    from services.cli import UsageError
+    from asmq.services.cli.common import UsageError
 
     recordings = []
     try:

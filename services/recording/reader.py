@@ -1,270 +1,28 @@
-"""Recordings: one MCAP file per run segment, written bytes in / bytes out, read back as one.
+"""Reading recordings: every segment of a run as one `Recording`.
 
-Writer (`RecordingWriter`): zstd chunks, protobuf schemas (each schema's data is a
-`FileDescriptorSet` holding `asmq_v1.proto`), one channel per topic (`/steps`, ...), the
-payloads exactly as they travelled on Zenoh. The run config is also MCAP metadata
-(`asmq.run`) and the dataset an attachment (`dataset.json`), so a file is self-contained.
-A background thread closes the chunk being filled at least every `flush_interval` seconds,
-so a killed writer loses at most about that much; `close()` writes the summary.
-
-Reader (`read_recording`): the stream (non-seeking) reader, so a file whose writer was
-killed (no summary, a truncated last chunk) reads up to the truncation, which is
-remembered. One pass collects the small messages and an index of the step blocks; the
-blocks themselves are read again, lazily, by `Recording.iter_step_blocks()`.
-
-Segment n > 0 of a run is written to `{run_id}.part{n}.mcap` next to `{run_id}.mcap`.
+The stream (non-seeking) reader, so a file whose writer was killed (no summary, a truncated
+last chunk) reads up to the truncation, which is remembered. One pass collects the small
+messages and an index of the step blocks; the blocks themselves are read again, lazily, by
+`Recording.iter_step_blocks()`.
 """
 
 from __future__ import annotations
 
 import json
-import re
-import threading
-import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
-from google.protobuf import descriptor_pb2
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.services.recording.errors import DATASET_ATTACHMENT, METADATA_NAME, RecordingError
+from asmq.services.recording.segments import SEGMENT_NAME
 from mcap.records import Attachment, Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
-from schemas import asmq_v1_pb2 as pb
+__all__ = ["BlockInfo", "RawMessage", "Recording", "RecordingError", "SegmentFile",
+           "read_recording"]
 
-MESSAGE_ENCODING = "protobuf"
-METADATA_NAME = "asmq.run"
-DATASET_ATTACHMENT = "dataset.json"
-FLUSH_INTERVAL_S = 0.5
-CHUNK_SIZE = 1 << 20
-
-# MCAP topic -> protobuf message class (the Zenoh key below the run, with a leading slash).
-TOPIC_TYPES: dict[str, type] = {
-    "/config": pb.RunConfig,
-    "/steps": pb.StepBlock,
-    "/episodes": pb.LearnerEpisode,
-    "/eval/steps": pb.EvalStepBlock,
-    "/eval/episodes": pb.EpisodeScore,
-    "/end": pb.RunEnd,
-    "/eval/end": pb.EvalEnd,
-}
-
-_SEGMENT_NAME = re.compile(r"^(?P<run>.+?)(?:\.part(?P<n>\d+))?\.mcap$")
-
-
-class RecordingError(ValueError):
-    """A recording that cannot be read or written, worded as one line for the user."""
-
-
-def segment_file_name(run_id: str, segment: int) -> str:
-    return f"{run_id}.mcap" if segment == 0 else f"{run_id}.part{segment}.mcap"
-
-
-def segment_paths(path: str | Path) -> list[Path]:
-    """Every segment file of the run that `path` belongs to, in segment order.
-
-    `recordings/RUN.mcap` (or `recordings/RUN.part2.mcap`) gives `RUN.mcap` (when it
-    exists), then `RUN.part1.mcap`, `RUN.part2.mcap`, ... as found. `path` itself is always
-    in the list, so a missing file still reaches the reader and its error."""
-    path = Path(path)
-    match = _SEGMENT_NAME.match(path.name)
-    if not match:
-        return [path]
-    run = match.group("run")
-    found: dict[int, Path] = {}
-    base = path.with_name(f"{run}.mcap")
-    if base.is_file():
-        found[0] = base
-    if path.parent.is_dir():
-        for candidate in path.parent.glob(f"{glob_escape(run)}.part*.mcap"):
-            m = _SEGMENT_NAME.match(candidate.name)
-            if m and m.group("run") == run and m.group("n") is not None:
-                found[int(m.group("n"))] = candidate
-    own = int(match.group("n") or 0)
-    found.setdefault(own, path)
-    return [found[n] for n in sorted(found)]
-
-
-def recording_groups(files) -> list[list[Path]]:
-    """The given files, each widened to every segment of its run, without repeats (so
-    naming a run's first file, or all of its files, reads the run once)."""
-    groups: list[list[Path]] = []
-    seen: set[tuple[str, ...]] = set()
-    for name in files:
-        paths = segment_paths(name)
-        key = tuple(str(p.resolve()) for p in paths)
-        if key not in seen:
-            seen.add(key)
-            groups.append(paths)
-    return groups
-
-
-def glob_escape(text: str) -> str:
-    return re.sub(r"([*?\[])", r"[\1]", text)
-
-
-def file_descriptor_set() -> bytes:
-    """The schema data of every channel: a FileDescriptorSet holding asmq_v1.proto."""
-    fds = descriptor_pb2.FileDescriptorSet()
-    pb.DESCRIPTOR.CopyToProto(fds.file.add())
-    return fds.SerializeToString()
-
-
-# -- writing ------------------------------------------------------------------------------
-
-
-class RecordingWriter:
-    """One segment's MCAP file. Thread-safe; flushes a chunk at least every
-    `flush_interval` seconds while messages come in."""
-
-    def __init__(
-        self,
-        path: str | Path,
-        run_config: pb.RunConfig | bytes,
-        flush_interval: float = FLUSH_INTERVAL_S,
-        chunk_size: int = CHUNK_SIZE,
-    ):
-        if isinstance(run_config, (bytes, bytearray, memoryview)):
-            config_bytes = bytes(run_config)
-            config = pb.RunConfig.FromString(config_bytes)
-        else:
-            config = run_config
-            config_bytes = config.SerializeToString()
-        self.path = Path(path)
-        self.config = config
-        try:
-            self._file = open(self.path, "xb")  # never overwrite a recording
-        except FileExistsError:
-            raise RecordingError(f"{self.path} already exists; refusing to overwrite it") from None
-        except OSError as exc:
-            raise RecordingError(f"cannot write {self.path}: {exc.strerror}") from None
-        self._lock = threading.Lock()
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._schema_data = file_descriptor_set()
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
-        self._sequence: dict[str, int] = {}
-        self._last_time = 0
-        self._dirty = False
-        self._closed = False
-        self._interval = flush_interval
-        self._last_flush = time.monotonic()
-        self.messages = 0
-        self.bytes_in = 0
-        self._writer.start(profile="asmq", library=f"asmq {config.asmq_version}".strip())
-        now = time.time_ns()
-        self._writer.add_metadata(
-            METADATA_NAME,
-            {
-                "run_id": config.run_id,
-                "segment": str(config.segment),
-                "start_episode": str(config.start_episode),
-                "start_seq": str(config.start_seq),
-                "greedy_every": str(config.greedy_every),
-                "asmq_version": config.asmq_version,
-                "created_unix_ns": str(config.created_unix_ns),
-                "config_json": config.config_json,
-            },
-        )
-        self._writer.add_attachment(
-            create_time=config.created_unix_ns or now,
-            log_time=now,
-            name=DATASET_ATTACHMENT,
-            media_type="application/json",
-            data=config.dataset_json.encode(),
-        )
-        # The config travels as the first message too, exactly as it was received.
-        self._write_locked("/config", config_bytes, now)
-        self._writer.flush()
-        self._dirty = False
-        self._stop = threading.Event()
-        self._flusher = threading.Thread(
-            target=self._flush_loop, args=(flush_interval,), name="mcap-flush", daemon=True
-        )
-        self._flusher.start()
-
-    def _channel(self, topic: str) -> int:
-        channel = self._channels.get(topic)
-        if channel is None:
-            if topic not in TOPIC_TYPES:
-                raise ValueError(
-                    f"unknown topic {topic!r}; expected one of {', '.join(TOPIC_TYPES)}"
-                )
-            name = TOPIC_TYPES[topic].DESCRIPTOR.full_name
-            schema = self._schemas.get(name)
-            if schema is None:
-                schema = self._writer.register_schema(name, MESSAGE_ENCODING, self._schema_data)
-                self._schemas[name] = schema
-            channel = self._writer.register_channel(topic, MESSAGE_ENCODING, schema)
-            self._channels[topic] = channel
-            self._sequence[topic] = 0
-        return channel
-
-    def _write_locked(self, topic: str, payload: bytes, log_time_ns: int | None) -> None:
-        channel = self._channel(topic)
-        # log times never go backwards (the wall clock can), so every timeline stays sorted
-        t = time.time_ns() if log_time_ns is None else int(log_time_ns)
-        t = max(t, self._last_time)
-        self._last_time = t
-        seq = self._sequence[topic]
-        self._sequence[topic] = seq + 1
-        self._writer.add_message(
-            channel, log_time=t, data=payload, publish_time=t, sequence=seq & 0xFFFFFFFF
-        )
-        self._dirty = True
-        self.messages += 1
-        self.bytes_in += len(payload)
-
-    def write(self, topic: str, payload: bytes, log_time_ns: int | None = None) -> None:
-        """Append one message to `topic` (e.g. "/steps"), the payload as it came."""
-        with self._lock:
-            if self._closed:
-                raise RecordingError(f"{self.path} is closed")
-            self._write_locked(topic, bytes(payload), log_time_ns)
-            # Under steady traffic the writer flushes here; the thread covers quiet times.
-            if time.monotonic() - self._last_flush >= self._interval:
-                self._flush_locked()
-
-    def _flush_locked(self) -> None:
-        if not self._closed and self._dirty:
-            self._writer.flush()
-            self._dirty = False
-        self._last_flush = time.monotonic()
-
-    def flush(self) -> None:
-        """Close the chunk being filled and hand it to the OS."""
-        with self._lock:
-            self._flush_locked()
-
-    def _flush_loop(self, interval: float) -> None:
-        while not self._stop.wait(interval):
-            self.flush()
-
-    def close(self) -> None:
-        """Finish the file: last chunk, indexes and summary."""
-        with self._lock:
-            if self._closed:
-                return
-            self._closed = True
-        self._stop.set()
-        if self._flusher is not threading.current_thread():
-            self._flusher.join()
-        self._writer.finish()
-        self._file.close()
-
-    @property
-    def closed(self) -> bool:
-        return self._closed
-
-    def __enter__(self) -> RecordingWriter:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-# -- reading ------------------------------------------------------------------------------
 
 
 class RawMessage(NamedTuple):
@@ -372,7 +130,7 @@ class Recording:
         """Each StepBlock in file order: (message, STEP_DTYPE records) with `decode`, else
         the message alone. One block in memory at a time."""
         if decode:
-            from schemas.codec import decode_step_block
+            from asmq.schemas.codec import decode_step_block
 
             for raw in self.iter_raw("/steps"):
                 yield decode_step_block(raw.data)
@@ -549,13 +307,5 @@ def _peek_segment(path: Path) -> int:
                 return pb.RunConfig.FromString(record.data).segment
             except Exception:
                 return 0
-    m = _SEGMENT_NAME.match(path.name)
+    m = SEGMENT_NAME.match(path.name)
     return int(m.group("n") or 0) if m else 0
-
-
-def format_size(n: int) -> str:
-    for unit in ("B", "kB", "MB", "GB"):
-        if n < 1000 or unit == "GB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1000
-    return f"{n} B"

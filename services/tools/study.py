@@ -46,7 +46,7 @@ class RunSpec:
 
     def command(self, out: Path, greedy_every: int) -> list[str]:
         # A checkpoint costs O(tree), gigabytes on a paper run: every 10 minutes is plenty.
-        return [sys.executable, "-m", "services.cli", "run", "--preset", self.preset,
+        return [sys.executable, "-m", "asmq", "run", "--preset", self.preset,
                 "--algo", self.algo, "--seed", str(self.seed), "--episodes", str(self.episodes),
                 "--greedy-every", str(greedy_every), "--run", self.name, "--out", str(out),
                 "--checkpoint-seconds", "600", "--quiet", *self.extra]
@@ -180,8 +180,9 @@ def results_table(rows: list[dict]) -> str:
 
 def report(study_dir: Path, title: str, timings: dict | None = None) -> str:
     """Figures and tables of every recording in the study, as Markdown."""
-    from services import figures
-    from services.mcapio import read_recording, segment_paths
+    from asmq.services.recording.reader import read_recording
+    from asmq.services.recording.segments import segment_paths
+    from asmq.services.tools import figures
 
     recordings = sorted(p for p in (study_dir / "recordings").glob("*.mcap")
                         if ".part" not in p.name)
@@ -230,7 +231,7 @@ def write_into(doc: Path, kind: str, generated: str) -> None:
 
 
 def cmd_study(args) -> int:
-    from services.cli import UsageError
+    from asmq.services.cli.common import UsageError
 
     out = Path(args.out or f"studies/{args.kind}")
     learners = tuple(args.learners)

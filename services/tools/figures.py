@@ -27,13 +27,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from services.mcapio import (
-    Recording,
-    RecordingError,
-    read_recording,
-    recording_groups,
-)
+from asmq.services.recording.errors import RecordingError
+from asmq.services.recording.reader import Recording, read_recording
+from asmq.services.recording.segments import recording_groups
 
 FIGURES = ("total_score.png", "total_steps.png", "average_score.png", "step_cap.png", "greedy.png")
 MARKDOWN = "figures.md"
@@ -493,7 +489,7 @@ def make_figures(runs: list[Run], out: Path) -> tuple[dict[str, str], dict[str, 
 
 
 def cmd_figures(args) -> int:
-    from services.cli import UsageError
+    from asmq.services.cli.common import UsageError
 
     out = Path(args.out) if args.out else Path(args.files[0]).parent
     runs = []

@@ -24,9 +24,11 @@ import threading
 import time
 from pathlib import Path
 
-from schemas import asmq_v1_pb2 as pb
-from services import transport
-from services.mcapio import RecordingError, RecordingWriter, format_size, segment_file_name
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.services import transport
+from asmq.services.recording.errors import RecordingError
+from asmq.services.recording.segments import format_size, segment_file_name
+from asmq.services.recording.writer import RecordingWriter
 
 QUEUE_MESSAGES = 256  # samples waiting for the writer before Zenoh is made to wait
 CONFIG_QUERY_EVERY_S = 1.0
@@ -71,7 +73,7 @@ def register(subparsers) -> None:
 
 
 def _usage(message: str):
-    from services.cli import UsageError
+    from asmq.services.cli.common import UsageError
 
     return UsageError(message)
 

@@ -76,8 +76,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from services.mcapio import Recording, RecordingError, read_recording, segment_paths
+from asmq.services.recording.errors import RecordingError
+from asmq.services.recording.reader import Recording, read_recording
+from asmq.services.recording.segments import segment_paths
 
 CHUNK_ROWS = 4096  # rows per chunk of the per-episode series and the task marks
 BAR_ROWS = 4096  # rows per BarChart chunk (rerun rrd verify slows down as they grow)
@@ -185,7 +186,7 @@ def default_output(first: str | Path) -> Path:
 
 
 def _check_output(out: Path, inputs: list[Path]) -> None:
-    from services.cli import UsageError
+    from asmq.services.cli.common import UsageError
 
     if out.suffix != ".rrd":
         raise UsageError(f"output {out} must end in .rrd")
@@ -484,7 +485,7 @@ class Block:
 
 def decode_block(data: bytes) -> Block:
     """The replay columns of one StepBlock payload."""
-    from schemas import asmq_v1_pb2 as pb
+    from asmq.schemas import asmq_v1_pb2 as pb
 
     f = _STEP_FIELDS or _STEP_FIELDS.update(_numbers(pb.StepBlock)) or _STEP_FIELDS
     try:
@@ -532,7 +533,7 @@ def decode_block(data: bytes) -> Block:
 def decode_eval(data: bytes) -> tuple[int, int, np.ndarray, np.ndarray] | None:
     """(seq, steps, E(s, a), optimal mask) of one EvalStepBlock payload; None if it is
     inconsistent (the steps it scores then go without E)."""
-    from schemas import asmq_v1_pb2 as pb
+    from asmq.schemas import asmq_v1_pb2 as pb
 
     f = _EVAL_FIELDS or _EVAL_FIELDS.update(_numbers(pb.EvalStepBlock)) or _EVAL_FIELDS
     try:
@@ -1182,8 +1183,8 @@ def _rerun_command() -> list[str]:
 
 
 def cmd_replay(args) -> int:
-    from services.cli import UsageError
-    from services.mcapio import format_size
+    from asmq.services.cli.common import UsageError
+    from asmq.services.recording.segments import format_size
 
     if args.port is not None and not args.serve_web:
         raise UsageError("--port goes with --serve-web")

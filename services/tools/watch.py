@@ -26,7 +26,7 @@ Any Zenoh client can do the same; in Python (`schemas/asmq_v1_pb2.py` or your ow
 --python_out` of the .proto), against a router or a trainer that listens on port 7447:
 
     import zenoh
-    from schemas import asmq_v1_pb2 as pb
+    from asmq.schemas import asmq_v1_pb2 as pb
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", '["tcp/127.0.0.1:7447"]')
@@ -57,11 +57,10 @@ import threading
 import time
 
 import zenoh
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.services.transport import add_network_flags, discover_run, endpoints_from, open_session
 from google.protobuf.json_format import MessageToDict
 from google.protobuf.message import DecodeError
-
-from schemas import asmq_v1_pb2 as pb
-from services.transport import add_network_flags, discover_run, endpoints_from, open_session
 
 MESSAGES = {
     "episodes": pb.LearnerEpisode,
@@ -242,7 +241,7 @@ class Watcher:
 
 
 def cmd_watch(args) -> int:
-    from services.cli import UsageError
+    from asmq.services.cli.common import UsageError
 
     if args.run and args.all:
         raise UsageError("give --run RUN_ID or --all, not both")

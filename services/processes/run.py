@@ -17,16 +17,16 @@ import sys
 import time
 from pathlib import Path
 
-from schemas import asmq_v1_pb2 as pb
-from services import checkpoint
-from services.transport import Endpoints, free_port, open_session, run_key
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.services.processes import checkpoint
+from asmq.services.transport import Endpoints, free_port, open_session, run_key
 
 CHILD_EXIT_WAIT_S = 120.0
 
 
 def _child(args: list[str], log) -> subprocess.Popen:
     """A service process in its own session (so Ctrl-C reaches only us), logging to `log`."""
-    return subprocess.Popen([sys.executable, "-m", "services.cli", *args],
+    return subprocess.Popen([sys.executable, "-m", "asmq", *args],
                             start_new_session=True, stdout=log, stderr=log)
 
 
@@ -82,9 +82,11 @@ class Progress:
 
 
 def cmd_run(args) -> int:
-    from services.cli import UsageError, _run_config
-    from services.mcapio import RecordingError, read_recording, segment_paths
-    from services.verify import check
+    from asmq.services.cli.common import UsageError, run_config
+    from asmq.services.recording.errors import RecordingError
+    from asmq.services.recording.reader import read_recording
+    from asmq.services.recording.segments import segment_paths
+    from asmq.services.recording.verify import check
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -97,9 +99,9 @@ def cmd_run(args) -> int:
             raise UsageError(f"no checkpoint for run {args.run} in {ckpt_dir}")
         run_id, total, start = args.run, None, None
     else:
-        from services.trainer import default_run_id
+        from asmq.services.processes.trainer import default_run_id
 
-        config = _run_config(args)
+        config = run_config(args)
         run_id = args.run or default_run_id(config)
         total, start = config.episodes, 0
         if (out / f"{run_id}.mcap").exists():
@@ -195,10 +197,10 @@ def _wait_or_stop(children: dict, timeout: float) -> None:
 
 
 def register(sub) -> None:
-    from services.cli import _add_config_flags
+    from asmq.services.cli.common import add_config_flags
 
     p = sub.add_parser("run", help="trainer, evaluator and recorder on loopback, one command")
-    _add_config_flags(p)
+    add_config_flags(p)
     p.add_argument("--run", metavar="RUN_ID", help="run id (default: algo, seed and time)")
     p.add_argument("--out", default="recordings", help="where the recording goes")
     p.add_argument("--greedy-every", type=int, default=10, metavar="N")

@@ -18,12 +18,10 @@ import sys
 import time
 from pathlib import Path
 
-from asmq import __version__
-from asmq.config import ConfigError
-from schemas import asmq_v1_pb2 as pb
-from schemas.codec import encode_step_block
-from services import checkpoint
-from services.transport import (
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.codec import encode_step_block
+from asmq.services.processes import checkpoint
+from asmq.services.transport import (
     add_network_flags,
     alive_roles,
     endpoints_from,
@@ -32,6 +30,9 @@ from services.transport import (
     run_key,
     wait_for_roles,
 )
+
+from asmq import __version__
+from asmq.config import ConfigError
 
 BLOCK_STEPS = 1024
 CONSUMERS = {"evaluator", "recorder"}
@@ -191,8 +192,9 @@ class TrainerService:
 
 def build_trainer(args):
     """(Trainer, RunProgress) from the flags: a fresh run or a resumed one."""
+    from asmq.services.cli.common import UsageError, load_dataset, run_config
+
     from asmq.train import make_trainer
-    from services.cli import UsageError, _load_dataset, _run_config
 
     folder = Path(args.checkpoint_dir)
     if args.resume:
@@ -205,13 +207,13 @@ def build_trainer(args):
             raise UsageError(str(exc)) from None
         progress.segment = checkpoint.next_segment(path, progress)
         return trainer, progress
-    config = _run_config(args)
+    config = run_config(args)
     run_id = args.run or default_run_id(config)
     if checkpoint.checkpoint_path(folder, run_id).exists():
         raise UsageError(f"run {run_id} already has a checkpoint in {folder}; use --resume "
                          "to continue it or another --run")
     try:
-        trainer = make_trainer(config, _load_dataset(args, config))
+        trainer = make_trainer(config, load_dataset(args, config))
     except (ConfigError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     return trainer, checkpoint.RunProgress(run_id=run_id)
@@ -248,10 +250,10 @@ def cmd_trainer(args) -> int:
 
 
 def register(sub) -> None:
-    from services.cli import _add_config_flags
+    from asmq.services.cli.common import add_config_flags
 
     p = sub.add_parser("trainer", help="run the learner and publish its steps over Zenoh")
-    _add_config_flags(p)
+    add_config_flags(p)
     add_network_flags(p)
     p.add_argument("--dataset", metavar="FILE", help="a dataset file from `asmq dataset`")
     p.add_argument("--greedy-every", type=int, default=10, metavar="N",

@@ -1,0 +1,7 @@
+"""`python -m asmq ...` is the `asmq` command."""
+
+import sys
+
+from asmq.services.cli import main
+
+sys.exit(main())

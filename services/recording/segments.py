@@ -1,0 +1,68 @@
+"""Segments: a run resumed n times is n + 1 MCAP files, read as one recording.
+
+Segment 0 of run RUN is `RUN.mcap`, segment n > 0 is `RUN.part{n}.mcap` beside it. A later
+segment starts at its `start_seq` and supersedes whatever an earlier one holds from there
+on (`effective_blocks`): the rule that verify, replay and figures share.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+SEGMENT_NAME = re.compile(r"^(?P<run>.+?)(?:\.part(?P<n>\d+))?\.mcap$")
+
+
+def segment_file_name(run_id: str, segment: int) -> str:
+    return f"{run_id}.mcap" if segment == 0 else f"{run_id}.part{segment}.mcap"
+
+
+def segment_paths(path: str | Path) -> list[Path]:
+    """Every segment file of the run that `path` belongs to, in segment order.
+
+    `recordings/RUN.mcap` (or `recordings/RUN.part2.mcap`) gives `RUN.mcap` (when it
+    exists), then `RUN.part1.mcap`, `RUN.part2.mcap`, ... as found. `path` itself is always
+    in the list, so a missing file still reaches the reader and its error."""
+    path = Path(path)
+    match = SEGMENT_NAME.match(path.name)
+    if not match:
+        return [path]
+    run = match.group("run")
+    found: dict[int, Path] = {}
+    base = path.with_name(f"{run}.mcap")
+    if base.is_file():
+        found[0] = base
+    if path.parent.is_dir():
+        for candidate in path.parent.glob(f"{glob_escape(run)}.part*.mcap"):
+            m = SEGMENT_NAME.match(candidate.name)
+            if m and m.group("run") == run and m.group("n") is not None:
+                found[int(m.group("n"))] = candidate
+    own = int(match.group("n") or 0)
+    found.setdefault(own, path)
+    return [found[n] for n in sorted(found)]
+
+
+def recording_groups(files) -> list[list[Path]]:
+    """The given files, each widened to every segment of its run, without repeats (so
+    naming a run's first file, or all of its files, reads the run once)."""
+    groups: list[list[Path]] = []
+    seen: set[tuple[str, ...]] = set()
+    for name in files:
+        paths = segment_paths(name)
+        key = tuple(str(p.resolve()) for p in paths)
+        if key not in seen:
+            seen.add(key)
+            groups.append(paths)
+    return groups
+
+
+def glob_escape(text: str) -> str:
+    return re.sub(r"([*?\[])", r"[\1]", text)
+
+
+def format_size(n: int) -> str:
+    for unit in ("B", "kB", "MB", "GB"):
+        if n < 1000 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n} B"

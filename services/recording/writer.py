@@ -1,0 +1,187 @@
+"""Writing one segment's MCAP file: bytes in, bytes out, no re-encoding.
+
+zstd chunks, protobuf schemas (each schema's data is a `FileDescriptorSet` holding
+`asmq_v1.proto`), one channel per topic of `asmq.schemas.topics`, the payloads exactly as
+they travelled on Zenoh. The run config is also MCAP metadata (`asmq.run`) and the dataset
+an attachment (`dataset.json`), so a file is self-contained. A background thread closes
+the chunk being filled at least every `flush_interval` seconds, so a killed writer loses
+at most about that much; `close()` writes the summary.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.topics import BY_MCAP_TOPIC
+from asmq.services.recording.errors import (
+    DATASET_ATTACHMENT,
+    MESSAGE_ENCODING,
+    METADATA_NAME,
+    RecordingError,
+)
+from google.protobuf import descriptor_pb2
+from mcap.writer import CompressionType, Writer
+
+FLUSH_INTERVAL_S = 0.5
+CHUNK_SIZE = 1 << 20
+
+
+def file_descriptor_set() -> bytes:
+    """The schema data of every channel: a FileDescriptorSet holding asmq_v1.proto."""
+    fds = descriptor_pb2.FileDescriptorSet()
+    pb.DESCRIPTOR.CopyToProto(fds.file.add())
+    return fds.SerializeToString()
+
+
+
+class RecordingWriter:
+    """One segment's MCAP file. Thread-safe; flushes a chunk at least every
+    `flush_interval` seconds while messages come in."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        run_config: pb.RunConfig | bytes,
+        flush_interval: float = FLUSH_INTERVAL_S,
+        chunk_size: int = CHUNK_SIZE,
+    ):
+        if isinstance(run_config, (bytes, bytearray, memoryview)):
+            config_bytes = bytes(run_config)
+            config = pb.RunConfig.FromString(config_bytes)
+        else:
+            config = run_config
+            config_bytes = config.SerializeToString()
+        self.path = Path(path)
+        self.config = config
+        try:
+            self._file = open(self.path, "xb")  # never overwrite a recording
+        except FileExistsError:
+            raise RecordingError(f"{self.path} already exists; refusing to overwrite it") from None
+        except OSError as exc:
+            raise RecordingError(f"cannot write {self.path}: {exc.strerror}") from None
+        self._lock = threading.Lock()
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._schema_data = file_descriptor_set()
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        self._last_time = 0
+        self._dirty = False
+        self._closed = False
+        self._interval = flush_interval
+        self._last_flush = time.monotonic()
+        self.messages = 0
+        self.bytes_in = 0
+        self._writer.start(profile="asmq", library=f"asmq {config.asmq_version}".strip())
+        now = time.time_ns()
+        self._writer.add_metadata(
+            METADATA_NAME,
+            {
+                "run_id": config.run_id,
+                "segment": str(config.segment),
+                "start_episode": str(config.start_episode),
+                "start_seq": str(config.start_seq),
+                "greedy_every": str(config.greedy_every),
+                "asmq_version": config.asmq_version,
+                "created_unix_ns": str(config.created_unix_ns),
+                "config_json": config.config_json,
+            },
+        )
+        self._writer.add_attachment(
+            create_time=config.created_unix_ns or now,
+            log_time=now,
+            name=DATASET_ATTACHMENT,
+            media_type="application/json",
+            data=config.dataset_json.encode(),
+        )
+        # The config travels as the first message too, exactly as it was received.
+        self._write_locked("/config", config_bytes, now)
+        self._writer.flush()
+        self._dirty = False
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(
+            target=self._flush_loop, args=(flush_interval,), name="mcap-flush", daemon=True
+        )
+        self._flusher.start()
+
+    def _channel(self, topic: str) -> int:
+        channel = self._channels.get(topic)
+        if channel is None:
+            if topic not in BY_MCAP_TOPIC:
+                raise ValueError(
+                    f"unknown topic {topic!r}; expected one of {', '.join(BY_MCAP_TOPIC)}"
+                )
+            name = BY_MCAP_TOPIC[topic].message.DESCRIPTOR.full_name
+            schema = self._schemas.get(name)
+            if schema is None:
+                schema = self._writer.register_schema(name, MESSAGE_ENCODING, self._schema_data)
+                self._schemas[name] = schema
+            channel = self._writer.register_channel(topic, MESSAGE_ENCODING, schema)
+            self._channels[topic] = channel
+            self._sequence[topic] = 0
+        return channel
+
+    def _write_locked(self, topic: str, payload: bytes, log_time_ns: int | None) -> None:
+        channel = self._channel(topic)
+        # log times never go backwards (the wall clock can), so every timeline stays sorted
+        t = time.time_ns() if log_time_ns is None else int(log_time_ns)
+        t = max(t, self._last_time)
+        self._last_time = t
+        seq = self._sequence[topic]
+        self._sequence[topic] = seq + 1
+        self._writer.add_message(
+            channel, log_time=t, data=payload, publish_time=t, sequence=seq & 0xFFFFFFFF
+        )
+        self._dirty = True
+        self.messages += 1
+        self.bytes_in += len(payload)
+
+    def write(self, topic: str, payload: bytes, log_time_ns: int | None = None) -> None:
+        """Append one message to `topic` (e.g. "/steps"), the payload as it came."""
+        with self._lock:
+            if self._closed:
+                raise RecordingError(f"{self.path} is closed")
+            self._write_locked(topic, bytes(payload), log_time_ns)
+            # Under steady traffic the writer flushes here; the thread covers quiet times.
+            if time.monotonic() - self._last_flush >= self._interval:
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        if not self._closed and self._dirty:
+            self._writer.flush()
+            self._dirty = False
+        self._last_flush = time.monotonic()
+
+    def flush(self) -> None:
+        """Close the chunk being filled and hand it to the OS."""
+        with self._lock:
+            self._flush_locked()
+
+    def _flush_loop(self, interval: float) -> None:
+        while not self._stop.wait(interval):
+            self.flush()
+
+    def close(self) -> None:
+        """Finish the file: last chunk, indexes and summary."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._stop.set()
+        if self._flusher is not threading.current_thread():
+            self._flusher.join()
+        self._writer.finish()
+        self._file.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> RecordingWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
