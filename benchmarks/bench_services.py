@@ -20,9 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from asmq.services.recording.reader import read_recording
-
 from asmq.config import build_config
+from asmq.services.recording.reader import read_recording
 from asmq.train import Trainer
 
 

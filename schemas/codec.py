@@ -13,34 +13,13 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+
+from asmq.records import STEP_DTYPE, VARINT_FIELDS
 from asmq.schemas import asmq_v1_pb2 as pb
 
-from asmq.records import STEP_DTYPE
-
-# (record field, proto field name, kind): the integer and bool columns, as packed varints
-# (a packed bool is one byte 0/1, the same as a varint).
-STEP_COLUMNS = (
-    ("node", "node", "int32"),
-    ("history_length", "history_length", "uint32"),
-    ("action", "action", "uint32"),
-    ("random", "random", "bool"),
-    ("guided", "guided", "bool"),
-    ("energy_key", "energy_key", "uint32"),
-    ("vertical_key", "vertical_key", "uint32"),
-    ("horizontal_key", "horizontal_key", "uint32"),
-    ("task_key", "task_key", "uint32"),
-    ("task", "task", "uint32"),
-    ("y", "y", "uint32"),
-    ("x", "x", "uint32"),
-    ("sprays", "sprays", "uint32"),
-    ("used", "used", "uint32"),
-    ("reward", "reward", "sint32"),
-    ("bootstrap", "bootstrap", "bool"),
-    ("completed", "completed", "bool"),
-    ("crashed", "crashed", "bool"),
-    ("ene_size", "ene_size", "uint32"),
-    ("pos_size", "pos_size", "uint32"),
-)
+# The integer and bool columns, as packed varints (a packed bool is one byte 0/1, the same
+# as a varint), from the one field table of the step record.
+STEP_COLUMNS = tuple((f.name, f.name, f.wire) for f in VARINT_FIELDS)
 _FIELD_NUMBER = {f.name: f.number for f in pb.StepBlock.DESCRIPTOR.fields}
 
 

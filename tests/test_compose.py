@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+
 from asmq.services.transport import free_port
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from asmq.services.tools.figures import FIGURES, Run, make_figures, moving_average, window_for
 
+from asmq.services.tools.figures import FIGURES, Run, make_figures, moving_average, window_for
 from tests.conftest import run_asmq as asmq
 
 SMALL = ["--preset", "small", "--episodes", "6", "--greedy-every", "3", "--quiet"]

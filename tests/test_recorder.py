@@ -18,6 +18,11 @@ import time
 from pathlib import Path
 
 import pytest
+
+from asmq import __version__
+from asmq.config import build_config
+from asmq.dataset import generate_dataset
+from asmq.metrics import Scorer
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_eval_block, encode_step_block
 from asmq.services import transport
@@ -25,11 +30,6 @@ from asmq.services.cli import main as cli_main
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_paths
-
-from asmq import __version__
-from asmq.config import build_config
-from asmq.dataset import generate_dataset
-from asmq.metrics import Scorer
 from asmq.train import Trainer
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services.recording.reader import read_recording
 from asmq.services.tools import replay

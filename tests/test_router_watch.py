@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services.transport import Endpoints, free_port, open_session, publisher, run_key
 

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from asmq.services.recording.reader import read_recording
 
+from asmq.services.recording.reader import read_recording
 from tests.conftest import run_asmq
 
 ROOT = Path(__file__).resolve().parent.parent

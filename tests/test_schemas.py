@@ -5,6 +5,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+from asmq.config import build_config
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import (
     decode_eval_block,
@@ -12,8 +14,6 @@ from asmq.schemas.codec import (
     encode_eval_block,
     encode_step_block,
 )
-
-from asmq.config import build_config
 from asmq.train import Trainer
 from tests.conftest import short_battery_config
 
@@ -77,3 +77,38 @@ def test_eval_blocks_round_trip():
     assert (msg.seq, msg.episode, msg.first_step) == (4, 2, 100)
     assert list(msg.score) == scores.tolist() and list(msg.optimal_mask) == masks.tolist()
     assert list(msg.remaining) == remaining.tolist()
+
+
+PROTO_KIND = {"int32": "int32", "uint32": "uint32", "sint32": "sint32", "bool": "bool",
+              "float": "float", "tabled-float": "float"}
+
+
+def test_the_step_field_table_is_the_step_block_message():
+    """Each column of asmq.records.STEP_FIELDS is a repeated StepBlock field of the same
+    name and kind, and StepBlock has no column the table lacks (`tabled` is the codec's)."""
+    from google.protobuf.descriptor import FieldDescriptor
+
+    from asmq.records import STEP_DTYPE, STEP_FIELDS
+
+    kinds = {v: k.lower().removeprefix("type_") for k, v in vars(FieldDescriptor).items()
+             if k.startswith("TYPE_")}
+    fields = pb.StepBlock.DESCRIPTOR.fields_by_name
+    for f in STEP_FIELDS:
+        assert f.name in STEP_DTYPE.names
+        if not f.column:
+            continue
+        assert f.name in fields, f.name
+        assert fields[f.name].is_repeated, f.name
+        assert kinds[fields[f.name].type] == PROTO_KIND[f.wire], f.name
+    repeated = {n for n, d in fields.items() if d.is_repeated}
+    assert repeated - {f.name for f in STEP_FIELDS if f.column} == {"tabled"}
+
+
+def test_partial_views_use_the_full_messages_field_numbers():
+    """The header and scoring views parse the same bytes: same name, same number and type."""
+    for view, full in ((pb.StepBlockHeader, pb.StepBlock), (pb.StepBlockForScoring, pb.StepBlock),
+                       (pb.EvalStepBlockHeader, pb.EvalStepBlock)):
+        for name, field in view.DESCRIPTOR.fields_by_name.items():
+            twin = full.DESCRIPTOR.fields_by_name[name]
+            assert (field.number, field.type, field.is_repeated) == (twin.number, twin.type, twin.is_repeated), (
+                f"{view.DESCRIPTOR.name}.{name}")

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from asmq.config import build_config
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_paths
 from asmq.services.transport import free_port
-
-from asmq.config import build_config
 from asmq.train import Trainer
 from tests.conftest import run_asmq as asmq
 

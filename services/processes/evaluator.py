@@ -18,6 +18,9 @@ import sys
 import time
 
 import numpy as np
+
+from asmq.dataset import Dataset
+from asmq.metrics import SCORED_COLUMNS, Scorer
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_eval_block
 from asmq.services.transport import (
@@ -30,9 +33,6 @@ from asmq.services.transport import (
     publisher,
     run_key,
 )
-
-from asmq.dataset import Dataset
-from asmq.metrics import SCORED_COLUMNS, Scorer
 
 TRAINER_GONE_S = 3.0  # no steps and no trainer token this long: the trainer died
 

@@ -18,6 +18,8 @@ import sys
 import time
 from pathlib import Path
 
+from asmq import __version__
+from asmq.config import ConfigError
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_step_block
 from asmq.services.processes import checkpoint
@@ -30,9 +32,6 @@ from asmq.services.transport import (
     run_key,
     wait_for_roles,
 )
-
-from asmq import __version__
-from asmq.config import ConfigError
 
 BLOCK_STEPS = 1024
 CONSUMERS = {"evaluator", "recorder"}
@@ -193,7 +192,6 @@ class TrainerService:
 def build_trainer(args):
     """(Trainer, RunProgress) from the flags: a fresh run or a resumed one."""
     from asmq.services.cli.common import UsageError, load_dataset, run_config
-
     from asmq.train import make_trainer
 
     folder = Path(args.checkpoint_dir)

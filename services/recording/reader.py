@@ -14,11 +14,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+from mcap.records import Attachment, Channel, Footer, Message, Metadata
+from mcap.stream_reader import StreamReader
+
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services.recording.errors import DATASET_ATTACHMENT, METADATA_NAME, RecordingError
 from asmq.services.recording.segments import SEGMENT_NAME
-from mcap.records import Attachment, Channel, Footer, Message, Metadata
-from mcap.stream_reader import StreamReader
 
 __all__ = ["BlockInfo", "RawMessage", "Recording", "RecordingError", "SegmentFile",
            "read_recording"]

@@ -14,6 +14,9 @@ import threading
 import time
 from pathlib import Path
 
+from google.protobuf import descriptor_pb2
+from mcap.writer import CompressionType, Writer
+
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.topics import BY_MCAP_TOPIC
 from asmq.services.recording.errors import (
@@ -22,8 +25,6 @@ from asmq.services.recording.errors import (
     METADATA_NAME,
     RecordingError,
 )
-from google.protobuf import descriptor_pb2
-from mcap.writer import CompressionType, Writer
 
 FLUSH_INTERVAL_S = 0.5
 CHUNK_SIZE = 1 << 20

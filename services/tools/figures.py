@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.reader import Recording, read_recording
 from asmq.services.recording.segments import recording_groups

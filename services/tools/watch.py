@@ -57,10 +57,11 @@ import threading
 import time
 
 import zenoh
-from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.services.transport import add_network_flags, discover_run, endpoints_from, open_session
 from google.protobuf.json_format import MessageToDict
 from google.protobuf.message import DecodeError
+
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.services.transport import add_network_flags, discover_run, endpoints_from, open_session
 
 MESSAGES = {
     "episodes": pb.LearnerEpisode,
