@@ -14,11 +14,15 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
-ACTIONS = ("f", "b", "l", "r", "p", "e")
-MARKER = 6
-ALGOS = ("q", "asm", "asm-bootstrap", "drqn")
 # The similarity index maps (task, vertical, horizontal) through one int32 slot each.
 POSITION_SLOTS_LIMIT = 1 << 26
 
@@ -123,12 +127,21 @@ class DRQNConfig(_Model):
 
 
 class LearnerConfig(_Model):
-    algo: Literal["q", "asm", "asm-bootstrap", "drqn"] = "asm"
+    algo: str = Field("asm", description="a learner of the registry (asmq.learners)")
     alpha: float = Field(0.1, gt=0, le=1, description="learning rate (the paper gives none)")
     exploit: float = Field(0.9, ge=0, le=1, description="probability of the greedy action")
     similarity: Literal["exact", "sampled"] = "exact"
     match_limit: int = Field(200, ge=1, description="past states examined in sampled mode")
     drqn: DRQNConfig = DRQNConfig()
+
+    @field_validator("algo")
+    @classmethod
+    def _algo_is_registered(cls, algo: str) -> str:
+        from asmq.learners import learner_names
+
+        if algo not in learner_names():
+            raise ValueError(f"unknown learner; choose from {', '.join(learner_names())}")
+        return algo
 
 
 class RunConfig(_Model):

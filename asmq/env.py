@@ -13,8 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from asmq.config import MARKER
 from asmq.dataset import Task
+from asmq.symbols import MARKER
 
 F, B, L, R, P, E = range(6)
 

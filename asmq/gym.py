@@ -10,7 +10,7 @@ length (it grows by one or two symbols a step and shrinks to the markers on a cr
 Gymnasium's checker accepts a stacked sequence, so no padding is needed. An observation is
 a 1-D int64 array.
 
-Importing this module registers the environment as `asmq/PlantProtection-v0`.
+`import asmq` registers it as `asmq/PlantProtection-v0` (`asmq.GYM_ENV_ID`).
 """
 
 from __future__ import annotations
@@ -19,12 +19,14 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from asmq.config import ACTIONS, MARKER, RunConfig, build_config
+from asmq import GYM_ENV_ID
+from asmq.config import RunConfig, build_config
 from asmq.dataset import Dataset, generate_dataset
 from asmq.env import PlantProtectionEnv
 from asmq.oracle import OracleTables
+from asmq.symbols import ACTIONS, MARKER
 
-ENV_ID = "asmq/PlantProtection-v0"
+ENV_ID = GYM_ENV_ID
 
 
 class PlantProtectionGymEnv(gymnasium.Env):
@@ -114,6 +116,3 @@ class PlantProtectionGymEnv(gymnasium.Env):
             f"energy {used}/{self.world.battery_actions}, crashes {self.world.crashes}"
         )
 
-
-if ENV_ID not in gymnasium.registry:  # importing twice (or reload) must not re-register
-    gymnasium.register(id=ENV_ID, entry_point="asmq.gym:PlantProtectionGymEnv")

@@ -168,9 +168,9 @@ def score_steps(at_field, fresh, forward, right, need, battery, reserve, k, y, x
                     mask |= 1 << a
         optimal[i] = mask
         if mask & (1 << act[i]):
-            scores[i] = 1
+            scores[i] = OPTIMAL_SCORE
         elif insufficient and act[i] != 5:
-            scores[i] = -50
+            scores[i] = IMPOSSIBLE_SCORE
         else:
-            scores[i] = -1
+            scores[i] = WRONG_SCORE
     return scores, optimal, remaining

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from asmq.config import MARKER, RunConfig
+from asmq.config import RunConfig
 from asmq.dataset import Dataset
 from asmq.env import E, PlantProtectionEnv
 from asmq.records import STEP_DTYPE
 from asmq.rng import SplitMix64
+from asmq.symbols import MARKER
 from asmq.tree import child_keys
 
 

@@ -31,10 +31,9 @@ from dataclasses import dataclass
 from fractions import Fraction
 from math import comb
 
+from asmq.symbols import B, E, F, P, R
+from asmq.symbols import L as L_
 from asmq.tree import history_keys
-
-F, B, L_, R, P, E = 0, 1, 2, 3, 4, 5
-MARKER = 6
 
 ALL_ACTIONS: tuple[int, ...] = (F, B, L_, R, P, E)
 ONE_D_ACTIONS: tuple[int, ...] = (F, B, P, E)  # theta = 0: l and r never help

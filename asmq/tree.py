@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from asmq.config import MARKER
+from asmq.symbols import MARKER
 
 N_KEYS = 4  # energy, vertical, horizontal, task
 ENERGY, VERTICAL, HORIZONTAL, TASK = range(N_KEYS)

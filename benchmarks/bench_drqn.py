@@ -19,7 +19,7 @@ import time
 import torch
 
 from asmq.config import build_config
-from asmq.drqn import DRQNTrainer
+from asmq.learners.drqn import DRQNLearner
 
 
 def parse_set(items: list[str]) -> dict:
@@ -34,7 +34,7 @@ def parse_set(items: list[str]) -> dict:
 
 def measure(preset: str, episodes: int, greedy: int, overrides: dict) -> dict:
     config = build_config(preset, overrides={"learner.algo": "drqn"} | overrides)
-    trainer = DRQNTrainer(config)
+    trainer = DRQNLearner(config)
     trainer.run_episode(copy_records=False)  # warm-up
     seconds, steps, updates = [], 0, trainer.updates
     for _ in range(episodes):

@@ -9,9 +9,11 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from asmq.config import ConfigError, build_config  # noqa: E402
-from asmq.drqn import START, DRQNTrainer  # noqa: E402
 from asmq.env import PlantProtectionEnv  # noqa: E402
-from asmq.train import EpisodeResult, Trainer, make_trainer, train  # noqa: E402
+from asmq.learners import make_learner  # noqa: E402
+from asmq.learners.drqn import START, DRQNLearner  # noqa: E402
+from asmq.learners.tabular import TabularLearner  # noqa: E402
+from asmq.training import EpisodeResult, train  # noqa: E402
 from asmq.tree import history_keys  # noqa: E402
 from tests.conftest import short_battery_config  # noqa: E402
 
@@ -72,7 +74,7 @@ def replay_through_env(trainer, records):
 
 
 def test_records_obey_the_rules_and_carry_the_history_keys():
-    trainer = DRQNTrainer(drqn_config(**NEAR, **{"learner.exploit": 0.8, "seed": 1}))
+    trainer = DRQNLearner(drqn_config(**NEAR, **{"learner.exploit": 0.8, "seed": 1}))
     completed = crashed = 0
     for episode in range(3):
         result = trainer.run_episode()
@@ -87,7 +89,7 @@ def test_records_obey_the_rules_and_carry_the_history_keys():
         completed += records["completed"].sum()
         crashed += records["crashed"].sum()
     assert completed > 0 and crashed > 0 and trainer.updates > 0
-    assert trainer.state.n_nodes == 0
+    assert trainer.history_nodes == 0
 
 
 def test_the_actor_is_the_network_read_over_the_whole_history():
@@ -96,7 +98,7 @@ def test_the_actor_is_the_network_read_over_the_whole_history():
     config = drqn_config(
         **NEAR, **{"learner.drqn.learning_starts": 10**6, "learner.exploit": 0.8, "seed": 1}
     )  # no update: one network for the whole episode
-    trainer = DRQNTrainer(config)
+    trainer = DRQNLearner(config)
     records = trainer.run_episode().records
     assert records["crashed"].sum() >= 3 and records["completed"].sum() >= 3
     env = PlantProtectionEnv(trainer.dataset.tasks, 30, 8, config.env.max_steps)
@@ -116,14 +118,14 @@ def test_the_actor_is_the_network_read_over_the_whole_history():
 
 def test_same_seed_same_run_other_seed_other_run():
     config = drqn_config()
-    first, again = DRQNTrainer(config), DRQNTrainer(config)
+    first, again = DRQNLearner(config), DRQNLearner(config)
     for _ in range(2):
         assert_same_records(first.run_episode().records, again.run_episode().records)
     assert first.updates > 0
     assert all(
         torch.equal(a, b) for a, b in zip(first.online.parameters(), again.online.parameters())
     )
-    other = DRQNTrainer(config.model_copy(update={"seed": 5}))
+    other = DRQNLearner(config.model_copy(update={"seed": 5}))
     other.run_episode()
     assert not np.array_equal(
         other.run_episode().records["action"], first.run_episode().records["action"]
@@ -132,7 +134,7 @@ def test_same_seed_same_run_other_seed_other_run():
 
 def test_blocks_join_up_to_the_whole_episode():
     config = drqn_config()
-    whole, blocks = DRQNTrainer(config), DRQNTrainer(config)
+    whole, blocks = DRQNLearner(config), DRQNLearner(config)
     whole.run_episode()
     blocks.run_episode()
     expected = whole.run_episode().records
@@ -153,7 +155,7 @@ def parameters(trainer):
 
 def test_greedy_episodes_are_frozen_and_leave_the_learning_run_unchanged():
     config = drqn_config()
-    mixed, alone = DRQNTrainer(config), DRQNTrainer(config)
+    mixed, alone = DRQNLearner(config), DRQNLearner(config)
     for _ in range(3):
         assert_same_records(mixed.run_episode().records, alone.run_episode().records)
         before = parameters(mixed)
@@ -175,14 +177,14 @@ def test_greedy_episodes_are_frozen_and_leave_the_learning_run_unchanged():
 
 def test_state_dict_round_trip_continues_the_run_exactly():
     config = drqn_config()
-    straight, saved = DRQNTrainer(config), DRQNTrainer(config)
+    straight, saved = DRQNLearner(config), DRQNLearner(config)
     for _ in range(2):
         straight.run_episode()
         saved.run_episode()
     buffer = io.BytesIO()
     torch.save(saved.state_dict(), buffer)
     buffer.seek(0)
-    resumed = DRQNTrainer(config)
+    resumed = DRQNLearner(config)
     resumed.load_state_dict(torch.load(buffer, weights_only=True))
     assert resumed.episode == 2
     for _ in range(2):
@@ -218,7 +220,7 @@ def tiny_world_config(seed):
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_learning_happens_on_a_tiny_world(seed):
     config = tiny_world_config(seed)
-    trainer, untrained = DRQNTrainer(config), DRQNTrainer(config)
+    trainer, untrained = DRQNLearner(config), DRQNLearner(config)
     task = trainer.dataset.tasks[0]
     assert (task.forward, task.right, task.sprays) == (1, 0, 1)
     start = trainer.run_episode(greedy=True).summary
@@ -239,15 +241,15 @@ def test_learning_happens_on_a_tiny_world(seed):
     assert last["q"][4] > before + 0.15 and last["q"][4] > others.max() + 0.15
 
 
-def test_train_and_make_trainer_pick_the_learner():
+def test_train_and_make_learner_pick_the_learner():
     config = build_config(
         "small", overrides=FAST | {"episodes": 2, "env.max_steps": 300, "farm.tasks": 3}
     )
     results = list(train(config))
     assert len(results) == 2 and all(isinstance(r, EpisodeResult) for r in results)
     assert [r.episode for r in results] == [0, 1] and len(results[0].records) > 0
-    assert isinstance(make_trainer(config), DRQNTrainer)
-    assert type(make_trainer(build_config("small"))) is Trainer
+    assert isinstance(make_learner(config), DRQNLearner)
+    assert type(make_learner(build_config("small"))) is TabularLearner
 
 
 def test_drqn_config_is_validated():
@@ -260,5 +262,5 @@ def test_drqn_config_is_validated():
     if not torch.cuda.is_available():
         config = drqn_config(**{"learner.drqn.device": "cuda"})
         with pytest.raises(ValueError, match="CUDA"):
-            DRQNTrainer(config)
-        assert DRQNTrainer(drqn_config(**{"learner.drqn.device": "auto"})).device.type == "cpu"
+            DRQNLearner(config)
+        assert DRQNLearner(drqn_config(**{"learner.drqn.device": "auto"})).device.type == "cpu"

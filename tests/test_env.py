@@ -1,8 +1,8 @@
 import pytest
 
 from asmq import PlantProtectionEnv, Task
-from asmq.config import MARKER
 from asmq.env import B, E, F, L, P, Physical, R, physical_step
+from asmq.symbols import MARKER
 
 TASKS = [Task(forward=2, right=1, sprays=2), Task(forward=1, right=0, sprays=1)]
 

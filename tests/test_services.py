@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from asmq.config import build_config
+from asmq.learners.tabular import TabularLearner
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_paths
 from asmq.services.transport import free_port
-from asmq.train import Trainer
 from tests.conftest import run_asmq as asmq
 
 RERUN = Path(sys.executable).parent / "rerun"
@@ -32,7 +32,7 @@ def expected_steps(episodes: int, greedy_every: int, seed: int = 0) -> dict:
     """What an uninterrupted in-process run produces: records per (greedy, episode)."""
     config = build_config("small", overrides={"env.max_steps": 600, "farm.tasks": 6,
                                               "episodes": episodes, "seed": seed})
-    trainer, out = Trainer(config), {}
+    trainer, out = TabularLearner(config), {}
     while trainer.episode < episodes:
         result = trainer.run_episode()
         out[(False, result.episode)] = result.records

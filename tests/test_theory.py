@@ -9,7 +9,8 @@ from math import comb
 import pytest
 
 from asmq import theory
-from asmq.theory import L_, MARKER, B, E, F, P, R
+from asmq.symbols import MARKER, B, E, F, P, R
+from asmq.symbols import L as L_
 
 # ------------------------------------------------------------------ key functions
 

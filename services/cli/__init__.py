@@ -1,9 +1,9 @@
 """The `asmq` command line: one subcommand per job.
 
 Every command validates its inputs up front and exits with status 2 and one line on
-stderr when they are wrong; a traceback means a bug. Each module of `COMMAND_MODULES` has
-`register(subparsers)`, adding its subcommand(s) with a `func`; it imports only
-`asmq.services.cli.common` from here, and its heavy imports happen inside `func`.
+stderr when they are wrong; a traceback means a bug. The commands are the table
+`asmq.services.cli.common.COMMANDS`; each one's module has `register(subparsers)`, adding
+its subcommand(s) with a `func`, and imports only `asmq.services.cli.common` from here.
 """
 
 from __future__ import annotations
@@ -12,37 +12,37 @@ import argparse
 import importlib
 import sys
 
-from asmq.services.cli.common import EXIT_USAGE, UsageError
-
-COMMAND_MODULES = (
-    "asmq.services.cli.train",
-    "asmq.services.processes.trainer",
-    "asmq.services.processes.evaluator",
-    "asmq.services.processes.recorder",
-    "asmq.services.processes.run",
-    "asmq.services.processes.router",
-    "asmq.services.recording.verify",
-    "asmq.services.tools.watch",
-    "asmq.services.tools.figures",
-    "asmq.services.tools.replay",
-    "asmq.services.tools.study",
-)
+from asmq.services.cli.common import COMMANDS, EXIT_USAGE, UsageError
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; with `command`, only that command's module is imported and registered
+    (the others are listed by name and help alone). Without, every command is registered."""
     parser = argparse.ArgumentParser(
         prog="asmq",
         description="Approximate State Matching Q-learning for a plant-protection UAV.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+    if command in COMMANDS:
+        importlib.import_module(COMMANDS[command].module).register(sub)
+        return parser
+    if command is not None:  # not a command: list them all, and let argparse say so
+        for name, spec in COMMANDS.items():
+            sub.add_parser(name, help=spec.help)
+        return parser
+    for module in dict.fromkeys(spec.module for spec in COMMANDS.values()):
+        importlib.import_module(module).register(sub)
     return parser
 
 
+def _command_in(argv: list[str]) -> str:
+    """The subcommand named in `argv` (its first word that is not an option), or ""."""
+    return next((word for word in argv if not word.startswith("-")), "")
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(_command_in(argv)).parse_args(argv)
     from asmq.services.transport import TransportError
 
     try:

@@ -19,14 +19,14 @@ def cmd_train(args) -> int:
     from tqdm import tqdm
 
     from asmq.config import ConfigError
+    from asmq.learners import make_learner
     from asmq.metrics import Scorer
-    from asmq.train import make_trainer
 
     config = run_config(args)
     summary_path = check_writable(args.summary)
     dataset = load_dataset(args, config)
     try:
-        trainer = make_trainer(config, dataset)
+        trainer = make_learner(config, dataset)
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     scorer = Scorer.for_dataset(trainer.dataset)
@@ -120,18 +120,20 @@ def cmd_theory(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("train", help="train a learner headless, with a progress bar")
+    from asmq.services.cli.common import add_command
+
+    p = add_command(sub, "train")
     add_config_flags(p)
     p.add_argument("--dataset", metavar="FILE", help="a dataset file from `asmq dataset`")
     p.add_argument("--summary", metavar="FILE", help="write per-episode metrics as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("dataset", help="generate the task list and save it as JSON")
+    p = add_command(sub, "dataset")
     add_config_flags(p, with_learner=False)
     p.add_argument("-o", "--output", required=True, metavar="FILE")
     p.set_defaults(func=cmd_dataset)
 
-    p = sub.add_parser("theory", help="check the paper's Theorems 2 and 3 by enumeration")
+    p = add_command(sub, "theory")
     p.add_argument("--max-length", type=int, default=8, help="longest history enumerated")
     p.set_defaults(func=cmd_theory)

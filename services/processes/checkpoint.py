@@ -1,7 +1,8 @@
 """Trainer checkpoints: the learner's whole state, saved atomically, loaded for `--resume`.
 
-Saved between episodes: the tree and index arrays (only the used part), the learner's
-random stream, the episode and block counters, and the config and dataset it ran with. A
+Saved between episodes: the learner's state (`Learner.state_arrays()`: for the tabular
+learners the used part of the tree and index and the random stream), the run's counters,
+and the config and dataset it ran with; one format for every learner. A
 resumed trainer continues so that its steps are identical to an uninterrupted run's.
 """
 
@@ -16,11 +17,11 @@ import numpy as np
 
 from asmq.config import RunConfig
 from asmq.dataset import Dataset
-from asmq.train import Trainer, make_trainer
-from asmq.tree import GROUP_ARRAYS, N_GROUPS, NODE_ARRAYS
+from asmq.learners import make_learner
 
-FORMAT = "asmq-checkpoint-1"
-WHOLE_ARRAYS = ("counters", "marker_chain", "ene_count", "ene_sum", "pos_map")
+# 2: one npz file for every learner, its state as the arrays the learner names.
+FORMAT = "asmq-checkpoint-2"
+LEARNER_PREFIX = "learner/"
 
 
 class CheckpointError(ValueError):
@@ -53,6 +54,7 @@ def next_segment(path: Path, progress: RunProgress) -> int:
 
 
 def save(path: Path, trainer, progress: RunProgress) -> Path:
+    """Write the learner's state arrays and the run's description, atomically."""
     meta = {
         "format": FORMAT,
         "episode": trainer.episode,
@@ -62,34 +64,13 @@ def save(path: Path, trainer, progress: RunProgress) -> Path:
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    if trainer.config.learner.algo == "drqn":
-        _save_drqn(tmp, trainer, meta)
-    else:
-        _save_tabular(tmp, trainer, meta)
+    arrays = {LEARNER_PREFIX + name: value for name, value in trainer.state_arrays().items()}
+    with open(tmp, "wb") as fh:
+        np.savez(fh, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
     os.replace(tmp, path)
     return path
-
-
-def _save_drqn(tmp: Path, trainer, meta: dict) -> None:
-    import torch
-
-    with open(tmp, "wb") as fh:
-        torch.save({"meta": json.dumps(meta), "learner": trainer.state_dict()}, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-
-
-def _save_tabular(tmp: Path, trainer: Trainer, meta: dict) -> None:
-    st = trainer.state
-    n_nodes, n_groups = st.n_nodes, int(st.counters[N_GROUPS])
-    arrays = {name: getattr(st, name)[:n_nodes] for name in NODE_ARRAYS}
-    arrays |= {name: getattr(st, name)[:n_groups] for name in GROUP_ARRAYS}
-    arrays |= {name: getattr(st, name) for name in WHOLE_ARRAYS}
-    with open(tmp, "wb") as fh:
-        np.savez(fh, rng=trainer.rng, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8),
-                 **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
 
 
 def read_meta(path: Path) -> dict:
@@ -97,42 +78,23 @@ def read_meta(path: Path) -> dict:
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
     try:
-        with np.load(path) as data:  # both kinds are zip files; only ours has meta.npy
-            if "meta" in data.files:
-                return json.loads(data["meta"].tobytes())
-        import torch
-
-        return json.loads(torch.load(path, weights_only=True)["meta"])
-    except (OSError, ValueError, KeyError, RuntimeError, ImportError) as exc:
+        with np.load(path) as data:
+            return json.loads(data["meta"].tobytes())
+    except (OSError, ValueError, KeyError, EOFError) as exc:
         raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from None
 
 
-def load(path: Path, episodes: int | None = None) -> tuple[Trainer, RunProgress]:
-    """A trainer that continues where the checkpoint left off (optionally with a new
-    episode budget)."""
+def load(path: Path, episodes: int | None = None):
+    """A learner that continues where the checkpoint left off (optionally with a new
+    episode budget), and the run's counters."""
     meta = read_meta(path)
     if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path} is not an asmq checkpoint")
+        raise CheckpointError(f"{path} is not an asmq checkpoint ({FORMAT})")
     config = RunConfig.model_validate(meta["config"])
     if episodes is not None:
         config = config.model_copy(update={"episodes": episodes})
-    trainer = make_trainer(config, Dataset.from_dict(meta["dataset"]))
-    if config.learner.algo == "drqn":
-        import torch
-
-        trainer.load_state_dict(torch.load(path, weights_only=True)["learner"])
-        return trainer, RunProgress(**meta["progress"])
-    data = np.load(path)
-    st = trainer.state
-    n_nodes = len(data["parent"])
-    n_groups = len(data["pos_count"])
-    st.ensure_room(n_nodes, n_groups)
-    for name in NODE_ARRAYS:
-        getattr(st, name)[:n_nodes] = data[name]
-    for name in GROUP_ARRAYS:
-        getattr(st, name)[:n_groups] = data[name]
-    for name in WHOLE_ARRAYS:
-        getattr(st, name)[...] = data[name]
-    trainer.rng[...] = data["rng"]
-    trainer.episode = int(meta["episode"])
-    return trainer, RunProgress(**meta["progress"])
+    learner = make_learner(config, Dataset.from_dict(meta["dataset"]))
+    with np.load(path) as data:
+        learner.load_state_arrays({name.removeprefix(LEARNER_PREFIX): data[name]
+                                   for name in data.files if name.startswith(LEARNER_PREFIX)})
+    return learner, RunProgress(**meta["progress"])

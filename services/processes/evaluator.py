@@ -161,7 +161,9 @@ def cmd_evaluator(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("evaluator", help="score every step and episode with the exact oracle")
+    from asmq.services.cli.common import add_command
+
+    p = add_command(sub, "evaluator")
     add_network_flags(p)
     p.add_argument("--timeout", type=float, default=60.0, metavar="S",
                    help="how long to wait for a run / a silent trainer (default 60 s)")

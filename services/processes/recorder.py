@@ -40,9 +40,11 @@ RUN_TOPICS = frozenset("/" + t for t in transport.TOPICS)
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    from asmq.services.cli.common import add_command
+
+    p = add_command(
+        subparsers,
         "recorder",
-        help="record one run to MCAP (one file per segment) and check its sequence numbers",
         description="Subscribe to a run and write every message to {out}/{run_id}.mcap "
         "(segment n > 0: {run_id}.part{n}.mcap). Exits 0 when nothing is missing, 1 when "
         "blocks are missing or the run did not end, 2 on bad input.",

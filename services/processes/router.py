@@ -49,9 +49,11 @@ def cmd_router(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser(
+    from asmq.services.cli.common import add_command
+
+    p = add_command(
+        sub,
         "router",
-        help="a Zenoh router (a Python session in router mode) for clients to meet at",
         description="Open a Zenoh session in router mode and relay between clients until "
         "SIGINT/SIGTERM. Exits 0 when stopped, 1 when it cannot listen (port in use).",
     )

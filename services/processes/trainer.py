@@ -191,8 +191,8 @@ class TrainerService:
 
 def build_trainer(args):
     """(Trainer, RunProgress) from the flags: a fresh run or a resumed one."""
+    from asmq.learners import make_learner
     from asmq.services.cli.common import UsageError, load_dataset, run_config
-    from asmq.train import make_trainer
 
     folder = Path(args.checkpoint_dir)
     if args.resume:
@@ -211,7 +211,7 @@ def build_trainer(args):
         raise UsageError(f"run {run_id} already has a checkpoint in {folder}; use --resume "
                          "to continue it or another --run")
     try:
-        trainer = make_trainer(config, load_dataset(args, config))
+        trainer = make_learner(config, load_dataset(args, config))
     except (ConfigError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     return trainer, checkpoint.RunProgress(run_id=run_id)
@@ -248,9 +248,9 @@ def cmd_trainer(args) -> int:
 
 
 def register(sub) -> None:
-    from asmq.services.cli.common import add_config_flags
+    from asmq.services.cli.common import add_command, add_config_flags
 
-    p = sub.add_parser("trainer", help="run the learner and publish its steps over Zenoh")
+    p = add_command(sub, "trainer")
     add_config_flags(p)
     add_network_flags(p)
     p.add_argument("--dataset", metavar="FILE", help="a dataset file from `asmq dataset`")

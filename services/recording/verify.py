@@ -27,9 +27,11 @@ MAX_LISTED = 8
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    from asmq.services.cli.common import add_command
+
+    p = add_command(
+        subparsers,
         "verify",
-        help="check that a recording is complete (every block, eval block, episode, end)",
         description="Check a run's recording (all its segments). Exits 0 when complete, "
         "1 when something is missing (each problem on its own line), 2 on bad input.",
     )

@@ -44,9 +44,11 @@ AVERAGE_NOTE = (
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    from asmq.services.cli.common import add_command
+
+    p = add_command(
+        subparsers,
         "figures",
-        help="the paper's Figures 2-7 (PNG) and a summary table (figures.md) from recordings",
         description="Draw total score, total steps and average score per episode, the "
         "step-cap comparison and the greedy episodes' scores from one or more runs' "
         "recordings, and write figures.md with one row per run.",
@@ -178,10 +180,11 @@ def window_for(n: int) -> int:
 
 
 def _algo_order(runs: list[Run]) -> list[str]:
-    from asmq.config import ALGOS
+    from asmq.learners import learner_names
 
+    order = learner_names()
     seen = list(dict.fromkeys(r.algo for r in runs))
-    return sorted(seen, key=lambda a: (ALGOS.index(a) if a in ALGOS else len(ALGOS), a))
+    return sorted(seen, key=lambda a: (order.index(a) if a in order else len(order), a))
 
 
 # -- drawing ---------------------------------------------------------------------------------

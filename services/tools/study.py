@@ -15,6 +15,7 @@ is made of ordinary recordings: everything in its report is computed from them, 
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import shutil
 import statistics
@@ -25,7 +26,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-LEARNERS = ("q", "asm", "asm-bootstrap", "drqn")
+from asmq.learners import get_learner, learner_names
 
 
 def markers(kind: str) -> tuple[str, str]:
@@ -60,18 +61,19 @@ class StudyPlan:
     greedy_every: int = 10
 
 
-def plan(kind: str, seeds: int, episodes: int | None, drqn_episodes: int | None,
+def plan(kind: str, seeds: int, episodes: int | None, slow_episodes: int | None,
          learners: tuple[str, ...]) -> StudyPlan:
     if kind == "quick":
         preset, default_episodes, default_drqn = "small", 300, 30
     else:
         preset, default_episodes, default_drqn = "paper", 10_000, 200
     episodes = episodes or default_episodes
-    drqn_episodes = drqn_episodes or default_drqn
+    slow_episodes = slow_episodes or default_drqn
     study = StudyPlan(kind, preset, greedy_every=10 if kind == "quick" else 100)
     for algo in learners:
         for seed in range(seeds):
-            n = drqn_episodes if algo == "drqn" else episodes
+            slow = get_learner(algo).study_episodes == "slow_episodes"
+            n = slow_episodes if slow else episodes
             study.runs.append(RunSpec(f"{kind}-{algo}-s{seed}", algo, seed, n, preset))
     if kind == "paper" and "asm" in learners:
         study.runs.append(RunSpec(f"{kind}-asm-cap5000-s0", "asm", 0, episodes, preset,
@@ -235,18 +237,18 @@ def cmd_study(args) -> int:
 
     out = Path(args.out or f"studies/{args.kind}")
     learners = tuple(args.learners)
-    unknown = [name for name in learners if name not in LEARNERS]
-    if unknown:
-        raise UsageError(f"unknown learner {unknown[0]!r}; choose from {', '.join(LEARNERS)}")
-    if "drqn" in learners and not args.report_only:
-        try:
-            import torch  # noqa: F401
-        except ImportError:
-            raise UsageError("drqn needs torch: pip install -e '.[drqn]' (or leave drqn out "
-                             "with --learners q asm asm-bootstrap)") from None
+    try:
+        specs = [get_learner(name) for name in learners]
+    except KeyError as exc:
+        raise UsageError(exc.args[0]) from None
+    for spec in specs:
+        if spec.needs and not args.report_only and importlib.util.find_spec(spec.needs) is None:
+            others = " ".join(s.name for s in specs if s is not spec)
+            raise UsageError(f"{spec.name} needs {spec.needs}: pip install -e '.[{spec.extra}]' "
+                             f"(or leave it out with --learners {others})")
     timings = None
     if not args.report_only:
-        study = plan(args.kind, args.seeds, args.episodes, args.drqn_episodes, learners)
+        study = plan(args.kind, args.seeds, args.episodes, args.slow_episodes, learners)
         print(f"study {args.kind}: {len(study.runs)} runs, {args.jobs} at a time, into {out}")
         timings = run_all(study, out, args.jobs)
         failed = [name for name, (code, _) in timings.items() if code != 0]
@@ -271,14 +273,18 @@ def cmd_study(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("study", help="every learner over several seeds, recorded; figures "
-                                     "and a results table")
+    from asmq.services.cli.common import add_command
+
+    p = add_command(sub, "study")
     p.add_argument("kind", choices=("quick", "paper"))
     p.add_argument("--out", help="study folder (default: studies/KIND)")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--episodes", type=int, help="episodes per tabular run (default: by kind)")
-    p.add_argument("--drqn-episodes", type=int, help="episodes per drqn run (default: by kind)")
-    p.add_argument("--learners", nargs="+", default=list(LEARNERS), metavar="ALGO")
+    p.add_argument("--slow-episodes", "--drqn-episodes", type=int, dest="slow_episodes",
+                   help="episodes per run of a slow (network) learner such as drqn "
+                        "(default: by kind)")
+    p.add_argument("--learners", nargs="+", default=list(learner_names()), metavar="ALGO",
+                   help="learners to run (default: every registered one)")
     p.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2)")
     p.add_argument("--report-only", action="store_true",
                    help="only redo the report from the recordings already there")

@@ -273,9 +273,11 @@ def cmd_watch(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser(
+    from asmq.services.cli.common import add_command
+
+    p = add_command(
+        sub,
         "watch",
-        help="print a live run's episodes (scores, tasks, T*) and its end",
         description="Subscribe to a run's episodes, eval/episodes and end and print one "
         "line per episode (or one JSON line per message). Exits 0 at the run's end; with "
         "--all watches every run until Ctrl-C.",

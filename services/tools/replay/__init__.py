@@ -133,9 +133,11 @@ EPISODE_VIEWS = (
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    from asmq.services.cli.common import add_command
+
+    p = add_command(
+        subparsers,
         "replay",
-        help="turn MCAP recordings into a Rerun recording (.rrd) with a blueprint",
         description="Read one or more runs' MCAP recordings (every segment of each run) and "
         "write a Rerun recording: per-episode curves, the field map with the UAV's path, "
         "and per step Q(s, .), the temporary table T1/T2, the guided / random / optimal "

@@ -27,20 +27,20 @@ start or a crash). The target network is a copy of the online one, renewed every
 Random streams: the networks' initial weights from `torch.manual_seed(seed)` (in a forked
 stream, so torch's global state is left alone); exploration, tie-breaks and replay draws
 from one numpy generator seeded with the run's seed; a greedy episode has its own generator
-(`asmq.train.greedy_seed`), takes no exploration action, writes nothing and learns nothing.
+(`asmq.learners.base.greedy_seed`), takes no exploration action, writes nothing and learns nothing.
 On the CPU the same config and seed give the same run (torch's CPU kernels are deterministic
 for a fixed thread count, `learner.drqn.threads`); CUDA runs are not guaranteed bit-exact.
 
 Records: the step rows of `asmq.records.STEP_DTYPE` with the compiled learners' meaning;
-there is no history tree (node = -1, `state.n_nodes` = 0) and no temporary table (t1, t2
+there is no history tree (node = -1, `history_nodes` = 0) and no temporary table (t1, t2
 NaN; ene_size, pos_size 0); the similarity keys are still computed from the history with
 `asmq.tree.child_keys`, so the evaluator and the figures treat every learner alike.
 """
 
 from __future__ import annotations
 
+import io
 import time
-from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -48,11 +48,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from asmq.config import MARKER, RunConfig
+from asmq.config import RunConfig
 from asmq.dataset import Dataset, generate_dataset
 from asmq.env import PlantProtectionEnv
+from asmq.learners.base import Learner, LearnerSummary, greedy_seed
 from asmq.records import empty_records
-from asmq.train import LearnerSummary, WholeEpisodes, greedy_seed
+from asmq.symbols import MARKER
 from asmq.tree import child_keys
 
 START = 7  # the start symbol, fed at the start of every history
@@ -122,15 +123,8 @@ def actor_tick(symbol, x_table, w_hh_t, w_out_t, b_out, h, c, gates, q):
     return best, ties
 
 
-@dataclass(frozen=True)
-class NoTree:
-    """DRQN keeps no history tree; `state.n_nodes` is 0 for the services' summaries."""
-
-    n_nodes: int = 0
-
-
-class DRQNTrainer(WholeEpisodes):
-    """The DRQN learner behind `asmq.train.Trainer`'s interface (blocks of step records)."""
+class DRQNLearner(Learner):
+    """The DRQN learner behind `asmq.learners.base.Learner`'s interface (blocks of step records)."""
 
     def __init__(self, config: RunConfig, dataset: Dataset | None = None):
         self.config = config
@@ -142,7 +136,6 @@ class DRQNTrainer(WholeEpisodes):
             self.dataset.reserve_actions,
             config.env.max_steps,
         )
-        self.state = NoTree()
         if hp.threads:
             torch.set_num_threads(hp.threads)
         self.device = resolve_device(hp.device)
@@ -158,7 +151,6 @@ class DRQNTrainer(WholeEpisodes):
         self.episode = 0  # learning episodes finished
         self.learn_steps = 0  # learning steps taken, over all episodes
         self.updates = 0
-        self.last_loss = float("nan")
 
         # replay: a ring of ticks, and the actor's state every `segment` ticks
         seg, hidden = hp.segment, hp.hidden
@@ -231,7 +223,7 @@ class DRQNTrainer(WholeEpisodes):
             self._h, self._c, self._gates, self._q,
         )  # fmt: skip
 
-    # -- block by block (asmq.train.Trainer's interface) ----------------------------------
+    # -- block by block (asmq.learners.base.Learner's interface) ---------------------------------
     def start_episode(self, greedy: bool = False) -> None:
         """Begin a learning episode, or a frozen greedy one (no exploration, no learning)."""
         self.greedy = greedy
@@ -396,7 +388,6 @@ class DRQNTrainer(WholeEpisodes):
         loss.backward()
         self.optimizer.step()
         self.updates += 1
-        self.last_loss = float(loss.detach())
         if self.updates % hp.target_every == 0:
             self.target.load_state_dict(self.online.state_dict())
         self._refresh_actor()
@@ -442,3 +433,13 @@ class DRQNTrainer(WholeEpisodes):
         self.learn_steps = int(state["learn_steps"])
         self.updates = int(state["updates"])
         self._refresh_actor()
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """`state_dict()` as the bytes `torch.save` writes, in one array for the checkpoint."""
+        buffer = io.BytesIO()
+        torch.save(self.state_dict(), buffer)
+        return {"torch_state": np.frombuffer(buffer.getvalue(), dtype=np.uint8)}
+
+    def load_state_arrays(self, arrays) -> None:
+        buffer = io.BytesIO(np.asarray(arrays["torch_state"], dtype=np.uint8).tobytes())
+        self.load_state_dict(torch.load(buffer, weights_only=True))

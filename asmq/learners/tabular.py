@@ -1,78 +1,34 @@
-"""`asmq.train(config)`: run the compiled learner episode by episode.
+"""The compiled tabular learners `q`, `asm` and `asm-bootstrap` (SPEC §4).
 
-Each episode yields its step records (`asmq.records.STEP_DTYPE`) and the learner's own
-summary; scoring against the oracle is separate (`asmq.score`), because in the services
-the evaluator does it in another process. `Trainer` also runs an episode block by block
-(`start_episode`, `run_block`, `finish_episode`), which is how the trainer service
-publishes steps while an episode is still running.
+One class for the three: the compiled loop (`asmq.fast.run_steps`) takes the learner's
+code from the registry (`asmq.learners`), and the history tree and similarity index
+(`asmq.tree.LearnerState`) are its whole state. The plain-Python twin, which the tests hold
+this one to, is `asmq.reference`.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass
 
 import numpy as np
 
-from asmq.config import ConfigError, RunConfig
+from asmq.config import RunConfig
 from asmq.dataset import Dataset, generate_dataset
 from asmq.env import PlantProtectionEnv
-from asmq.fast import ALGO_CODES, CRASHES, EP_FIELDS, NODE, REWARD, STEPS, K, run_steps
+from asmq.fast import CRASHES, EP_FIELDS, NODE, REWARD, STEPS, K, run_steps
+from asmq.learners import get_learner
+from asmq.learners.base import Learner, LearnerSummary, greedy_seed
 from asmq.records import empty_records
 from asmq.rng import new_state
-from asmq.tree import LearnerState
+from asmq.tree import GROUP_ARRAYS, N_GROUPS, NODE_ARRAYS, LearnerState
 
-GREEDY_STREAM = 0x5851F42D4C957F2D
-
-
-def greedy_seed(seed: int, episode: int) -> int:
-    """A greedy episode's own random stream (tie-breaks only), apart from the learner's."""
-    return (seed ^ GREEDY_STREAM) + 7919 * (episode + 1)
+# Arrays a checkpoint keeps whole (the rest is cut to the nodes and groups in use).
+WHOLE_ARRAYS = ("counters", "marker_chain", "ene_count", "ene_sum", "pos_map")
 
 
-@dataclass(frozen=True)
-class LearnerSummary:
-    """What the learner knows about its own episode (no oracle involved)."""
-
-    episode: int
-    greedy: bool
-    total_steps: int
-    total_reward: int
-    tasks_completed: int
-    crashes: int
-    guided_steps: int
-    random_steps: int
-    history_nodes: int
-    terminated: bool
-    wall_seconds: float
-
-
-@dataclass(frozen=True)
-class EpisodeResult:
-    episode: int
-    records: np.ndarray
-    summary: LearnerSummary
-
-
-class WholeEpisodes:
-    """`run_episode` for any trainer with `start_episode`, `run_block` and
-    `finish_episode` (the compiled learners and `asmq.drqn.DRQNTrainer`)."""
-
-    def run_episode(self, copy_records: bool = True, greedy: bool = False) -> EpisodeResult:
-        """One episode. With `copy_records=False` the records are a view of a buffer that
-        the next episode overwrites (no copy: for consumers that are done with them before
-        asking for the next episode)."""
-        self.start_episode(greedy)
-        records = self.run_block(self.config.env.max_steps)
-        if copy_records:
-            records = records.copy()
-        summary = self.finish_episode()
-        return EpisodeResult(summary.episode, records, summary)
-
-
-class Trainer(WholeEpisodes):
-    """The compiled learner with its state, advanced one episode (or block) at a time."""
+class TabularLearner(Learner):
+    """`q`, `asm` and `asm-bootstrap`: the compiled loop (`asmq.fast`) and its history tree,
+    advanced one episode (or block) at a time."""
 
     def __init__(self, config: RunConfig, dataset: Dataset | None = None):
         self.config = config
@@ -85,6 +41,7 @@ class Trainer(WholeEpisodes):
             config.env.max_steps,
         )
         self.world = self.dataset.arrays()
+        self.loop_code = get_learner(config.learner.algo).loop_code
         self.state = LearnerState(len(self.dataset.tasks), self.dataset.battery_actions)
         self.rng = new_state(config.seed)
         self.episode = 0  # learning episodes finished
@@ -127,7 +84,7 @@ class Trainer(WholeEpisodes):
         n = run_steps(
             st.tree_arrays(), st.index_arrays(), self.world,
             self.dataset.battery_actions, self.dataset.reserve_actions, cfg.env.max_steps,
-            ALGO_CODES[cfg.learner.algo], cfg.learner.similarity == "sampled",
+            self.loop_code, cfg.learner.similarity == "sampled",
             cfg.learner.match_limit, cfg.learner.alpha, cfg.learner.exploit, not self.greedy,
             self._episode_rng, self.episode, self.ep, min(limit, len(out)), out,
         )  # fmt: skip
@@ -147,7 +104,7 @@ class Trainer(WholeEpisodes):
             crashes=int(self.ep[CRASHES]),
             guided_steps=self._guided,
             random_steps=self._random,
-            history_nodes=self.state.n_nodes,
+            history_nodes=self.history_nodes,
             terminated=int(self.ep[K]) == len(self.world[0]),
             wall_seconds=self._wall,
         )
@@ -156,23 +113,29 @@ class Trainer(WholeEpisodes):
         self._open = False
         return summary
 
+    @property
+    def history_nodes(self) -> int:
+        return self.state.n_nodes
 
-def make_trainer(config: RunConfig, dataset: Dataset | None = None):
-    """The trainer for `config.learner.algo`: `asmq.drqn.DRQNTrainer` for drqn (imported
-    only then, so installs without torch never import it), `Trainer` otherwise."""
-    if config.learner.algo == "drqn":
-        try:
-            from asmq.drqn import DRQNTrainer
-        except ModuleNotFoundError as exc:
-            if exc.name != "torch":
-                raise
-            raise ConfigError("learner.algo drqn needs PyTorch: pip install 'asmq[drqn]'") from None
-        return DRQNTrainer(config, dataset)
-    return Trainer(config, dataset)
+    # -- checkpoints ---------------------------------------------------------------------
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """The used part of the tree and index arrays, the random stream and the episode."""
+        st = self.state
+        n_nodes, n_groups = st.n_nodes, int(st.counters[N_GROUPS])
+        arrays = {name: getattr(st, name)[:n_nodes] for name in NODE_ARRAYS}
+        arrays |= {name: getattr(st, name)[:n_groups] for name in GROUP_ARRAYS}
+        arrays |= {name: getattr(st, name) for name in WHOLE_ARRAYS}
+        return arrays | {"rng": self.rng, "episode": np.array(self.episode)}
 
-
-def train(config: RunConfig, dataset: Dataset | None = None) -> Iterator[EpisodeResult]:
-    """Yield one `EpisodeResult` per episode, `config.episodes` of them."""
-    trainer = make_trainer(config, dataset)
-    for _ in range(config.episodes):
-        yield trainer.run_episode()
+    def load_state_arrays(self, arrays) -> None:
+        st = self.state
+        n_nodes, n_groups = len(arrays["parent"]), len(arrays["pos_count"])
+        st.ensure_room(n_nodes, n_groups)
+        for name in NODE_ARRAYS:
+            getattr(st, name)[:n_nodes] = arrays[name]
+        for name in GROUP_ARRAYS:
+            getattr(st, name)[:n_groups] = arrays[name]
+        for name in WHOLE_ARRAYS:
+            getattr(st, name)[...] = arrays[name]
+        self.rng[...] = arrays["rng"]
+        self.episode = int(arrays["episode"])

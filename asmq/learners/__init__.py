@@ -1,0 +1,95 @@
+"""The learner registry: every learner by name, imported only when it is used.
+
+A learner is a class that follows `asmq.learners.base.Learner` and is registered here with
+`register_learner(LearnerSpec(...))`. The config's choices (`learner.algo`), the CLI's
+`--algo`, the study's list and the compiled loop's codes all come from this registry, so a
+new learner is one module and one registration. Out-of-tree learners register from their
+own module, named in the environment variable `ASMQ_PLUGINS` (comma-separated module names,
+imported on the registry's first use, in every process of a run).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import os
+from dataclasses import dataclass
+
+PLUGINS_ENV = "ASMQ_PLUGINS"
+
+
+@dataclass(frozen=True)
+class LearnerSpec:
+    name: str
+    factory: str  # "module:attribute", a class taking (config, dataset)
+    about: str
+    loop_code: int | None = None  # the compiled tabular loop's algorithm code (asmq.fast)
+    extra: str | None = None  # the pip extra its dependencies come with
+    needs: str | None = None  # the module that extra provides (checked before import)
+    study_episodes: str = "episodes"  # the study's budget: "episodes", or "slow_episodes"
+
+
+_REGISTRY: dict[str, LearnerSpec] = {}
+_plugins_loaded = False
+
+
+def register_learner(spec: LearnerSpec) -> LearnerSpec:
+    """Add a learner; registering the same name twice with another spec is an error."""
+    known = _REGISTRY.get(spec.name)
+    if known is not None and known != spec:
+        raise ValueError(f"learner {spec.name!r} is already registered ({known.factory})")
+    _REGISTRY[spec.name] = spec
+    return spec
+
+
+def _load_plugins() -> None:
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    _plugins_loaded = True
+    for name in filter(None, (m.strip() for m in os.environ.get(PLUGINS_ENV, "").split(","))):
+        importlib.import_module(name)
+
+
+def learners() -> dict[str, LearnerSpec]:
+    """Every registered learner, built-ins first, by name."""
+    _load_plugins()
+    return dict(_REGISTRY)
+
+
+def learner_names() -> tuple[str, ...]:
+    return tuple(learners())
+
+
+def get_learner(name: str) -> LearnerSpec:
+    found = learners().get(name)
+    if found is None:
+        raise KeyError(f"unknown learner {name!r}; choose from {', '.join(learner_names())}")
+    return found
+
+
+def make_learner(config, dataset=None):
+    """The learner of `config.learner.algo`, built for `config` (and `dataset`, or the
+    config's own). Raises `asmq.config.ConfigError` when its extra is not installed."""
+    from asmq.config import ConfigError
+
+    spec = get_learner(config.learner.algo)
+    if spec.needs and importlib.util.find_spec(spec.needs) is None:
+        raise ConfigError(f"learner.algo {spec.name} needs {spec.needs}: "
+                          f"pip install 'asmq[{spec.extra}]'")
+    module, _, attribute = spec.factory.partition(":")
+    return getattr(importlib.import_module(module), attribute)(config, dataset)
+
+
+register_learner(LearnerSpec("q", "asmq.learners.tabular:TabularLearner",
+                             "classic tabular Q-learning over history states (Algorithm 1)",
+                             loop_code=0))
+register_learner(LearnerSpec("asm", "asmq.learners.tabular:TabularLearner",
+                             "approximate state matching, the paper's Algorithm 4",
+                             loop_code=1))
+register_learner(LearnerSpec("asm-bootstrap", "asmq.learners.tabular:TabularLearner",
+                             "asm that bootstraps from T2 at unguided next states (ours)",
+                             loop_code=2))
+register_learner(LearnerSpec("drqn", "asmq.learners.drqn:DRQNLearner",
+                             "the deep-RL baseline: an LSTM over the history, trained like DQN",
+                             extra="drqn", needs="torch", study_episodes="slow_episodes"))
