@@ -38,7 +38,7 @@ _LAZY = {
     "EpisodeResult": "asmq.learners.base",
     "Learner": "asmq.learners.base",
     "LearnerSummary": "asmq.learners.base",
-    "make_learner": "asmq.learners",
+    "make_learner": "asmq.training",
     "register_learner": "asmq.learners",
     "LearnerSpec": "asmq.learners",
     "train": "asmq.training",

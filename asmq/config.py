@@ -23,12 +23,10 @@ from pydantic import (
     model_validator,
 )
 
+from asmq.errors import ConfigError
+
 # The similarity index maps (task, vertical, horizontal) through one int32 slot each.
 POSITION_SLOTS_LIMIT = 1 << 26
-
-
-class ConfigError(ValueError):
-    """A configuration problem, worded as one line for the user."""
 
 
 class _Model(BaseModel):

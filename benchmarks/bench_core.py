@@ -18,12 +18,12 @@ import time
 
 from asmq.config import build_config
 from asmq.dataset import generate_dataset
-from asmq.learners.tabular import TabularLearner
 from asmq.reference import ReferenceLearner
+from asmq.training import make_learner
 
 
-def compiled_rate(config, dataset, episodes: int) -> tuple[float, TabularLearner]:
-    trainer = TabularLearner(config, dataset)
+def compiled_rate(config, dataset, episodes: int) -> tuple[float, object]:
+    trainer = make_learner(config, dataset)
     trainer.run_episode(copy_records=False)  # compiles (or loads the cache)
     rates = []
     for _ in range(episodes):

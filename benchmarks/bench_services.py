@@ -21,12 +21,12 @@ import time
 from pathlib import Path
 
 from asmq.config import build_config
-from asmq.learners.tabular import TabularLearner
 from asmq.services.recording.reader import read_recording
+from asmq.training import make_learner
 
 
 def unrecorded_rate(algo: str, episodes: int) -> float:
-    trainer = TabularLearner(build_config("paper", overrides={"learner.algo": algo}))
+    trainer = make_learner(build_config("paper", overrides={"learner.algo": algo}))
     trainer.run_episode(copy_records=False)
     steps, started = 0, time.perf_counter()
     for _ in range(episodes):

@@ -12,15 +12,15 @@ import statistics
 import time
 
 from asmq.config import build_config
-from asmq.learners.tabular import TabularLearner
 from asmq.metrics import Scorer
+from asmq.training import make_learner
 
 
 def run(algo: str, seed: int, episodes: int, preset: str) -> dict:
     config = build_config(
         preset, overrides={"learner.algo": algo, "seed": seed, "episodes": episodes}
     )
-    trainer = TabularLearner(config)
+    trainer = make_learner(config)
     scorer = Scorer.for_dataset(trainer.dataset)
     n_tasks = len(trainer.dataset.tasks)
     first_all, scores, steps = None, [], 0

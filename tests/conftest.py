@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import subprocess
 import sys
@@ -44,6 +46,22 @@ def small_dataset(small_config):
 
 
 def run_asmq(*args, cwd=None, timeout: float = 300) -> subprocess.CompletedProcess:
-    """`asmq ARGS...` as a user runs it: a real process, its exit code and its output."""
+    """`asmq ARGS...` as a user runs it: a real process, its exit code and its output.
+    For where a process is the point (signals, several processes, the installed command)."""
     return subprocess.run([sys.executable, "-m", "asmq", *map(str, args)],
                           capture_output=True, text=True, cwd=cwd, timeout=timeout)
+
+
+def cli(*args, cwd=None) -> subprocess.CompletedProcess:
+    """`asmq ARGS...` in this process (no interpreter start-up): for parsing and bad-input
+    tests, where what matters is the exit status and the lines printed."""
+    from asmq.services.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.chdir(cwd or os.getcwd()), contextlib.redirect_stdout(out), \
+            contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as exc:  # argparse's own errors and --help
+            code = exc.code if isinstance(exc.code, int) else 1
+    return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())

@@ -1,9 +1,10 @@
-"""The `asmq` command as a user runs it: a real process, its exit code and its output."""
+"""The `asmq` command: real processes for whole jobs, in-process calls for parsing."""
 
 import json
 
 import pytest
 
+from tests.conftest import cli
 from tests.conftest import run_asmq as asmq
 
 
@@ -66,14 +67,14 @@ def test_dataset_file_feeds_training(tmp_path):
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, needle):
-    proc = asmq(*args, cwd=tmp_path)
+    proc = cli(*args, cwd=tmp_path)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr
 
 
 def test_unknown_names_are_rejected_by_the_parser():
-    proc = asmq("train", "--algo", "sarsa")
+    proc = cli("train", "--algo", "sarsa")
     assert proc.returncode == 2 and "invalid choice" in proc.stderr
 
 

@@ -10,10 +10,13 @@ torch = pytest.importorskip("torch")
 
 from asmq.config import ConfigError, build_config  # noqa: E402
 from asmq.env import PlantProtectionEnv  # noqa: E402
-from asmq.learners import make_learner  # noqa: E402
 from asmq.learners.drqn import START, DRQNLearner  # noqa: E402
 from asmq.learners.tabular import TabularLearner  # noqa: E402
-from asmq.training import EpisodeResult, train  # noqa: E402
+from asmq.training import (  # noqa: E402
+    EpisodeResult,
+    make_learner,  # noqa: E402
+    train,
+)
 from asmq.tree import history_keys  # noqa: E402
 from tests.conftest import short_battery_config  # noqa: E402
 

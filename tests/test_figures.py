@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from asmq.services.tools.figures import FIGURES, Run, make_figures, moving_average, window_for
+from tests.conftest import cli
 from tests.conftest import run_asmq as asmq
 
 SMALL = ["--preset", "small", "--episodes", "6", "--greedy-every", "3", "--quiet"]
@@ -125,7 +126,7 @@ def test_default_out_is_next_to_the_first_recording_and_skips_what_is_not_there(
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, make, expected):
     (tmp_path / "bad.mcap").write_text("not a recording\n")
-    proc = asmq("figures", *make(tmp_path))
+    proc = cli("figures", *make(tmp_path))
     assert proc.returncode == 2, proc.stdout + proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("asmq figures: error: "), proc.stderr
@@ -134,7 +135,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, make, expected):
 
 def test_out_that_is_a_file_is_bad_input(recordings, tmp_path):
     (tmp_path / "taken").write_text("")
-    proc = asmq("figures", str(recordings["q500"]), "--out", str(tmp_path / "taken"))
+    proc = cli("figures", str(recordings["q500"]), "--out", str(tmp_path / "taken"))
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and "not a folder" in proc.stderr
 

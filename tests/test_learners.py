@@ -7,9 +7,8 @@ from hypothesis import strategies as st
 
 from asmq.config import build_config
 from asmq.dataset import generate_dataset
-from asmq.learners.tabular import TabularLearner
 from asmq.reference import ReferenceLearner
-from asmq.training import train
+from asmq.training import make_learner, train
 from asmq.tree import child_keys, history_keys
 from tests.conftest import short_battery_config
 
@@ -32,7 +31,7 @@ def test_fast_loop_matches_reference_step_for_step(algo, similarity):
     }
     config = short_battery_config(**overrides)
     dataset = generate_dataset(config)
-    fast, plain = TabularLearner(config, dataset), ReferenceLearner(config, dataset)
+    fast, plain = make_learner(config, dataset), ReferenceLearner(config, dataset)
     completed = crashed = 0
     for episode in range(4):
         a = fast.run_episode().records
@@ -65,7 +64,7 @@ def test_incremental_keys_equal_keys_read_off_the_history(history):
 
 def test_tree_nodes_hold_their_histories_keys_and_the_index_sums_are_exact():
     config = short_battery_config(**{"learner.algo": "asm"})
-    trainer = TabularLearner(config)
+    trainer = make_learner(config)
     records = np.concatenate([trainer.run_episode().records for _ in range(3)])
     st_ = trainer.state
     for r in records[:: max(1, len(records) // 300)]:
@@ -89,13 +88,13 @@ def test_tree_nodes_hold_their_histories_keys_and_the_index_sums_are_exact():
 
 
 def test_memory_per_node_is_at_most_64_bytes():
-    trainer = TabularLearner(build_config("small"))
+    trainer = make_learner(build_config("small"))
     trainer.run_episode()
     assert trainer.state.bytes_per_node() <= 64
 
 
 def test_q_learning_never_builds_temporary_tables():
-    trainer = TabularLearner(build_config("small", overrides={"learner.algo": "q"}))
+    trainer = make_learner(build_config("small", overrides={"learner.algo": "q"}))
     records = trainer.run_episode().records
     assert np.isnan(records["t1"]).all() and (records["ene_size"] == 0).all()
 
@@ -110,9 +109,9 @@ def test_greedy_episodes_are_frozen_and_match_reference(algo, similarity):
     config = short_battery_config(**{"learner.algo": algo, "learner.similarity": similarity})
     dataset = generate_dataset(config)
     fast, plain, alone = (
-        TabularLearner(config, dataset),
+        make_learner(config, dataset),
         ReferenceLearner(config, dataset),
-        TabularLearner(config, dataset),
+        make_learner(config, dataset),
     )
     for episode in range(3):
         assert_same_records(fast.run_episode().records, plain.run_episode(episode))
@@ -129,7 +128,7 @@ def test_greedy_episodes_are_frozen_and_match_reference(algo, similarity):
 
 def test_blocks_join_up_to_the_whole_episode():
     config = short_battery_config(**{"learner.algo": "asm-bootstrap"})
-    whole, blocks = TabularLearner(config), TabularLearner(config)
+    whole, blocks = make_learner(config), make_learner(config)
     expected = whole.run_episode().records
     blocks.start_episode()
     parts = []

@@ -1,6 +1,6 @@
 """The recorder and `asmq verify`: real Zenoh on 127.0.0.1, real MCAP files, no mocks.
 
-An in-test publisher plays the trainer and the evaluator: it runs `asmq.learners.tabular.TabularLearner` on a small
+An in-test publisher plays the trainer and the evaluator: it runs a tabular learner on a small
 config, encodes and scores the blocks with the real codec and oracle, and publishes them
 with the transport's RELIABLE + BLOCK publishers; the recorder runs as a subprocess.
 """
@@ -22,7 +22,6 @@ import pytest
 from asmq import __version__
 from asmq.config import build_config
 from asmq.dataset import generate_dataset
-from asmq.learners.tabular import TabularLearner
 from asmq.metrics import Scorer
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_eval_block, encode_step_block
@@ -31,6 +30,7 @@ from asmq.services.cli import main as cli_main
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_paths
+from asmq.training import make_learner
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_ID = "rec-test"
@@ -45,7 +45,7 @@ def run_messages(block_steps: int, greedy_every: int = 2) -> tuple[tuple[str, by
     order, as (topic below the run, payload)."""
     config = build_config("small", overrides={"episodes": 3, "env.max_steps": 1000})
     dataset = generate_dataset(config)
-    trainer = TabularLearner(config, dataset)
+    trainer = make_learner(config, dataset)
     scorer = Scorer.for_dataset(dataset)
     out = [
         (

@@ -18,6 +18,7 @@ import pytest
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services.transport import Endpoints, free_port, open_session, publisher, run_key
+from tests.conftest import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -98,8 +99,7 @@ def test_router_port_in_use_is_one_line_and_exit_1():
 
 
 def test_router_rejects_a_bad_locator():
-    out = subprocess.run([sys.executable, "-m", "asmq", "router", "--listen", "7447"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=30)
+    out = cli("router", "--listen", "7447")
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
 
 
@@ -210,6 +210,5 @@ def test_watch_exits_1_when_the_trainer_leaves_without_an_end(fake_run):
 
 
 def test_watch_run_and_all_together_is_a_usage_error():
-    out = subprocess.run([sys.executable, "-m", "asmq", "watch", "--run", "x", "--all"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=30)
+    out = cli("watch", "--run", "x", "--all")
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1

@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 
 from asmq.config import build_config
-from asmq.learners.tabular import TabularLearner
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import (
     decode_eval_block,
@@ -15,6 +14,7 @@ from asmq.schemas.codec import (
     encode_eval_block,
     encode_step_block,
 )
+from asmq.training import make_learner
 from tests.conftest import short_battery_config
 
 SCHEMAS = Path(__file__).resolve().parents[1] / "schemas"
@@ -31,7 +31,7 @@ def test_regenerating_the_protobuf_code_changes_nothing(tmp_path):
 
 
 def test_step_blocks_round_trip_every_field():
-    trainer = TabularLearner(short_battery_config(**{"learner.algo": "asm", "seed": 11}))
+    trainer = make_learner(short_battery_config(**{"learner.algo": "asm", "seed": 11}))
     records = np.concatenate([trainer.run_episode().records for _ in range(4)])
     assert records["crashed"].any() and records["completed"].any() and (records["reward"] < 0).any()
     for start in range(0, len(records), 1024):
@@ -46,7 +46,7 @@ def test_step_blocks_round_trip_every_field():
 
 
 def test_encoded_block_is_an_ordinary_protobuf_message():
-    trainer = TabularLearner(build_config("small", overrides={"learner.algo": "asm"}))
+    trainer = make_learner(build_config("small", overrides={"learner.algo": "asm"}))
     block = trainer.run_episode().records[:50]
     msg = pb.StepBlock.FromString(encode_step_block(block, 1, 0, True, 0, False))
     assert list(msg.action) == block["action"].tolist()
@@ -60,7 +60,7 @@ def test_encoded_block_is_an_ordinary_protobuf_message():
 
 
 def test_greedy_nodes_and_negative_values_survive():
-    block = np.zeros(3, dtype=TabularLearner(build_config("small")).run_episode().records.dtype)
+    block = np.zeros(3, dtype=make_learner(build_config("small")).run_episode().records.dtype)
     block["node"] = [-1, 5, -1]
     block["reward"] = [-1, 0, 1]
     block["t1"] = np.nan

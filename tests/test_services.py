@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 
 from asmq.config import build_config
-from asmq.learners.tabular import TabularLearner
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_paths
 from asmq.services.transport import free_port
+from asmq.training import make_learner
+from tests.conftest import cli
 from tests.conftest import run_asmq as asmq
 
 RERUN = Path(sys.executable).parent / "rerun"
@@ -32,7 +33,7 @@ def expected_steps(episodes: int, greedy_every: int, seed: int = 0) -> dict:
     """What an uninterrupted in-process run produces: records per (greedy, episode)."""
     config = build_config("small", overrides={"env.max_steps": 600, "farm.tasks": 6,
                                               "episodes": episodes, "seed": seed})
-    trainer, out = TabularLearner(config), {}
+    trainer, out = make_learner(config), {}
     while trainer.episode < episodes:
         result = trainer.run_episode()
         out[(False, result.episode)] = result.records
@@ -127,7 +128,7 @@ def test_bad_input_is_one_line_and_non_zero(tmp_path):
     bad.write_bytes(b"this is not an mcap file at all")
     cases.append((["verify", str(bad)], 2, "bad.mcap"))
     for args, code, needle in cases:
-        proc = asmq(*args)
+        proc = cli(*args)
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode == code, (args, proc.stderr)
         assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr, args

@@ -1,5 +1,6 @@
 """`asmq study`: real recorded runs, then a report computed from them alone."""
 
+from tests.conftest import cli
 from tests.conftest import run_asmq as asmq
 
 
@@ -29,7 +30,7 @@ def test_quick_study_records_every_run_and_reports_from_the_recordings(tmp_path)
 
 
 def test_study_bad_input(tmp_path):
-    proc = asmq("study", "quick", "--learners", "sarsa", "--out", str(tmp_path))
+    proc = cli("study", "quick", "--learners", "sarsa", "--out", str(tmp_path))
     assert proc.returncode == 2 and "unknown learner 'sarsa'" in proc.stderr
-    proc = asmq("study", "quick", "--report-only", "--out", str(tmp_path / "empty"))
+    proc = cli("study", "quick", "--report-only", "--out", str(tmp_path / "empty"))
     assert proc.returncode == 2 and "no recordings" in proc.stderr

@@ -3,7 +3,8 @@
 A learner is a class that follows `asmq.learners.base.Learner` and is registered here with
 `register_learner(LearnerSpec(...))`. The config's choices (`learner.algo`), the CLI's
 `--algo`, the study's list and the compiled loop's codes all come from this registry, so a
-new learner is one module and one registration. Out-of-tree learners register from their
+new learner is one module and one registration. This module only names the learners;
+`asmq.training.make_learner` imports and builds them. Out-of-tree learners register from their
 own module, named in the environment variable `ASMQ_PLUGINS` (comma-separated module names,
 imported on the registry's first use, in every process of a run).
 """
@@ -11,9 +12,8 @@ imported on the registry's first use, in every process of a run).
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 PLUGINS_ENV = "ASMQ_PLUGINS"
 
@@ -21,9 +21,9 @@ PLUGINS_ENV = "ASMQ_PLUGINS"
 @dataclass(frozen=True)
 class LearnerSpec:
     name: str
-    factory: str  # "module:attribute", a class taking (config, dataset)
+    factory: str  # "module:attribute", a class taking (config, dataset, **options)
     about: str
-    loop_code: int | None = None  # the compiled tabular loop's algorithm code (asmq.fast)
+    options: dict = field(default_factory=dict)  # e.g. the compiled loop's code (asmq.fast)
     extra: str | None = None  # the pip extra its dependencies come with
     needs: str | None = None  # the module that extra provides (checked before import)
     study_episodes: str = "episodes"  # the study's budget: "episodes", or "slow_episodes"
@@ -68,28 +68,15 @@ def get_learner(name: str) -> LearnerSpec:
     return found
 
 
-def make_learner(config, dataset=None):
-    """The learner of `config.learner.algo`, built for `config` (and `dataset`, or the
-    config's own). Raises `asmq.config.ConfigError` when its extra is not installed."""
-    from asmq.config import ConfigError
-
-    spec = get_learner(config.learner.algo)
-    if spec.needs and importlib.util.find_spec(spec.needs) is None:
-        raise ConfigError(f"learner.algo {spec.name} needs {spec.needs}: "
-                          f"pip install 'asmq[{spec.extra}]'")
-    module, _, attribute = spec.factory.partition(":")
-    return getattr(importlib.import_module(module), attribute)(config, dataset)
-
-
 register_learner(LearnerSpec("q", "asmq.learners.tabular:TabularLearner",
                              "classic tabular Q-learning over history states (Algorithm 1)",
-                             loop_code=0))
+                             options={"loop_code": 0}))
 register_learner(LearnerSpec("asm", "asmq.learners.tabular:TabularLearner",
                              "approximate state matching, the paper's Algorithm 4",
-                             loop_code=1))
+                             options={"loop_code": 1}))
 register_learner(LearnerSpec("asm-bootstrap", "asmq.learners.tabular:TabularLearner",
                              "asm that bootstraps from T2 at unguided next states (ours)",
-                             loop_code=2))
+                             options={"loop_code": 2}))
 register_learner(LearnerSpec("drqn", "asmq.learners.drqn:DRQNLearner",
                              "the deep-RL baseline: an LSTM over the history, trained like DQN",
                              extra="drqn", needs="torch", study_episodes="slow_episodes"))

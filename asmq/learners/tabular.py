@@ -16,7 +16,6 @@ from asmq.config import RunConfig
 from asmq.dataset import Dataset, generate_dataset
 from asmq.env import PlantProtectionEnv
 from asmq.fast import CRASHES, EP_FIELDS, NODE, REWARD, STEPS, K, run_steps
-from asmq.learners import get_learner
 from asmq.learners.base import Learner, LearnerSummary, greedy_seed
 from asmq.records import empty_records
 from asmq.rng import new_state
@@ -30,7 +29,7 @@ class TabularLearner(Learner):
     """`q`, `asm` and `asm-bootstrap`: the compiled loop (`asmq.fast`) and its history tree,
     advanced one episode (or block) at a time."""
 
-    def __init__(self, config: RunConfig, dataset: Dataset | None = None):
+    def __init__(self, config: RunConfig, dataset: Dataset | None = None, *, loop_code: int):
         self.config = config
         self.dataset = dataset if dataset is not None else generate_dataset(config)
         # Validates that every task can be done on one charge.
@@ -41,7 +40,7 @@ class TabularLearner(Learner):
             config.env.max_steps,
         )
         self.world = self.dataset.arrays()
-        self.loop_code = get_learner(config.learner.algo).loop_code
+        self.loop_code = loop_code
         self.state = LearnerState(len(self.dataset.tasks), self.dataset.battery_actions)
         self.rng = new_state(config.seed)
         self.episode = 0  # learning episodes finished

@@ -2,8 +2,8 @@
 
 Every command validates its inputs up front and exits with status 2 and one line on
 stderr when they are wrong; a traceback means a bug. The commands are the table
-`asmq.services.cli.common.COMMANDS`; each one's module has `register(subparsers)`, adding
-its subcommand(s) with a `func`, and imports only `asmq.services.cli.common` from here.
+`COMMANDS`: each names the function that adds the command's arguments (and its `func`) to
+the subparser made here; command modules import only `asmq.services.cli.common`.
 """
 
 from __future__ import annotations
@@ -11,8 +11,52 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from typing import NamedTuple
 
-from asmq.services.cli.common import COMMANDS, EXIT_USAGE, UsageError
+from asmq.services.cli.common import EXIT_USAGE, UsageError
+
+
+class Command(NamedTuple):
+    target: str  # "module:function", the function adding the command's arguments
+    help: str
+
+
+# Every subcommand, in the order `asmq --help` lists them. Only the module of the command
+# being run is imported, so `asmq --help` and a command's parsing stay light.
+COMMANDS: dict[str, Command] = {
+    "run": Command("asmq.services.processes.run:add_arguments",
+                   "trainer, evaluator and recorder on loopback, one command"),
+    "train": Command("asmq.services.cli.train:add_train_arguments",
+                   "train a learner headless, with a progress bar"),
+    "trainer": Command("asmq.services.processes.trainer:add_arguments",
+                   "run the learner and publish its steps over Zenoh"),
+    "evaluator": Command("asmq.services.processes.evaluator:add_arguments",
+                   "score every step and episode with the exact oracle"),
+    "recorder": Command("asmq.services.processes.recorder:add_arguments",
+                   "record one run to MCAP (one file per segment) and check its sequence numbers"),
+    "router": Command("asmq.services.processes.router:add_arguments",
+                   "a Zenoh router (a Python session in router mode) for clients to meet at"),
+    "watch": Command("asmq.services.tools.watch:add_arguments",
+                   "print a live run's episodes (scores, tasks, T*) and its end"),
+    "verify": Command("asmq.services.recording.verify:add_arguments",
+                   "check that a recording is complete (every block, eval block, episode, end)"),
+    "replay": Command("asmq.services.tools.replay:add_arguments",
+                   "turn MCAP recordings into a Rerun recording (.rrd) with a blueprint"),
+    "figures": Command("asmq.services.tools.figures:add_arguments",
+                   "the paper's Figures 2-7 (PNG) and a summary table (figures.md) from recordings"),
+    "study": Command("asmq.services.tools.study:add_arguments",
+                   "every learner over several seeds, recorded; figures and a results table"),
+    "dataset": Command("asmq.services.cli.train:add_dataset_arguments",
+                   "generate the task list and save it as JSON"),
+    "theory": Command("asmq.services.cli.train:add_theory_arguments",
+                   "check the paper's Theorems 2 and 3 by enumeration"),
+}
+
+
+def _add_command(subparsers, name: str) -> None:
+    parser = subparsers.add_parser(name, help=COMMANDS[name].help)
+    module, _, function = COMMANDS[name].target.partition(":")
+    getattr(importlib.import_module(module), function)(parser)
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
@@ -24,14 +68,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     if command in COMMANDS:
-        importlib.import_module(COMMANDS[command].module).register(sub)
-        return parser
-    if command is not None:  # not a command: list them all, and let argparse say so
+        _add_command(sub, command)
+    elif command is not None:  # not a command: list them all, and let argparse say so
         for name, spec in COMMANDS.items():
             sub.add_parser(name, help=spec.help)
-        return parser
-    for module in dict.fromkeys(spec.module for spec in COMMANDS.values()):
-        importlib.import_module(module).register(sub)
+    else:
+        for name in COMMANDS:
+            _add_command(sub, name)
     return parser
 
 

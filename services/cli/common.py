@@ -1,58 +1,15 @@
 """What every command shares, and nothing more: the usage error, config and dataset flags.
 
 Command modules (the processes, the tools, `asmq.services.cli.train`) import this module
-only, never the CLI's entry point, so the import graph has no cycle.
+only, never the CLI's entry point (`asmq.services.cli`), so the import graph has no cycle.
 """
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import NamedTuple
 
 EXIT_USAGE = 2
-
-
-class Command(NamedTuple):
-    module: str  # its `register(subparsers)` adds the subcommand with a `func`
-    help: str
-
-
-# Every subcommand, in the order `asmq --help` lists them. Only the module of the command
-# being run is imported, so `asmq --help` and a command's parsing stay light.
-COMMANDS: dict[str, Command] = {
-    "run": Command("asmq.services.processes.run",
-                   "trainer, evaluator and recorder on loopback, one command"),
-    "train": Command("asmq.services.cli.train",
-                   "train a learner headless, with a progress bar"),
-    "trainer": Command("asmq.services.processes.trainer",
-                   "run the learner and publish its steps over Zenoh"),
-    "evaluator": Command("asmq.services.processes.evaluator",
-                   "score every step and episode with the exact oracle"),
-    "recorder": Command("asmq.services.processes.recorder",
-                   "record one run to MCAP (one file per segment) and check its sequence numbers"),
-    "router": Command("asmq.services.processes.router",
-                   "a Zenoh router (a Python session in router mode) for clients to meet at"),
-    "watch": Command("asmq.services.tools.watch",
-                   "print a live run's episodes (scores, tasks, T*) and its end"),
-    "verify": Command("asmq.services.recording.verify",
-                   "check that a recording is complete (every block, eval block, episode, end)"),
-    "replay": Command("asmq.services.tools.replay",
-                   "turn MCAP recordings into a Rerun recording (.rrd) with a blueprint"),
-    "figures": Command("asmq.services.tools.figures",
-                   "the paper's Figures 2-7 (PNG) and a summary table (figures.md) from recordings"),
-    "study": Command("asmq.services.tools.study",
-                   "every learner over several seeds, recorded; figures and a results table"),
-    "dataset": Command("asmq.services.cli.train",
-                   "generate the task list and save it as JSON"),
-    "theory": Command("asmq.services.cli.train",
-                   "check the paper's Theorems 2 and 3 by enumeration"),
-}
-
-
-def add_command(subparsers, name: str, **kwargs) -> argparse.ArgumentParser:
-    """The subparser of command `name`, with its help from `COMMANDS`."""
-    return subparsers.add_parser(name, help=COMMANDS[name].help, **kwargs)
 
 
 class UsageError(Exception):

@@ -19,8 +19,8 @@ def cmd_train(args) -> int:
     from tqdm import tqdm
 
     from asmq.config import ConfigError
-    from asmq.learners import make_learner
     from asmq.metrics import Scorer
+    from asmq.training import make_learner
 
     config = run_config(args)
     summary_path = check_writable(args.summary)
@@ -119,21 +119,20 @@ def cmd_theory(args) -> int:
     return 0
 
 
-def register(sub) -> None:
-    from asmq.services.cli.common import add_command
-
-    p = add_command(sub, "train")
+def add_train_arguments(p) -> None:
     add_config_flags(p)
     p.add_argument("--dataset", metavar="FILE", help="a dataset file from `asmq dataset`")
     p.add_argument("--summary", metavar="FILE", help="write per-episode metrics as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
 
-    p = add_command(sub, "dataset")
+
+def add_dataset_arguments(p) -> None:
     add_config_flags(p, with_learner=False)
     p.add_argument("-o", "--output", required=True, metavar="FILE")
     p.set_defaults(func=cmd_dataset)
 
-    p = add_command(sub, "theory")
+
+def add_theory_arguments(p) -> None:
     p.add_argument("--max-length", type=int, default=8, help="longest history enumerated")
     p.set_defaults(func=cmd_theory)

@@ -17,7 +17,7 @@ import numpy as np
 
 from asmq.config import RunConfig
 from asmq.dataset import Dataset
-from asmq.learners import make_learner
+from asmq.training import make_learner
 
 # 2: one npz file for every learner, its state as the arrays the learner names.
 FORMAT = "asmq-checkpoint-2"

@@ -160,10 +160,7 @@ def cmd_evaluator(args) -> int:
         session.close()
 
 
-def register(sub) -> None:
-    from asmq.services.cli.common import add_command
-
-    p = add_command(sub, "evaluator")
+def add_arguments(p) -> None:
     add_network_flags(p)
     p.add_argument("--timeout", type=float, default=60.0, metavar="S",
                    help="how long to wait for a run / a silent trainer (default 60 s)")

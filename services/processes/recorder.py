@@ -39,15 +39,11 @@ GRACE_AFTER_ENDS_S = 2.0
 RUN_TOPICS = frozenset("/" + t for t in transport.TOPICS)
 
 
-def register(subparsers) -> None:
-    from asmq.services.cli.common import add_command
-
-    p = add_command(
-        subparsers,
-        "recorder",
-        description="Subscribe to a run and write every message to {out}/{run_id}.mcap "
+def add_arguments(p) -> None:
+    p.description = (
+        "Subscribe to a run and write every message to {out}/{run_id}.mcap "
         "(segment n > 0: {run_id}.part{n}.mcap). Exits 0 when nothing is missing, 1 when "
-        "blocks are missing or the run did not end, 2 on bad input.",
+        "blocks are missing or the run did not end, 2 on bad input."
     )
     p.add_argument(
         "--out",

@@ -48,14 +48,10 @@ def cmd_router(args) -> int:
     return 0
 
 
-def register(sub) -> None:
-    from asmq.services.cli.common import add_command
-
-    p = add_command(
-        sub,
-        "router",
-        description="Open a Zenoh session in router mode and relay between clients until "
-        "SIGINT/SIGTERM. Exits 0 when stopped, 1 when it cannot listen (port in use).",
+def add_arguments(p) -> None:
+    p.description = (
+        "Open a Zenoh session in router mode and relay between clients until "
+        "SIGINT/SIGTERM. Exits 0 when stopped, 1 when it cannot listen (port in use)."
     )
     p.add_argument("--listen", action="append", metavar="LOCATOR",
                    help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN})")

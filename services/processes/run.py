@@ -196,10 +196,9 @@ def _wait_or_stop(children: dict, timeout: float) -> None:
                 proc.kill()
 
 
-def register(sub) -> None:
-    from asmq.services.cli.common import add_command, add_config_flags
+def add_arguments(p) -> None:
+    from asmq.services.cli.common import add_config_flags
 
-    p = add_command(sub, "run")
     add_config_flags(p)
     p.add_argument("--run", metavar="RUN_ID", help="run id (default: algo, seed and time)")
     p.add_argument("--out", default="recordings", help="where the recording goes")

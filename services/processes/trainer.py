@@ -191,8 +191,8 @@ class TrainerService:
 
 def build_trainer(args):
     """(Trainer, RunProgress) from the flags: a fresh run or a resumed one."""
-    from asmq.learners import make_learner
     from asmq.services.cli.common import UsageError, load_dataset, run_config
+    from asmq.training import make_learner
 
     folder = Path(args.checkpoint_dir)
     if args.resume:
@@ -247,10 +247,9 @@ def cmd_trainer(args) -> int:
         session.close()
 
 
-def register(sub) -> None:
-    from asmq.services.cli.common import add_command, add_config_flags
+def add_arguments(p) -> None:
+    from asmq.services.cli.common import add_config_flags
 
-    p = add_command(sub, "trainer")
     add_config_flags(p)
     add_network_flags(p)
     p.add_argument("--dataset", metavar="FILE", help="a dataset file from `asmq dataset`")

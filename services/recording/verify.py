@@ -26,14 +26,10 @@ from asmq.services.recording.segments import recording_groups, segment_file_name
 MAX_LISTED = 8
 
 
-def register(subparsers) -> None:
-    from asmq.services.cli.common import add_command
-
-    p = add_command(
-        subparsers,
-        "verify",
-        description="Check a run's recording (all its segments). Exits 0 when complete, "
-        "1 when something is missing (each problem on its own line), 2 on bad input.",
+def add_arguments(p) -> None:
+    p.description = (
+        "Check a run's recording (all its segments). Exits 0 when complete, "
+        "1 when something is missing (each problem on its own line), 2 on bad input."
     )
     p.add_argument(
         "files",

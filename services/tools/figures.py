@@ -43,15 +43,11 @@ AVERAGE_NOTE = (
 )
 
 
-def register(subparsers) -> None:
-    from asmq.services.cli.common import add_command
-
-    p = add_command(
-        subparsers,
-        "figures",
-        description="Draw total score, total steps and average score per episode, the "
+def add_arguments(p) -> None:
+    p.description = (
+        "Draw total score, total steps and average score per episode, the "
         "step-cap comparison and the greedy episodes' scores from one or more runs' "
-        "recordings, and write figures.md with one row per run.",
+        "recordings, and write figures.md with one row per run."
     )
     p.add_argument(
         "files",

@@ -272,10 +272,7 @@ def cmd_study(args) -> int:
     return 0
 
 
-def register(sub) -> None:
-    from asmq.services.cli.common import add_command
-
-    p = add_command(sub, "study")
+def add_arguments(p) -> None:
     p.add_argument("kind", choices=("quick", "paper"))
     p.add_argument("--out", help="study folder (default: studies/KIND)")
     p.add_argument("--seeds", type=int, default=3)

@@ -272,15 +272,11 @@ def cmd_watch(args) -> int:
         session.close()
 
 
-def register(sub) -> None:
-    from asmq.services.cli.common import add_command
-
-    p = add_command(
-        sub,
-        "watch",
-        description="Subscribe to a run's episodes, eval/episodes and end and print one "
+def add_arguments(p) -> None:
+    p.description = (
+        "Subscribe to a run's episodes, eval/episodes and end and print one "
         "line per episode (or one JSON line per message). Exits 0 at the run's end; with "
-        "--all watches every run until Ctrl-C.",
+        "--all watches every run until Ctrl-C."
     )
     add_network_flags(p)
     p.add_argument("--all", action="store_true", help="every run under the prefix")

@@ -132,17 +132,13 @@ EPISODE_VIEWS = (
 )
 
 
-def register(subparsers) -> None:
-    from asmq.services.cli.common import add_command
-
-    p = add_command(
-        subparsers,
-        "replay",
-        description="Read one or more runs' MCAP recordings (every segment of each run) and "
+def add_arguments(p) -> None:
+    p.description = (
+        "Read one or more runs' MCAP recordings (every segment of each run) and "
         "write a Rerun recording: per-episode curves, the field map with the UAV's path, "
         "and per step Q(s, .), the temporary table T1/T2, the guided / random / optimal "
         "flags and E(s, a), on the timelines episode, step and episode_step. Several runs "
-        "go side by side, one entity tree each (runs/{run}/...).",
+        "go side by side, one entity tree each (runs/{run}/...)."
     )
     p.add_argument("files", nargs="+", metavar="FILE",
                    help="a run's .mcap file; its other segments are found next to it")

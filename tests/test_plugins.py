@@ -1,0 +1,64 @@
+"""A learner registered in one file outside the package (`tests/toy_learner.py`) is taken
+by `asmq train`, `asmq run` and `asmq study`, in processes that load it through
+`ASMQ_PLUGINS`, as a user's own learner would be."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from asmq.learners import LearnerSpec, get_learner, register_learner
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ("--preset", "small", "--set", "farm.tasks=3", "--set", "env.max_steps=400")
+
+
+def asmq_with_toy(*args, timeout=180):
+    env = os.environ | {"ASMQ_PLUGINS": "tests.toy_learner", "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "asmq", *map(str, args)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_train_takes_the_toy_learner(tmp_path):
+    summary = tmp_path / "s.json"
+    proc = asmq_with_toy("train", "--algo", "toy", *SMALL, "--episodes", "2", "--quiet",
+                         "--summary", summary)
+    assert proc.returncode == 0, proc.stderr
+    episodes = json.loads(summary.read_text())["episodes"]
+    assert len(episodes) == 2 and all(e["tasks_completed"] == 3 for e in episodes)
+
+
+def test_run_records_and_verifies_the_toy_learner(tmp_path):
+    proc = asmq_with_toy("run", "--algo", "toy", *SMALL, "--episodes", "3", "--run", "toy1",
+                         "--out", tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    verify = asmq_with_toy("verify", tmp_path / "toy1.mcap")
+    assert verify.returncode == 0, verify.stdout
+    from asmq.services.recording.reader import read_recording
+
+    config = json.loads(read_recording(tmp_path / "toy1.mcap").configs[0].config_json)
+    assert config["learner"]["algo"] == "toy"
+
+
+def test_study_takes_the_toy_learner(tmp_path):
+    proc = asmq_with_toy("study", "quick", "--learners", "toy", "--seeds", "1", "--episodes",
+                         "2", "--out", tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert (tmp_path / "recordings" / "quick-toy-s0.mcap").is_file()
+    assert "| toy |" in (tmp_path / "report.md").read_text()
+
+
+def test_without_the_plugin_the_name_is_unknown():
+    proc = subprocess.run([sys.executable, "-m", "asmq", "train", "--set", "learner.algo=toy"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60,
+                          env={k: v for k, v in os.environ.items() if k != "ASMQ_PLUGINS"})
+    assert proc.returncode == 2 and "unknown learner" in proc.stderr and "asm-bootstrap" in proc.stderr
+
+
+def test_a_name_cannot_be_registered_twice_with_another_learner():
+    with pytest.raises(ValueError, match="already registered"):
+        register_learner(LearnerSpec("asm", "somewhere:Else", "another asm"))
+    assert get_learner("asm").factory == "asmq.learners.tabular:TabularLearner"
