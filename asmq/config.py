@@ -122,13 +122,68 @@ class DRQNConfig(_Model):
         return self
 
 
+# The readings of Algorithm 4 (SPEC §4) and asm-bootstrap's extensions. A field left unset
+# takes its learner's default: `asm` follows the paper's text, `asm-bootstrap` the
+# combination that learned best (docs/core-results.md, "Readings and extensions").
+PAPER_READING: dict[str, Any] = {
+    "step_two": "not-e",
+    "exploration": "per-choice",
+    "untried": "zero",
+    "gamma": 1.0,
+    "step_cost": 0.0,
+}
+LEARNER_DEFAULTS: dict[str, dict[str, Any]] = {
+    "q": PAPER_READING,
+    "asm": PAPER_READING,
+    "asm-bootstrap": PAPER_READING,
+    "drqn": PAPER_READING,
+}
+EXTENSIONS = ("untried", "gamma", "step_cost")
+
+
 class LearnerConfig(_Model):
     algo: Literal["q", "asm", "asm-bootstrap", "drqn"] = "asm"
     alpha: float = Field(0.1, gt=0, le=1, description="learning rate (the paper gives none)")
     exploit: float = Field(0.9, ge=0, le=1, description="probability of the greedy action")
     similarity: Literal["exact", "sampled"] = "exact"
     match_limit: int = Field(200, ge=1, description="past states examined in sampled mode")
+    step_two: Literal["not-e", "all"] | None = Field(
+        None, description="step two's actions: f, b, l, r, p (the text) or all six (line 16)"
+    )
+    exploration: Literal["per-choice", "per-step"] | None = Field(
+        None, description="epsilon-greedy at each of lines 9, 13, 17, or one draw per step"
+    )
+    untried: Literal["zero", "t2"] | None = Field(
+        None, description="asm-bootstrap: an untried action of a guided state is 0 or its T2"
+    )
+    gamma: float | None = Field(None, gt=0, le=1, description="asm-bootstrap: discount")
+    step_cost: float | None = Field(
+        None, ge=0, lt=1, description="asm-bootstrap: subtracted from every reward it learns"
+    )
+    greedy_task_budget: int = Field(
+        500, ge=0, description="a greedy episode stops after this many steps on one task (0: never)"
+    )
     drqn: DRQNConfig = DRQNConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _learner_defaults(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        defaults = LEARNER_DEFAULTS.get(data.get("algo", "asm"), PAPER_READING)
+        return {**data, **{k: v for k, v in defaults.items() if data.get(k) is None}}
+
+    @model_validator(mode="after")
+    def _extensions_belong_to_asm_bootstrap(self) -> LearnerConfig:
+        if self.algo == "asm-bootstrap":
+            return self
+        for name in EXTENSIONS:
+            if getattr(self, name) != PAPER_READING[name]:
+                raise ValueError(
+                    f"{name} = {getattr(self, name)!r} is an extension of asm-bootstrap; "
+                    f"{self.algo} keeps the paper's {PAPER_READING[name]!r}"
+                )
+        return self
 
 
 class RunConfig(_Model):

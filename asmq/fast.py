@@ -7,14 +7,30 @@ rewards and Q values, step for step, on identical seeds.
 The loop runs in blocks: `run_steps` advances the episode held in `ep` by at most `limit`
 steps and returns, so the trainer can publish a block of at most 1024 steps at a time.
 
-The order of random draws in a step, which both implementations follow:
-1. if the learner matches states and s is not guided: build the temporary tables T1, T2
-   (in sampled mode this draws `match_limit` past states);
-2. learning episodes only: one uniform draw; at or above `exploit` -> a random action (one
-   more draw);
-3. otherwise the greedy action, ties broken by one draw when there are several;
-4. learning episodes of asm-bootstrap only: T2(s') for an unguided next state (sampled mode
-   draws again).
+The learner's flags (`LearnerConfig`, SPEC §4): `step_two_all` (step two chooses among all
+six actions, Algorithm 4's line 16 read literally; otherwise among f, b, l, r, p),
+`per_choice` (epsilon-greedy at each of lines 9, 13 and 17; otherwise one draw per step),
+and asm-bootstrap's extensions `untried_t2` (an action of a guided state whose Q is still 0
+is valued by T2), `gamma` and `step_cost` (target = r - step_cost + gamma max Q(s')).
+
+The order of random draws in a step, which both implementations follow ("u" is one uniform
+draw, "explore" means u >= exploit, "pick n" one draw among n choices, "tie" one draw only
+when an argmax has several maxima):
+1. the temporary tables T1, T2, when the learner matches states and s is not guided, or s is
+   guided and `untried_t2` is on (sampled mode draws `match_limit` past states);
+2. the choice. Greedy episodes make no u draw and never explore. Learning episodes:
+   - s guided, or `q`: u; explore -> pick 6, else tie over Q(s) (with `untried_t2`: Q,
+     and T2 where Q = 0). Both readings agree here.
+   - s not guided, per step: u; explore -> pick 6 and done; else tie over T1, and if that
+     is not e, tie over T2 (over five actions with not-e, six with all).
+   - s not guided, per choice: u; explore -> pick 6, else tie over T1 (step one). If that
+     is not e: u again; explore -> pick 5 (not-e) or 6 (all), else tie over T2 (step two).
+   The step's `random` flag says that some choice in it explored.
+3. learning episodes of asm-bootstrap only, when the step bootstraps: T2(s') for an
+   unguided next state, or for a guided one with `untried_t2` (sampled mode draws again).
+
+A greedy episode also stops once it has spent `task_budget` steps on one task (0: never),
+so a policy with no information does not random-walk to the step cap; `ep[STOPPED]` says so.
 
 A greedy episode (`learn=False`) is frozen: no exploration, no update, and no new nodes. A
 state it reaches that the tree does not hold has node -1 and Q = 0; its keys are carried
@@ -34,27 +50,63 @@ ALGO_CODES = {"q": 0, "asm": 1, "asm-bootstrap": 2}
 MARKER = 6
 # ep[...]: the episode in progress
 EP_FIELDS = ("task", "y", "x", "sprays", "used", "node", "history_length", "total_reward",
-             "crashes", "steps", "energy_key", "vertical_key", "horizontal_key", "task_key")
-(K, Y, X, SPRAYS, USED, NODE, HLEN, REWARD, CRASHES, STEPS, KE, KV, KH, KT) = range(len(EP_FIELDS))
+             "crashes", "steps", "energy_key", "vertical_key", "horizontal_key", "task_key",
+             "task_steps", "stopped")
+(K, Y, X, SPRAYS, USED, NODE, HLEN, REWARD, CRASHES, STEPS, KE, KV, KH, KT, TASK_STEPS,
+ STOPPED) = range(len(EP_FIELDS))
+E = 5
 
 
 @numba.njit(cache=True, inline="always")
-def argmax_ties(values, rng):
+def argmax_ties(values, rng, n=6):
+    """The argmax of values[:n], ties broken by one draw."""
     best = values[0]
-    for a in range(1, 6):
+    for a in range(1, n):
         if values[a] > best:
             best = values[a]
     n_best = 0
-    for a in range(6):
+    for a in range(n):
         if values[a] == best:
             n_best += 1
     pick = below(rng, n_best) if n_best > 1 else 0
-    for a in range(6):
+    for a in range(n):
         if values[a] == best:
             if pick == 0:
                 return a
             pick -= 1
     return 0
+
+
+@numba.njit(cache=True, inline="always")
+def fill_untried(q_row, t2, out):
+    """Q(s, .) with every action whose Q is still 0 valued by T2 (asm-bootstrap's `untried`)."""
+    for a in range(6):
+        out[a] = q_row[a] if q_row[a] != 0 else t2[a]
+
+
+@numba.njit(cache=True, inline="always")
+def choose_action(values, tabled, t1, t2, learn, exploit, per_choice, step_two_all, rng):
+    """(action, explored) by the order of draws in the module docstring. `values` are the
+    guided state's action values; `tabled` says s is unguided and T1, T2 decide."""
+    n_two = 6 if step_two_all else 5
+    if not tabled:
+        if learn and random01(rng) >= exploit:
+            return below(rng, 6), True
+        return argmax_ties(values, rng), False
+    if not per_choice:
+        if learn and random01(rng) >= exploit:
+            return below(rng, 6), True
+        a = argmax_ties(t1, rng)
+        if a != E:
+            a = argmax_ties(t2, rng, n_two)
+        return a, False
+    explored = learn and random01(rng) >= exploit
+    a = below(rng, 6) if explored else argmax_ties(t1, rng)
+    if a != E:
+        second = learn and random01(rng) >= exploit
+        a = below(rng, n_two) if second else argmax_ties(t2, rng, n_two)
+        explored = explored or second
+    return a, explored
 
 
 @numba.njit(cache=True, inline="always")
@@ -195,44 +247,49 @@ def temporary_tables(e, v, h, t, side, sampled, match_limit, rng, tree, index, t
 
 @numba.njit(cache=True)
 def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, match_limit,
-              alpha, exploit, learn, rng, episode, ep, limit, rec):
+              alpha, exploit, reading, learn, rng, episode, ep, limit, rec):
     """Advance the episode in `ep` by at most `limit` steps; fill `rec[:n]`; return n.
 
     tree = (counters, parent, symbol, first_child, next_sibling, q, keys, visited, order,
     marker_chain), index = (ene_count, ene_sum, pos_map, pos_count, pos_sum),
-    world = (forward, right, need)."""
+    world = (forward, right, need), reading = [step_two_all, per_choice, untried_t2, gamma,
+    step_cost, task_budget] as a float array (`asmq.train.reading_array`)."""
     counters, parent, symbol, first_child, next_sibling, q, keys, visited, order, chain = tree
     ene_count, ene_sum, pos_map, pos_count, pos_sum = index
     forward, right, need = world
+    step_two_all, per_choice = reading[0] != 0, reading[1] != 0
+    untried_t2 = algo == 2 and reading[2] != 0
+    gamma, step_cost, task_budget = reading[3], reading[4], int(reading[5])
     side = battery + 1
     n_tasks = len(forward)
     t1 = np.zeros(6)
     t2 = np.zeros(6)
     t2_next = np.zeros(6)
+    values = np.zeros(6)
     q_here = np.zeros(6, dtype=np.float32)
     k, y, x, sprays, used = ep[K], ep[Y], ep[X], ep[SPRAYS], ep[USED]
     s, hlen, e, v, h, t = ep[NODE], ep[HLEN], ep[KE], ep[KV], ep[KH], ep[KT]
     n = 0
     while n < limit and ep[STEPS] < max_steps and k < n_tasks:
+        if not learn and task_budget > 0 and ep[TASK_STEPS] >= task_budget:
+            ep[STOPPED] = 1
+            break
         r = rec[n]
         guided = is_guided(q, s)
         tabled = algo != 0 and not guided
         n_ene = 0
         n_pos = 0
-        if tabled:
+        if tabled or (guided and untried_t2):
             n_ene, n_pos = temporary_tables(e, v, h, t, side, sampled, match_limit, rng, tree,
                                             index, t1, t2)
         for j in range(6):
             q_here[j] = q[s, j] if s >= 0 else 0.0
-        explore = learn and random01(rng) >= exploit
-        if explore:
-            a = below(rng, 6)
-        elif not tabled:
-            a = argmax_ties(q_here, rng)
-        else:
-            a = argmax_ties(t1, rng)
-            if a != 5:
-                a = argmax_ties(t2, rng)
+            values[j] = q_here[j]
+        if guided and untried_t2:
+            fill_untried(q_here, t2, values)
+        a, explore = choose_action(values, tabled, t1, t2, learn, exploit, per_choice,
+                                   step_two_all, rng)
+        shown = tabled or (guided and untried_t2)
 
         r.episode = episode
         r.step = ep[STEPS]
@@ -252,8 +309,8 @@ def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, ma
         r.used = used
         for j in range(6):
             r.q[j] = q_here[j]
-            r.t1[j] = t1[j] if tabled else np.nan
-            r.t2[j] = t2[j] if tabled else np.nan
+            r.t1[j] = t1[j] if shown else np.nan
+            r.t2[j] = t2[j] if shown else np.nan
         r.ene_size = n_ene
         r.pos_size = n_pos
 
@@ -293,21 +350,24 @@ def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, ma
         if learn:
             visit(nxt, side, counters, keys, visited, order, ene_count, pos_map, pos_count,
                   pos_sum)
-            target = np.float64(reward)
+            target = np.float64(reward) - step_cost
             if boot:
-                if algo == 2 and not is_guided(q, nxt):
+                next_guided = is_guided(q, nxt)
+                for j in range(6):
+                    values[j] = q[nxt, j]
+                if algo == 2 and (not next_guided or untried_t2):
                     temporary_tables(e, v, h, t, side, sampled, match_limit, rng, tree, index,
                                      t1, t2_next)
-                    best = t2_next[0]
-                    for j in range(1, 6):
-                        if t2_next[j] > best:
-                            best = t2_next[j]
-                else:
-                    best = np.float64(q[nxt, 0])
-                    for j in range(1, 6):
-                        if q[nxt, j] > best:
-                            best = np.float64(q[nxt, j])
-                target += best
+                    if next_guided:
+                        fill_untried(q[nxt], t2_next, values)
+                    else:
+                        for j in range(6):
+                            values[j] = t2_next[j]
+                best = values[0]
+                for j in range(1, 6):
+                    if values[j] > best:
+                        best = values[j]
+                target += gamma * best
             old = np.float64(q[s, a])
             q[s, a] = np.float32(old + alpha * (target - old))
             new = np.float64(q[s, a])
@@ -318,6 +378,7 @@ def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, ma
 
         ep[REWARD] += reward
         ep[STEPS] += 1
+        ep[TASK_STEPS] = 0 if completed else ep[TASK_STEPS] + 1
         s = nxt
         n += 1
     ep[K], ep[Y], ep[X], ep[SPRAYS], ep[USED] = k, y, x, sprays, used

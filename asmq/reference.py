@@ -23,9 +23,10 @@ def as_float32(value: float) -> float:
     return float(np.float32(value))
 
 
-def argmax_ties(values, rng: SplitMix64) -> int:
-    best = max(values)
-    ties = [a for a in range(6) if values[a] == best]
+def argmax_ties(values, rng: SplitMix64, n: int = 6) -> int:
+    """The argmax of values[:n], ties broken by one draw."""
+    best = max(values[:n])
+    ties = [a for a in range(n) if values[a] == best]
     return ties[rng.below(len(ties))] if len(ties) > 1 else ties[0]
 
 
@@ -114,30 +115,71 @@ class ReferenceLearner:
             self.ene[self.keys[node][0]][1][action] += new - old
             self.pos[self._pos_key(node)][1][action] += max(new, 0.0) - max(old, 0.0)
 
+    # -- choosing -------------------------------------------------------------------------
+    def _values(self, node: int, t2) -> list[float]:
+        """Q(s, .), with asm-bootstrap's `untried = t2` an action whose Q is 0 valued by T2."""
+        q_here = self.q[node] if node >= 0 else [0.0] * 6
+        if not self._untried_t2:
+            return list(q_here)
+        return [q if q != 0 else t for q, t in zip(q_here, t2)]
+
+    def _explores(self, learn: bool, rng: SplitMix64) -> bool:
+        return learn and rng.random() >= self.learner.exploit
+
+    def _choose(self, values, tabled: bool, t1, t2, learn: bool, rng: SplitMix64):
+        """(action, explored): Algorithm 4's lines 8-19 under the learner's readings."""
+        two = 6 if self.learner.step_two == "all" else 5
+        if not tabled:  # line 9 (and the whole of `q`)
+            if self._explores(learn, rng):
+                return rng.below(6), True
+            return argmax_ties(values, rng), False
+        if self.learner.exploration == "per-step":
+            if self._explores(learn, rng):
+                return rng.below(6), True
+            action = argmax_ties(t1, rng)
+            return (action if action == E else argmax_ties(t2, rng, two)), False
+        explored = self._explores(learn, rng)  # line 13: is e needed?
+        action = rng.below(6) if explored else argmax_ties(t1, rng)
+        if action != E:  # line 17
+            second = self._explores(learn, rng)
+            action = rng.below(two) if second else argmax_ties(t2, rng, two)
+            explored = explored or second
+        return action, explored
+
+    @property
+    def _untried_t2(self) -> bool:
+        return self.learner.algo == "asm-bootstrap" and self.learner.untried == "t2"
+
+    def _next_value(self, node: int, keys, rng: SplitMix64) -> float:
+        """max Q(s') for the target; asm-bootstrap reads T2 where s' has no information."""
+        if self.learner.algo == "asm-bootstrap" and (self._untried_t2 or not self.guided(node)):
+            t2 = self.temporary_tables(keys, rng)[1]
+            return max(self._values(node, t2) if self.guided(node) else t2)
+        return max(self.q[node])
+
     # -- one episode -------------------------------------------------------------------
     def run_episode(self, episode: int, greedy_rng: SplitMix64 | None = None) -> np.ndarray:
         """A learning episode, or with `greedy_rng` a frozen greedy one (see `asmq.fast`)."""
         learn = greedy_rng is None
         env, rng, algo = self.env, (self.rng if learn else greedy_rng), self.learner.algo
+        budget = self.learner.greedy_task_budget
         env.reset()
         node, keys = 0, (0, 0, 0, 0)
         rows = []
+        task_steps = 0
         while not env.done:
+            if not learn and budget and task_steps >= budget:
+                break
             guided = self.guided(node)
             q_here = self.q[node] if node >= 0 else [0.0] * 6
+            tabled = algo != "q" and not guided
+            shown = tabled or (guided and self._untried_t2)
             t1 = t2 = [float("nan")] * 6
             n_ene = n_pos = 0
-            if algo != "q" and not guided:
+            if shown:
                 t1, t2, n_ene, n_pos = self.temporary_tables(keys, rng)
-            explore = learn and rng.random() >= self.learner.exploit
-            if explore:
-                action = rng.below(6)
-            elif algo == "q" or guided:
-                action = argmax_ties(q_here, rng)
-            else:
-                action = argmax_ties(t1, rng)
-                if action != E:
-                    action = argmax_ties(t2, rng)
+            values = self._values(node, t2) if guided else list(q_here)
+            action, explore = self._choose(values, tabled, t1, t2, learn, rng)
             before = env.physical
             row = dict(
                 episode=episode,
@@ -182,16 +224,14 @@ class ReferenceLearner:
                 nxt = self.markers[k] if k < len(self.markers) else -1
                 keys = (0, 0, 0, k)
             node = nxt
+            task_steps = 0 if out.completed else task_steps + 1
             if not learn:
                 continue
             self._visit(nxt)
 
-            target = float(out.reward)
+            target = float(out.reward) - self.learner.step_cost
             if out.bootstrap:
-                if algo == "asm-bootstrap" and not self.guided(nxt):
-                    target += max(self.temporary_tables(keys, rng)[1])
-                else:
-                    target += max(self.q[nxt])
+                target += self.learner.gamma * self._next_value(nxt, keys, rng)
             self._update(row["node"], action, target)
         return rows_to_records(rows)
 

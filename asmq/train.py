@@ -15,15 +15,31 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from asmq import fast
 from asmq.config import ConfigError, RunConfig
 from asmq.dataset import Dataset, generate_dataset
 from asmq.env import PlantProtectionEnv
-from asmq.fast import ALGO_CODES, CRASHES, EP_FIELDS, NODE, REWARD, STEPS, K, run_steps
+from asmq.fast import ALGO_CODES, EP_FIELDS, NODE, REWARD, STEPS, K, run_steps
 from asmq.records import empty_records
 from asmq.rng import new_state
 from asmq.tree import LearnerState
 
 GREEDY_STREAM = 0x5851F42D4C957F2D
+
+
+def reading_array(learner) -> np.ndarray:
+    """The learner's readings and extensions as `run_steps` takes them."""
+    return np.array(
+        [
+            learner.step_two == "all",
+            learner.exploration == "per-choice",
+            learner.untried == "t2",
+            learner.gamma,
+            learner.step_cost,
+            learner.greedy_task_budget,
+        ],
+        dtype=np.float64,
+    )
 
 
 def greedy_seed(seed: int, episode: int) -> int:
@@ -46,6 +62,7 @@ class LearnerSummary:
     history_nodes: int
     terminated: bool
     wall_seconds: float
+    stopped: bool = False  # a greedy episode stopped by `learner.greedy_task_budget`
 
 
 @dataclass(frozen=True)
@@ -95,6 +112,7 @@ class Trainer(WholeEpisodes):
         self._guided = self._random = 0
         self._wall = 0.0
         self._open = False
+        self._reading = reading_array(config.learner)
 
     # -- block by block ----------------------------------------------------------------
     def start_episode(self, greedy: bool = False) -> None:
@@ -114,7 +132,8 @@ class Trainer(WholeEpisodes):
     @property
     def episode_done(self) -> bool:
         finished = self.ep[K] >= len(self.world[0])
-        return bool(finished or self.ep[STEPS] >= self.config.env.max_steps)
+        capped = self.ep[STEPS] >= self.config.env.max_steps
+        return bool(finished or capped or self.ep[fast.STOPPED])
 
     def run_block(self, limit: int, out: np.ndarray | None = None) -> np.ndarray:
         """Run at most `limit` more steps of the open episode; return their records (a view
@@ -128,7 +147,8 @@ class Trainer(WholeEpisodes):
             st.tree_arrays(), st.index_arrays(), self.world,
             self.dataset.battery_actions, self.dataset.reserve_actions, cfg.env.max_steps,
             ALGO_CODES[cfg.learner.algo], cfg.learner.similarity == "sampled",
-            cfg.learner.match_limit, cfg.learner.alpha, cfg.learner.exploit, not self.greedy,
+            cfg.learner.match_limit, cfg.learner.alpha, cfg.learner.exploit, self._reading,
+            not self.greedy,
             self._episode_rng, self.episode, self.ep, min(limit, len(out)), out,
         )  # fmt: skip
         self._wall += time.perf_counter() - started
@@ -144,12 +164,13 @@ class Trainer(WholeEpisodes):
             total_steps=int(self.ep[STEPS]),
             total_reward=int(self.ep[REWARD]),
             tasks_completed=int(self.ep[K]),
-            crashes=int(self.ep[CRASHES]),
+            crashes=int(self.ep[fast.CRASHES]),
             guided_steps=self._guided,
             random_steps=self._random,
             history_nodes=self.state.n_nodes,
             terminated=int(self.ep[K]) == len(self.world[0]),
             wall_seconds=self._wall,
+            stopped=bool(self.ep[fast.STOPPED]),
         )
         if not self.greedy:
             self.episode += 1

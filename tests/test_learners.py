@@ -12,7 +12,29 @@ from asmq.train import Trainer, train
 from asmq.tree import child_keys, history_keys
 from tests.conftest import short_battery_config
 
-CASES = [(algo, sim) for algo in ("q", "asm", "asm-bootstrap") for sim in ("exact", "sampled")]
+READINGS = [
+    {"learner.step_two": two, "learner.exploration": how}
+    for two in ("not-e", "all")
+    for how in ("per-choice", "per-step")
+]
+EXTENSIONS = [
+    {"learner.untried": "t2"},
+    {"learner.gamma": 0.9},
+    {"learner.step_cost": 0.01},
+    {"learner.untried": "t2", "learner.gamma": 0.95, "learner.step_cost": 0.002,
+     "learner.step_two": "all", "learner.exploration": "per-step"},
+]
+LEARNERS = (
+    [{"learner.algo": "q"}]
+    + [{"learner.algo": "asm", **reading} for reading in READINGS]
+    + [{"learner.algo": "asm-bootstrap", **reading} for reading in READINGS]
+    + [{"learner.algo": "asm-bootstrap", **extension} for extension in EXTENSIONS]
+)
+CASES = [(learner, sim) for learner in LEARNERS for sim in ("exact", "sampled")]
+
+
+def case_id(case) -> str:
+    return ",".join(f"{k.split('.')[-1]}={v}" for k, v in case.items())
 
 
 def assert_same_records(fast, plain):
@@ -21,24 +43,31 @@ def assert_same_records(fast, plain):
         np.testing.assert_array_equal(fast[name], plain[name], err_msg=name)
 
 
-@pytest.mark.parametrize("algo, similarity", CASES)
-def test_fast_loop_matches_reference_step_for_step(algo, similarity):
+@pytest.mark.parametrize("learner, similarity", CASES, ids=[
+    f"{case_id(learner)}-{sim}" for learner, sim in CASES
+])
+def test_fast_loop_matches_reference_step_for_step(learner, similarity):
     overrides = {
-        "learner.algo": algo,
+        **learner,
         "learner.similarity": similarity,
         "learner.match_limit": 50,
         "seed": 11,
+        # a 12-action battery: crashes happen even where step two picks e often (`all`)
+        "uav.endurance_min": 2.0,
+        "uav.return_reserve_s": 20.0,
     }
     config = short_battery_config(**overrides)
     dataset = generate_dataset(config)
     fast, plain = Trainer(config, dataset), ReferenceLearner(config, dataset)
     completed = crashed = 0
-    for episode in range(4):
+    for episode in range(12):  # at least 4 episodes, on until both completions and crashes
         a = fast.run_episode().records
         b = plain.run_episode(episode)
         assert_same_records(a, b)
         completed += a["completed"].sum()
         crashed += a["crashed"].sum()
+        if episode >= 3 and completed and crashed:
+            break
     # the comparison covered every branch of the step rule
     assert completed > 0 and crashed > 0
     np.testing.assert_array_equal(fast.state.q[: fast.state.n_nodes], np.array(plain.q, np.float32))
