@@ -135,7 +135,10 @@ PAPER_READING: dict[str, Any] = {
 LEARNER_DEFAULTS: dict[str, dict[str, Any]] = {
     "q": PAPER_READING,
     "asm": PAPER_READING,
-    "asm-bootstrap": PAPER_READING,
+    # Measured on five tuning pairs (docs/core-results.md): T2 for untried actions took the
+    # last greedy episode from 1.05-1.31 to 1.02-1.04 x T*; gamma 0.5-0.99 changed nothing
+    # measurable and any step cost stopped learning, so both stay as the paper has them.
+    "asm-bootstrap": {**PAPER_READING, "untried": "t2"},
     "drqn": PAPER_READING,
 }
 EXTENSIONS = ("untried", "gamma", "step_cost")

@@ -1,6 +1,13 @@
 """Episode metrics of SPEC §3 (paper Definitions 9-11, §5.2), from step records.
 
 Only the evaluator side uses this: it needs the physical state, which the learners never see.
+
+An episode is judged by its steps against T* (steps - T*, steps / T*), its tasks and its
+average score, never by its total score against T* (TS is unbounded: a useless e and the way
+out again score more than they cost). Per task: the steps spent on task k against C*_k,
+the fewest actions that finish task k alone from its base point on a fresh battery. The
+*frontier* is the first task that the episode does not finish within
+`TASK_BUDGET_FACTOR` x C*_k steps: where a greedy policy stops knowing its way.
 """
 
 from __future__ import annotations
@@ -11,6 +18,10 @@ import numpy as np
 
 from asmq.dataset import Dataset
 from asmq.oracle import OracleTables, score_steps
+
+# A task done in more than this many times its own C* marks the frontier. An optimal episode
+# spends at most C*_k + 1 + (the way out again) <= 2 C*_k on a task, recharge included.
+TASK_BUDGET_FACTOR = 3
 
 
 @dataclass(frozen=True)
@@ -24,9 +35,26 @@ class EpisodeScore:
     optimal_steps: int  # T* = C*(start)
     step_scores: np.ndarray  # E(s, a) per step, int16
     optimal_mask: np.ndarray  # Π* per step as a bitmask over the six actions
+    task_steps: np.ndarray  # steps spent on each task the episode reached
+    task_optimal: np.ndarray  # C*_k of those tasks
+    frontier_task: int | None  # the first task not done within its budget; None: none
 
-    def as_dict(self) -> dict:
-        return {
+    @property
+    def all_done(self) -> bool:
+        return self.tasks_completed == len(self.task_optimal) and self.total_steps > 0
+
+    @property
+    def steps_over_optimal(self) -> int | None:
+        """steps - T*, or None when some task was not done (then it compares nothing)."""
+        return self.total_steps - self.optimal_steps if self.all_done else None
+
+    @property
+    def steps_ratio(self) -> float | None:
+        """steps / T* (1.0: an optimal episode), or None when some task was not done."""
+        return self.total_steps / self.optimal_steps if self.all_done else None
+
+    def as_dict(self, per_task: bool = False) -> dict:
+        out = {
             "episode": self.episode,
             "total_steps": self.total_steps,
             "total_score": self.total_score,
@@ -34,7 +62,14 @@ class EpisodeScore:
             "tasks_completed": self.tasks_completed,
             "crashes": self.crashes,
             "optimal_steps": self.optimal_steps,
+            "steps_over_optimal": self.steps_over_optimal,
+            "steps_ratio": self.steps_ratio,
+            "frontier_task": self.frontier_task,
         }
+        if per_task:
+            out["task_steps"] = self.task_steps.tolist()
+            out["task_optimal"] = self.task_optimal.tolist()
+        return out
 
 
 # The fields the oracle needs per step: the physical state before the action, and the action.
@@ -47,6 +82,24 @@ class Scorer:
     def __init__(self, tasks, battery_actions: int, reserve_actions: int):
         self.tables = OracleTables(tasks, battery_actions, reserve_actions)
         self.optimal_episode_steps = self.tables.optimal_steps((0, 0, 0, 0, 0))
+        self.task_optimal = np.array(
+            [OracleTables([task], battery_actions, reserve_actions).optimal_steps((0, 0, 0, 0, 0))
+             for task in self.tables.tasks],
+            dtype=np.int64,
+        )
+
+    def per_task(self, records: np.ndarray) -> tuple[np.ndarray, np.ndarray, int | None]:
+        """(steps per task reached, C*_k of those tasks, the frontier task or None)."""
+        n_tasks = len(self.task_optimal)
+        done = int(records["completed"].sum()) if len(records) else 0
+        reached = min(done + 1, n_tasks) if len(records) else 0
+        steps = np.bincount(records["task"].astype(np.int64), minlength=n_tasks)[:reached]
+        optimal = self.task_optimal[:reached]
+        over = np.nonzero(steps > TASK_BUDGET_FACTOR * optimal)[0]
+        frontier = int(over[0]) if len(over) else None
+        if frontier is None and done < n_tasks and len(records):
+            frontier = done  # the task the episode ended in, unfinished
+        return steps, optimal, frontier
 
     @classmethod
     def for_dataset(cls, dataset: Dataset) -> Scorer:
@@ -72,6 +125,7 @@ class Scorer:
         total = int(scores.sum(dtype=np.int64))
         steps = len(records)
         done = records["completed"].sum() if steps else 0
+        task_steps, task_optimal, frontier = self.per_task(records)
         return EpisodeScore(
             episode=int(records["episode"][0]) if steps else 0,
             total_score=total,
@@ -82,6 +136,9 @@ class Scorer:
             optimal_steps=self.optimal_episode_steps,
             step_scores=scores,
             optimal_mask=optimal,
+            task_steps=task_steps,
+            task_optimal=task_optimal,
+            frontier_task=frontier,
         )
 
 

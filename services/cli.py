@@ -79,6 +79,8 @@ def cmd_train(args) -> int:
     from asmq.train import make_trainer
 
     config = _run_config(args)
+    if args.greedy_every < 0:
+        raise UsageError(f"--greedy-every must be 0 or more, got {args.greedy_every}")
     summary_path = _check_writable(args.summary)
     dataset = _load_dataset(args, config)
     try:
@@ -98,20 +100,29 @@ def cmd_train(args) -> int:
         dynamic_ncols=True,
     )
     interrupted = False
+    greedy_note = "-"
     try:
         for _ in range(config.episodes):
             result = trainer.run_episode(copy_records=False)
             scored = scorer.score_episode(result.records)
-            row = scored.as_dict() | {"history_nodes": result.summary.history_nodes}
+            row = scored.as_dict() | {"greedy": False,
+                                      "history_nodes": result.summary.history_nodes}
             episodes.append(row)
             total_steps += result.summary.total_steps
+            if args.greedy_every and trainer.episode % args.greedy_every == 0:
+                greedy = _greedy_row(trainer, scorer)
+                episodes.append(greedy)
+                greedy_note = _greedy_note(greedy, len(dataset.tasks))
             elapsed = time.perf_counter() - started
             bar.update(1)
-            bar.set_postfix(
-                steps_s=f"{total_steps / max(elapsed, 1e-9):,.0f}",
-                tasks=f"{row['tasks_completed']}/{len(dataset.tasks)}",
-                avg=f"{row['average_score']:.3f}",
-            )
+            postfix = {
+                "steps_s": f"{total_steps / max(elapsed, 1e-9):,.0f}",
+                "tasks": f"{row['tasks_completed']}/{len(dataset.tasks)}",
+                "avg": f"{row['average_score']:.3f}",
+            }
+            if args.greedy_every:
+                postfix["greedy"] = greedy_note
+            bar.set_postfix(postfix)
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -126,8 +137,25 @@ def cmd_train(args) -> int:
     return 130 if interrupted else 0
 
 
+def _greedy_row(trainer, scorer) -> dict:
+    """A frozen greedy episode after the learning episodes so far, judged as SPEC §3 says."""
+    result = trainer.run_episode(greedy=True)
+    scored = scorer.score_episode(result.records)
+    return scored.as_dict(per_task=True) | {"greedy": True, "stopped": result.summary.stopped,
+                                            "history_nodes": result.summary.history_nodes}
+
+
+def _greedy_note(row: dict, n_tasks: int) -> str:
+    """Greedy tasks and steps / T*, or where the greedy policy lost its way."""
+    if row["steps_ratio"] is not None:
+        return f"{n_tasks}/{n_tasks} {row['steps_ratio']:.3f}xT*"
+    return f"{row['tasks_completed']}/{n_tasks} frontier {row['frontier_task']}"
+
+
 def _print_train_report(config, dataset, episodes, total_steps, elapsed, summary, interrupted):
     n_tasks = len(dataset.tasks)
+    greedy = [e for e in episodes if e["greedy"]]
+    episodes = [e for e in episodes if not e["greedy"]]
     first_all = next((e["episode"] for e in episodes if e["tasks_completed"] == n_tasks), None)
     verb = "stopped after" if interrupted else "trained"
     print(
@@ -139,13 +167,23 @@ def _print_train_report(config, dataset, episodes, total_steps, elapsed, summary
         last = episodes[-1]
         print(
             f"last episode: {last['tasks_completed']}/{n_tasks} tasks in {last['total_steps']} "
-            f"steps (optimal {last['optimal_steps']}), total score {last['total_score']}, "
-            f"average score {last['average_score']:.3f}, {last['crashes']} crashes"
+            f"steps (T* = {last['optimal_steps']}), average score "
+            f"{last['average_score']:.3f}, {last['crashes']} crashes"
         )
         print(
             "first episode with every task done: "
             + (str(first_all) if first_all is not None else "none yet")
         )
+    if greedy:
+        g = greedy[-1]
+        if g["steps_ratio"] is not None:
+            verdict = (f"every task in {g['total_steps']} steps = {g['steps_ratio']:.3f} x T* "
+                       f"({g['steps_over_optimal']:+d} steps)")
+        else:
+            how = "stopped" if g["stopped"] else "ended"
+            verdict = (f"{g['tasks_completed']}/{n_tasks} tasks; {how} after "
+                       f"{g['total_steps']} steps, frontier task {g['frontier_task']}")
+        print(f"last greedy episode (after {g['episode']} learning episodes): {verdict}")
     if summary is not None:
         print(f"summary written to {summary}")
 
@@ -208,6 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_flags(p)
     p.add_argument("--dataset", metavar="FILE", help="a dataset file from `asmq dataset`")
     p.add_argument("--summary", metavar="FILE", help="write per-episode metrics as JSON")
+    p.add_argument("--greedy-every", type=int, default=0, metavar="N",
+                   help="a frozen greedy episode after every N learning episodes (0: none)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
 
