@@ -5,8 +5,8 @@ doc uses, on the paper preset.
     python benchmarks/readings.py                       # the table of docs/core-results.md
     python benchmarks/readings.py --variants asm-bootstrap --set learner.gamma=0.95
 
-Per run: the first episode with every task done, the mean average score over the last 100
-learning episodes, and the last greedy episode (every `--greedy-every` episodes; it stops
+Per run: the first episode with every task done, the mean average score and tasks done over
+the last 100 learning episodes, and the last greedy episode (every `--greedy-every` episodes; it stops
 after `learner.greedy_task_budget` steps on one task) as steps / T*, or its tasks and
 frontier task when it did not finish.
 """
@@ -29,6 +29,9 @@ from asmq.train import Trainer
 PAIRS = [(101, 1001), (102, 1002), (103, 1003), (104, 1004), (105, 1005)]
 VARIANTS = {
     "asm-bootstrap": {"learner.algo": "asm-bootstrap"},
+    "boot untried=zero": {"learner.algo": "asm-bootstrap", "learner.untried": "zero"},
+    "boot as issue 10": {"learner.algo": "asm-bootstrap", "learner.untried": "zero",
+                         "learner.step_two": "all", "learner.exploration": "per-step"},
     "asm": {"learner.algo": "asm"},
     "asm per-step": {"learner.algo": "asm", "learner.exploration": "per-step"},
     "asm all": {"learner.algo": "asm", "learner.step_two": "all"},
@@ -45,12 +48,13 @@ def run(overrides: dict, seed: int, dataset_seed: int, episodes: int, greedy_eve
     trainer = Trainer(config)
     scorer = Scorer.for_dataset(trainer.dataset)
     n_tasks = len(trainer.dataset.tasks)
-    first_all, averages, steps, greedy = None, [], 0, None
+    first_all, averages, tasks, steps, greedy = None, [], [], 0, None
     started = time.perf_counter()
     for episode in range(episodes):
         scored = scorer.score_episode(trainer.run_episode(copy_records=False).records)
         steps += scored.total_steps
         averages.append(scored.average_score)
+        tasks.append(scored.tasks_completed)
         if first_all is None and scored.tasks_completed == n_tasks:
             first_all = episode
         if greedy_every and (episode + 1) % greedy_every == 0:
@@ -60,6 +64,7 @@ def run(overrides: dict, seed: int, dataset_seed: int, episodes: int, greedy_eve
         "dataset_seed": dataset_seed,
         "first_all_tasks": first_all,
         "last100_average_score": statistics.fmean(averages[-100:]),
+        "last100_tasks": statistics.fmean(tasks[-100:]),
         "greedy_episode": greedy.episode if greedy else None,
         "greedy_tasks": greedy.tasks_completed if greedy else None,
         "greedy_steps": greedy.total_steps if greedy else None,
@@ -101,7 +106,7 @@ def main() -> None:
     n_tasks = build_config("paper").farm.tasks
     print(f"paper preset, {args.episodes} episodes, greedy every {args.greedy_every}, "
           f"(seed, dataset_seed) {pairs}" + (f", {extra}" if extra else ""))
-    print(f"{'variant':<18} {'pair':>10}  {'first all':>9}  {'last100 avg':>11}  "
+    print(f"{'variant':<18} {'pair':>10}  {'first all':>9}  {'last100 avg':>11}  {'tasks':>5}  "
           f"{'T*':>4}  {'last greedy steps/T*':<24} {'s':>5}")
     rows = []
     for name in args.variants:
@@ -115,13 +120,15 @@ def main() -> None:
             row["variant"] = name
             mine.append(row)
             print(f"{name:<18} {f'{seed}:{dataset_seed}':>10}  {str(row['first_all_tasks']):>9}  "
-                  f"{row['last100_average_score']:>11.3f}  {row['optimal_steps']:>4}  "
+                  f"{row['last100_average_score']:>11.3f}  {row['last100_tasks']:>5.1f}  "
+                  f"{row['optimal_steps']:>4}  "
                   f"{greedy_cell(row, n_tasks):<24} {row['seconds']:>5.1f}", flush=True)
         firsts = [r["first_all_tasks"] for r in mine]
         ratios = [r["greedy_steps_ratio"] for r in mine if r["greedy_steps_ratio"] is not None]
         print(f"{name:<18} {'all':>10}  "
               f"{'max ' + str(max(firsts)) if None not in firsts else 'some none':>9}  "
-              f"{statistics.fmean(r['last100_average_score'] for r in mine):>11.3f}  {'':>4}  "
+              f"{statistics.fmean(r['last100_average_score'] for r in mine):>11.3f}  "
+              f"{statistics.fmean(r['last100_tasks'] for r in mine):>5.1f}  {'':>4}  "
               + (f"{min(ratios):.3f}-{max(ratios):.3f} ({len(ratios)}/{len(mine)} finished)"
                  if ratios else f"none of {len(mine)} finished"), flush=True)
         rows += mine
