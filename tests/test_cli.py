@@ -35,12 +35,32 @@ def test_train_writes_the_summary(tmp_path):
         "tasks_completed",
         "crashes",
         "optimal_steps",
+        "steps_over_optimal",
+        "steps_ratio",
+        "frontier_task",
+        "greedy",
         "history_nodes",
     }
     assert all(set(e) == keys for e in data["episodes"])
     assert [e["episode"] for e in data["episodes"]] == [0, 1, 2]
     assert data["episodes"][2]["history_nodes"] > data["episodes"][0]["history_nodes"]
     assert "trained asm-bootstrap for 3 episodes" in proc.stdout
+
+
+def test_greedy_episodes_go_into_the_summary(tmp_path):
+    out = tmp_path / "summary.json"
+    proc = asmq("train", "--preset", "small", "--episodes", "4", "--greedy-every", "2",
+                "--summary", str(out), "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads(out.read_text())["episodes"]
+    assert [r["greedy"] for r in rows] == [False, False, True, False, False, True]
+    for greedy in rows[2::3]:
+        assert greedy["optimal_steps"] > 0 and greedy["tasks_completed"] >= 0
+        assert len(greedy["task_steps"]) == len(greedy["task_optimal"]) >= 1
+        assert sum(greedy["task_steps"]) == greedy["total_steps"]
+        if greedy["tasks_completed"] < 10:
+            assert greedy["steps_ratio"] is None and greedy["frontier_task"] is not None
+    assert "last greedy episode (after 4 learning episodes)" in proc.stdout
 
 
 def test_dataset_file_feeds_training(tmp_path):
@@ -61,6 +81,9 @@ def test_dataset_file_feeds_training(tmp_path):
         (["train", "--config", "missing.yaml"], "not found"),
         (["train", "--dataset", "missing.json"], "not found"),
         (["train", "--set", "novalue"], "KEY=VALUE"),
+        (["train", "--greedy-every", "-1"], "--greedy-every"),
+        (["train", "--set", "learner.gamma=0.9"], "extension of asm-bootstrap"),
+        (["train", "--set", "learner.step_two=maybe"], "learner.step_two"),
         (["train", "--summary", "/no/such/folder/out.json"], "does not exist"),
         (["theory", "--max-length", "99"], "max"),
     ],
