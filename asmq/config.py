@@ -124,13 +124,55 @@ class DRQNConfig(_Model):
         return self
 
 
+# The readings of Algorithm 4 (SPEC §4) and asm-bootstrap's extensions. A field left unset
+# takes its learner's default (`LearnerSpec.defaults` in asmq.learners), else the paper's
+# text: `asm` follows the paper, `asm-bootstrap` the combination that learned best
+# (docs/core-results.md, "Readings and extensions").
+PAPER_READING: dict[str, Any] = {
+    "step_two": "not-e",
+    "exploration": "per-choice",
+    "untried": "zero",
+    "gamma": 1.0,
+    "step_cost": 0.0,
+}
+EXTENSIONS = ("untried", "gamma", "step_cost")  # only learners whose spec has `extensions`
+
+
 class LearnerConfig(_Model):
     algo: str = Field("asm", description="a learner of the registry (asmq.learners)")
     alpha: float = Field(0.1, gt=0, le=1, description="learning rate (the paper gives none)")
     exploit: float = Field(0.9, ge=0, le=1, description="probability of the greedy action")
     similarity: Literal["exact", "sampled"] = "exact"
     match_limit: int = Field(200, ge=1, description="past states examined in sampled mode")
+    step_two: Literal["not-e", "all"] | None = Field(
+        None, description="step two's actions: f, b, l, r, p (the text) or all six (line 16)"
+    )
+    exploration: Literal["per-choice", "per-step"] | None = Field(
+        None, description="epsilon-greedy at each of lines 9, 13, 17, or one draw per step"
+    )
+    untried: Literal["zero", "t2"] | None = Field(
+        None, description="asm-bootstrap: an untried action of a guided state is 0 or its T2"
+    )
+    gamma: float | None = Field(None, gt=0, le=1, description="asm-bootstrap: discount")
+    step_cost: float | None = Field(
+        None, ge=0, lt=1, description="asm-bootstrap: subtracted from every reward it learns"
+    )
+    greedy_task_budget: int = Field(
+        500, ge=0, description="a greedy episode stops after this many steps on one task (0: never)"
+    )
     drqn: DRQNConfig = DRQNConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _learner_defaults(cls, data: Any) -> Any:
+        """Unset readings take the learner's defaults (its registry entry), else the paper's."""
+        from asmq.learners import learners
+
+        if not isinstance(data, dict):
+            return data
+        spec = learners().get(data.get("algo", "asm"))
+        defaults = PAPER_READING | (spec.defaults if spec else {})
+        return {**data, **{k: v for k, v in defaults.items() if data.get(k) is None}}
 
     @field_validator("algo")
     @classmethod
@@ -141,12 +183,28 @@ class LearnerConfig(_Model):
             raise ValueError(f"unknown learner; choose from {', '.join(learner_names())}")
         return algo
 
+    @model_validator(mode="after")
+    def _extensions_belong_to_their_learner(self) -> LearnerConfig:
+        from asmq.learners import get_learner
+
+        if get_learner(self.algo).extensions:
+            return self
+        for name in EXTENSIONS:
+            if getattr(self, name) != PAPER_READING[name]:
+                raise ValueError(
+                    f"{name} = {getattr(self, name)!r} is an extension of asm-bootstrap; "
+                    f"{self.algo} keeps the paper's {PAPER_READING[name]!r}"
+                )
+        return self
+
 
 class RunConfig(_Model):
     uav: UAVSpec = UAVSpec()
     farm: FarmSpec = FarmSpec()
     env: EnvConfig = EnvConfig()
-    learner: LearnerConfig = LearnerConfig()
+    # A factory, not an instance: validating a learner config consults the learner registry,
+    # which may import plugins that import this module.
+    learner: LearnerConfig = Field(default_factory=LearnerConfig)
     episodes: int = Field(10000, ge=1)
     seed: int = Field(0, ge=0, description="the learner's random stream")
     dataset_seed: int = Field(0, ge=0, description="the task generator's seed")

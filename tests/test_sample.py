@@ -111,3 +111,18 @@ def test_sample_verifies():
     proc = asmq("verify", "recordings/sample.mcap")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.startswith("ok: sample,")
+
+
+def test_a_policy_forms_in_the_sample():
+    """What a viewer of the sample should see: Q values learned, guided states, tasks done,
+    and greedy episodes that get better."""
+    recording = read_recording([SAMPLE])
+    records = recording.step_records()
+    assert (records["q"] != 0).any() and records["guided"].any()
+    assert (np.nan_to_num(records["t2"]) > 0).any()  # similar states pass their values on
+    assert records["completed"].sum() > 0
+    greedy = [s for s in recording.scores if s.greedy]
+    n_tasks = len(recording.dataset()["tasks"])
+    assert greedy[0].tasks_completed < n_tasks
+    assert greedy[-1].tasks_completed == n_tasks
+    assert greedy[-1].total_steps < 1.2 * greedy[-1].optimal_steps

@@ -24,6 +24,8 @@ class LearnerSpec:
     factory: str  # "module:attribute", a class taking (config, dataset, **options)
     about: str
     options: dict = field(default_factory=dict)  # e.g. the compiled loop's code (asmq.fast)
+    defaults: dict = field(default_factory=dict)  # learner config fields over the paper's
+    extensions: bool = False  # may set asm-bootstrap's extensions (untried, gamma, step_cost)
     extra: str | None = None  # the pip extra its dependencies come with
     needs: str | None = None  # the module that extra provides (checked before import)
     study_episodes: str = "episodes"  # the study's budget: "episodes", or "slow_episodes"
@@ -74,9 +76,13 @@ register_learner(LearnerSpec("q", "asmq.learners.tabular:TabularLearner",
 register_learner(LearnerSpec("asm", "asmq.learners.tabular:TabularLearner",
                              "approximate state matching, the paper's Algorithm 4",
                              options={"loop_code": 1}))
+# Measured on five tuning pairs (docs/core-results.md): T2 for untried actions took the last
+# greedy episode from 1.05-1.31 to 1.02-1.04 x T*; gamma 0.5-0.99 changed nothing measurable
+# and any step cost stopped learning, so both stay as the paper has them.
 register_learner(LearnerSpec("asm-bootstrap", "asmq.learners.tabular:TabularLearner",
                              "asm that bootstraps from T2 at unguided next states (ours)",
-                             options={"loop_code": 2}))
+                             options={"loop_code": 2}, defaults={"untried": "t2"},
+                             extensions=True))
 register_learner(LearnerSpec("drqn", "asmq.learners.drqn:DRQNLearner",
                              "the deep-RL baseline: an LSTM over the history, trained like DQN",
                              extra="drqn", needs="torch", study_episodes="slow_episodes"))

@@ -36,6 +36,7 @@ class LearnerSummary:
     history_nodes: int
     terminated: bool
     wall_seconds: float
+    stopped: bool = False  # a greedy episode stopped by `learner.greedy_task_budget`
 
 
 @dataclass(frozen=True)

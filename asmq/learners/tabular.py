@@ -12,10 +12,11 @@ import time
 
 import numpy as np
 
+from asmq import fast
 from asmq.config import RunConfig
 from asmq.dataset import Dataset, generate_dataset
 from asmq.env import PlantProtectionEnv
-from asmq.fast import CRASHES, EP_FIELDS, NODE, REWARD, STEPS, K, run_steps
+from asmq.fast import EP_FIELDS, NODE, REWARD, STEPS, K, run_steps
 from asmq.learners.base import Learner, LearnerSummary, greedy_seed
 from asmq.records import empty_records
 from asmq.rng import new_state
@@ -23,6 +24,21 @@ from asmq.tree import GROUP_ARRAYS, N_GROUPS, NODE_ARRAYS, LearnerState
 
 # Arrays a checkpoint keeps whole (the rest is cut to the nodes and groups in use).
 WHOLE_ARRAYS = ("counters", "marker_chain", "ene_count", "ene_sum", "pos_map")
+
+
+def reading_array(learner) -> np.ndarray:
+    """The learner's readings and extensions as `run_steps` takes them."""
+    return np.array(
+        [
+            learner.step_two == "all",
+            learner.exploration == "per-choice",
+            learner.untried == "t2",
+            learner.gamma,
+            learner.step_cost,
+            learner.greedy_task_budget,
+        ],
+        dtype=np.float64,
+    )
 
 
 class TabularLearner(Learner):
@@ -51,6 +67,7 @@ class TabularLearner(Learner):
         self._guided = self._random = 0
         self._wall = 0.0
         self._open = False
+        self._reading = reading_array(config.learner)
 
     # -- block by block ----------------------------------------------------------------
     def start_episode(self, greedy: bool = False) -> None:
@@ -70,7 +87,8 @@ class TabularLearner(Learner):
     @property
     def episode_done(self) -> bool:
         finished = self.ep[K] >= len(self.world[0])
-        return bool(finished or self.ep[STEPS] >= self.config.env.max_steps)
+        capped = self.ep[STEPS] >= self.config.env.max_steps
+        return bool(finished or capped or self.ep[fast.STOPPED])
 
     def run_block(self, limit: int, out: np.ndarray | None = None) -> np.ndarray:
         """Run at most `limit` more steps of the open episode; return their records (a view
@@ -84,7 +102,8 @@ class TabularLearner(Learner):
             st.tree_arrays(), st.index_arrays(), self.world,
             self.dataset.battery_actions, self.dataset.reserve_actions, cfg.env.max_steps,
             self.loop_code, cfg.learner.similarity == "sampled",
-            cfg.learner.match_limit, cfg.learner.alpha, cfg.learner.exploit, not self.greedy,
+            cfg.learner.match_limit, cfg.learner.alpha, cfg.learner.exploit, self._reading,
+            not self.greedy,
             self._episode_rng, self.episode, self.ep, min(limit, len(out)), out,
         )  # fmt: skip
         self._wall += time.perf_counter() - started
@@ -100,12 +119,13 @@ class TabularLearner(Learner):
             total_steps=int(self.ep[STEPS]),
             total_reward=int(self.ep[REWARD]),
             tasks_completed=int(self.ep[K]),
-            crashes=int(self.ep[CRASHES]),
+            crashes=int(self.ep[fast.CRASHES]),
             guided_steps=self._guided,
             random_steps=self._random,
             history_nodes=self.history_nodes,
             terminated=int(self.ep[K]) == len(self.world[0]),
             wall_seconds=self._wall,
+            stopped=bool(self.ep[fast.STOPPED]),
         )
         if not self.greedy:
             self.episode += 1
