@@ -20,16 +20,7 @@ import torch
 
 from asmq.config import build_config
 from asmq.learners.drqn import DRQNLearner
-
-
-def parse_set(items: list[str]) -> dict:
-    import yaml
-
-    out = {}
-    for item in items:
-        key, _, value = item.partition("=")
-        out[key] = yaml.safe_load(value)
-    return out
+from asmq.services.cli.common import parse_set
 
 
 def measure(preset: str, episodes: int, greedy: int, overrides: dict) -> dict:

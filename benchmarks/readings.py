@@ -19,10 +19,9 @@ import statistics
 import sys
 import time
 
-import yaml
-
 from asmq.config import ConfigError, build_config
 from asmq.metrics import Scorer
+from asmq.services.cli.common import parse_set
 from asmq.training import make_learner
 
 # Held out: no test, doc or tuning run uses these worlds or seeds.
@@ -82,12 +81,6 @@ def greedy_cell(row: dict, n_tasks: int) -> str:
     return f"{row['greedy_tasks']}/{n_tasks} (frontier {row['greedy_frontier']})"
 
 
-def parse_sets(pairs: list[str]) -> dict:
-    out = {}
-    for pair in pairs:
-        key, _, value = pair.partition("=")
-        out[key] = yaml.safe_load(value)
-    return out
 
 
 def main() -> None:
@@ -102,7 +95,7 @@ def main() -> None:
     parser.add_argument("--json", help="also write every run as JSON here")
     args = parser.parse_args()
     pairs = [tuple(map(int, p.split(":"))) for p in args.pairs] if args.pairs else PAIRS
-    extra = parse_sets(args.set)
+    extra = parse_set(args.set)
     n_tasks = build_config("paper").farm.tasks
     print(f"paper preset, {args.episodes} episodes, greedy every {args.greedy_every}, "
           f"(seed, dataset_seed) {pairs}" + (f", {extra}" if extra else ""))

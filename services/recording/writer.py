@@ -74,8 +74,6 @@ class RecordingWriter:
         self._closed = False
         self._interval = flush_interval
         self._last_flush = time.monotonic()
-        self.messages = 0
-        self.bytes_in = 0
         self._writer.start(profile="asmq", library=f"asmq {config.asmq_version}".strip())
         now = time.time_ns()
         self._writer.add_metadata(
@@ -137,8 +135,6 @@ class RecordingWriter:
             channel, log_time=t, data=payload, publish_time=t, sequence=seq & 0xFFFFFFFF
         )
         self._dirty = True
-        self.messages += 1
-        self.bytes_in += len(payload)
 
     def write(self, topic: str, payload: bytes, log_time_ns: int | None = None) -> None:
         """Append one message to `topic` (e.g. "/steps"), the payload as it came."""
