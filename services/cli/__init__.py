@@ -50,6 +50,8 @@ COMMANDS: dict[str, Command] = {
                    "generate the task list and save it as JSON"),
     "theory": Command("asmq.services.cli.train:add_theory_arguments",
                    "check the paper's Theorems 2 and 3 by enumeration"),
+    "lemmas": Command("asmq.services.cli.train:add_lemmas_arguments",
+                      "check the paper's Theorem 1 and Lemmas 1-5 on a learned Q table"),
 }
 
 

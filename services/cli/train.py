@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from pathlib import Path
 
 from asmq.services.cli.common import (
     UsageError,
@@ -155,6 +156,45 @@ def cmd_theory(args) -> int:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     return 0
+
+
+def cmd_lemmas(args) -> int:
+    from asmq.config import ConfigError
+    from asmq.lemmas import check_lemmas, report
+    from asmq.training import make_learner
+
+    if args.checkpoint:
+        from asmq.services.processes.checkpoint import CheckpointError, load
+
+        try:
+            learner, _ = load(Path(args.checkpoint))
+        except CheckpointError as exc:
+            raise UsageError(str(exc)) from None
+    else:
+        config = run_config(args)
+        try:
+            learner = make_learner(config, load_dataset(args, config))
+        except ConfigError as exc:
+            raise UsageError(str(exc)) from None
+        for _ in range(config.episodes):
+            learner.run_episode(copy_records=False)
+    if not hasattr(learner, "state"):
+        raise UsageError(f"{learner.config.learner.algo} keeps no Q table to check")
+    print(f"{learner.config.learner.algo} after {learner.episode} learning episodes "
+          f"(seed {learner.config.seed}, dataset seed {learner.dataset.seed})")
+    print(report(check_lemmas(learner)))
+    return 0
+
+
+def add_lemmas_arguments(p) -> None:
+    p.description = ("Check the paper's Theorem 1 and Lemmas 1-5 on a learned Q table: a "
+                     "trainer checkpoint, or a learner trained here for --episodes. Prints "
+                     "each one's premise count and counterexamples.")
+    add_config_flags(p)
+    p.add_argument("--dataset", metavar="FILE", help="a dataset file from `asmq dataset`")
+    p.add_argument("--checkpoint", metavar="FILE",
+                   help="a checkpoint from `asmq run` (recordings/checkpoints/RUN.ckpt.npz)")
+    p.set_defaults(func=cmd_lemmas)
 
 
 def add_train_arguments(p) -> None:
