@@ -10,7 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from asmq.services.tools.figures import FIGURES, Run, make_figures, moving_average, window_for
+from asmq.services.tools.figures import (
+    FIGURES,
+    Run,
+    make_figures,
+    moving_average,
+    robust_limits,
+    window_for,
+)
 from tests.conftest import cli
 from tests.conftest import run_asmq as asmq
 
@@ -88,7 +95,8 @@ def test_figures_from_three_runs(recordings, tmp_path):
     for run, (algo, cap) in RUNS.items():
         cells = rows[run]
         assert cells[1:5] == [algo, "0", str(cap), "6"], cells
-        assert re.fullmatch(r"-?[\d,]+ / \d+ \(episode \d+\)", cells[-1]), cells  # vs T*
+        # the last greedy episode: steps / T*, or its tasks when it did not finish them all
+        assert re.fullmatch(r"(\d\.\d{3}|\d+/\d+ tasks) \(episode \d+\)", cells[-1]), cells
     assert "skipped" not in (out / "figures.md").read_text()
 
 
@@ -142,6 +150,8 @@ def test_out_that_is_a_file_is_bad_input(recordings, tmp_path):
 
 def test_moving_average():
     np.testing.assert_allclose(moving_average([1, 2, 3, 4, 5], 2), [1, 1.5, 2.5, 3.5, 4.5])
+    # centred: a jump shows where it happens
+    np.testing.assert_allclose(moving_average([0, 0, 0, 6, 6, 6], 3), [0, 0, 2, 4, 6, 6])
     np.testing.assert_allclose(moving_average([4, 4], 10), [4, 4])
     assert len(moving_average([], 3)) == 0
     assert window_for(6) == 3 and window_for(1) == 1 and window_for(10_000) == 500
@@ -167,6 +177,8 @@ def test_table_from_a_run_that_learns(tmp_path):
         tasks_completed=np.where(episode < 10, 1, 3),
         greedy_episode=np.array([10, 20]),
         greedy_score=np.array([30, 44]),
+        greedy_steps=np.array([60, 50]),
+        greedy_tasks=np.array([3, 3]),
     )
     made, skipped = make_figures([run], tmp_path)
     assert set(skipped) == {"step_cap.png"}
@@ -181,8 +193,15 @@ def test_table_from_a_run_that_learns(tmp_path):
         "40.0",
         "50.0",
         "0.800",
-        "44 / 45 (episode 20)",
+        "1.111 (episode 20)",
     ]
     assert "†" not in text  # every tail episode scores > 0
     for name in made:
         assert_real_png(tmp_path / name)
+
+
+def test_robust_limits_clip_only_real_outliers():
+    steady = np.linspace(0, 10, 200)
+    assert robust_limits(steady) is None
+    lo, hi = robust_limits(np.concatenate([steady, [-19_000]]))
+    assert -2 < lo < 0 and 10 < hi < 12

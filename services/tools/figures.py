@@ -80,6 +80,8 @@ class Run:
     tasks_completed: np.ndarray
     greedy_episode: np.ndarray
     greedy_score: np.ndarray
+    greedy_steps: np.ndarray
+    greedy_tasks: np.ndarray
     label: str = ""
     color: str = ""
 
@@ -139,6 +141,8 @@ def load_run(rec: Recording) -> Run:
         tasks_completed=column(learning, "tasks_completed", np.int64),
         greedy_episode=column(greedy, "episode", np.int64),
         greedy_score=column(greedy, "total_score", np.int64),
+        greedy_steps=column(greedy, "total_steps", np.int64),
+        greedy_tasks=column(greedy, "tasks_completed", np.int64),
     )
 
 
@@ -153,21 +157,29 @@ def _label_runs(runs: list[Run]) -> None:
     for r in runs:
         if counts[r.label] > 1:
             r.label += f" ({r.run_id})"
-    palette = [f"C{i}" for i in range(10)]
-    for i, r in enumerate(runs):
-        r.color = palette[i % len(palette)]
+    from matplotlib.colors import to_hex, to_rgb
+
+    algos = _algo_order(runs)
+    for algo in algos:  # a colour per learner, lighter for each further seed (or run)
+        base = np.array(to_rgb(f"C{_learner_index(algo) % 10}"))
+        group = sorted((r for r in runs if r.algo == algo), key=lambda r: (r.seed, r.run_id))
+        for rank, r in enumerate(group):
+            mix = 0.6 * rank / max(1, len(group))
+            r.color = to_hex(base + (1 - base) * mix)
 
 
 def moving_average(values, window: int) -> np.ndarray:
-    """Trailing mean over `window` points (fewer at the start), as floats."""
+    """Centred mean over `window` points (fewer at the ends), as floats: a jump shows where
+    it happens, not `window` episodes late."""
     values = np.asarray(values, dtype=np.float64)
     if len(values) == 0:
         return values
     window = max(1, int(window))
     csum = np.concatenate([[0.0], np.cumsum(values)])
-    idx = np.arange(1, len(values) + 1)
-    lo = np.maximum(0, idx - window)
-    return (csum[idx] - csum[lo]) / (idx - lo)
+    idx = np.arange(len(values))
+    lo = np.maximum(0, idx - window // 2)
+    hi = np.minimum(len(values), idx + (window - 1) // 2 + 1)
+    return (csum[hi] - csum[lo]) / (hi - lo)
 
 
 def window_for(n: int) -> int:
@@ -175,12 +187,31 @@ def window_for(n: int) -> int:
     return max(1, min(n, MAX_WINDOW, max(3, n // 20)))
 
 
-def _algo_order(runs: list[Run]) -> list[str]:
+def _learner_index(algo: str) -> int:
+    """The learner's place in the registry (unknown names after the known ones)."""
     from asmq.learners import learner_names
 
     order = learner_names()
+    return order.index(algo) if algo in order else len(order)
+
+
+def _algo_order(runs: list[Run]) -> list[str]:
     seen = list(dict.fromkeys(r.algo for r in runs))
-    return sorted(seen, key=lambda a: (order.index(a) if a in order else len(order), a))
+    return sorted(seen, key=lambda a: (_learner_index(a), a))
+
+
+def robust_limits(values: np.ndarray, spread: float = 3.0) -> tuple[float, float] | None:
+    """y-limits that leave out outliers: the 1st to 99th percentile, padded, when the data
+    reach more than `spread` times that range beyond it; else None (show everything)."""
+    values = np.asarray(values, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    if len(values) < 20:
+        return None
+    lo, hi = np.percentile(values, [1, 99])
+    width = max(hi - lo, 1e-9)
+    if values.min() >= lo - spread * width and values.max() <= hi + spread * width:
+        return None
+    return lo - 0.1 * width, hi + 0.1 * width
 
 
 # -- drawing ---------------------------------------------------------------------------------
@@ -201,6 +232,8 @@ def _curve(ax, x, y, run: Run, label: str | None = None, hollow=None) -> int:
     w = window_for(len(y))
     if len(y) == 0:
         return w
+    ax._asmq_values = np.concatenate([getattr(ax, "_asmq_values", np.empty(0)),
+                                      np.asarray(y, dtype=np.float64)])
     if hollow is None:
         ax.plot(x, y, ".", color=run.color, alpha=0.35, markersize=4)
     else:
@@ -226,7 +259,14 @@ def _curve(ax, x, y, run: Run, label: str | None = None, hollow=None) -> int:
     return w
 
 
-def _finish(ax, title: str, xlabel: str, ylabel: str, window: int) -> None:
+def _finish(ax, title: str, xlabel: str, ylabel: str, window: int | None) -> None:
+    """Title, labels, outliers clipped (and said so), the legend beside the axes."""
+    values = getattr(ax, "_asmq_values", np.empty(0))
+    limits = robust_limits(values)
+    if limits is not None:
+        outside = int(((values < limits[0]) | (values > limits[1])).sum())
+        ax.set_ylim(*limits)
+        title += f"\n(y clipped to the 1st-99th percentile: {outside:,} points outside)"
     ax.set_title(title, fontsize=10)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
@@ -235,8 +275,10 @@ def _finish(ax, title: str, xlabel: str, ylabel: str, window: int) -> None:
     if handles:
         ax.legend(
             fontsize=8,
-            loc="best",
-            title=f"points: episodes; lines: moving average over {window}",
+            loc="upper left",
+            bbox_to_anchor=(1.01, 1.0),
+            borderaxespad=0.0,
+            title=f"points: episodes\nlines: centred mean of {window}" if window else None,
             title_fontsize=7,
         )
 
@@ -247,7 +289,8 @@ def _save(fig, path: Path) -> None:
     tmp.replace(path)
 
 
-def plot_per_algo(runs: list[Run], path: Path, metric: str, ylabel: str, title: str) -> None:
+def plot_per_algo(runs: list[Run], path: Path, metric: str, ylabel: str, title: str,
+                  figure: str) -> None:
     algos = _algo_order(runs)
     fig, axes = _figure(len(algos))
     for ax, algo in zip(axes[:, 0], algos):
@@ -264,7 +307,7 @@ def plot_per_algo(runs: list[Run], path: Path, metric: str, ylabel: str, title: 
             note = " (dotted: step cap; dashed: T*)"
         else:
             note = ""
-        _finish(ax, f"{algo}: {title}{note}", "episode", ylabel, window)
+        _finish(ax, f"{figure}, {algo}: {title}{note}", "episode", ylabel, window)
     _save(fig, path)
 
 
@@ -276,7 +319,8 @@ def plot_average(runs: list[Run], path: Path) -> None:
         window = max(window, _curve(ax, r.episode, r.average_score, r, hollow=r.total_score <= 0))
     ax.axhline(1.0, color="0.4", linestyle="--", linewidth=1)
     _finish(
-        ax, "Average score per episode (dashed: the optimum, 1)", "episode", "average score", window
+        ax, "Fig. 7: average score per episode (dashed: the optimum, 1)", "episode",
+        "average score", window
     )
     fig.text(0.01, 0.005, AVERAGE_NOTE.capitalize(), fontsize=8, ha="left", va="bottom")
     fig.get_layout_engine().set(rect=(0, 0.04, 1, 0.96))
@@ -304,7 +348,8 @@ def plot_step_cap(groups: dict[str, list[Run]], path: Path) -> None:
             wr = max(wr, _curve(right, steps, r.total_score, r, label=label))
         caps = ", ".join(str(c) for c in sorted({r.cap for r in group}, reverse=True))
         _finish(
-            left, f"{algo}: total score per episode, step caps {caps}", "episode", "total score", wl
+            left, f"Figs. 4-5, {algo}: total score per episode, step caps {caps}", "episode",
+            "total score", wl
         )
         _finish(
             right,
@@ -317,32 +362,26 @@ def plot_step_cap(groups: dict[str, list[Run]], path: Path) -> None:
 
 
 def plot_greedy(runs: list[Run], path: Path) -> None:
-    fig, axes = _figure(1, height=4.0)
-    ax = axes[0, 0]
-    window = 1
+    """Greedy episodes as SPEC §3 judges them: tasks done, and steps / T* once every task is."""
+    fig, axes = _figure(2, height=3.0)
+    tasks_ax, ratio_ax = axes[:, 0]
     for r in runs:
-        if len(r.greedy_score):
-            ax.plot(r.greedy_episode, r.greedy_score, "o", color=r.color, alpha=0.5, markersize=4)
-            w = window_for(len(r.greedy_score))
-            window = max(window, w)
-            ax.plot(
-                r.greedy_episode,
-                moving_average(r.greedy_score, w),
-                "-",
-                color=r.color,
-                linewidth=1.6,
-                label=r.label,
-            )
-    for t in sorted({r.optimal_steps for r in runs if r.optimal_steps and len(r.greedy_score)}):
-        ax.axhline(t, color="0.4", linestyle="--", linewidth=1)
-    _finish(
-        ax,
-        "Greedy episodes (no exploration, no updates): total score "
-        "(dashed: T*, a perfect episode's score)",
-        "learning episodes before it",
-        "total score",
-        window,
-    )
+        if not len(r.greedy_episode):
+            continue
+        tasks_ax.plot(r.greedy_episode, r.greedy_tasks, "o-", color=r.color, alpha=0.8,
+                      markersize=3, linewidth=1, label=r.label)
+        done = r.greedy_tasks >= r.tasks
+        if r.optimal_steps and done.any():
+            ratio = r.greedy_steps[done] / r.optimal_steps
+            ratio_ax.plot(r.greedy_episode[done], ratio, "o-", color=r.color, alpha=0.8,
+                          markersize=3, linewidth=1, label=r.label)
+            ratio_ax._asmq_values = np.concatenate(
+                [getattr(ratio_ax, "_asmq_values", np.empty(0)), ratio])
+    ratio_ax.axhline(1.0, color="0.4", linestyle="--", linewidth=1)
+    _finish(tasks_ax, "Greedy episodes (no exploration, no updates): tasks completed",
+            "learning episodes before it", "tasks", None)
+    _finish(ratio_ax, "Greedy episodes that finish every task: steps / T* (dashed: optimal)",
+            "learning episodes before it", "steps / T*", None)
     _save(fig, path)
 
 
@@ -364,10 +403,13 @@ def run_row(r: Run) -> list[str]:
     else:
         mean_score = mean_steps = mean_avg = "-"
     t_star = str(r.optimal_steps) if r.optimal_steps else "?"
-    if len(r.greedy_score):
-        best = int(r.greedy_score.max())
-        at = int(r.greedy_episode[int(r.greedy_score.argmax())])
-        greedy = f"{best:,} / {t_star} (episode {at})"
+    if len(r.greedy_episode):
+        at, steps, tasks = (int(v[-1]) for v in (r.greedy_episode, r.greedy_steps,
+                                                  r.greedy_tasks))
+        if tasks >= r.tasks and r.optimal_steps:
+            greedy = f"{steps / r.optimal_steps:.3f} (episode {at})"
+        else:
+            greedy = f"{tasks}/{r.tasks} tasks (episode {at})"
     else:
         greedy = f"no greedy episodes (T* {t_star})"
     return [
@@ -394,7 +436,7 @@ TABLE_HEADER = [
     "last 10 %: total score",
     "total steps",
     "average score",
-    "best greedy score / T*",
+    "last greedy: steps / T*",
 ]
 
 
@@ -415,15 +457,18 @@ def markdown(runs: list[Run], made: dict[str, str], skipped: dict[str, str]) -> 
     lines += [
         "",
         "Each point is one episode's score from the evaluator (learning episodes unless "
-        "said otherwise); the solid lines are a trailing moving average over about 5 % "
-        "of the episodes (at least 3). "
+        "said otherwise); the solid lines are a centred moving average over about 5 % "
+        "of the episodes (at least 3); a colour per learner, lighter for each further seed. "
+        "Where a few outliers would squash a panel, its y-axis is clipped to the 1st-99th "
+        "percentile and the title says how many points lie outside. "
         f"In `average_score.png` the {AVERAGE_NOTE}.",
         "",
         "## Runs",
         "",
         f"Means over the last {TAIL_FRACTION:.0%} of each run's learning episodes; "
-        "T* is the optimal episode's number of steps, the total score of a perfect "
-        "episode.",
+        "T* is the optimal episode's number of steps. The greedy column is the last greedy "
+        "episode's steps / T* (1.000 is optimal), or its tasks when it did not finish them "
+        "all; total scores are not compared with T* (SPEC §3: TS is unbounded).",
         "",
         "| " + " | ".join(TABLE_HEADER) + " |",
         "|" + "---|" * len(TABLE_HEADER),
@@ -446,13 +491,11 @@ def make_figures(runs: list[Run], out: Path) -> tuple[dict[str, str], dict[str, 
     """Draw every figure that the runs allow into `out`; (made, skipped) by file name."""
     _label_runs(runs)
     made, skipped = {}, {}
-    plot_per_algo(
-        runs, out / "total_score.png", "total_score", "total score", "total score per episode"
-    )
+    plot_per_algo(runs, out / "total_score.png", "total_score", "total score",
+                  "total score per episode", "Figs. 2-4")
     made["total_score.png"] = "Figures 2, 3, 4 | total score per episode, one panel per algorithm"
-    plot_per_algo(
-        runs, out / "total_steps.png", "total_steps", "total steps", "total steps per episode"
-    )
+    plot_per_algo(runs, out / "total_steps.png", "total_steps", "total steps",
+                  "total steps per episode", "Fig. 6")
     made["total_steps.png"] = (
         "Figure 6 | total steps per episode, one panel per algorithm; dotted: step cap, dashed: T*"
     )
@@ -476,7 +519,8 @@ def make_figures(runs: list[Run], out: Path) -> tuple[dict[str, str], dict[str, 
         )
     if any(len(r.greedy_score) for r in runs):
         plot_greedy(runs, out / "greedy.png")
-        made["greedy.png"] = "- | greedy episodes' total score against T*"
+        made["greedy.png"] = ("- | greedy episodes: tasks completed, and steps / T* once "
+                              "every task is done")
     else:
         skipped["greedy.png"] = "no greedy episodes in these recordings (--greedy-every 0)"
     for name in skipped:  # an old figure would not match this table
