@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from asmq.dataset import Dataset
-from asmq.oracle import OracleTables, score_steps
+from asmq.oracle import OracleTables, score_block
 
 
 @dataclass(frozen=True)
@@ -54,11 +54,17 @@ class Scorer:
 
     def score_columns(self, columns) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(E, Π* bitmask, C*) per step from the columns task, y, x, sprays, used and action
-        (a mapping of arrays: step records, or a block's decoded columns)."""
+        (a mapping of arrays: step records, or a block's decoded columns), in one compiled
+        call per block (`asmq.oracle.score_block`, tens of ns a step)."""
         t = self.tables
         physical = [np.asarray(columns[name], dtype=np.int64) for name in SCORED_COLUMNS]
-        return score_steps(t.at_field, t.fresh, t.forward, t.right, t.need, t.battery,
-                           t.reserve, *physical)
+        n = len(physical[-1])
+        scores = np.empty(n, dtype=np.int16)
+        optimal = np.empty(n, dtype=np.uint8)
+        remaining = np.empty(n, dtype=np.int64)
+        score_block(t.at_field, t.fresh, t.forward, t.right, t.need, t.battery, t.reserve,
+                    *physical, scores, optimal, remaining)
+        return scores, optimal, remaining
 
     def score_records(self, records: np.ndarray):
         """(E per step, Π* bitmask per step) for any step records."""

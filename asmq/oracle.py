@@ -13,6 +13,15 @@ a task) are filled backwards from the last task in O(tasks x sprays x battery).
 
 `tests/test_oracle.py` checks all of it against a breadth-first search over the real step
 rule on many small random instances.
+
+Scoring runs at the learner's speed: `score_block` scores a whole block of steps in one
+compiled call, about 20-40 ns a step (`score_steps`, its readable twin built from `c_star`
+and `kernels.step_physical`, costs 0.5 µs a step, and the tests hold the two equal on every
+step). The difference is numba, not arithmetic: every call of a compiled helper that takes
+arrays (`c_star(at_field, ...)`, `step_physical(forward, ...)`) increments and decrements
+each array's reference count, and that churn, not the O(1) lookups, was the cost of a step.
+So `score_block` calls no helper with array arguments: it reads the task's figures once and
+writes out the step rule and the C* lookup on scalars.
 """
 
 from __future__ import annotations
@@ -174,3 +183,95 @@ def score_steps(at_field, fresh, forward, right, need, battery, reserve, k, y, x
         else:
             scores[i] = WRONG_SCORE
     return scores, optimal, remaining
+
+
+@numba.njit(cache=True, inline="always")
+def _after(forward_k, right_k, need_k, battery, k, y, x, sprays, used, action):
+    """The physical state after `action` (SPEC §2, as `kernels.step_physical`), on the
+    task's scalars, so no array reference is taken per call."""
+    if action == 0:
+        y += 1
+    elif action == 1:
+        if y > 0:
+            y -= 1
+    elif action == 2:
+        if x > 0:
+            x -= 1
+    elif action == 3:
+        x += 1
+    elif action == 4:
+        if y == forward_k and x == right_k and sprays < need_k:
+            sprays += 1
+            if sprays == need_k:
+                k += 1
+                y = 0
+                x = 0
+                sprays = 0
+    else:
+        y = 0
+        x = 0
+        used = 0
+    if action != 5:
+        used += 1
+    if used >= battery:
+        y = 0
+        x = 0
+        used = 0
+    return k, y, x, sprays, used
+
+
+@numba.njit(cache=True)
+def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x, sp, used,
+                act, scores, optimal, remaining):
+    """`score_steps` into preallocated outputs (int16 E, uint8 Π* mask, int64 C*), at
+    the learner's speed: the seven C* lookups of a step (the state and its six successors)
+    are one loop over candidate states, on scalars."""
+    n = len(act)
+    n_tasks = len(forward)
+    top = battery - reserve
+    for i in range(n):
+        k0 = np.int64(k[i])
+        y0 = np.int64(y[i])
+        x0 = np.int64(x[i])
+        s0 = np.int64(sp[i])
+        u0 = np.int64(used[i])
+        insufficient = battery - u0 <= reserve
+        here = np.int64(0)
+        mask = 0
+        if k0 < n_tasks:
+            f0 = np.int64(forward[k0])
+            r0 = np.int64(right[k0])
+            n0 = np.int64(need[k0])
+            # candidate 0 is the state itself, candidate 1 + a the state after action a
+            for c in range(7):
+                a = c - 1
+                if c == 0:
+                    ck, cy, cx, cs, cu = k0, y0, x0, s0, u0
+                elif insufficient and a != 5:
+                    continue
+                else:
+                    ck, cy, cx, cs, cu = _after(f0, r0, n0, battery, k0, y0, x0, s0, u0, a)
+                value = np.int64(0)
+                if ck < n_tasks:
+                    left = need[ck] - cs
+                    d = abs(cy - forward[ck]) + abs(cx - right[ck])
+                    value = 1 + fresh[ck, left]
+                    if cu + d <= top:
+                        straight = d + at_field[ck, left, cu + d]
+                        if straight < value:
+                            value = straight
+                    if value > INF:
+                        value = INF
+                if c == 0:
+                    here = value
+                elif 1 + value == here:
+                    mask |= 1 << a
+        remaining[i] = here
+        optimal[i] = mask
+        a = act[i]
+        if mask & (1 << a):
+            scores[i] = OPTIMAL_SCORE
+        elif insufficient and a != 5:
+            scores[i] = IMPOSSIBLE_SCORE
+        else:
+            scores[i] = WRONG_SCORE
