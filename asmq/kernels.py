@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numba
 
+import asmq.jit  # noqa: F401  (a note on stderr when something compiles)
+
 
 @numba.njit(cache=True, inline="always")
 def step_physical(forward, right, need, battery, reserve, k, y, x, sprays, used, action):

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+import asmq.jit  # noqa: F401  (a note on stderr when something compiles)
 from asmq.records import STEP_DTYPE, VARINT_FIELDS
 from asmq.schemas import asmq_v1_pb2 as pb
 
