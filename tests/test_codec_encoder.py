@@ -1,0 +1,66 @@
+"""The compiled step-block encoder: the same bytes as the readable one, and a round trip
+through the decoder gives the records back exactly."""
+
+import numpy as np
+import pytest
+
+from asmq.records import empty_records
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.codec import (
+    decode_step_block,
+    encode_step_block,
+    encode_step_block_reference,
+)
+from asmq.training import make_learner
+from tests.conftest import short_battery_config
+
+
+def blocks_of(algo: str, sizes=(1024, 333, 1)):
+    learner = make_learner(short_battery_config(**{"learner.algo": algo}))
+    for episode in range(4):
+        learner.start_episode(greedy=episode == 3)  # greedy: nodes of -1 too
+        size = sizes[episode % len(sizes)]
+        while not learner.episode_done:
+            yield learner.run_block(size).copy()
+        learner.finish_episode()
+
+
+@pytest.mark.parametrize("algo", ["q", "asm", "asm-bootstrap"])
+def test_the_compiled_encoder_writes_the_reference_bytes(algo):
+    for i, block in enumerate(blocks_of(algo)):
+        args = (block, 1000 + i, 7, i % 2 == 0, 5 * i, i % 3 == 0)
+        payload = encode_step_block(*args)
+        assert payload == encode_step_block_reference(*args)
+        msg, records = decode_step_block(payload)
+        assert msg.seq == 1000 + i and msg.steps == len(block)
+        for name in block.dtype.names:
+            if name in ("episode", "step"):
+                continue
+            assert records[name].tobytes() == block[name].tobytes(), name
+
+
+def test_edge_values_and_empty_blocks():
+    records = empty_records(5)
+    records["node"] = [-1, 0, 127, 128, 2**31 - 1]
+    records["history_length"] = [0, 1, 16383, 16384, 2**31 - 1]
+    records["reward"] = [-1, 0, 1, -1, 1]
+    records["energy_key"] = [0, 127, 128, 32767, 5]
+    records["t1"] = np.nan
+    records["t2"] = np.nan
+    records["t1"][1] = [0.0, -0.0, 1e-45, -1.5, np.inf, 3.0]
+    records["t2"][1] = [np.float32(0.1)] * 6
+    records["q"][4] = [-np.inf, 1.0, -0.0, 2.0, 3.0, 4.0]
+    for block in (records, records[:0], records[1:2], records[::2]):
+        payload = encode_step_block(block, 3, 2, False, 9, True)
+        assert payload == encode_step_block_reference(block, 3, 2, False, 9, True)
+        msg = pb.StepBlock.FromString(payload)
+        assert list(msg.node) == block["node"].tolist()
+        assert list(msg.reward) == block["reward"].tolist()
+        _, back = decode_step_block(payload)
+        for name in ("q", "t1", "t2", "node", "history_length", "reward"):
+            assert back[name].tobytes() == block[name].tobytes(), name
+
+
+def test_only_step_records_are_taken():
+    with pytest.raises((TypeError, ValueError, KeyError)):
+        encode_step_block(np.zeros(3, dtype=[("node", np.int32)]), 0, 0, False, 0, False)
