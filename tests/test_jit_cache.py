@@ -80,3 +80,18 @@ def test_compiling_is_announced_once(tmp_path):
     assert int(out.stdout.split()[-1]) >= 1
     notes = [line for line in out.stderr.splitlines() if "compiling" in line]
     assert len(notes) == 1 and notes[0].startswith("asmq: compiling"), out.stderr
+
+
+def test_preparing_a_learner_changes_nothing():
+    """`Learner.prepare()` (what `asmq train` calls before its clock starts) loads the
+    compiled loop and leaves the run exactly as it would be."""
+    from asmq.training import make_learner
+    from tests.conftest import short_battery_config
+
+    config = short_battery_config(**{"learner.algo": "asm-bootstrap"})
+    plain, prepared = make_learner(config), make_learner(config)
+    prepared.prepare()
+    for episode in range(3):
+        a, b = plain.run_episode(greedy=episode == 2), prepared.run_episode(greedy=episode == 2)
+        assert a.records.tobytes() == b.records.tobytes()
+        assert a.summary.total_steps == b.summary.total_steps

@@ -77,6 +77,10 @@ class Learner:
         """States the learner has stored (0 for a learner without a history tree)."""
         return 0
 
+    def prepare(self) -> None:
+        """Load (or, once per environment, compile) the code the episodes run, so the first
+        episode's time is the episode's. Changes no state."""
+
     def state_arrays(self) -> dict[str, np.ndarray]:
         """The whole learner state between episodes, as named arrays (for checkpoints)."""
         raise NotImplementedError

@@ -93,6 +93,14 @@ class TabularLearner(Learner):
         self._random += int(block["random"].sum())
         return block
 
+    def prepare(self) -> None:
+        """Load the compiled loop (numba's cache; a compilation the first time in an
+        environment) with a block of no steps, between episodes."""
+        if not self._open:
+            self.start_episode(False)
+            self.run_block(0)
+            self._open = False
+
     def finish_episode(self) -> LearnerSummary:
         summary = LearnerSummary(
             episode=self.episode,

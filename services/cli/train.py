@@ -20,6 +20,7 @@ def cmd_train(args) -> int:
 
     from asmq.config import ConfigError
     from asmq.metrics import Scorer
+    from asmq.records import empty_records
     from asmq.training import make_learner
 
     config = run_config(args)
@@ -30,6 +31,8 @@ def cmd_train(args) -> int:
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     scorer = Scorer.for_dataset(trainer.dataset)
+    trainer.prepare()  # the compiled code loaded (or compiled) before the clock starts
+    scorer.score_columns(empty_records(0))
     episodes = []
     total_steps = 0
     started = time.perf_counter()
