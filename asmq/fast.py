@@ -247,15 +247,24 @@ def temporary_tables(e, v, h, t, side, sampled, match_limit, rng, tree, index, t
     return n_ene, n_pos
 
 
-@numba.njit(cache=True)
+def scratch_rows() -> tuple[np.ndarray, np.ndarray]:
+    """The working rows `run_steps` fills: T1, T2, T2(s') and values; Q(s, .)."""
+    return np.zeros((4, 6)), np.zeros(6, dtype=np.float32)
+
+
+# Reference counting off: every call of an inlined helper that takes arrays would otherwise
+# increment and decrement each array it is given, which cost ~6x the loop's arithmetic
+# (benchmarks/bench_all.py). So the loop allocates nothing: its scratch rows come in.
+@numba.njit(cache=True, _nrt=False)
 def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, match_limit,
-              alpha, exploit, reading, learn, rng, episode, ep, limit, rec):
+              alpha, exploit, reading, learn, rng, episode, ep, limit, rec, scratch, q_here):
     """Advance the episode in `ep` by at most `limit` steps; fill `rec[:n]`; return n.
 
     tree = (counters, parent, symbol, first_child, next_sibling, q, keys, visited, order,
     marker_chain), index = (ene_count, ene_sum, pos_map, pos_count, pos_sum),
     world = (forward, right, need), reading = [step_two_all, per_choice, untried_t2, gamma,
-    step_cost, task_budget] as a float array (`asmq.train.reading_array`)."""
+    step_cost, task_budget] as a float array (`asmq.learners.tabular.reading_array`),
+    scratch = float64 (4, 6) and q_here = float32 (6,), working rows (`scratch_rows()`)."""
     counters, parent, symbol, first_child, next_sibling, q, keys, visited, order, chain = tree
     ene_count, ene_sum, pos_map, pos_count, pos_sum = index
     forward, right, need = world
@@ -264,11 +273,7 @@ def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, ma
     gamma, step_cost, task_budget = reading[3], reading[4], int(reading[5])
     side = battery + 1
     n_tasks = len(forward)
-    t1 = np.zeros(6)
-    t2 = np.zeros(6)
-    t2_next = np.zeros(6)
-    values = np.zeros(6)
-    q_here = np.zeros(6, dtype=np.float32)
+    t1, t2, t2_next, values = scratch[0], scratch[1], scratch[2], scratch[3]
     k, y, x, sprays, used = ep[K], ep[Y], ep[X], ep[SPRAYS], ep[USED]
     s, hlen, e, v, h, t = ep[NODE], ep[HLEN], ep[KE], ep[KV], ep[KH], ep[KT]
     n = 0

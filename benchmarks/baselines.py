@@ -351,36 +351,3 @@ class BareQ:
 
     def run_episode(self) -> int:
         return self.run(*self.world, *self.args, self.tree, self.q, self.rng)
-
-
-def fast_loop_without_refcounts():
-    """`asmq.fast.run_steps` compiled with numba's reference counting off (`_nrt=False`),
-    its four scratch arrays passed in instead of allocated: a profile of what the loop
-    spends on reference counts (each call of an inlined helper that takes arrays increments
-    and decrements every array it is given). Built from fast.py's own source, not applied
-    to it; None when the source no longer has the expected shape. Returns a function with
-    run_steps's arguments."""
-    import inspect
-
-    import asmq.fast as fast
-
-    source = inspect.getsource(fast)
-    edits = (
-        ("@numba.njit(cache=True)\ndef run_steps(", "@numba.njit(_nrt=False)\ndef run_steps("),
-        ("alpha, exploit, learn, rng, episode, ep, limit, rec):",
-         "alpha, exploit, learn, rng, episode, ep, limit, rec, scratch, q_here):"),
-        ("    t1 = np.zeros(6)\n    t2 = np.zeros(6)\n    t2_next = np.zeros(6)\n"
-         "    q_here = np.zeros(6, dtype=np.float32)\n",
-         "    t1 = scratch[0]\n    t2 = scratch[1]\n    t2_next = scratch[2]\n"),
-    )
-    for old, new in edits:
-        if source.count(old) != 1:
-            return None
-        source = source.replace(old, new)
-    source = source.replace("cache=True", "cache=False")  # compiled code from exec: no file
-    namespace = {"__name__": "fast_without_refcounts"}
-    exec(compile(source, "<asmq.fast without reference counts>", "exec"), namespace)
-    patched = namespace["run_steps"]
-    scratch = np.zeros((3, 6))
-    q_here = np.zeros(6, dtype=np.float32)
-    return lambda *args: patched(*args, scratch, q_here)

@@ -40,7 +40,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from baselines import BareQ, PlainASM, fast_loop_without_refcounts  # noqa: E402
+from baselines import BareQ, PlainASM  # noqa: E402
 
 from asmq.config import build_config  # noqa: E402
 from asmq.dataset import generate_dataset  # noqa: E402
@@ -74,28 +74,6 @@ def loop_rate(config, dataset, episodes: int) -> tuple[float, int]:
         steps += summary.total_steps
         seconds += summary.wall_seconds
     return steps / seconds, steps
-
-
-def loop_rate_without_refcounts(config, dataset, episodes: int):
-    """The compiled loop as `loop_rate` runs it, compiled with reference counting off, and
-    whether its records are the same bytes as the loop's; None if it cannot be built."""
-    import asmq.learners.tabular as tabular
-
-    patched = fast_loop_without_refcounts()
-    if patched is None:
-        return None
-    original = tabular.run_steps
-    check = 5
-    try:
-        reference = make_learner(config, dataset)
-        expected = [reference.run_episode().records for _ in range(check)]
-        tabular.run_steps = patched
-        rate, _ = loop_rate(config, dataset, episodes)
-        learner = make_learner(config, dataset)
-        same = all(learner.run_episode().records.tobytes() == e.tobytes() for e in expected)
-    finally:
-        tabular.run_steps = original
-    return rate, same
 
 
 def train_rate(algo: str, episodes: int) -> tuple[float, float, int]:
@@ -214,7 +192,6 @@ def main() -> None:
     max_steps = config.env.max_steps
     best: dict[str, float] = defaultdict(float)
     train_wall = float("inf")
-    same_without_refcounts = None
     for _ in range(args.repeat):
         best["plain"] = max(best["plain"], plain_rate(dataset, max_steps, args.plain_episodes))
         best["bare"] = max(best["bare"], bare_rate(dataset, max_steps, args.episodes, False))
@@ -222,10 +199,6 @@ def main() -> None:
                                   bare_rate(dataset, max_steps, args.episodes, True))
         rate, loop_steps = loop_rate(config, dataset, args.episodes)
         best["loop"] = max(best["loop"], rate)
-        nrt = loop_rate_without_refcounts(config, dataset, args.episodes)
-        if nrt is not None:
-            best["loop-nrt"] = max(best["loop-nrt"], nrt[0])
-            same_without_refcounts = nrt[1]
         rate, wall, train_steps = train_rate("asm", args.episodes)
         best["train"] = max(best["train"], rate)
         train_wall = min(train_wall, wall)
@@ -247,7 +220,6 @@ def main() -> None:
         ("bare numba tabular Q loop", best["bare"]),
         ("bare loop + one helper with array args", best["bare+helper"]),
         ("compiled asm loop (asmq.fast)", best["loop"]),
-        ("  the same, refcounting off (profile only)", best["loop-nrt"] or float("nan")),
         ("asmq train (loop + scoring)", train),
         ("asmq run, recorded+scored, steady", run["steady"]),
         ("asmq run, whole command", run["steps"] / run["wall"]),
@@ -255,11 +227,6 @@ def main() -> None:
     ]
     for name, rate in rows:
         print(f"{name:<44}{rate:>12,.0f}{rate / plain:>8.1f}x{rate / train:>8.2f}x")
-    if best["loop-nrt"]:
-        print(f"the loop with numba's reference counting off (_nrt=False, scratch arrays "
-              f"passed in; not applied to asmq/fast.py): "
-              f"{best['loop-nrt'] / best['loop']:.1f}x the loop, records "
-              f"{'identical' if same_without_refcounts else 'DIFFERENT'} on 5 episodes")
     print(f"asmq train, whole command incl. start-up: {train_wall:.2f} s; asmq run: "
           f"{run['wall']:.2f} s; asmq replay: {replay_wall:.2f} s")
     print("bytes per recorded step (MCAP file / steps):")

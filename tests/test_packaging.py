@@ -2,6 +2,7 @@
 the .proto and the sample recording, and a working `asmq` without the source tree."""
 
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -14,12 +15,23 @@ ROOT = Path(__file__).resolve().parents[1]
 RERUN = Path(sys.executable).parent / "rerun"
 
 
+def source_copy(dest: Path) -> Path:
+    """The files a wheel is built from, copied (a build writes into its source folder)."""
+    def ignore(folder, names):
+        if Path(folder).name == "recordings":
+            return [n for n in names if n != "sample.mcap"]
+        return [n for n in names if n in (".git", "build", "dist", "__pycache__")
+                or n.startswith(".venv") or n.endswith(".egg-info")]
+
+    return Path(shutil.copytree(ROOT, dest / "src", ignore=ignore, symlinks=True))
+
+
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-                    "-q", "-w", str(out), str(ROOT)], check=True, capture_output=True,
-                   timeout=300)
+                    "-q", "-w", str(out), str(source_copy(out))], check=True,
+                   capture_output=True, timeout=300)
     (found,) = out.glob("asmq-*.whl")
     return found
 

@@ -16,7 +16,7 @@ from asmq import fast
 from asmq.config import RunConfig
 from asmq.dataset import Dataset, generate_dataset
 from asmq.env import PlantProtectionEnv
-from asmq.fast import EP_FIELDS, NODE, REWARD, STEPS, K, run_steps
+from asmq.fast import EP_FIELDS, NODE, REWARD, STEPS, K, run_steps, scratch_rows
 from asmq.learners.base import Learner, LearnerSummary, greedy_seed
 from asmq.records import empty_records
 from asmq.rng import new_state
@@ -68,6 +68,7 @@ class TabularLearner(Learner):
         self._wall = 0.0
         self._open = False
         self._reading = reading_array(config.learner)
+        self._scratch, self._q_here = scratch_rows()
 
     # -- block by block ----------------------------------------------------------------
     def start_episode(self, greedy: bool = False) -> None:
@@ -105,6 +106,7 @@ class TabularLearner(Learner):
             cfg.learner.match_limit, cfg.learner.alpha, cfg.learner.exploit, self._reading,
             not self.greedy,
             self._episode_rng, self.episode, self.ep, min(limit, len(out)), out,
+            self._scratch, self._q_here,
         )  # fmt: skip
         self._wall += time.perf_counter() - started
         block = out[:n]
