@@ -110,7 +110,9 @@ class Scorer:
         (a mapping of arrays: step records, or a block's decoded columns), in one compiled
         call per block (`asmq.oracle.score_block`, tens of ns a step)."""
         t = self.tables
-        physical = [np.asarray(columns[name], dtype=np.int64) for name in SCORED_COLUMNS]
+        # As they come (the record fields are strided int16 views): score_block reads each
+        # value as int64 itself, so no column is copied.
+        physical = [np.asarray(columns[name]) for name in SCORED_COLUMNS]
         n = len(physical[-1])
         scores = np.empty(n, dtype=np.int16)
         optimal = np.empty(n, dtype=np.uint8)
