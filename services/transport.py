@@ -4,6 +4,13 @@
 - `wait_before_close` raised to 60 s, so a slow consumer stalls the trainer instead of
   having its link closed and its data dropped.
 - Multicast scouting off and every endpoint on 127.0.0.1 unless the user gives another.
+- Timestamping on: every sample carries its sender's HLC timestamp (`sample.timestamp`),
+  and `publisher()` / `put()` set each sample's encoding to the protobuf message its topic
+  carries (`application/protobuf;asmq.v1.StepBlock`, ...), from `asmq.schemas.topics`.
+- A listening session never listens on port 0: `open_session_listening` picks the port,
+  binds it, retries with another if something took it meanwhile, and returns the locators
+  it really listens on (zenoh-python 1.10 reports them only through the admin space, which
+  would be readable by every peer; see docs/services.md).
 
 Keys: `{prefix}/run/{run_id}/{topic}`; `topic_of(key)` gives the MCAP topic (`/steps`, ...).
 """
@@ -14,6 +21,7 @@ import json
 import socket
 import time
 from dataclasses import dataclass
+from functools import cache
 
 import zenoh
 
@@ -49,11 +57,49 @@ def topic_of(key: str, prefix: str, run_id: str) -> str:
     return "/" + str(key)[len(run_key(prefix, run_id)) + 1 :]
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on `host` that nothing listens on right now. It is free only until someone
+    takes it: `open_session_listening` retries when that happens."""
+    family, kind, proto, _, address = socket.getaddrinfo(host, 0, type=socket.SOCK_STREAM)[0]
+    with socket.socket(family, kind, proto) as sock:
+        sock.bind(address)
         return sock.getsockname()[1]
+
+
+def _topic_below_run(key: str) -> str | None:
+    """`eval/steps` for `asmq/run/r1/eval/steps`; None for a key that is not a run's."""
+    _, sep, rest = str(key).rpartition("/run/")
+    if not sep or "/" not in rest:
+        return None
+    return rest.partition("/")[2]
+
+
+@cache
+def encoding_of(key: str) -> str | None:
+    """The encoding of a run key's samples: `application/protobuf;<message full name>` from
+    the one topic table (`ack/*` carries `Ack`); None for keys outside it."""
+    from asmq.schemas.topics import ACK_MESSAGE, BY_KEY
+
+    topic = _topic_below_run(key)
+    if topic is None:
+        return None
+    message = BY_KEY[topic].message if topic in BY_KEY else (
+        ACK_MESSAGE if topic.startswith("ack/") else None)
+    return None if message is None else f"application/protobuf;{message.DESCRIPTOR.full_name}"
+
+
+def message_of_encoding(encoding) -> str | None:
+    """The protobuf message a sample's encoding names (`asmq.v1.StepBlock`), or None."""
+    head, _, schema = str(encoding).partition(";")
+    return (schema or None) if head == "application/protobuf" else None
+
+
+def timestamp_ns(timestamp) -> int | None:
+    """A Zenoh HLC timestamp (NTP64 since the UNIX epoch) as UNIX nanoseconds."""
+    if timestamp is None:
+        return None
+    ntp = int(str(timestamp).partition("/")[0])
+    return (ntp >> 32) * 1_000_000_000 + (((ntp & 0xFFFFFFFF) * 1_000_000_000) >> 32)
 
 
 def check_port_free(locator: str) -> None:
@@ -83,6 +129,8 @@ def make_config(endpoints: Endpoints) -> zenoh.Config:
     config.insert_json5("connect/endpoints", json.dumps(list(endpoints.connect)))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "true")
+    # Every sample carries its sender's clock (and zenoh.ext's history needs it).
+    config.insert_json5("timestamping/enabled", "true")
     config.insert_json5(
         "transport/link/tx/queue/congestion_control/block/wait_before_close",
         str(WAIT_BEFORE_CLOSE_US),
@@ -92,27 +140,64 @@ def make_config(endpoints: Endpoints) -> zenoh.Config:
     return config
 
 
-def open_session(endpoints: Endpoints) -> zenoh.Session:
-    for locator in endpoints.listen:
+BIND_ATTEMPTS = 8
+
+
+def _with_port(locator: str) -> tuple[str, bool]:
+    """`tcp/HOST:0` with a free port of HOST in place of 0 (and True); others unchanged."""
+    if not locator.startswith("tcp/"):
+        return locator, False
+    address, _, options = locator[4:].partition("#")
+    host, _, port = address.rpartition(":")
+    if port != "0":
+        return locator, False
+    port = str(free_port(host.strip("[]")))
+    return f"tcp/{host}:{port}" + (f"#{options}" if options else ""), True
+
+
+def open_session_listening(endpoints: Endpoints) -> tuple[zenoh.Session, tuple[str, ...]]:
+    """A session and the locators it listens on, every port a real one. A peer or router
+    with no `listen` listens on a port of 127.0.0.1; a `tcp/HOST:0` gets a free port of
+    HOST. Such a port is picked, then bound by Zenoh: if another process took it in
+    between, another is picked (so no race loses the session)."""
+    listen = endpoints.listen or (("tcp/127.0.0.1:0",) if endpoints.mode in ("peer", "router")
+                                  else ())
+    for locator in listen:
         check_port_free(locator)
-    try:
-        return zenoh.open(make_config(endpoints))
-    except zenoh.ZError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unknown error"
-        raise TransportError(f"cannot open a Zenoh session: {first}") from None
+    for attempt in range(BIND_ATTEMPTS):
+        chosen = [_with_port(locator) for locator in listen]
+        concrete = tuple(locator for locator, _ in chosen)
+        try:
+            session = zenoh.open(make_config(Endpoints(concrete, endpoints.connect,
+                                                       endpoints.mode)))
+            return session, concrete
+        except zenoh.ZError as exc:
+            text = str(exc).strip()
+            if "in use" in text and any(p for _, p in chosen) and attempt + 1 < BIND_ATTEMPTS:
+                continue  # a port we picked was taken meanwhile: pick again
+            first = text.splitlines()[0] if text else "unknown error"
+            raise TransportError(f"cannot open a Zenoh session: {first}") from None
+    raise AssertionError("unreachable")
+
+
+def open_session(endpoints: Endpoints) -> zenoh.Session:
+    return open_session_listening(endpoints)[0]
 
 
 def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """A publisher that never drops: RELIABLE, and BLOCK when the consumer is behind."""
+    """A publisher that never drops: RELIABLE, and BLOCK when the consumer is behind; its
+    samples' encoding names their protobuf message (`encoding_of`)."""
     return session.declare_publisher(
         key,
+        encoding=encoding_of(str(key)),
         congestion_control=zenoh.CongestionControl.BLOCK,
         reliability=zenoh.Reliability.RELIABLE,
     )
 
 
 def put(session: zenoh.Session, key: str, payload: bytes) -> None:
-    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    session.put(key, payload, encoding=encoding_of(str(key)),
+                congestion_control=zenoh.CongestionControl.BLOCK)
 
 
 def alive_roles(session: zenoh.Session, prefix: str, run_id: str) -> set[str]:

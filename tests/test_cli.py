@@ -82,3 +82,21 @@ def test_theory_prints_both_verdicts():
     proc = asmq("theory", "--max-length", "6")
     assert proc.returncode == 0
     assert "Theorem 2" in proc.stdout and "Theorem 3" in proc.stdout
+
+
+def test_every_flag_of_every_command_has_help():
+    """`asmq COMMAND --help` explains every flag: no argument of any subparser is bare."""
+    import argparse
+
+    from asmq.services.cli import build_parser
+
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    bare = []
+    for name, sub in commands.choices.items():
+        for action in sub._actions:
+            if isinstance(action, argparse._HelpAction):
+                continue
+            if not action.help or action.help == argparse.SUPPRESS:
+                bare.append(f"asmq {name} {'/'.join(action.option_strings) or action.dest}")
+    assert not bare, "flags without help: " + ", ".join(bare)

@@ -162,9 +162,10 @@ def test_watch_prints_each_episode_and_exits_at_the_end(fake_run):
     assert proc.returncode == 0, err
     lines = [" ".join(line.split()) for line in out.strip().splitlines()]
     assert lines == [
-        "watched episode 0 learn steps 100 tasks 0 crashes 1 score 0 avg 0.000 T* 42",
-        "watched episode 1 learn steps 101 tasks 1 crashes 1 score -10 avg -0.099 T* 42",
-        "watched episode 2 greedy steps 102 tasks 2 crashes 1 score -20 avg -0.196 T* 42",
+        "watched T* 42 (the optimal episode length, the same for every episode from this start)",
+        "watched episode 0 learn steps 100 tasks 0 crashes 1 score 0 avg 0.000",
+        "watched episode 1 learn steps 101 tasks 1 crashes 1 score -10 avg -0.099",
+        "watched episode 2 greedy steps 102 tasks 2 crashes 1 score -20 avg -0.196",
         "watched episode 2 learn steps 102 tasks 2 crashes 0 (no score received)",
         "watched end: finished, 3 episodes (+1 greedy), 405 steps in 4 blocks, segment 0",
     ], out
@@ -205,7 +206,7 @@ def test_watch_exits_1_when_the_trainer_leaves_without_an_end(fake_run):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 1
-    assert out.split()[:3] == ["watched", "episode", "0"]
+    assert out.splitlines()[1].split()[:3] == ["watched", "episode", "0"]
     assert "left without an end message" in err
 
 

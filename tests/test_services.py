@@ -90,7 +90,7 @@ def test_kill_the_trainer_then_resume_gives_the_uninterrupted_run(tmp_path):
     ckpt = tmp_path / "checkpoints"
     trainer = spawn("trainer", *SMALL, "--episodes", "40", "--greedy-every", "4",
                     "--checkpoint-every", "4", "--checkpoint-dir", str(ckpt), "--run", "fault",
-                    "--listen", endpoint)
+                    "--listen", endpoint, "--out", str(tmp_path))
     evaluator = spawn("evaluator", *common)
     recorder = spawn("recorder", *common, "--out", str(tmp_path))
     # wait for the first checkpoint plus some more steps, then kill -9 the trainer
@@ -147,6 +147,7 @@ def test_a_port_in_use_is_one_line(tmp_path):
 
 def test_trainer_waits_for_its_consumers_with_a_clear_message(tmp_path):
     proc = asmq("trainer", *SMALL, "--run", "lonely", "--checkpoint-dir", str(tmp_path),
+                "--out", str(tmp_path),
                 "--wait", "1.5")
     assert proc.returncode == 1
     assert "waited 1.5 s for evaluator, recorder" in proc.stderr
@@ -158,7 +159,7 @@ def test_a_slow_recorder_makes_the_trainer_wait_and_loses_nothing(tmp_path):
     throttle_s, episodes = 0.01, 1000  # one 1024-step block (~100 kB) per episode
     trainer = spawn("trainer", "--preset", "small", "--set", "env.max_steps=1024", "--episodes",
                     str(episodes), "--greedy-every", "0", "--run", "slow", "--listen", endpoint,
-                    "--checkpoint-dir", str(tmp_path))
+                    "--checkpoint-dir", str(tmp_path), "--out", str(tmp_path))
     evaluator = spawn("evaluator", *common)
     recorder = spawn("recorder", *common, "--out", str(tmp_path), "--throttle-ms",
                      str(throttle_s * 1000))

@@ -129,7 +129,8 @@ def add_train_arguments(p) -> None:
 
 def add_dataset_arguments(p) -> None:
     add_config_flags(p, with_learner=False)
-    p.add_argument("-o", "--output", required=True, metavar="FILE")
+    p.add_argument("-o", "--output", required=True, metavar="FILE",
+                   help="where the dataset's JSON goes")
     p.set_defaults(func=cmd_dataset)
 
 

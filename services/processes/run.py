@@ -1,7 +1,10 @@
 """`asmq run`: the embedded default. Trainer, evaluator and recorder as three processes on
 loopback, one progress bar, one recording at the end.
 
-The trainer listens on a free port of 127.0.0.1, the others connect to it. The children
+The trainer listens on a free port of 127.0.0.1 (or `--listen`) and writes the run file
+`<out>/<run_id>.json` with the port it really listens on; this process reads it (as any
+other client would), prints the endpoint, starts the evaluator and the recorder connected
+to it and adds their pids to the run file. The children
 run in their own process sessions, so Ctrl-C reaches only this process, which passes it on
 to the trainer: the trainer sends its end message, the evaluator scores up to it, the
 recorder finishes the file. If a child dies, the others are stopped the same way and the
@@ -11,6 +14,7 @@ into a new segment of the same recording.
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -18,8 +22,9 @@ import time
 from pathlib import Path
 
 from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.services import runfile
 from asmq.services.processes import checkpoint
-from asmq.services.transport import Endpoints, free_port, open_session, run_key
+from asmq.services.transport import Endpoints, TransportError, open_session, run_key
 
 CHILD_EXIT_WAIT_S = 120.0
 
@@ -27,7 +32,8 @@ CHILD_EXIT_WAIT_S = 120.0
 def _child(args: list[str], log) -> subprocess.Popen:
     """A service process in its own session (so Ctrl-C reaches only us), logging to `log`."""
     return subprocess.Popen([sys.executable, "-m", "asmq", *args],
-                            start_new_session=True, stdout=log, stderr=log)
+                            start_new_session=True, stdout=log, stderr=log,
+                            env={**os.environ, "ASMQ_RUN_PID": str(os.getpid())})
 
 
 def _config_args(args) -> list[str]:
@@ -106,9 +112,8 @@ def cmd_run(args) -> int:
         total, start = config.episodes, 0
         if (out / f"{run_id}.mcap").exists():
             raise UsageError(f"{out / (run_id + '.mcap')} exists; choose another --run")
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    trainer_args = ["trainer", "--listen", endpoint, "--run", run_id, "--checkpoint-dir",
+    listen = [f"--listen={locator}" for locator in args.listen or ()]
+    trainer_args = ["trainer", *listen, "--run", run_id, "--out", str(out), "--checkpoint-dir",
                     str(ckpt_dir), "--greedy-every", str(args.greedy_every),
                     "--checkpoint-every", str(args.checkpoint_every),
                     "--checkpoint-seconds", str(args.checkpoint_seconds), "--wait", str(args.wait)]
@@ -117,14 +122,31 @@ def cmd_run(args) -> int:
     log_path = out / f"{run_id}.log"
     log = open(log_path, "a")
     children = {"trainer": _child(trainer_args, log)}
-    common = ["--connect", endpoint, "--run", run_id]
-    children["evaluator"] = _child(["evaluator", *common], log)
-    children["recorder"] = _child(["recorder", *common, "--out", str(out)], log)
-
     interrupted = []
     signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
     signal.signal(signal.SIGTERM, lambda *_: interrupted.append(True))
-    session = open_session(Endpoints(connect=(endpoint,)))
+    trainer_pid = children["trainer"].pid
+    try:  # the trainer says where it listens in the run file, as it does to everyone
+        info = runfile.wait_for_run(
+            out, run_id, timeout=args.wait, stop=lambda: children["trainer"].poll() is not None
+            or bool(interrupted), accept=lambda i: i.pids.get("trainer") == trainer_pid)
+    except runfile.RunFileError:
+        if children["trainer"].poll() is None:
+            children["trainer"].kill()
+        code = children["trainer"].wait()
+        log.close()
+        if interrupted:
+            return 130
+        raise TransportError(f"the trainer exited ({code}) before it listened; its messages "
+                             f"are in {log_path}") from None
+    print(f"run {run_id}: listening on {', '.join(info.connect)}; run file "
+          f"{runfile.run_file_path(out, run_id)}", flush=True)
+    common = [*(f"--connect={locator}" for locator in info.connect), "--run", run_id]
+    children["evaluator"] = _child(["evaluator", *common], log)
+    children["recorder"] = _child(["recorder", *common, "--out", str(out)], log)
+    runfile.update_run_file(runfile.run_file_path(out, run_id), pids={
+        "evaluator": children["evaluator"].pid, "recorder": children["recorder"].pid})
+    session = open_session(Endpoints(connect=tuple(info.connect)))
     progress = None
     try:
         if total is None:  # resumed: the bar learns the budget from the config
@@ -201,12 +223,22 @@ def add_arguments(p) -> None:
 
     add_config_flags(p)
     p.add_argument("--run", metavar="RUN_ID", help="run id (default: algo, seed and time)")
-    p.add_argument("--out", default="recordings", help="where the recording goes")
-    p.add_argument("--greedy-every", type=int, default=10, metavar="N")
+    p.add_argument("--out", default="recordings", metavar="DIR",
+                   help="where the recording, the log and the run file {run_id}.json go "
+                   "(default: recordings)")
+    p.add_argument("--listen", action="append", metavar="LOCATOR",
+                   help="where the trainer listens, e.g. tcp/127.0.0.1:7447 (repeatable; "
+                   "default: a free port of 127.0.0.1, written to the run file)")
+    p.add_argument("--greedy-every", type=int, default=10, metavar="N",
+                   help="a frozen greedy episode after every N learning episodes (0: none; "
+                   "default 10)")
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
                    help="also checkpoint every N episodes (default: every 60 s)")
-    p.add_argument("--checkpoint-seconds", type=float, default=60.0, metavar="S")
+    p.add_argument("--checkpoint-seconds", type=float, default=60.0, metavar="S",
+                   help="checkpoint at the first episode end after S seconds (default 60)")
     p.add_argument("--resume", action="store_true", help="continue --run from its checkpoint")
-    p.add_argument("--wait", type=float, default=60.0, metavar="S")
+    p.add_argument("--wait", type=float, default=60.0, metavar="S",
+                   help="how long the trainer waits for the evaluator and the recorder, "
+                   "and this command for the trainer to listen (default 60 s)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)

@@ -22,13 +22,16 @@ from asmq import __version__
 from asmq.config import ConfigError
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_step_block
+from asmq.services import runfile
 from asmq.services.processes import checkpoint
 from asmq.services.transport import (
     add_network_flags,
     alive_roles,
+    encoding_of,
     endpoints_from,
-    open_session,
+    open_session_listening,
     publisher,
+    put,
     run_key,
     wait_for_roles,
 )
@@ -92,8 +95,10 @@ class TrainerService:
             greedy_every=greedy_every,
         ).SerializeToString()
         self.queryable = session.declare_queryable(
-            self.keys["config"], lambda query: query.reply(self.keys["config"], self.config_msg)
+            self.keys["config"], lambda query: query.reply(
+                self.keys["config"], self.config_msg, encoding=encoding_of(self.keys["config"]))
         )
+        self.end_msg: pb.RunEnd | None = None
         self.acks: dict[str, pb.Ack] = {}
         self.ack_sub = session.declare_subscriber(
             run_key(prefix, run, "ack/*"), self._on_ack
@@ -136,7 +141,7 @@ class TrainerService:
     def run(self, stop: Stop, wait: float) -> bool:
         """Train to the episode budget (or until stopped); True if the run finished."""
         wait_for_roles(self.session, self.prefix, self.progress.run_id, CONSUMERS, wait)
-        self.session.put(self.keys["config"], self.config_msg)
+        put(self.session, self.keys["config"], self.config_msg)
         started = time.perf_counter()
         between_episodes = True
         while self.trainer.episode < self.trainer.config.episodes and not stop:
@@ -153,12 +158,13 @@ class TrainerService:
         # from which a resume replays that episode exactly.
         if self.checkpoint_file and between_episodes:
             self.save_checkpoint()
-        self.pubs["end"].put(pb.RunEnd(
+        self.end_msg = pb.RunEnd(
             run_id=self.progress.run_id, episodes=self.trainer.episode,
             greedy_episodes=self.progress.greedy_episodes, steps=self.progress.steps,
             blocks=self.progress.next_seq, interrupted=not finished,
             segment=self.progress.segment,
-        ).SerializeToString())
+        )
+        self.pubs["end"].put(self.end_msg.SerializeToString())
         self.publish_seconds = time.perf_counter() - started
         return finished
 
@@ -220,8 +226,16 @@ def build_trainer(args):
 def cmd_trainer(args) -> int:
     trainer, progress = build_trainer(args)
     stop = Stop()
-    session = open_session(endpoints_from(args))
+    endpoints = endpoints_from(args)
+    session, listening = open_session_listening(endpoints)
+    run_file, state, service = None, "failed", None
     try:
+        run_file = runfile.start_run(args.out, progress.run_id, args.prefix, listening,
+                                     endpoints.connect, endpoints.mode,
+                                     trainer.config.model_dump_json(), progress.segment,
+                                     trainer.config.episodes)
+        print(f"trainer: listening on {', '.join(listening) or '(nothing: client mode)'}; "
+              f"run file {run_file}", file=sys.stderr, flush=True)
         folder = Path(args.checkpoint_dir)
         service = TrainerService(session, args.prefix, trainer, progress, args.greedy_every,
                                  checkpoint.checkpoint_path(folder, progress.run_id),
@@ -242,8 +256,14 @@ def cmd_trainer(args) -> int:
                  "no acknowledgement from a recorder"), file=sys.stderr, flush=True)
         if not ack:
             return 1
+        state = "finished" if finished else "stopped"
         return 0 if finished else 130
     finally:
+        if run_file is not None:
+            end = service.end_msg if service is not None else None
+            runfile.finish_run(run_file, state, None if end is None else {
+                "episodes": end.episodes, "greedy_episodes": end.greedy_episodes,
+                "steps": end.steps, "blocks": end.blocks, "interrupted": end.interrupted})
         session.close()
 
 
@@ -253,9 +273,13 @@ def add_arguments(p) -> None:
     add_config_flags(p)
     add_network_flags(p)
     p.add_argument("--dataset", metavar="FILE", help="a dataset file from `asmq dataset`")
+    p.add_argument("--out", default="recordings", metavar="DIR",
+                   help="folder for the run file {run_id}.json, how others find this run "
+                   "(default: recordings)")
     p.add_argument("--greedy-every", type=int, default=10, metavar="N",
                    help="a frozen greedy episode after every N learning episodes (0: none)")
-    p.add_argument("--checkpoint-dir", default="recordings/checkpoints", metavar="DIR")
+    p.add_argument("--checkpoint-dir", default="recordings/checkpoints", metavar="DIR",
+                   help="folder for the learner's checkpoints (default: recordings/checkpoints)")
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
                    help="also save the learner every N episodes (default: by time only)")
     p.add_argument("--checkpoint-seconds", type=float, default=60.0, metavar="S",

@@ -273,9 +273,12 @@ def cmd_study(args) -> int:
 
 
 def add_arguments(p) -> None:
-    p.add_argument("kind", choices=("quick", "paper"))
+    p.add_argument("kind", choices=("quick", "paper"),
+                   help="quick: the small preset, 300 episodes; paper: the paper's world, "
+                   "10,000 episodes and its side questions")
     p.add_argument("--out", help="study folder (default: studies/KIND)")
-    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--seeds", type=int, default=3, metavar="N",
+                   help="seeds per learner (default 3)")
     p.add_argument("--episodes", type=int, help="episodes per tabular run (default: by kind)")
     p.add_argument("--slow-episodes", "--drqn-episodes", type=int, dest="slow_episodes",
                    help="episodes per run of a slow (network) learner such as drqn "

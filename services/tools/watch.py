@@ -61,7 +61,16 @@ from google.protobuf.json_format import MessageToDict
 from google.protobuf.message import DecodeError
 
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.services.transport import add_network_flags, discover_run, endpoints_from, open_session
+from asmq.services import runfile
+from asmq.services.tools.watch_output import EpisodeLines, end_line, unscored_line
+from asmq.services.transport import (
+    Endpoints,
+    TransportError,
+    add_network_flags,
+    discover_run,
+    endpoints_from,
+    open_session,
+)
 
 MESSAGES = {
     "episodes": pb.LearnerEpisode,
@@ -73,27 +82,6 @@ MESSAGES = {
 # eval/end), and not the step blocks.
 KEY_TAIL = "**/e$*"
 TRAINER_GONE_GRACE_S = 2.0  # the end message may still be on its way when the token goes
-
-
-def _kind(greedy: bool) -> str:
-    return "greedy" if greedy else "learn"
-
-
-def score_line(run: str, s: pb.EpisodeScore) -> str:
-    return (f"{run}  episode {s.episode:>5}  {_kind(s.greedy):<6}  steps {s.total_steps:>6}  "
-            f"tasks {s.tasks_completed:>3}  crashes {s.crashes:>2}  score {s.total_score:>8}  "
-            f"avg {s.average_score:7.3f}  T* {s.optimal_steps}")
-
-
-def unscored_line(run: str, e: pb.LearnerEpisode) -> str:
-    return (f"{run}  episode {e.episode:>5}  {_kind(e.greedy):<6}  steps {e.total_steps:>6}  "
-            f"tasks {e.tasks_completed:>3}  crashes {e.crashes:>2}  (no score received)")
-
-
-def end_line(run: str, end: pb.RunEnd) -> str:
-    how = "interrupted (resumable)" if end.interrupted else "finished"
-    return (f"{run}  end: {how}, {end.episodes} episodes (+{end.greedy_episodes} greedy), "
-            f"{end.steps:,} steps in {end.blocks:,} blocks, segment {end.segment}")
 
 
 def json_line(run: str, topic: str, key: str, msg) -> str:
@@ -121,12 +109,14 @@ class RunState:
 
 
 class Watcher:
-    def __init__(self, prefix: str, run_id: str | None, as_json: bool, linger: float, out):
+    def __init__(self, prefix: str, run_id: str | None, as_json: bool, linger: float, out,
+                 max_rate: float = 0.0, summary_every: float = 2.0):
         self.base = f"{prefix}/run/"
         self.run_id = run_id  # None: every run
         self.as_json = as_json
         self.linger = linger
         self.out = out
+        self.lines = EpisodeLines(self.emit, max_rate, summary_every)
         self.runs: dict[str, RunState] = {}
         self.inbox: queue.Queue = queue.Queue()
         self.result: int | None = None  # set when the watched run is over
@@ -191,7 +181,7 @@ class Watcher:
             if state.pending.pop(ident, None) is None:
                 state.scored.add(ident)
             if not self.as_json:
-                self.emit(score_line(run, msg))
+                self.lines.episode(run, msg)
         elif topic == "end":
             state.end = msg
         else:
@@ -204,6 +194,7 @@ class Watcher:
             return
         state.closed = True
         if not self.as_json:
+            self.lines.flush(run)
             for episode in sorted(state.pending.values(), key=lambda e: (e.episode, e.greedy)):
                 self.emit(unscored_line(run, episode))
             if state.end is not None:
@@ -214,6 +205,8 @@ class Watcher:
     def tick(self) -> None:
         """Time-outs: the end came but scores stopped; the trainer left without an end."""
         now = time.monotonic()
+        if not self.as_json:
+            self.lines.tick(now)
         for run, state in list(self.runs.items()):
             if state.closed:
                 continue
@@ -241,6 +234,37 @@ class Watcher:
         return self.result
 
 
+CONNECT_RETRY_S = 0.5
+
+
+def find_run(args, stop: threading.Event) -> tuple[Endpoints, str]:
+    """Where to connect and the key prefix: with `--run` and no `--connect`, from the run's
+    file in `--out` (waiting for it up to `--timeout`); otherwise from the flags."""
+    endpoints = endpoints_from(args)
+    if not args.run or args.connect or args.all:
+        return endpoints, args.prefix
+    try:
+        info = runfile.wait_for_run(args.out, args.run, args.timeout, stop=stop.is_set)
+    except runfile.RunFileError as exc:
+        raise TransportError(str(exc)) from None
+    print(f"asmq watch: run {args.run} listens on {', '.join(info.connect)} (run file in "
+          f"{args.out})", file=sys.stderr, flush=True)
+    return Endpoints(endpoints.listen, tuple(info.connect), endpoints.mode), info.prefix
+
+
+def connect(endpoints: Endpoints, timeout: float, stop: threading.Event):
+    """A session, retrying while what it connects to is not up yet (a client fails at once
+    when nothing listens)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return open_session(endpoints)
+        except TransportError:
+            if stop.is_set() or time.monotonic() >= deadline:
+                raise
+            time.sleep(CONNECT_RETRY_S)
+
+
 def cmd_watch(args) -> int:
     from asmq.services.cli.common import UsageError
 
@@ -248,14 +272,19 @@ def cmd_watch(args) -> int:
         raise UsageError("give --run RUN_ID or --all, not both")
     if args.linger < 0 or args.timeout <= 0:
         raise UsageError("--linger must be >= 0 and --timeout > 0")
+    if args.summary_every <= 0:
+        raise UsageError("--summary-every must be > 0")
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    session = open_session(endpoints_from(args))
+    endpoints, prefix = find_run(args, stop)
+    args.prefix = prefix
+    session = connect(endpoints, args.timeout, stop)
     try:
         run_id = None if args.all else (args.run or discover_run(session, args.prefix,
                                                                  args.timeout))
-        watcher = Watcher(args.prefix, run_id, args.json, args.linger, sys.stdout)
+        watcher = Watcher(args.prefix, run_id, args.json, args.linger, sys.stdout,
+                          args.max_rate, args.summary_every)
         subs = watcher.subscribe(session)
         what = f"every run under {args.prefix}/run/" if run_id is None else f"run {run_id}"
         print(f"asmq watch: watching {what}" + (" (Ctrl-C to stop)" if run_id is None else ""),
@@ -285,6 +314,15 @@ def add_arguments(p) -> None:
     p.add_argument("--linger", type=float, default=5.0, metavar="S",
                    help="after the end, wait this long without news for missing scores "
                    "(default 5 s)")
+    p.add_argument("--out", default="recordings", metavar="DIR",
+                   help="with --run and no --connect: the folder holding the run file "
+                   "{run_id}.json that says where the run listens (default: recordings)")
     p.add_argument("--timeout", type=float, default=60.0, metavar="S",
-                   help="without --run/--all: how long to look for a run (default 60 s)")
+                   help="how long to wait for the run to appear: its run file, the endpoint "
+                   "to connect to, or (without --run/--all) a live trainer (default 60 s)")
+    p.add_argument("--max-rate", type=float, default=10.0, metavar="N",
+                   help="at most N episode lines a second; the episodes beyond are summed "
+                   "up in one line every --summary-every seconds (0: no limit; default 10)")
+    p.add_argument("--summary-every", type=float, default=2.0, metavar="S",
+                   help="how often a summary line covers the episodes not shown (default 2 s)")
     p.set_defaults(func=cmd_watch)
