@@ -195,6 +195,40 @@ def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     )
 
 
+def history_size(episodes: int) -> int:
+    """How many episode summaries a segment can send: every learning episode and a greedy
+    one after each (the most `--greedy-every 1` gives), and some room."""
+    return 2 * int(episodes) + 16
+
+
+def history_publisher(session: zenoh.Session, key: str, max_samples: int):
+    """`publisher()` that also keeps its last `max_samples` samples for late joiners
+    (zenoh.ext AdvancedPublisher: a joiner's `declare_advanced_subscriber(history=...)` gets
+    them, and with `detect_late_publishers` also from a publisher that comes after it).
+    For the episode summaries: a late joiner gets every one of the segment so far."""
+    import zenoh.ext as zx
+
+    return zx.declare_advanced_publisher(
+        session,
+        key,
+        encoding=encoding_of(str(key)),
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+        cache=zx.CacheConfig(max_samples=max(1, max_samples), replies_config=zx.RepliesConfig(
+            congestion_control=zenoh.CongestionControl.BLOCK)),
+        publisher_detection=True,
+    )
+
+
+def history_subscriber(session: zenoh.Session, key: str, handler):
+    """A subscriber that first gets what `history_publisher`s on `key` keep, then lives on;
+    publishers that appear later are asked for theirs too."""
+    import zenoh.ext as zx
+
+    return zx.declare_advanced_subscriber(
+        session, key, handler, history=zx.HistoryConfig(detect_late_publishers=True))
+
+
 def put(session: zenoh.Session, key: str, payload: bytes) -> None:
     session.put(key, payload, encoding=encoding_of(str(key)),
                 congestion_control=zenoh.CongestionControl.BLOCK)

@@ -74,3 +74,80 @@ def test_watch_started_before_the_run_prints_live_episodes_and_exits_0(tmp_path)
         [["episode", str(e), "learn"] for e in range(4)]
         + [["episode", str(e), "greedy"] for e in (2, 4)]), out
     assert "end: finished" in out.splitlines()[-1]
+
+
+EXAMPLE = ROOT / "examples" / "subscribe_run.py"
+
+
+def test_the_example_imports_nothing_from_the_project():
+    import ast
+
+    tree = ast.parse(EXAMPLE.read_text())
+    names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    names |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    roots = {name.split(".")[0] for name in names}
+    assert roots <= {"__future__", "argparse", "importlib", "json", "queue", "shutil",
+                     "subprocess", "sys", "tempfile", "time", "pathlib", "zenoh", "google",
+                     "grpc_tools"}, roots
+
+
+def test_the_example_subscriber_joins_mid_run_and_gets_every_episode(tmp_path):
+    """Standalone trainer, evaluator and a slowed recorder (so the run lasts a few
+    seconds); the example, started after some episodes with only the run file, gets every
+    episode summary and score of the run, from history and live, each decoded by the
+    message its encoding names."""
+    from asmq.schemas import asmq_v1_pb2 as pb
+    from asmq.services.recording.reader import read_recording
+    from asmq.services.transport import Endpoints, open_session, run_key
+
+    world = ["--preset", "small", "--set", "env.max_steps=6000", "--set", "farm.tasks=6"]
+    trainer = spawn("trainer", *world, "--episodes", "40", "--greedy-every", "5", "--run", "mid",
+                    "--out", tmp_path, "--checkpoint-dir", tmp_path / "ckpt", cwd=tmp_path)
+    procs = [trainer]
+    try:
+        info = runfile.wait_for_run(tmp_path, "mid", 60)
+        common = [*(f"--connect={c}" for c in info.connect), "--run", "mid"]
+        procs.append(spawn("evaluator", *common, cwd=tmp_path))
+        session = open_session(Endpoints(connect=tuple(info.connect)))
+        scored = []
+        sub = session.declare_subscriber(run_key("asmq", "mid", "eval/episodes"),
+                                         lambda s: scored.append(1))
+        procs.append(spawn("recorder", *common, "--out", tmp_path, "--throttle-ms", "6",
+                           cwd=tmp_path))
+        deadline = time.monotonic() + 120
+        while len(scored) < 5:
+            assert time.monotonic() < deadline and trainer.poll() is None, "no scores"
+            time.sleep(0.02)
+        joined = time.time_ns()
+        example = subprocess.run([sys.executable, str(EXAMPLE), str(tmp_path / "mid.json")],
+                                 capture_output=True, text=True, timeout=180, cwd=tmp_path)
+        sub.undeclare()
+        session.close()
+        assert example.returncode == 0, example.stderr
+        codes = [p.wait(120) for p in procs]
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+    assert codes == [0, 0, 0]
+    rows = [json.loads(line) for line in example.stdout.splitlines()]
+    for row in rows:  # each decoded by the message its encoding names, with a timestamp
+        assert row["encoding"].startswith("application/protobuf;asmq.v1.")
+        assert row["sent_unix_ns"] > 0
+    by_type: dict = {}
+    for row in rows:
+        by_type.setdefault(row["encoding"].rpartition(".")[2], []).append(row)
+    recording = read_recording([tmp_path / "mid.mcap"])
+    want = {(s.episode, s.greedy) for s in recording.scores}
+    assert len(want) == 40 + 8
+
+    def idents(rows):
+        return {(r["message"].get("episode", 0), r["message"].get("greedy", False))
+                for r in rows}
+
+    assert idents(by_type["LearnerEpisode"]) == want
+    assert idents(by_type["EpisodeScore"]) == want
+    assert len(by_type["RunConfig"]) == 1 and len(by_type["RunEnd"]) == 1
+    sent = [r["sent_unix_ns"] for r in by_type["EpisodeScore"]]
+    assert min(sent) < joined < max(sent), "not both history and live"
+    assert pb.RunEnd  # the project's own classes are used by the test only

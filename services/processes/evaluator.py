@@ -29,6 +29,8 @@ from asmq.services.transport import (
     alive_roles,
     discover_run,
     endpoints_from,
+    history_publisher,
+    history_size,
     open_session,
     publisher,
     run_key,
@@ -54,8 +56,10 @@ class Evaluator:
         dataset = Dataset.from_dict(json.loads(config.dataset_json))
         self.scorer = Scorer.for_dataset(dataset)
         self.pub_steps = publisher(session, run_key(prefix, run_id, "eval/steps"))
-        self.pub_episodes = publisher(session, run_key(prefix, run_id, "eval/episodes"))
-        self.pub_end = publisher(session, run_key(prefix, run_id, "eval/end"))
+        self.pub_episodes = history_publisher(session, run_key(prefix, run_id, "eval/episodes"),
+                                              history_size(json.loads(config.config_json)
+                                                           .get("episodes", 0)))
+        self.pub_end = history_publisher(session, run_key(prefix, run_id, "eval/end"), 1)
         self.tallies: dict[tuple[int, bool], EpisodeTally] = {}
         self.blocks = 0
         self.steps = 0

@@ -29,6 +29,8 @@ from asmq.services.transport import (
     alive_roles,
     encoding_of,
     endpoints_from,
+    history_publisher,
+    history_size,
     open_session_listening,
     publisher,
     put,
@@ -82,6 +84,10 @@ class TrainerService:
         run = progress.run_id
         self.keys = {t: run_key(prefix, run, t) for t in ("config", "steps", "episodes", "end")}
         self.pubs = {t: publisher(session, k) for t, k in self.keys.items() if t != "config"}
+        # Late joiners get every episode summary of the segment and the end (zenoh.ext).
+        self.pubs["episodes"] = history_publisher(session, self.keys["episodes"],
+                                                  history_size(trainer.config.episodes))
+        self.pubs["end"] = history_publisher(session, self.keys["end"], 1)
         self.start_episode = trainer.episode
         self.config_msg = pb.RunConfig(
             run_id=run,
@@ -96,7 +102,8 @@ class TrainerService:
         ).SerializeToString()
         self.queryable = session.declare_queryable(
             self.keys["config"], lambda query: query.reply(
-                self.keys["config"], self.config_msg, encoding=encoding_of(self.keys["config"]))
+                self.keys["config"], self.config_msg, encoding=encoding_of(self.keys["config"]),
+                timestamp=session.new_timestamp())
         )
         self.end_msg: pb.RunEnd | None = None
         self.acks: dict[str, pb.Ack] = {}

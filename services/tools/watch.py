@@ -69,6 +69,7 @@ from asmq.services.transport import (
     add_network_flags,
     discover_run,
     endpoints_from,
+    history_subscriber,
     open_session,
 )
 
@@ -134,7 +135,7 @@ class Watcher:
         # One subscriber for the four topics, not four: each subscriber's callbacks run on
         # their own thread, so with four an end could overtake the episode sent before it.
         return [
-            session.declare_subscriber(f"{self.base}{run}/{KEY_TAIL}", self.on_sample),
+            history_subscriber(session, f"{self.base}{run}/{KEY_TAIL}", self.on_sample),
             session.liveliness().declare_subscriber(f"{self.base}{run}/alive/trainer",
                                                     self.on_alive),
         ]
