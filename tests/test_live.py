@@ -151,3 +151,55 @@ def test_the_example_subscriber_joins_mid_run_and_gets_every_episode(tmp_path):
     sent = [r["sent_unix_ns"] for r in by_type["EpisodeScore"]]
     assert min(sent) < joined < max(sent), "not both history and live"
     assert pb.RunEnd  # the project's own classes are used by the test only
+
+
+def test_episode_lines_keep_to_their_rate_and_sum_up_the_rest():
+    from asmq.schemas import asmq_v1_pb2 as pb
+    from asmq.services.tools.watch_output import EpisodeLines
+
+    now = [0.0]
+    out: list[tuple[float, str]] = []
+    lines = EpisodeLines(lambda line: out.append((now[0], line)), max_rate=3,
+                         summary_every=1.0, clock=lambda: now[0])
+    for i in range(100):  # 50 episodes a second for 2 s
+        lines.episode("r", pb.EpisodeScore(episode=i, total_steps=10, optimal_steps=7))
+        now[0] += 0.02
+    lines.flush("r")
+    shown = [t for t, line in out if line.split()[1] == "episode"]
+    hidden = sum(int(line.split("... ")[1].split()[0]) for _, line in out if "... " in line)
+    assert len(shown) + hidden == 100 and lines.shown + lines.summarised == 100
+    assert all(sum(1 for u in shown if t <= u < t + 1.0) <= 3 for t in shown)
+    assert sum("T* 7" in line for _, line in out) == 1
+
+
+def test_watch_on_a_paper_run_prints_at_most_its_rate(tmp_path):
+    """A paper-preset run scores ~100 episodes a second here; `--max-rate 4` keeps the
+    episode lines to 4 a second and sums up the rest, and nothing goes missing."""
+    import selectors
+
+    watch = spawn("watch", "--run", "fast", "--out", tmp_path, "--max-rate", "4",
+                  "--summary-every", "1", cwd=tmp_path)
+    run = spawn("run", "--preset", "paper", "--episodes", "120", "--greedy-every", "10",
+                "--run", "fast", "--out", tmp_path, "--quiet", cwd=tmp_path)
+    got: list[tuple[float, str]] = []
+    try:
+        sel = selectors.DefaultSelector()
+        sel.register(watch.stdout, selectors.EVENT_READ)
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline:
+            if sel.select(1.0):
+                line = watch.stdout.readline()
+                if not line:
+                    break
+                got.append((time.monotonic(), line))
+        assert run.wait(120) == 0, run.stdout.read() + run.stderr.read()
+        assert watch.wait(30) == 0, watch.stderr.read()
+    finally:
+        for proc in (run, watch):
+            if proc.poll() is None:
+                proc.kill()
+    shown = [t for t, line in got if line.split()[1] == "episode"]
+    hidden = sum(int(line.split("... ")[1].split()[0]) for _, line in got if "... " in line)
+    assert len(shown) + hidden == 120 + 12
+    span = got[-1][0] - got[0][0]
+    assert hidden > 0 and len(shown) <= 4 * (span + 1), (len(shown), span)
