@@ -31,14 +31,14 @@ class StepField:
         return self.wire != "block"
 
 
-# wire kinds: "int32" / "uint32" (varints), "sint32" (zigzag varints), "bool", "float"
+# wire kinds: "int32" / "uint32" / "enum" (varints), "sint32" (zigzag varints), "bool", "float"
 # (6 per step), "tabled-float" (6 per step, only where a temporary table was built).
 STEP_FIELDS: tuple[StepField, ...] = (
     StepField("episode", np.int32, "block", "episode number (learning episodes from 0)"),
     StepField("step", np.int32, "block", "step within the episode, from 0"),
     StepField("node", np.int32, "int32", "history-tree node of the state s (-1: not in the tree)"),
     StepField("history_length", np.int32, "uint32", "symbols in the history, markers included"),
-    StepField("action", np.int8, "uint32", "the action taken: f b l r p e = 0..5"),
+    StepField("action", np.int8, "enum", "the action taken: f b l r p e = 0..5 (enum Action)"),
     StepField("random", np.bool_, "bool", "an exploration action"),
     StepField("guided", np.bool_, "bool", "some Q(s, a) != 0 (Definition 6)"),
     StepField("energy_key", np.int16, "uint32", "actions since the last e"),
@@ -65,7 +65,8 @@ STEP_DTYPE = np.dtype(
     [(f.name, f.dtype, (f.width,)) if f.width > 1 else (f.name, f.dtype) for f in STEP_FIELDS]
 )
 # The integer and bool columns, which travel as packed varints.
-VARINT_FIELDS = tuple(f for f in STEP_FIELDS if f.wire in ("int32", "uint32", "sint32", "bool"))
+VARINT_FIELDS = tuple(f for f in STEP_FIELDS
+                      if f.wire in ("int32", "uint32", "enum", "sint32", "bool"))
 
 
 def empty_records(n: int) -> np.ndarray:

@@ -84,10 +84,14 @@ _STEP_ZIGZAG = np.array([kind == "sint32" for _, _, kind in STEP_COLUMNS])
 
 
 def encode_step_block(records: np.ndarray, seq: int, episode: int, greedy: bool,
-                      first_step: int, episode_done: bool) -> bytes:
-    """One `StepBlock` from consecutive step records of one episode."""
+                      first_step: int, episode_done: bool, first_unix_ns: int = 0,
+                      last_unix_ns: int = 0) -> bytes:
+    """One `StepBlock` from consecutive step records of one episode (the times: when the
+    trainer started and finished the block, on the run's clock)."""
     header = pb.StepBlock(seq=seq, episode=episode, greedy=greedy, first_step=first_step,
-                          episode_done=episode_done, steps=len(records)).SerializeToString()
+                          episode_done=episode_done, steps=len(records),
+                          first_unix_ns=first_unix_ns,
+                          last_unix_ns=last_unix_ns).SerializeToString()
     columns = np.empty((len(STEP_COLUMNS), len(records)), dtype=np.int64)
     for row, (name, _, _) in enumerate(STEP_COLUMNS):
         columns[row] = records[name]
@@ -125,9 +129,11 @@ def decode_step_block(payload: bytes) -> tuple[pb.StepBlock, np.ndarray]:
 
 
 def encode_eval_block(seq: int, episode: int, greedy: bool, first_step: int,
-                      scores: np.ndarray, optimal: np.ndarray, remaining: np.ndarray) -> bytes:
+                      scores: np.ndarray, optimal: np.ndarray, remaining: np.ndarray,
+                      first_unix_ns: int = 0, last_unix_ns: int = 0) -> bytes:
     header = pb.EvalStepBlock(seq=seq, episode=episode, greedy=greedy, first_step=first_step,
-                              steps=len(scores)).SerializeToString()
+                              steps=len(scores), first_unix_ns=first_unix_ns,
+                              last_unix_ns=last_unix_ns).SerializeToString()
     columns = np.stack([scores, optimal, remaining]).astype(np.int64)
     return header + _packed_fields(columns, _EVAL_NUMBERS, _EVAL_ZIGZAG).tobytes()
 

@@ -203,3 +203,53 @@ def test_watch_on_a_paper_run_prints_at_most_its_rate(tmp_path):
     assert len(shown) + hidden == 120 + 12
     span = got[-1][0] - got[0][0]
     assert hidden > 0 and len(shown) <= 4 * (span + 1), (len(shown), span)
+
+
+def test_a_recording_decodes_with_stock_tools_and_has_the_layouts_channels(tmp_path):
+    """`asmq run --per-step`, then examples/read_recording.py (mcap + mcap-protobuf-support,
+    no project import) decodes every message from the embedded schemas; episode messages
+    carry the run's clock as log time and the sender's send time as publish time; the
+    descriptors keep the proto's comments; every channel of docs/foxglove-layout.json is
+    there."""
+    import re
+
+    run = spawn("run", *SMALL, "--episodes", "3", "--greedy-every", "3", "--run", "plots",
+                "--out", tmp_path, "--quiet", "--per-step", cwd=tmp_path)
+    out, err = run.communicate(timeout=240)
+    assert run.returncode == 0, out + err
+    path = tmp_path / "plots.mcap"
+    reader = ROOT / "examples" / "read_recording.py"
+    source = reader.read_text()
+    assert "asmq" not in re.findall(r"^(?:from|import) (\w+)", source, re.M)
+    done = subprocess.run([sys.executable, str(reader), str(path), "--json"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    topics = report["topics"]
+    assert topics["/step"]["count"] == topics["/eval/step"]["count"] == 4 * 600
+    assert topics["/eval/episodes"]["count"] == topics["/episodes"]["count"] == 4
+    assert topics["/step"]["first"]["message"]["action"].startswith("ACTION_")
+    assert report["comments"] > 50  # e.g. "T*: C* of the start state, ..."
+    for topic in ("/episodes", "/eval/episodes"):
+        first = topics[topic]["first"]
+        assert first["log_time"] == int(first["message"]["end_unix_ns"])
+        assert first["publish_time"] >= first["log_time"]
+    layout = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
+    paths = [p["value"] for panel in layout["configById"].values()
+             for p in panel.get("paths", [])]
+    paths += [panel["topicPath"] for panel in layout["configById"].values()
+              if "topicPath" in panel]
+    wanted = {re.match(r"(/[a-z/]+?)(?=[.{]|$)", p).group(1) for p in paths}
+    assert wanted and wanted <= set(topics), wanted - set(topics)
+
+
+def test_the_shipped_descriptor_set_is_current(tmp_path):
+    """schemas/asmq_v1.desc is protoc's output for the .proto, comments included (README:
+    Development has the command)."""
+    from grpc_tools import protoc
+
+    out = tmp_path / "asmq_v1.desc"
+    assert protoc.main(["protoc", f"-I{ROOT / 'schemas'}", "--include_source_info",
+                        f"--descriptor_set_out={out}", str(ROOT / "schemas" / "asmq_v1.proto")]) == 0
+    assert out.read_bytes() == (ROOT / "schemas" / "asmq_v1.desc").read_bytes(), \
+        "regenerate schemas/asmq_v1.desc (README: Development)"

@@ -79,7 +79,7 @@ def test_eval_blocks_round_trip():
     assert list(msg.remaining) == remaining.tolist()
 
 
-PROTO_KIND = {"int32": "int32", "uint32": "uint32", "sint32": "sint32", "bool": "bool",
+PROTO_KIND = {"int32": "int32", "uint32": "uint32", "enum": "enum", "sint32": "sint32", "bool": "bool",
               "float": "float", "tabled-float": "float"}
 
 
@@ -112,3 +112,29 @@ def test_partial_views_use_the_full_messages_field_numbers():
             twin = full.DESCRIPTOR.fields_by_name[name]
             assert (field.number, field.type, field.is_repeated) == (twin.number, twin.type, twin.is_repeated), (
                 f"{view.DESCRIPTOR.name}.{name}")
+
+
+def test_action_as_an_enum_keeps_the_bytes_of_a_uint32():
+    """`repeated Action action` is a packed varint like the `uint32` it was: a block encoded
+    by the codec parses with a uint32 view of field 12 to the same values, and back."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    from asmq.records import STEP_DTYPE
+    from asmq.schemas.codec import decode_step_block, encode_step_block
+
+    proto = descriptor_pb2.FileDescriptorProto(name="old.proto", package="old", syntax="proto3")
+    old = proto.message_type.add(name="Old")
+    old.field.add(name="action", number=12, type=descriptor_pb2.FieldDescriptorProto.TYPE_UINT32,
+                  label=descriptor_pb2.FieldDescriptorProto.LABEL_REPEATED)
+    pool = descriptor_pool.DescriptorPool()
+    Old = message_factory.GetMessageClass(pool.Add(proto).message_types_by_name["Old"])
+    records = np.zeros(7, dtype=STEP_DTYPE)
+    records["action"] = [0, 1, 2, 3, 4, 5, 4]
+    records["t1"] = np.nan
+    payload = encode_step_block(records, 3, 1, False, 0, True)
+    assert list(Old.FromString(payload).action) == [0, 1, 2, 3, 4, 5, 4]
+    msg, back = decode_step_block(payload)
+    assert list(msg.action) == [0, 1, 2, 3, 4, 5, 4]
+    np.testing.assert_array_equal(back["action"], records["action"])
+    assert pb.StepBlock(action=list(msg.action)).SerializeToString() == \
+        Old(action=[0, 1, 2, 3, 4, 5, 4]).SerializeToString()

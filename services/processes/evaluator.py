@@ -70,7 +70,8 @@ class Evaluator:
         columns = {name: getattr(msg, name) for name in SCORED_COLUMNS}
         scores, optimal, remaining = self.scorer.score_columns(columns)
         self.pub_steps.put(encode_eval_block(msg.seq, msg.episode, msg.greedy, msg.first_step,
-                                             scores, optimal, remaining))
+                                             scores, optimal, remaining, msg.first_unix_ns,
+                                             msg.last_unix_ns))
         tally = self.tallies.setdefault((msg.episode, msg.greedy), EpisodeTally())
         tally.score += int(scores.sum())
         tally.steps += len(scores)
@@ -85,7 +86,7 @@ class Evaluator:
                 episode=msg.episode, greedy=msg.greedy, total_score=tally.score,
                 total_steps=tally.steps, average_score=tally.score / max(tally.steps, 1),
                 tasks_completed=tally.tasks, crashes=tally.crashes,
-                optimal_steps=self.scorer.optimal_episode_steps,
+                optimal_steps=self.scorer.optimal_episode_steps, end_unix_ns=msg.last_unix_ns,
             ).SerializeToString())
 
     def finish(self) -> None:

@@ -66,6 +66,12 @@ def add_arguments(p) -> None:
         metavar="MS",
         help="sleep this long per step block written (to test a slow consumer)",
     )
+    p.add_argument(
+        "--per-step",
+        action="store_true",
+        help="also write one message per step (/step, /eval/step) for plots in generic "
+        "tools such as Foxglove; ~10 us a step, for small runs",
+    )
     transport.add_network_flags(p)
     p.set_defaults(func=run_recorder)
 
@@ -144,7 +150,7 @@ class Recorder:
         self.stop_signal: str | None = None
         self.writer: RecordingWriter | None = None
         self.config: pb.RunConfig | None = None
-        self.pending: list[tuple[str, bytes, int]] = []
+        self.pending: list[tuple[str, bytes, int, int | None]] = []
         self.steps: SeqTracker | None = None
         self.evals: SeqTracker | None = None
         self.step_count = 0
@@ -155,7 +161,8 @@ class Recorder:
 
     # -- Zenoh side (callback threads) --------------------------------------------------
     def on_sample(self, sample) -> None:
-        item = (str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+        item = (str(sample.key_expr), sample.payload.to_bytes(), time.time_ns(),
+                transport.timestamp_ns(sample.timestamp))
         while not self.closing.is_set():
             try:
                 self.queue.put(item, timeout=0.2)
@@ -167,7 +174,7 @@ class Recorder:
     def warn(self, message: str) -> None:
         print(f"asmq recorder: {message}", file=sys.stderr, flush=True)
 
-    def handle(self, key: str, payload: bytes, t_ns: int) -> None:
+    def handle(self, key: str, payload: bytes, t_ns: int, sent_ns: int | None = None) -> None:
         topic = transport.topic_of(key, self.prefix, self.run_id)
         if topic not in RUN_TOPICS:
             return  # acks and anything else below the run are not part of the recording
@@ -175,9 +182,9 @@ class Recorder:
             if topic == "/config":
                 self.open(payload)
             else:
-                self.pending.append((topic, payload, t_ns))
+                self.pending.append((topic, payload, t_ns, sent_ns))
             return
-        self.write(topic, payload, t_ns)
+        self.write(topic, payload, t_ns, sent_ns)
 
     def open(self, config_bytes: bytes) -> None:
         try:
@@ -188,20 +195,20 @@ class Recorder:
             ) from None
         path = self.out / segment_file_name(config.run_id or self.run_id, config.segment)
         try:
-            self.writer = RecordingWriter(path, config_bytes)
+            self.writer = RecordingWriter(path, config_bytes, per_step=getattr(self.args, "per_step", False))
         except RecordingError as exc:
             raise _usage(str(exc)) from None
         self.config = config
         self.steps = SeqTracker("step", config.start_seq, self.warn)
         self.evals = SeqTracker("eval step", config.start_seq, self.warn)
         pending, self.pending = self.pending, []
-        for topic, payload, t_ns in pending:
-            self.write(topic, payload, t_ns)
+        for topic, payload, t_ns, sent_ns in pending:
+            self.write(topic, payload, t_ns, sent_ns)
 
-    def write(self, topic: str, payload: bytes, t_ns: int) -> None:
+    def write(self, topic: str, payload: bytes, t_ns: int, sent_ns: int | None = None) -> None:
         if topic == "/config":
             return  # written once, when the file was opened
-        self.writer.write(topic, payload, t_ns)
+        self.writer.write(topic, payload, t_ns, sent_ns)
         if topic == "/steps":
             block = pb.StepBlockHeader.FromString(payload)
             self.steps.add(block.seq)

@@ -143,7 +143,8 @@ def cmd_run(args) -> int:
           f"{runfile.run_file_path(out, run_id)}", flush=True)
     common = [*(f"--connect={locator}" for locator in info.connect), "--run", run_id]
     children["evaluator"] = _child(["evaluator", *common], log)
-    children["recorder"] = _child(["recorder", *common, "--out", str(out)], log)
+    children["recorder"] = _child(["recorder", *common, "--out", str(out),
+                                   *(["--per-step"] if args.per_step else [])], log)
     runfile.update_run_file(runfile.run_file_path(out, run_id), pids={
         "evaluator": children["evaluator"].pid, "recorder": children["recorder"].pid})
     session = open_session(Endpoints(connect=tuple(info.connect)))
@@ -240,5 +241,8 @@ def add_arguments(p) -> None:
     p.add_argument("--wait", type=float, default=60.0, metavar="S",
                    help="how long the trainer waits for the evaluator and the recorder, "
                    "and this command for the trainer to listen (default 60 s)")
+    p.add_argument("--per-step", action="store_true",
+                   help="the recording also gets one message per step (/step, /eval/step) "
+                   "for plots in Foxglove; for small runs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)

@@ -122,11 +122,14 @@ class TrainerService:
         trainer.start_episode(greedy)
         first_seq = progress.next_seq
         first_step = 0
+        started_ns = ended_ns = time.time_ns()  # the run's clock: this process's wall clock
         while not trainer.episode_done:
+            block_ns = time.time_ns()
             block = trainer.run_block(BLOCK_STEPS)
             done = trainer.episode_done
+            ended_ns = time.time_ns()  # an episode ends with its last block (its log time)
             payload = encode_step_block(block, progress.next_seq, trainer.episode, greedy,
-                                        first_step, done)
+                                        first_step, done, block_ns, ended_ns)
             self.pubs["steps"].put(payload)
             progress.next_seq += 1
             progress.steps += len(block)
@@ -141,7 +144,7 @@ class TrainerService:
             crashes=summary.crashes, guided_steps=summary.guided_steps,
             random_steps=summary.random_steps, history_nodes=summary.history_nodes,
             wall_seconds=summary.wall_seconds, first_seq=first_seq,
-            last_seq=progress.next_seq - 1,
+            last_seq=progress.next_seq - 1, start_unix_ns=started_ns, end_unix_ns=ended_ns,
         ).SerializeToString())
         return True
 

@@ -1,17 +1,21 @@
 """Writing one segment's MCAP file: bytes in, bytes out, no re-encoding.
 
 zstd chunks, protobuf schemas (each schema's data is a `FileDescriptorSet` holding
-`asmq_v1.proto`), one channel per topic of `asmq.schemas.topics`, the payloads exactly as
-they travelled on Zenoh. The run config is also MCAP metadata (`asmq.run`) and the dataset
-an attachment (`dataset.json`), so a file is self-contained. A background thread closes
-the chunk being filled at least every `flush_interval` seconds, so a killed writer loses
-at most about that much; `close()` writes the summary.
+`asmq_v1.proto` with its comments: `schemas/asmq_v1.desc`, built by protoc with
+`--include_source_info`), one channel per topic of `asmq.schemas.topics`, the payloads
+exactly as they travelled on Zenoh; log and publish times as `times.py` says, and with
+`per_step` the per-step channels `/step` and `/eval/step` besides. The run config is also
+MCAP metadata (`asmq.run`) and the dataset an attachment (`dataset.json`), so a file is
+self-contained. A background thread closes the chunk being filled at least every
+`flush_interval` seconds, so a killed writer loses at most about that much; `close()`
+writes the summary.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from importlib import resources
 from pathlib import Path
 
 from google.protobuf import descriptor_pb2
@@ -19,6 +23,7 @@ from mcap.writer import CompressionType, Writer
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.topics import BY_MCAP_TOPIC
+from asmq.services.recording import times
 from asmq.services.recording.errors import (
     DATASET_ATTACHMENT,
     MESSAGE_ENCODING,
@@ -30,11 +35,18 @@ FLUSH_INTERVAL_S = 0.5
 CHUNK_SIZE = 1 << 20
 
 
+DESCRIPTOR_SET = "asmq_v1.desc"  # package data beside the .proto (README: Development)
+
+
 def file_descriptor_set() -> bytes:
-    """The schema data of every channel: a FileDescriptorSet holding asmq_v1.proto."""
-    fds = descriptor_pb2.FileDescriptorSet()
-    pb.DESCRIPTOR.CopyToProto(fds.file.add())
-    return fds.SerializeToString()
+    """The schema data of every channel: a FileDescriptorSet holding asmq_v1.proto, with
+    its comments when the shipped descriptor set is there (the generated module has none)."""
+    try:
+        return resources.files("asmq.schemas").joinpath(DESCRIPTOR_SET).read_bytes()
+    except OSError:
+        fds = descriptor_pb2.FileDescriptorSet()
+        pb.DESCRIPTOR.CopyToProto(fds.file.add())
+        return fds.SerializeToString()
 
 
 
@@ -48,7 +60,9 @@ class RecordingWriter:
         run_config: pb.RunConfig | bytes,
         flush_interval: float = FLUSH_INTERVAL_S,
         chunk_size: int = CHUNK_SIZE,
+        per_step: bool = False,
     ):
+        self.per_step = per_step
         if isinstance(run_config, (bytes, bytearray, memoryview)):
             config_bytes = bytes(run_config)
             config = pb.RunConfig.FromString(config_bytes)
@@ -99,7 +113,8 @@ class RecordingWriter:
             data=config.dataset_json.encode(),
         )
         # The config travels as the first message too, exactly as it was received.
-        self._write_locked("/config", config_bytes, now)
+        self._write_locked("/config", config_bytes, times.log_time("/config", config_bytes, now),
+                           now)
         self._writer.flush()
         self._dirty = False
         self._stop = threading.Event()
@@ -111,11 +126,14 @@ class RecordingWriter:
     def _channel(self, topic: str) -> int:
         channel = self._channels.get(topic)
         if channel is None:
-            if topic not in BY_MCAP_TOPIC:
+            if topic in times.PER_STEP_TOPICS:
+                name = times.PER_STEP_TOPICS[topic].DESCRIPTOR.full_name
+            elif topic not in BY_MCAP_TOPIC:
                 raise ValueError(
                     f"unknown topic {topic!r}; expected one of {', '.join(BY_MCAP_TOPIC)}"
                 )
-            name = BY_MCAP_TOPIC[topic].message.DESCRIPTOR.full_name
+            else:
+                name = BY_MCAP_TOPIC[topic].message.DESCRIPTOR.full_name
             schema = self._schemas.get(name)
             if schema is None:
                 schema = self._writer.register_schema(name, MESSAGE_ENCODING, self._schema_data)
@@ -125,27 +143,39 @@ class RecordingWriter:
             self._sequence[topic] = 0
         return channel
 
-    def _write_locked(self, topic: str, payload: bytes, log_time_ns: int | None) -> None:
+    def _write_locked(self, topic: str, payload: bytes, log_time: int,
+                      publish_time: int) -> None:
         channel = self._channel(topic)
-        # log times never go backwards (the wall clock can), so every timeline stays sorted
-        t = time.time_ns() if log_time_ns is None else int(log_time_ns)
-        t = max(t, self._last_time)
-        self._last_time = t
         seq = self._sequence[topic]
         self._sequence[topic] = seq + 1
-        self._writer.add_message(
-            channel, log_time=t, data=payload, publish_time=t, sequence=seq & 0xFFFFFFFF
-        )
+        self._writer.add_message(channel, log_time=int(log_time), data=payload,
+                                 publish_time=int(publish_time), sequence=seq & 0xFFFFFFFF)
         self._dirty = True
         self.messages += 1
         self.bytes_in += len(payload)
 
-    def write(self, topic: str, payload: bytes, log_time_ns: int | None = None) -> None:
-        """Append one message to `topic` (e.g. "/steps"), the payload as it came."""
+    def write(self, topic: str, payload: bytes, receive_ns: int | None = None,
+              publish_time_ns: int | None = None) -> None:
+        """Append one message to `topic` (e.g. "/steps"), the payload as it came:
+        `receive_ns` when it arrived, `publish_time_ns` when its sender sent it (the
+        sample's timestamp); the log time comes from the message (`times.log_time`)."""
+        payload = bytes(payload)
+        extra = ()
+        if self.per_step and topic == "/steps":
+            extra = [("/step", t, m) for t, m in times.step_messages(payload)]
+        elif self.per_step and topic == "/eval/steps":
+            extra = [("/eval/step", t, m) for t, m in times.eval_step_messages(payload)]
         with self._lock:
             if self._closed:
                 raise RecordingError(f"{self.path} is closed")
-            self._write_locked(topic, bytes(payload), log_time_ns)
+            received = time.time_ns() if receive_ns is None else int(receive_ns)
+            # receive times never go backwards (the wall clock can): fallbacks stay sorted
+            received = max(received, self._last_time)
+            self._last_time = received
+            sent = received if publish_time_ns is None else int(publish_time_ns)
+            self._write_locked(topic, payload, times.log_time(topic, payload, received), sent)
+            for step_topic, t, message in extra:
+                self._write_locked(step_topic, message, t, sent)
             # Under steady traffic the writer flushes here; the thread covers quiet times.
             if time.monotonic() - self._last_flush >= self._interval:
                 self._flush_locked()
