@@ -253,3 +253,17 @@ def test_the_shipped_descriptor_set_is_current(tmp_path):
                         f"--descriptor_set_out={out}", str(ROOT / "schemas" / "asmq_v1.proto")]) == 0
     assert out.read_bytes() == (ROOT / "schemas" / "asmq_v1.desc").read_bytes(), \
         "regenerate schemas/asmq_v1.desc (README: Development)"
+
+
+def test_the_key_table_of_docs_services_is_the_topic_table():
+    import re
+
+    from asmq.schemas.topics import TOPICS
+
+    text = (ROOT / "docs" / "services.md").read_text()
+    section = text[text.index("## Keys"):text.index("Late joiners:")]
+    rows = re.findall(r"^\| `([^`]+)` \| (\w+) \| `?([\w ]+?)`? \|", section, re.M)
+    documented = {key: (sender, message) for key, sender, message in rows}
+    for topic in TOPICS:
+        assert documented.get(topic.key) == (topic.sender, topic.message.DESCRIPTOR.name), \
+            topic.key

@@ -19,8 +19,10 @@ declares one subscriber on `{prefix}/run/{run_id}/**/e$*` (`{prefix}/run/*/**/e$
 it in order (zenoh-python runs each subscriber's callbacks on its own thread: with one
 subscriber per key, a RunEnd can overtake the LearnerEpisode sent just before it).
 Greedy (frozen-policy) episodes carry `greedy: true`; an episode is named by (episode,
-greedy). The watcher subscribes like any Zenoh client; nothing is
-replayed for late joiners, so it prints what happens from the moment it starts.
+greedy). The watcher subscribes like any Zenoh client, with zenoh.ext history: joining
+late, it first gets every episode summary, score and end sent so far. With `--run` and no
+`--connect` it finds the run through its run file `<out>/<run_id>.json` (waiting up to
+`--timeout` for it), so it can be started before the run.
 
 Any Zenoh client can do the same; in Python (`schemas/asmq_v1_pb2.py` or your own `protoc
 --python_out` of the .proto), against a router or a trainer that listens on port 7447:
@@ -37,7 +39,9 @@ Any Zenoh client can do the same; in Python (`schemas/asmq_v1_pb2.py` or your ow
         input("watching; Enter to stop\\n")
 
 Output: one line per scored episode (run, episode, learning or greedy, steps, tasks,
-crashes, total score, average score, T*), then one line for the end; with `--json` one
+crashes, total score, average score) up to `--max-rate` a second, a summary line for the
+others every `--summary-every` seconds, T* once per run (`watch_output.py`), then one line
+for the end; with `--json` one
 JSON object per message instead (`{"run", "topic", "key", "type", "message"}`, the message
 as `google.protobuf.json_format.MessageToDict` gives it, field names as in the .proto).
 With `--run` (or no run: the first run whose trainer is up) it exits 0 once the run has
