@@ -29,6 +29,8 @@ from asmq.services.transport import (
     alive_roles,
     discover_run,
     endpoints_from,
+    history_publisher,
+    history_size,
     open_session,
     publisher,
     run_key,
@@ -54,8 +56,10 @@ class Evaluator:
         dataset = Dataset.from_dict(json.loads(config.dataset_json))
         self.scorer = Scorer.for_dataset(dataset)
         self.pub_steps = publisher(session, run_key(prefix, run_id, "eval/steps"))
-        self.pub_episodes = publisher(session, run_key(prefix, run_id, "eval/episodes"))
-        self.pub_end = publisher(session, run_key(prefix, run_id, "eval/end"))
+        self.pub_episodes = history_publisher(session, run_key(prefix, run_id, "eval/episodes"),
+                                              history_size(json.loads(config.config_json)
+                                                           .get("episodes", 0)))
+        self.pub_end = history_publisher(session, run_key(prefix, run_id, "eval/end"), 1)
         self.tallies: dict[tuple[int, bool], EpisodeTally] = {}
         self.blocks = 0
         self.steps = 0
@@ -66,7 +70,8 @@ class Evaluator:
         columns = {name: getattr(msg, name) for name in SCORED_COLUMNS}
         scores, optimal, remaining = self.scorer.score_columns(columns)
         self.pub_steps.put(encode_eval_block(msg.seq, msg.episode, msg.greedy, msg.first_step,
-                                             scores, optimal, remaining))
+                                             scores, optimal, remaining, msg.first_unix_ns,
+                                             msg.last_unix_ns))
         tally = self.tallies.setdefault((msg.episode, msg.greedy), EpisodeTally())
         tally.score += int(scores.sum())
         tally.steps += len(scores)
@@ -81,7 +86,7 @@ class Evaluator:
                 episode=msg.episode, greedy=msg.greedy, total_score=tally.score,
                 total_steps=tally.steps, average_score=tally.score / max(tally.steps, 1),
                 tasks_completed=tally.tasks, crashes=tally.crashes,
-                optimal_steps=self.scorer.optimal_episode_steps,
+                optimal_steps=self.scorer.optimal_episode_steps, end_unix_ns=msg.last_unix_ns,
             ).SerializeToString())
 
     def finish(self) -> None:

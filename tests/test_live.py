@@ -1,0 +1,273 @@
+"""Live data for anyone: the run file, `asmq watch --run` before the run, a rate-limited
+watch, the stand-alone example subscriber (history and live)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from asmq.services import runfile
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ["--preset", "small", "--set", "env.max_steps=600", "--set", "farm.tasks=6"]
+
+
+def spawn(*args, cwd) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "asmq", *map(str, args)], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_run_file_round_trip_update_and_bad_files(tmp_path):
+    path = runfile.run_file_path(tmp_path, "r1")
+    info = runfile.RunInfo(run_id="r1", prefix="asmq", connect=["tcp/127.0.0.1:7447"],
+                           pids={"trainer": os.getpid()}, topics=runfile.topic_encodings())
+    runfile.write_run_file(path, info)
+    back = runfile.read_run_file(path)
+    assert back.key == "asmq/run/r1" and back.live and back.connect == ["tcp/127.0.0.1:7447"]
+    assert back.topics["steps"] == "application/protobuf;asmq.v1.StepBlock"
+    runfile.update_run_file(path, pids={"recorder": 1}, state="finished")
+    back = runfile.read_run_file(path)
+    assert back.pids == {"trainer": os.getpid(), "recorder": 1} and not back.live
+    with pytest.raises(runfile.RunFileError, match="says finished"):
+        runfile.wait_for_run(tmp_path, "r1", timeout=0.3)
+    assert runfile.wait_for_run(tmp_path, "r1", timeout=0.3, live_only=False).state == "finished"
+    for text, match in (("{", "not JSON"), ("[]", "not a run file"),
+                        (json.dumps({"format": "asmq.run/1", "run_id": 3}), "not a str")):
+        path.write_text(text)
+        with pytest.raises(runfile.RunFileError, match=match):
+            runfile.read_run_file(path)
+    with pytest.raises(runfile.RunFileError, match="cannot name"):
+        runfile.run_file_path(tmp_path, "../x")
+
+
+def test_watch_started_before_the_run_prints_live_episodes_and_exits_0(tmp_path):
+    """`asmq watch --run ID` first, `asmq run --run ID` second, the same folder: the watcher
+    waits for the run file, connects, prints every episode and exits 0 at the end."""
+    watch = spawn("watch", "--run", "early", "--out", tmp_path, "--timeout", "120",
+                  cwd=tmp_path)
+    time.sleep(0.5)  # it is waiting: no run file yet
+    assert watch.poll() is None
+    run = spawn("run", *SMALL, "--episodes", "4", "--greedy-every", "2", "--run", "early",
+                "--out", tmp_path, "--quiet", cwd=tmp_path)
+    try:
+        run_out, run_err = run.communicate(timeout=240)
+        out, err = watch.communicate(timeout=60)
+    finally:
+        for proc in (run, watch):
+            if proc.poll() is None:
+                proc.kill()
+    assert run.returncode == 0, run_out + run_err
+    info = runfile.read_run_file(tmp_path / "early.json")
+    assert f"listening on {info.connect[0]}" in run_out
+    assert info.state == "finished" and info.end["episodes"] == 4
+    assert set(info.pids) == {"run", "trainer", "evaluator", "recorder"}
+    assert Path(info.recording) == (tmp_path / "early.mcap").resolve()
+    assert watch.returncode == 0, err
+    episodes = [line.split()[1:4] for line in out.splitlines() if line.split()[1] == "episode"]
+    assert sorted(episodes) == sorted(
+        [["episode", str(e), "learn"] for e in range(4)]
+        + [["episode", str(e), "greedy"] for e in (2, 4)]), out
+    assert "end: finished" in out.splitlines()[-1]
+
+
+EXAMPLE = ROOT / "examples" / "subscribe_run.py"
+
+
+def test_the_example_imports_nothing_from_the_project():
+    import ast
+
+    tree = ast.parse(EXAMPLE.read_text())
+    names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    names |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    roots = {name.split(".")[0] for name in names}
+    assert roots <= {"__future__", "argparse", "importlib", "json", "queue", "shutil",
+                     "subprocess", "sys", "tempfile", "time", "pathlib", "zenoh", "google",
+                     "grpc_tools"}, roots
+
+
+def test_the_example_subscriber_joins_mid_run_and_gets_every_episode(tmp_path):
+    """Standalone trainer, evaluator and a slowed recorder (so the run lasts a few
+    seconds); the example, started after some episodes with only the run file, gets every
+    episode summary and score of the run, from history and live, each decoded by the
+    message its encoding names."""
+    from asmq.schemas import asmq_v1_pb2 as pb
+    from asmq.services.recording.reader import read_recording
+    from asmq.services.transport import Endpoints, open_session, run_key
+
+    world = ["--preset", "small", "--set", "env.max_steps=6000", "--set", "farm.tasks=6"]
+    trainer = spawn("trainer", *world, "--episodes", "40", "--greedy-every", "5", "--run", "mid",
+                    "--out", tmp_path, "--checkpoint-dir", tmp_path / "ckpt", cwd=tmp_path)
+    procs = [trainer]
+    try:
+        info = runfile.wait_for_run(tmp_path, "mid", 60)
+        common = [*(f"--connect={c}" for c in info.connect), "--run", "mid"]
+        procs.append(spawn("evaluator", *common, cwd=tmp_path))
+        session = open_session(Endpoints(connect=tuple(info.connect)))
+        scored = []
+        sub = session.declare_subscriber(run_key("asmq", "mid", "eval/episodes"),
+                                         lambda s: scored.append(1))
+        procs.append(spawn("recorder", *common, "--out", tmp_path, "--throttle-ms", "6",
+                           cwd=tmp_path))
+        deadline = time.monotonic() + 120
+        while len(scored) < 5:
+            assert time.monotonic() < deadline and trainer.poll() is None, "no scores"
+            time.sleep(0.02)
+        joined = time.time_ns()
+        example = subprocess.run([sys.executable, str(EXAMPLE), str(tmp_path / "mid.json")],
+                                 capture_output=True, text=True, timeout=180, cwd=tmp_path)
+        sub.undeclare()
+        session.close()
+        assert example.returncode == 0, example.stderr
+        codes = [p.wait(120) for p in procs]
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+    assert codes == [0, 0, 0]
+    rows = [json.loads(line) for line in example.stdout.splitlines()]
+    for row in rows:  # each decoded by the message its encoding names, with a timestamp
+        assert row["encoding"].startswith("application/protobuf;asmq.v1.")
+        assert row["sent_unix_ns"] > 0
+    by_type: dict = {}
+    for row in rows:
+        by_type.setdefault(row["encoding"].rpartition(".")[2], []).append(row)
+    recording = read_recording([tmp_path / "mid.mcap"])
+    want = {(s.episode, s.greedy) for s in recording.scores}
+    assert len(want) == 40 + 8
+
+    def idents(rows):
+        return {(r["message"].get("episode", 0), r["message"].get("greedy", False))
+                for r in rows}
+
+    assert idents(by_type["LearnerEpisode"]) == want
+    assert idents(by_type["EpisodeScore"]) == want
+    assert len(by_type["RunConfig"]) == 1 and len(by_type["RunEnd"]) == 1
+    sent = [r["sent_unix_ns"] for r in by_type["EpisodeScore"]]
+    assert min(sent) < joined < max(sent), "not both history and live"
+    assert pb.RunEnd  # the project's own classes are used by the test only
+
+
+def test_episode_lines_keep_to_their_rate_and_sum_up_the_rest():
+    from asmq.schemas import asmq_v1_pb2 as pb
+    from asmq.services.tools.watch_output import EpisodeLines
+
+    now = [0.0]
+    out: list[tuple[float, str]] = []
+    lines = EpisodeLines(lambda line: out.append((now[0], line)), max_rate=3,
+                         summary_every=1.0, clock=lambda: now[0])
+    for i in range(100):  # 50 episodes a second for 2 s
+        lines.episode("r", pb.EpisodeScore(episode=i, total_steps=10, optimal_steps=7))
+        now[0] += 0.02
+    lines.flush("r")
+    shown = [t for t, line in out if line.split()[1] == "episode"]
+    hidden = sum(int(line.split("... ")[1].split()[0]) for _, line in out if "... " in line)
+    assert len(shown) + hidden == 100 and lines.shown + lines.summarised == 100
+    assert all(sum(1 for u in shown if t <= u < t + 1.0) <= 3 for t in shown)
+    assert sum("T* 7" in line for _, line in out) == 1
+
+
+def test_watch_on_a_paper_run_prints_at_most_its_rate(tmp_path):
+    """A paper-preset run scores ~100 episodes a second here; `--max-rate 4` keeps the
+    episode lines to 4 a second and sums up the rest, and nothing goes missing."""
+    import selectors
+
+    watch = spawn("watch", "--run", "fast", "--out", tmp_path, "--max-rate", "4",
+                  "--summary-every", "1", cwd=tmp_path)
+    run = spawn("run", "--preset", "paper", "--episodes", "120", "--greedy-every", "10",
+                "--run", "fast", "--out", tmp_path, "--quiet", cwd=tmp_path)
+    got: list[tuple[float, str]] = []
+    try:
+        sel = selectors.DefaultSelector()
+        sel.register(watch.stdout, selectors.EVENT_READ)
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline:
+            if sel.select(1.0):
+                line = watch.stdout.readline()
+                if not line:
+                    break
+                got.append((time.monotonic(), line))
+        assert run.wait(120) == 0, run.stdout.read() + run.stderr.read()
+        assert watch.wait(30) == 0, watch.stderr.read()
+    finally:
+        for proc in (run, watch):
+            if proc.poll() is None:
+                proc.kill()
+    shown = [t for t, line in got if line.split()[1] == "episode"]
+    hidden = sum(int(line.split("... ")[1].split()[0]) for _, line in got if "... " in line)
+    assert len(shown) + hidden == 120 + 12
+    span = got[-1][0] - got[0][0]
+    assert hidden > 0 and len(shown) <= 4 * (span + 1), (len(shown), span)
+
+
+def test_a_recording_decodes_with_stock_tools_and_has_the_layouts_channels(tmp_path):
+    """`asmq run --per-step`, then examples/read_recording.py (mcap + mcap-protobuf-support,
+    no project import) decodes every message from the embedded schemas; episode messages
+    carry the run's clock as log time and the sender's send time as publish time; the
+    descriptors keep the proto's comments; every channel of docs/foxglove-layout.json is
+    there."""
+    import re
+
+    run = spawn("run", *SMALL, "--episodes", "3", "--greedy-every", "3", "--run", "plots",
+                "--out", tmp_path, "--quiet", "--per-step", cwd=tmp_path)
+    out, err = run.communicate(timeout=240)
+    assert run.returncode == 0, out + err
+    path = tmp_path / "plots.mcap"
+    reader = ROOT / "examples" / "read_recording.py"
+    source = reader.read_text()
+    assert "asmq" not in re.findall(r"^(?:from|import) (\w+)", source, re.M)
+    done = subprocess.run([sys.executable, str(reader), str(path), "--json"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    topics = report["topics"]
+    from asmq.services.recording.reader import read_recording
+
+    steps = read_recording(path).total_steps  # 3 episodes and a greedy one, capped at 600
+    assert 4 * 500 <= steps <= 4 * 600
+    assert topics["/step"]["count"] == topics["/eval/step"]["count"] == steps
+    assert topics["/eval/episodes"]["count"] == topics["/episodes"]["count"] == 4
+    assert topics["/step"]["first"]["message"]["action"].startswith("ACTION_")
+    assert report["comments"] > 50  # e.g. "T*: C* of the start state, ..."
+    for topic in ("/episodes", "/eval/episodes"):
+        first = topics[topic]["first"]
+        assert first["log_time"] == int(first["message"]["end_unix_ns"])
+        assert first["publish_time"] >= first["log_time"]
+    layout = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
+    paths = [p["value"] for panel in layout["configById"].values()
+             for p in panel.get("paths", [])]
+    paths += [panel["topicPath"] for panel in layout["configById"].values()
+              if "topicPath" in panel]
+    wanted = {re.match(r"(/[a-z/]+?)(?=[.{]|$)", p).group(1) for p in paths}
+    assert wanted and wanted <= set(topics), wanted - set(topics)
+
+
+def test_the_shipped_descriptor_set_is_current(tmp_path):
+    """schemas/asmq_v1.desc is protoc's output for the .proto, comments included (README:
+    Development has the command)."""
+    from grpc_tools import protoc
+
+    out = tmp_path / "asmq_v1.desc"
+    assert protoc.main(["protoc", f"-I{ROOT / 'schemas'}", "--include_source_info",
+                        f"--descriptor_set_out={out}", str(ROOT / "schemas" / "asmq_v1.proto")]) == 0
+    assert out.read_bytes() == (ROOT / "schemas" / "asmq_v1.desc").read_bytes(), \
+        "regenerate schemas/asmq_v1.desc (README: Development)"
+
+
+def test_the_key_table_of_docs_services_is_the_topic_table():
+    import re
+
+    from asmq.schemas.topics import TOPICS
+
+    text = (ROOT / "docs" / "services.md").read_text()
+    section = text[text.index("## Keys"):text.index("Late joiners:")]
+    rows = re.findall(r"^\| `([^`]+)` \| (\w+) \| `?([\w ]+?)`? \|", section, re.M)
+    documented = {key: (sender, message) for key, sender, message in rows}
+    for topic in TOPICS:
+        assert documented.get(topic.key) == (topic.sender, topic.message.DESCRIPTOR.name), \
+            topic.key
