@@ -1,0 +1,348 @@
+"""Running a study's runs: one attempt at one run (the same code on this machine and on a
+Ray worker), the study's status file, and the local runner (subprocesses, `--jobs` at a
+time).
+
+An attempt looks at what the run's folder already holds and does the least that finishes it:
+- a recording that verifies, is not interrupted and has the planned episodes: nothing;
+- a checkpoint: `asmq run --resume` (a new segment of the same recording);
+- a recording without a checkpoint (killed before its first one): moved to `stale/`, run
+  again from the start;
+- nothing: `asmq run`.
+
+Every run is tried at most twice (`ATTEMPTS`); one that fails both times is written to the
+status file `<out>/study.json` as failed, and the report lists it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from asmq.services.tools.study.plan import RunSpec, StudyPlan
+
+ATTEMPTS = 2
+STATUS_FILE = "study.json"
+LOCK_WAIT_S = 300.0  # an orphaned run of an earlier attempt ends its episode and stops
+
+
+@dataclass
+class Outcome:
+    name: str
+    state: str = "pending"  # complete | failed | pending
+    attempts: int = 0
+    codes: list[int] = field(default_factory=list)
+    seconds: float = 0.0
+    how: list[str] = field(default_factory=list)  # per attempt: fresh | resumed | restarted
+    node: str = ""
+    problems: list[str] = field(default_factory=list)
+
+
+def _files_of(rec_dir: Path, name: str) -> list[Path]:
+    from asmq.services.recording.segments import glob_escape
+
+    esc = glob_escape(name)
+    return sorted({*rec_dir.glob(f"{esc}.mcap"), *rec_dir.glob(f"{esc}.part*.mcap")})
+
+
+def _checkpoint(rec_dir: Path, name: str) -> Path:
+    return rec_dir / "checkpoints" / f"{name}.ckpt.npz"
+
+
+def recording_state(rec_dir: Path, spec: RunSpec) -> tuple[str, list[str]]:
+    """'complete', 'incomplete' (a recording that does not verify, or is short) or 'absent';
+    with the problems found."""
+    from asmq.services.recording.errors import RecordingError
+    from asmq.services.recording.reader import read_recording
+    from asmq.services.recording.segments import segment_paths
+    from asmq.services.recording.verify import check
+
+    first = rec_dir / f"{spec.name}.mcap"
+    if not first.exists():
+        return ("incomplete", ["segment 0 missing"]) if _files_of(rec_dir, spec.name) \
+            else ("absent", [])
+    try:
+        report = check(read_recording(segment_paths(first)))
+    except RecordingError as exc:
+        return "incomplete", [str(exc)]
+    problems = list(report.problems)
+    if report.interrupted:
+        problems.append("the run was interrupted")
+    if report.episodes != spec.episodes:
+        problems.append(f"{report.episodes} of {spec.episodes} episodes")
+    return ("complete" if not problems else "incomplete"), problems
+
+
+def run_state(rec_dir: Path, spec: RunSpec) -> tuple[str, list[str]]:
+    """What an attempt does: 'complete' (nothing), 'resume', 'restart' (a stale recording
+    moved aside first) or 'fresh'."""
+    state, problems = recording_state(rec_dir, spec)
+    if state == "complete":
+        return state, problems
+    if _checkpoint(rec_dir, spec.name).is_file():
+        return "resume", problems
+    return ("restart" if state == "incomplete" else "fresh"), problems
+
+
+def _move_aside(rec_dir: Path, name: str) -> None:
+    stale = rec_dir / "stale" / f"{name}.{time.strftime('%Y%m%d-%H%M%S')}.{os.getpid()}"
+    stale.mkdir(parents=True)
+    for path in [*_files_of(rec_dir, name), rec_dir / f"{name}.log"]:
+        if path.exists():
+            path.rename(stale / path.name)
+    for path in (rec_dir / "checkpoints").glob(f"{name}.ckpt.npz*"):
+        path.rename(stale / path.name)
+
+
+def _clean_checkpoint(rec_dir: Path, name: str) -> None:
+    """A finished run needs no checkpoint; they are large."""
+    for path in (rec_dir / "checkpoints").glob(f"{name}.ckpt.npz*"):
+        path.unlink(missing_ok=True)
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the process that started it dies (a killed
+    study, or a killed Ray worker), so no orphaned run writes on beside the next attempt.
+    `asmq run` takes SIGTERM as Ctrl-C: it ends the episode, checkpoints and closes."""
+    import ctypes
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def _argv(pid: int) -> list[str]:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
+    except OSError:
+        return []
+
+
+def _flag(argv: list[str], name: str) -> str | None:
+    return argv[argv.index(name) + 1] if name in argv[:-1] else None
+
+
+def leftovers(rec_dir: Path, name: str) -> tuple[list[int], list[int]]:
+    """The service processes of an earlier attempt at this run that outlived their
+    `asmq run` (Ray kills a dead worker's children, not theirs): the trainer whose
+    checkpoints go to this folder, and the evaluator and recorder connected to it."""
+    proc = Path("/proc")
+    if not proc.is_dir():
+        return [], []
+    table = {int(p.name): _argv(int(p.name)) for p in proc.iterdir() if p.name.isdigit()}
+    ckpt = str(rec_dir / "checkpoints")
+    trainers = {pid: _flag(argv, "--listen") for pid, argv in table.items()
+                if "trainer" in argv and _flag(argv, "--run") == name
+                and _flag(argv, "--checkpoint-dir") == ckpt}
+    endpoints = {e for e in trainers.values() if e}
+    consumers = [pid for pid, argv in table.items()
+                 if ("evaluator" in argv or "recorder" in argv) and _flag(argv, "--run") == name
+                 and _flag(argv, "--connect") in endpoints]
+    return list(trainers), consumers
+
+
+def stop_leftovers(rec_dir: Path, name: str, wait: float = 120.0) -> list[int]:
+    """End an earlier attempt's leftover processes the way Ctrl-C ends a run: SIGTERM to
+    the trainer (it ends its episode, checkpoints and sends its end message); the consumers
+    then finish by themselves (SIGTERM after 30 s). Whatever is left is killed. The next
+    attempt resumes from that checkpoint."""
+    trainers, consumers = leftovers(rec_dir, name)
+    for pid in trainers:
+        _signal(pid, signal.SIGTERM)
+    _wait_for(trainers, wait)
+    _wait_for(consumers, 30.0)
+    for pid in consumers:
+        _signal(pid, signal.SIGTERM)
+    _wait_for(consumers, 15.0)
+    for pid in trainers + consumers:
+        _signal(pid, signal.SIGKILL)
+    return trainers + consumers
+
+
+def _signal(pid: int, sig: int) -> None:
+    if _alive(pid):
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, sig)
+
+
+def _wait_for(pids: list[int], seconds: float) -> None:
+    deadline = time.monotonic() + seconds
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
+
+
+@contextlib.contextmanager
+def run_lock(rec_dir: Path, name: str, wait: float = LOCK_WAIT_S):
+    """One attempt at a run at a time, in this folder. The lock's descriptor goes to the
+    `asmq run` child too, so it is held until that child is gone, even if we are not."""
+    locks = rec_dir / ".locks"
+    locks.mkdir(parents=True, exist_ok=True)
+    fd = os.open(locks / f"{name}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        deadline = time.monotonic() + wait
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"{name}: an earlier attempt still holds {locks}") from None
+                time.sleep(0.5)
+        yield fd
+    finally:
+        os.close(fd)
+
+
+def attempt(spec: RunSpec, rec_dir: Path, greedy_every: int,
+            run_args: tuple[str, ...] = ()) -> tuple[int, str, float]:
+    """One attempt at `spec` in `rec_dir`: (exit code, how, seconds). Exit 0 means the
+    recording is complete (already, or now)."""
+    rec_dir.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    with run_lock(rec_dir, spec.name) as fd:
+        stopped = stop_leftovers(rec_dir, spec.name)
+        how, _ = run_state(rec_dir, spec)
+        if stopped:
+            with open(rec_dir / f"{spec.name}.study.log", "a") as log:
+                log.write(f"\n== stopped processes {stopped} left by an earlier attempt\n")
+        if how == "complete":
+            _clean_checkpoint(rec_dir, spec.name)
+            return 0, "complete", time.perf_counter() - started
+        if how == "restart":
+            _move_aside(rec_dir, spec.name)
+        command = (spec.resume_command(rec_dir, run_args) if how == "resume"
+                   else spec.command(rec_dir, greedy_every, run_args))
+        with open(rec_dir / f"{spec.name}.study.log", "a") as log:
+            log.write(f"\n== {time.strftime('%Y-%m-%d %H:%M:%S')} {how} on "
+                      f"{socket.gethostname()} (pid {os.getpid()}): {' '.join(command)}\n")
+            log.flush()
+            proc = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.DEVNULL, pass_fds=(fd,),
+                                  preexec_fn=_die_with_parent)
+        code = proc.returncode
+        if code == 0:
+            state, problems = recording_state(rec_dir, spec)
+            if state != "complete":  # asmq run said yes; the study checks for itself
+                code = 1
+                with open(rec_dir / f"{spec.name}.study.log", "a") as log:
+                    log.write(f"recording {state}: {'; '.join(problems)}\n")
+            else:
+                _clean_checkpoint(rec_dir, spec.name)
+    return code, how, time.perf_counter() - started
+
+
+# -- the status file -------------------------------------------------------------------------
+
+
+class Status:
+    """`<out>/study.json`: the plan and every run's outcome, rewritten as each run ends, so
+    the report (and `--report-only`) can name the runs that did not complete."""
+
+    def __init__(self, out: Path, study: StudyPlan, backend: str):
+        self.path = out / STATUS_FILE
+        self.lock = threading.Lock()
+        old = self._load(self.path)
+        self.outcomes: dict[str, Outcome] = {}
+        for spec in study.runs:
+            prev = old.get("runs", {}).get(spec.name)
+            # The attempt count is per study start: a run that failed twice before gets
+            # two more tries when the study is started again.
+            self.outcomes[spec.name] = Outcome(spec.name, seconds=(prev or {}).get("seconds", 0.0)
+                                               if (prev or {}).get("state") == "complete" else 0.0)
+        self.data = {"kind": study.kind, "preset": study.preset, "backend": backend,
+                     "runs": {s.name: s.describe() for s in study.runs}}
+        self.save()
+
+    @staticmethod
+    def _load(path: Path) -> dict:
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            return {}
+
+    def update(self, outcome: Outcome) -> None:
+        with self.lock:
+            self.outcomes[outcome.name] = outcome
+            self.save()
+
+    def save(self) -> None:
+        for name, described in self.data["runs"].items():
+            described |= asdict(self.outcomes[name])
+            described.pop("name", None)
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(json.dumps(self.data, indent=1))
+        tmp.replace(self.path)
+
+
+def read_status(out: Path) -> dict:
+    return Status._load(out / STATUS_FILE)
+
+
+# -- the local runner ------------------------------------------------------------------------
+
+
+def run_local(study: StudyPlan, out: Path, jobs: int, status: Status,
+              run_args: tuple[str, ...] = ()) -> dict[str, Outcome]:
+    """Every run as `asmq run` subprocesses here, `jobs` at a time, each tried at most twice."""
+    rec_dir = out / "recordings"
+    node = socket.gethostname()
+
+    def one(spec: RunSpec) -> Outcome:
+        outcome = Outcome(spec.name, node=node)
+        while outcome.attempts < ATTEMPTS:
+            code, how, seconds = attempt(spec, rec_dir, study.greedy_every, run_args)
+            outcome.attempts += 1
+            outcome.codes.append(code)
+            outcome.how.append(how)
+            outcome.seconds += seconds
+            if code == 0:
+                break
+        return finish(outcome, spec, rec_dir, status)
+
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        return {o.name: o for o in pool.map(one, study.runs)}
+
+
+def finish(outcome: Outcome, spec: RunSpec, rec_dir: Path, status: Status) -> Outcome:
+    """Settle a run's outcome from its recording, print one line, record it."""
+    state, problems = recording_state(rec_dir, spec)
+    outcome.state = "complete" if state == "complete" else "failed"
+    outcome.problems = problems if state != "complete" else []
+    if outcome.how == ["complete"]:
+        print(f"study: {spec.name}: already complete", flush=True)
+    else:
+        tried = ", ".join(f"{h} exit {c}" for h, c in zip(outcome.how, outcome.codes))
+        print(f"study: {spec.name}: {outcome.state} after {outcome.seconds:.0f} s "
+              f"({tried}{'; ' + '; '.join(outcome.problems) if outcome.problems else ''})",
+              flush=True)
+    status.update(outcome)
+    return outcome
+
+
+def remove_run_files(rec_dir: Path, name: str) -> None:
+    for path in _files_of(rec_dir, name):
+        path.unlink()
+
+
+def copy_tree_files(src: Path, dst: Path) -> None:
+    dst.mkdir(parents=True, exist_ok=True)
+    for path in src.iterdir():
+        if path.is_file():
+            shutil.copy2(path, dst / path.name)
