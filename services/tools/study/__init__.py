@@ -78,7 +78,10 @@ def cmd_study(args) -> int:
                                           args.cpus_per_run, args.shared_out)
         else:
             outcomes = local.run_local(study, out, args.jobs, status, run_args)
-        failed = [name for name, o in outcomes.items() if o.state != "complete"]
+        failed = [name for name, o in outcomes.items() if o.state == "failed"]
+        if local.STOP.is_set():
+            print(f"study: stopped; `asmq study {args.kind} --out {out}` with the same "
+                  "options skips the complete runs and resumes the others", file=sys.stderr)
         if failed:
             print(f"study: {len(failed)} run(s) failed twice: {', '.join(failed)}; see their "
                   f"logs in {out / 'recordings'}", file=sys.stderr)
@@ -97,6 +100,8 @@ def cmd_study(args) -> int:
         shutil.copytree(out / "figures", figures_dir)
         report.write_into(doc, args.kind, text.replace("](figures/", f"](figures/{args.kind}/"))
         print(f"study: updated the {args.kind} block of {doc}, figures in {figures_dir}")
+    if not args.report_only and local.STOP.is_set():
+        return 130
     return 1 if any(o.state != "complete" for o in outcomes.values()) else 0
 
 

@@ -19,10 +19,10 @@ import contextlib
 import fcntl
 import json
 import os
-import shutil
 import signal
 import socket
 import subprocess
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -32,6 +32,10 @@ from pathlib import Path
 from asmq.services.tools.study.plan import RunSpec, StudyPlan
 
 ATTEMPTS = 2
+CHILD_STOP_S = 120.0  # a stopped run ends its episode, checkpoints and closes its file
+STOP = threading.Event()  # set on Ctrl-C/SIGTERM: runs are stopped, nothing more starts
+RUNNING: set[subprocess.Popen] = set()
+STOPPED: set[subprocess.Popen] = set()
 STATUS_FILE = "study.json"
 LOCK_WAIT_S = 300.0  # an orphaned run of an earlier attempt ends its episode and stops
 
@@ -60,8 +64,8 @@ def _checkpoint(rec_dir: Path, name: str) -> Path:
 
 
 def recording_state(rec_dir: Path, spec: RunSpec) -> tuple[str, list[str]]:
-    """'complete', 'incomplete' (a recording that does not verify, or is short) or 'absent';
-    with the problems found."""
+    """'complete', 'incomplete' (a recording that does not verify, or is short),
+    'unreadable' (the reader gives up on it) or 'absent'; with the problems found."""
     from asmq.services.recording.errors import RecordingError
     from asmq.services.recording.reader import read_recording
     from asmq.services.recording.segments import segment_paths
@@ -69,12 +73,12 @@ def recording_state(rec_dir: Path, spec: RunSpec) -> tuple[str, list[str]]:
 
     first = rec_dir / f"{spec.name}.mcap"
     if not first.exists():
-        return ("incomplete", ["segment 0 missing"]) if _files_of(rec_dir, spec.name) \
+        return ("unreadable", ["segment 0 missing"]) if _files_of(rec_dir, spec.name) \
             else ("absent", [])
     try:
         report = check(read_recording(segment_paths(first)))
     except RecordingError as exc:
-        return "incomplete", [str(exc)]
+        return "unreadable", [str(exc)]
     problems = list(report.problems)
     if report.interrupted:
         problems.append("the run was interrupted")
@@ -85,13 +89,14 @@ def recording_state(rec_dir: Path, spec: RunSpec) -> tuple[str, list[str]]:
 
 def run_state(rec_dir: Path, spec: RunSpec) -> tuple[str, list[str]]:
     """What an attempt does: 'complete' (nothing), 'resume', 'restart' (a stale recording
-    moved aside first) or 'fresh'."""
+    moved aside first: one without a checkpoint, or one that no resume can mend because
+    the reader gives up on it) or 'fresh'."""
     state, problems = recording_state(rec_dir, spec)
     if state == "complete":
         return state, problems
-    if _checkpoint(rec_dir, spec.name).is_file():
+    if state != "unreadable" and _checkpoint(rec_dir, spec.name).is_file():
         return "resume", problems
-    return ("restart" if state == "incomplete" else "fresh"), problems
+    return ("fresh" if state == "absent" else "restart"), problems
 
 
 def _move_aside(rec_dir: Path, name: str) -> None:
@@ -113,9 +118,12 @@ def _clean_checkpoint(rec_dir: Path, name: str) -> None:
 def _die_with_parent() -> None:
     """In the child, before exec: SIGTERM when the process that started it dies (a killed
     study, or a killed Ray worker), so no orphaned run writes on beside the next attempt.
-    `asmq run` takes SIGTERM as Ctrl-C: it ends the episode, checkpoints and closes."""
+    `asmq run` takes SIGTERM as Ctrl-C: it ends the episode, checkpoints and closes.
+    And no blocked signals: a Ray worker blocks SIGINT, which its children would inherit,
+    so `asmq run` could never pass Ctrl-C on to its trainer."""
     import ctypes
 
+    signal.pthread_sigmask(signal.SIG_SETMASK, [])
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
@@ -233,10 +241,11 @@ def attempt(spec: RunSpec, rec_dir: Path, greedy_every: int,
             log.write(f"\n== {time.strftime('%Y-%m-%d %H:%M:%S')} {how} on "
                       f"{socket.gethostname()} (pid {os.getpid()}): {' '.join(command)}\n")
             log.flush()
-            proc = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT,
-                                  stdin=subprocess.DEVNULL, pass_fds=(fd,),
-                                  preexec_fn=_die_with_parent)
-        code = proc.returncode
+            # Its own session: a Ctrl-C reaches the study only, which passes it on once.
+            proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL, pass_fds=(fd,),
+                                    start_new_session=True, preexec_fn=_die_with_parent)
+            code = _wait(proc)
         if code == 0:
             state, problems = recording_state(rec_dir, spec)
             if state != "complete":  # asmq run said yes; the study checks for itself
@@ -246,6 +255,29 @@ def attempt(spec: RunSpec, rec_dir: Path, greedy_every: int,
             else:
                 _clean_checkpoint(rec_dir, spec.name)
     return code, how, time.perf_counter() - started
+
+
+def _wait(proc: subprocess.Popen) -> int:
+    """Wait for the run; if the study is stopping (STOP, or a KeyboardInterrupt here: Ray's
+    cancel), pass it on as Ctrl-C and let the run end its episode and checkpoint."""
+    RUNNING.add(proc)
+    try:
+        while True:
+            try:
+                return proc.wait(0.5)
+            except subprocess.TimeoutExpired:
+                if STOP.is_set() and proc not in STOPPED:
+                    STOPPED.add(proc)
+                    proc.send_signal(signal.SIGINT)
+            except KeyboardInterrupt:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(CHILD_STOP_S)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                raise
+    finally:
+        RUNNING.discard(proc)
 
 
 # -- the status file -------------------------------------------------------------------------
@@ -300,13 +332,15 @@ def read_status(out: Path) -> dict:
 
 def run_local(study: StudyPlan, out: Path, jobs: int, status: Status,
               run_args: tuple[str, ...] = ()) -> dict[str, Outcome]:
-    """Every run as `asmq run` subprocesses here, `jobs` at a time, each tried at most twice."""
+    """Every run as `asmq run` subprocesses here, `jobs` at a time, each tried at most twice.
+    Ctrl-C (or SIGTERM) stops the runs in hand cleanly, starts nothing more, and leaves them
+    to be resumed by the same command."""
     rec_dir = out / "recordings"
     node = socket.gethostname()
 
     def one(spec: RunSpec) -> Outcome:
         outcome = Outcome(spec.name, node=node)
-        while outcome.attempts < ATTEMPTS:
+        while outcome.attempts < ATTEMPTS and not STOP.is_set():
             code, how, seconds = attempt(spec, rec_dir, study.greedy_every, run_args)
             outcome.attempts += 1
             outcome.codes.append(code)
@@ -316,15 +350,44 @@ def run_local(study: StudyPlan, out: Path, jobs: int, status: Status,
                 break
         return finish(outcome, spec, rec_dir, status)
 
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
+    with stopping_on_signals(), ThreadPoolExecutor(max_workers=jobs) as pool:
         return {o.name: o for o in pool.map(one, study.runs)}
+
+
+@contextlib.contextmanager
+def stopping_on_signals(interrupt_main: bool = False):
+    """While the study runs: SIGINT and SIGTERM set STOP (and with `interrupt_main`, raise
+    KeyboardInterrupt in the main thread once, so a Ray driver can cancel its tasks)."""
+    STOP.clear()
+    STOPPED.clear()
+
+    def handler(signum, frame):
+        first = not STOP.is_set()
+        STOP.set()
+        print(f"study: {signal.Signals(signum).name}: stopping the runs in hand (they "
+              "checkpoint); the same command resumes them", file=sys.stderr, flush=True)
+        if first and interrupt_main:
+            raise KeyboardInterrupt
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, previous in old.items():
+            signal.signal(sig, previous)
 
 
 def finish(outcome: Outcome, spec: RunSpec, rec_dir: Path, status: Status) -> Outcome:
     """Settle a run's outcome from its recording, print one line, record it."""
     state, problems = recording_state(rec_dir, spec)
-    outcome.state = "complete" if state == "complete" else "failed"
-    outcome.problems = problems if state != "complete" else []
+    if state == "complete":
+        outcome.state, outcome.problems = "complete", []
+    else:
+        outcome.state = "interrupted" if STOP.is_set() else "failed"
+        outcome.problems = problems or ["no recording"]
+        last = _last_line(rec_dir / f"{spec.name}.study.log")
+        if last and outcome.state == "failed":
+            outcome.problems.append(f"last output: {last}")
     if outcome.how == ["complete"]:
         print(f"study: {spec.name}: already complete", flush=True)
     else:
@@ -336,13 +399,10 @@ def finish(outcome: Outcome, spec: RunSpec, rec_dir: Path, status: Status) -> Ou
     return outcome
 
 
-def remove_run_files(rec_dir: Path, name: str) -> None:
-    for path in _files_of(rec_dir, name):
-        path.unlink()
-
-
-def copy_tree_files(src: Path, dst: Path) -> None:
-    dst.mkdir(parents=True, exist_ok=True)
-    for path in src.iterdir():
-        if path.is_file():
-            shutil.copy2(path, dst / path.name)
+def _last_line(path: Path) -> str:
+    try:
+        lines = [x.strip() for x in path.read_text(errors="replace").splitlines()[-20:]]
+    except OSError:
+        return ""
+    lines = [x for x in lines if x and not x.startswith("==")]
+    return lines[-1][:200] if lines else ""

@@ -30,12 +30,14 @@ from pathlib import Path
 
 from asmq.services.tools.study.local import (
     ATTEMPTS,
+    CHILD_STOP_S,
     Outcome,
     Status,
     _files_of,
     attempt,
     finish,
     recording_state,
+    stopping_on_signals,
 )
 from asmq.services.tools.study.plan import RunSpec, StudyPlan
 
@@ -121,36 +123,52 @@ def run_ray(study: StudyPlan, out: Path, address: str, status: Status,
             outcomes[spec.name] = finish(outcome, spec, rec_dir, status)
         else:
             submit(spec, outcome)
-    try:
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            spec, outcome, started = pending.pop(ready[0])
-            outcome.attempts += 1
-            try:
-                result = ray.get(ready[0])
-            except ray.exceptions.RayError as exc:  # the worker or its node died
-                reason = str(exc).strip().splitlines()[0][:200]
-                print(f"study: {spec.name}: attempt {outcome.attempts} lost: "
-                      f"{type(exc).__name__}: {reason}", flush=True)
-                outcome.codes.append(-1)
-                outcome.how.append(f"lost ({type(exc).__name__})")
-                outcome.seconds += time.perf_counter() - started
-            else:
-                outcome.codes.append(result["code"])
-                outcome.how.append(result["how"])
-                outcome.seconds += result["seconds"]
-                outcome.node = result["node"]
-                if result["files"]:
-                    _deliver(rec_dir, spec.name, result["files"])
-            if outcome.codes[-1] != 0 and outcome.attempts < ATTEMPTS:
-                submit(spec, outcome)
-            else:
+    with stopping_on_signals(interrupt_main=True):
+        try:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                spec, outcome, started = pending.pop(ready[0])
+                _settle(ray, ready[0], spec, outcome, started, rec_dir)
+                if outcome.codes[-1] != 0 and outcome.attempts < ATTEMPTS:
+                    submit(spec, outcome)
+                else:
+                    outcomes[spec.name] = finish(outcome, spec, rec_dir, status)
+        except KeyboardInterrupt:
+            # Cancel without force: the task's `asmq run` gets Ctrl-C and checkpoints; what
+            # the tasks leave on their nodes, the next start resumes.
+            for ref in pending:
+                ray.cancel(ref)
+            ray.wait(list(pending), num_returns=len(pending), timeout=CHILD_STOP_S)
+            for ref, (spec, outcome, started) in pending.items():
+                _settle(ray, ref, spec, outcome, started, rec_dir)
                 outcomes[spec.name] = finish(outcome, spec, rec_dir, status)
-    finally:
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        ray.shutdown()
+            pending.clear()
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            ray.shutdown()
     return outcomes
+
+
+def _settle(ray, ref, spec: RunSpec, outcome: Outcome, started: float, rec_dir: Path) -> None:
+    """Add one finished (or lost) task to the run's outcome, its files to --out."""
+    outcome.attempts += 1
+    try:
+        result = ray.get(ref, timeout=5)
+    except (ray.exceptions.RayError, TimeoutError) as exc:  # the worker or node died, ...
+        reason = (str(exc).strip().splitlines() or [""])[0][:200]
+        print(f"study: {spec.name}: attempt {outcome.attempts} lost: "
+              f"{type(exc).__name__}: {reason}", flush=True)
+        outcome.codes.append(-1)
+        outcome.how.append(f"lost ({type(exc).__name__})")
+        outcome.seconds += time.perf_counter() - started
+        return
+    outcome.codes.append(result["code"])
+    outcome.how.append(result["how"])
+    outcome.seconds += result["seconds"]
+    outcome.node = result["node"]
+    if result["files"]:
+        _deliver(rec_dir, spec.name, result["files"])
 
 
 def _deliver(rec_dir: Path, name: str, files: dict[str, bytes]) -> None:

@@ -93,7 +93,7 @@ def _label(variant: tuple) -> str:
 
 
 HEADER = [
-    "| learner | world | cap | seeds | episodes | T* | first episode with all tasks | last "
+    "| learner | world | cap | runs | episodes | T* | first episode with all tasks | last "
     "10%: total score | steps | average score | tasks | last greedy: score | steps | best "
     "greedy: score | steps |",
     "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
@@ -113,7 +113,7 @@ def _line(name: str, world: str, group: list[dict], failed: int, pooled: bool) -
     else:
         first = ", ".join("never" if f is None else str(f) for f in firsts)
         t_star = group[0]["t_star"]
-    seeds = f"{len(group)}" + (f" ({failed} failed)" if failed else "")
+    seeds = f"{len(group)}" + (f" ({failed} not complete)" if failed else "")
     episodes = ", ".join(str(e) for e in sorted({r["episodes"] for r in group}))
     return (
         f"| {name} | {world} | {group[0]['cap']} | {seeds} | {episodes} | {t_star} "
@@ -164,7 +164,7 @@ def results_table(rows: list[dict], failures: list[dict] = ()) -> str:
 
 
 def _empty(name: str, world: int, failed: int) -> str:
-    return f"| {name} | {world} | - | 0 ({failed} failed) |" + " - |" * 11
+    return f"| {name} | {world} | - | 0 ({failed} not complete) |" + " - |" * 11
 
 
 def _failures(study_dir: Path, complete: set[str]) -> list[dict]:
@@ -183,6 +183,11 @@ def _failures(study_dir: Path, complete: set[str]) -> list[dict]:
     return out
 
 
+def _world_of(run_name: str) -> int:
+    match = re.search(r"-w(\d+)-s\d+$", run_name)
+    return int(match.group(1)) if match else 0
+
+
 def report(study_dir: Path, title: str, timings: dict | None = None) -> str:
     """Figures and tables of every complete recording in the study, as Markdown; the runs
     without one listed."""
@@ -194,8 +199,6 @@ def report(study_dir: Path, title: str, timings: dict | None = None) -> str:
 
     rec_dir = study_dir / "recordings"
     recordings = sorted(p for p in rec_dir.glob("*.mcap") if ".part" not in p.name)
-    if not recordings:
-        raise FileNotFoundError(f"no recordings in {rec_dir}")
     recs, unreadable = [], []
     for path in recordings:
         try:
@@ -210,9 +213,11 @@ def report(study_dir: Path, title: str, timings: dict | None = None) -> str:
     complete = {r.run_id for r in recs}
     failures = _failures(study_dir, complete)
     listed = {f["name"] for f in failures}
-    failures += [{"name": n, "world": None, "seed": None, "attempts": "-",
+    failures += [{"name": n, "world": _world_of(n), "seed": None, "attempts": "-",
                   "how": [], "codes": [], "problems": p, "state": "incomplete"}
                  for n, p in unreadable if n not in listed]
+    if not recs and not failures:
+        raise FileNotFoundError(f"no recordings in {rec_dir}")
     fig_dir = study_dir / "figures"
     fig_dir.mkdir(exist_ok=True)
     made, skipped = figures.make_figures([figures.load_run(r) for r in recs], fig_dir) \
