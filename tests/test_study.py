@@ -1,5 +1,16 @@
 """`asmq study`: real recorded runs, then a report computed from them alone."""
 
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from asmq.learners import learner_names
 from tests.conftest import cli
 from tests.conftest import run_asmq as asmq
 
@@ -34,3 +45,137 @@ def test_study_bad_input(tmp_path):
     assert proc.returncode == 2 and "unknown learner 'sarsa'" in proc.stderr
     proc = cli("study", "quick", "--report-only", "--out", str(tmp_path / "empty"))
     assert proc.returncode == 2 and "no recordings" in proc.stderr
+
+
+# -- the plan: seeds x worlds x grid ------------------------------------------------------
+
+
+def test_plan_crosses_seeds_worlds_and_grid_and_names_runs_stably():
+    from asmq.services.tools.study.plan import parse_grid, plan
+
+    study = plan("quick", 2, 5, None, ("q",), 2, parse_grid(["learner.alpha=0.1,0.2"]))
+    names = [s.name for s in study.runs]
+    assert names == ["quick-q-alpha0.1-s0", "quick-q-alpha0.1-w1-s0", "quick-q-alpha0.1-s1",
+                     "quick-q-alpha0.1-w1-s1", "quick-q-alpha0.2-s0", "quick-q-alpha0.2-w1-s0",
+                     "quick-q-alpha0.2-s1", "quick-q-alpha0.2-w1-s1"]
+    spec = study.runs[1]
+    command = spec.command(Path("out"), 10)
+    assert (spec.world, spec.seed) == (1, 0)
+    assert "dataset_seed=1" in command and "learner.alpha=0.1" in command
+    # World 0 and no grid: the names studies have always had (an old --out is resumed).
+    assert [s.name for s in plan("quick", 1, 5, None, ("q",)).runs] == ["quick-q-s0"]
+    paired = plan("quick", 3, 5, None, ("q",), "paired").runs
+    assert [(s.seed, s.world) for s in paired] == [(0, 0), (1, 1), (2, 2)]
+    # Long grids stay within the run-id rule: at most 64 of [A-Za-z0-9._-].
+    long = plan("quick", 1, 5, None, ("asm-bootstrap",), 1, parse_grid(
+        ["learner.alpha=0.123456789,0.2", "learner.exploit=0.987654321", "env.max_steps=1500"]))
+    for s in long.runs:
+        assert len(s.name) <= 64 and re.fullmatch(r"[A-Za-z0-9._-]+", s.name), s.name
+    assert len({s.name for s in long.runs}) == 2
+
+
+def test_study_plan_and_local_run_import_no_ray():
+    code = ("import sys\nfrom asmq.services.cli import build_parser\n"
+            "from asmq.services.tools.study import local, plan, report\n"
+            "args = build_parser().parse_args(['study', 'quick', '--seeds', '2', '--worlds', "
+            "'2', '--grid', 'learner.alpha=0.1,0.2'])\n"
+            "p = plan.plan(args.kind, args.seeds, None, None, tuple(args.learners), "
+            "plan.parse_worlds(args.worlds), plan.parse_grid(args.grid))\n"
+            "plan.check_configs(p)\nprint(len(p.runs), 'ray' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == [str(len(learner_names()) * 8), "False"]
+
+
+@pytest.mark.parametrize(("flags", "message"), [
+    (["--grid", "learner.alpha"], "expected KEY=V1,V2"),
+    (["--grid", "seed=1,2"], "use --seeds"),
+    (["--grid", "learner.alpha=0.1", "--grid", "learner.alpha=0.2"], "given twice"),
+    (["--grid", "learner.nonsense=1,2"], "learner.nonsense"),
+    (["--grid", "learner.alpha=0.1,2"], "alpha"),  # alpha <= 1
+    (["--worlds", "0"], "at least 1"),
+    (["--worlds", "many"], "'paired'"),
+    (["--seeds", "0"], "at least 1"),
+    (["--cpus-per-run", "0"], "more than 0"),
+])
+def test_study_bad_grid_worlds_and_resources(tmp_path, flags, message):
+    proc = cli("study", "quick", "--learners", "q", "--out", tmp_path / "s", *flags)
+    assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+    assert not (tmp_path / "s").exists()  # refused before anything ran
+
+
+# -- several worlds, a grid, and failures, from real runs -----------------------------------
+
+
+def test_worlds_and_grid_report_per_world_and_pooled_and_restart_skips(tmp_path):
+    out = tmp_path / "study"
+    proc = asmq("study", "quick", "--learners", "q", "--seeds", "1", "--worlds", "2",
+                "--grid", "learner.alpha=0.1,0.3", "--episodes", "3", "--out", out)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    names = sorted(p.name for p in (out / "recordings").glob("*.mcap"))
+    assert names == ["quick-q-alpha0.1-s0.mcap", "quick-q-alpha0.1-w1-s0.mcap",
+                     "quick-q-alpha0.3-s0.mcap", "quick-q-alpha0.3-w1-s0.mcap"]
+    lines = (out / "report.md").read_text().splitlines()
+    for alpha in ("0.1", "0.3"):
+        rows = [x for x in lines if x.startswith(f"| q (alpha={alpha}) |")]
+        assert [r.split(" | ")[1] for r in rows] == ["0", "1", "pooled (2)"], rows
+        assert rows[2].split(" | ")[3] == "2"  # the pooled line counts both worlds' runs
+    t_stars = [x.split(" | ")[5] for x in lines if x.startswith("| q (alpha=0.1) |")]
+    assert t_stars[0] != t_stars[1] and t_stars[2] == ", ".join(sorted(t_stars[:2]))
+
+    again = asmq("study", "quick", "--learners", "q", "--seeds", "1", "--worlds", "2",
+                 "--grid", "learner.alpha=0.1,0.3", "--episodes", "3", "--out", out)
+    assert again.returncode == 0, again.stderr
+    assert again.stdout.count("already complete") == 4, again.stdout
+
+
+def test_a_run_that_fails_twice_is_in_the_report(tmp_path):
+    out = tmp_path / "study"
+    proc = asmq("study", "quick", "--learners", "q", "--seeds", "1", "--episodes", "2",
+                "--out", out, "--run-arg=--no-such-flag")
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "1 run(s) failed twice: quick-q-s0" in proc.stderr
+    status = json.loads((out / "study.json").read_text())["runs"]["quick-q-s0"]
+    assert status["state"] == "failed" and status["attempts"] == 2 and status["codes"] == [2, 2]
+    report = (out / "report.md").read_text()
+    assert "| quick-q | 0 | - | 0 (1 not complete) |" in report
+    assert "| quick-q-s0 | 2 | fresh (2), fresh (2) |" in report
+    assert "unrecognized arguments: --no-such-flag" in report
+
+
+def test_an_interrupted_study_resumes_where_it_stopped(tmp_path):
+    out = tmp_path / "study"
+    args = [sys.executable, "-m", "asmq", "study", "quick", "--learners", "q", "--seeds", "1",
+            "--episodes", "3000", "--out", str(out)]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    recording = out / "recordings" / "quick-q-s0.mcap"
+    deadline = time.monotonic() + 120
+    while proc.poll() is None and time.monotonic() < deadline:
+        if recording.exists() and recording.stat().st_size > 1_000_000:  # ~100 episodes in
+            proc.send_signal(signal.SIGINT)
+            break
+        time.sleep(0.1)
+    output, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 130, output
+    assert "interrupted" in output and (out / "recordings/checkpoints/quick-q-s0.ckpt.npz").exists()
+    assert "did not complete" in (out / "report.md").read_text()
+
+    again = asmq("study", "quick", "--learners", "q", "--seeds", "1", "--episodes", "3000",
+                 "--out", out)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "quick-q-s0: complete" in again.stdout and "(resume exit 0)" in again.stdout
+    assert (out / "recordings" / "quick-q-s0.part1.mcap").exists()
+    verify = asmq("verify", recording)
+    assert verify.returncode == 0, verify.stdout
+    assert not (out / "recordings/checkpoints/quick-q-s0.ckpt.npz").exists()
+
+
+def test_ray_without_the_extra_is_one_line(tmp_path, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "ray" else real(name, *a))
+    proc = cli("study", "quick", "--learners", "q", "--ray", "auto", "--out", tmp_path / "s")
+    assert proc.returncode == 2 and "pip install -e '.[ray]'" in proc.stderr, proc.stderr

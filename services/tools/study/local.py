@@ -290,14 +290,9 @@ class Status:
     def __init__(self, out: Path, study: StudyPlan, backend: str):
         self.path = out / STATUS_FILE
         self.lock = threading.Lock()
-        old = self._load(self.path)
-        self.outcomes: dict[str, Outcome] = {}
-        for spec in study.runs:
-            prev = old.get("runs", {}).get(spec.name)
-            # The attempt count is per study start: a run that failed twice before gets
-            # two more tries when the study is started again.
-            self.outcomes[spec.name] = Outcome(spec.name, seconds=(prev or {}).get("seconds", 0.0)
-                                               if (prev or {}).get("state") == "complete" else 0.0)
+        # Attempts count per start of the study: a run that failed twice before gets two
+        # more tries when the study is started again.
+        self.outcomes = {spec.name: Outcome(spec.name) for spec in study.runs}
         self.data = {"kind": study.kind, "preset": study.preset, "backend": backend,
                      "runs": {s.name: s.describe() for s in study.runs}}
         self.save()

@@ -196,16 +196,25 @@ def report(study_dir: Path, title: str, timings: dict | None = None) -> str:
     from asmq.services.recording.segments import segment_paths
     from asmq.services.recording.verify import check
     from asmq.services.tools import figures
+    from asmq.services.tools.study.local import read_status
 
     rec_dir = study_dir / "recordings"
     recordings = sorted(p for p in rec_dir.glob("*.mcap") if ".part" not in p.name)
+    planned = read_status(study_dir).get("runs", {})
     recs, unreadable = [], []
     for path in recordings:
         try:
             rec = read_recording(segment_paths(path))
-            problems = check(rec).problems
+            checked = check(rec)
         except RecordingError as exc:
             problems = [str(exc)]
+        else:
+            problems = list(checked.problems)
+            if checked.interrupted:
+                problems.append("the run was interrupted")
+            wanted = planned.get(path.stem, {}).get("episodes")
+            if wanted is not None and checked.episodes != wanted:
+                problems.append(f"{checked.episodes} of {wanted} episodes")
         if problems:
             unreadable.append((path.stem, problems))
         else:
