@@ -56,6 +56,8 @@ def ray_head():
     temp = Path(tempfile.mkdtemp(prefix="asmq-ray-", dir="/tmp"))  # short: socket paths
     port = free_port()
     env = os.environ | RAY_ENV
+    scratch = Path(tempfile.gettempdir(), "asmq-study")
+    before = set(scratch.iterdir()) if scratch.is_dir() else set()
     log = open(temp / "head.log", "w")
     head = subprocess.Popen(
         [str(RAY), "start", "--head", "--block", "--node-ip-address", "127.0.0.1",
@@ -83,6 +85,8 @@ def ray_head():
         head.wait(30)
         log.close()
         shutil.rmtree(temp, ignore_errors=True)
+        for folder in (set(scratch.iterdir()) if scratch.is_dir() else set()) - before:
+            shutil.rmtree(folder, ignore_errors=True)  # the workers' folders of these studies
 
 
 def asmq_ray(*args, env, timeout=600):
