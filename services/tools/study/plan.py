@@ -26,6 +26,17 @@ OWN_FIELDS = {"seed": "--seeds", "dataset_seed": "--worlds", "episodes": "--epis
               "learner.algo": "--learners"}
 
 
+# The paper study's one-seed variants (learner, name part, setting, what it is): the other
+# readings of Algorithm 4 for asm, asm-bootstrap without its default extension, and the
+# step-cap question (claim 3) for the learner that converges.
+VARIANTS = (
+    ("asm", "all", "learner.step_two=all", "step two over all six actions (line 16)"),
+    ("asm", "perstep", "learner.exploration=per-step", "one exploration draw per step"),
+    ("asm-bootstrap", "untried0", "learner.untried=zero", "untried actions valued 0"),
+    ("asm-bootstrap", "cap5000", "env.max_steps=5000", "5000-step cap"),
+)
+
+
 @dataclass(frozen=True)
 class RunSpec:
     name: str
@@ -156,6 +167,11 @@ def plan(kind: str, seeds: int, episodes: int | None, slow_episodes: int | None,
             for world, seed in pairs():
                 study.runs.append(RunSpec(run_name(kind, algo, seed, world, point), algo, seed,
                                           n, preset, world=world, grid=point))
+    if kind == "paper":  # the readings and extensions of SPEC §4, one run each
+        for algo, variant, setting, note in VARIANTS:
+            if algo in learners:
+                study.runs.append(RunSpec(run_name(kind, algo, 0, variant=variant), algo, 0,
+                                          episodes, preset, ("--set", setting), note))
     if kind == "paper" and "asm" in learners:
         study.runs.append(RunSpec(run_name(kind, "asm", 0, variant="cap5000"), "asm", 0,
                                   episodes, preset, ("--set", "env.max_steps=5000"),

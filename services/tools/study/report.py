@@ -53,24 +53,29 @@ def summarize(rec) -> dict:
     tail = learning[-max(1, len(learning) // 10):]
     n_tasks = len((rec.dataset() or {}).get("tasks") or []) or config["farm"]["tasks"]
     first_all = next((s.episode for s in learning if s.tasks_completed >= n_tasks), None)
-    best_greedy = max(greedy, key=lambda s: (s.total_score, -s.total_steps), default=None)
+    t_star = learning[0].optimal_steps if learning else None
+    finished = [s for s in greedy if s.tasks_completed >= n_tasks]
     last_greedy = greedy[-1] if greedy else None
+
+    def ratio(s):  # SPEC §3: an episode is judged by steps / T*, once every task is done
+        return s.total_steps / t_star if s is not None and t_star and \
+            s.tasks_completed >= n_tasks else None
+
     return {
         "run": rec.run_id, "config": _flat(config),
         "algo": config["learner"]["algo"], "seed": config["seed"],
         "world": config.get("dataset_seed", 0),
         "cap": config["env"]["max_steps"], "similarity": config["learner"]["similarity"],
         "episodes": len(learning), "tasks": n_tasks,
-        "t_star": learning[0].optimal_steps if learning else None,
+        "t_star": t_star,
         "first_all_tasks": first_all,
-        "tail_score": statistics.fmean(s.total_score for s in tail) if tail else None,
         "tail_steps": statistics.fmean(s.total_steps for s in tail) if tail else None,
         "tail_average": statistics.fmean(s.average_score for s in tail) if tail else None,
         "tail_tasks": statistics.fmean(s.tasks_completed for s in tail) if tail else None,
-        "last_greedy_score": last_greedy.total_score if last_greedy else None,
-        "last_greedy_steps": last_greedy.total_steps if last_greedy else None,
-        "best_greedy_score": best_greedy.total_score if best_greedy else None,
-        "best_greedy_steps": best_greedy.total_steps if best_greedy else None,
+        "last_greedy_tasks": last_greedy.tasks_completed if last_greedy else None,
+        "last_greedy_ratio": ratio(last_greedy),
+        "best_greedy_ratio": min(ratio(s) for s in finished) if finished else None,
+        "first_greedy_all": finished[0].episode if finished else None,
     }
 
 
@@ -94,9 +99,9 @@ def _label(variant: tuple) -> str:
 
 HEADER = [
     "| learner | world | cap | runs | episodes | T* | first episode with all tasks | last "
-    "10%: total score | steps | average score | tasks | last greedy: score | steps | best "
-    "greedy: score | steps |",
-    "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    "10%: steps | average score | tasks | greedy: first with all tasks | last greedy: tasks "
+    "| steps / T* | best greedy steps / T* |",
+    "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
 ]
 
 
@@ -104,23 +109,29 @@ def _line(name: str, world: str, group: list[dict], failed: int, pooled: bool) -
     def values(key):
         return [r[key] for r in group if r[key] is not None]
 
-    firsts = [r["first_all_tasks"] for r in group]
-    if pooled:
-        reached = sorted(f for f in firsts if f is not None)
-        first = f"{len(reached)} of {len(firsts)} runs" + (
+    def firsts(key):
+        found = [r[key] for r in group]
+        if not pooled:
+            return ", ".join("never" if f is None else str(f) for f in found)
+        reached = sorted(f for f in found if f is not None)
+        return f"{len(reached)} of {len(found)} runs" + (
             f", median {statistics.median(reached):g}" if reached else "")
-        t_star = ", ".join(str(t) for t in sorted({r["t_star"] for r in group}))
-    else:
-        first = ", ".join("never" if f is None else str(f) for f in firsts)
-        t_star = group[0]["t_star"]
+
+    def ratio(key):  # mean over the runs whose greedy episode finished, and how many did
+        got = values(key)
+        return "-" if not got else _mean_sd(got, 3) + (
+            f" ({len(got)} of {len(group)} runs)" if len(got) < len(group) else "")
+
+    t_star = (", ".join(str(t) for t in sorted({r["t_star"] for r in group})) if pooled
+              else group[0]["t_star"])
     seeds = f"{len(group)}" + (f" ({failed} not complete)" if failed else "")
     episodes = ", ".join(str(e) for e in sorted({r["episodes"] for r in group}))
     return (
         f"| {name} | {world} | {group[0]['cap']} | {seeds} | {episodes} | {t_star} "
-        f"| {first} | {_mean_sd(values('tail_score'), 0)} | {_mean_sd(values('tail_steps'), 0)} "
+        f"| {firsts('first_all_tasks')} | {_mean_sd(values('tail_steps'), 0)} "
         f"| {_mean_sd(values('tail_average'), 3)} | {_mean_sd(values('tail_tasks'), 1)} "
-        f"| {_mean_sd(values('last_greedy_score'), 0)} | {_mean_sd(values('last_greedy_steps'), 0)} "
-        f"| {_mean_sd(values('best_greedy_score'), 0)} | {_mean_sd(values('best_greedy_steps'), 0)} |"
+        f"| {firsts('first_greedy_all')} | {_mean_sd(values('last_greedy_tasks'), 1)} "
+        f"| {ratio('last_greedy_ratio')} | {ratio('best_greedy_ratio')} |"
     )
 
 
@@ -164,7 +175,7 @@ def results_table(rows: list[dict], failures: list[dict] = ()) -> str:
 
 
 def _empty(name: str, world: int, failed: int) -> str:
-    return f"| {name} | {world} | - | 0 ({failed} not complete) |" + " - |" * 11
+    return f"| {name} | {world} | - | 0 ({failed} not complete) |" + " - |" * 10
 
 
 def _failures(study_dir: Path, complete: set[str]) -> list[dict]:
@@ -240,8 +251,9 @@ def report(study_dir: Path, title: str, timings: dict | None = None) -> str:
         "computed from those recordings by `asmq study --report-only`. Means ± standard "
         "deviation over seeds, per world (the task generator's `dataset_seed`) and pooled "
         "over worlds; 'last 10%' is the mean over the last tenth of the learning "
-        "episodes; greedy episodes are frozen policies (no exploration, no learning). An "
-        "optimal episode has total score = total steps = T* and average score 1.0.",
+        "episodes; greedy episodes are frozen policies (no exploration, no learning), judged "
+        "as SPEC §3 says: the tasks they finish and, once they finish all, their steps / T* "
+        "(1.000 is optimal). Total scores are not compared with T*: TS is unbounded.",
         "",
         results_table(rows, failures),
         "",
