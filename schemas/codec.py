@@ -6,15 +6,23 @@ varints for `sint32`, one byte each for `bool`. So a column is encoded here in o
 (numpy for floats and bools, a compiled varint loop for integers) and the block message is
 the protobuf-serialised scalar header followed by those column fields: the result is an
 ordinary `asmq.v1.StepBlock` that any protobuf reader (Foxglove, Rerun, ours) parses.
-Decoding uses the protobuf library itself.
+
+Decoding is the same idea backwards, and this module holds the one wire decoder of the
+project: `decode_step_block` reads the columns straight off the wire (`Wire`: floats as raw
+little-endian float32, bools one byte each, integers packed varints, decoded vectorised)
+into `STEP_DTYPE` records, column by column from the field table `asmq.records.STEP_FIELDS`.
+Anything unexpected (an unpacked or repeated column, a bad length) falls back to the
+protobuf library, which also gives the error for a message that does not decode.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 
-from asmq.records import STEP_DTYPE, VARINT_FIELDS
+from asmq.records import STEP_DTYPE, STEP_FIELDS, VARINT_FIELDS
 from asmq.schemas import asmq_v1_pb2 as pb
 
 # The integer and bool columns, as packed varints (a packed bool is one byte 0/1, the same
@@ -102,26 +110,202 @@ def encode_step_block(records: np.ndarray, seq: int, episode: int, greedy: bool,
     ))
 
 
-def decode_step_block(payload: bytes) -> tuple[pb.StepBlock, np.ndarray]:
-    """The message and its steps as `STEP_DTYPE` records (episode and step filled in)."""
-    msg = pb.StepBlock.FromString(payload)
-    n = msg.steps
+class BlockHeader(NamedTuple):
+    """The scalar fields of a StepBlock (or an EvalStepBlock: `episode_done` False)."""
+
+    seq: int
+    episode: int
+    greedy: bool
+    first_step: int
+    steps: int
+    episode_done: bool = False
+
+
+# -- the wire decoder --------------------------------------------------------------------
+
+
+def _read_varint(data: bytes, pos: int, end: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        if pos >= end or shift > 63:
+            raise ValueError("truncated varint")
+        b = data[pos]
+        pos += 1
+        value |= (b & 0x7F) << shift
+        if b < 0x80:
+            return value, pos
+        shift += 7
+
+
+def packed_varints(raw: np.ndarray, n: int, zigzag: bool = False) -> np.ndarray:
+    """The n packed varints in `raw` (uint8) as int64, vectorised."""
+    if len(raw) == n:  # every value fits one byte (the usual case)
+        if n and raw.max() >= 0x80:
+            raise ValueError("bad varints")
+        u = raw.astype(np.uint64)
+    else:
+        ends = np.flatnonzero(raw < 0x80)
+        if len(ends) != n or n == 0 or ends[-1] != len(raw) - 1:
+            raise ValueError("bad varints")
+        starts = np.empty(n, dtype=np.int64)
+        starts[0] = 0
+        starts[1:] = ends[:-1] + 1
+        lengths = ends - starts + 1
+        if lengths.max() > 10:
+            raise ValueError("bad varints")
+        within = np.arange(len(raw)) - np.repeat(starts, lengths)
+        parts = (raw & 0x7F).astype(np.uint64) << (7 * within).astype(np.uint64)
+        u = np.add.reduceat(parts, starts)  # disjoint bits: the sum is their OR
+    if zigzag:
+        return (u >> np.uint64(1)).view(np.int64) ^ -(u & np.uint64(1)).view(np.int64)
+    # (a negative int32 is written as 64-bit two's complement: the int64 view is right)
+    return u.view(np.int64)
+
+
+class Wire:
+    """One message's top-level fields, read off the wire: varint scalars by number, and
+    where each length-delimited field lies. ValueError for anything it does not expect
+    (the caller then lets protobuf decode the message)."""
+
+    __slots__ = ("buf", "scalars", "fields")
+
+    def __init__(self, data: bytes):
+        self.buf = np.frombuffer(data, dtype=np.uint8)
+        self.scalars: dict[int, int] = {}
+        self.fields: dict[int, tuple[int, int]] = {}
+        pos, end = 0, len(data)
+        while pos < end:
+            tag = data[pos]  # one byte for the fields up to 15, the usual case
+            if tag < 0x80:
+                pos += 1
+            else:
+                tag, pos = _read_varint(data, pos, end)
+            number, wire = tag >> 3, tag & 7
+            if number in self.scalars or number in self.fields:
+                raise ValueError("a field occurs twice")
+            if wire == 0:
+                self.scalars[number], pos = _read_varint(data, pos, end)
+            elif wire == 2:
+                length, pos = _read_varint(data, pos, end)
+                if pos + length > end:
+                    raise ValueError("truncated field")
+                self.fields[number] = (pos, length)
+                pos += length
+            else:  # an unpacked float column, or something this reader does not know
+                raise ValueError("unexpected wire type")
+
+    def ints(self, number: int, n: int, zigzag: bool = False) -> np.ndarray:
+        return packed_varints(self.raw(number, None, n), n, zigzag)
+
+    def bools(self, number: int, n: int) -> np.ndarray:
+        raw = self.raw(number, n, n)
+        if n and raw.max() > 1:
+            raise ValueError(f"field {number} is not packed bools")
+        return raw.view(bool)
+
+    def floats(self, number: int, n: int) -> np.ndarray:
+        """A read-only float32 view of the message's bytes."""
+        return self.raw(number, 4 * n, n).view("<f4")
+
+    def raw(self, number: int, size: int | None, n: int) -> np.ndarray:
+        where = self.fields.get(number)
+        if where is None:
+            if n:
+                raise ValueError(f"field {number} missing")
+            return np.zeros(0, dtype=np.uint8)
+        start, length = where
+        if size is not None and length != size:
+            raise ValueError(f"field {number} holds {length} bytes, not {size}")
+        return self.buf[start : start + length]
+
+
+# (record field, field number, kind) of every StepBlock column, from the field table
+_STEP_WIRE = tuple((f.name, _FIELD_NUMBER[f.name], f.wire, f.width)
+                   for f in STEP_FIELDS if f.column)
+_HEADER = {name: _FIELD_NUMBER[name]
+           for name in ("seq", "episode", "greedy", "first_step", "steps", "episode_done")}
+_TABLED = _FIELD_NUMBER["tabled"]
+
+
+def _header(scalars: dict[int, int], numbers: dict[str, int]) -> BlockHeader:
+    get = scalars.get
+    return BlockHeader(get(numbers["seq"], 0), get(numbers["episode"], 0),
+                       bool(get(numbers["greedy"], 0)), get(numbers["first_step"], 0),
+                       get(numbers["steps"], 0), bool(get(numbers.get("episode_done", -1), 0)))
+
+
+def _fill_records(header: BlockHeader) -> np.ndarray:
+    n = header.steps
     records = np.zeros(n, dtype=STEP_DTYPE)
-    records["episode"] = msg.episode
-    records["step"] = np.arange(msg.first_step, msg.first_step + n)
-    for name, proto, _ in STEP_COLUMNS:
-        column = getattr(msg, proto)
-        if len(column) != n:
-            raise ValueError(f"step block {msg.seq}: column {proto} has {len(column)} values, "
-                             f"expected {n}")
-        records[name] = column
-    records["q"] = np.array(msg.q, dtype=np.float32).reshape(n, 6)
+    records["episode"] = header.episode
+    records["step"] = np.arange(header.first_step, header.first_step + n)
+    return records
+
+
+def _decode_fast(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
+    w = Wire(payload)
+    header = _header(w.scalars, _HEADER)
+    n = header.steps
+    records = _fill_records(header)
+    tabled = w.bools(_TABLED, n)
+    k = int(tabled.sum())
+    for name, number, wire, width in _STEP_WIRE:
+        if wire == "bool":
+            records[name] = w.bools(number, n)
+        elif wire in ("int32", "uint32", "sint32"):
+            records[name] = w.ints(number, n, zigzag=wire == "sint32")
+        elif wire == "float":
+            records[name] = w.floats(number, width * n).reshape(n, width)
+        elif wire == "tabled-float":
+            values = w.floats(number, width * k).reshape(k, width)
+            column = records[name]
+            column[:] = np.nan
+            column[tabled] = values
+        else:
+            raise ValueError(f"unknown wire kind {wire}")
+    return header, records
+
+
+def _decode_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
+    msg = pb.StepBlock.FromString(payload)
+    header = BlockHeader(msg.seq, msg.episode, msg.greedy, msg.first_step, msg.steps,
+                         msg.episode_done)
+    n = msg.steps
+    records = _fill_records(header)
     tabled = np.array(msg.tabled, dtype=bool)
-    records["t1"] = np.nan
-    records["t2"] = np.nan
-    records["t1"][tabled] = np.array(msg.t1, dtype=np.float32).reshape(-1, 6)
-    records["t2"][tabled] = np.array(msg.t2, dtype=np.float32).reshape(-1, 6)
-    return msg, records
+    if len(tabled) != n:
+        raise ValueError(f"step block {msg.seq}: column tabled has {len(tabled)} values, "
+                         f"expected {n}")
+    k = int(tabled.sum())
+    for name, _, wire, width in _STEP_WIRE:
+        values = np.array(getattr(msg, name))
+        rows = k if wire == "tabled-float" else n
+        if len(values) != rows * width:
+            raise ValueError(f"step block {msg.seq}: column {name} has {len(values)} values, "
+                             f"expected {rows * width}")
+        if width > 1:
+            values = values.astype(np.float32).reshape(rows, width)
+        if wire == "tabled-float":
+            records[name] = np.nan
+            records[name][tabled] = values
+        else:
+            records[name] = values
+    return header, records
+
+
+def decode_step_block(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
+    """The block's header and its steps as `STEP_DTYPE` records (episode and step filled
+    in; t1/t2 NaN where no table was built). ValueError if it does not decode."""
+    try:
+        return _decode_fast(payload)
+    except ValueError:
+        pass
+    try:
+        return _decode_protobuf(payload)
+    except ValueError:
+        raise
+    except Exception as exc:  # google.protobuf.message.DecodeError
+        raise ValueError(f"a step block does not decode ({exc})") from None
 
 
 def encode_eval_block(seq: int, episode: int, greedy: bool, first_step: int,
@@ -139,3 +323,25 @@ _EVAL_ZIGZAG = np.array([True, False, False])
 
 def decode_eval_block(payload: bytes) -> pb.EvalStepBlock:
     return pb.EvalStepBlock.FromString(payload)
+
+
+def decode_eval_columns(payload: bytes) -> tuple[BlockHeader, np.ndarray, np.ndarray]:
+    """(header, E(s, a), optimal mask) of one EvalStepBlock, both int64, read off the
+    wire. ValueError if it does not decode or its columns do not hold `steps` values."""
+    try:
+        w = Wire(payload)
+        header = _header(w.scalars, _EVAL_FIELDS)
+        n = header.steps
+        return (header, w.ints(_EVAL_FIELDS["score"], n, zigzag=True),
+                w.ints(_EVAL_FIELDS["optimal_mask"], n))
+    except ValueError:
+        pass
+    try:
+        e = pb.EvalStepBlock.FromString(payload)
+    except Exception as exc:
+        raise ValueError(f"an eval block does not decode ({exc})") from None
+    if len(e.score) != e.steps or len(e.optimal_mask) != e.steps:
+        raise ValueError(f"eval block {e.seq}: its columns do not hold {e.steps} steps")
+    header = BlockHeader(e.seq, e.episode, e.greedy, e.first_step, e.steps)
+    return (header, np.array(e.score, dtype=np.int64),
+            np.array(e.optimal_mask, dtype=np.int64))

@@ -20,11 +20,13 @@ RERUN = Path(sys.executable).parent / "rerun"
 ASMQ = [sys.executable, "-c", "import sys; from asmq.services.cli import main; sys.exit(main())"]
 SMALL = ["--preset", "small", "--set", "env.max_steps=500", "--greedy-every", "2", "--quiet"]
 
-PER_EPISODE = [f"episodes/{name}" for _, name, _ in replay.SCORE_SERIES + replay.LEARNER_SERIES]
-GREEDY = [f"greedy/{name}" for name in replay.GREEDY_SERIES]
+PER_EPISODE = replay.PER_EPISODE
+GREEDY = replay.PER_GREEDY
 MAP = ["map/base", "map/fields", "map/task", "map/path", "map/sprays", "map/recharges",
-       "map/greedy_path", "map/uav"]
-PER_STEP = ["steps/q", "steps/t1", "steps/t2", "steps/flags", "steps/score"]
+       "map/greedy_path", "map/uav", "map/trail", "map/acts"]
+PER_STEP = ["steps/q", "steps/t1", "steps/t2", "steps/q_scale", "steps/optimal",
+            "steps/taken", "steps/flags", "steps/score", "steps/sets"]
+STRIDE = replay.layout.STRIDE
 
 
 def asmq(*args, check=True):
@@ -146,15 +148,31 @@ def test_rows_match_the_recording(alpha_rrd, runs):
     assert np.array_equal(scalars(score)[order], expected)
     flags = rows[f"{base}/steps/flags"]
     values = scalars(flags)
-    assert values.shape == (total, 3) and set(np.unique(values)) <= {0.0, 1.0}
+    lanes = dict((name, lane) for name, lane in replay.layout.FLAG_LANES)
+    assert values.shape == (total, len(lanes))
     records = rec.step_records()
     values = values[np.argsort(column(flags, "step"))]
-    assert np.array_equal(values[:, 0], records["guided"])
-    assert np.array_equal(values[:, 1], records["random"])
+    height = replay.layout.FLAG_HEIGHT
+
+    def flag(name):
+        i = [n for n, _ in replay.layout.FLAG_LANES].index(name)
+        return np.round((values[:, i] - lanes[name]) / height, 6)
+
+    assert np.array_equal(flag("guided"), records["guided"])
+    assert np.array_equal(flag("random"), records["random"])
+    assert np.array_equal(flag("tabled"), ~np.isnan(records["t1"][:, 0]))
     masks = np.concatenate([np.array(e.optimal_mask) for e in evals])
-    assert np.array_equal(values[:, 2], (masks >> records["action"].astype(int)) & 1)
-    episode_step = column(flags, "episode_step")[np.argsort(column(flags, "step"))]
-    assert np.array_equal(episode_step, records["step"])
+    assert np.allclose(flag("a in Π*"), (masks >> records["action"].astype(int)) & 1)
+    # episode_step: one episode's steps after another's, greedy ones half a stride on
+    order = np.argsort(column(flags, "step"))
+    episode_step = column(flags, "episode_step")[order]
+    greedy = np.concatenate([np.full(b.steps, b.greedy) for b in rec.steps])
+    assert np.array_equal(episode_step, records["episode"].astype(np.int64) * STRIDE
+                          + greedy * (STRIDE // 2) + records["step"])
+    sets = scalars(rows[f"{base}/steps/sets"])[order]
+    tabled = ~np.isnan(records["t1"][:, 0])
+    assert np.array_equal(sets[tabled, 0], records["ene_size"][tabled])
+    assert np.isnan(sets[~tabled]).all()
 
     # per episode: one row per scored learning episode, on the episode timeline
     learning = [s for s in rec.scores if not s.greedy]
@@ -177,11 +195,21 @@ def test_rows_match_the_recording(alpha_rrd, runs):
     tasks = rec.dataset()["tasks"]
     assert [tuple(p) for p in fields] == [(t["right"], -t["forward"]) for t in tasks]
 
-    # bar charts: Q(s, .) rows where the chart changes, T1/T2 on the tabled steps
+    # the action values: Q(s, .) rows where they change, six arrows or none (Q all zero)
     q = rows[f"{base}/steps/q"]
     assert column(q, "step").max() < total
-    values = q[0].column("BarChart:values").to_pylist()[0][0]
-    assert values["shape"] == [6]
+    counts = {len(r) for b in q for r in b.column("Arrows2D:vectors").to_pylist()}
+    assert counts <= {0, 6}
+    t1 = rows[f"{base}/steps/t1"]
+    t1_steps = set(column(t1, "step").tolist())
+    tabled_steps = set(np.flatnonzero(tabled).tolist())
+    # a row on the first tabled step of each run of tabled steps, and an empty one after
+    assert min(tabled_steps, default=0) in t1_steps or not tabled_steps
+    # Π*: one mark per optimal action where the set changes
+    optimal = rows[f"{base}/steps/optimal"]
+    marks = [len(r) for b in optimal for r in b.column("Points2D:positions").to_pylist()]
+    at = column(optimal, "step")
+    assert marks == [bin(int(m)).count("1") for m in masks[at]]
 
 
 def test_the_blueprint_names_the_views(alpha_rrd):
@@ -195,8 +223,8 @@ def test_the_blueprint_names_the_views(alpha_rrd):
         for field in batch.schema.names:
             if field.endswith("display_name"):
                 names += [v for row in batch.column(field).to_pylist() for v in (row or [])]
-    for view in ("Total score E per episode", "History tree size", "alpha: field map",
-                 "alpha: Q(s, ·) f b l r p e", "alpha: T1 (S_ene)", "alpha: T2 (S_pos)"):
+    for view in ("total score E", "history tree nodes", "map · alpha",
+                 "Q · T1 · T2 over f b l r p e · alpha", "E(s,a) · alpha"):
         assert view in names, (view, names)
 
 
@@ -308,53 +336,6 @@ def test_spawn_and_serve_web_are_exclusive(runs):
     assert result.returncode == 2
 
 
-# -- the wire decoder -------------------------------------------------------------------------
-
-
-def test_wire_decoder_matches_protobuf():
-    """Replay reads the columns straight off the wire; protobuf itself is the reference,
-    multi-byte varints, negative numbers and zigzag included."""
-    rng = np.random.default_rng(1)
-    n = 257
-    m = pb.StepBlock(seq=300, episode=129, steps=n, first_step=4096, greedy=True,
-                     episode_done=True)
-    m.action.extend(rng.integers(0, 6, n).tolist())
-    for name in ("x", "y", "task"):
-        getattr(m, name).extend(rng.integers(0, 2**32, n).tolist())
-    m.node.extend(rng.integers(-1, 2**31, n).tolist())
-    m.reward.extend(rng.integers(-1, 2, n).tolist())
-    for name in ("guided", "random"):
-        getattr(m, name).extend(rng.integers(0, 2, n).astype(bool).tolist())
-    tabled = rng.integers(0, 2, n).astype(bool)
-    m.tabled.extend(tabled.tolist())
-    m.q.extend(rng.normal(size=6 * n).tolist())
-    m.t1.extend(rng.normal(size=6 * int(tabled.sum())).tolist())
-    m.t2.extend(rng.normal(size=6 * int(tabled.sum())).tolist())
-    data = m.SerializeToString()
-    replay._Wire(data)  # the fast path reads it (no fallback)
-    block = replay.decode_block(data)
-    assert (block.seq, block.episode, block.first_step, block.greedy, block.done) == (
-        300, 129, 4096, True, True)
-    for name in ("action", "x", "y", "task", "guided", "random", "tabled"):
-        assert np.array_equal(getattr(block, name), np.array(getattr(m, name))), name
-    assert np.array_equal(block.q, np.array(m.q, dtype=np.float32).reshape(n, 6))
-    assert np.array_equal(block.t1, np.array(m.t1, dtype=np.float32).reshape(-1, 6))
-    e = pb.EvalStepBlock(seq=300, steps=n)
-    e.score.extend(rng.integers(-2**31, 2**31, n).tolist())
-    e.optimal_mask.extend(rng.integers(0, 64, n).tolist())
-    seq, steps, score, mask = replay.decode_eval(e.SerializeToString())
-    assert (seq, steps) == (300, n)
-    assert np.array_equal(score, np.array(e.score)) and np.array_equal(mask,
-                                                                       np.array(e.optimal_mask))
-    # a block with no steps, and the fallback for a malformed one
-    empty = replay.decode_block(pb.StepBlock(seq=1).SerializeToString())
-    assert empty.steps == 0 and empty.seq == 1
-    from asmq.services.recording.errors import RecordingError
-
-    with pytest.raises(RecordingError):
-        replay.decode_block(data[:-3])
-
-
 def test_spawn_and_serve_web_bind_loopback_only(runs, tmp_path, monkeypatch, capsys):
     """The viewer and the web server get 127.0.0.1 and the written file (the processes
     themselves are stand-ins here: no display, and no port left open by a test)."""
@@ -371,7 +352,7 @@ def test_spawn_and_serve_web_bind_loopback_only(runs, tmp_path, monkeypatch, cap
         def wait(self, timeout=None):
             return 0
 
-    monkeypatch.setattr(replay.subprocess, "Popen", FakeProcess)
+    monkeypatch.setattr(replay.serve.subprocess, "Popen", FakeProcess)
     out = tmp_path / "view.rrd"
     assert main(["replay", str(runs[0]), "-o", str(out), "--steps", "none", "--spawn"]) == 0
     assert out.is_file()

@@ -112,3 +112,54 @@ def test_partial_views_use_the_full_messages_field_numbers():
             twin = full.DESCRIPTOR.fields_by_name[name]
             assert (field.number, field.type, field.is_repeated) == (twin.number, twin.type, twin.is_repeated), (
                 f"{view.DESCRIPTOR.name}.{name}")
+
+
+def test_the_wire_decoder_matches_protobuf():
+    """decode_step_block reads the columns straight off the wire; protobuf itself is the
+    reference, multi-byte varints, negative numbers and zigzag included."""
+    import pytest
+
+    from asmq.records import STEP_FIELDS
+    from asmq.schemas.codec import Wire, decode_eval_columns
+
+    rng = np.random.default_rng(1)
+    n = 257
+    m = pb.StepBlock(seq=300, episode=129, steps=n, first_step=4096, greedy=True,
+                     episode_done=True)
+    for f in STEP_FIELDS:
+        if f.wire in ("uint32",):
+            getattr(m, f.name).extend(rng.integers(0, 2**15, n).tolist())
+        elif f.wire == "int32":
+            getattr(m, f.name).extend(rng.integers(-1, 2**31, n).tolist())
+        elif f.wire == "sint32":
+            getattr(m, f.name).extend(rng.integers(-1, 2, n).tolist())
+        elif f.wire == "bool":
+            getattr(m, f.name).extend(rng.integers(0, 2, n).astype(bool).tolist())
+    m.action[:] = rng.integers(0, 6, n).tolist()
+    tabled = rng.integers(0, 2, n).astype(bool)
+    m.tabled.extend(tabled.tolist())
+    m.q.extend(rng.normal(size=6 * n).tolist())
+    m.t1.extend(rng.normal(size=6 * int(tabled.sum())).tolist())
+    m.t2.extend(rng.normal(size=6 * int(tabled.sum())).tolist())
+    data = m.SerializeToString()
+    Wire(data)  # the fast path reads it (no fallback)
+    header, records = decode_step_block(data)
+    assert tuple(header) == (300, 129, True, 4096, n, True)
+    assert np.array_equal(records["step"], 4096 + np.arange(n))
+    for f in STEP_FIELDS:
+        if f.column and f.wire not in ("float", "tabled-float"):
+            assert np.array_equal(records[f.name], np.array(getattr(m, f.name))), f.name
+    assert np.array_equal(records["q"], np.array(m.q, dtype=np.float32).reshape(n, 6))
+    assert np.array_equal(records["t1"][tabled], np.array(m.t1, dtype=np.float32).reshape(-1, 6))
+    assert np.isnan(records["t2"][~tabled]).all()
+    e = pb.EvalStepBlock(seq=300, steps=n)
+    e.score.extend(rng.integers(-2**31, 2**31, n).tolist())
+    e.optimal_mask.extend(rng.integers(0, 64, n).tolist())
+    head, score, mask = decode_eval_columns(e.SerializeToString())
+    assert (head.seq, head.steps) == (300, n)
+    assert np.array_equal(score, np.array(e.score)) and np.array_equal(mask, e.optimal_mask)
+    # a block with no steps, and a malformed one
+    head, empty = decode_step_block(pb.StepBlock(seq=1).SerializeToString())
+    assert len(empty) == 0 and head.seq == 1
+    with pytest.raises(ValueError):
+        decode_step_block(data[:-3])

@@ -7,8 +7,11 @@ on (`effective_blocks`): the rule that verify, replay and figures share.
 
 from __future__ import annotations
 
+import math
 import re
+from collections.abc import Iterable
 from pathlib import Path
+from typing import Protocol, TypeVar
 
 SEGMENT_NAME = re.compile(r"^(?P<run>.+?)(?:\.part(?P<n>\d+))?\.mcap$")
 
@@ -54,6 +57,36 @@ def recording_groups(files) -> list[list[Path]]:
             seen.add(key)
             groups.append(paths)
     return groups
+
+
+class _Block(Protocol):
+    segment: int  # the file's position in segment order
+    seq: int
+
+
+B = TypeVar("B", bound=_Block)
+
+
+def effective_blocks(blocks: Iterable[B], starts: list[int]) -> tuple[list[B], list[B], int]:
+    """The supersede rule: segment i contributes the blocks with seq in [its start_seq,
+    segment i + 1's start_seq); a later segment supersedes an earlier one from its
+    `start_seq` on. `starts` holds each segment's start_seq, in segment order.
+
+    Returns (kept, stray, superseded): the blocks that count, in the order given; the
+    blocks before their own segment's start (a broken file); how many were superseded."""
+    kept: list[B] = []
+    stray: list[B] = []
+    superseded = 0
+    for b in blocks:
+        lo = starts[b.segment]
+        hi = starts[b.segment + 1] if b.segment + 1 < len(starts) else math.inf
+        if b.seq < lo:
+            stray.append(b)
+        elif b.seq >= hi:
+            superseded += 1
+        else:
+            kept.append(b)
+    return kept, stray, superseded
 
 
 def glob_escape(text: str) -> str:

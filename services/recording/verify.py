@@ -15,13 +15,16 @@ Exit status: 0 complete (`ok: ...`), 1 something missing (one line per problem),
 
 from __future__ import annotations
 
-import math
 from collections import defaultdict
 from dataclasses import dataclass, field
 
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.reader import BlockInfo, Recording, read_recording
-from asmq.services.recording.segments import recording_groups, segment_file_name
+from asmq.services.recording.segments import (
+    effective_blocks,
+    recording_groups,
+    segment_file_name,
+)
 
 MAX_LISTED = 8
 
@@ -91,21 +94,6 @@ class Report:
         return text
 
 
-def _effective(blocks: list[BlockInfo], starts: list[int]):
-    """The blocks each segment contributes: seq in [its start_seq, the next one's)."""
-    kept, stray, superseded = [], [], 0
-    for b in blocks:
-        lo = starts[b.segment]
-        hi = starts[b.segment + 1] if b.segment + 1 < len(starts) else math.inf
-        if b.seq < lo:
-            stray.append(b)
-        elif b.seq >= hi:
-            superseded += 1
-        else:
-            kept.append(b)
-    return kept, stray, superseded
-
-
 def check(rec: Recording) -> Report:
     files = rec.files
     configs = [f.config for f in files]
@@ -151,7 +139,7 @@ def check(rec: Recording) -> Report:
     report.interrupted = bool(end is not None and end.interrupted)
 
     # -- step blocks --------------------------------------------------------------------
-    steps, stray, report.superseded = _effective(rec.steps, starts)
+    steps, stray, report.superseded = effective_blocks(rec.steps, starts)
     if stray:
         problems.append(
             f"step blocks before their segment's start_seq: "
@@ -183,7 +171,7 @@ def check(rec: Recording) -> Report:
         problems.append(f"{report.steps:,} steps recorded, the end message says {end.steps:,}")
 
     # -- eval blocks --------------------------------------------------------------------
-    evals, stray_evals, _ = _effective(rec.eval_steps, starts)
+    evals, stray_evals, _ = effective_blocks(rec.eval_steps, starts)
     if stray_evals:
         problems.append(
             f"eval blocks before their segment's start_seq: "

@@ -1,0 +1,68 @@
+"""The per-episode curves: the evaluator's scores and the learner's summaries.
+
+One row per episode on every timeline: `episode`, `step` (its first step) and
+`episode_step` (episode * stride, + stride / 2 for a greedy one), learning episodes under
+`episodes/`, greedy ones under `greedy/`. Rows are gathered and sent in chunks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from asmq.services.tools.replay import columns as col
+from asmq.services.tools.replay.layout import GREEDY_SERIES, LEARNER_SERIES, SCORE_SERIES
+
+CHUNK_ROWS = 4096  # rows per chunk of the per-episode series
+
+
+class EpisodeSeries:
+    def __init__(self, rr_rec, base: str, stride: int):
+        self.rec = rr_rec
+        self.base = base
+        self.stride = stride
+        # (subtree, entity) -> rows of (episode, first step, episode_step, value)
+        self.pending: dict[tuple[str, str], list[tuple[int, int, int, float]]] = {}
+        self.rows = 0
+        self.episodes: set[int] = set()
+        self.greedy_episodes = 0
+
+    def _add(self, subtree: str, name: str, episode: int, greedy: bool, first: int,
+             value: float) -> None:
+        at = episode * self.stride + (self.stride // 2 if greedy else 0)
+        self.pending.setdefault((subtree, name), []).append((episode, first, at, float(value)))
+        self.rows += 1
+
+    def score(self, msg, first_step: int) -> None:
+        """A pb.EpisodeScore."""
+        if msg.greedy:
+            self.greedy_episodes += 1
+            for attr in GREEDY_SERIES:
+                self._add("greedy", attr, msg.episode, True, first_step, getattr(msg, attr))
+        else:
+            self.episodes.add(msg.episode)
+            for attr, name, _ in SCORE_SERIES:
+                self._add("episodes", name, msg.episode, False, first_step, getattr(msg, attr))
+        if self.rows >= CHUNK_ROWS:
+            self.flush()
+
+    def learner(self, msg, first_step: int) -> None:
+        """A pb.LearnerEpisode (learning episodes only: a greedy one learns nothing)."""
+        if msg.greedy:
+            return
+        self.episodes.add(msg.episode)
+        for attr, name, _ in LEARNER_SERIES:
+            self._add("episodes", name, msg.episode, False, first_step, getattr(msg, attr))
+        if self.rows >= CHUNK_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        for (subtree, name), rows in self.pending.items():
+            if not rows:
+                continue
+            a = np.array(rows, dtype=np.float64)
+            self.rec.send_columns(
+                f"{self.base}/{subtree}/{name}",
+                col.timelines(episode=a[:, 0], step=a[:, 1], episode_step=a[:, 2]),
+                col.scalars(a[:, 3]), strict=True)
+        self.pending = {}
+        self.rows = 0

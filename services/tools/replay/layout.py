@@ -1,0 +1,160 @@
+"""The Rerun recording's shape: timelines, entity names, series, colours, run labels.
+
+Replay (`asmq replay`), the live view (`asmq watch --viewer / --rrd`) and the external
+loader (`rerun-loader-asmq`) write the same shape, so one blueprint fits all three.
+
+Timelines (int64 sequences; every scalar is float64, as `rerun rrd verify` wants):
+  `episode`       the episode number (a greedy episode k is the frozen policy after k
+                  learning episodes: it shares k with learning episode k)
+  `step`          the global step index across the run (every episode, greedy ones
+                  included, in block order); a per-episode row sits at its episode's first
+                  step
+  `episode_step`  one episode's steps, then the next one's: episode * STRIDE + step for a
+                  learning episode, + STRIDE / 2 for a greedy one. With STRIDE = 100000,
+                  read 1200042 as episode 12, step 42, and 1250042 as greedy episode 12,
+                  step 42. The per-episode curves sit at episode * STRIDE too, so on this
+                  one timeline (the one the viewer opens on) a click on an episode's point,
+                  then the arrow keys, walk that episode's steps.
+
+Entity tree, per run (`runs/{run}`; see `run_names`):
+  episodes/{...}   Scalars per learning episode (SCORE_SERIES, LEARNER_SERIES)
+  greedy/{...}     Scalars per greedy episode (GREEDY_SERIES)
+  map/base, map/fields                 Points2D, static: the base at the origin, each task's
+                                       field at (right, -forward), labelled by its index
+  map/task                             Points2D: the current task's field (per task change)
+  map/path, map/greedy_path            LineStrips2D per episode: the whole path (episode and
+                                       step timelines)
+  map/sprays, map/recharges, map/greedy_sprays, map/greedy_recharges   Points2D per episode
+  map/trail, map/greedy_trail          LineStrips2D per step that moved: the path so far
+                                       (the map shows the episode's rows up to the cursor)
+  map/acts                             Points2D per spray and recharge step, class = action
+  map/uav                              Points2D per step: the UAV, class = the action taken
+  values/*                             static: the action-value panel's axes and labels
+  steps/q, steps/t1, steps/t2          Arrows2D per step where the table changes (an empty
+                                       row where the table does not exist): the table's six
+                                       values over f b l r p e, scaled to the row's largest
+                                       |value|, which steps/{q,t1,t2}_scale labels
+  steps/optimal                        Points2D per step: Π*, one mark per optimal action
+  steps/taken                          Points2D per step: the action taken
+  steps/score                          Scalars per step: E(s, a)
+  steps/flags                          Scalars per step, one lane each: greedy episode,
+                                       guided, random, tabled, a in Π*
+  steps/sets                           Scalars per step: |S_ene|, |S_pos|
+
+The map is drawn with forward pointing up: 2-D views draw y downward, so positions are
+stored as (right, -forward).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+ACTIONS = ("f", "b", "l", "r", "p", "e")
+ACTION_NAMES = ("forward", "back", "left", "right", "spray", "recharge")
+
+STRIDE = 100_000  # episode_step = episode * STRIDE (+ STRIDE // 2 when greedy) + step
+STEP_WINDOW = 300  # steps the per-step plots show either side of the time cursor
+
+# one colour per run (the per-episode curves of several runs share their views)
+RUN_COLORS = (
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+)
+TABLE_COLORS = {"q": (66, 133, 244), "t1": (52, 168, 83), "t2": (251, 140, 0)}
+PATH_COLOR, GREEDY_PATH_COLOR = (66, 133, 244), (230, 81, 0)
+SPRAY_COLOR, RECHARGE_COLOR = (46, 160, 67), (220, 50, 50)
+OPTIMAL_COLOR = (255, 179, 0)
+ACTION_COLORS = ((33, 33, 33), (97, 97, 97), (123, 31, 162), (0, 137, 123), SPRAY_COLOR,
+                 RECHARGE_COLOR)
+
+# (field of the message, entity name, series label)
+SCORE_SERIES = (
+    ("total_score", "total_score", "total score"),
+    ("average_score", "average_score", "average score"),
+    ("total_steps", "total_steps", "steps"),
+    ("optimal_steps", "optimal_steps", "T*"),
+    ("tasks_completed", "tasks_completed", "tasks"),
+    ("crashes", "crashes", "crashes"),
+)
+LEARNER_SERIES = (
+    ("history_nodes", "history_nodes", "tree nodes"),
+    ("guided_steps", "guided_steps", "guided"),
+    ("random_steps", "random_steps", "random"),
+)
+GREEDY_SERIES = ("total_score", "average_score", "total_steps", "tasks_completed", "crashes")
+
+# the per-step flag lanes, top to bottom: (name, lane)
+FLAG_LANES = (("greedy", 4), ("guided", 3), ("random", 2), ("tabled", 1), ("a in Π*", 0))
+FLAG_HEIGHT = 0.7  # a flag that is set draws this far above its lane
+
+# the action-value panel: one band per table, top to bottom
+TABLES = ("q", "t1", "t2")
+TABLE_TITLES = {"q": "Q(s,·)", "t1": "T1 S_ene", "t2": "T2 S_pos"}
+BAND = 2.6  # band height, in the panel's units (an action is 1 wide)
+BAR = 1.0  # the largest |value| of a row draws this long
+MARK_ROWS = {"taken": -1.4, "optimal": -0.6}  # y of the rows of marks above the bands
+
+PER_EPISODE = [f"episodes/{name}" for _, name, _ in SCORE_SERIES + LEARNER_SERIES]
+PER_GREEDY = [f"greedy/{name}" for name in GREEDY_SERIES]
+MAP_ENTITIES = ["map/base", "map/fields", "map/task", "map/path", "map/sprays",
+                "map/recharges", "map/greedy_path", "map/greedy_sprays",
+                "map/greedy_recharges", "map/trail", "map/greedy_trail", "map/acts", "map/uav"]
+STEP_ENTITIES = ["steps/q", "steps/t1", "steps/t2", "steps/q_scale", "steps/t1_scale",
+                 "steps/t2_scale", "steps/optimal", "steps/taken", "steps/score",
+                 "steps/flags", "steps/sets"]
+
+
+def baseline(table: str) -> float:
+    """The y of a table's zero line in the action-value panel (y grows downward)."""
+    return TABLES.index(table) * BAND + BAND / 2
+
+
+def stride_for(max_steps: int) -> int:
+    """STRIDE, or a larger power of ten when an episode can be longer than STRIDE / 4
+    (the map's trail window, max_steps long, must not reach the episode before)."""
+    stride = STRIDE
+    while 4 * max_steps > stride:
+        stride *= 10
+    return stride
+
+
+def max_steps_of(config_json: str | None, default: int = 6000) -> int:
+    try:
+        return int(json.loads(config_json or "{}").get("env", {}).get("max_steps", default))
+    except (ValueError, AttributeError, TypeError):
+        return default
+
+
+def run_names(ids: list[str]) -> list[str]:
+    """Each run's name in the entity tree: its id, with anything but letters, digits and
+    `_.-` as `_`, and `-2`, `-3`, ... for a name taken already."""
+    names, used = [], set()
+    for run_id in ids:
+        name = re.sub(r"[^A-Za-z0-9_.-]", "_", run_id or "run")
+        k, candidate = 1, name
+        while candidate in used:
+            k += 1
+            candidate = f"{name}-{k}"
+        used.add(candidate)
+        names.append(candidate)
+    return names
+
+
+SHORT = 14  # characters of a run label in titles and legends
+
+
+def short_labels(names: list[str]) -> list[str]:
+    """Short, distinct run labels for panel titles and legends: the name when short,
+    else its head and tail (`asm-boo…1135`), else `run 1`, `run 2`, ..."""
+
+    def cut(name: str, head: int) -> str:
+        if len(name) <= SHORT:
+            return name
+        return name[:head] + "…" + name[len(name) - (SHORT - 1 - head):]
+
+    for head in (SHORT - 1, 8, 6, 4):
+        labels = [cut(n, head) for n in names]
+        if len(set(labels)) == len(labels):
+            return labels
+    return [f"run {i + 1}" for i in range(len(names))]

@@ -1,0 +1,189 @@
+"""The field map: the UAV per step, the path so far, the current field, each episode's path.
+
+Per step (on all three timelines): `map/uav` (the UAV, class = the action taken there),
+`map/trail` / `map/greedy_trail` (a segment per move: the map view shows the episode's
+segments up to the cursor, the path so far), `map/acts` (each spray and recharge).
+Per task change: `map/task`. Per episode (on `episode` and `step` only, so that they do
+not show the future of an episode on `episode_step`): the whole path, its sprays and its
+recharges, learning and greedy episodes in their own entities and colours.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from asmq.services.tools.replay import columns as col
+from asmq.services.tools.replay.rows import Rows
+from asmq.services.tools.replay.source import Block
+
+MAP_EPISODES = 256  # episodes per chunk of the per-episode paths and marks
+MAP_POINTS = 1 << 18  # ... or path points
+TASK_ROWS = 4096  # rows per chunk of the task marks
+
+
+def map_xy(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(right, -forward): forward is drawn up."""
+    xy = np.empty((len(x), 2), dtype=np.float32)
+    xy[:, 0] = x
+    xy[:, 1] = y
+    xy[:, 1] *= -1
+    return xy
+
+
+class StepMap:
+    """The map's per-step rows: the UAV, the trail, the sprays and recharges."""
+
+    def __init__(self, rr_rec, base: str, stride: int):
+        self.rec = rr_rec
+        self.base = base
+        self.stride = stride
+        self.last: tuple[tuple[int, bool], np.ndarray] | None = None  # episode, position
+
+    def send(self, rows: Rows) -> None:
+        send, base = self.rec.send_columns, self.base
+        x = rows.column("x").astype(np.int64)
+        y = rows.column("y").astype(np.int64)
+        action = rows.column("action").astype(np.int64)
+        xy = map_xy(x, y)
+        ones = np.ones(rows.n, dtype=np.int64)
+        send(f"{base}/map/uav", rows.times(), col.points(xy, ones, class_ids=action),
+             strict=True)
+        # the trail: a segment from each step's position to the next one's, where it moved
+        # by one cell (a jump back to the base is a recharge, a completed task or a crash)
+        prev = np.empty_like(xy)
+        prev[1:] = xy[:-1]
+        first_key = (int(rows.episode[0]), bool(rows.greedy[0]))
+        if self.last is not None and self.last[0] == first_key:
+            prev[0] = self.last[1]
+        else:
+            prev[0] = xy[0]
+        moved = np.abs(xy - prev).sum(axis=1) == 1
+        moved[1:] &= ~rows.new_episode[1:]  # no segment from one episode into the next
+        self.last = ((int(rows.episode[-1]), bool(rows.greedy[-1])), xy[-1].copy())
+        for greedy, name in ((False, "trail"), (True, "greedy_trail")):
+            at = np.flatnonzero(moved & (rows.greedy == greedy))
+            if len(at):
+                send(f"{base}/map/{name}", rows.times(at), col.segments(prev[at], xy[at]),
+                     strict=True)
+        at = np.flatnonzero((action == 4) | (action == 5))
+        if len(at):
+            send(f"{base}/map/acts", rows.times(at),
+                 col.points(xy[at], np.ones(len(at), dtype=np.int64), class_ids=action[at]),
+                 strict=True)
+
+
+class TaskMarks:
+    """`map/task`: the current task's field, one row wherever the task changes."""
+
+    def __init__(self, rr_rec, base: str, fields: np.ndarray, stride: int):
+        self.rec = rr_rec
+        self.base = base
+        self.fields = fields  # (tasks, 2): (right, -forward)
+        self.stride = stride
+        self.last: tuple[int, bool, int] | None = None
+        self.pending: list[tuple[int, int, int, int]] = []  # (step, episode, ep_step, task)
+
+    def add(self, block: Block) -> None:
+        task = block.records["task"].astype(np.int64)
+        if not len(task):
+            return
+        change = np.empty(len(task), dtype=bool)
+        change[1:] = task[1:] != task[:-1]
+        change[0] = self.last != (block.episode, block.greedy, int(task[0]))
+        offset = block.episode * self.stride + (self.stride // 2 if block.greedy else 0)
+        for i in np.flatnonzero(change):
+            self.pending.append((block.global_first + int(i), block.episode,
+                                 offset + block.first_step + int(i), int(task[i])))
+        self.last = (block.episode, block.greedy, int(task[-1]))
+        if len(self.pending) >= TASK_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.pending:
+            return
+        rows = np.array(self.pending, dtype=np.int64)
+        self.pending = []
+        tasks = rows[:, 3]
+        valid = tasks < len(self.fields)  # task == len(tasks): every task done, no field
+        xy = self.fields[tasks[valid]]
+        self.rec.send_columns(
+            f"{self.base}/map/task",
+            col.timelines(step=rows[:, 0], episode=rows[:, 1], episode_step=rows[:, 2]),
+            col.points(xy, valid.astype(np.int64)), strict=True)
+
+
+class EpisodePaths:
+    """Each episode's path, sprays and recharges; sent as columns, one row per episode,
+    every MAP_EPISODES episodes (or MAP_POINTS points)."""
+
+    def __init__(self, rr_rec, base: str):
+        self.rec = rr_rec
+        self.base = base
+        self.key: tuple[int, bool] | None = None
+        self.first = 0
+        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.done: dict[str, list[tuple]] = {"": [], "greedy_": []}
+        self.points = 0
+
+    def add(self, block: Block) -> None:
+        key = (block.episode, block.greedy)
+        if key != self.key:
+            self.end_episode()
+            self.key, self.first = key, block.global_first
+        r = block.records
+        self.parts.append((r["x"].astype(np.int64), r["y"].astype(np.int64),
+                           r["action"].astype(np.int64)))
+        if block.done:
+            self.end_episode()
+
+    def end_episode(self) -> None:
+        if self.key is None or not self.parts:
+            self.key, self.parts = None, []
+            return
+        (episode, greedy), parts = self.key, self.parts
+        self.key, self.parts = None, []
+        x, y, action = (np.concatenate([p[i] for p in parts]) for i in range(3))
+        # drop repeats (sprays, moves into a wall), break the path where it jumps to base
+        keep = np.ones(len(x), dtype=bool)
+        keep[1:] = (x[1:] != x[:-1]) | (y[1:] != y[:-1])
+        px, py = x[keep], y[keep]
+        starts = np.flatnonzero(np.abs(np.diff(px)) + np.abs(np.diff(py)) > 1) + 1
+        lengths = np.diff(np.concatenate(([0], starts, [len(px)])))
+        long = lengths > 1  # a strip of one point draws nothing
+        if not long.all():
+            drop = np.repeat(~long, lengths)
+            px, py, lengths = px[~drop], py[~drop], lengths[long]
+        span = int(max(x.max(initial=0), y.max(initial=0))) + 1
+        marks = []
+        for act in (4, 5):  # sprays, recharges: each place once
+            at = action == act
+            keys = np.unique(x[at] * span + y[at]) if at.any() else np.zeros(0, np.int64)
+            marks.append(map_xy(keys // span, keys % span))
+        self.done["greedy_" if greedy else ""].append(
+            (episode, self.first, map_xy(px, py), lengths, marks[0], marks[1]))
+        self.points += len(px)
+        if sum(len(v) for v in self.done.values()) >= MAP_EPISODES or self.points >= MAP_POINTS:
+            self.flush()
+
+    def flush(self) -> None:
+        for prefix, rows in self.done.items():
+            if not rows:
+                continue
+            times = col.timelines(episode=[r[0] for r in rows], step=[r[1] for r in rows])
+            xy = np.concatenate([r[2] for r in rows])
+            lengths = np.concatenate([r[3] for r in rows]).astype(np.int64)
+            per_row = np.array([len(r[3]) for r in rows], dtype=np.int64)
+            self.rec.send_columns(f"{self.base}/map/{prefix}path", times,
+                                  col.strips(xy, lengths, per_row), strict=True)
+            for i, name in ((4, "sprays"), (5, "recharges")):
+                self.rec.send_columns(
+                    f"{self.base}/map/{prefix}{name}", times,
+                    col.points(np.concatenate([r[i] for r in rows]),
+                               np.array([len(r[i]) for r in rows], dtype=np.int64)),
+                    strict=True)
+            rows.clear()
+        self.points = 0
+
+    def finish(self) -> None:
+        self.end_episode()
+        self.flush()

@@ -1,0 +1,92 @@
+"""Showing a recording: the native viewer, or the web viewer served on 127.0.0.1.
+
+The viewer's processes are `rerun` (the CLI of the installed rerun-sdk), always bound to
+127.0.0.1. `--serve-web` runs until Ctrl-C or SIGTERM, and stops its server either way,
+so that the ports are free again when the command returns.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from urllib.parse import quote
+
+DEFAULT_WEB_PORT = 9090
+
+
+def rerun_command() -> list[str]:
+    return [sys.executable, "-m", "rerun_cli"]
+
+
+def spawn_viewer(path: Path | None = None, quiet: bool = False) -> subprocess.Popen:
+    """The native viewer (its own gRPC server listens on 127.0.0.1 only)."""
+    cmd = [*rerun_command(), "--bind", "127.0.0.1"] + ([str(path)] if path else [])
+    viewer = subprocess.Popen(cmd, start_new_session=True, stdin=subprocess.DEVNULL)
+    if not quiet:
+        print(f"viewer started (pid {viewer.pid})")
+    return viewer
+
+
+def viewer_url(port: int) -> str:
+    grpc = quote(f"rerun+http://127.0.0.1:{port + 1}/proxy", safe="")
+    return f"http://127.0.0.1:{port}/?url={grpc}"
+
+
+def start_web_server(port: int, path: Path | None = None,
+                     memory_limit_mib: int = 1024) -> subprocess.Popen:
+    """`rerun --serve-web` on 127.0.0.1: the web viewer on `port`, gRPC on `port + 1`
+    (a live view connects there), showing `path` if given. It drops the oldest data
+    beyond its memory limit."""
+    cmd = [*rerun_command(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
+           str(port), "--port", str(port + 1), "--server-memory-limit",
+           f"{memory_limit_mib}MiB"] + ([str(path)] if path else [])
+    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, start_new_session=True)
+
+
+class Stopped(Exception):
+    """SIGTERM arrived."""
+
+
+def stop_server(server: subprocess.Popen) -> None:
+    server.terminate()
+    try:
+        server.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        server.kill()
+        server.wait(timeout=10)
+
+
+class on_sigterm:
+    """Within the block, SIGTERM raises `Stopped` (as Ctrl-C raises KeyboardInterrupt)."""
+
+    def __enter__(self):
+        def handler(*_):
+            raise Stopped()
+
+        try:
+            self.old = signal.signal(signal.SIGTERM, handler)
+        except ValueError:  # not the main thread
+            self.old = None
+        return self
+
+    def __exit__(self, *exc):
+        if self.old is not None:
+            signal.signal(signal.SIGTERM, self.old)
+        return False
+
+
+def serve_web(path: Path, port: int, quiet: bool = False) -> int:
+    """Serve `path` in the web viewer on 127.0.0.1:port (gRPC on port + 1) until Ctrl-C or
+    SIGTERM; the server is stopped either way."""
+    limit_mib = max(1024, 4 * (path.stat().st_size >> 20))
+    if not quiet:
+        print(f"web viewer: {viewer_url(port)} (Ctrl-C to stop)", flush=True)
+    with on_sigterm():
+        server = start_web_server(port, path, limit_mib)
+        try:
+            return server.wait()
+        except (KeyboardInterrupt, Stopped):
+            stop_server(server)
+            return 0

@@ -1,0 +1,158 @@
+"""Recordings -> a Rerun recording stream: `log_runs` (any sink), `replay` (an .rrd file).
+
+Everything is logged columnar (`send_columns`), block by block as the recording is read.
+Memory stays flat however long the run is: a chunk of per-step rows, one episode's path
+and a bounded backlog of the sink. `--steps` picks which episodes get per-step rows
+(`all`, `greedy`, `none`; `auto`, the default, is `all` up to AUTO_ALL_STEPS steps and
+`greedy` beyond: they are most of the file, about 60 bytes a step).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from asmq.services.recording.reader import Recording, read_recording
+from asmq.services.tools.replay.blueprint import build_blueprint
+from asmq.services.tools.replay.layout import (
+    RUN_COLORS,
+    max_steps_of,
+    run_names,
+    short_labels,
+    stride_for,
+)
+from asmq.services.tools.replay.runlog import RunLog
+from asmq.services.tools.replay.source import EpisodeRange, RunReader
+
+FLUSH_STEPS = 1 << 20  # per-step rows sent between two waits for the sink
+AUTO_ALL_STEPS = 2_000_000  # --steps auto: per-step rows for every episode up to this
+STEP_MODES = ("auto", "all", "greedy", "none")
+APPLICATION_ID = "asmq"
+
+
+@dataclass
+class Stats:
+    runs: list[str] = field(default_factory=list)
+    steps: int = 0  # steps read
+    step_rows: int = 0  # steps logged with per-step rows
+    episodes: int = 0
+    greedy_episodes: int = 0
+    truncated: list[Path] = field(default_factory=list)
+    seconds: float = 0.0
+    bytes: int = 0
+    modes: dict[str, str] = field(default_factory=dict)
+
+
+def step_mode(mode: str, total_steps: int) -> str:
+    if mode == "auto":
+        return "all" if total_steps <= AUTO_ALL_STEPS else "greedy"
+    return mode
+
+
+def run_layout(recordings: list[Recording]):
+    """(names, short labels, bases, datasets, stride, max_steps) of the runs."""
+    names = run_names([rec.run_id for rec in recordings])
+    labels = short_labels(names)
+    bases = [f"runs/{name}" for name in names]
+    datasets = [rec.dataset() for rec in recordings]
+    max_steps = max(max_steps_of(rec.configs[0].config_json if rec.configs else None)
+                    for rec in recordings)
+    return names, labels, bases, datasets, stride_for(max_steps), max_steps
+
+
+def blueprint_for(recordings: list[Recording]):
+    _, labels, bases, datasets, _, max_steps = run_layout(recordings)
+    return build_blueprint(list(zip(labels, bases)), datasets, max_steps=max_steps)
+
+
+def log_runs(rr_rec, recordings: list[Recording], steps: str = "auto",
+             episodes: EpisodeRange | None = None, progress: bool = False) -> Stats:
+    """Log each run under its own entity tree (`runs/{name}`) to `rr_rec`."""
+    stats = Stats()
+    names, labels, bases, datasets, stride, _ = run_layout(recordings)
+    readers = [RunReader(rec, episodes) for rec in recordings]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=sum(r.selected_steps for r in readers), unit=" steps",
+                   unit_scale=True, desc="replay", file=sys.stderr, mininterval=0.5,
+                   leave=False)
+    try:
+        rr_rec.send_recording_name("asmq: " + ", ".join(names))
+        for i, (reader, name, label, base, dataset) in enumerate(
+                zip(readers, names, labels, bases, datasets)):
+            stats.runs.append(name)
+            stats.truncated += reader.rec.truncated
+            mode = step_mode(steps, reader.selected_steps)
+            stats.modes[name] = mode
+            log = RunLog(rr_rec, base, label, RUN_COLORS[i % len(RUN_COLORS)], dataset,
+                         stride, per_step=mode != "none")
+            unflushed = 0
+            for block in reader.blocks():
+                with_steps = mode == "all" or (mode == "greedy" and block.greedy)
+                log.block(block, steps=with_steps)
+                if bar is not None:
+                    bar.update(block.steps)
+                if with_steps:
+                    unflushed += block.steps
+                    if unflushed >= FLUSH_STEPS:
+                        # wait for the sink now and then, so that what it has yet to write
+                        # stays bounded when it falls behind
+                        rr_rec.flush()
+                        unflushed = 0
+            for msg in reader.scores():
+                log.score(msg)
+            for msg in reader.learner_episodes():
+                log.learner(msg)
+            log.finish()
+            stats.steps += log.steps
+            stats.step_rows += log.step_rows
+            stats.episodes += log.episodes
+            stats.greedy_episodes += log.greedy_episodes
+    finally:
+        if bar is not None:
+            bar.close()
+    return stats
+
+
+def new_stream(recording_id: str | None = None, application_id: str = APPLICATION_ID):
+    import rerun as rr
+
+    rr_rec = rr.RecordingStream(application_id, recording_id=recording_id or str(uuid.uuid4()),
+                                send_properties=True)
+    rr_rec.set_log_time_enabled(False)
+    rr_rec.set_log_tick_enabled(False)
+    return rr_rec
+
+
+def replay(runs: list[list[Path]] | list[Recording], out: str | Path, steps: str = "auto",
+           recordings: list[Recording] | None = None, episodes: EpisodeRange | None = None,
+           progress: bool = False) -> Stats:
+    """Write the .rrd of some runs (each a list of segment paths). Returns the figures."""
+    started = time.perf_counter()
+    if recordings is None:
+        recordings = [r if isinstance(r, Recording) else read_recording(r) for r in runs]
+    out = Path(out)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.partial")
+    rr_rec = new_stream()
+    rr_rec.save(tmp, default_blueprint=blueprint_for(recordings))
+    try:
+        stats = log_runs(rr_rec, recordings, steps=steps, episodes=episodes,
+                         progress=progress)
+        rr_rec.flush()
+        rr_rec.disconnect()
+        os.replace(tmp, out)
+    except BaseException:
+        try:
+            rr_rec.disconnect()
+        finally:
+            tmp.unlink(missing_ok=True)
+        raise
+    stats.seconds = time.perf_counter() - started
+    stats.bytes = out.stat().st_size
+    return stats
