@@ -242,7 +242,7 @@ def _fill_records(header: BlockHeader) -> np.ndarray:
     return records
 
 
-def _decode_fast(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
+def _decode_fast(payload: bytes, fields=None) -> tuple[BlockHeader, np.ndarray]:
     w = Wire(payload)
     header = _header(w.scalars, _HEADER)
     n = header.steps
@@ -250,6 +250,8 @@ def _decode_fast(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
     tabled = w.bools(_TABLED, n)
     k = int(tabled.sum())
     for name, number, wire, width in _STEP_WIRE:
+        if fields is not None and name not in fields:
+            continue
         if wire == "bool":
             records[name] = w.bools(number, n)
         elif wire in ("int32", "uint32", "sint32"):
@@ -293,11 +295,12 @@ def _decode_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
     return header, records
 
 
-def decode_step_block(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
+def decode_step_block(payload: bytes, fields=None) -> tuple[BlockHeader, np.ndarray]:
     """The block's header and its steps as `STEP_DTYPE` records (episode and step filled
-    in; t1/t2 NaN where no table was built). ValueError if it does not decode."""
+    in; t1/t2 NaN where no table was built). `fields`: decode only these columns (the
+    others stay zero). ValueError if it does not decode."""
     try:
-        return _decode_fast(payload)
+        return _decode_fast(payload, fields)
     except ValueError:
         pass
     try:

@@ -22,10 +22,9 @@ SMALL = ["--preset", "small", "--set", "env.max_steps=500", "--greedy-every", "2
 
 PER_EPISODE = replay.PER_EPISODE
 GREEDY = replay.PER_GREEDY
-MAP = ["map/base", "map/fields", "map/task", "map/path", "map/sprays", "map/recharges",
-       "map/greedy_path", "map/uav", "map/trail", "map/acts"]
-PER_STEP = ["steps/q", "steps/t1", "steps/t2", "steps/q_scale", "steps/optimal",
-            "steps/taken", "steps/flags", "steps/score", "steps/sets"]
+MAP = replay.MAP_ENTITIES
+EPISODE_MAP = ["map/path", "map/sprays", "map/recharges"]  # episodes without per-step rows
+PER_STEP = replay.STEP_ENTITIES
 STRIDE = replay.layout.STRIDE
 
 
@@ -125,91 +124,95 @@ def test_rows_match_the_recording(alpha_rrd, runs):
     total = rec.total_steps
     evals = list(rec.iter_eval_blocks())
 
-    # only the three timelines, int64, on every temporal chunk
+    # int64 timelines: per-step rows on episode and episode_step, per-episode rows on all
     from rerun.chunk import RrdReader
 
     for chunk in RrdReader(alpha_rrd).stream():
         if chunk.is_static or str(chunk.entity_path).startswith("/__"):
             continue
         names = set(chunk.timeline_names)
-        assert {"episode", "step"} <= names <= {"episode", "step", "episode_step"}, (
+        assert {"episode", "episode_step"} <= names <= {"episode", "step", "episode_step"}, (
             chunk.entity_path, names)
         batch = chunk.to_record_batch()
         assert all(str(batch.schema.field(t).type) == "int64" for t in names)
-        if str(chunk.entity_path).startswith(f"{base}/steps/"):
-            assert "episode_step" in names
 
-    # per step: E(s, a) and the flags on every step, in step order on the global timeline
-    score = rows[f"{base}/steps/score"]
-    steps = column(score, "step")
-    assert steps.dtype == np.int64 and np.array_equal(np.sort(steps), np.arange(total))
-    order = np.argsort(steps)
-    expected = np.concatenate([np.array(e.score, dtype=float) for e in evals])
-    assert np.array_equal(scalars(score)[order], expected)
-    flags = rows[f"{base}/steps/flags"]
-    values = scalars(flags)
-    lanes = dict((name, lane) for name, lane in replay.layout.FLAG_LANES)
-    assert values.shape == (total, len(lanes))
+    # per step: the lanes and the UAV on every step, in block order on episode_step
+    state = rows[f"{base}/steps/state"]
+    at = column(state, "episode_step")
+    assert at.dtype == np.int64 and len(np.unique(at)) == total == len(at)
+    order = np.argsort(at)
     records = rec.step_records()
-    values = values[np.argsort(column(flags, "step"))]
-    height = replay.layout.FLAG_HEIGHT
+    greedy = np.concatenate([np.full(b.steps, b.greedy) for b in rec.steps])
+    origin = records["episode"].astype(np.int64) * STRIDE - greedy * (STRIDE // 2)
+    assert np.array_equal(at[order], origin + records["step"])
+    values = scalars(state)[order]
+    lanes = dict(replay.layout.FLAG_LANES)
+    assert values.shape == (total, len(lanes))
 
     def flag(name):
         i = [n for n, _ in replay.layout.FLAG_LANES].index(name)
-        return np.round((values[:, i] - lanes[name]) / height, 6)
+        return np.round((values[:, i] - lanes[name]) / replay.layout.FLAG_HEIGHT, 6)
 
+    assert np.array_equal(flag("greedy"), greedy)
     assert np.array_equal(flag("guided"), records["guided"])
     assert np.array_equal(flag("random"), records["random"])
-    assert np.array_equal(flag("tabled"), ~np.isnan(records["t1"][:, 0]))
-    masks = np.concatenate([np.array(e.optimal_mask) for e in evals])
-    assert np.allclose(flag("a in Π*"), (masks >> records["action"].astype(int)) & 1)
-    # episode_step: one episode's steps after another's, greedy ones half a stride on
-    order = np.argsort(column(flags, "step"))
-    episode_step = column(flags, "episode_step")[order]
-    greedy = np.concatenate([np.full(b.steps, b.greedy) for b in rec.steps])
-    assert np.array_equal(episode_step, records["episode"].astype(np.int64) * STRIDE
-                          + greedy * (STRIDE // 2) + records["step"])
-    sets = scalars(rows[f"{base}/steps/sets"])[order]
     tabled = ~np.isnan(records["t1"][:, 0])
-    assert np.array_equal(sets[tabled, 0], records["ene_size"][tabled])
-    assert np.isnan(sets[~tabled]).all()
+    assert np.array_equal(flag("tabled"), tabled)
+    expected = np.concatenate([np.array(e.score) for e in evals])
+    e_lane = values[:, list(lanes).index("E(s,a)")] - lanes["E(s,a)"]
+    levels = replay.layout.E_LEVELS
+    assert np.allclose(e_lane, [levels[int(v)] for v in expected])
+    positions = np.array([r[0] for b in state for r in b.column("Points2D:positions").to_pylist()])
+    assert np.array_equal(positions[order], np.stack([records["x"], -records["y"]], axis=1))
+    # the set sizes on every tabled step, with T1/T2
+    tables = rows[f"{base}/steps/tables"]
+    sets = [r for b in tables for r in b.column("Scalars:scalars").to_pylist()]
+    at_tables = column(tables, "episode_step")
+    with_sets = {t: v for t, v in zip(at_tables, sets) if v}
+    tabled_at = (origin + records["step"])[tabled]
+    assert sorted(with_sets) == sorted(tabled_at.tolist())
+    first = tabled_at[0] if len(tabled_at) else None
+    if first is not None:
+        i = int(np.flatnonzero(tabled)[0])
+        assert with_sets[first] == [records["ene_size"][i], records["pos_size"][i]]
+    arrows = [len(r) for b in tables for r in b.column("Arrows2D:vectors").to_pylist()]
+    assert set(arrows) <= {0, 12}
 
     # per episode: one row per scored learning episode, on the episode timeline
     learning = [s for s in rec.scores if not s.greedy]
     total_score = rows[f"{base}/episodes/total_score"]
     assert list(column(total_score, "episode")) == [s.episode for s in learning]
     assert list(scalars(total_score)) == [float(s.total_score) for s in learning]
-    greedy = [s for s in rec.scores if s.greedy]
-    assert greedy, "the fixture runs greedy episodes"
+    greedy_scores = [s for s in rec.scores if s.greedy]
+    assert greedy_scores, "the fixture runs greedy episodes"
     assert list(scalars(rows[f"{base}/greedy/total_score"])) == [float(s.total_score)
-                                                                 for s in greedy]
+                                                                 for s in greedy_scores]
     nodes = rows[f"{base}/episodes/history_nodes"]
     assert list(scalars(nodes)) == [float(e.history_nodes) for e in rec.episodes if not e.greedy]
     assert list(scalars(rows[f"{base}/episodes/optimal_steps"])) == [
         float(s.optimal_steps) for s in learning]
 
-    # the map: one path per episode, the fields of the dataset
-    paths = rows[f"{base}/map/path"]
-    assert sorted(column(paths, "episode")) == [s.episode for s in learning]
-    fields = read_rows(alpha_rrd, static=True)[f"{base}/map/fields"][0].column("Points2D:positions").to_pylist()[0]
+    # the map: the fields of the dataset; the trail, an arrow per move
+    fields = read_rows(alpha_rrd, static=True)[f"{base}/map/fields"][0].column(
+        "Points2D:positions").to_pylist()[0]
     tasks = rec.dataset()["tasks"]
     assert [tuple(p) for p in fields] == [(t["right"], -t["forward"]) for t in tasks]
+    trail = rows[f"{base}/map/trail"]
+    vectors = [v for b in trail for r in b.column("Arrows2D:vectors").to_pylist() for v in r]
+    assert vectors and all(abs(x) + abs(y) == 1 for x, y in vectors)
 
-    # the action values: Q(s, .) rows where they change, six arrows or none (Q all zero)
+    # Q(s, .): six arrows or none (Q all zero); Π*: one mark per optimal action, after the
+    # mark of the action taken
     q = rows[f"{base}/steps/q"]
-    assert column(q, "step").max() < total
-    counts = {len(r) for b in q for r in b.column("Arrows2D:vectors").to_pylist()}
-    assert counts <= {0, 6}
-    t1 = rows[f"{base}/steps/t1"]
-    t1_steps = set(column(t1, "step").tolist())
-    tabled_steps = set(np.flatnonzero(tabled).tolist())
-    # a row on the first tabled step of each run of tabled steps, and an empty one after
-    assert min(tabled_steps, default=0) in t1_steps or not tabled_steps
-    # Π*: one mark per optimal action where the set changes
-    optimal = rows[f"{base}/steps/optimal"]
-    marks = [len(r) for b in optimal for r in b.column("Points2D:positions").to_pylist()]
-    at = column(optimal, "step")
-    assert marks == [bin(int(m)).count("1") for m in masks[at]]
+    assert {len(r) for b in q for r in b.column("Arrows2D:vectors").to_pylist()} <= {0, 6}
+    marks = rows[f"{base}/steps/marks"]
+    masks = np.concatenate([np.array(e.optimal_mask) for e in evals])
+    where = {t: i for i, t in enumerate((origin + records["step"]).tolist())}
+    for t, row in zip(column(marks, "episode_step"),
+                      [r for b in marks for r in b.column("Points2D:class_ids").to_pylist()]):
+        i = where[int(t)]
+        assert row[0] == records["action"][i]
+        assert row[1:] == [6] * bin(int(masks[i])).count("1")
 
 
 def test_the_blueprint_names_the_views(alpha_rrd):
@@ -224,7 +227,7 @@ def test_the_blueprint_names_the_views(alpha_rrd):
             if field.endswith("display_name"):
                 names += [v for row in batch.column(field).to_pylist() for v in (row or [])]
     for view in ("total score E", "history tree nodes", "map · alpha",
-                 "Q · T1 · T2 over f b l r p e · alpha", "E(s,a) · alpha"):
+                 "Q · T1 · T2 over f b l r p e · alpha", "greedy guided random tabled E · alpha"):
         assert view in names, (view, names)
 
 
@@ -267,15 +270,15 @@ def test_steps_option(runs, tmp_path):
         sizes[mode] = out.stat().st_size
         entities, _, _ = rrd_stats(out)
         # the per-episode series and the map are always there
-        for name in PER_EPISODE + ["map/path", "map/fields"]:
-            assert f"/runs/alpha/{name}" in entities
+        for name in PER_EPISODE + ["map/fields"] + (EPISODE_MAP if mode != "all" else []):
+            assert f"/runs/alpha/{name}" in entities, (mode, name)
         has_steps = any(e.startswith("/runs/alpha/steps/") for e in entities)
         assert has_steps == (mode != "none"), mode
         if mode == "greedy":
             rows = read_rows(out)
             rec = read_recording(alpha)
             greedy_steps = sum(b.steps for b in rec.steps if b.greedy)
-            assert len(column(rows["/runs/alpha/steps/score"], "step")) == greedy_steps
+            assert len(column(rows["/runs/alpha/steps/state"], "episode")) == greedy_steps
     assert sizes["none"] < sizes["greedy"] < sizes["all"]
 
 
@@ -292,9 +295,9 @@ def test_resumed_run_reads_every_segment(tmp_path):
     learning = sorted({s.episode for s in rec.scores if not s.greedy})
     assert learning == [0, 1, 2, 3]
     assert sorted(set(column(rows["/runs/seg/episodes/total_score"], "episode"))) == learning
-    steps = column(rows["/runs/seg/steps/score"], "step")
+    steps = column(rows["/runs/seg/steps/state"], "episode_step")
     assert len(steps) == len(set(steps))  # a superseded block is not replayed twice
-    assert np.array_equal(np.sort(steps), np.arange(len(steps)))
+    assert len(steps) == sum(b.steps for b in replay.RunReader(rec).blocks())
 
 
 def test_truncated_recording_replays_up_to_the_truncation(runs, tmp_path):

@@ -77,28 +77,26 @@ def build_blueprint(runs: list[tuple[str, str]], datasets: list[dict | None] | N
     latest = rrb.VisibleTimeRanges(_ranges((0, 0), (0, 0)))
     columns = []
     for (label, base), dataset in zip(runs, datasets):
-        values = [f"+ /{base}/steps/{t}" for t in TABLES] + [
-            f"+ /{base}/steps/{t}_scale" for t in TABLES] + [
-            f"+ /{base}/steps/optimal", f"+ /{base}/steps/taken", f"+ /{base}/values/**"]
+        values = [f"+ /{base}/steps/{name}" for name in (
+            "q", "tables", "q_scale", "tables_scale", "marks")] + [f"+ /{base}/values/**"]
         columns.append(rrb.Vertical(
             rrb.Spatial2DView(
                 name=f"map · {label}", origin=f"/{base}/map",
+                contents=["+ $origin/**", f"+ /{base}/steps/state"],
                 visual_bounds=_map_bounds(dataset),
                 # the path so far: the episode's trail up to the cursor on episode_step
                 time_ranges=_ranges((-max_steps, 0), (0, 0)),
-                overrides={f"/{base}/map/uav": latest, f"/{base}/map/task": latest}),
+                overrides={f"/{base}/steps/state": latest, f"/{base}/map/task": latest}),
             rrb.Spatial2DView(
                 name=f"Q · T1 · T2 over f b l r p e · {label}", origin=f"/{base}",
                 contents=values,
                 visual_bounds=rrb.VisualBounds2D(
                     x_range=[-1.7, 6.6], y_range=[MARK_ROWS["taken"] - 0.7, len(TABLES) * BAND])),
             rrb.Horizontal(
-                rrb.TimeSeriesView(name=f"E(s,a) · {label}",
-                                   contents=[f"+ /{base}/steps/score"], **per_step),
-                rrb.TimeSeriesView(name=f"greedy guided random tabled Π* · {label}",
-                                   contents=[f"+ /{base}/steps/flags"], **per_step),
+                rrb.TimeSeriesView(name=f"greedy guided random tabled E · {label}",
+                                   contents=[f"+ /{base}/steps/state"], **per_step),
                 rrb.TimeSeriesView(name=f"|S_ene| |S_pos| · {label}",
-                                   contents=[f"+ /{base}/steps/sets"], **per_step),
+                                   contents=[f"+ /{base}/steps/tables"], **per_step),
             ),
             row_shares=[4, 3, 2],
             name=label,

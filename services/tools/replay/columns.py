@@ -45,28 +45,3 @@ def arrows(vectors: np.ndarray, lengths: np.ndarray):
 
     flat = np.ascontiguousarray(vectors, dtype=np.float32).reshape(-1, 2)
     return rr.Arrows2D.columns(vectors=flat).partition(np.asarray(lengths))
-
-
-def segments(starts: np.ndarray, ends: np.ndarray):
-    """One row per step: a two-point line strip from `starts[i]` to `ends[i]`."""
-    import rerun as rr
-
-    n = len(starts)
-    strips = np.empty((n, 2, 2), dtype=np.float32)
-    strips[:, 0] = starts
-    strips[:, 1] = ends
-    return rr.LineStrips2D.columns(strips=strips)
-
-
-def strips(xy: np.ndarray, strip_lengths: np.ndarray, row_strips: np.ndarray):
-    """Rows of line strips: `xy` the points of every strip, `strip_lengths` the points per
-    strip, `row_strips` the strips per row."""
-    import rerun as rr
-
-    xy = np.ascontiguousarray(xy, dtype=np.float32).reshape(-1, 2)
-    bounds = np.zeros(len(strip_lengths) + 1, dtype=np.int64)
-    np.cumsum(strip_lengths, out=bounds[1:])
-    parts = [xy[bounds[i]: bounds[i + 1]] for i in range(len(strip_lengths))]
-    if not parts:
-        return rr.LineStrips2D.columns(strips=[]).partition(np.asarray(row_strips))
-    return rr.LineStrips2D.columns(strips=parts).partition(np.asarray(row_strips))

@@ -1,7 +1,7 @@
 """The per-episode curves: the evaluator's scores and the learner's summaries.
 
 One row per episode on every timeline: `episode`, `step` (its first step) and
-`episode_step` (episode * stride, + stride / 2 for a greedy one), learning episodes under
+`episode_step` (`layout.episode_origin`), learning episodes under
 `episodes/`, greedy ones under `greedy/`. Rows are gathered and sent in chunks.
 """
 
@@ -10,7 +10,12 @@ from __future__ import annotations
 import numpy as np
 
 from asmq.services.tools.replay import columns as col
-from asmq.services.tools.replay.layout import GREEDY_SERIES, LEARNER_SERIES, SCORE_SERIES
+from asmq.services.tools.replay.layout import (
+    GREEDY_SERIES,
+    LEARNER_SERIES,
+    SCORE_SERIES,
+    episode_origin,
+)
 
 CHUNK_ROWS = 4096  # rows per chunk of the per-episode series
 
@@ -28,7 +33,7 @@ class EpisodeSeries:
 
     def _add(self, subtree: str, name: str, episode: int, greedy: bool, first: int,
              value: float) -> None:
-        at = episode * self.stride + (self.stride // 2 if greedy else 0)
+        at = episode_origin(episode, greedy, self.stride)
         self.pending.setdefault((subtree, name), []).append((episode, first, at, float(value)))
         self.rows += 1
 

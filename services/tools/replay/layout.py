@@ -10,9 +10,9 @@ Timelines (int64 sequences; every scalar is float64, as `rerun rrd verify` wants
                   included, in block order); a per-episode row sits at its episode's first
                   step
   `episode_step`  one episode's steps, then the next one's: episode * STRIDE + step for a
-                  learning episode, + STRIDE / 2 for a greedy one. With STRIDE = 100000,
-                  read 1200042 as episode 12, step 42, and 1250042 as greedy episode 12,
-                  step 42. The per-episode curves sit at episode * STRIDE too, so on this
+                  learning episode, half a STRIDE less for a greedy one (greedy episode k
+                  runs between learning episodes k - 1 and k). With STRIDE = 100000, read
+                  1200042 as episode 12, step 42, and 1150042 as greedy episode 12, step 42. The per-episode curves sit at episode * STRIDE too, so on this
                   one timeline (the one the viewer opens on) a click on an episode's point,
                   then the arrow keys, walk that episode's steps.
 
@@ -22,24 +22,27 @@ Entity tree, per run (`runs/{run}`; see `run_names`):
   map/base, map/fields                 Points2D, static: the base at the origin, each task's
                                        field at (right, -forward), labelled by its index
   map/task                             Points2D: the current task's field (per task change)
-  map/path, map/greedy_path            LineStrips2D per episode: the whole path (episode and
-                                       step timelines)
-  map/sprays, map/recharges, map/greedy_sprays, map/greedy_recharges   Points2D per episode
-  map/trail, map/greedy_trail          LineStrips2D per step that moved: the path so far
-                                       (the map shows the episode's rows up to the cursor)
-  map/acts                             Points2D per spray and recharge step, class = action
-  map/uav                              Points2D per step: the UAV, class = the action taken
+  map/trail, map/greedy_trail          per step that moved, an arrow (Arrows2D) from where it
+                                       was; per spray or recharge, a point (Points2D, class
+                                       = the action): the map shows the episode's rows up
+                                       to the cursor, the path so far
+  map/path, map/greedy_path, map/sprays, map/recharges (and greedy_ ones)   per episode,
+                                       only for episodes without per-step rows (--steps)
   values/*                             static: the action-value panel's axes and labels
-  steps/q, steps/t1, steps/t2          Arrows2D per step where the table changes (an empty
-                                       row where the table does not exist): the table's six
-                                       values over f b l r p e, scaled to the row's largest
-                                       |value|, which steps/{q,t1,t2}_scale labels
-  steps/optimal                        Points2D per step: Π*, one mark per optimal action
-  steps/taken                          Points2D per step: the action taken
-  steps/score                          Scalars per step: E(s, a)
-  steps/flags                          Scalars per step, one lane each: greedy episode,
-                                       guided, random, tabled, a in Π*
-  steps/sets                           Scalars per step: |S_ene|, |S_pos|
+  steps/q, steps/tables                Arrows2D where the table changes (an empty row where
+                                       it does not exist): Q(s, .), and T1 with T2, six
+                                       values each over f b l r p e, each table scaled to
+                                       its largest |value|, whose decade
+                                       steps/{q,tables}_scale label
+  steps/marks                          Points2D: the action taken (class = the action) and
+                                       Π* (class 6, one mark per optimal action)
+  steps/state                          per step: the UAV (Points2D, class = the action
+                                       taken; drawn on the map) and Scalars, one lane each:
+                                       greedy episode, guided, random, tabled, and E(s, a)
+                                       at three levels (drawn in the lanes' plot)
+  (steps/tables also holds Scalars on each tabled step: |S_ene|, |S_pos|)
+
+Per-step rows carry `episode` and `episode_step`; per-episode rows all three timelines.
 
 The map is drawn with forward pointing up: 2-D views draw y downward, so positions are
 stored as (right, -forward).
@@ -84,11 +87,14 @@ LEARNER_SERIES = (
 )
 GREEDY_SERIES = ("total_score", "average_score", "total_steps", "tasks_completed", "crashes")
 
-# the per-step flag lanes, top to bottom: (name, lane)
-FLAG_LANES = (("greedy", 4), ("guided", 3), ("random", 2), ("tabled", 1), ("a in Π*", 0))
-FLAG_HEIGHT = 0.7  # a flag that is set draws this far above its lane
+# the per-step lanes, top to bottom: (name, lane); a flag that is set draws FLAG_HEIGHT
+# above its lane, E(s, a) at one of three levels (+1: the action is in Π*)
+FLAG_LANES = (("greedy", 4), ("guided", 3), ("random", 2), ("tabled", 1), ("E(s,a)", 0))
+FLAG_HEIGHT = 0.7
+E_LEVELS = {1: 0.7, -1: 0.35, -50: 0.0}
+OPTIMAL_CLASS = 6  # the class id of a Π* mark (0-5 are the actions)
 
-# the action-value panel: one band per table, top to bottom
+# the action-value panel: one band per table, top to bottom (T1 and T2 share an entity)
 TABLES = ("q", "t1", "t2")
 TABLE_TITLES = {"q": "Q(s,·)", "t1": "T1 S_ene", "t2": "T2 S_pos"}
 BAND = 2.6  # band height, in the panel's units (an action is 1 wide)
@@ -97,17 +103,22 @@ MARK_ROWS = {"taken": -1.4, "optimal": -0.6}  # y of the rows of marks above the
 
 PER_EPISODE = [f"episodes/{name}" for _, name, _ in SCORE_SERIES + LEARNER_SERIES]
 PER_GREEDY = [f"greedy/{name}" for name in GREEDY_SERIES]
-MAP_ENTITIES = ["map/base", "map/fields", "map/task", "map/path", "map/sprays",
-                "map/recharges", "map/greedy_path", "map/greedy_sprays",
-                "map/greedy_recharges", "map/trail", "map/greedy_trail", "map/acts", "map/uav"]
-STEP_ENTITIES = ["steps/q", "steps/t1", "steps/t2", "steps/q_scale", "steps/t1_scale",
-                 "steps/t2_scale", "steps/optimal", "steps/taken", "steps/score",
-                 "steps/flags", "steps/sets"]
+MAP_ENTITIES = ["map/base", "map/fields", "map/task", "map/trail", "map/greedy_trail"]  # (and map/path & co. for episodes without per-step rows)
+STEP_ENTITIES = ["steps/q", "steps/tables", "steps/q_scale", "steps/tables_scale",
+                 "steps/marks", "steps/state"]
 
 
 def baseline(table: str) -> float:
     """The y of a table's zero line in the action-value panel (y grows downward)."""
     return TABLES.index(table) * BAND + BAND / 2
+
+
+def episode_origin(episode, greedy, stride: int):
+    """Where an episode's steps start on `episode_step`: episode * stride for a learning
+    episode; half a stride before for a greedy one (greedy episode k, the policy frozen
+    after k learning episodes, runs between learning episodes k - 1 and k). Works on
+    numpy arrays too."""
+    return episode * stride - greedy * (stride // 2)
 
 
 def stride_for(max_steps: int) -> int:

@@ -1,11 +1,10 @@
 """The field map: the UAV per step, the path so far, the current field, each episode's path.
 
-Per step (on all three timelines): `map/uav` (the UAV, class = the action taken there),
-`map/trail` / `map/greedy_trail` (a segment per move: the map view shows the episode's
-segments up to the cursor, the path so far), `map/acts` (each spray and recharge).
-Per task change: `map/task`. Per episode (on `episode` and `step` only, so that they do
-not show the future of an episode on `episode_step`): the whole path, its sprays and its
-recharges, learning and greedy episodes in their own entities and colours.
+Per step (on `episode` and `episode_step`; the UAV itself is `steps/state`):
+`map/trail` / `map/greedy_trail` (an arrow per move, a point per spray and recharge: the
+map view shows the episode's rows up to the cursor, the path so far). Per task change:
+`map/task`. Per episode, for the episodes without per-step rows only (on `episode` and
+`step`): the whole path as arrows, its sprays and its recharges.
 """
 
 from __future__ import annotations
@@ -13,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from asmq.services.tools.replay import columns as col
+from asmq.services.tools.replay.layout import episode_origin
 from asmq.services.tools.replay.rows import Rows
 from asmq.services.tools.replay.source import Block
 
@@ -31,7 +31,7 @@ def map_xy(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 class StepMap:
-    """The map's per-step rows: the UAV, the trail, the sprays and recharges."""
+    """The map's per-step rows: the trail, the sprays and recharges."""
 
     def __init__(self, rr_rec, base: str, stride: int):
         self.rec = rr_rec
@@ -45,9 +45,6 @@ class StepMap:
         y = rows.column("y").astype(np.int64)
         action = rows.column("action").astype(np.int64)
         xy = map_xy(x, y)
-        ones = np.ones(rows.n, dtype=np.int64)
-        send(f"{base}/map/uav", rows.times(), col.points(xy, ones, class_ids=action),
-             strict=True)
         # the trail: a segment from each step's position to the next one's, where it moved
         # by one cell (a jump back to the base is a recharge, a completed task or a crash)
         prev = np.empty_like(xy)
@@ -60,16 +57,22 @@ class StepMap:
         moved = np.abs(xy - prev).sum(axis=1) == 1
         moved[1:] &= ~rows.new_episode[1:]  # no segment from one episode into the next
         self.last = ((int(rows.episode[-1]), bool(rows.greedy[-1])), xy[-1].copy())
+        acted = (action == 4) | (action == 5)
         for greedy, name in ((False, "trail"), (True, "greedy_trail")):
-            at = np.flatnonzero(moved & (rows.greedy == greedy))
-            if len(at):
-                send(f"{base}/map/{name}", rows.times(at), col.segments(prev[at], xy[at]),
-                     strict=True)
-        at = np.flatnonzero((action == 4) | (action == 5))
-        if len(at):
-            send(f"{base}/map/acts", rows.times(at),
-                 col.points(xy[at], np.ones(len(at), dtype=np.int64), class_ids=action[at]),
-                 strict=True)
+            mine = rows.greedy == greedy
+            at = np.flatnonzero((moved | acted) & mine)
+            if not len(at):
+                continue
+            m, a = moved[at], acted[at]
+            go = at[m]
+            here = at[a]
+            import rerun as rr
+
+            columns = [*rr.Arrows2D.columns(origins=prev[go], vectors=xy[go] - prev[go]
+                                            ).partition(m.astype(np.int64)),
+                       *rr.Points2D.columns(positions=xy[here], class_ids=action[here].astype(
+                           np.uint16)).partition(a.astype(np.int64))]
+            send(f"{base}/map/{name}", rows.times(at), columns, strict=True)
 
 
 class TaskMarks:
@@ -81,7 +84,7 @@ class TaskMarks:
         self.fields = fields  # (tasks, 2): (right, -forward)
         self.stride = stride
         self.last: tuple[int, bool, int] | None = None
-        self.pending: list[tuple[int, int, int, int]] = []  # (step, episode, ep_step, task)
+        self.pending: list[tuple[int, int, int]] = []  # (episode, episode_step, task)
 
     def add(self, block: Block) -> None:
         task = block.records["task"].astype(np.int64)
@@ -90,10 +93,10 @@ class TaskMarks:
         change = np.empty(len(task), dtype=bool)
         change[1:] = task[1:] != task[:-1]
         change[0] = self.last != (block.episode, block.greedy, int(task[0]))
-        offset = block.episode * self.stride + (self.stride // 2 if block.greedy else 0)
+        offset = episode_origin(block.episode, block.greedy, self.stride)
         for i in np.flatnonzero(change):
-            self.pending.append((block.global_first + int(i), block.episode,
-                                 offset + block.first_step + int(i), int(task[i])))
+            self.pending.append((block.episode, offset + block.first_step + int(i),
+                                 int(task[i])))
         self.last = (block.episode, block.greedy, int(task[-1]))
         if len(self.pending) >= TASK_ROWS:
             self.flush()
@@ -103,12 +106,12 @@ class TaskMarks:
             return
         rows = np.array(self.pending, dtype=np.int64)
         self.pending = []
-        tasks = rows[:, 3]
+        tasks = rows[:, 2]
         valid = tasks < len(self.fields)  # task == len(tasks): every task done, no field
         xy = self.fields[tasks[valid]]
         self.rec.send_columns(
             f"{self.base}/map/task",
-            col.timelines(step=rows[:, 0], episode=rows[:, 1], episode_step=rows[:, 2]),
+            col.timelines(episode=rows[:, 0], episode_step=rows[:, 1]),
             col.points(xy, valid.astype(np.int64)), strict=True)
 
 
@@ -116,9 +119,10 @@ class EpisodePaths:
     """Each episode's path, sprays and recharges; sent as columns, one row per episode,
     every MAP_EPISODES episodes (or MAP_POINTS points)."""
 
-    def __init__(self, rr_rec, base: str):
+    def __init__(self, rr_rec, base: str, stride: int):
         self.rec = rr_rec
         self.base = base
+        self.stride = stride
         self.key: tuple[int, bool] | None = None
         self.first = 0
         self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -143,16 +147,10 @@ class EpisodePaths:
         (episode, greedy), parts = self.key, self.parts
         self.key, self.parts = None, []
         x, y, action = (np.concatenate([p[i] for p in parts]) for i in range(3))
-        # drop repeats (sprays, moves into a wall), break the path where it jumps to base
-        keep = np.ones(len(x), dtype=bool)
-        keep[1:] = (x[1:] != x[:-1]) | (y[1:] != y[:-1])
-        px, py = x[keep], y[keep]
-        starts = np.flatnonzero(np.abs(np.diff(px)) + np.abs(np.diff(py)) > 1) + 1
-        lengths = np.diff(np.concatenate(([0], starts, [len(px)])))
-        long = lengths > 1  # a strip of one point draws nothing
-        if not long.all():
-            drop = np.repeat(~long, lengths)
-            px, py, lengths = px[~drop], py[~drop], lengths[long]
+        # an arrow per move (a jump back to the base is a recharge, a task done or a crash)
+        moved = np.abs(np.diff(x)) + np.abs(np.diff(y)) == 1
+        start = map_xy(x[:-1][moved], y[:-1][moved])
+        end = map_xy(x[1:][moved], y[1:][moved])
         span = int(max(x.max(initial=0), y.max(initial=0))) + 1
         marks = []
         for act in (4, 5):  # sprays, recharges: each place once
@@ -160,8 +158,8 @@ class EpisodePaths:
             keys = np.unique(x[at] * span + y[at]) if at.any() else np.zeros(0, np.int64)
             marks.append(map_xy(keys // span, keys % span))
         self.done["greedy_" if greedy else ""].append(
-            (episode, self.first, map_xy(px, py), lengths, marks[0], marks[1]))
-        self.points += len(px)
+            (episode, self.first, start, end - start, marks[0], marks[1]))
+        self.points += len(start)
         if sum(len(v) for v in self.done.values()) >= MAP_EPISODES or self.points >= MAP_POINTS:
             self.flush()
 
@@ -169,12 +167,16 @@ class EpisodePaths:
         for prefix, rows in self.done.items():
             if not rows:
                 continue
-            times = col.timelines(episode=[r[0] for r in rows], step=[r[1] for r in rows])
-            xy = np.concatenate([r[2] for r in rows])
-            lengths = np.concatenate([r[3] for r in rows]).astype(np.int64)
-            per_row = np.array([len(r[3]) for r in rows], dtype=np.int64)
+            greedy = bool(prefix)
+            times = col.timelines(episode=[r[0] for r in rows], step=[r[1] for r in rows],
+                                  episode_step=[episode_origin(r[0], greedy, self.stride)
+                                                for r in rows])
+            import rerun as rr
+
+            arrows = rr.Arrows2D.columns(origins=np.concatenate([r[2] for r in rows]),
+                                         vectors=np.concatenate([r[3] for r in rows]))
             self.rec.send_columns(f"{self.base}/map/{prefix}path", times,
-                                  col.strips(xy, lengths, per_row), strict=True)
+                                  arrows.partition([len(r[2]) for r in rows]), strict=True)
             for i, name in ((4, "sprays"), (5, "recharges")):
                 self.rec.send_columns(
                     f"{self.base}/map/{prefix}{name}", times,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from asmq.services.tools.replay.columns import timelines
+from asmq.services.tools.replay.layout import episode_origin
 from asmq.services.tools.replay.source import Block
 
 
@@ -14,14 +15,12 @@ class Rows:
     def __init__(self, blocks: list[Block], stride: int):
         cat = np.concatenate
         self.blocks = blocks
-        self.records = blocks[0].records if len(blocks) == 1 else cat(
-            [b.records for b in blocks])
-        self.n = len(self.records)
-        self.step = cat([b.global_first + np.arange(b.steps, dtype=np.int64) for b in blocks])
+        self.cache: dict[str, np.ndarray] = {}
+        self.n = sum(b.steps for b in blocks)
         self.episode = cat([np.full(b.steps, b.episode, dtype=np.int64) for b in blocks])
         self.greedy = cat([np.full(b.steps, b.greedy, dtype=bool) for b in blocks])
-        step_in_episode = self.records["step"].astype(np.int64)
-        self.episode_step = self.episode * stride + self.greedy * (stride // 2) + step_in_episode
+        step_in_episode = self.column("step").astype(np.int64)
+        self.episode_step = episode_origin(self.episode, self.greedy, stride) + step_in_episode
         # where a new episode starts (what a row deduplicated against the row before must
         # not reach across)
         self.new_episode = np.zeros(self.n, dtype=bool)
@@ -34,14 +33,18 @@ class Rows:
             self.new_episode[0] = True
 
     def times(self, idx=None) -> list:
+        """The per-step rows' timelines: `episode` and `episode_step` (the global `step`
+        would cost a third more for what episode_step orders already)."""
         if idx is None:
-            return timelines(step=self.step, episode=self.episode,
-                             episode_step=self.episode_step)
-        return timelines(step=self.step[idx], episode=self.episode[idx],
-                         episode_step=self.episode_step[idx])
+            return timelines(episode=self.episode, episode_step=self.episode_step)
+        return timelines(episode=self.episode[idx], episode_step=self.episode_step[idx])
 
     def column(self, name: str) -> np.ndarray:
-        return self.records[name]
+        """One record field over every step (contiguous; computed once)."""
+        out = self.cache.get(name)
+        if out is None:
+            out = self.cache[name] = np.concatenate([b.records[name] for b in self.blocks])
+        return out
 
     def optional(self, name: str) -> np.ndarray:
         """An eval column per step, NaN where the block was not scored."""
@@ -60,16 +63,17 @@ class Rows:
 
 def changed_rows(values: np.ndarray, present: np.ndarray, new_episode: np.ndarray) -> np.ndarray:
     """Where a latest-at row must be logged: the value (or its presence) differs from the
-    step before, or an episode starts. `values` (n, k): compared bitwise."""
+    step before, or an episode starts. `values` (n,) or (n, k): compared bitwise."""
     n = len(present)
     changed = np.ones(n, dtype=bool)
     if n > 1:
-        v = np.ascontiguousarray(values)
-        same = np.all(v[1:] == v[:-1], axis=1) if v.ndim == 2 else v[1:] == v[:-1]
-        if v.dtype.kind == "f":  # NaN rows (absent tables) count as equal
-            both_nan = np.all(np.isnan(v[1:]) & np.isnan(v[:-1]), axis=1) if v.ndim == 2 \
-                else np.isnan(v[1:]) & np.isnan(v[:-1])
-            same |= both_nan
+        v = np.ascontiguousarray(values).reshape(n, -1)
+        if (v.shape[1] * v.itemsize) % 8 == 0:  # compare 8 bytes at a time
+            v = v.view(np.uint64)
+        # bitwise: the NaN of an absent table equals itself, -0.0 differs from 0.0
+        same = v[1:, 0] == v[:-1, 0]
+        for j in range(1, v.shape[1]):
+            same &= v[1:, j] == v[:-1, j]
         changed[1:] = (present[1:] != present[:-1]) | (present[1:] & ~same)
     changed |= new_episode
     return changed

@@ -30,7 +30,7 @@ class RunLog:
         self.per_step = per_step
         fields = log_static(rr_rec, base, label, color, dataset, per_step=per_step)
         self.series = EpisodeSeries(rr_rec, base, stride)
-        self.paths = EpisodePaths(rr_rec, base)
+        self.paths = EpisodePaths(rr_rec, base, stride)
         self.tasks = TaskMarks(rr_rec, base, fields, stride)
         self.panels = StepPanels(rr_rec, base, stride)
         self.step_map = StepMap(rr_rec, base, stride)
@@ -51,7 +51,8 @@ class RunLog:
             self.first_steps[key] = block.global_first
         self.steps += block.steps
         self.tasks.add(block)
-        self.paths.add(block)
+        if not steps:
+            self.paths.add(block)  # (with per-step rows, the trail draws the path)
         if steps:
             self.pending.append(block)
             self.pending_rows += block.steps

@@ -19,6 +19,9 @@ from asmq.services.recording.reader import Recording
 from asmq.services.recording.segments import effective_blocks
 
 PENDING_BLOCKS = 64  # eval blocks read ahead of their step blocks, at most
+# the record fields the view shows (the others are not decoded: they stay zero)
+VIEW_FIELDS = frozenset({"action", "random", "guided", "task", "x", "y", "q", "t1", "t2",
+                         "ene_size", "pos_size"})
 
 
 @dataclass
@@ -56,9 +59,9 @@ class Block:
             self.score, self.optimal_mask = score, mask
 
 
-def decode_block(data: bytes) -> Block:
+def decode_block(data: bytes, fields=VIEW_FIELDS) -> Block:
     try:
-        header, records = decode_step_block(data)
+        header, records = decode_step_block(data, fields)
     except ValueError as exc:
         raise RecordingError(str(exc)) from None
     return Block(header, records)

@@ -1,32 +1,47 @@
-"""Per-step rows: the action-value panel (Q, T1, T2, Π*, the action taken), E(s, a), the
-flags and the similar sets' sizes.
+"""Per-step rows: the action-value panel (Q, T1 and T2, the action taken, Π*), the lanes
+of flags with E(s, a), and the similar sets' sizes.
 
-The action-value panel is drawn, not charted: per table six arrows from a zero line over
-f b l r p e (static origins; a row holds the six vectors), scaled to the row's largest
-|value| (T1 at 1e-6 and T2 at 0 look different: the one has bars, the other none), with
-that largest |value| written beside the band. A panel shows the latest row at the time
-cursor, so its rows are logged only where they change, and an empty row where a table
-does not exist at a step (Q on an unguided state, T1/T2 on a guided one): nothing stale.
-The scalars (E, flags, set sizes) get a row on every step.
+The action-value panel is drawn, not charted: a table is six arrows from a zero line over
+f b l r p e (static origins; a row holds the vectors), scaled to the row's largest |value|
+(T1 at 1e-6 and T2 at 0 look different: the one has bars, the other none), with that
+value's decade written beside the band. A panel shows the latest row at the time cursor,
+so its rows are logged only where they change, and an empty row where a table does not
+exist at a step (Q on an unguided state, T1/T2 on a guided one): nothing stale. The lanes
+get a row on every step, the set sizes on every tabled step.
+
+Rows cost: the writer and the viewer pay per entity row, so what shares a time shares an
+entity, and a view picks the archetype it draws: `steps/state` holds the UAV (Points2D,
+drawn by the map) and the lanes (Scalars, drawn by the lanes' plot) of every step;
+`steps/tables` T1 with T2 (twelve arrows) and the set sizes (Scalars); `steps/marks` the
+action taken with Π*.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
 from asmq.services.tools.replay import columns as col
 from asmq.services.tools.replay.layout import (
     BAR,
+    E_LEVELS,
     FLAG_HEIGHT,
     FLAG_LANES,
     MARK_ROWS,
-    TABLES,
+    OPTIMAL_CLASS,
 )
 from asmq.services.tools.replay.rows import Rows, changed_rows
 from asmq.services.tools.replay.source import Block
 
-def scale_label(value: float) -> str:
-    return f"|max| {value:.2g}" if value else ""
+
+NO_DECADE = 999.0  # the decade of a table of zeros
+
+
+@functools.cache
+def scale_label(decade: float) -> str:
+    """The label of a table whose largest |value| is in [10^decade, 10^(decade + 1))."""
+    return f"~1e{int(decade):+03d}" if decade != NO_DECADE else "0"
 
 
 class StepPanels:
@@ -36,116 +51,129 @@ class StepPanels:
         self.rec = rr_rec
         self.base = base
         self.stride = stride
-        self.labels: dict[float, str] = {}
+
+    def send(self, rows: Rows) -> None:
+        self._tables(rows)
+        self._marks(rows)
+        self._lanes(rows)
 
     def clear(self, block: Block) -> None:
         """A block without per-step rows (`--steps greedy`): an empty row at its first
         step, so that nothing of an earlier episode stays on screen."""
         import rerun as rr
 
-        rows = Rows([block], self.stride)
-        times = rows.times(np.array([0]))
+        times = Rows([block], self.stride).times(np.array([0]))
         zero = np.zeros(1, dtype=np.int64)
-        for table in TABLES:
-            self._send(f"steps/{table}", times, col.arrows(np.zeros((0, 2)), zero))
-            self._send(f"steps/{table}_scale", times, rr.Points2D.columns(labels=[]).partition(zero))
-        for name in ("optimal", "taken"):
-            self._send(f"steps/{name}", times, col.points(np.zeros((0, 2)), zero))
-
-    def send(self, rows: Rows) -> None:
-        self._tables(rows)
-        self._marks(rows)
-        self._scalars(rows)
+        for name in ("q", "tables"):
+            self._send(f"steps/{name}", times, col.arrows(np.zeros((0, 2)), zero))
+            self._send(f"steps/{name}_scale", times,
+                       rr.Points2D.columns(labels=[]).partition(zero))
+        self._send("steps/marks", times, col.points(np.zeros((0, 2)), zero))
 
     def _send(self, name: str, times, columns) -> None:
         self.rec.send_columns(f"{self.base}/{name}", times, columns, strict=True)
 
     def _tables(self, rows: Rows) -> None:
+        q = rows.column("q")
+        self._table("q", q, np.any(q != 0, axis=1), rows)  # all zero: s is not guided
+        both = np.concatenate([rows.column("t1"), rows.column("t2")], axis=1)  # (n, 12)
+        tabled = ~np.isnan(both[:, 0])
+        # the similar sets' sizes ride on the same rows, one on every tabled step
+        sets = np.stack([rows.column("ene_size"), rows.column("pos_size")], axis=1)
+        self._table("tables", both, tabled, rows, extra=(tabled, sets))
+
+    def _table(self, name: str, values: np.ndarray, present: np.ndarray, rows: Rows,
+               extra=None) -> None:
+        """Rows of `values` ((n, 6k): k tables of six) where they change, each table of a
+        row scaled to its own largest |value|; and their decades beside the bands."""
         import rerun as rr
 
-        for table in TABLES:
-            values = rows.column(table)  # (n, 6) float32; NaN rows: no table here
-            if table == "q":
-                present = np.any(values != 0, axis=1)  # Q(s, .) all zero: s is not guided
-            else:
-                present = ~np.isnan(values[:, 0])
-            changed = changed_rows(values, present, rows.new_episode)
-            idx = np.flatnonzero(changed)
-            shown = present[idx]
-            v = values[idx[shown]].astype(np.float64)
-            scale = np.abs(v).max(axis=1) if len(v) else np.zeros(0)
-            safe = np.where(scale > 0, scale, 1.0)
-            vectors = np.zeros((len(v), 6, 2), dtype=np.float32)
-            vectors[:, :, 1] = -(v / safe[:, None]) * BAR  # up is -y
-            lengths = np.where(shown, 6, 0)
-            self._send(f"steps/{table}", rows.times(idx), col.arrows(vectors, lengths))
-            # the largest |value| beside the band, rounded to 2 digits: a row where it changes
-            full = np.full(rows.n, np.nan)
-            full[idx[shown]] = scale
-            held = np.maximum.accumulate(np.where(changed, np.arange(rows.n), 0))
-            per_step = full[held]  # each step's largest |value| (NaN: no table)
-            rounded = _two_digits(per_step)
-            label_at = changed_rows(rounded, ~np.isnan(rounded), rows.new_episode)
-            lidx = np.flatnonzero(label_at)
-            texts = [self._label(x) for x in rounded[lidx] if not np.isnan(x)]
-            has = ~np.isnan(rounded[lidx])
-            self._send(f"steps/{table}_scale", rows.times(lidx),
-                       rr.Points2D.columns(labels=texts).partition(has.astype(np.int64)))
+        import rerun as rr
 
-    def _label(self, value: float) -> str:
-        text = self.labels.get(value)
-        if text is None:
-            if len(self.labels) > 4096:
-                self.labels.clear()
-            text = self.labels[value] = scale_label(value)
-        return text
+        changed = changed_rows(values, present, rows.new_episode)
+        if extra is not None:  # (a row on each of its steps: the tables' rows are full)
+            changed = changed | extra[0]
+        idx = np.flatnonzero(changed)
+        shown = present[idx]
+        k = values.shape[1] // 6
+        v = values[idx[shown]].reshape(-1, k, 6)
+        scale = np.abs(v).max(axis=2)  # (rows, k), float32
+        safe = np.where(scale > 0, scale, np.float32(1))
+        vectors = np.zeros((len(v), k, 6, 2), dtype=np.float32)
+        np.divide(v, safe[..., None], out=vectors[..., 1])
+        vectors[..., 1] *= -BAR  # up is -y
+        columns = list(col.arrows(vectors, np.where(shown, 6 * k, 0)))
+        if extra is not None:
+            at, values2 = extra
+            has = at[idx]
+            columns += list(rr.Scalars.columns(
+                scalars=values2[idx[has]].astype(np.float64).reshape(-1)).partition(
+                np.where(has, values2.shape[1], 0)))
+        self._send(f"steps/{name}", rows.times(idx), columns)
+        # the decades, a row where they change (rarely: a label costs more than a number)
+        decade = np.full((rows.n, k), np.nan)
+        with np.errstate(divide="ignore"):
+            decade[idx[shown]] = np.floor(np.log10(scale))
+        decade[~np.isfinite(decade)] = np.nan
+        held = np.maximum.accumulate(np.where(changed, np.arange(rows.n), 0))
+        key = decade[held]  # each step's decades (NaN: an all-zero table)
+        key[np.isnan(key)] = NO_DECADE
+        lidx = np.flatnonzero(changed_rows(key, present, rows.new_episode))
+        has = present[lidx]
+        labels = list(map(scale_label, key[lidx][has].reshape(-1).tolist()))
+        self._send(f"steps/{name}_scale", rows.times(lidx),
+                   rr.Points2D.columns(labels=labels).partition(np.where(has, k, 0)))
 
     def _marks(self, rows: Rows) -> None:
-        # Π*: one mark per optimal action, a row where the set changes
-        mask = rows.optimal_mask()
-        changed = changed_rows(mask, mask >= 0, rows.new_episode)
-        idx = np.flatnonzero(changed)
-        m = np.where(mask[idx] >= 0, mask[idx], 0)
-        bits = ((m[:, None] >> np.arange(6)) & 1).astype(bool)
-        counts = bits.sum(axis=1)
-        _, action = np.nonzero(bits)
-        xy = np.stack([action, np.full(len(action), MARK_ROWS["optimal"])], axis=1)
-        self._send("steps/optimal", rows.times(idx), col.points(xy, counts))
-        # the action taken, class = the action (coloured by the annotation context)
+        """The action taken (class = the action) and Π* (class OPTIMAL_CLASS, one mark per
+        optimal action), a row where either changes."""
+        mask = rows.optimal_mask()  # -1: not scored
         taken = rows.column("action").astype(np.int64)
-        changed = changed_rows(taken, np.ones(rows.n, dtype=bool), rows.new_episode)
-        idx = np.flatnonzero(changed)
-        xy = np.stack([taken[idx], np.full(len(idx), MARK_ROWS["taken"])], axis=1)
-        self._send("steps/taken", rows.times(idx),
-                   col.points(xy, np.ones(len(idx), dtype=np.int64), class_ids=taken[idx]))
+        key = np.stack([taken, mask], axis=1)
+        idx = np.flatnonzero(changed_rows(key, np.ones(rows.n, dtype=bool), rows.new_episode))
+        m = np.maximum(mask[idx], 0)
+        bits = ((m[:, None] >> np.arange(6)) & 1).astype(bool)
+        counts = 1 + bits.sum(axis=1)
+        n_marks = int(counts.sum())
+        xy = np.empty((n_marks, 2), dtype=np.float32)
+        classes = np.empty(n_marks, dtype=np.int64)
+        starts = np.zeros(len(idx), dtype=np.int64)
+        np.cumsum(counts[:-1], out=starts[1:])
+        xy[starts, 0] = taken[idx]
+        xy[starts, 1] = MARK_ROWS["taken"]
+        classes[starts] = taken[idx]
+        rest = np.ones(n_marks, dtype=bool)
+        rest[starts] = False
+        _, action = np.nonzero(bits)
+        xy[rest, 0] = action
+        xy[rest, 1] = MARK_ROWS["optimal"]
+        classes[rest] = OPTIMAL_CLASS
+        self._send("steps/marks", rows.times(idx), col.points(xy, counts, class_ids=classes))
 
-    def _scalars(self, rows: Rows) -> None:
-        times = rows.times()
+    def _lanes(self, rows: Rows) -> None:
+        """`steps/state`, every step: the UAV on the map (class = the action taken) and
+        the lanes: greedy episode, guided, random, tabled, E(s, a) at three levels."""
+        import rerun as rr
+
         n = rows.n
-        self._send("steps/score", times, col.scalars(rows.optional("score")))
-        mask = rows.optimal_mask()
-        action = rows.column("action").astype(np.int64)
-        optimal = np.where(mask >= 0, (np.maximum(mask, 0) >> action) & 1, np.nan)
+        score = rows.optional("score")
+        e_lane = np.full(n, np.nan)
+        for value, level in E_LEVELS.items():
+            e_lane[score == value] = level
         tabled = ~np.isnan(rows.column("t1")[:, 0])
         flags = np.empty((n, len(FLAG_LANES)))
-        for i, ((_, lane), values) in enumerate(zip(FLAG_LANES, (
-            rows.greedy, rows.column("guided"), rows.column("random"), tabled, optimal,
+        for i, ((name, lane), values) in enumerate(zip(FLAG_LANES, (
+            rows.greedy, rows.column("guided"), rows.column("random"), tabled, None,
         ))):
-            flags[:, i] = lane + FLAG_HEIGHT * np.asarray(values, dtype=np.float64)
-        self._send("steps/flags", times, col.scalars(flags, len(FLAG_LANES)))
-        sets = np.empty((n, 2))
-        sets[:, 0] = rows.column("ene_size")
-        sets[:, 1] = rows.column("pos_size")
-        sets[~tabled] = np.nan  # no similar sets on a guided state
-        self._send("steps/sets", times, col.scalars(sets, 2))
-
-
-def _two_digits(values: np.ndarray) -> np.ndarray:
-    """Each value rounded to two significant digits (NaN and 0 kept)."""
-    out = values.copy()
-    ok = np.isfinite(values) & (values != 0)
-    if ok.any():
-        v = values[ok]
-        e = np.floor(np.log10(np.abs(v))) - 1
-        out[ok] = np.round(v / 10.0 ** e) * 10.0 ** e
-    return out
+            if name == "E(s,a)":
+                flags[:, i] = lane + e_lane
+            else:
+                flags[:, i] = lane + FLAG_HEIGHT * np.asarray(values, dtype=np.float64)
+        xy = np.empty((n, 2), dtype=np.float32)
+        xy[:, 0] = rows.column("x")
+        xy[:, 1] = rows.column("y")
+        xy[:, 1] *= -1  # forward is drawn up
+        action = rows.column("action").astype(np.uint16)
+        columns = [*rr.Points2D.columns(positions=xy, class_ids=action),
+                   *col.scalars(flags, len(FLAG_LANES))]
+        self._send("steps/state", rows.times(), columns)

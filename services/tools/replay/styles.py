@@ -17,6 +17,7 @@ from asmq.services.tools.replay.layout import (
     GREEDY_SERIES,
     LEARNER_SERIES,
     MARK_ROWS,
+    OPTIMAL_CLASS,
     OPTIMAL_COLOR,
     PATH_COLOR,
     RECHARGE_COLOR,
@@ -58,7 +59,7 @@ def log_static(rr_rec, base: str, label: str, color, dataset: dict | None,
     log(base, rr.AnnotationContext([
         rr.ClassDescription(info=(k, name, c))
         for k, (name, c) in enumerate(zip(ACTION_NAMES, ACTION_COLORS))
-    ]), static=True)
+    ] + [rr.ClassDescription(info=(OPTIMAL_CLASS, "in Π*", OPTIMAL_COLOR))]), static=True)
     _log_map(rr_rec, base, dataset)
     if per_step:
         _log_step_styles(rr_rec, base)
@@ -75,18 +76,17 @@ def _log_map(rr_rec, base: str, dataset: dict | None) -> None:
     for prefix, path_color, width in (("", PATH_COLOR, 1.0), ("greedy_", GREEDY_PATH_COLOR, 2.0)):
         log(f"{base}/map/{prefix}path", rr.LineStrips2D.from_fields(
             colors=path_color, radii=rr.Radius.ui_points(width), draw_order=2.0), static=True)
-        log(f"{base}/map/{prefix}trail", rr.LineStrips2D.from_fields(
-            colors=path_color, radii=rr.Radius.ui_points(width + 1.0), draw_order=3.0),
+        log(f"{base}/map/{prefix}trail", [
+            *rr.Arrows2D.from_fields(colors=path_color, radii=rr.Radius.ui_points(width + 0.5),
+                                     draw_order=3.0).as_component_batches(),
+            *rr.Points2D.from_fields(radii=rr.Radius.ui_points(4.5), show_labels=False,
+                                     draw_order=4.0).as_component_batches()],
             static=True)
         log(f"{base}/map/{prefix}sprays", rr.Points2D.from_fields(
             colors=SPRAY_COLOR, radii=rr.Radius.ui_points(5.0), draw_order=4.0), static=True)
         log(f"{base}/map/{prefix}recharges", rr.Points2D.from_fields(
             colors=RECHARGE_COLOR, radii=rr.Radius.ui_points(4.0), draw_order=4.0),
             static=True)
-    log(f"{base}/map/acts", rr.Points2D.from_fields(
-        radii=rr.Radius.ui_points(4.0), show_labels=False, draw_order=4.0), static=True)
-    log(f"{base}/map/uav", rr.Points2D.from_fields(
-        radii=rr.Radius.ui_points(7.0), show_labels=False, draw_order=10.0), static=True)
     # the base's label sits below-left of it, away from the recharge marks on the base
     log(f"{base}/map/base", rr.Points2D([[0.0, 0.0]], colors=(0, 0, 0),
                                         radii=rr.Radius.ui_points(8.0), draw_order=0.0),
@@ -105,12 +105,13 @@ def _log_step_styles(rr_rec, base: str) -> None:
     import rerun as rr
 
     log = functools.partial(rr_rec.log, strict=True)
-    log(f"{base}/steps/flags", rr.SeriesLines(
-        colors=[(90, 90, 90), (52, 168, 83), (251, 140, 0), (66, 133, 244), OPTIMAL_COLOR],
+    # steps/state: the UAV on the map, the lanes in their plot
+    log(f"{base}/steps/state", rr.Points2D.from_fields(
+        radii=rr.Radius.ui_points(7.0), show_labels=False, draw_order=10.0), static=True)
+    log(f"{base}/steps/state", rr.SeriesLines(
+        colors=[(90, 90, 90), (52, 168, 83), (251, 140, 0), (66, 133, 244), (31, 119, 180)],
         names=[name for name, _ in FLAG_LANES]), static=True)
-    log(f"{base}/steps/score", rr.SeriesPoints(colors=(31, 119, 180), names="E(s, a)",
-                                               markers="circle", marker_sizes=2.0), static=True)
-    log(f"{base}/steps/sets", rr.SeriesPoints(
+    log(f"{base}/steps/tables", rr.SeriesPoints(
         colors=[(52, 168, 83), (251, 140, 0)], names=["|S_ene|", "|S_pos|"],
         markers=["circle", "square"], marker_sizes=[2.0, 2.0]), static=True)
 
@@ -122,14 +123,17 @@ def _log_value_axes(rr_rec, base: str) -> None:
 
     log = functools.partial(rr_rec.log, strict=True)
     x = np.arange(6, dtype=np.float32)
+    for name, tables in (("q", ("q",)), ("tables", ("t1", "t2"))):
+        origins = np.concatenate([np.stack([x, np.full(6, baseline(t), np.float32)], axis=1)
+                                  for t in tables])
+        log(f"{base}/steps/{name}", rr.Arrows2D.from_fields(
+            origins=origins, colors=[TABLE_COLORS[t] for t in tables for _ in range(6)],
+            radii=0.09), static=True)
+        log(f"{base}/steps/{name}_scale", rr.Points2D.from_fields(
+            positions=[[5.45, baseline(t) - BAND / 2 + 0.35] for t in tables], radii=0.0,
+            colors=[TABLE_COLORS[t] for t in tables]), static=True)
     for table in TABLES:
         y0 = baseline(table)
-        log(f"{base}/steps/{table}", rr.Arrows2D.from_fields(
-            origins=np.stack([x, np.full(6, y0, np.float32)], axis=1),
-            colors=TABLE_COLORS[table], radii=0.09), static=True)
-        log(f"{base}/steps/{table}_scale", rr.Points2D.from_fields(
-            positions=[[5.6, y0 - BAND / 2 + 0.35]], radii=0.0, colors=TABLE_COLORS[table]),
-            static=True)
         log(f"{base}/values/{table}/zero", rr.LineStrips2D(
             [[[-0.5, y0], [5.5, y0]]], colors=(160, 160, 160), radii=0.015), static=True)
         log(f"{base}/values/{table}/title", rr.Points2D(
@@ -141,7 +145,5 @@ def _log_value_axes(rr_rec, base: str) -> None:
     log(f"{base}/values/marks", rr.Points2D(
         [[-1.2, MARK_ROWS["taken"]], [-1.2, MARK_ROWS["optimal"]]], labels=["a", "Π*"],
         radii=0.0, colors=(60, 60, 60)), static=True)
-    log(f"{base}/steps/optimal", rr.Points2D.from_fields(
-        colors=OPTIMAL_COLOR, radii=0.22), static=True)
-    log(f"{base}/steps/taken", rr.Points2D.from_fields(radii=0.22, show_labels=False),
+    log(f"{base}/steps/marks", rr.Points2D.from_fields(radii=0.2, show_labels=False),
         static=True)
