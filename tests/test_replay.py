@@ -367,3 +367,32 @@ def test_spawn_and_serve_web_bind_loopback_only(runs, tmp_path, monkeypatch, cap
     assert serve[serve.index("--web-viewer-port") + 1] == "19555"
     assert serve[serve.index("--port") + 1] == "19556" and serve[-1] == str(out)
     assert "http://127.0.0.1:19555/?url=" in capsys.readouterr().out
+
+
+# -- rerun-loader-asmq --------------------------------------------------------------------
+
+
+def test_external_loader_streams_the_replay_view_and_refuses_other_files(runs, tmp_path,
+                                                                         alpha_rrd):
+    """Rerun's external data-loader protocol: the path, --recording-id and the viewer's
+    other settings (unknown ones ignored), an .rrd stream on stdout, exit 66 otherwise."""
+    loader = Path(sys.executable).parent / "rerun-loader-asmq"
+    out = tmp_path / "loaded.rrd"
+    with open(out, "wb") as fh:
+        result = subprocess.run(
+            [str(loader), str(runs[0]), "--recording-id", "X", "--application-id", "viewer",
+             "--opened-recording-id", "Y", "--static", "--some-future-flag", "1"],
+            stdout=fh, stderr=subprocess.PIPE, timeout=300)
+    assert result.returncode == 0, result.stderr
+    rrd_verify(out)
+    entities, _, report = rrd_stats(out)
+    assert 'StoreId(Recording, "viewer", "X")' in report
+    assert 'StoreId(Blueprint' in report
+    replayed, _, _ = rrd_stats(alpha_rrd)
+    assert {e for e in entities if e.startswith("/runs/")} == {
+        e for e in replayed if e.startswith("/runs/")}
+    (tmp_path / "notes.txt").write_text("not a recording\n")
+    for other in (tmp_path / "notes.txt", tmp_path / "missing.mcap"):
+        result = subprocess.run([str(loader), str(other), "--recording-id", "X"],
+                                capture_output=True, timeout=60)
+        assert result.returncode == 66 and result.stdout == b"", other

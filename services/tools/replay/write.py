@@ -53,27 +53,30 @@ def step_mode(mode: str, total_steps: int) -> str:
     return mode
 
 
-def run_layout(recordings: list[Recording]):
-    """(names, short labels, bases, datasets, stride, max_steps) of the runs."""
+def run_layout(recordings: list[Recording], prefix: str = ""):
+    """(names, short labels, bases, datasets, stride, max_steps) of the runs; `prefix`: an
+    entity path the run trees go below."""
     names = run_names([rec.run_id for rec in recordings])
     labels = short_labels(names)
-    bases = [f"runs/{name}" for name in names]
+    head = prefix.strip("/")
+    bases = [f"{head}/runs/{name}" if head else f"runs/{name}" for name in names]
     datasets = [rec.dataset() for rec in recordings]
     max_steps = max(max_steps_of(rec.configs[0].config_json if rec.configs else None)
                     for rec in recordings)
     return names, labels, bases, datasets, stride_for(max_steps), max_steps
 
 
-def blueprint_for(recordings: list[Recording]):
-    _, labels, bases, datasets, _, max_steps = run_layout(recordings)
+def blueprint_for(recordings: list[Recording], prefix: str = ""):
+    _, labels, bases, datasets, _, max_steps = run_layout(recordings, prefix)
     return build_blueprint(list(zip(labels, bases)), datasets, max_steps=max_steps)
 
 
 def log_runs(rr_rec, recordings: list[Recording], steps: str = "auto",
-             episodes: EpisodeRange | None = None, progress: bool = False) -> Stats:
+             episodes: EpisodeRange | None = None, progress: bool = False,
+             prefix: str = "") -> Stats:
     """Log each run under its own entity tree (`runs/{name}`) to `rr_rec`."""
     stats = Stats()
-    names, labels, bases, datasets, stride, _ = run_layout(recordings)
+    names, labels, bases, datasets, stride, _ = run_layout(recordings, prefix)
     readers = [RunReader(rec, episodes) for rec in recordings]
     bar = None
     if progress:
