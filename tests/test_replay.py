@@ -396,3 +396,48 @@ def test_external_loader_streams_the_replay_view_and_refuses_other_files(runs, t
         result = subprocess.run([str(loader), str(other), "--recording-id", "X"],
                                 capture_output=True, timeout=60)
         assert result.returncode == 66 and result.stdout == b"", other
+
+
+# -- the live view ----------------------------------------------------------------------------
+
+
+def test_live_rrd_started_before_the_run_matches_the_replay(tmp_path):
+    """`asmq watch --run ID --rrd live.rrd`, started before `asmq run --run ID` in the same
+    folder with no endpoint given (it finds the run through its run file), writes an .rrd
+    that verifies and holds the entity paths of `asmq replay` of the recording."""
+    live = tmp_path / "live.rrd"
+    watcher = subprocess.Popen([*ASMQ, "watch", "--run", "lv", "--rrd", str(live), "--out",
+                                str(tmp_path), "--timeout", "120"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        make_run(tmp_path, "lv", 3)
+        out, err = watcher.communicate(timeout=120)
+    finally:
+        if watcher.poll() is None:
+            watcher.kill()
+    assert watcher.returncode == 0, err
+    assert not (tmp_path / "lv.json").exists()  # the run file goes with the run
+    rrd_verify(live)
+    replayed = tmp_path / "replayed.rrd"
+    asmq("replay", tmp_path / "lv.mcap", "-o", replayed)
+    live_entities, live_timelines, _ = rrd_stats(live)
+    replay_entities, _, _ = rrd_stats(replayed)
+
+    def runs(entities):
+        return {e for e in entities if e.startswith("/runs/")}
+
+    assert runs(live_entities) == runs(replay_entities)
+    assert {"episode", "step", "episode_step"} <= set(live_timelines)
+    rows = read_rows(live)
+    assert len(column(rows["/runs/lv/steps/state"], "episode_step")) == read_recording(
+        tmp_path / "lv.mcap").total_steps
+
+
+def test_watch_live_flags_are_checked_up_front(tmp_path):
+    for args, needle in ((["--rrd", "x.rrd"], "need --run"),
+                         (["--run", "r", "--rrd", "x.txt"], "must end in .rrd"),
+                         (["--run", "r", "--viewer", "nope"], "--viewer takes"),
+                         (["--run", "r", "--rrd", "x.rrd", "--json"], "not --all or --json")):
+        result = subprocess.run([*ASMQ, "watch", *args], capture_output=True, text=True,
+                                cwd=tmp_path, timeout=60)
+        assert result.returncode == 2 and needle in result.stderr, (args, result.stderr)

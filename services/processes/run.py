@@ -120,6 +120,11 @@ def cmd_run(args) -> int:
     common = ["--connect", endpoint, "--run", run_id]
     children["evaluator"] = _child(["evaluator", *common], log)
     children["recorder"] = _child(["recorder", *common, "--out", str(out)], log)
+    # the run file: how `asmq watch --run ID` (a live view) finds this run
+    from asmq.services.runfile import remove_run_file, write_run_file
+
+    write_run_file(out, run_id, [endpoint], "asmq", out / f"{run_id}.mcap")
+    viewer = _viewer(args.viewer, common) if args.viewer else None
 
     interrupted = []
     signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
@@ -147,6 +152,9 @@ def cmd_run(args) -> int:
             if proc.poll() is None:
                 proc.kill()
         log.close()
+        remove_run_file(out, run_id)
+        if viewer is not None:
+            _end_viewer(viewer, args.viewer, interrupted)
     codes = {name: proc.returncode for name, proc in children.items()}
     recording = out / f"{run_id}.mcap"
     report = None
@@ -169,6 +177,28 @@ def cmd_run(args) -> int:
     if interrupted:
         return 130
     return 0 if all(c == 0 for c in codes.values()) and report is not None and report.ok else 1
+
+
+def _viewer(mode: str, common: list[str]) -> subprocess.Popen:
+    """`asmq watch --viewer MODE` beside the run: the replay's view, live."""
+    return subprocess.Popen([sys.executable, "-m", "asmq", "watch", *common, "--viewer", mode,
+                             "--linger", "2"], start_new_session=True)
+
+
+def _end_viewer(viewer: subprocess.Popen, mode: str, interrupted: list) -> None:
+    """The live view ends with the run; a web viewer stays until Ctrl-C."""
+    seen = len(interrupted)
+    deadline = time.monotonic() + 30.0
+    while viewer.poll() is None and (mode == "web" or time.monotonic() < deadline):
+        if len(interrupted) > seen or (mode == "web" and interrupted):
+            break
+        time.sleep(0.2)
+    if viewer.poll() is None:
+        viewer.send_signal(signal.SIGTERM)
+        try:
+            viewer.wait(15)
+        except subprocess.TimeoutExpired:
+            viewer.kill()
 
 
 def _resumed_budget(ckpt_dir: Path, run_id: str, episodes: int | None) -> tuple[int, int]:
@@ -210,4 +240,8 @@ def register(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue --run from its checkpoint")
     p.add_argument("--wait", type=float, default=60.0, metavar="S")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--viewer", nargs="?", const="spawn", metavar="spawn|web|URL",
+                   help="watch it live in Rerun (asmq watch --viewer): spawn the native "
+                   "viewer (default), serve the web viewer (web; it stays until Ctrl-C), "
+                   "or send to a running viewer's rerun+http://... URL")
     p.set_defaults(func=cmd_run)

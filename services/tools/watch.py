@@ -55,6 +55,7 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 
 import zenoh
 from google.protobuf.json_format import MessageToDict
@@ -241,6 +242,57 @@ class Watcher:
         return self.result
 
 
+def _live_args(args) -> bool:
+    """--rrd / --viewer / --serve-web: log the run to Rerun (`replay.live`)."""
+    from asmq.services.cli.common import UsageError
+
+    if args.serve_web:
+        if args.viewer not in (None, "web"):
+            raise UsageError("--serve-web is --viewer web; give one of them")
+        args.viewer = "web"
+    if args.port is not None and args.viewer != "web":
+        raise UsageError("--port goes with --serve-web")
+    if args.viewer not in (None, "spawn", "web") and not args.viewer.startswith("rerun+"):
+        raise UsageError(f"--viewer takes spawn, web or a rerun+http://... URL, not {args.viewer}")
+    live = bool(args.rrd or args.viewer)
+    if not live:
+        return False
+    if args.all or args.json:
+        raise UsageError("--rrd / --viewer log one run: give --run RUN_ID, not --all or --json")
+    if not args.run:
+        raise UsageError("--rrd / --viewer need --run RUN_ID")
+    if args.rrd:
+        out = Path(args.rrd)
+        if out.suffix != ".rrd":
+            raise UsageError(f"output {out} must end in .rrd")
+        if not out.parent.is_dir():
+            raise UsageError(f"cannot write {out}: folder {out.parent} does not exist")
+    return True
+
+
+def _find_endpoints(args, stop) -> None:
+    """Without --connect: the run file `<--out>/<run>.json` (what `asmq run` writes), if
+    it appears within --timeout seconds; else the session looks as it always has."""
+    from asmq.services.cli.common import UsageError
+    from asmq.services.runfile import wait_for_run_file
+
+    if args.connect or not args.run:
+        return
+    print(f"asmq watch: waiting for {Path(args.out) / (args.run + '.json')}",
+          file=sys.stderr, flush=True)
+    data = wait_for_run_file(args.out, args.run, args.timeout, stop.is_set)
+    if data is None:
+        raise UsageError(f"no run file for run {args.run} in {args.out} within "
+                         f"{args.timeout:g} s: give --connect or --out")
+    args.connect = [str(e) for e in data["endpoints"]]
+    args.prefix = str(data.get("prefix") or args.prefix)
+    from asmq.services.runfile import run_file_path
+
+    args.run_file = run_file_path(args.out, args.run)  # its removal ends the view
+    if data.get("recording"):
+        args.recording = Path(data["recording"])
+
+
 def cmd_watch(args) -> int:
     from asmq.services.cli.common import UsageError
 
@@ -248,11 +300,20 @@ def cmd_watch(args) -> int:
         raise UsageError("give --run RUN_ID or --all, not both")
     if args.linger < 0 or args.timeout <= 0:
         raise UsageError("--linger must be >= 0 and --timeout > 0")
+    live = _live_args(args)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    if live:
+        from asmq.services.tools.replay import live as _  # imports first: subscribe in time
+
+        _find_endpoints(args, stop)
     session = open_session(endpoints_from(args))
     try:
+        if live:
+            from asmq.services.tools.replay.live import run_live
+
+            return run_live(session, args, args.run, stop)
         run_id = None if args.all else (args.run or discover_run(session, args.prefix,
                                                                  args.timeout))
         watcher = Watcher(args.prefix, run_id, args.json, args.linger, sys.stdout)
@@ -288,5 +349,20 @@ def register(sub) -> None:
                    help="after the end, wait this long without news for missing scores "
                    "(default 5 s)")
     p.add_argument("--timeout", type=float, default=60.0, metavar="S",
-                   help="without --run/--all: how long to look for a run (default 60 s)")
+                   help="without --run/--all: how long to look for a run; with --rrd or "
+                   "--viewer and no --connect: how long to wait for its run file "
+                   "(default 60 s)")
+    live = p.add_argument_group(
+        "Rerun", "log the run (--run) as `asmq replay` does, live, until the run ends")
+    live.add_argument("--rrd", metavar="FILE.rrd", help="write the live run to this .rrd")
+    live.add_argument("--viewer", nargs="?", const="spawn", metavar="spawn|web|URL",
+                      help="show it in a viewer: spawn the native one (default), serve the "
+                      "web viewer on 127.0.0.1 (web), or send to a running viewer's "
+                      "rerun+http://... URL")
+    live.add_argument("--serve-web", action="store_true", help="the same as --viewer web")
+    live.add_argument("--port", type=int, metavar="N",
+                      help="web viewer port with --serve-web (default 9090; gRPC on N+1)")
+    live.add_argument("--out", default="recordings", metavar="DIR",
+                      help="where `asmq run` writes the run and its run file RUN.json, "
+                      "read when no --connect is given (default recordings)")
     p.set_defaults(func=cmd_watch)

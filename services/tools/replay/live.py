@@ -1,0 +1,301 @@
+"""`asmq watch --run ID --rrd FILE / --viewer`: a live run, logged as `asmq replay` logs it.
+
+One subscriber on everything below the run's key (one callback thread, so what the trainer
+sends arrives in its order); the messages are decoded with the one wire decoder and fed to
+the same `RunLog`, with the same entities and blueprint as a replay of the recording. A
+step block waits (a bounded number of blocks) for the evaluator's block of the same seq,
+so that E(s, a) and Π* come with it. The view ends with the run: at the evaluator's end
+message (or `linger` seconds after the trainer's end), when the trainer leaves, or when
+the run file goes away (`asmq run` removes it at the end).
+
+Zenoh delivers what is published after the subscriber is declared; a view that joined
+late (the run started before it subscribed) fills in what it missed from the run's
+recording once the run is over, so its file holds the whole run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import threading
+import time
+from pathlib import Path
+
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.codec import decode_eval_columns
+from asmq.services.tools.replay.layout import (
+    RUN_COLORS,
+    max_steps_of,
+    run_names,
+    short_labels,
+    stride_for,
+)
+from asmq.services.tools.replay.blueprint import build_blueprint
+from asmq.services.tools.replay.runlog import RunLog
+from asmq.services.tools.replay.source import decode_block
+
+WAIT_FOR_EVAL = 256  # step blocks held for their eval block, at most
+FLUSH_SECONDS = 0.5  # how often what was gathered goes to the viewer
+
+
+class LiveRun:
+    """One live run, from its Zenoh messages to a recording stream."""
+
+    def __init__(self, rr_rec, prefix: str, run_id: str, connect_sink, linger: float = 5.0,
+                 run_file: Path | None = None, recording: Path | None = None):
+        self.rec = rr_rec
+        self.run_file = run_file
+        self.recording = recording
+        self.logged_blocks: set[int] = set()
+        self.logged_episodes: set[tuple[str, int, bool]] = set()
+        self.base_key = f"{prefix}/run/{run_id}/"
+        self.run_id = run_id
+        self.connect_sink = connect_sink  # called with the blueprint once the config is in
+        self.linger = linger
+        self.inbox: queue.Queue = queue.Queue()
+        self.log: RunLog | None = None
+        self.early: list[tuple[str, bytes]] = []  # what came before the config
+        self.blocks: dict[int, object] = {}  # seq -> Block waiting for its eval block
+        self.evals: dict[int, tuple] = {}
+        self.next_seq = 0
+        self.next_step = 0
+        self.end_at: float | None = None
+        self.eval_end = False
+        self.gone = False
+        self.bad = 0
+
+    # -- Zenoh side ---------------------------------------------------------------------
+    def on_sample(self, sample) -> None:
+        self.inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def on_alive(self, sample) -> None:
+        import zenoh
+
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.inbox.put(("", b"gone"))
+
+    def subscribe(self, session) -> list:
+        subs = [session.declare_subscriber(self.base_key + "**", self.on_sample),
+                session.liveliness().declare_subscriber(self.base_key + "alive/trainer",
+                                                        self.on_alive)]
+        # a late joiner asks the trainer's queryable for the config
+        try:
+            for reply in session.get(self.base_key + "config", timeout=2.0):
+                if reply.ok is not None:
+                    self.inbox.put((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+        except Exception:
+            pass
+        return subs
+
+    # -- main thread --------------------------------------------------------------------
+    def start(self, config: pb.RunConfig) -> None:
+        name = run_names([config.run_id or self.run_id])[0]
+        label = short_labels([name])[0]
+        base = f"runs/{name}"
+        dataset = json.loads(config.dataset_json) if config.dataset_json else None
+        max_steps = max_steps_of(config.config_json)
+        stride = stride_for(max_steps)
+        self.connect_sink(build_blueprint([(label, base)], [dataset], max_steps=max_steps))
+        self.rec.send_recording_name("asmq: " + name)
+        self.log = RunLog(self.rec, base, label, RUN_COLORS[0], dataset, stride)
+        for item in self.early:
+            self.handle(*item)
+        self.early = []
+
+    def handle(self, key: str, payload: bytes) -> None:
+        if not key:
+            self.gone = True
+            return
+        topic = key[len(self.base_key):]
+        if topic == "config":
+            if self.log is None:
+                try:
+                    self.start(pb.RunConfig.FromString(payload))
+                except Exception:
+                    self.bad += 1
+            return
+        if self.log is None:
+            if len(self.early) < 4096:
+                self.early.append((key, payload))
+            return
+        try:
+            if topic == "steps":
+                block = decode_block(payload)
+                if block.header.seq >= self.next_seq:
+                    self.blocks[block.header.seq] = block
+            elif topic == "eval/steps":
+                ev = decode_eval_columns(payload)
+                if ev[0].seq >= self.next_seq:
+                    self.evals[ev[0].seq] = ev
+            elif topic == "episodes":
+                msg = pb.LearnerEpisode.FromString(payload)
+                self.logged_episodes.add(("learner", msg.episode, msg.greedy))
+                self.log.learner(msg)
+            elif topic == "eval/episodes":
+                msg = pb.EpisodeScore.FromString(payload)
+                self.logged_episodes.add(("score", msg.episode, msg.greedy))
+                self.log.score(msg)
+            elif topic == "end":
+                self.end_at = time.monotonic()
+            elif topic == "eval/end":
+                self.eval_end = True
+        except Exception:  # a message that does not decode: counted, dropped
+            self.bad += 1
+        self.advance()
+
+    def advance(self, force: bool = False) -> None:
+        """Log the blocks in seq order, each once its eval block is in (or when too many
+        wait, or at the end)."""
+        while self.next_seq in self.blocks:
+            seq = self.next_seq
+            ev = self.evals.pop(seq, None)
+            if ev is None and not (force or len(self.blocks) > WAIT_FOR_EVAL):
+                return
+            block = self.blocks.pop(seq)
+            if ev is not None:
+                block.attach(*ev)
+            block.global_first = self.next_step
+            self.next_step += block.steps
+            self.log.block(block)
+            self.logged_blocks.add(seq)
+            self.next_seq += 1
+        if force and self.blocks:  # a gap: skip to what there is
+            self.next_seq = min(self.blocks)
+            self.advance(force=True)
+
+    def over(self) -> bool:
+        if self.eval_end or self.gone:
+            return True
+        if self.run_file is not None and not self.run_file.exists():
+            return True  # `asmq run` is over
+        return self.end_at is not None and time.monotonic() - self.end_at >= self.linger
+
+    def loop(self, stop: threading.Event) -> int:
+        last_flush = time.monotonic()
+        while not stop.is_set():
+            try:
+                self.handle(*self.inbox.get(timeout=0.1))
+            except queue.Empty:
+                pass
+            if self.log is not None and time.monotonic() - last_flush >= FLUSH_SECONDS:
+                self.log.flush()
+                last_flush = time.monotonic()
+            if self.over() and self.inbox.empty():
+                break
+        if self.log is not None:
+            self.advance(force=True)
+        complete = self.eval_end or self.end_at is not None
+        if not stop.is_set() and self.backfill():
+            complete = True
+        if self.log is not None:
+            self.log.finish()
+        return 0 if complete else 1
+
+    def backfill(self) -> bool:
+        """What the view missed (it joined late), from the finished recording."""
+        if self.recording is None or not self.recording.exists():
+            return False
+        from asmq.services.recording.errors import RecordingError
+        from asmq.services.recording.reader import read_recording
+        from asmq.services.recording.segments import segment_paths
+        from asmq.services.tools.replay.source import RunReader
+
+        deadline = time.monotonic() + 30.0  # the recorder finishes the file after the end
+        rec = None
+        while time.monotonic() < deadline:
+            try:
+                rec = read_recording(segment_paths(self.recording))
+            except RecordingError:
+                rec = None
+            if rec is not None and rec.run_end is not None and not rec.truncated:
+                break
+            time.sleep(0.3)
+        if rec is None:
+            return False
+        if self.log is None:
+            self.start(rec.configs[-1])
+        reader = RunReader(rec)
+        for block in reader.blocks():
+            if block.header.seq not in self.logged_blocks:
+                self.log.block(block)
+        for msg in reader.learner_episodes():
+            if ("learner", msg.episode, msg.greedy) not in self.logged_episodes:
+                self.log.learner(msg)
+        for msg in reader.scores():
+            if ("score", msg.episode, msg.greedy) not in self.logged_episodes:
+                self.log.score(msg)
+        return rec.run_end is not None
+
+
+def run_live(session, args, run_id: str, stop: threading.Event) -> int:
+    """The live view of `run_id`: an .rrd (`args.rrd`), a viewer (`args.viewer`: spawn,
+    web, or a viewer's rerun+http URL), or both."""
+    import sys
+
+    from asmq.services.tools.replay.serve import (
+        DEFAULT_WEB_PORT,
+        start_web_server,
+        stop_server,
+        viewer_url,
+    )
+    from asmq.services.tools.replay.write import new_stream
+
+    rr_rec = new_stream()
+    out = Path(args.rrd) if args.rrd else None
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.partial") if out else None
+    server = None
+    viewer = args.viewer
+    port = args.port or DEFAULT_WEB_PORT
+    if viewer == "web":
+        server = start_web_server(port)
+        print(f"web viewer: {viewer_url(port)} (Ctrl-C to stop)", flush=True)
+
+    def connect_sink(blueprint) -> None:
+        import rerun as rr
+
+        sinks = []
+        if tmp is not None:
+            sinks.append(rr.FileSink(str(tmp)))
+        if viewer == "spawn":
+            rr_rec.spawn(connect=False, hide_welcome_screen=True)
+            sinks.append(rr.GrpcSink())
+        elif viewer == "web":
+            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port + 1}/proxy"))
+        elif viewer:
+            sinks.append(rr.GrpcSink(viewer))
+        rr_rec.set_sinks(*sinks, default_blueprint=blueprint)
+
+    run_file = getattr(args, "run_file", None)
+    live = LiveRun(rr_rec, args.prefix, run_id, connect_sink, linger=args.linger,
+                   run_file=run_file,
+                   recording=getattr(args, "recording", None) or (
+                       Path(args.out) / f"{run_id}.mcap" if getattr(args, "out", None) else None))
+    subs = live.subscribe(session)
+    print(f"asmq watch: logging run {run_id}" + (f" to {out}" if out else "")
+          + (f", viewer: {viewer}" if viewer else ""), file=sys.stderr, flush=True)
+    try:
+        code = live.loop(stop)
+        rr_rec.flush()
+        rr_rec.disconnect()
+        if tmp is not None:
+            if tmp.exists():
+                os.replace(tmp, out)
+                print(f"wrote {out}: {live.next_step:,} steps", file=sys.stderr, flush=True)
+            else:
+                print(f"asmq watch: no data from run {run_id}; nothing written", file=sys.stderr)
+                code = 1
+        if server is not None and not stop.is_set():
+            # the run is over; the web viewer stays until Ctrl-C or SIGTERM
+            print("asmq watch: the run is over; the web viewer stays until Ctrl-C",
+                  file=sys.stderr, flush=True)
+            while server.poll() is None and not stop.is_set():
+                stop.wait(0.2)
+        return code
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+        if server is not None:
+            stop_server(server)
