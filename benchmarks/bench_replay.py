@@ -1,9 +1,11 @@
 """Replay speed and memory: MCAP recording -> .rrd with every per-step row.
 
-    python benchmarks/bench_replay.py --episodes 40 200
+    python benchmarks/bench_replay.py                 # 1 M and 6 M steps
+    python benchmarks/bench_replay.py --steps 200000  # a quick one
 
-Records one paper-preset run per size with `asmq run` (greedy episodes every 10) into a
-temporary folder, then replays each in fresh subprocesses (`--steps all`, so every step
+Records one paper-preset run per size with `asmq run` (greedy episodes every 10; a paper
+episode is 6000 steps until the learner finishes its tasks) into a temporary folder, and
+times `asmq train` on the same config (its own steps/s line: the learner alone), then replays each in fresh subprocesses (`--steps all`, so every step
 gets its bar charts, flags, E(s, a) and UAV position), twice per process, and prints, per
 size: steps, the replay's own time (reading, decoding, logging and writing the .rrd;
 start-up and imports left out) and rate for the second ("warm") replay, its CPU time as a
@@ -12,20 +14,23 @@ disturbs least), the first ("cold") replay's rate, the bytes per step of the .rr
 process's peak resident memory beside its resident memory before any replay. Memory should
 stay flat: the larger recording should peak about where the smaller one does. Then the
 whole `asmq replay` command (start-up and imports included) on the largest size.
-Target (issue 4): at least 1 M steps/s.
+Target (issue 11): replay with every per-step row at least as fast as `asmq train`.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import re
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-TARGET = 1_000_000
+PAPER_EPISODE_STEPS = 6000
+ASMQ = [sys.executable, "-c", "import sys; from asmq.services.cli import main; sys.exit(main())"]
 
 # The child: imports first (not timed), then the replay twice (the first pays the one-time
 # costs: lazy imports inside rerun, the recording stream's threads), then its figures as JSON.
@@ -66,6 +71,16 @@ def record(folder: Path, episodes: int) -> Path:
     return folder / f"{run}.mcap"
 
 
+def train_rate(episodes: int) -> float:
+    """`asmq train`'s own steps/s on the same config (numba compiled before: it runs twice)."""
+    rates = []
+    for _ in range(2):
+        out = subprocess.run([*ASMQ, "train", "--preset", "paper", "--episodes", str(episodes),
+                              "--quiet"], check=True, capture_output=True, text=True).stdout
+        rates.append(float(re.search(r"([\d,]+) steps/s", out).group(1).replace(",", "")))
+    return max(rates)
+
+
 def replay_in_child(mcap: Path, out: Path) -> dict:
     result = subprocess.run([sys.executable, "-c", CHILD, str(mcap), str(out)],
                             check=True, capture_output=True, text=True)
@@ -74,15 +89,16 @@ def replay_in_child(mcap: Path, out: Path) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, nargs="+", default=[40, 200],
-                        help="paper-preset recording sizes, in learning episodes")
-    parser.add_argument("--repeat", type=int, default=3,
+    parser.add_argument("--steps", type=int, nargs="+", default=[1_000_000, 6_000_000],
+                        help="recording sizes, in steps (paper preset: 6000 an episode)")
+    parser.add_argument("--repeat", type=int, default=1,
                         help="replays per size; the fastest is reported, memory is the most")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         rows = []
-        for episodes in args.episodes:
+        for size in args.steps:
+            episodes = max(1, math.ceil(size / PAPER_EPISODE_STEPS))
             mcap = record(folder, episodes)
             runs = [replay_in_child(mcap, folder / f"r{episodes}.{i}")
                     for i in range(args.repeat)]
@@ -91,6 +107,7 @@ def main() -> None:
                 min(r["warm"]["seconds"] for r in runs), min(r["warm"]["cpu"] for r in runs),
                 min(r["cold"]["seconds"] for r in runs),
                 max(r["rss_peak_kib"] for r in runs), max(r["rss_before_kib"] for r in runs),
+                train_rate(episodes),
             ))
         started = time.perf_counter()
         subprocess.run(
@@ -102,18 +119,21 @@ def main() -> None:
     print(f"asmq replay, paper preset, --steps all; best of {args.repeat} processes "
           "(warm: a second replay in the same process; memory: the highest peak)")
     print(f"{'episodes':>8} {'steps':>11} {'warm s':>7} {'steps/s':>11} {'steps/cpu-s':>12} "
-          f"{'cold steps/s':>13} {'B/step':>7} {'peak RSS':>9} {'RSS before':>11} "
-          f"{'growth':>7}")
-    for episodes, steps, size, warm, cpu, cold, peak, before in rows:
+          f"{'cold steps/s':>13} {'train steps/s':>14} {'B/step':>7} {'peak RSS':>9} "
+          f"{'RSS before':>11} {'growth':>7}")
+    for episodes, steps, size, warm, cpu, cold, peak, before, train in rows:
         print(f"{episodes:>8} {steps:>11,} {warm:>7.2f} {steps / warm:>11,.0f} "
-              f"{steps / cpu:>12,.0f} {steps / cold:>13,.0f} {size / steps:>7.1f} "
-              f"{peak / 1024:>6.0f} MB {before / 1024:>8.0f} MB {(peak - before) / 1024:>4.0f} MB")
+              f"{steps / cpu:>12,.0f} {steps / cold:>13,.0f} {train:>14,.0f} "
+              f"{size / steps:>7.1f} {peak / 1024:>6.0f} MB {before / 1024:>8.0f} MB "
+              f"{(peak - before) / 1024:>4.0f} MB")
     steps = rows[-1][1]
     print(f"whole `asmq replay` command, {steps:,} steps: {cli_wall:.2f} s "
           f"({steps / cli_wall:,.0f} steps/s, start-up and imports included)")
-    rate = max(r[1] / r[3] for r in rows)
-    print(f"target {TARGET:,} steps/s: {'met' if rate >= TARGET else 'NOT met'} "
-          f"(best {rate:,.0f} steps/s, warm)")
+    for row in rows:
+        rate, train = row[1] / row[3], row[8]
+        print(f"{row[1]:,} steps: replay {rate:,.0f} steps/s vs asmq train {train:,.0f} "
+              f"steps/s: {'at least as fast' if rate >= train else 'SLOWER'} "
+              f"({rate / train:.2f}x)")
 
 
 if __name__ == "__main__":

@@ -18,8 +18,6 @@ action taken with Π*.
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
 from asmq.services.tools.replay import columns as col
@@ -35,13 +33,13 @@ from asmq.services.tools.replay.rows import Rows, changed_rows
 from asmq.services.tools.replay.source import Block
 
 
-NO_DECADE = 999.0  # the decade of a table of zeros
+DECADE_CLASS = 1000  # class id 1000 + d: a table whose largest |value| is ~10^d
+ZERO_CLASS = 999  # ... a table of zeros
 
 
-@functools.cache
-def scale_label(decade: float) -> str:
-    """The label of a table whose largest |value| is in [10^decade, 10^(decade + 1))."""
-    return f"~1e{int(decade):+03d}" if decade != NO_DECADE else "0"
+def decade_classes() -> list[tuple[int, str]]:
+    """(class id, label) of the decade marks, for the annotation context."""
+    return [(ZERO_CLASS, "0")] + [(DECADE_CLASS + d, f"~1e{d:+03d}") for d in range(-30, 31)]
 
 
 class StepPanels:
@@ -78,21 +76,24 @@ class StepPanels:
         self._table("q", q, np.any(q != 0, axis=1), rows)  # all zero: s is not guided
         both = np.concatenate([rows.column("t1"), rows.column("t2")], axis=1)  # (n, 12)
         tabled = ~np.isnan(both[:, 0])
-        # the similar sets' sizes ride on the same rows, one on every tabled step
+        # T1/T2 change on almost every tabled step: a row on each (no comparison), which
+        # also carries the similar sets' sizes
         sets = np.stack([rows.column("ene_size"), rows.column("pos_size")], axis=1)
-        self._table("tables", both, tabled, rows, extra=(tabled, sets))
+        self._table("tables", both, tabled, rows, sets=sets)
 
     def _table(self, name: str, values: np.ndarray, present: np.ndarray, rows: Rows,
-               extra=None) -> None:
-        """Rows of `values` ((n, 6k): k tables of six) where they change, each table of a
-        row scaled to its own largest |value|; and their decades beside the bands."""
+               sets: np.ndarray | None = None) -> None:
+        """Rows of `values` ((n, 6k): k tables of six) where they change (with `sets`: on
+        every step where present), each table of a row scaled to its own largest |value|;
+        and their decades beside the bands, as class ids the annotation context names."""
         import rerun as rr
 
-        import rerun as rr
-
-        changed = changed_rows(values, present, rows.new_episode)
-        if extra is not None:  # (a row on each of its steps: the tables' rows are full)
-            changed = changed | extra[0]
+        if sets is None:
+            changed = changed_rows(values, present, rows.new_episode)
+        else:
+            changed = present.copy()
+            changed[1:] |= present[1:] != present[:-1]
+            changed |= rows.new_episode
         idx = np.flatnonzero(changed)
         shown = present[idx]
         k = values.shape[1] // 6
@@ -103,26 +104,25 @@ class StepPanels:
         np.divide(v, safe[..., None], out=vectors[..., 1])
         vectors[..., 1] *= -BAR  # up is -y
         columns = list(col.arrows(vectors, np.where(shown, 6 * k, 0)))
-        if extra is not None:
-            at, values2 = extra
-            has = at[idx]
+        if sets is not None:
             columns += list(rr.Scalars.columns(
-                scalars=values2[idx[has]].astype(np.float64).reshape(-1)).partition(
-                np.where(has, values2.shape[1], 0)))
+                scalars=sets[idx[shown]].astype(np.float64).reshape(-1)).partition(
+                np.where(shown, sets.shape[1], 0)))
         self._send(f"steps/{name}", rows.times(idx), columns)
-        # the decades, a row where they change (rarely: a label costs more than a number)
-        decade = np.full((rows.n, k), np.nan)
+        # the decades, a row where they change
         with np.errstate(divide="ignore"):
-            decade[idx[shown]] = np.floor(np.log10(scale))
-        decade[~np.isfinite(decade)] = np.nan
+            decade = np.floor(np.log10(scale))
+        klass = np.where(np.isfinite(decade), DECADE_CLASS + np.clip(decade, -30, 30),
+                         ZERO_CLASS).astype(np.int64)
+        key = np.full((rows.n, k), -1, dtype=np.int64)
+        key[idx[shown]] = klass
         held = np.maximum.accumulate(np.where(changed, np.arange(rows.n), 0))
-        key = decade[held]  # each step's decades (NaN: an all-zero table)
-        key[np.isnan(key)] = NO_DECADE
+        key = key[held]
         lidx = np.flatnonzero(changed_rows(key, present, rows.new_episode))
         has = present[lidx]
-        labels = list(map(scale_label, key[lidx][has].reshape(-1).tolist()))
-        self._send(f"steps/{name}_scale", rows.times(lidx),
-                   rr.Points2D.columns(labels=labels).partition(np.where(has, k, 0)))
+        self._send(f"steps/{name}_scale", rows.times(lidx), rr.Points2D.columns(
+            class_ids=key[lidx][has].reshape(-1).astype(np.uint16)).partition(
+            np.where(has, k, 0)))
 
     def _marks(self, rows: Rows) -> None:
         """The action taken (class = the action) and Π* (class OPTIMAL_CLASS, one mark per
