@@ -1,27 +1,47 @@
-"""Screenshot of the Rerun web viewer showing a replayed run, for docs/.
+"""Every Rerun screenshot of docs/, made again: Playwright driving the system Chromium.
 
-    pip install websocket-client   # only for this script
-    python docs/take_screenshot.py recordings/sample.mcap docs/rerun-viewer.png
+    pip install playwright        # only for this script; no browser download: it uses
+    python docs/take_screenshot.py [--out docs] [--chromium /usr/bin/chromium]
 
-Starts `asmq replay FILE --serve-web` on 127.0.0.1, opens the viewer in headless Chromium
-(software WebGL) through its DevTools port on 127.0.0.1, waits until the viewer has drawn
-(it takes 30-90 s in software), then captures the page. Chromium's one-shot `--screenshot`
-fires before the viewer has started, which is why this drives it over DevTools.
+Records what it shows (into a temporary folder): an `asm-bootstrap` run and an `asm` run
+on the small preset (300 episodes, a greedy episode every 10), where a policy forms, and
+a slow `drqn` run for the live view. Then, for each picture, it serves the view in the
+web viewer on 127.0.0.1 (software WebGL: it takes 30-90 s to draw), clicks into the time
+panel's time field, types the time of an episode and a step on the `episode_step`
+timeline, and captures the page:
+
+  rerun-mid-learning.png  greedy episode 150 of asm-bootstrap, step 40 (the policy after
+                          150 learning episodes, half way through its tasks)
+  rerun-converged.png     greedy episode 300, step 60: the same run, every task done
+  rerun-two-runs.png      asm-bootstrap and asm side by side, greedy episode 300, step 40
+  rerun-live.png          `asmq watch --run live --serve-web` while `asmq run` trains
+
+The time field's place in the page is fixed by the viewport (VIEWPORT) and the blueprint;
+if a Rerun upgrade moves it, TIME_FIELD is the one number to change.
 """
 
 from __future__ import annotations
 
-import base64
-import json
+import argparse
+import shutil
 import socket
 import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
 from pathlib import Path
+from urllib.parse import quote
 
-import websocket
+VIEWPORT = {"width": 1800, "height": 1050}
+TIME_FIELD = (487, 815)  # the time panel's current-time field, in page pixels
+STRIDE = 100_000  # episode_step = episode * STRIDE (greedy: - STRIDE / 2) + step
+ASMQ = [sys.executable, "-m", "asmq"]
+GL = ["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+      "--no-sandbox"]
+
+
+def greedy_at(episode: int, step: int) -> int:
+    return episode * STRIDE - STRIDE // 2 + step
 
 
 def free_port() -> int:
@@ -30,63 +50,117 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
-def wait_for_http(url: str, timeout: float) -> None:
+def wait_for_port(port: int, timeout: float = 60.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        try:
-            urllib.request.urlopen(url, timeout=2).read(1)
-            return
-        except OSError:
-            time.sleep(0.5)
-    raise SystemExit(f"nothing answered at {url} within {timeout:g} s")
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.3)
+    raise SystemExit(f"nothing listens on 127.0.0.1:{port}")
+
+
+def record(folder: Path, run: str, algo: str, episodes: int, *extra: str) -> Path:
+    subprocess.run([*ASMQ, "run", "--algo", algo, "--preset", "small", "--episodes",
+                    str(episodes), "--greedy-every", "10", "--run", run, "--out", str(folder),
+                    "--quiet", *extra], check=True)
+    return folder / f"{run}.mcap"
+
+
+def viewer_page(browser, port: int):
+    page = browser.new_page(viewport=VIEWPORT)
+    grpc = quote(f"rerun+http://127.0.0.1:{port + 1}/proxy", safe="")
+    page.goto(f"http://127.0.0.1:{port}/?url={grpc}")
+    return page
+
+
+def go_to(page, when: int) -> None:
+    """Click into the time field, type the time, Enter."""
+    page.mouse.dblclick(*TIME_FIELD)
+    time.sleep(1.0)
+    page.keyboard.press("Control+A")
+    page.keyboard.type(str(when))
+    page.keyboard.press("Enter")
+    time.sleep(1.0)
+    page.mouse.move(VIEWPORT["width"] // 2, 5)  # no hover tooltip on the picture
+    time.sleep(6.0)
+
+
+def shoot_replay(browser, files: list[Path], out: Path, when: int, load_s: float) -> None:
+    port = free_port()
+    rrd = files[0].with_name(out.stem + ".rrd")
+    server = subprocess.Popen([*ASMQ, "replay", *map(str, files), "-o", str(rrd), "--steps",
+                               "greedy", "--quiet", "--serve-web", "--port", str(port)])
+    try:
+        wait_for_port(port)
+        page = viewer_page(browser, port)
+        time.sleep(load_s)  # the viewer loads its wasm, then the data, then draws
+        go_to(page, when)
+        page.screenshot(path=str(out))
+        page.close()
+    finally:
+        server.terminate()
+        server.wait(30)
+    print(f"wrote {out}")
+
+
+def shoot_live(browser, folder: Path, out: Path, load_s: float, run_s: float) -> None:
+    port = free_port()
+    watcher = subprocess.Popen([*ASMQ, "watch", "--run", "live", "--serve-web", "--port",
+                                str(port), "--out", str(folder), "--timeout", "600"])
+    # the watcher finds the run through its run file, then serves the viewer
+    run = subprocess.Popen([*ASMQ, "run", "--algo", "drqn", "--preset", "small",
+                            "--episodes", "200", "--greedy-every", "5", "--run", "live",
+                            "--out", str(folder), "--quiet"])
+    try:
+        wait_for_port(port, 120)
+        page = viewer_page(browser, port)
+        time.sleep(load_s + run_s)  # mid-run: the view follows the newest data
+        page.mouse.move(VIEWPORT["width"] // 2, 5)
+        page.screenshot(path=str(out))
+        page.close()
+    finally:
+        if run is not None:
+            run.send_signal(2)  # Ctrl-C: the run ends cleanly after this episode
+            try:
+                run.wait(120)
+            except subprocess.TimeoutExpired:
+                run.kill()
+        watcher.terminate()
+        watcher.wait(30)
+    print(f"wrote {out}")
 
 
 def main() -> None:
-    recording, out = Path(sys.argv[1]), Path(sys.argv[2])
-    wait_s = float(sys.argv[3]) if len(sys.argv) > 3 else 75.0
-    web_port, devtools_port = free_port(), free_port()
-    viewer = subprocess.Popen([sys.executable, "-m", "asmq", "replay", str(recording),
-                               "--serve-web", "--port", str(web_port), "-o",
-                               str(Path(tempfile.mkdtemp()) / "replay.rrd")],
-                              stdout=subprocess.PIPE, text=True)
-    profile = tempfile.mkdtemp(prefix="chromium-")
-    browser = None
-    try:
-        url = ""
-        for line in viewer.stdout:  # "web viewer: http://127.0.0.1:PORT/?url=... (Ctrl-C ...)"
-            if line.startswith("web viewer: "):
-                url = line.split()[2]
-                break
-        if not url.startswith("http://127.0.0.1:"):
-            raise SystemExit("asmq replay --serve-web did not print its viewer URL")
-        wait_for_http(f"http://127.0.0.1:{web_port}", 60)
-        browser = subprocess.Popen([
-            "chromium", "--headless", "--no-sandbox", "--disable-gpu-sandbox",
-            "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-            "--disable-quic", "--no-first-run", "--disable-background-networking",
-            "--disable-component-update", "--disable-sync", f"--user-data-dir={profile}",
-            "--window-size=1600,1000", f"--remote-debugging-port={devtools_port}",
-            "--remote-debugging-address=127.0.0.1", url,
-        ], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        wait_for_http(f"http://127.0.0.1:{devtools_port}/json/version", 30)
-        pages = json.loads(urllib.request.urlopen(
-            f"http://127.0.0.1:{devtools_port}/json/list").read())
-        page = next(p for p in pages if p["type"] == "page")
-        ws = websocket.create_connection(page["webSocketDebuggerUrl"], timeout=120)
-        time.sleep(wait_s)  # the viewer loads its wasm, then the data, then draws
-        ws.send(json.dumps({"id": 1, "method": "Page.captureScreenshot",
-                            "params": {"format": "png"}}))
-        while True:
-            reply = json.loads(ws.recv())
-            if reply.get("id") == 1:
-                break
-        out.write_bytes(base64.b64decode(reply["result"]["data"]))
-        print(f"wrote {out} ({out.stat().st_size:,} bytes)")
-    finally:
-        if browser is not None:
-            browser.kill()
-        viewer.terminate()
-        viewer.wait(10)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=str(Path(__file__).resolve().parent))
+    parser.add_argument("--chromium", default=shutil.which("chromium") or "/usr/bin/chromium")
+    parser.add_argument("--load", type=float, default=180.0,
+                        help="seconds to let the viewer load and draw (software WebGL)")
+    parser.add_argument("--only", nargs="*", help="some of: mid converged two live")
+    args = parser.parse_args()
+    from playwright.sync_api import sync_playwright
+
+    out = Path(args.out)
+    only = set(args.only or ("mid", "converged", "two", "live"))
+    with tempfile.TemporaryDirectory() as tmp, sync_playwright() as pw:
+        folder = Path(tmp)
+        browser = pw.chromium.launch(executable_path=args.chromium, args=GL)
+        if only & {"mid", "converged", "two"}:
+            boot = record(folder, "asm-bootstrap", "asm-bootstrap", 300)
+        if "mid" in only:
+            shoot_replay(browser, [boot], out / "rerun-mid-learning.png", greedy_at(150, 40),
+                         args.load)
+        if "converged" in only:
+            shoot_replay(browser, [boot], out / "rerun-converged.png", greedy_at(300, 60),
+                         args.load)
+        if "two" in only:
+            asm = record(folder, "asm", "asm", 300)
+            shoot_replay(browser, [boot, asm], out / "rerun-two-runs.png", greedy_at(300, 40),
+                         args.load * 1.3)
+        if "live" in only:
+            shoot_live(browser, folder, out / "rerun-live.png", 40.0, 60.0)
+        browser.close()
 
 
 if __name__ == "__main__":

@@ -5,7 +5,8 @@ episodes as lines, greedy ones as dark diamonds). Then one column per run (tabs 
 three runs): the field map, the action-value panel (Q, T1, T2 over f b l r p e, the action
 taken and Π*), and per step E(s, a), the flags and the similar sets' sizes in a window
 around the time cursor. Titles are short: the panel, then the run's short label. Legends
-sit in the corner the curve leaves empty, or are off where the title names the series.
+(with several runs) sit in the corner the curve leaves empty, and are off where the title
+names the series or there is one run.
 The time panel opens on `episode_step`: the curves sit there at their episodes, so a click
 on an episode and the arrow keys reach its steps.
 """
@@ -67,7 +68,8 @@ def build_blueprint(runs: list[tuple[str, str]], datasets: list[dict | None] | N
                              contents=[f"+ /{base}/{sub}/{name}" for _, base in runs
                                        for sub, name in pairs],
                              time_ranges=everything, axis_x=full_axis,
-                             plot_legend=rrb.PlotLegend(corner=corner))
+                             # one run: lines are learning, diamonds greedy, no legend
+                             plot_legend=rrb.PlotLegend(corner=corner, visible=len(runs) > 1))
           for title, pairs, corner in EPISODE_VIEWS],
         grid_columns=2, name="per episode",
     )
@@ -98,7 +100,7 @@ def build_blueprint(runs: list[tuple[str, str]], datasets: list[dict | None] | N
                 rrb.TimeSeriesView(name=f"|S_ene| |S_pos| · {label}",
                                    contents=[f"+ /{base}/steps/tables"], **per_step),
             ),
-            row_shares=[4, 3, 2],
+            row_shares=[3, 4, 2],
             name=label,
         ))
     right = columns[0] if len(columns) == 1 else (

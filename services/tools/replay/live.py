@@ -64,6 +64,8 @@ class LiveRun:
         self.eval_end = False
         self.gone = False
         self.bad = 0
+        self.session = None
+        self.asked = time.monotonic()
 
     # -- Zenoh side ---------------------------------------------------------------------
     def on_sample(self, sample) -> None:
@@ -76,17 +78,23 @@ class LiveRun:
             self.inbox.put(("", b"gone"))
 
     def subscribe(self, session) -> list:
+        self.session = session
         subs = [session.declare_subscriber(self.base_key + "**", self.on_sample),
                 session.liveliness().declare_subscriber(self.base_key + "alive/trainer",
                                                         self.on_alive)]
-        # a late joiner asks the trainer's queryable for the config
+        self.ask_config()
+        return subs
+
+    def ask_config(self) -> None:
+        """A late joiner asks the trainer's queryable for the config (again and again
+        until it has one: the queryable may not be declared yet)."""
+        self.asked = time.monotonic()
         try:
-            for reply in session.get(self.base_key + "config", timeout=2.0):
+            for reply in self.session.get(self.base_key + "config", timeout=1.0):
                 if reply.ok is not None:
                     self.inbox.put((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
         except Exception:
             pass
-        return subs
 
     # -- main thread --------------------------------------------------------------------
     def start(self, config: pb.RunConfig) -> None:
@@ -124,6 +132,8 @@ class LiveRun:
                 block = decode_block(payload)
                 if block.header.seq >= self.next_seq:
                     self.blocks[block.header.seq] = block
+                if not self.logged_blocks and self.next_seq < min(self.blocks):
+                    self.next_seq = min(self.blocks)  # joined late: the rest is backfilled
             elif topic == "eval/steps":
                 ev = decode_eval_columns(payload)
                 if ev[0].seq >= self.next_seq:
@@ -178,6 +188,8 @@ class LiveRun:
                 self.handle(*self.inbox.get(timeout=0.1))
             except queue.Empty:
                 pass
+            if self.log is None and time.monotonic() - self.asked >= 1.0:
+                self.ask_config()
             if self.log is not None and time.monotonic() - last_flush >= FLUSH_SECONDS:
                 self.log.flush()
                 last_flush = time.monotonic()

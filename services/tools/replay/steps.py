@@ -37,9 +37,7 @@ DECADE_CLASS = 1000  # class id 1000 + d: a table whose largest |value| is ~10^d
 ZERO_CLASS = 999  # ... a table of zeros
 
 
-def decade_classes() -> list[tuple[int, str]]:
-    """(class id, label) of the decade marks, for the annotation context."""
-    return [(ZERO_CLASS, "0")] + [(DECADE_CLASS + d, f"~1e{d:+03d}") for d in range(-30, 31)]
+DECADE_LABELS = {ZERO_CLASS: "0", **{DECADE_CLASS + d: f"~1e{d:+03d}" for d in range(-30, 31)}}
 
 
 class StepPanels:
@@ -85,7 +83,7 @@ class StepPanels:
                sets: np.ndarray | None = None) -> None:
         """Rows of `values` ((n, 6k): k tables of six) where they change (with `sets`: on
         every step where present), each table of a row scaled to its own largest |value|;
-        and their decades beside the bands, as class ids the annotation context names."""
+        and their decades beside the bands."""
         import rerun as rr
 
         if sets is None:
@@ -109,7 +107,7 @@ class StepPanels:
                 scalars=sets[idx[shown]].astype(np.float64).reshape(-1)).partition(
                 np.where(shown, sets.shape[1], 0)))
         self._send(f"steps/{name}", rows.times(idx), columns)
-        # the decades, a row where they change
+        # the decades (as keys of DECADE_LABELS), a row where they change
         with np.errstate(divide="ignore"):
             decade = np.floor(np.log10(scale))
         klass = np.where(np.isfinite(decade), DECADE_CLASS + np.clip(decade, -30, 30),
@@ -120,9 +118,9 @@ class StepPanels:
         key = key[held]
         lidx = np.flatnonzero(changed_rows(key, present, rows.new_episode))
         has = present[lidx]
-        self._send(f"steps/{name}_scale", rows.times(lidx), rr.Points2D.columns(
-            class_ids=key[lidx][has].reshape(-1).astype(np.uint16)).partition(
-            np.where(has, k, 0)))
+        labels = [DECADE_LABELS[c] for c in key[lidx][has].reshape(-1).tolist()]
+        self._send(f"steps/{name}_scale", rows.times(lidx),
+                   rr.Points2D.columns(labels=labels).partition(np.where(has, k, 0)))
 
     def _marks(self, rows: Rows) -> None:
         """The action taken (class = the action) and Π* (class OPTIMAL_CLASS, one mark per

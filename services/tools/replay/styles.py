@@ -7,7 +7,6 @@ import functools
 
 import numpy as np
 
-from asmq.services.tools.replay.steps import decade_classes
 from asmq.services.tools.replay.layout import (
     ACTION_COLORS,
     ACTION_NAMES,
@@ -60,9 +59,7 @@ def log_static(rr_rec, base: str, label: str, color, dataset: dict | None,
     log(base, rr.AnnotationContext([
         rr.ClassDescription(info=(k, name, c))
         for k, (name, c) in enumerate(zip(ACTION_NAMES, ACTION_COLORS))
-    ] + [rr.ClassDescription(info=(OPTIMAL_CLASS, "in Π*", OPTIMAL_COLOR))] + [
-        rr.ClassDescription(info=(k, label, (80, 80, 80))) for k, label in decade_classes()
-    ]), static=True)
+    ] + [rr.ClassDescription(info=(OPTIMAL_CLASS, "in Π*", OPTIMAL_COLOR))]), static=True)
     _log_map(rr_rec, base, dataset)
     if per_step:
         _log_step_styles(rr_rec, base)
@@ -132,7 +129,7 @@ def _log_value_axes(rr_rec, base: str) -> None:
         log(f"{base}/steps/{name}", rr.Arrows2D.from_fields(
             origins=origins, colors=[TABLE_COLORS[t] for t in tables for _ in range(6)],
             radii=0.09), static=True)
-        # the decade marks: positions static, class ids (labelled by the context) per row
+        # the decade marks: positions static, labels per row
         log(f"{base}/steps/{name}_scale", rr.Points2D.from_fields(
             positions=[[5.45, baseline(t) - BAND / 2 + 0.35] for t in tables], radii=0.0,
             colors=[TABLE_COLORS[t] for t in tables], show_labels=True), static=True)
