@@ -5,7 +5,8 @@
 
 Records one paper-preset run per size with `asmq run` (greedy episodes every 10; a paper
 episode is 6000 steps until the learner finishes its tasks) into a temporary folder, and
-times `asmq train` on the same config (its own steps/s line: the learner alone), then replays each in fresh subprocesses (`--steps all`, so every step
+times `asmq train` on the same config (its own steps/s line: the learner alone), then
+replays each in fresh subprocesses (`--steps all`, so every step
 gets its bar charts, flags, E(s, a) and UAV position), twice per process, and prints, per
 size: steps, the replay's own time (reading, decoding, logging and writing the .rrd;
 start-up and imports left out) and rate for the second ("warm") replay, its CPU time as a

@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services.recording.reader import read_recording
 from asmq.services.tools import replay
 
@@ -441,3 +440,36 @@ def test_watch_live_flags_are_checked_up_front(tmp_path):
         result = subprocess.run([*ASMQ, "watch", *args], capture_output=True, text=True,
                                 cwd=tmp_path, timeout=60)
         assert result.returncode == 2 and needle in result.stderr, (args, result.stderr)
+
+
+def test_serve_web_frees_its_ports_on_sigterm(runs, tmp_path):
+    """SIGTERM stops the web viewer's server as Ctrl-C does: both ports are free after."""
+    import signal
+    import socket
+    import time
+
+    from asmq.services.transport import free_port
+
+    port = free_port()
+    proc = subprocess.Popen([*ASMQ, "replay", str(runs[0]), "-o", str(tmp_path / "w.rrd"),
+                             "--steps", "none", "--serve-web", "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def listening(p):
+        with socket.socket() as sock:
+            return sock.connect_ex(("127.0.0.1", p)) == 0
+
+    try:
+        deadline = time.monotonic() + 120
+        while not (listening(port) and listening(port + 1)):
+            assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read()
+            time.sleep(0.3)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 0
+        deadline = time.monotonic() + 10
+        while listening(port) or listening(port + 1):
+            assert time.monotonic() < deadline, "the server still holds its ports"
+            time.sleep(0.2)
+    finally:
+        if proc.poll() is None:
+            proc.kill()

@@ -305,7 +305,7 @@ def cmd_watch(args) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     if live:
-        from asmq.services.tools.replay import live as _  # imports first: subscribe in time
+        import asmq.services.tools.replay.live  # noqa: F401  (imports first: subscribe in time)
 
         _find_endpoints(args, stop)
     session = open_session(endpoints_from(args))

@@ -6,13 +6,14 @@ loader (`rerun-loader-asmq`) write the same shape, so one blueprint fits all thr
 Timelines (int64 sequences; every scalar is float64, as `rerun rrd verify` wants):
   `episode`       the episode number (a greedy episode k is the frozen policy after k
                   learning episodes: it shares k with learning episode k)
-  `step`          the global step index across the run (every episode, greedy ones
-                  included, in block order); a per-episode row sits at its episode's first
-                  step
+  `step`          on the per-episode rows: the global index (every episode, greedy ones
+                  included, in block order) of the episode's first step, to plot the curves
+                  against environment steps
   `episode_step`  one episode's steps, then the next one's: episode * STRIDE + step for a
                   learning episode, half a STRIDE less for a greedy one (greedy episode k
                   runs between learning episodes k - 1 and k). With STRIDE = 100000, read
-                  1200042 as episode 12, step 42, and 1150042 as greedy episode 12, step 42. The per-episode curves sit at episode * STRIDE too, so on this
+                  1200042 as episode 12, step 42, and 1150042 as greedy episode 12, step 42.
+                  The per-episode curves sit at episode * STRIDE too, so on this
                   one timeline (the one the viewer opens on) a click on an episode's point,
                   then the arrow keys, walk that episode's steps.
 
@@ -103,7 +104,8 @@ MARK_ROWS = {"taken": -1.4, "optimal": -0.6}  # y of the rows of marks above the
 
 PER_EPISODE = [f"episodes/{name}" for _, name, _ in SCORE_SERIES + LEARNER_SERIES]
 PER_GREEDY = [f"greedy/{name}" for name in GREEDY_SERIES]
-MAP_ENTITIES = ["map/base", "map/fields", "map/task", "map/trail", "map/greedy_trail"]  # (and map/path & co. for episodes without per-step rows)
+# (and map/path & co. for the episodes without per-step rows)
+MAP_ENTITIES = ["map/base", "map/fields", "map/task", "map/trail", "map/greedy_trail"]
 STEP_ENTITIES = ["steps/q", "steps/tables", "steps/q_scale", "steps/tables_scale",
                  "steps/marks", "steps/state"]
 

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import decode_eval_columns
+from asmq.services.tools.replay.blueprint import build_blueprint
 from asmq.services.tools.replay.layout import (
     RUN_COLORS,
     max_steps_of,
@@ -31,7 +32,6 @@ from asmq.services.tools.replay.layout import (
     short_labels,
     stride_for,
 )
-from asmq.services.tools.replay.blueprint import build_blueprint
 from asmq.services.tools.replay.runlog import RunLog
 from asmq.services.tools.replay.source import decode_block
 

@@ -147,11 +147,17 @@ class EpisodePaths:
         (episode, greedy), parts = self.key, self.parts
         self.key, self.parts = None, []
         x, y, action = (np.concatenate([p[i] for p in parts]) for i in range(3))
-        # an arrow per move (a jump back to the base is a recharge, a task done or a crash)
+        # an arrow per move (a jump back to the base is a recharge, a task done or a crash),
+        # each distinct move once: the UAV flies the same cells again and again
         moved = np.abs(np.diff(x)) + np.abs(np.diff(y)) == 1
-        start = map_xy(x[:-1][moved], y[:-1][moved])
-        end = map_xy(x[1:][moved], y[1:][moved])
-        span = int(max(x.max(initial=0), y.max(initial=0))) + 1
+        span = int(max(x.max(initial=0), y.max(initial=0))) + 2
+        key = np.unique(((x[:-1][moved] * span + y[:-1][moved]) * span + x[1:][moved]) * span
+                        + y[1:][moved])
+        y1, key = key % span, key // span
+        x1, key = key % span, key // span
+        y0, x0 = key % span, key // span
+        start = map_xy(x0, y0)
+        end = map_xy(x1, y1)
         marks = []
         for act in (4, 5):  # sprays, recharges: each place once
             at = action == act

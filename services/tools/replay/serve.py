@@ -7,6 +7,7 @@ so that the ports are free again when the command returns.
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -50,12 +51,18 @@ class Stopped(Exception):
 
 
 def stop_server(server: subprocess.Popen) -> None:
-    server.terminate()
-    try:
-        server.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        server.kill()
-        server.wait(timeout=10)
+    """Stop the server and everything it started: `python -m rerun_cli` runs the viewer
+    binary as its child, which a plain terminate() leaves holding the ports."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(server.pid, sig)  # its own process group (start_new_session)
+        except (ProcessLookupError, PermissionError):
+            server.terminate() if sig == signal.SIGTERM else server.kill()
+        try:
+            server.wait(timeout=10)
+            return
+        except subprocess.TimeoutExpired:
+            continue
 
 
 class on_sigterm:

@@ -113,10 +113,12 @@ class RunReader:
         starts = [f.config.start_seq for f in rec.files]
         kept, _, _ = effective_blocks(rec.steps, starts)
         self.offsets: dict[tuple[int, int], int] = {}
+        self.first_steps: dict[tuple[int, bool], int] = {}  # each episode's first step
         total = 0
         for b in kept:
             if b.episode in self.range:
                 self.offsets[(b.segment, b.seq)] = total
+                self.first_steps.setdefault((b.episode, b.greedy), total)
             total += b.steps
         self.total_steps = total  # the run's, whatever the range
         self.selected_steps = sum(b.steps for b in kept if b.episode in self.range)

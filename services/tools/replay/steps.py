@@ -32,7 +32,6 @@ from asmq.services.tools.replay.layout import (
 from asmq.services.tools.replay.rows import Rows, changed_rows
 from asmq.services.tools.replay.source import Block
 
-
 DECADE_CLASS = 1000  # class id 1000 + d: a table whose largest |value| is ~10^d
 ZERO_CLASS = 999  # ... a table of zeros
 

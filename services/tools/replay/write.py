@@ -95,6 +95,13 @@ def log_runs(rr_rec, recordings: list[Recording], steps: str = "auto",
             stats.modes[name] = mode
             log = RunLog(rr_rec, base, label, RUN_COLORS[i % len(RUN_COLORS)], dataset,
                          stride, per_step=mode != "none")
+            # the curves first: a viewer loading the file shows them at once
+            log.first_steps.update(reader.first_steps)
+            for msg in reader.scores():
+                log.score(msg)
+            for msg in reader.learner_episodes():
+                log.learner(msg)
+            log.series.flush()
             unflushed = 0
             for block in reader.blocks():
                 with_steps = mode == "all" or (mode == "greedy" and block.greedy)
@@ -108,10 +115,6 @@ def log_runs(rr_rec, recordings: list[Recording], steps: str = "auto",
                         # stays bounded when it falls behind
                         rr_rec.flush()
                         unflushed = 0
-            for msg in reader.scores():
-                log.score(msg)
-            for msg in reader.learner_episodes():
-                log.learner(msg)
             log.finish()
             stats.steps += log.steps
             stats.step_rows += log.step_rows
