@@ -16,8 +16,10 @@ timeline, and captures the page:
   rerun-two-runs.png      asm-bootstrap and asm side by side, greedy episode 300, step 40
   rerun-live.png          `asmq watch --run live --serve-web` while `asmq run` trains
 
-The time field's place in the page is fixed by the viewport (VIEWPORT) and the blueprint;
-if a Rerun upgrade moves it, TIME_FIELD is the one number to change.
+It waits until the viewer has caught up (the top bar's "... s latency" is gone), finds
+the time panel's row by its blue play button, and types into the time field on that row;
+if a Rerun upgrade moves them, PLAY_X, TIME_FIELD_X and LATENCY_BOX are what to change.
+Needs Pillow (it comes with matplotlib).
 """
 
 from __future__ import annotations
@@ -33,7 +35,9 @@ from pathlib import Path
 from urllib.parse import quote
 
 VIEWPORT = {"width": 1800, "height": 1050}
-TIME_FIELD = (487, 815)  # the time panel's current-time field, in page pixels
+TIME_FIELD_X = 487  # the time panel's current-time field, in page pixels (its row is found)
+PLAY_X = 26  # the time panel's play button, blue: its row is the time field's
+LATENCY_BOX = (215, 6, 330, 30)  # where the top bar says "... s latency" while loading
 STRIDE = 100_000  # episode_step = episode * STRIDE (greedy: - STRIDE / 2) + step
 ASMQ = [sys.executable, "-m", "asmq"]
 GL = ["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
@@ -74,9 +78,43 @@ def viewer_page(browser, port: int):
     return page
 
 
+def shot(page):
+    from io import BytesIO
+
+    from PIL import Image
+
+    return Image.open(BytesIO(page.screenshot())).convert("RGB")
+
+
+def wait_until_loaded(page, at_most: float) -> None:
+    """Until the top bar stops saying how far behind the viewer is (twice in a row)."""
+    deadline = time.monotonic() + at_most
+    quiet = 0
+    time.sleep(20)
+    while time.monotonic() < deadline and quiet < 2:
+        image = shot(page).crop(LATENCY_BOX)
+        dark = sum(1 for p in image.getdata() if sum(p) < 450)
+        quiet = quiet + 1 if dark < 5 else 0
+        time.sleep(5)
+
+
+def time_field_y(page) -> int:
+    """The row of the time panel's controls: the first blue pixels of the play button."""
+    image = shot(page)
+    rows = [y for y in range(image.height)
+            if (lambda p: p[2] > 200 and p[0] < 80 and 100 < p[1] < 170)(
+                image.getpixel((PLAY_X, y)))]
+    if not rows:
+        raise SystemExit("the time panel's play button is not where it was")
+    end = rows[0]
+    while end + 1 in rows:
+        end += 1
+    return (rows[0] + end) // 2
+
+
 def go_to(page, when: int) -> None:
     """Click into the time field, type the time, Enter."""
-    page.mouse.dblclick(*TIME_FIELD)
+    page.mouse.dblclick(TIME_FIELD_X, time_field_y(page))
     time.sleep(1.0)
     page.keyboard.press("Control+A")
     page.keyboard.type(str(when))
@@ -94,7 +132,7 @@ def shoot_replay(browser, files: list[Path], out: Path, when: int, load_s: float
     try:
         wait_for_port(port)
         page = viewer_page(browser, port)
-        time.sleep(load_s)  # the viewer loads its wasm, then the data, then draws
+        wait_until_loaded(page, load_s)  # the viewer loads its wasm, then the data, draws
         go_to(page, when)
         page.screenshot(path=str(out))
         page.close()
@@ -135,8 +173,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent))
     parser.add_argument("--chromium", default=shutil.which("chromium") or "/usr/bin/chromium")
-    parser.add_argument("--load", type=float, default=180.0,
-                        help="seconds to let the viewer load and draw (software WebGL)")
+    parser.add_argument("--load", type=float, default=400.0,
+                        help="seconds the viewer may take to load and draw (software WebGL)")
     parser.add_argument("--only", nargs="*", help="some of: mid converged two live")
     args = parser.parse_args()
     from playwright.sync_api import sync_playwright

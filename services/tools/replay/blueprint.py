@@ -93,7 +93,7 @@ def build_blueprint(runs: list[tuple[str, str]], datasets: list[dict | None] | N
                 name=f"Q · T1 · T2 over f b l r p e · {label}", origin=f"/{base}",
                 contents=values,
                 visual_bounds=rrb.VisualBounds2D(
-                    x_range=[-1.7, 6.6], y_range=[MARK_ROWS["taken"] - 0.7, len(TABLES) * BAND])),
+                    x_range=[-2.3, 7.0], y_range=[MARK_ROWS["taken"] - 0.7, len(TABLES) * BAND])),
             rrb.Horizontal(
                 rrb.TimeSeriesView(name=f"greedy guided random tabled E · {label}",
                                    contents=[f"+ /{base}/steps/state"], **per_step),

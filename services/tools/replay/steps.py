@@ -33,7 +33,7 @@ from asmq.services.tools.replay.rows import Rows, changed_rows
 from asmq.services.tools.replay.source import Block
 
 DECADE_CLASS = 1000  # class id 1000 + d: a table whose largest |value| is ~10^d
-ZERO_CLASS = 999  # ... a table of zeros
+ZERO_CLASS = 1  # ... a table of zeros (apart from every decade key)
 
 
 DECADE_LABELS = {ZERO_CLASS: "0", **{DECADE_CLASS + d: f"~1e{d:+03d}" for d in range(-30, 31)}}

@@ -131,20 +131,20 @@ def _log_value_axes(rr_rec, base: str) -> None:
             radii=0.09), static=True)
         # the decade marks: positions static, labels per row
         log(f"{base}/steps/{name}_scale", rr.Points2D.from_fields(
-            positions=[[5.45, baseline(t) - BAND / 2 + 0.35] for t in tables], radii=0.0,
+            positions=[[6.1, baseline(t) - BAND / 2 + 0.35] for t in tables], radii=0.0,
             colors=[TABLE_COLORS[t] for t in tables], show_labels=True), static=True)
     for table in TABLES:
         y0 = baseline(table)
         log(f"{base}/values/{table}/zero", rr.LineStrips2D(
             [[[-0.5, y0], [5.5, y0]]], colors=(160, 160, 160), radii=0.015), static=True)
         log(f"{base}/values/{table}/title", rr.Points2D(
-            [[-0.45, y0 - BAND / 2 + 0.35]], labels=TABLE_TITLES[table], radii=0.0,
+            [[-1.3, y0 - BAND / 2 + 0.35]], labels=TABLE_TITLES[table], radii=0.0,
             colors=TABLE_COLORS[table]), static=True)
         log(f"{base}/values/{table}/actions", rr.Points2D(
             np.stack([x, np.full(6, y0 + 0.3, np.float32)], axis=1), labels=list(ACTIONS),
             radii=0.0, colors=(90, 90, 90)), static=True)
     log(f"{base}/values/marks", rr.Points2D(
-        [[-1.2, MARK_ROWS["taken"]], [-1.2, MARK_ROWS["optimal"]]], labels=["a", "Π*"],
+        [[-1.3, MARK_ROWS["taken"]], [-1.3, MARK_ROWS["optimal"]]], labels=["a", "Π*"],
         radii=0.0, colors=(60, 60, 60)), static=True)
     log(f"{base}/steps/marks", rr.Points2D.from_fields(radii=0.2, show_labels=False),
         static=True)
