@@ -93,7 +93,7 @@ def wait_until_loaded(page, at_most: float) -> None:
     time.sleep(20)
     while time.monotonic() < deadline and quiet < 2:
         image = shot(page).crop(LATENCY_BOX)
-        dark = sum(1 for p in image.getdata() if sum(p) < 450)
+        dark = sum(1 for p in image.get_flattened_data() if sum(p) < 450)
         quiet = quiet + 1 if dark < 5 else 0
         time.sleep(5)
 
@@ -197,7 +197,7 @@ def main() -> None:
             shoot_replay(browser, [boot, asm], out / "rerun-two-runs.png", greedy_at(300, 40),
                          args.load * 1.3)
         if "live" in only:
-            shoot_live(browser, folder, out / "rerun-live.png", 40.0, 60.0)
+            shoot_live(browser, folder, out / "rerun-live.png", 40.0, 110.0)
         browser.close()
 
 

@@ -226,7 +226,7 @@ def test_the_blueprint_names_the_views(alpha_rrd):
             if field.endswith("display_name"):
                 names += [v for row in batch.column(field).to_pylist() for v in (row or [])]
     for view in ("total score E", "history tree nodes", "map · alpha",
-                 "Q · T1 · T2 over f b l r p e · alpha", "greedy guided random tabled E · alpha"):
+                 "Q · T1 · T2 over f b l r p e · alpha", "flags, E · alpha"):
         assert view in names, (view, names)
 
 

@@ -5,8 +5,9 @@ episodes as lines, greedy ones as dark diamonds). Then one column per run (tabs 
 three runs): the field map, the action-value panel (Q, T1, T2 over f b l r p e, the action
 taken and Π*), and per step E(s, a), the flags and the similar sets' sizes in a window
 around the time cursor. Titles are short: the panel, then the run's short label. Legends
-(with several runs) sit in the corner the curve leaves empty, and are off where the title
-names the series or there is one run.
+(with several runs) name the runs' colours in the first curve only (with several runs), and are off elsewhere:
+nothing covers the data. The lanes' plot is titled "flags, E": greedy, guided, random,
+tabled and E(s, a), top to bottom; "|S|" plots |S_ene| and |S_pos|.
 The time panel opens on `episode_step`: the curves sit there at their episodes, so a click
 on an episode and the arrow keys reach its steps.
 """
@@ -68,9 +69,11 @@ def build_blueprint(runs: list[tuple[str, str]], datasets: list[dict | None] | N
                              contents=[f"+ /{base}/{sub}/{name}" for _, base in runs
                                        for sub, name in pairs],
                              time_ranges=everything, axis_x=full_axis,
-                             # one run: lines are learning, diamonds greedy, no legend
-                             plot_legend=rrb.PlotLegend(corner=corner, visible=len(runs) > 1))
-          for title, pairs, corner in EPISODE_VIEWS],
+                             # the first view names the runs' colours (several runs only);
+                             # the others leave the data uncovered
+                             plot_legend=rrb.PlotLegend(corner=corner,
+                                                        visible=len(runs) > 1 and i == 0))
+          for i, (title, pairs, corner) in enumerate(EPISODE_VIEWS)],
         grid_columns=2, name="per episode",
     )
     window = _ranges((-STEP_WINDOW, STEP_WINDOW), (-STEP_WINDOW, STEP_WINDOW))
@@ -95,9 +98,9 @@ def build_blueprint(runs: list[tuple[str, str]], datasets: list[dict | None] | N
                 visual_bounds=rrb.VisualBounds2D(
                     x_range=[-2.3, 7.0], y_range=[MARK_ROWS["taken"] - 0.7, len(TABLES) * BAND])),
             rrb.Horizontal(
-                rrb.TimeSeriesView(name=f"greedy guided random tabled E · {label}",
+                rrb.TimeSeriesView(name=f"flags, E · {label}",
                                    contents=[f"+ /{base}/steps/state"], **per_step),
-                rrb.TimeSeriesView(name=f"|S_ene| |S_pos| · {label}",
+                rrb.TimeSeriesView(name=f"|S| · {label}",
                                    contents=[f"+ /{base}/steps/tables"], **per_step),
             ),
             row_shares=[3, 4, 2],

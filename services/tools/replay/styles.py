@@ -53,8 +53,8 @@ def log_static(rr_rec, base: str, label: str, color, dataset: dict | None,
                             names=f"{label} greedy"), static=True)
     for name in ("optimal_steps",):  # T* beside the steps: its own name
         log(f"{base}/episodes/{name}", rr.SeriesLines(
-            colors=tuple(int(c * 0.5 + 127) for c in color), names=f"{label} {labels[name]}"),
-            static=True)
+            colors=tuple(int(c * 0.5 + 127) for c in color), names=f"{label} {labels[name]}",
+            widths=2.0), static=True)
     # the actions, by class id: the UAV, the marks of the action taken, sprays, recharges
     log(base, rr.AnnotationContext([
         rr.ClassDescription(info=(k, name, c))
