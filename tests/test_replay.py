@@ -3,6 +3,7 @@ CLI (`rerun rrd verify`, `rerun rrd stats`) and read back with `rerun.chunk.RrdR
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import subprocess
@@ -12,19 +13,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services.recording.reader import read_recording
-from asmq.services.tools import replay
+from asmq.services.tools.replay import layout, serve, source
 
 RERUN = Path(sys.executable).parent / "rerun"
 ASMQ = [sys.executable, "-c", "import sys; from asmq.services.cli import main; sys.exit(main())"]
 SMALL = ["--preset", "small", "--set", "env.max_steps=500", "--greedy-every", "2", "--quiet"]
 
-PER_EPISODE = [f"episodes/{name}" for _, name, _ in replay.SCORE_SERIES + replay.LEARNER_SERIES]
-GREEDY = [f"greedy/{name}" for name in replay.GREEDY_SERIES]
-MAP = ["map/base", "map/fields", "map/task", "map/path", "map/sprays", "map/recharges",
-       "map/greedy_path", "map/uav"]
-PER_STEP = ["steps/q", "steps/t1", "steps/t2", "steps/flags", "steps/score"]
+PER_EPISODE = layout.PER_EPISODE
+GREEDY = layout.PER_GREEDY
+MAP = layout.MAP_ENTITIES
+EPISODE_MAP = ["map/path", "map/sprays", "map/recharges"]  # episodes without per-step rows
+PER_STEP = layout.STEP_ENTITIES
+STRIDE = layout.STRIDE
 
 
 def asmq(*args, check=True):
@@ -123,65 +124,95 @@ def test_rows_match_the_recording(alpha_rrd, runs):
     total = rec.total_steps
     evals = list(rec.iter_eval_blocks())
 
-    # only the three timelines, int64, on every temporal chunk
+    # int64 timelines: per-step rows on episode and episode_step, per-episode rows on all
     from rerun.chunk import RrdReader
 
     for chunk in RrdReader(alpha_rrd).stream():
         if chunk.is_static or str(chunk.entity_path).startswith("/__"):
             continue
         names = set(chunk.timeline_names)
-        assert {"episode", "step"} <= names <= {"episode", "step", "episode_step"}, (
+        assert {"episode", "episode_step"} <= names <= {"episode", "step", "episode_step"}, (
             chunk.entity_path, names)
         batch = chunk.to_record_batch()
         assert all(str(batch.schema.field(t).type) == "int64" for t in names)
-        if str(chunk.entity_path).startswith(f"{base}/steps/"):
-            assert "episode_step" in names
 
-    # per step: E(s, a) and the flags on every step, in step order on the global timeline
-    score = rows[f"{base}/steps/score"]
-    steps = column(score, "step")
-    assert steps.dtype == np.int64 and np.array_equal(np.sort(steps), np.arange(total))
-    order = np.argsort(steps)
-    expected = np.concatenate([np.array(e.score, dtype=float) for e in evals])
-    assert np.array_equal(scalars(score)[order], expected)
-    flags = rows[f"{base}/steps/flags"]
-    values = scalars(flags)
-    assert values.shape == (total, 3) and set(np.unique(values)) <= {0.0, 1.0}
+    # per step: the lanes and the UAV on every step, in block order on episode_step
+    state = rows[f"{base}/steps/state"]
+    at = column(state, "episode_step")
+    assert at.dtype == np.int64 and len(np.unique(at)) == total == len(at)
+    order = np.argsort(at)
     records = rec.step_records()
-    values = values[np.argsort(column(flags, "step"))]
-    assert np.array_equal(values[:, 0], records["guided"])
-    assert np.array_equal(values[:, 1], records["random"])
-    masks = np.concatenate([np.array(e.optimal_mask) for e in evals])
-    assert np.array_equal(values[:, 2], (masks >> records["action"].astype(int)) & 1)
-    episode_step = column(flags, "episode_step")[np.argsort(column(flags, "step"))]
-    assert np.array_equal(episode_step, records["step"])
+    greedy = np.concatenate([np.full(b.steps, b.greedy) for b in rec.steps])
+    origin = records["episode"].astype(np.int64) * STRIDE - greedy * (STRIDE // 2)
+    assert np.array_equal(at[order], origin + records["step"])
+    values = scalars(state)[order]
+    lanes = dict(layout.FLAG_LANES)
+    assert values.shape == (total, len(lanes))
+
+    def flag(name):
+        i = [n for n, _ in layout.FLAG_LANES].index(name)
+        return np.round((values[:, i] - lanes[name]) / layout.FLAG_HEIGHT, 6)
+
+    assert np.array_equal(flag("greedy"), greedy)
+    assert np.array_equal(flag("guided"), records["guided"])
+    assert np.array_equal(flag("random"), records["random"])
+    tabled = ~np.isnan(records["t1"][:, 0])
+    assert np.array_equal(flag("tabled"), tabled)
+    expected = np.concatenate([np.array(e.score) for e in evals])
+    e_lane = values[:, list(lanes).index("E(s,a)")] - lanes["E(s,a)"]
+    levels = layout.E_LEVELS
+    assert np.allclose(e_lane, [levels[int(v)] for v in expected])
+    positions = np.array([r[0] for b in state for r in b.column("Points2D:positions").to_pylist()])
+    assert np.array_equal(positions[order], np.stack([records["x"], -records["y"]], axis=1))
+    # the set sizes on every tabled step, with T1/T2
+    tables = rows[f"{base}/steps/tables"]
+    sets = [r for b in tables for r in b.column("Scalars:scalars").to_pylist()]
+    at_tables = column(tables, "episode_step")
+    with_sets = {t: v for t, v in zip(at_tables, sets) if v}
+    tabled_at = (origin + records["step"])[tabled]
+    assert sorted(with_sets) == sorted(tabled_at.tolist())
+    first = tabled_at[0] if len(tabled_at) else None
+    if first is not None:
+        i = int(np.flatnonzero(tabled)[0])
+        assert with_sets[first] == [records["ene_size"][i], records["pos_size"][i]]
+    arrows = [len(r) for b in tables for r in b.column("Arrows2D:vectors").to_pylist()]
+    assert set(arrows) <= {0, 12}
 
     # per episode: one row per scored learning episode, on the episode timeline
     learning = [s for s in rec.scores if not s.greedy]
     total_score = rows[f"{base}/episodes/total_score"]
     assert list(column(total_score, "episode")) == [s.episode for s in learning]
     assert list(scalars(total_score)) == [float(s.total_score) for s in learning]
-    greedy = [s for s in rec.scores if s.greedy]
-    assert greedy, "the fixture runs greedy episodes"
+    greedy_scores = [s for s in rec.scores if s.greedy]
+    assert greedy_scores, "the fixture runs greedy episodes"
     assert list(scalars(rows[f"{base}/greedy/total_score"])) == [float(s.total_score)
-                                                                 for s in greedy]
+                                                                 for s in greedy_scores]
     nodes = rows[f"{base}/episodes/history_nodes"]
     assert list(scalars(nodes)) == [float(e.history_nodes) for e in rec.episodes if not e.greedy]
     assert list(scalars(rows[f"{base}/episodes/optimal_steps"])) == [
         float(s.optimal_steps) for s in learning]
 
-    # the map: one path per episode, the fields of the dataset
-    paths = rows[f"{base}/map/path"]
-    assert sorted(column(paths, "episode")) == [s.episode for s in learning]
-    fields = read_rows(alpha_rrd, static=True)[f"{base}/map/fields"][0].column("Points2D:positions").to_pylist()[0]
+    # the map: the fields of the dataset; the trail, an arrow per move
+    fields = read_rows(alpha_rrd, static=True)[f"{base}/map/fields"][0].column(
+        "Points2D:positions").to_pylist()[0]
     tasks = rec.dataset()["tasks"]
     assert [tuple(p) for p in fields] == [(t["right"], -t["forward"]) for t in tasks]
+    trail = rows[f"{base}/map/trail"]
+    vectors = [v for b in trail for r in b.column("Arrows2D:vectors").to_pylist() for v in r]
+    assert vectors and all(abs(x) + abs(y) == 1 for x, y in vectors)
 
-    # bar charts: Q(s, .) rows where the chart changes, T1/T2 on the tabled steps
+    # Q(s, .): six arrows or none (Q all zero); Π*: one mark per optimal action, after the
+    # mark of the action taken
     q = rows[f"{base}/steps/q"]
-    assert column(q, "step").max() < total
-    values = q[0].column("BarChart:values").to_pylist()[0][0]
-    assert values["shape"] == [6]
+    assert {len(r) for b in q for r in b.column("Arrows2D:vectors").to_pylist()} <= {0, 6}
+    marks = rows[f"{base}/steps/marks"]
+    masks = np.concatenate([np.array(e.optimal_mask) for e in evals])
+    where = {t: i for i, t in enumerate((origin + records["step"]).tolist())}
+    for t, row in zip(column(marks, "episode_step"),
+                      [r for b in marks for r in b.column("Points2D:class_ids").to_pylist()]):
+        i = where[int(t)]
+        assert row[0] == records["action"][i]
+        assert row[1:] == [6] * bin(int(masks[i])).count("1")
 
 
 def test_the_blueprint_names_the_views(alpha_rrd):
@@ -195,8 +226,8 @@ def test_the_blueprint_names_the_views(alpha_rrd):
         for field in batch.schema.names:
             if field.endswith("display_name"):
                 names += [v for row in batch.column(field).to_pylist() for v in (row or [])]
-    for view in ("Total score E per episode", "History tree size", "alpha: field map",
-                 "alpha: Q(s, ·) f b l r p e", "alpha: T1 (S_ene)", "alpha: T2 (S_pos)"):
+    for view in ("total score E", "history tree nodes", "map · alpha",
+                 "Q · T1 · T2 over f b l r p e · alpha", "flags, E · alpha"):
         assert view in names, (view, names)
 
 
@@ -239,15 +270,15 @@ def test_steps_option(runs, tmp_path):
         sizes[mode] = out.stat().st_size
         entities, _, _ = rrd_stats(out)
         # the per-episode series and the map are always there
-        for name in PER_EPISODE + ["map/path", "map/fields"]:
-            assert f"/runs/alpha/{name}" in entities
+        for name in PER_EPISODE + ["map/fields"] + (EPISODE_MAP if mode != "all" else []):
+            assert f"/runs/alpha/{name}" in entities, (mode, name)
         has_steps = any(e.startswith("/runs/alpha/steps/") for e in entities)
         assert has_steps == (mode != "none"), mode
         if mode == "greedy":
             rows = read_rows(out)
             rec = read_recording(alpha)
             greedy_steps = sum(b.steps for b in rec.steps if b.greedy)
-            assert len(column(rows["/runs/alpha/steps/score"], "step")) == greedy_steps
+            assert len(column(rows["/runs/alpha/steps/state"], "episode")) == greedy_steps
     assert sizes["none"] < sizes["greedy"] < sizes["all"]
 
 
@@ -264,9 +295,9 @@ def test_resumed_run_reads_every_segment(tmp_path):
     learning = sorted({s.episode for s in rec.scores if not s.greedy})
     assert learning == [0, 1, 2, 3]
     assert sorted(set(column(rows["/runs/seg/episodes/total_score"], "episode"))) == learning
-    steps = column(rows["/runs/seg/steps/score"], "step")
+    steps = column(rows["/runs/seg/steps/state"], "episode_step")
     assert len(steps) == len(set(steps))  # a superseded block is not replayed twice
-    assert np.array_equal(np.sort(steps), np.arange(len(steps)))
+    assert len(steps) == sum(b.steps for b in source.RunReader(rec).blocks())
 
 
 def test_truncated_recording_replays_up_to_the_truncation(runs, tmp_path):
@@ -308,53 +339,6 @@ def test_spawn_and_serve_web_are_exclusive(runs):
     assert result.returncode == 2
 
 
-# -- the wire decoder -------------------------------------------------------------------------
-
-
-def test_wire_decoder_matches_protobuf():
-    """Replay reads the columns straight off the wire; protobuf itself is the reference,
-    multi-byte varints, negative numbers and zigzag included."""
-    rng = np.random.default_rng(1)
-    n = 257
-    m = pb.StepBlock(seq=300, episode=129, steps=n, first_step=4096, greedy=True,
-                     episode_done=True)
-    m.action.extend(rng.integers(0, 6, n).tolist())
-    for name in ("x", "y", "task"):
-        getattr(m, name).extend(rng.integers(0, 2**32, n).tolist())
-    m.node.extend(rng.integers(-1, 2**31, n).tolist())
-    m.reward.extend(rng.integers(-1, 2, n).tolist())
-    for name in ("guided", "random"):
-        getattr(m, name).extend(rng.integers(0, 2, n).astype(bool).tolist())
-    tabled = rng.integers(0, 2, n).astype(bool)
-    m.tabled.extend(tabled.tolist())
-    m.q.extend(rng.normal(size=6 * n).tolist())
-    m.t1.extend(rng.normal(size=6 * int(tabled.sum())).tolist())
-    m.t2.extend(rng.normal(size=6 * int(tabled.sum())).tolist())
-    data = m.SerializeToString()
-    replay._Wire(data)  # the fast path reads it (no fallback)
-    block = replay.decode_block(data)
-    assert (block.seq, block.episode, block.first_step, block.greedy, block.done) == (
-        300, 129, 4096, True, True)
-    for name in ("action", "x", "y", "task", "guided", "random", "tabled"):
-        assert np.array_equal(getattr(block, name), np.array(getattr(m, name))), name
-    assert np.array_equal(block.q, np.array(m.q, dtype=np.float32).reshape(n, 6))
-    assert np.array_equal(block.t1, np.array(m.t1, dtype=np.float32).reshape(-1, 6))
-    e = pb.EvalStepBlock(seq=300, steps=n)
-    e.score.extend(rng.integers(-2**31, 2**31, n).tolist())
-    e.optimal_mask.extend(rng.integers(0, 64, n).tolist())
-    seq, steps, score, mask = replay.decode_eval(e.SerializeToString())
-    assert (seq, steps) == (300, n)
-    assert np.array_equal(score, np.array(e.score)) and np.array_equal(mask,
-                                                                       np.array(e.optimal_mask))
-    # a block with no steps, and the fallback for a malformed one
-    empty = replay.decode_block(pb.StepBlock(seq=1).SerializeToString())
-    assert empty.steps == 0 and empty.seq == 1
-    from asmq.services.recording.errors import RecordingError
-
-    with pytest.raises(RecordingError):
-        replay.decode_block(data[:-3])
-
-
 def test_spawn_and_serve_web_bind_loopback_only(runs, tmp_path, monkeypatch, capsys):
     """The viewer and the web server get 127.0.0.1 and the written file (the processes
     themselves are stand-ins here: no display, and no port left open by a test)."""
@@ -371,15 +355,123 @@ def test_spawn_and_serve_web_bind_loopback_only(runs, tmp_path, monkeypatch, cap
         def wait(self, timeout=None):
             return 0
 
-    monkeypatch.setattr(replay.subprocess, "Popen", FakeProcess)
+    monkeypatch.setattr(serve.subprocess, "Popen", FakeProcess)
     out = tmp_path / "view.rrd"
     assert main(["replay", str(runs[0]), "-o", str(out), "--steps", "none", "--spawn"]) == 0
     assert out.is_file()
     assert main(["replay", str(runs[0]), "-o", str(out), "--steps", "none", "--serve-web",
                  "--port", "19555"]) == 0
-    spawn, serve = started
+    spawn, web = started
     assert spawn[-1] == str(out) and spawn[spawn.index("--bind") + 1] == "127.0.0.1"
-    assert "--serve-web" in serve and serve[serve.index("--bind") + 1] == "127.0.0.1"
-    assert serve[serve.index("--web-viewer-port") + 1] == "19555"
-    assert serve[serve.index("--port") + 1] == "19556" and serve[-1] == str(out)
+    assert "--serve-web" in web and web[web.index("--bind") + 1] == "127.0.0.1"
+    assert web[web.index("--web-viewer-port") + 1] == "19555"
+    assert web[web.index("--port") + 1] == "19556" and web[-1] == str(out)
     assert "http://127.0.0.1:19555/?url=" in capsys.readouterr().out
+
+
+# -- rerun-loader-asmq --------------------------------------------------------------------
+
+
+def test_external_loader_streams_the_replay_view_and_refuses_other_files(runs, tmp_path,
+                                                                         alpha_rrd):
+    """Rerun's external data-loader protocol: the path, --recording-id and the viewer's
+    other settings (unknown ones ignored), an .rrd stream on stdout, exit 66 otherwise."""
+    loader = Path(sys.executable).parent / "rerun-loader-asmq"
+    out = tmp_path / "loaded.rrd"
+    with open(out, "wb") as fh:
+        result = subprocess.run(
+            [str(loader), str(runs[0]), "--recording-id", "X", "--application-id", "viewer",
+             "--opened-recording-id", "Y", "--static", "--some-future-flag", "1"],
+            stdout=fh, stderr=subprocess.PIPE, timeout=300)
+    assert result.returncode == 0, result.stderr
+    rrd_verify(out)
+    entities, _, report = rrd_stats(out)
+    assert 'StoreId(Recording, "viewer", "X")' in report
+    assert 'StoreId(Blueprint' in report
+    replayed, _, _ = rrd_stats(alpha_rrd)
+    assert {e for e in entities if e.startswith("/runs/")} == {
+        e for e in replayed if e.startswith("/runs/")}
+    (tmp_path / "notes.txt").write_text("not a recording\n")
+    for other in (tmp_path / "notes.txt", tmp_path / "missing.mcap"):
+        result = subprocess.run([str(loader), str(other), "--recording-id", "X"],
+                                capture_output=True, timeout=60)
+        assert result.returncode == 66 and result.stdout == b"", other
+
+
+# -- the live view ----------------------------------------------------------------------------
+
+
+def test_live_rrd_started_before_the_run_matches_the_replay(tmp_path):
+    """`asmq watch --run ID --rrd live.rrd`, started before `asmq run --run ID` in the same
+    folder with no endpoint given (it finds the run through its run file), writes an .rrd
+    that verifies and holds the entity paths of `asmq replay` of the recording."""
+    live = tmp_path / "live.rrd"
+    watcher = subprocess.Popen([*ASMQ, "watch", "--run", "lv", "--rrd", str(live), "--out",
+                                str(tmp_path), "--timeout", "120"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        make_run(tmp_path, "lv", 3)
+        out, err = watcher.communicate(timeout=120)
+    finally:
+        if watcher.poll() is None:
+            watcher.kill()
+    assert watcher.returncode == 0, err
+    # the run file stays, and says the run is over (which is what ended the view)
+    assert json.loads((tmp_path / "lv.json").read_text())["state"] == "finished"
+    rrd_verify(live)
+    replayed = tmp_path / "replayed.rrd"
+    asmq("replay", tmp_path / "lv.mcap", "-o", replayed)
+    live_entities, live_timelines, _ = rrd_stats(live)
+    replay_entities, _, _ = rrd_stats(replayed)
+
+    def runs(entities):
+        return {e for e in entities if e.startswith("/runs/")}
+
+    assert runs(live_entities) == runs(replay_entities)
+    assert {"episode", "step", "episode_step"} <= set(live_timelines)
+    rows = read_rows(live)
+    assert len(column(rows["/runs/lv/steps/state"], "episode_step")) == read_recording(
+        tmp_path / "lv.mcap").total_steps
+
+
+def test_watch_live_flags_are_checked_up_front(tmp_path):
+    for args, needle in ((["--rrd", "x.rrd"], "need --run"),
+                         (["--run", "r", "--rrd", "x.txt"], "must end in .rrd"),
+                         (["--run", "r", "--viewer", "nope"], "--viewer takes"),
+                         (["--run", "r", "--rrd", "x.rrd", "--json"], "not --all or --json")):
+        result = subprocess.run([*ASMQ, "watch", *args], capture_output=True, text=True,
+                                cwd=tmp_path, timeout=60)
+        assert result.returncode == 2 and needle in result.stderr, (args, result.stderr)
+
+
+def test_serve_web_frees_its_ports_on_sigterm(runs, tmp_path):
+    """SIGTERM stops the web viewer's server as Ctrl-C does: both ports are free after."""
+    import signal
+    import socket
+    import time
+
+    from asmq.services.transport import free_port
+
+    port = free_port()
+    proc = subprocess.Popen([*ASMQ, "replay", str(runs[0]), "-o", str(tmp_path / "w.rrd"),
+                             "--steps", "none", "--serve-web", "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def listening(p):
+        with socket.socket() as sock:
+            return sock.connect_ex(("127.0.0.1", p)) == 0
+
+    try:
+        deadline = time.monotonic() + 120
+        while not (listening(port) and listening(port + 1)):
+            assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read()
+            time.sleep(0.3)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 0
+        deadline = time.monotonic() + 10
+        while listening(port) or listening(port + 1):
+            assert time.monotonic() < deadline, "the server still holds its ports"
+            time.sleep(0.2)
+    finally:
+        if proc.poll() is None:
+            proc.kill()

@@ -40,7 +40,7 @@ COMMANDS: dict[str, Command] = {
                    "print a live run's episodes (scores, tasks, T*) and its end"),
     "verify": Command("asmq.services.recording.verify:add_arguments",
                    "check that a recording is complete (every block, eval block, episode, end)"),
-    "replay": Command("asmq.services.tools.replay:add_arguments",
+    "replay": Command("asmq.services.tools.replay.cli:add_arguments",
                    "turn MCAP recordings into a Rerun recording (.rrd) with a blueprint"),
     "figures": Command("asmq.services.tools.figures:add_arguments",
                    "the paper's Figures 2-7 (PNG) and a summary table (figures.md) from recordings"),

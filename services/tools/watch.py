@@ -59,6 +59,7 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 
 import zenoh
 from google.protobuf.json_format import MessageToDict
@@ -270,6 +271,34 @@ def connect(endpoints: Endpoints, timeout: float, stop: threading.Event):
             time.sleep(CONNECT_RETRY_S)
 
 
+def _live_args(args) -> bool:
+    """--rrd / --viewer / --serve-web: log the run to Rerun (`replay.live`)."""
+    from asmq.services.cli.common import UsageError
+
+    if args.serve_web:
+        if args.viewer not in (None, "web"):
+            raise UsageError("--serve-web is --viewer web; give one of them")
+        args.viewer = "web"
+    if args.port is not None and args.viewer != "web":
+        raise UsageError("--port goes with --serve-web")
+    if args.viewer not in (None, "spawn", "web") and not args.viewer.startswith("rerun+"):
+        raise UsageError(f"--viewer takes spawn, web or a rerun+http://... URL, not {args.viewer}")
+    live = bool(args.rrd or args.viewer)
+    if not live:
+        return False
+    if args.all or args.json:
+        raise UsageError("--rrd / --viewer log one run: give --run RUN_ID, not --all or --json")
+    if not args.run:
+        raise UsageError("--rrd / --viewer need --run RUN_ID")
+    if args.rrd:
+        out = Path(args.rrd)
+        if out.suffix != ".rrd":
+            raise UsageError(f"output {out} must end in .rrd")
+        if not out.parent.is_dir():
+            raise UsageError(f"cannot write {out}: folder {out.parent} does not exist")
+    return True
+
+
 def cmd_watch(args) -> int:
     from asmq.services.cli.common import UsageError
 
@@ -279,13 +308,22 @@ def cmd_watch(args) -> int:
         raise UsageError("--linger must be >= 0 and --timeout > 0")
     if args.summary_every <= 0:
         raise UsageError("--summary-every must be > 0")
+    live = _live_args(args)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    if live:
+        import asmq.services.tools.replay.live  # noqa: F401  (imports first: subscribe in time)
     endpoints, prefix = find_run(args, stop)
     args.prefix = prefix
+    if live and args.run and not args.connect:  # the run file says when the run is over
+        args.run_file = runfile.run_file_path(args.out, args.run)
     session = connect(endpoints, args.timeout, stop)
     try:
+        if live:
+            from asmq.services.tools.replay.live import run_live
+
+            return run_live(session, args, args.run, stop)
         run_id = None if args.all else (args.run or discover_run(session, args.prefix,
                                                                  args.timeout))
         watcher = Watcher(args.prefix, run_id, args.json, args.linger, sys.stdout,
@@ -330,4 +368,14 @@ def add_arguments(p) -> None:
                    "up in one line every --summary-every seconds (0: no limit; default 10)")
     p.add_argument("--summary-every", type=float, default=2.0, metavar="S",
                    help="how often a summary line covers the episodes not shown (default 2 s)")
+    live = p.add_argument_group(
+        "Rerun", "log the run (--run) as `asmq replay` does, live, until the run ends")
+    live.add_argument("--rrd", metavar="FILE.rrd", help="write the live run to this .rrd")
+    live.add_argument("--viewer", nargs="?", const="spawn", metavar="spawn|web|URL",
+                      help="show it in a viewer: spawn the native one (default), serve the "
+                      "web viewer on 127.0.0.1 (web), or send to a running viewer's "
+                      "rerun+http://... URL")
+    live.add_argument("--serve-web", action="store_true", help="the same as --viewer web")
+    live.add_argument("--port", type=int, metavar="N",
+                      help="web viewer port with --serve-web (default 9090; gRPC on N+1)")
     p.set_defaults(func=cmd_watch)
