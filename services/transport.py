@@ -4,6 +4,9 @@
 - `wait_before_close` raised to 60 s, so a slow consumer stalls the trainer instead of
   having its link closed and its data dropped.
 - Multicast scouting off and every endpoint on 127.0.0.1 unless the user gives another.
+- A Zenoh config file (`--zenoh-config FILE` or `ZENOH_CONFIG`, see `services.security`) is
+  the base every one of these defaults is laid over; what the file sets, it keeps.
+- Every sample names its sender (`source_info`), so receivers can check who sent it.
 
 Keys: `{prefix}/run/{run_id}/{topic}`; `topic_of(key)` gives the MCAP topic (`/steps`, ...).
 """
@@ -32,11 +35,13 @@ class Endpoints:
 
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
-    mode: str = "peer"
+    mode: str | None = None  # None: the config file's, else peer
+    config_file: str | None = None  # a Zenoh config (JSON5) the defaults are laid over
 
     @classmethod
-    def parse(cls, listen: list[str] | None, connect: list[str] | None, mode: str = "peer"):
-        return cls(tuple(listen or ()), tuple(connect or ()), mode)
+    def parse(cls, listen: list[str] | None, connect: list[str] | None,
+              mode: str | None = None, config_file: str | None = None):
+        return cls(tuple(listen or ()), tuple(connect or ()), mode, config_file)
 
 
 def run_key(prefix: str, run_id: str, topic: str = "") -> str:
@@ -58,9 +63,9 @@ def free_port() -> int:
 
 def check_port_free(locator: str) -> None:
     """Fail early, with a clear line, when a tcp/HOST:PORT locator is already taken."""
-    if not locator.startswith("tcp/"):
+    if not locator.startswith(("tcp/", "tls/")):
         return
-    host, _, port = locator[4:].rpartition(":")
+    host, _, port = locator[4:].split("#", 1)[0].rpartition(":")
     host = host.strip("[]")
     if not port.isdigit() or int(port) == 0:
         return
@@ -73,22 +78,37 @@ def check_port_free(locator: str) -> None:
 
 
 def make_config(endpoints: Endpoints) -> zenoh.Config:
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(endpoints.mode))
+    """Our defaults over the user's config file (if any): a key the file sets is kept,
+    except multicast scouting, which is always off, and the flags, which always win."""
+    from asmq.services.security import load_config
+
+    config = load_config(endpoints.config_file) if endpoints.config_file else zenoh.Config()
+    default = zenoh.Config()
+
+    def unset(key: str) -> bool:
+        return endpoints.config_file is None or config.get_json(key) == default.get_json(key)
+
+    if endpoints.mode is not None or unset("mode"):
+        config.insert_json5("mode", json.dumps(endpoints.mode or "peer"))
+    mode = json.loads(config.get_json("mode"))
     listen = list(endpoints.listen)
-    if not listen and endpoints.mode in ("peer", "router"):
+    if not listen and mode in ("peer", "router") and unset("listen/endpoints"):
         # Peers reach each other directly (gossip tells them where), so each one listens.
         listen = ["tcp/127.0.0.1:0"]
-    config.insert_json5("listen/endpoints", json.dumps(listen))
-    config.insert_json5("connect/endpoints", json.dumps(list(endpoints.connect)))
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps(listen))
+    if endpoints.connect or unset("connect/endpoints"):
+        config.insert_json5("connect/endpoints", json.dumps(list(endpoints.connect)))
     config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "true")
-    config.insert_json5(
-        "transport/link/tx/queue/congestion_control/block/wait_before_close",
-        str(WAIT_BEFORE_CLOSE_US),
-    )
+    if unset("scouting/gossip/enabled"):
+        config.insert_json5("scouting/gossip/enabled", "true")
+    block = "transport/link/tx/queue/congestion_control/block/wait_before_close"
+    if unset(block):
+        config.insert_json5(block, str(WAIT_BEFORE_CLOSE_US))
     # A client or peer that lost its router keeps retrying quickly instead of giving up.
-    config.insert_json5("connect/retry", json.dumps({"period_init_ms": 200, "period_max_ms": 2000}))
+    if unset("connect/retry"):
+        config.insert_json5("connect/retry",
+                            json.dumps({"period_init_ms": 200, "period_max_ms": 2000}))
     return config
 
 
@@ -102,17 +122,41 @@ def open_session(endpoints: Endpoints) -> zenoh.Session:
         raise TransportError(f"cannot open a Zenoh session: {first}") from None
 
 
-def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """A publisher that never drops: RELIABLE, and BLOCK when the consumer is behind."""
-    return session.declare_publisher(
-        key,
-        congestion_control=zenoh.CongestionControl.BLOCK,
-        reliability=zenoh.Reliability.RELIABLE,
-    )
+class Publisher:
+    """A publisher that never drops (RELIABLE, and BLOCK when the consumer is behind) and
+    names its sender on every sample (`source_info`: its entity id and a counter)."""
+
+    def __init__(self, session: zenoh.Session, key: str):
+        self._pub = session.declare_publisher(
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
+        )
+        self.id = self._pub.id
+        self.key_expr = self._pub.key_expr
+        self._sn = 0
+
+    def put(self, payload: bytes) -> None:
+        self._sn += 1
+        self._pub.put(payload, source_info=zenoh.SourceInfo(self.id, self._sn & 0xFFFFFFFF))
+
+    @property
+    def matching(self) -> bool:
+        """Whether a subscriber of this key is reachable right now."""
+        return bool(self._pub.matching_status.matching)
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+def publisher(session: zenoh.Session, key: str) -> Publisher:
+    return Publisher(session, key)
 
 
 def put(session: zenoh.Session, key: str, payload: bytes) -> None:
-    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    """One sample, BLOCK, with the session's id as its sender."""
+    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK,
+                source_info=zenoh.SourceInfo(session.id, 0))
 
 
 def alive_roles(session: zenoh.Session, prefix: str, run_id: str) -> set[str]:
@@ -142,12 +186,16 @@ def wait_for_roles(session, prefix: str, run_id: str, roles: set[str], timeout: 
 
 
 def discover_run(session, prefix: str, timeout: float) -> str:
-    """The id of a run whose trainer is alive (the first one found)."""
+    """The id of a run whose trainer is alive (the first one found with a safe id)."""
+    from asmq.services.trust import is_run_id
+
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         for reply in session.liveliness().get(f"{prefix}/run/*/alive/trainer", timeout=1.0):
             if reply.ok is not None:
-                return str(reply.ok.key_expr).split("/")[-3]
+                run_id = str(reply.ok.key_expr).split("/")[-3]
+                if is_run_id(run_id):
+                    return run_id
         time.sleep(0.1)
     raise TransportError(f"no trainer found under {prefix}/run/* within {timeout:g} s")
 
@@ -161,9 +209,33 @@ def add_network_flags(parser, run_required: bool = False) -> None:
                         help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
     parser.add_argument("--connect", action="append", metavar="LOCATOR",
                         help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    parser.add_argument("--mode", choices=("peer", "client"), default="peer",
-                        help="Zenoh session mode (default: peer)")
+    parser.add_argument("--mode", choices=("peer", "client"), default=None,
+                        help="Zenoh session mode (default: the config file's, else peer)")
+    add_config_flag(parser)
+
+
+def add_config_flag(parser) -> None:
+    parser.add_argument("--zenoh-config", metavar="FILE",
+                        help="a Zenoh config file (JSON5: TLS, user/password, access control, "
+                        "endpoints) under the asmq defaults; default: $ZENOH_CONFIG")
+
+
+def config_file_from(args) -> str | None:
+    """--zenoh-config, else $ZENOH_CONFIG, checked to load (one line if it does not)."""
+    import os
+
+    from asmq.services.security import load_config
+
+    path = getattr(args, "zenoh_config", None) or os.environ.get("ZENOH_CONFIG") or None
+    if path:
+        load_config(path)
+    return path
 
 
 def endpoints_from(args) -> Endpoints:
-    return Endpoints.parse(args.listen, args.connect, args.mode)
+    """The endpoints of the flags; also checks --run against the run id rule."""
+    from asmq.services.trust import check_run_id
+
+    if getattr(args, "run", None) is not None:
+        check_run_id(args.run)
+    return Endpoints.parse(args.listen, args.connect, args.mode, config_file_from(args))

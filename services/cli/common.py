@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 
 EXIT_USAGE = 2
+SEED_LIMIT = 2**63  # seeds travel as int64 (numpy, the recording)
 
 
 class UsageError(Exception):
@@ -24,7 +25,11 @@ def parse_set(pairs: list[str]) -> dict[str, object]:
         if "=" not in pair:
             raise UsageError(f"--set expects KEY=VALUE (e.g. farm.tasks=20), got {pair!r}")
         key, value = pair.split("=", 1)
-        out[key.strip()] = yaml.safe_load(value)
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            first = str(exc).strip().splitlines()[0]
+            raise UsageError(f"--set {pair!r}: the value does not parse ({first})") from None
     return out
 
 
@@ -37,9 +42,16 @@ def run_config(args):
         if value is not None:
             overrides[dotted] = value
     try:
-        return build_config(args.preset, args.config, overrides)
+        config = build_config(args.preset, args.config, overrides)
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
+    except (OverflowError, ValueError, ArithmeticError) as exc:
+        raise UsageError(f"the config does not work out: {exc}") from None
+    for name in ("seed", "dataset_seed"):
+        if getattr(config, name) >= SEED_LIMIT:
+            raise UsageError(f"{name} {getattr(config, name)} is too large (at most "
+                             f"{SEED_LIMIT - 1})")
+    return config
 
 
 def load_dataset(args, config):
@@ -48,9 +60,56 @@ def load_dataset(args, config):
     if not getattr(args, "dataset", None):
         return generate_dataset(config)
     try:
-        return Dataset.load(args.dataset)
+        dataset = Dataset.load(args.dataset)
     except DatasetError as exc:
         raise UsageError(str(exc)) from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise UsageError(f"dataset {args.dataset} cannot be read: {exc}") from None
+    check_dataset(dataset, config, args.dataset)
+    return dataset
+
+
+def check_dataset(dataset, config, name) -> None:
+    """A loaded dataset obeys the limits its config would: some tasks, no more than the
+    config allows (the size limit on the indexes), each one reachable on one battery."""
+    from asmq.config import ConfigError, RunConfig
+
+    tasks = dataset.tasks
+    if not tasks:
+        raise UsageError(f"dataset {name} has no tasks")
+    data = config.model_dump(mode="json")
+    data["farm"]["tasks"] = len(tasks)
+    try:
+        RunConfig.model_validate(data)
+    except (ConfigError, ValueError) as exc:
+        first = str(exc).strip().splitlines()
+        raise UsageError(f"dataset {name} has {len(tasks):,} tasks: "
+                         f"{first[-1].strip() if first else exc}") from None
+    usable = dataset.battery_actions - dataset.reserve_actions
+    for i, task in enumerate(tasks):
+        if 2 * task.moves + 1 > usable:  # there and back and one spray, as the config rule
+            raise UsageError(f"dataset {name}: task {i} is {task.moves} moves from its base, "
+                             f"out of reach with {usable} usable actions per charge")
+
+
+def check_folder_writable(folder: str | Path, flag: str) -> Path:
+    """`folder` (made if need be), or one line when it cannot take a file: a real probe, so
+    a read-only mount or a full disk is found before any work is done."""
+    import os
+    import tempfile
+
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".asmq-probe-", dir=folder)
+        try:
+            os.write(fd, b"x")
+        finally:
+            os.close(fd)
+            os.unlink(probe)
+    except OSError as exc:
+        raise UsageError(f"{flag} {folder} is not writable: {exc.strerror or exc}") from None
+    return folder
 
 
 def check_writable(path: str | None) -> Path | None:
@@ -61,6 +120,7 @@ def check_writable(path: str | None) -> Path | None:
         raise UsageError(f"cannot write {out}: folder {out.parent} does not exist")
     if out.is_dir():
         raise UsageError(f"cannot write {out}: it is a folder")
+    check_folder_writable(out.parent, f"cannot write {out}: folder")
     return out
 
 

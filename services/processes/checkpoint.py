@@ -136,3 +136,114 @@ def load(path: Path, episodes: int | None = None) -> tuple[Trainer, RunProgress]
     trainer.rng[...] = data["rng"]
     trainer.episode = int(meta["episode"])
     return trainer, RunProgress(**meta["progress"])
+
+
+# -- keeping checkpoints trustworthy (kept apart from the save/load mechanics above) ---------
+#
+# A trainer saves to `RUN.ckpt.npz.pending`; `promote` makes that the checkpoint once the
+# recorder has acknowledged every block up to it (so a resume never starts past a hole),
+# keeping the one before as `RUN.ckpt.npz.prev`. Both formats are zip files whose members
+# carry a CRC-32: `check_intact` reads them all, so a truncated, empty, random or bit-flipped
+# file is one line, and `load_intact` falls back to the previous copy.
+
+FREE_SPACE_MARGIN = 16 << 20
+
+
+def pending_path(path: Path) -> Path:
+    return path.with_name(path.name + ".pending")
+
+
+def previous_path(path: Path) -> Path:
+    return path.with_name(path.name + ".prev")
+
+
+def estimated_size(trainer, path: Path) -> int:
+    """About what the next checkpoint takes on disk: the last one's size, or the arrays'."""
+    sizes = [p.stat().st_size for p in (path, pending_path(path)) if p.is_file()]
+    if sizes:
+        return int(max(sizes) * 1.25)
+    state = getattr(trainer, "state", None)
+    try:
+        n = state.n_nodes
+        return sum(getattr(state, name)[:n].nbytes for name in NODE_ARRAYS) + (1 << 20)
+    except AttributeError:  # no tree (drqn): its network is small
+        return 64 << 20
+
+
+def check_free_space(folder: Path, need: int) -> None:
+    import shutil
+
+    free = shutil.disk_usage(folder).free
+    if free < need + FREE_SPACE_MARGIN:
+        raise CheckpointError(f"not enough space in {folder} for a checkpoint: about "
+                              f"{(need + FREE_SPACE_MARGIN) >> 20} MB needed, {free >> 20} MB "
+                              "free")
+
+
+def save_pending(path: Path, trainer, progress: RunProgress) -> int:
+    """Save a candidate checkpoint after a free-space check; its block count (next_seq).
+    A failed write leaves no partial file behind and the checkpoints before untouched."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    check_free_space(path.parent, estimated_size(trainer, path))
+    pending = pending_path(path)
+    try:
+        save(pending, trainer, progress)
+    except OSError as exc:
+        pending.with_name(pending.name + ".tmp").unlink(missing_ok=True)
+        raise CheckpointError(f"cannot save a checkpoint in {path.parent}: "
+                              f"{exc.strerror or exc}") from None
+    return progress.next_seq
+
+
+def promote(path: Path) -> bool:
+    """The pending checkpoint becomes the checkpoint; the old one is kept as .prev."""
+    pending = pending_path(path)
+    if not pending.is_file():
+        return False
+    if path.is_file():
+        os.replace(path, previous_path(path))
+    os.replace(pending, path)
+    return True
+
+
+def discard_pending(path: Path) -> None:
+    pending_path(path).unlink(missing_ok=True)
+
+
+def check_intact(path: Path) -> None:
+    """One line unless `path` is a whole checkpoint file (every member's CRC checks)."""
+    import zipfile
+
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}")
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"checkpoint {path} is empty (0 bytes)")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            bad = zf.testzip()
+    except zipfile.BadZipFile:
+        raise CheckpointError(f"checkpoint {path} is damaged or not a checkpoint "
+                              "(truncated or overwritten: not a whole zip file)") from None
+    except (OSError, EOFError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"checkpoint {path} is damaged ({exc})") from None
+    if bad is not None:
+        raise CheckpointError(f"checkpoint {path} is damaged (member {bad} fails its "
+                              "checksum)")
+
+
+def load_intact(path: Path, episodes: int | None = None):
+    """`load` of the checkpoint, or of the previous copy when the newest is damaged;
+    (trainer, progress, note) where note says which was used when it was not `path`."""
+    try:
+        check_intact(path)
+        return (*load(path, episodes), None)
+    except CheckpointError as first:
+        prev = previous_path(path)
+        if not prev.is_file():
+            raise
+        try:
+            check_intact(prev)
+            trainer, progress = load(prev, episodes)
+        except CheckpointError:
+            raise first from None
+        return trainer, progress, f"{first}; resuming from the previous copy {prev}"

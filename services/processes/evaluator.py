@@ -6,7 +6,12 @@ per step), and an `EpisodeScore` when an episode's last block has been scored. A
 trainer's end message, once every block up to it is scored, it publishes `eval/end`.
 Blocks are handled in the order they arrive, on one thread, from a bounded queue: when the
 evaluator falls behind, the queue fills and Zenoh's BLOCK congestion control holds the
-trainer back instead of dropping steps.
+trainer back instead of dropping steps. The callback waits on that queue with a timeout and
+gives up once the evaluator is closing, so SIGTERM ends it within seconds even when the
+queue is full (or the process was stopped and continued).
+
+Nothing from the wire is acted on unchecked (`intake.Intake`: schema, run id, seq window,
+episode numbering, sender): a garbage or forged block or end is logged and dropped.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import json
 import queue
 import signal
 import sys
+import threading
 import time
 
 import numpy as np
@@ -23,6 +29,8 @@ from asmq.dataset import Dataset
 from asmq.metrics import SCORED_COLUMNS, Scorer
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_eval_block
+from asmq.services import trust
+from asmq.services.processes.intake import Intake
 from asmq.services.transport import (
     TransportError,
     add_network_flags,
@@ -35,6 +43,7 @@ from asmq.services.transport import (
 )
 
 TRAINER_GONE_S = 3.0  # no steps and no trainer token this long: the trainer died
+PUT_WAIT_S = 0.2  # the callback's wait on a full queue between looks at `closing`
 
 
 class EpisodeTally:
@@ -61,8 +70,8 @@ class Evaluator:
         self.steps = 0
         self.episodes = 0
 
-    def score_block(self, payload: bytes) -> None:
-        msg = pb.StepBlockForScoring.FromString(payload)
+    def score_block(self, msg: pb.StepBlock) -> None:
+        """Score one checked block (see `intake.Intake`)."""
         columns = {name: getattr(msg, name) for name in SCORED_COLUMNS}
         scores, optimal, remaining = self.scorer.score_columns(columns)
         self.pub_steps.put(encode_eval_block(msg.seq, msg.episode, msg.greedy, msg.first_step,
@@ -84,51 +93,110 @@ class Evaluator:
                 optimal_steps=self.scorer.optimal_episode_steps,
             ).SerializeToString())
 
+    def wait_for_recorder(self, timeout: float, stopping) -> float:
+        """Block until a subscriber of eval/steps is reachable from here; seconds waited.
+
+        Peers meet through the trainer's endpoint and then find each other by gossip: the
+        trainer seeing both tokens does not mean the evaluator's link to the recorder is up
+        yet, and a put with no matching subscriber is dropped without a word (the cause of
+        the blocks lost at the start of a resumed segment under heavy load). Meanwhile the
+        blocks wait in the bounded queue and hold the trainer back."""
+        started = time.monotonic()
+        while not self.pub_steps.matching and not stopping:
+            if time.monotonic() - started > timeout:
+                raise TransportError(f"no recorder reachable for eval/steps of run "
+                                     f"{self.run_id} within {timeout:g} s")
+            time.sleep(0.02)
+        return time.monotonic() - started
+
     def finish(self) -> None:
         self.pub_end.put(pb.EvalEnd(blocks=self.blocks, steps=self.steps,
                                     episodes=self.episodes).SerializeToString())
 
 
-def fetch_config(session, prefix: str, run_id: str, timeout: float) -> pb.RunConfig:
-    """The run's config from the trainer's queryable (it answers late joiners)."""
+def fetch_config(session, prefix: str, run_id: str, intake: Intake, timeout: float,
+                 stopping) -> pb.RunConfig | None:
+    """The run's config from the trainer's queryable (it answers late joiners), checked
+    by `intake`; None if a signal came first."""
     deadline = time.monotonic() + timeout
     key = run_key(prefix, run_id, "config")
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and not stopping:
         for reply in session.get(key, timeout=2.0):
-            if reply.ok is not None:
-                return pb.RunConfig.FromString(reply.ok.payload.to_bytes())
+            if reply.ok is None or intake.config is not None:
+                continue
+            sender = str(reply.replier_id.zid) if reply.replier_id is not None else None
+            try:
+                intake.accept_config(reply.ok.payload.to_bytes(), sender)
+            except trust.Rejected as exc:
+                print(f"evaluator: rejected a config on {key} from {sender}: {exc}",
+                      file=sys.stderr, flush=True)
+        if intake.config is not None:
+            return intake.config
         time.sleep(0.2)
+    if stopping:
+        return None
     raise TransportError(f"no config for run {run_id} within {timeout:g} s (is its trainer up?)")
 
 
+class Inbox:
+    """The bounded queue between Zenoh's callbacks and the scoring thread."""
+
+    def __init__(self, size: int):
+        self.queue: queue.Queue = queue.Queue(maxsize=size)
+        self.closing = threading.Event()
+
+    def callback(self, topic: str):
+        def on_sample(sample) -> None:
+            item = (topic, str(sample.key_expr), sample.payload.to_bytes(),
+                    trust.sender_of(sample))
+            while not self.closing.is_set():
+                try:
+                    self.queue.put(item, timeout=PUT_WAIT_S)
+                    return
+                except queue.Full:
+                    continue  # behind: hold Zenoh (and so the trainer) back
+        return on_sample
+
+
 def cmd_evaluator(args) -> int:
-    session = open_session(endpoints_from(args))
-    inbox: queue.Queue = queue.Queue(maxsize=args.queue)
-    stopping = []
+    endpoints = endpoints_from(args)
+    inbox = Inbox(args.queue)
+    stopping: list[bool] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopping.append(True))
+    session = open_session(endpoints)
+    subs = []
     try:
         run_id = args.run or discover_run(session, args.prefix, args.timeout)
-        subs = [
-            session.declare_subscriber(run_key(args.prefix, run_id, topic),
-                                       lambda s, t=topic: inbox.put((t, s.payload.to_bytes())))
-            for topic in ("steps", "end")
-        ]
+        intake = Intake(run_id, lambda text: print(f"evaluator: {text}", file=sys.stderr,
+                                                   flush=True))
+        rejections = trust.Rejections("evaluator")
+        subs = [session.declare_subscriber(run_key(args.prefix, run_id, topic),
+                                           inbox.callback(topic))
+                for topic in ("steps", "end")]
         acks: list[pb.Ack] = []
-        ack_sub = session.declare_subscriber(
-            run_key(args.prefix, run_id, "ack/recorder"),
-            lambda s: acks.append(pb.Ack.FromString(s.payload.to_bytes())),
-        )
+
+        def on_ack(sample) -> None:
+            try:
+                acks.append(pb.Ack.FromString(sample.payload.to_bytes()))
+            except Exception:
+                rejections.add(str(sample.key_expr), trust.sender_of(sample), "not an Ack")
+
+        subs.append(session.declare_subscriber(run_key(args.prefix, run_id, "ack/recorder"),
+                                               on_ack))
         token = session.liveliness().declare_token(run_key(args.prefix, run_id, "alive/evaluator"))
-        config = fetch_config(session, args.prefix, run_id, args.timeout)
+        config = fetch_config(session, args.prefix, run_id, intake, args.timeout, stopping)
+        if config is None:
+            return 1
         evaluator = Evaluator(session, args.prefix, run_id, config)
-        print(f"evaluator: scoring run {run_id} segment {config.segment}", file=sys.stderr,
-              flush=True)
+        waited = evaluator.wait_for_recorder(args.timeout, stopping)
+        print(f"evaluator: scoring run {run_id} segment {config.segment} (the recorder was "
+              f"reachable after {waited:.2f} s)", file=sys.stderr, flush=True)
         end = None
         quiet_since = time.monotonic()
         while not stopping:
             try:
-                topic, payload = inbox.get(timeout=0.5)
+                topic, key, payload, sender = inbox.queue.get(timeout=0.5)
             except queue.Empty:
                 gone = "trainer" not in alive_roles(session, args.prefix, run_id)
                 if gone and time.monotonic() - quiet_since > TRAINER_GONE_S:
@@ -137,26 +205,40 @@ def cmd_evaluator(args) -> int:
                     break
                 continue
             quiet_since = time.monotonic()
+            try:
+                msg = intake.accept(topic, payload, sender)
+            except trust.Rejected as exc:
+                rejections.add(key, sender, str(exc))
+                continue
             if topic == "steps":
-                evaluator.score_block(payload)
+                evaluator.score_block(msg)
             else:
-                end = pb.RunEnd.FromString(payload)
+                end = msg
             if end is not None and evaluator.blocks >= end.blocks - config.start_seq:
                 break
-        if end is not None:
+        if end is not None and not stopping:
             evaluator.finish()
             print(f"evaluator: scored {evaluator.steps:,} steps in {evaluator.blocks} blocks, "
                   f"{evaluator.episodes} episodes", file=sys.stderr, flush=True)
             # What this session has put may still sit in its queues (a slow recorder holds
             # them back): closing now would drop it. Stay until the recorder has it all.
             deadline = time.monotonic() + args.ack_timeout
-            while not acks and not stopping and time.monotonic() < deadline:
+            while not any(a.blocks >= end.blocks for a in acks) and not stopping \
+                    and time.monotonic() < deadline:
                 time.sleep(0.05)
             if not acks:
                 print("evaluator: no acknowledgement from a recorder", file=sys.stderr)
-        del subs, token, ack_sub
-        return 0 if end is not None and acks else 1
+        elif stopping:
+            print("evaluator: stopped by a signal", file=sys.stderr, flush=True)
+        del token
+        return 0 if end is not None and acks and not stopping else 1
     finally:
+        inbox.closing.set()  # a callback waiting on the full queue gives up
+        for sub in subs:
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
         session.close()
 
 

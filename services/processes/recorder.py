@@ -5,6 +5,13 @@ Order of business: open the session, find the run, subscribe to `{run}/**`, then
 config comes from the trainer's put or, when that was missed, from its queryable. Messages
 that arrive before the config are held and written once the file is open.
 
+Nothing is written unchecked: every sample goes through `intake.Intake` (schema, run id,
+seq window, episode numbering, sender) and one that fails is logged, counted (the MCAP
+metadata record `asmq.rejected`) and dropped. The file's name comes from `--out` and
+`--run` only. While it writes, the recorder publishes `progress/recorder` (an Ack whose
+`blocks` is one past the last block that is flushed with its eval block, summary and score),
+so the trainer keeps no checkpoint ahead of the file.
+
 The Zenoh callback hands samples to a bounded queue that the main thread writes out: when
 the recorder falls behind the queue fills, the callback waits, and the trainer's BLOCK
 congestion control stalls the trainer instead of dropping data.
@@ -25,7 +32,9 @@ import time
 from pathlib import Path
 
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.services import transport
+from asmq.services import transport, trust
+from asmq.services.processes.intake import Intake, format_ranges, plural, span_count
+from asmq.services.processes.lock import RunLock
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.segments import format_size, segment_file_name
 from asmq.services.recording.writer import RecordingWriter
@@ -37,6 +46,9 @@ LINGER_AFTER_ACK_S = 0.3
 # order); wait this long for news before finishing with the gaps reported.
 GRACE_AFTER_ENDS_S = 2.0
 RUN_TOPICS = frozenset("/" + t for t in transport.TOPICS)
+PENDING_MAX = 1024  # samples held before the config; a flood beyond is dropped
+PROGRESS_EVERY_S = 0.5
+REJECTED_METADATA = "asmq.rejected"
 
 
 def register(subparsers) -> None:
@@ -78,62 +90,6 @@ def _usage(message: str):
     return UsageError(message)
 
 
-def _ranges(values: list[int]) -> str:
-    """1, 2, 3, 7 -> '1-3, 7'."""
-    out = []
-    start = prev = None
-    for v in values:
-        if start is None:
-            start = prev = v
-        elif v == prev + 1:
-            prev = v
-        else:
-            out.append(f"{start}" if start == prev else f"{start}-{prev}")
-            start = prev = v
-    if start is not None:
-        out.append(f"{start}" if start == prev else f"{start}-{prev}")
-    if len(out) > 8:
-        out = out[:8] + [f"... ({len(out) - 8} more ranges)"]
-    return ", ".join(out)
-
-
-def _plural(n: int, word: str) -> str:
-    return f"{n:,} {word}" + ("" if n == 1 else "s")
-
-
-class SeqTracker:
-    """Which sequence numbers of one stream arrived, and the gaps, reported as found."""
-
-    def __init__(self, name: str, start: int, warn):
-        self.name = name
-        self.start = start
-        self.seen: set[int] = set()
-        self.expected = start
-        self.duplicates = 0
-        self._warn = warn
-
-    def add(self, seq: int) -> None:
-        if seq in self.seen:
-            self.duplicates += 1
-            self._warn(f"duplicate {self.name} block {seq}")
-            return
-        self.seen.add(seq)
-        if seq > self.expected:
-            missing = list(range(self.expected, seq))
-            self._warn(
-                f"gap: {self.name} blocks {_ranges(missing)} missing "
-                f"({_plural(len(missing), 'block')})"
-            )
-        self.expected = max(self.expected, seq + 1)
-
-    def missing(self, end: int | None) -> list[int]:
-        stop = end if end is not None else self.expected
-        return [s for s in range(self.start, stop) if s not in self.seen]
-
-    def complete(self, end: int) -> bool:
-        return len([s for s in self.seen if self.start <= s < end]) == end - self.start
-
-
 class Recorder:
     def __init__(self, args):
         self.args = args
@@ -146,18 +102,22 @@ class Recorder:
         self.stop_signal: str | None = None
         self.writer: RecordingWriter | None = None
         self.config: pb.RunConfig | None = None
-        self.pending: list[tuple[str, bytes, int]] = []
-        self.steps: SeqTracker | None = None
-        self.evals: SeqTracker | None = None
+        self.intake: Intake | None = None
+        self.rejections = trust.Rejections("asmq recorder")
+        self.pending: list[tuple[str, bytes, int, str | None]] = []
         self.step_count = 0
         self.eval_step_count = 0
-        self.end: pb.RunEnd | None = None
-        self.eval_end: pb.EvalEnd | None = None
         self.last_news = time.monotonic()
+        self.progress_sent = -1
+        self.last_progress = 0.0
+        self.progress_box = b""
+        self.progress_ready = threading.Event()
+        self.progress_thread: threading.Thread | None = None
 
     # -- Zenoh side (callback threads) --------------------------------------------------
     def on_sample(self, sample) -> None:
-        item = (str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+        item = (str(sample.key_expr), sample.payload.to_bytes(), time.time_ns(),
+                trust.sender_of(sample))
         while not self.closing.is_set():
             try:
                 self.queue.put(item, timeout=0.2)
@@ -169,66 +129,105 @@ class Recorder:
     def warn(self, message: str) -> None:
         print(f"asmq recorder: {message}", file=sys.stderr, flush=True)
 
-    def handle(self, key: str, payload: bytes, t_ns: int) -> None:
+    @property
+    def steps(self):
+        return self.intake.steps
+
+    @property
+    def evals(self):
+        return self.intake.evals
+
+    @property
+    def end(self) -> pb.RunEnd | None:
+        return self.intake.end
+
+    @property
+    def eval_end(self) -> pb.EvalEnd | None:
+        return self.intake.eval_end
+
+    def handle(self, key: str, payload: bytes, t_ns: int, sender: str | None) -> None:
         topic = transport.topic_of(key, self.prefix, self.run_id)
         if topic not in RUN_TOPICS:
-            return  # acks and anything else below the run are not part of the recording
-        if self.config is None:
-            if topic == "/config":
-                self.open(payload)
+            return  # acks, progress and liveliness below the run are not recorded
+        if self.config is None and topic != "/config":
+            if len(self.pending) < PENDING_MAX:
+                self.pending.append((key, payload, t_ns, sender))
             else:
-                self.pending.append((topic, payload, t_ns))
+                self.rejections.add(key, sender, "too many messages before the run config")
             return
-        self.write(topic, payload, t_ns)
-
-    def open(self, config_bytes: bytes) -> None:
         try:
-            config = pb.RunConfig.FromString(config_bytes)
-        except Exception:
-            raise transport.TransportError(
-                f"the run config of {self.run_id} does not decode"
-            ) from None
-        path = self.out / segment_file_name(config.run_id or self.run_id, config.segment)
+            msg = self.intake.accept(topic[1:], payload, sender)
+        except trust.Rejected as exc:
+            self.rejections.add(key, sender, str(exc))
+            return
+        if topic == "/config":
+            if msg is not None:
+                self.open(msg, payload)
+            return
+        self.writer.write(topic, payload, t_ns)
+        if topic == "/steps":
+            self.step_count += msg.steps
+            if self.args.throttle_ms > 0:
+                time.sleep(self.args.throttle_ms / 1000.0)
+        elif topic == "/eval/steps":
+            self.eval_step_count += msg.steps
+
+    def open(self, config: pb.RunConfig, config_bytes: bytes) -> None:
+        """Open the segment's file: its name from --out and --run, never from the wire."""
+        path = self.out / segment_file_name(self.run_id, config.segment)
         try:
             self.writer = RecordingWriter(path, config_bytes)
         except RecordingError as exc:
             raise _usage(str(exc)) from None
+        except OSError as exc:
+            raise _usage(f"cannot write {path}: {exc.strerror or exc}") from None
         self.config = config
-        self.steps = SeqTracker("step", config.start_seq, self.warn)
-        self.evals = SeqTracker("eval step", config.start_seq, self.warn)
         pending, self.pending = self.pending, []
-        for topic, payload, t_ns in pending:
-            self.write(topic, payload, t_ns)
-
-    def write(self, topic: str, payload: bytes, t_ns: int) -> None:
-        if topic == "/config":
-            return  # written once, when the file was opened
-        self.writer.write(topic, payload, t_ns)
-        if topic == "/steps":
-            block = pb.StepBlockHeader.FromString(payload)
-            self.steps.add(block.seq)
-            self.step_count += block.steps
-            if self.args.throttle_ms > 0:
-                time.sleep(self.args.throttle_ms / 1000.0)
-        elif topic == "/eval/steps":
-            block = pb.EvalStepBlockHeader.FromString(payload)
-            self.evals.add(block.seq)
-            self.eval_step_count += block.steps
-        elif topic == "/end":
-            self.end = pb.RunEnd.FromString(payload)
-        elif topic == "/eval/end":
-            self.eval_end = pb.EvalEnd.FromString(payload)
+        for item in pending:
+            self.handle(*item)
 
     def done(self) -> bool:
         if self.config is None or self.end is None or self.eval_end is None:
             return False
         return self.steps.complete(self.end.blocks) and self.evals.complete(self.end.blocks)
 
+    def settled(self) -> int:
+        return self.intake.settled(self.config.start_seq)
+
+    def send_progress(self, session) -> None:
+        """Flush, then tell the trainer how far the file is whole (see the module doc).
+        The put happens on a thread of its own: from this thread it could wait on Zenoh
+        while Zenoh's callback waits on this thread's queue."""
+        self.writer.flush()
+        blocks = self.settled()
+        if blocks != self.progress_sent:
+            self.progress_sent = blocks
+            self.progress_box = pb.Ack(role="recorder", blocks=blocks,
+                                       steps=self.step_count).SerializeToString()
+            if self.progress_thread is None:
+                self.progress_thread = threading.Thread(
+                    target=self._progress_loop, args=(session,), name="progress", daemon=True)
+                self.progress_thread.start()
+            self.progress_ready.set()
+
+    def _progress_loop(self, session) -> None:
+        key = transport.run_key(self.prefix, self.run_id, "progress/recorder")
+        while not self.closing.is_set():
+            if not self.progress_ready.wait(0.2):
+                continue
+            self.progress_ready.clear()
+            try:
+                transport.put(session, key, self.progress_box)
+            except Exception:
+                return  # the session is closing
+
     def query_config(self, session) -> None:
         key = transport.run_key(self.prefix, self.run_id, "config")
         for reply in session.get(key, timeout=1.0):
             if reply.ok is not None and self.config is None:
-                self.open(reply.ok.payload.to_bytes())
+                sender = str(reply.replier_id.zid) if reply.replier_id is not None else None
+                self.handle(str(reply.ok.key_expr), reply.ok.payload.to_bytes(),
+                            time.time_ns(), sender)
 
     def trainer_alive(self, session) -> bool:
         return "trainer" in transport.alive_roles(session, self.prefix, self.run_id)
@@ -245,17 +244,23 @@ class Recorder:
             except queue.Empty:
                 item = None
             now = time.monotonic()
-            if item is not None:
-                self.last_news = now
-                self.handle(*item)
-                # drain what is there without re-checking the clock every time
-                for _ in range(64):
-                    try:
-                        self.handle(*self.queue.get_nowait())
-                    except queue.Empty:
-                        break
-            if self.done():
-                return "complete"
+            try:
+                if item is not None:
+                    self.last_news = now
+                    self.handle(*item)
+                    # drain what is there without re-checking the clock every time
+                    for _ in range(64):
+                        try:
+                            self.handle(*self.queue.get_nowait())
+                        except queue.Empty:
+                            break
+                if self.done():
+                    return "complete"
+                if self.config is not None and now - self.last_progress >= PROGRESS_EVERY_S:
+                    self.last_progress = now
+                    self.send_progress(session)
+            except RecordingError:
+                return "disk"  # ENOSPC and the like: stop taking samples, keep the file
             if self.config is None and now - last_query >= CONFIG_QUERY_EVERY_S:
                 last_query = now
                 self.query_config(session)
@@ -300,42 +305,51 @@ class Recorder:
                 "trainer alive for it; start the trainer or check --run and the endpoints"
             )
         # What is still queued was received: write it before closing.
-        while True:
+        if reason != "disk":
+            while True:
+                try:
+                    self.handle(*self.queue.get_nowait())
+                except queue.Empty:
+                    break
+                except RecordingError:
+                    reason = "disk"
+                    break
+        if self.rejections.total:
             try:
-                self.handle(*self.queue.get_nowait())
-            except queue.Empty:
-                break
-        self.writer.close()
+                self.writer.add_metadata(REJECTED_METADATA, self.rejections.as_metadata())
+            except RecordingError:
+                reason = "disk"
+        try:
+            self.writer.close()
+        except RecordingError:
+            reason = "disk"
+        if reason == "disk":
+            self.warn(f"{self.writer.error}; the file keeps what was flushed before "
+                      f"(free space, then resume the run)")
         end_blocks = self.end.blocks if self.end is not None else None
-        missing_steps = self.steps.missing(end_blocks)
-        missing_evals = self.evals.missing(end_blocks)
+        missing_steps = self.steps.missing_spans(end_blocks)
+        missing_evals = self.evals.missing_spans(end_blocks)
+        n_steps, n_evals = span_count(missing_steps), span_count(missing_evals)
         if missing_steps:
-            self.warn(
-                f"missing step blocks {_ranges(missing_steps)} "
-                f"({_plural(len(missing_steps), 'block')})"
-            )
+            self.warn(f"missing step blocks {format_ranges(missing_steps)} "
+                      f"({plural(n_steps, 'block')})")
         if missing_evals:
-            self.warn(
-                f"missing eval step blocks {_ranges(missing_evals)} "
-                f"({_plural(len(missing_evals), 'block')})"
-            )
+            self.warn(f"missing eval step blocks {format_ranges(missing_evals)} "
+                      f"({plural(n_evals, 'block')})")
         if self.end is None:
             self.warn("no end message: the run did not finish")
         elif self.eval_end is None:
             self.warn("no eval end message: the evaluator did not finish")
+        if self.rejections.total:
+            self.warn(f"rejected {plural(self.rejections.total, 'message')} "
+                      f"(counted in the file's {REJECTED_METADATA} metadata)")
         complete = reason == "complete"
         blocks = len(self.steps.seen)
-        # Ack.blocks counts like RunEnd.blocks: sequence numbers start_seq .. blocks-1 are here.
-        contiguous = self.steps.start
-        while contiguous in self.steps.seen:
-            contiguous += 1
         if complete:
-            ack = pb.Ack(
-                role="recorder",
-                blocks=contiguous,
-                steps=self.step_count,
-                path=str(self.writer.path),
-            )
+            # Ack.blocks counts like RunEnd.blocks: seqs start_seq .. blocks-1 are here,
+            # each with its eval block, summary and score.
+            ack = pb.Ack(role="recorder", blocks=self.settled(), steps=self.step_count,
+                         path=str(self.writer.path))
             transport.put(
                 session,
                 transport.run_key(self.prefix, self.run_id, "ack/recorder"),
@@ -343,16 +357,14 @@ class Recorder:
             )
         size = self.writer.path.stat().st_size
         if missing_steps or missing_evals:
-            gaps = (
-                f"missing {_plural(len(missing_steps), 'step block')} and "
-                f"{_plural(len(missing_evals), 'eval block')}"
-            )
+            gaps = (f"missing {plural(n_steps, 'step block')} and "
+                    f"{plural(n_evals, 'eval block')}")
         else:
             gaps = "no gaps"
         per_step = f"{size / self.step_count:.1f} B/step" if self.step_count else "no steps"
         print(
-            f"recorded {self.writer.path}: {_plural(self.step_count, 'step')} in "
-            f"{_plural(blocks, 'block')}, {gaps}, {format_size(size)} ({per_step})",
+            f"recorded {self.writer.path}: {plural(self.step_count, 'step')} in "
+            f"{plural(blocks, 'block')}, {gaps}, {format_size(size)} ({per_step})",
             flush=True,
         )
         if reason == "signal":
@@ -371,7 +383,7 @@ class Recorder:
             self.warn(f"gave up after {self.args.timeout:g} s without news after the end message")
         elif reason == "incomplete":
             self.warn("both end messages arrived but blocks are missing: they were lost")
-        return 1
+        return 1 if reason != "disk" else 3
 
     def discover(self, session) -> str | None:
         """The first run with a live trainer (None if a signal came first)."""
@@ -396,6 +408,9 @@ class Recorder:
             if self.run_id is None:
                 print("asmq recorder: stopped before a run was found; nothing was written")
                 return 0
+            trust.check_run_id(self.run_id)
+            self.intake = Intake(self.run_id, self.warn)
+            self.lock = RunLock(self.out, self.run_id, "recorder")
             self.subscriber = session.declare_subscriber(
                 transport.run_key(self.prefix, self.run_id, "**"), self.on_sample
             )
@@ -414,6 +429,8 @@ class Recorder:
                 except Exception:
                     pass
             session.close()
+            if getattr(self, "lock", None) is not None:
+                self.lock.release()
 
 
 def run_recorder(args) -> int:

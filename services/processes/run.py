@@ -2,15 +2,19 @@
 loopback, one progress bar, one recording at the end.
 
 The trainer listens on a free port of 127.0.0.1, the others connect to it. The children
-run in their own process sessions, so Ctrl-C reaches only this process, which passes it on
+run in a process group of their own, so Ctrl-C reaches only this process, which passes it on
 to the trainer: the trainer sends its end message, the evaluator scores up to it, the
-recorder finishes the file. If a child dies, the others are stopped the same way and the
-recording still closes cleanly; `--resume` continues the run from its last checkpoint
-into a new segment of the same recording.
+recorder finishes the file. Any child that exits before the trainer, with status 0 or not,
+is a fault: the trainer is stopped the same way and the recording still closes cleanly;
+`--resume` continues the run from its last checkpoint into a new segment of the same
+recording. The children go with this process: on Linux each has a parent-death signal
+(SIGKILL), and the group is killed on the way out, so a kill -9 of `asmq run` leaves nothing
+running and an immediate `--resume` finds the run free.
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -24,10 +28,21 @@ from asmq.services.transport import Endpoints, free_port, open_session, run_key
 CHILD_EXIT_WAIT_S = 120.0
 
 
-def _child(args: list[str], log) -> subprocess.Popen:
-    """A service process in its own session (so Ctrl-C reaches only us), logging to `log`."""
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGKILL when the parent dies (Linux PR_SET_PDEATHSIG)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+
+
+def _child(args: list[str], log, group: int | None) -> subprocess.Popen:
+    """A service process in the children's process group (so Ctrl-C reaches only us),
+    logging to `log`; it dies with us."""
     return subprocess.Popen([sys.executable, "-m", "asmq", *args],
-                            start_new_session=True, stdout=log, stderr=log)
+                            process_group=group or 0, preexec_fn=_die_with_parent,
+                            stdout=log, stderr=log)
 
 
 def _config_args(args) -> list[str]:
@@ -56,9 +71,23 @@ class Progress:
         self.last: pb.EpisodeScore | None = None
         self.greedy: pb.EpisodeScore | None = None
         self.sub = session.declare_subscriber(run_key(prefix, run_id, "eval/episodes"), self._on)
+        self.run_id = run_id
+        self.ended = False  # the trainer's end message went out: consumers may leave now
+        self.end_sub = session.declare_subscriber(run_key(prefix, run_id, "end"), self._on_end)
+
+    def _on_end(self, sample) -> None:
+        try:
+            end = pb.RunEnd.FromString(sample.payload.to_bytes())
+        except Exception:
+            return
+        if end.run_id == self.run_id:
+            self.ended = True
 
     def _on(self, sample) -> None:
-        score = pb.EpisodeScore.FromString(sample.payload.to_bytes())
+        try:
+            score = pb.EpisodeScore.FromString(sample.payload.to_bytes())
+        except Exception:
+            return  # not ours to judge: the recorder logs and counts it
         self.steps += score.total_steps
         if score.greedy:
             self.greedy = score
@@ -82,22 +111,31 @@ class Progress:
 
 
 def cmd_run(args) -> int:
-    from asmq.services.cli.common import UsageError, run_config
+    from asmq.services.cli.common import UsageError, check_folder_writable, run_config
+    from asmq.services.processes.lock import holder
     from asmq.services.recording.errors import RecordingError
     from asmq.services.recording.reader import read_recording
     from asmq.services.recording.segments import segment_paths
     from asmq.services.recording.verify import check
+    from asmq.services.transport import config_file_from
+    from asmq.services.trust import check_run_id
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if args.run is not None:
+        check_run_id(args.run)
+    zenoh_config = config_file_from(args)
+    out = check_folder_writable(args.out, "--out")
     ckpt_dir = out / "checkpoints"
     if args.resume:
         if not args.run:
             raise UsageError("--resume needs --run RUN_ID")
         path = checkpoint.checkpoint_path(ckpt_dir, args.run)
-        if not path.is_file():
+        if not path.is_file() and not checkpoint.previous_path(path).is_file():
             raise UsageError(f"no checkpoint for run {args.run} in {ckpt_dir}")
         run_id, total, start = args.run, None, None
+        total, start = _resumed_budget(ckpt_dir, run_id, args.episodes)
+        if start >= total:
+            raise UsageError(f"run {run_id} is finished ({start:,} of {total:,} episodes); "
+                             "give --episodes N (more) to extend it")
     else:
         from asmq.services.processes.trainer import default_run_id
 
@@ -106,6 +144,10 @@ def cmd_run(args) -> int:
         total, start = config.episodes, 0
         if (out / f"{run_id}.mcap").exists():
             raise UsageError(f"{out / (run_id + '.mcap')} exists; choose another --run")
+    for role, folder in (("trainer", ckpt_dir), ("recorder", out)):
+        pid = holder(folder, run_id, role)
+        if pid is not None:
+            raise UsageError(f"run {run_id} is in use: its {role} (pid {pid}) is still running")
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     trainer_args = ["trainer", "--listen", endpoint, "--run", run_id, "--checkpoint-dir",
@@ -114,38 +156,52 @@ def cmd_run(args) -> int:
                     "--checkpoint-seconds", str(args.checkpoint_seconds), "--wait", str(args.wait)]
     trainer_args += ["--resume"] + ([f"--episodes={args.episodes}"] if args.episodes else []) \
         if args.resume else _config_args(args)
+    if args.consumer_grace is not None:
+        trainer_args += ["--consumer-grace", str(args.consumer_grace)]
+    extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
     log_path = out / f"{run_id}.log"
     log = open(log_path, "a")
-    children = {"trainer": _child(trainer_args, log)}
-    common = ["--connect", endpoint, "--run", run_id]
-    children["evaluator"] = _child(["evaluator", *common], log)
-    children["recorder"] = _child(["recorder", *common, "--out", str(out)], log)
+    children = {"trainer": _child(trainer_args + extra, log, None)}
+    group = children["trainer"].pid
+    common = ["--connect", endpoint, "--run", run_id, *extra]
+    children["evaluator"] = _child(["evaluator", *common], log, group)
+    children["recorder"] = _child(["recorder", *common, "--out", str(out)], log, group)
 
     interrupted = []
     signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
     signal.signal(signal.SIGTERM, lambda *_: interrupted.append(True))
-    session = open_session(Endpoints(connect=(endpoint,)))
+    session = None
     progress = None
+    early: list[str] = []  # consumers that exited while the trainer ran: a fault
     try:
-        if total is None:  # resumed: the bar learns the budget from the config
-            total, start = _resumed_budget(ckpt_dir, run_id, args.episodes)
+        session = open_session(Endpoints(connect=(endpoint,), config_file=zenoh_config))
         progress = Progress(session, "asmq", run_id, total, start, args.quiet)
         forwarded = 0
         while children["trainer"].poll() is None:
             if len(interrupted) > forwarded:  # one Ctrl-C: end after this episode; two: now
                 children["trainer"].send_signal(signal.SIGINT)
                 forwarded += 1
-            if not forwarded and any(p.poll() not in (None, 0)
-                                     for n, p in children.items() if n != "trainer"):
-                children["trainer"].send_signal(signal.SIGTERM)  # a consumer died
-                forwarded = 1
+            for name, proc in children.items():
+                if (name != "trainer" and proc.poll() is not None and name not in early
+                        and not progress.ended):
+                    early.append(name)
+                    if not forwarded:
+                        children["trainer"].send_signal(signal.SIGTERM)  # a consumer left
+                        forwarded = 1
             time.sleep(0.1)
         _wait_or_stop(children, CHILD_EXIT_WAIT_S)
     finally:
-        session.close()
+        if session is not None:
+            session.close()
         for proc in children.values():
             if proc.poll() is None:
                 proc.kill()
+        try:
+            os.killpg(group, signal.SIGKILL)  # anything the children left behind
+        except (ProcessLookupError, PermissionError):
+            pass
+        for proc in children.values():
+            proc.wait()
         log.close()
     codes = {name: proc.returncode for name, proc in children.items()}
     recording = out / f"{run_id}.mcap"
@@ -162,18 +218,41 @@ def cmd_run(args) -> int:
     if report is not None:
         state = "complete" if report.ok else "; ".join(report.problems)
         print(f"recording: {recording}: {report.summary()}: {state}")
-    if any(codes.values()):
+    for name in early:
+        print(f"the {name} exited (status {codes[name]}) before the trainer: a fault")
+    if any(codes.values()) or early:
         print(f"the services' own messages are in {log_path}")
-    if codes["trainer"] != 0:
+    if codes["trainer"] != 0 or early or (report is not None and not report.ok):
         print(f"resume with: asmq run --resume --run {run_id}")
     if interrupted:
         return 130
-    return 0 if all(c == 0 for c in codes.values()) and report is not None and report.ok else 1
+    fine = all(c == 0 for c in codes.values()) and not early
+    return 0 if fine and report is not None and report.ok else 1
 
 
 def _resumed_budget(ckpt_dir: Path, run_id: str, episodes: int | None) -> tuple[int, int]:
-    meta = checkpoint.read_meta(checkpoint.checkpoint_path(ckpt_dir, run_id))
-    return (episodes or meta["config"]["episodes"]), meta["episode"]
+    """(episode budget, episode reached) of the checkpoint a resume would load."""
+    from asmq.services.cli.common import UsageError
+
+    path = checkpoint.checkpoint_path(ckpt_dir, run_id)
+    try:
+        try:
+            checkpoint.check_intact(path)
+        except checkpoint.CheckpointError as first:
+            prev = checkpoint.previous_path(path)
+            if not prev.is_file():
+                raise
+            try:
+                checkpoint.check_intact(prev)
+            except checkpoint.CheckpointError:
+                raise first from None
+            path = prev  # what the trainer will fall back to
+        meta = checkpoint.read_meta(path)
+        return (episodes or meta["config"]["episodes"]), int(meta["episode"])
+    except checkpoint.CheckpointError as exc:
+        raise UsageError(str(exc)) from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise UsageError(f"checkpoint {path} cannot be used: {exc}") from None
 
 
 def _wait_or_stop(children: dict, timeout: float) -> None:
@@ -210,4 +289,9 @@ def register(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue --run from its checkpoint")
     p.add_argument("--wait", type=float, default=60.0, metavar="S")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--consumer-grace", type=float, metavar="S",
+                   help="how long the trainer pauses for a lost consumer (default 10 s)")
+    from asmq.services.transport import add_config_flag
+
+    add_config_flag(p)
     p.set_defaults(func=cmd_run)

@@ -8,6 +8,12 @@ frozen greedy episode every `--greedy-every` episodes, and the end message. It h
 liveliness token `alive/trainer`, waits until an evaluator and a recorder are there, and
 after the end message waits for the recorder's acknowledgement before it closes, so the
 tail of the run is never lost in a closing socket.
+
+The consumers are part of the run: the trainer watches their liveliness tokens and when one
+goes it pauses (publishes nothing) for `--consumer-grace` seconds, then stops cleanly. A
+checkpoint is first saved as pending and only becomes the checkpoint once the recorder's
+progress says every block up to it is on disk with its scores, so a resume never starts
+past a hole. One trainer per run: a lock in the checkpoint folder.
 """
 
 from __future__ import annotations
@@ -18,17 +24,21 @@ import sys
 import time
 from pathlib import Path
 
+import zenoh
+
 from asmq import __version__
 from asmq.config import ConfigError
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_step_block
+from asmq.services import trust
 from asmq.services.processes import checkpoint
+from asmq.services.processes.lock import RunLock
 from asmq.services.transport import (
     add_network_flags,
-    alive_roles,
     endpoints_from,
     open_session,
     publisher,
+    put,
     run_key,
     wait_for_roles,
 )
@@ -63,10 +73,14 @@ class Stop:
         return self.signals > 1
 
 
+class ConsumerLost(Exception):
+    """An evaluator or recorder went away during the run."""
+
+
 class TrainerService:
     def __init__(self, session, prefix: str, trainer, progress, greedy_every: int,
                  checkpoint_file: Path | None, checkpoint_every: int,
-                 checkpoint_seconds: float):
+                 checkpoint_seconds: float, consumer_grace: float = 10.0):
         self.session = session
         self.prefix = prefix
         self.trainer = trainer
@@ -95,14 +109,48 @@ class TrainerService:
             self.keys["config"], lambda query: query.reply(self.keys["config"], self.config_msg)
         )
         self.acks: dict[str, pb.Ack] = {}
-        self.ack_sub = session.declare_subscriber(
-            run_key(prefix, run, "ack/*"), self._on_ack
-        )
+        self.recorded = progress.next_seq  # the recorder's progress: blocks safely on disk
+        self.pending_seq: int | None = None  # blocks covered by the pending checkpoint
+        self.consumer_grace = consumer_grace
+        self.lost: str | None = None
+        self.rejections = trust.Rejections("trainer")
+        self.pins = trust.SenderPins()
+        self.alive: set[str] = set()
+        self.ack_subs = [session.declare_subscriber(run_key(prefix, run, f"{kind}/*"),
+                                                    self._on_ack)
+                         for kind in ("ack", "progress")]
+        self.alive_sub = session.liveliness().declare_subscriber(
+            run_key(prefix, run, "alive/*"), self._on_alive, history=True)
         self.token = session.liveliness().declare_token(run_key(prefix, run, "alive/trainer"))
 
+    def _on_alive(self, sample) -> None:
+        role = str(sample.key_expr).rsplit("/", 1)[-1]
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.alive.add(role)
+        else:
+            self.alive.discard(role)
+
     def _on_ack(self, sample) -> None:
-        ack = pb.Ack.FromString(sample.payload.to_bytes())
-        self.acks[ack.role] = ack
+        """An acknowledgement (final) or progress report, believed only when it is the
+        recorder's (the first one heard, then the same sender) and in range."""
+        key, sender = str(sample.key_expr), trust.sender_of(sample)
+        kind, role = key.rsplit("/", 2)[-2:]
+        try:
+            ack = trust.decode(pb.Ack, sample.payload.to_bytes())
+            if ack.role != role or role not in CONSUMERS:
+                raise trust.Rejected(f"an ack for role {ack.role!r} on {kind}/{role}")
+            self.pins.check(role, sender)
+            if ack.blocks > self.progress.next_seq:
+                raise trust.Rejected(f"{ack.blocks} blocks acknowledged, "
+                                     f"{self.progress.next_seq} sent")
+        except trust.Rejected as exc:
+            self.rejections.add(key, sender, str(exc))
+            return
+        self.pins.pin(role, sender)
+        if role == "recorder":
+            self.recorded = max(self.recorded, ack.blocks)
+        if kind == "ack":
+            self.acks[role] = ack
 
     def run_episode(self, greedy: bool, stop: Stop) -> bool:
         """One episode, block by block; False if a stop cut it short."""
@@ -121,6 +169,8 @@ class TrainerService:
             first_step += len(block)
             if stop.now and not done:
                 return False
+            if not CONSUMERS <= self.alive and not self.consumers_back():
+                return False
         summary = trainer.finish_episode()
         progress.greedy_episodes += greedy
         self.pubs["episodes"].put(pb.LearnerEpisode(
@@ -136,29 +186,35 @@ class TrainerService:
     def run(self, stop: Stop, wait: float) -> bool:
         """Train to the episode budget (or until stopped); True if the run finished."""
         wait_for_roles(self.session, self.prefix, self.progress.run_id, CONSUMERS, wait)
-        self.session.put(self.keys["config"], self.config_msg)
+        deadline = time.monotonic() + 5.0
+        while not CONSUMERS <= self.alive and time.monotonic() < deadline:
+            time.sleep(0.02)  # the liveliness subscriber catches up with the query
+        put(self.session, self.keys["config"], self.config_msg)
         started = time.perf_counter()
         between_episodes = True
-        while self.trainer.episode < self.trainer.config.episodes and not stop:
+        while self.trainer.episode < self.trainer.config.episodes and not stop and not self.lost:
             between_episodes = self.run_episode(False, stop)
             episode = self.trainer.episode
             if between_episodes and self.greedy_every and episode % self.greedy_every == 0:
                 between_episodes = self.run_episode(True, stop)
             if not between_episodes:
                 break
+            self.promote_checkpoint()
             if self.checkpoint_due(episode):
                 self.save_checkpoint()
-        finished = self.trainer.episode >= self.trainer.config.episodes and between_episodes
+        finished = (self.trainer.episode >= self.trainer.config.episodes and between_episodes
+                    and not self.lost)
         # A stop inside an episode leaves a half-learned episode: keep the last checkpoint,
         # from which a resume replays that episode exactly.
         if self.checkpoint_file and between_episodes:
-            self.save_checkpoint()
+            self.save_checkpoint(final=True)
         self.pubs["end"].put(pb.RunEnd(
             run_id=self.progress.run_id, episodes=self.trainer.episode,
             greedy_episodes=self.progress.greedy_episodes, steps=self.progress.steps,
             blocks=self.progress.next_seq, interrupted=not finished,
             segment=self.progress.segment,
         ).SerializeToString())
+        self.ended_at = time.monotonic()
         self.publish_seconds = time.perf_counter() - started
         return finished
 
@@ -171,21 +227,55 @@ class TrainerService:
         by_time = time.monotonic() - self.last_checkpoint >= self.checkpoint_seconds
         return by_episode or by_time
 
-    def save_checkpoint(self) -> None:
-        checkpoint.save(self.checkpoint_file, self.trainer, self.progress)
+    def consumers_back(self) -> bool:
+        """A consumer's token went: publish nothing for the grace period; True if it came
+        back (a flapping link), else note the loss for a clean stop."""
+        gone = sorted(CONSUMERS - self.alive)
+        print(f"trainer: {' and '.join(gone)} gone; pausing up to {self.consumer_grace:g} s",
+              file=sys.stderr, flush=True)
+        deadline = time.monotonic() + self.consumer_grace
+        while time.monotonic() < deadline:
+            if CONSUMERS <= self.alive:
+                print("trainer: consumers back; continuing", file=sys.stderr, flush=True)
+                return True
+            time.sleep(0.05)
+        self.lost = " and ".join(gone)
+        return False
+
+    def save_checkpoint(self, final: bool = False) -> None:
+        """A pending checkpoint: it becomes the checkpoint once the recorder has it all.
+        While one waits for that, no other is taken (it would never catch up), except the
+        last one, which the recorder's final acknowledgement covers."""
+        if self.pending_seq is not None and not final:
+            return
         self.last_checkpoint = time.monotonic()
+        try:
+            self.pending_seq = checkpoint.save_pending(self.checkpoint_file, self.trainer,
+                                                       self.progress)
+        except checkpoint.CheckpointError as exc:
+            print(f"trainer: {exc}; training on from the last checkpoint", file=sys.stderr,
+                  flush=True)
+            return
+        self.promote_checkpoint()
+
+    def promote_checkpoint(self) -> None:
+        if self.pending_seq is not None and self.recorded >= self.pending_seq:
+            checkpoint.promote(self.checkpoint_file)
+            self.pending_seq = None
 
     def wait_for_ack(self, timeout: float) -> pb.Ack | None:
         """The recorder's acknowledgement; None after `timeout`, or soon after the
-        recorder's liveliness token has gone (it died: nobody will answer)."""
+        recorder's liveliness token has gone (it died: nobody will answer). A checkpoint
+        the recorder has covered by then is promoted; one beyond it is dropped."""
         deadline = time.monotonic() + timeout
-        next_check = time.monotonic() + 1.0
         while time.monotonic() < deadline and "recorder" not in self.acks:
             time.sleep(0.05)
-            if time.monotonic() >= next_check:
-                next_check += 1.0
-                if "recorder" not in alive_roles(self.session, self.prefix, self.progress.run_id):
-                    break
+            if "recorder" not in self.alive and time.monotonic() > self.ended_at + 1.0:
+                break
+        if self.checkpoint_file:
+            self.promote_checkpoint()
+            if self.pending_seq is not None:
+                checkpoint.discard_pending(self.checkpoint_file)
         return self.acks.get("recorder")
 
 
@@ -195,14 +285,24 @@ def build_trainer(args):
     from asmq.train import make_trainer
 
     folder = Path(args.checkpoint_dir)
+    if args.run is not None:
+        trust.check_run_id(args.run)
     if args.resume:
         if not args.run:
             raise UsageError("--resume needs --run RUN_ID (the run to continue)")
         path = checkpoint.checkpoint_path(folder, args.run)
         try:
-            trainer, progress = checkpoint.load(path, args.episodes)
+            trainer, progress, note = checkpoint.load_intact(path, args.episodes)
         except checkpoint.CheckpointError as exc:
             raise UsageError(str(exc)) from None
+        except (ConfigError, ValueError, KeyError) as exc:
+            raise UsageError(f"checkpoint {path} cannot be used: {exc}") from None
+        if note:
+            print(f"trainer: {note}", file=sys.stderr, flush=True)
+        if trainer.episode >= trainer.config.episodes:
+            raise UsageError(f"run {args.run} is finished ({trainer.episode:,} of "
+                             f"{trainer.config.episodes:,} episodes); give --episodes N "
+                             "(more) to extend it")
         progress.segment = checkpoint.next_segment(path, progress)
         return trainer, progress
     config = run_config(args)
@@ -218,14 +318,31 @@ def build_trainer(args):
 
 
 def cmd_trainer(args) -> int:
-    trainer, progress = build_trainer(args)
+    from asmq.services.cli.common import check_folder_writable
+
+    endpoints = endpoints_from(args)
+    folder = Path(args.checkpoint_dir)
+    check_folder_writable(folder, "--checkpoint-dir")
+    lock = RunLock(folder, args.run, "trainer") if args.run else None
+    try:
+        trainer, progress = build_trainer(args)
+        if lock is None:
+            lock = RunLock(folder, progress.run_id, "trainer")
+        return _serve(args, endpoints, trainer, progress)
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _serve(args, endpoints, trainer, progress) -> int:
     stop = Stop()
-    session = open_session(endpoints_from(args))
+    session = open_session(endpoints)
     try:
         folder = Path(args.checkpoint_dir)
         service = TrainerService(session, args.prefix, trainer, progress, args.greedy_every,
                                  checkpoint.checkpoint_path(folder, progress.run_id),
-                                 args.checkpoint_every, args.checkpoint_seconds)
+                                 args.checkpoint_every, args.checkpoint_seconds,
+                                 args.consumer_grace)
         print(f"trainer: run {progress.run_id} segment {progress.segment}, episodes "
               f"{trainer.episode}..{trainer.config.episodes - 1}, waiting for evaluator and "
               "recorder", file=sys.stderr, flush=True)
@@ -240,6 +357,10 @@ def cmd_trainer(args) -> int:
               "steps/s overall); "
               + (f"recorder has {ack.steps:,} steps in {ack.path}" if ack else
                  "no acknowledgement from a recorder"), file=sys.stderr, flush=True)
+        if service.lost:
+            print(f"trainer: stopped because the {service.lost} left the run; resume it "
+                  f"with --resume --run {progress.run_id}", file=sys.stderr, flush=True)
+            return 1
         if not ack:
             return 1
         return 0 if finished else 130
@@ -266,4 +387,7 @@ def register(sub) -> None:
                    help="how long to wait for an evaluator and a recorder (default 60 s)")
     p.add_argument("--ack-timeout", type=float, default=120.0, metavar="S",
                    help="how long to wait for the recorder after the end (default 120 s)")
+    p.add_argument("--consumer-grace", type=float, default=10.0, metavar="S",
+                   help="pause this long when the evaluator or recorder goes, then stop "
+                   "cleanly (default 10 s)")
     p.set_defaults(func=cmd_trainer)

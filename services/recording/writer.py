@@ -64,6 +64,7 @@ class RecordingWriter:
         except OSError as exc:
             raise RecordingError(f"cannot write {self.path}: {exc.strerror}") from None
         self._lock = threading.Lock()
+        self.error: RecordingError | None = None
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._schema_data = file_descriptor_set()
         self._schemas: dict[str, int] = {}
@@ -145,16 +146,35 @@ class RecordingWriter:
         with self._lock:
             if self._closed:
                 raise RecordingError(f"{self.path} is closed")
-            self._write_locked(topic, bytes(payload), log_time_ns)
+            try:
+                self._write_locked(topic, bytes(payload), log_time_ns)
+            except OSError as exc:
+                raise self._failed(exc) from None
             # Under steady traffic the writer flushes here; the thread covers quiet times.
             if time.monotonic() - self._last_flush >= self._interval:
                 self._flush_locked()
 
+    def _failed(self, exc: OSError) -> RecordingError:
+        """The disk said no (ENOSPC, EIO): remember it; the file ends at the last chunk."""
+        self.error = RecordingError(f"cannot write {self.path}: {exc.strerror or exc}")
+        return self.error
+
     def _flush_locked(self) -> None:
-        if not self._closed and self._dirty:
-            self._writer.flush()
+        if not self._closed and self._dirty and self.error is None:
+            try:
+                self._writer.flush()
+            except OSError as exc:
+                raise self._failed(exc) from None
             self._dirty = False
         self._last_flush = time.monotonic()
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """One MCAP metadata record (e.g. `asmq.rejected`: the messages dropped unread)."""
+        with self._lock:
+            if self._closed:
+                raise RecordingError(f"{self.path} is closed")
+            self._writer.add_metadata(name, data)
+            self._dirty = True
 
     def flush(self) -> None:
         """Close the chunk being filled and hand it to the OS."""
@@ -163,7 +183,10 @@ class RecordingWriter:
 
     def _flush_loop(self, interval: float) -> None:
         while not self._stop.wait(interval):
-            self.flush()
+            try:
+                self.flush()
+            except RecordingError:
+                return  # kept in self.error; the writer's owner reports it
 
     def close(self) -> None:
         """Finish the file: last chunk, indexes and summary."""
@@ -174,8 +197,16 @@ class RecordingWriter:
         self._stop.set()
         if self._flusher is not threading.current_thread():
             self._flusher.join()
-        self._writer.finish()
-        self._file.close()
+        try:
+            if self.error is None:
+                self._writer.finish()
+            self._file.close()
+        except OSError as exc:
+            try:
+                self._file.close()
+            except OSError:
+                pass
+            raise self._failed(exc) from None
 
     @property
     def closed(self) -> bool:

@@ -1,0 +1,225 @@
+"""What a consumer (recorder, evaluator) accepts of a run, message by message.
+
+`Intake.accept` applies `asmq.services.trust`'s checks plus the ones that need the run's
+history: sequence numbers inside a window past the last block (a replayed block is a
+duplicate, a block far ahead a forgery), episodes numbered inside the budget and continuing
+the previous block, one end message per sender, the run's own segment. It raises `Rejected`;
+the caller logs, counts and drops. `SeqTracker` keeps which blocks arrived without ever
+materialising a range, so no sequence number, however large, costs memory.
+"""
+
+from __future__ import annotations
+
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.topics import BY_KEY
+from asmq.services import trust
+from asmq.services.trust import Rejected
+
+
+def ranges(values) -> str:
+    """1, 2, 3, 7 -> '1-3, 7' (the first 8 ranges)."""
+    return format_ranges(to_ranges(sorted(values)))
+
+
+def to_ranges(values: list[int]) -> list[tuple[int, int]]:
+    out: list[tuple[int, int]] = []
+    for v in values:
+        if out and v == out[-1][1] + 1:
+            out[-1] = (out[-1][0], v)
+        else:
+            out.append((v, v))
+    return out
+
+
+def format_ranges(spans: list[tuple[int, int]]) -> str:
+    text = [f"{a}" if a == b else f"{a}-{b}" for a, b in spans[:8]]
+    if len(spans) > 8:
+        text.append(f"... ({len(spans) - 8} more ranges)")
+    return ", ".join(text)
+
+
+def plural(n: int, word: str) -> str:
+    return f"{n:,} {word}" + ("" if n == 1 else "s")
+
+
+class SeqTracker:
+    """Which sequence numbers of one stream arrived, and the gaps, reported as found."""
+
+    def __init__(self, name: str, start: int, warn):
+        self.name = name
+        self.start = start
+        self.seen: set[int] = set()
+        self.expected = start  # one past the highest seq seen
+        self._warn = warn
+
+    def admissible(self, seq: int) -> None:
+        """Raise Rejected unless `seq` is new and inside the window."""
+        if seq in self.seen:
+            raise Rejected(f"{self.name} block {seq} again (a duplicate or a replay)")
+        if not self.start <= seq < self.expected + trust.SEQ_WINDOW:
+            raise Rejected(f"{self.name} block {seq} outside {self.start}.."
+                           f"{self.expected + trust.SEQ_WINDOW - 1}")
+
+    def add(self, seq: int) -> None:
+        self.seen.add(seq)
+        if seq > self.expected:
+            n = seq - self.expected
+            self._warn(f"gap: {self.name} blocks {format_ranges([(self.expected, seq - 1)])} "
+                       f"missing ({plural(n, 'block')})")
+        self.expected = max(self.expected, seq + 1)
+
+    def missing_spans(self, end: int | None) -> list[tuple[int, int]]:
+        stop = self.expected if end is None else end
+        spans, at = [], self.start
+        for s in sorted(x for x in self.seen if self.start <= x < stop):
+            if s > at:
+                spans.append((at, s - 1))
+            at = s + 1
+        if at < stop:
+            spans.append((at, stop - 1))
+        return spans
+
+    def complete(self, end: int) -> bool:
+        return sum(1 for s in self.seen if self.start <= s < end) == end - self.start
+
+
+def span_count(spans: list[tuple[int, int]]) -> int:
+    return sum(b - a + 1 for a, b in spans)
+
+
+class Intake:
+    """The checks of one consumer for one run; holds what they need of the run's past."""
+
+    def __init__(self, run_id: str, warn):
+        self.run_id = run_id
+        self.warn = warn
+        self.pins = trust.SenderPins()
+        self.config: pb.RunConfig | None = None
+        self.config_bytes: bytes | None = None
+        self.budget = 0
+        self.steps: SeqTracker | None = None
+        self.evals: SeqTracker | None = None
+        self.last_block: pb.StepBlock | None = None
+        self.episodes: set[tuple[int, bool]] = set()
+        self.scores: set[tuple[int, bool]] = set()
+        self.done_blocks: dict[int, tuple[int, bool]] = {}  # seq of an episode's last block
+        self.eval_steps: dict[int, int] = {}  # seq -> steps, to match the step blocks
+        self.block_steps: dict[int, int] = {}
+        self.end: pb.RunEnd | None = None
+        self.eval_end: pb.EvalEnd | None = None
+
+    def accept_config(self, payload: bytes, sender: str | None) -> pb.RunConfig | None:
+        """The config if it is the first good one (None for a repeat of it)."""
+        if self.config is not None:
+            if payload == self.config_bytes and sender == self.pins.ids.get("trainer"):
+                return None
+            raise Rejected("a second, different run config")
+        if sender is None:
+            raise Rejected("a run config with no sender id")
+        config, self.budget = trust.check_config(payload, self.run_id)
+        self.config, self.config_bytes = config, bytes(payload)
+        self.pins.pin("trainer", sender)
+        self.steps = SeqTracker("step", config.start_seq, self.warn)
+        self.evals = SeqTracker("eval step", config.start_seq, self.warn)
+        return config
+
+    def _episode(self, episode: int) -> None:
+        if not self.config.start_episode <= episode <= self.budget:
+            raise Rejected(f"episode {episode} outside {self.config.start_episode}.."
+                           f"{self.budget}")
+
+    def accept(self, topic: str, payload: bytes, sender: str | None):
+        """The decoded message if `topic`'s payload from `sender` may be used."""
+        if topic not in BY_KEY:
+            raise Rejected(f"{topic!r} is not a topic of the run")
+        if topic == "config":
+            return self.accept_config(payload, sender)
+        if self.config is None:
+            raise Rejected("before the run config")
+        self.pins.check(BY_KEY[topic].sender, sender)
+        handler = getattr(self, "_" + topic.replace("/", "_"))
+        msg = handler(payload)
+        self.pins.pin(BY_KEY[topic].sender, sender)
+        return msg
+
+    def _steps(self, payload: bytes) -> pb.StepBlock:
+        msg = trust.check_step_block(payload)
+        self.steps.admissible(msg.seq)
+        self._episode(msg.episode)
+        prev = self.last_block
+        if prev is not None and msg.seq == prev.seq + 1:
+            if prev.episode_done:
+                if msg.first_step != 0 or msg.episode < prev.episode:
+                    raise Rejected(f"block {msg.seq} does not start an episode after "
+                                   f"episode {prev.episode} ended")
+            elif (msg.episode, msg.greedy, msg.first_step) != (
+                    prev.episode, prev.greedy, prev.first_step + prev.steps):
+                raise Rejected(f"block {msg.seq} does not continue episode {prev.episode}")
+        elif prev is not None and msg.episode < prev.episode:
+            raise Rejected(f"block {msg.seq} of episode {msg.episode} after episode "
+                           f"{prev.episode}")
+        self.steps.add(msg.seq)
+        self.block_steps[msg.seq] = msg.steps
+        if msg.episode_done:
+            self.done_blocks[msg.seq] = (msg.episode, msg.greedy)
+        if prev is None or msg.seq > prev.seq:
+            self.last_block = msg
+        return msg
+
+    def _eval_steps(self, payload: bytes) -> pb.EvalStepBlock:
+        msg = trust.check_eval_block(payload)
+        self.evals.admissible(msg.seq)
+        self._episode(msg.episode)
+        known = self.block_steps.get(msg.seq)
+        if known is not None and known != msg.steps:
+            raise Rejected(f"eval block {msg.seq} has {msg.steps} steps, its block {known}")
+        self.evals.add(msg.seq)
+        self.eval_steps[msg.seq] = msg.steps
+        return msg
+
+    def _episodes(self, payload: bytes) -> pb.LearnerEpisode:
+        msg = trust.decode(pb.LearnerEpisode, payload)
+        self._episode(msg.episode)
+        if (msg.episode, msg.greedy) in self.episodes:
+            raise Rejected(f"episode {msg.episode} summary again")
+        self.episodes.add((msg.episode, msg.greedy))
+        return msg
+
+    def _eval_episodes(self, payload: bytes) -> pb.EpisodeScore:
+        msg = trust.decode(pb.EpisodeScore, payload)
+        self._episode(msg.episode)
+        if (msg.episode, msg.greedy) in self.scores:
+            raise Rejected(f"episode {msg.episode} score again")
+        self.scores.add((msg.episode, msg.greedy))
+        return msg
+
+    def _end(self, payload: bytes) -> pb.RunEnd:
+        msg = trust.decode(pb.RunEnd, payload)
+        if self.end is not None:
+            raise Rejected("a second end message")
+        if msg.run_id != self.run_id or msg.segment != self.config.segment:
+            raise Rejected(f"an end for run {msg.run_id[:80]!r} segment {msg.segment}")
+        if not self.steps.expected <= msg.blocks < self.steps.expected + trust.SEQ_WINDOW:
+            raise Rejected(f"an end at {msg.blocks} blocks, {self.steps.expected} arrived")
+        if msg.episodes > self.budget:
+            raise Rejected(f"an end after {msg.episodes} episodes, budget {self.budget}")
+        self.end = msg
+        return msg
+
+    def _eval_end(self, payload: bytes) -> pb.EvalEnd:
+        msg = trust.decode(pb.EvalEnd, payload)
+        if self.eval_end is not None:
+            raise Rejected("a second eval end message")
+        self.eval_end = msg
+        return msg
+
+    def settled(self, start: int) -> int:
+        """One past the last seq from `start` on such that every block up to it has its
+        eval block and every episode ending in it its summary and score."""
+        seq = start
+        while seq in self.steps.seen and seq in self.evals.seen:
+            key = self.done_blocks.get(seq)
+            if key is not None and (key not in self.episodes or key not in self.scores):
+                break
+            seq += 1
+        return seq

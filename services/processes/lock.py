@@ -1,0 +1,85 @@
+"""One run, one owner: an advisory lock file per run id and role.
+
+`RunLock` takes `flock` on `<folder>/<run_id>.<role>.lock` and writes its pid there. The
+kernel drops the lock when the owner dies however it dies (kill -9 included), so a stale
+file never blocks a resume; while the owner lives, a second trainer or recorder of the same
+run is refused with one line. `holder()` lets readers tell "still being written" from
+"truncated".
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import time
+from pathlib import Path
+
+from asmq.services.cli.common import UsageError
+
+WAIT_FOR_DYING_OWNER_S = 3.0  # an owner killed a moment ago may take that long to go
+
+
+class RunLocked(UsageError):
+    """The run is in use by a live process."""
+
+
+def lock_path(folder: str | Path, run_id: str, role: str) -> Path:
+    return Path(folder) / f"{run_id}.{role}.lock"
+
+
+class RunLock:
+    def __init__(self, folder: str | Path, run_id: str, role: str,
+                 wait: float = WAIT_FOR_DYING_OWNER_S):
+        self.path = lock_path(folder, run_id, role)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        deadline = time.monotonic() + wait
+        while True:
+            try:
+                fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    pid = _read_pid(self._fd)
+                    os.close(self._fd)
+                    raise RunLocked(f"run {run_id} already has a {role} (pid {pid or '?'}, "
+                                    f"lock {self.path}); wait for it to end or stop it") from None
+                time.sleep(0.1)
+        os.ftruncate(self._fd, 0)
+        os.write(self._fd, f"{os.getpid()}\n".encode())
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing drops the flock; the file stays (harmless)
+            self._fd = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def _read_pid(fd: int) -> int | None:
+    try:
+        text = os.pread(fd, 32, 0).decode().strip()
+        return int(text) if text.isdigit() else None
+    except OSError:
+        return None
+
+
+def holder(folder: str | Path, run_id: str, role: str) -> int | None:
+    """The pid holding the run's lock for `role`, or None when nobody does."""
+    path = lock_path(folder, run_id, role)
+    if not path.is_file():
+        return None
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return _read_pid(fd) or -1
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)

@@ -1,0 +1,181 @@
+"""What a process may believe of what arrives over Zenoh, and the one rule for run ids.
+
+Everything received is untrusted until it is decoded and checked here: the key is one of the
+run's topics, the payload decodes as that topic's message and its fields are in range (seq
+inside a window past what arrived, episode inside the run's budget, column lengths matching
+the step count), and its sender is the run's trainer or evaluator. A sender is the Zenoh id
+in the sample's `source_info` (every asmq publisher sets it, see `transport.Publisher`); the
+trainer's id is pinned by the first run config accepted (the queryable's `replier_id`, or the
+put's source), the evaluator's by its first accepted message. Without authentication these
+ids are claims any local process can copy: they keep runs and stray processes apart, and with
+TLS/user-password/ACL (docs/security.md) only the run's own roles can send at all.
+
+A message that fails is `Rejected`: the caller logs it with key and sender, counts it
+(`Rejections`, written into the recording as MCAP metadata) and drops it. It never ends a
+run and never reaches a file.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from collections import Counter
+
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.services.cli.common import UsageError
+
+RUN_ID_RULE = ("letters, digits, '-', '_' and '.', 1 to 64 characters, starting with a "
+               "letter or a digit")
+_RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+# A step block further ahead than this of the last one is not a gap, it is a forgery: the
+# trainer numbers blocks one by one and each sender's samples arrive in order.
+SEQ_WINDOW = 4096
+MAX_BLOCK_STEPS = 1024
+MAX_SEGMENTS = 100_000
+LOGGED_PER_REASON = 5  # the first few rejections of each kind are logged, then every 1000th
+
+
+class BadRunId(UsageError):
+    """A run id that is not a safe name."""
+
+
+def check_run_id(run_id: str, what: str = "--run") -> str:
+    """`run_id` if it is a safe name (a file name and a Zenoh key chunk with no wildcard or
+    separator), else one line saying the rule."""
+    if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
+        shown = run_id if len(str(run_id)) <= 70 else str(run_id)[:67] + "..."
+        raise BadRunId(f"{what} {shown!r} is not a valid run id: use {RUN_ID_RULE}")
+    return run_id
+
+
+def is_run_id(text: str) -> bool:
+    return isinstance(text, str) and _RUN_ID.fullmatch(text) is not None
+
+
+class Rejected(Exception):
+    """A received message that must not be written or acted on; `str()` says why."""
+
+
+def sender_of(sample) -> str | None:
+    """The Zenoh id the sample claims to come from (its source_info), or None."""
+    info = sample.source_info
+    if info is None or info.source_id is None:
+        return None
+    return str(info.source_id.zid)
+
+
+def decode(message_type, payload: bytes):
+    try:
+        return message_type.FromString(payload)
+    except Exception:  # google.protobuf.message.DecodeError and friends
+        raise Rejected(f"does not decode as {message_type.DESCRIPTOR.name}") from None
+
+
+PER_STEP = ("node", "history_length", "action", "random", "guided", "energy_key",
+            "vertical_key", "horizontal_key", "task_key", "task", "y", "x", "sprays", "used",
+            "reward", "bootstrap", "completed", "crashed", "tabled", "ene_size", "pos_size")
+
+
+def check_step_block(payload: bytes) -> pb.StepBlock:
+    """A StepBlock whose columns agree with its step count."""
+    msg = decode(pb.StepBlock, payload)
+    n = msg.steps
+    if not 0 < n <= MAX_BLOCK_STEPS:
+        raise Rejected(f"a block of {n} steps (1 to {MAX_BLOCK_STEPS})")
+    for name in PER_STEP:
+        if len(getattr(msg, name)) != n:
+            raise Rejected(f"column {name} has {len(getattr(msg, name))} values for {n} steps")
+    if len(msg.q) != 6 * n:
+        raise Rejected(f"column q has {len(msg.q)} values for {n} steps")
+    tabled = sum(msg.tabled)
+    if len(msg.t1) != 6 * tabled or len(msg.t2) != 6 * tabled:
+        raise Rejected("columns t1/t2 do not match the tabled steps")
+    if msg.first_step > 10**9:
+        raise Rejected(f"first_step {msg.first_step} out of range")
+    return msg
+
+
+def check_eval_block(payload: bytes) -> pb.EvalStepBlock:
+    msg = decode(pb.EvalStepBlock, payload)
+    n = msg.steps
+    if not 0 < n <= MAX_BLOCK_STEPS:
+        raise Rejected(f"an eval block of {n} steps (1 to {MAX_BLOCK_STEPS})")
+    for name in ("score", "optimal_mask", "remaining"):
+        if len(getattr(msg, name)) != n:
+            raise Rejected(f"column {name} has {len(getattr(msg, name))} values for {n} steps")
+    return msg
+
+
+def check_config(payload: bytes, run_id: str) -> tuple[pb.RunConfig, int]:
+    """The run config and its episode budget, if it is this run's and its config and
+    dataset pass the same validation as a local one (size limits included)."""
+    from asmq.config import RunConfig
+    from asmq.dataset import Dataset
+
+    msg = decode(pb.RunConfig, payload)
+    if msg.run_id != run_id:
+        raise Rejected(f"a config for run {msg.run_id[:80]!r}, not {run_id!r}")
+    if msg.segment > MAX_SEGMENTS or msg.start_seq >= 2**53:
+        raise Rejected(f"segment {msg.segment} / start_seq {msg.start_seq} out of range")
+    try:
+        config = RunConfig.model_validate_json(msg.config_json)
+    except Exception as exc:
+        raise Rejected(f"its config does not validate ({str(exc).splitlines()[0]})") from None
+    if msg.start_episode > config.episodes + 10**6:
+        raise Rejected(f"start_episode {msg.start_episode} out of range")
+    try:
+        data = json.loads(msg.dataset_json)
+        tasks = data.get("tasks") if isinstance(data, dict) else None
+        if not isinstance(tasks, list) or len(tasks) != config.farm.tasks:
+            raise ValueError(f"{len(tasks) if isinstance(tasks, list) else 'no'} tasks for "
+                             f"farm.tasks={config.farm.tasks}")
+        Dataset.from_dict(data)
+    except Exception as exc:
+        raise Rejected(f"its dataset does not validate ({str(exc).splitlines()[0]})") from None
+    return msg, config.episodes
+
+
+class Rejections:
+    """Counts of dropped messages by topic and reason, logged with key and sender."""
+
+    def __init__(self, who: str, stream=None):
+        self.who = who
+        self.stream = stream or sys.stderr
+        self.counts: Counter[str] = Counter()
+
+    def add(self, key: str, sender: str | None, reason: str) -> None:
+        kind = f"{key.rsplit('/run/', 1)[-1].split('/', 1)[-1]}: {reason.split(' (')[0]}"
+        self.counts[kind] += 1
+        n = self.counts[kind]
+        if n <= LOGGED_PER_REASON or n % 1000 == 0:
+            more = f" (#{n} of its kind)" if n > LOGGED_PER_REASON else ""
+            print(f"{self.who}: rejected a message on {key} from {sender or 'an unnamed sender'}:"
+                  f" {reason}{more}", file=self.stream, flush=True)
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def as_metadata(self) -> dict[str, str]:
+        """The MCAP metadata record `asmq.rejected`: the total and one entry per kind."""
+        return {"total": str(self.total), **{k: str(v) for k, v in sorted(self.counts.items())}}
+
+
+class SenderPins:
+    """Which Zenoh id speaks for each role of the run: the first one accepted."""
+
+    def __init__(self):
+        self.ids: dict[str, str] = {}
+
+    def check(self, role: str, sender: str | None) -> None:
+        if sender is None:
+            raise Rejected("no sender id (source_info) on the sample")
+        pinned = self.ids.get(role)
+        if pinned is None and role == "trainer":
+            raise Rejected("a trainer message before a run config named the trainer")
+        if pinned is not None and sender != pinned:
+            raise Rejected(f"sent by {sender}, but the run's {role} is {pinned}")
+
+    def pin(self, role: str, sender: str) -> None:
+        self.ids.setdefault(role, sender)
