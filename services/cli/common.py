@@ -82,9 +82,9 @@ def check_dataset(dataset, config, name) -> None:
     try:
         RunConfig.model_validate(data)
     except (ConfigError, ValueError) as exc:
-        first = str(exc).strip().splitlines()
-        raise UsageError(f"dataset {name} has {len(tasks):,} tasks: "
-                         f"{first[-1].strip() if first else exc}") from None
+        errors = getattr(exc, "errors", None)
+        why = errors()[0]["msg"] if callable(errors) else str(exc).strip().splitlines()[0]
+        raise UsageError(f"dataset {name} has {len(tasks):,} tasks: {why}") from None
     usable = dataset.battery_actions - dataset.reserve_actions
     for i, task in enumerate(tasks):
         if 2 * task.moves + 1 > usable:  # there and back and one spray, as the config rule

@@ -31,8 +31,11 @@ class RunLock:
     def __init__(self, folder: str | Path, run_id: str, role: str,
                  wait: float = WAIT_FOR_DYING_OWNER_S):
         self.path = lock_path(folder, run_id, role)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise UsageError(f"cannot take the lock {self.path}: {exc.strerror or exc}") from None
         deadline = time.monotonic() + wait
         while True:
             try:

@@ -438,13 +438,15 @@ def run_recorder(args) -> int:
         raise _usage(f"--timeout must be positive, got {args.timeout:g}")
     if args.throttle_ms < 0:
         raise _usage(f"--throttle-ms must be 0 or more, got {args.throttle_ms:g}")
+    from asmq.services.cli.common import check_folder_writable
+
+    transport.endpoints_from(args)  # --run and --zenoh-config, checked before anything
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise _usage(f"--out {out} is a file, not a folder")
-    if not out.exists():
-        if not out.parent.exists():
-            raise _usage(f"--out {out}: folder {out.parent} does not exist")
-        out.mkdir()
+    if not out.exists() and not out.parent.exists():
+        raise _usage(f"--out {out}: folder {out.parent} does not exist")
+    check_folder_writable(out, "--out")
     recorder = Recorder(args)
 
     def on_signal(signum, _frame):

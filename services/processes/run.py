@@ -218,6 +218,8 @@ def cmd_run(args) -> int:
     if report is not None:
         state = "complete" if report.ok else "; ".join(report.problems)
         print(f"recording: {recording}: {report.summary()}: {state}")
+    if report is not None and report.ok and codes["trainer"] in (0, 130):
+        early = [n for n in early if codes[n] != 0]  # it left after the end went out
     for name in early:
         print(f"the {name} exited (status {codes[name]}) before the trainer: a fault")
     if any(codes.values()) or early:

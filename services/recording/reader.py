@@ -54,6 +54,7 @@ class SegmentFile:
     messages: int = 0
     size_bytes: int = 0
     truncated: bool = False
+    damaged: bool = False  # reading stopped at a bad record with bytes after it
     problem: str | None = None  # why reading stopped early
     run_end: pb.RunEnd | None = None  # this file's end messages (the last one, if several)
     eval_end: pb.EvalEnd | None = None
@@ -182,6 +183,10 @@ def _iter_records(path: Path, state: SegmentFile | None = None):
             except Exception as exc:  # EndOfFile, a short chunk zstd cannot finish, ...
                 if state is not None:
                     state.problem = type(exc).__name__ + (f": {exc}" if str(exc) else "")
+                    # A writer that was killed leaves a short last record; a bad record
+                    # with more of the file after it is damage, not truncation.
+                    left = path.stat().st_size - fh.tell()
+                    state.damaged = type(exc).__name__ != "EndOfFile" and left > 0
                 break
             yield record
             if isinstance(record, Footer):

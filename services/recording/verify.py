@@ -113,9 +113,22 @@ def check(rec: Recording) -> Report:
     problems = report.problems
 
     # -- files and segments -------------------------------------------------------------
-    for f in files:
-        if f.truncated:
+    from asmq.services.processes.lock import holder
+    from asmq.services.trust import is_run_id
+
+    for i, f in enumerate(files):
+        writer = None
+        if f.truncated and is_run_id(rec.run_id):
+            writer = holder(f.path.parent, rec.run_id, "recorder")
+        if f.damaged:
+            problems.append(f"file damaged: {f.path} has a bad record with data after it "
+                            f"({f.problem}); it was changed after it was written")
+        elif writer is not None and i == len(files) - 1:
+            problems.append(f"file still being written: {f.path} (recorder pid {writer})")
+        elif f.truncated and i == len(files) - 1:
             problems.append(f"file truncated: {f.path} (writer was killed)")
+        # An earlier segment cut short by a killed recorder is fine when the later
+        # segments hold what it lost: the block checks below say whether they do.
     numbers = [c.segment for c in configs]
     wanted = set(range(max(numbers) + 1))
     absent = sorted(wanted - set(numbers))

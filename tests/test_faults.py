@@ -1,0 +1,379 @@
+"""The fault matrix (issue 9): bad messages on every key of a live run, each process killed,
+stopped or signalled, `asmq run` itself killed, the disk filling up. After each: at most one
+`asmq run --resume` and `asmq verify` calls the recording complete, and nothing was written
+outside `--out`. Real processes, real Zenoh on 127.0.0.1, real MCAP files.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.services import transport
+from asmq.services.recording.reader import _iter_records
+from tests.conftest import run_asmq as asmq
+
+SMALL = ["--preset", "small", "--set", "env.max_steps=600", "--set", "farm.tasks=6"]
+EPISODES = "1500"
+
+
+def spawn(*args, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "asmq", *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def files_under(folder: Path) -> set[Path]:
+    return {p for p in folder.rglob("*")}
+
+
+def verify_ok(path: Path) -> str:
+    result = asmq("verify", path)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return result.stdout
+
+
+def metadata(path: Path, name: str) -> dict | None:
+    from mcap.records import Metadata
+
+    for record in _iter_records(path):
+        if isinstance(record, Metadata) and record.name == name:
+            return dict(record.metadata)
+    return None
+
+
+def wait_for(condition, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.05)
+
+
+def listening(endpoint: str) -> bool:
+    import socket
+
+    host, port = endpoint[4:].rsplit(":", 1)
+    with socket.socket() as sock:
+        return sock.connect_ex((host, int(port))) == 0
+
+
+# -- 1-3: what arrives over the network ----------------------------------------------------
+
+class Attacker:
+    """A local Zenoh client that knows the run's keys and nothing else."""
+
+    def __init__(self, endpoint: str, run_id: str):
+        self.session = transport.open_session(transport.Endpoints(connect=(endpoint,)))
+        self.run_id = run_id
+        self.blocks: list[bytes] = []
+        self.evals: list[bytes] = []
+        key = transport.run_key("asmq", run_id) + "/"
+        self.subs = [
+            self.session.declare_subscriber(key + "steps",
+                                            lambda s: self.blocks.append(s.payload.to_bytes())),
+            self.session.declare_subscriber(key + "eval/steps",
+                                            lambda s: self.evals.append(s.payload.to_bytes())),
+        ]
+
+    def put(self, topic: str, payload: bytes) -> None:
+        self.session.put(transport.run_key("asmq", self.run_id, topic), payload)
+
+    def attack(self) -> None:
+        garbage = os.urandom(300)
+        for topic in (*transport.TOPICS, "ack/recorder", "progress/recorder", "ack/evaluator"):
+            self.put(topic, garbage)
+            self.put(topic, b"\x08\x01\x12")  # decodes as some message, means nothing
+        self.put("end", pb.RunEnd(run_id=self.run_id, blocks=0, episodes=0).SerializeToString())
+        self.put("eval/end", pb.EvalEnd(blocks=0).SerializeToString())
+        for topic in ("ack/recorder", "progress/recorder"):
+            self.put(topic, pb.Ack(role="recorder", blocks=10**9, steps=10**9).SerializeToString())
+        for run in ("../../../escape", self.run_id, "*"):
+            self.put("config", pb.RunConfig(run_id=run, config_json="{}").SerializeToString())
+        block = pb.StepBlock.FromString(self.blocks[0])
+        for seq in (999_999, 10**10, block.seq):  # far ahead, absurdly far, a replay
+            block.seq = seq
+            self.put("steps", block.SerializeToString())
+        for payload in self.blocks[:3] + self.evals[:3]:  # replayed as they were
+            self.put("steps" if payload in self.blocks else "eval/steps", payload)
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def test_garbage_forged_and_replayed_messages_are_dropped_and_counted(tmp_path):
+    out = tmp_path / "out"
+    endpoint = f"tcp/127.0.0.1:{transport.free_port()}"
+    common = ["--run", "attacked", "--connect", endpoint]
+    trainer = spawn("trainer", *SMALL, "--episodes", EPISODES, "--run", "attacked",
+                    "--listen", endpoint, "--checkpoint-dir", out / "checkpoints")
+    wait_for(lambda: listening(endpoint), 30, "the trainer's endpoint")
+    attacker = Attacker(endpoint, "attacked")
+    time.sleep(0.5)  # the attacker is a peer like the others: let it join first
+    evaluator = spawn("evaluator", *common)
+    recorder = spawn("recorder", *common, "--out", out)
+    try:
+        wait_for(lambda: attacker.blocks and attacker.evals, 60, "the first blocks")
+        attacker.attack()
+        codes = [p.wait(120) for p in (trainer, evaluator, recorder)]
+        logs = {name: p.stderr.read() for name, p in
+                (("trainer", trainer), ("evaluator", evaluator), ("recorder", recorder))}
+    finally:
+        attacker.close()
+        for p in (trainer, evaluator, recorder):
+            if p.poll() is None:
+                p.kill()
+    assert codes == [0, 0, 0], logs
+    assert "Traceback" not in "".join(logs.values())
+    path = out / "attacked.mcap"
+    assert f"{int(EPISODES):,} episodes" in verify_ok(path)
+    rejected = metadata(path, "asmq.rejected")
+    assert rejected is not None and int(rejected["total"]) >= 20, rejected
+    assert "rejected a message on asmq/run/attacked/steps from" in logs["recorder"]
+    assert "rejected a message on asmq/run/attacked/end" in logs["evaluator"]
+    assert "rejected a message on asmq/run/attacked/ack/recorder" in logs["trainer"]
+    assert {p.name for p in tmp_path.iterdir()} == {"out"}
+    assert not list(tmp_path.parent.glob("escape*"))
+
+
+def test_seq_tracker_never_materialises_a_range():
+    from asmq.services.processes.intake import SeqTracker
+    from asmq.services.trust import Rejected
+
+    warnings = []
+    tracker = SeqTracker("step", 0, warnings.append)
+    tracker.add(0)
+    with pytest.raises(Rejected):
+        tracker.admissible(10**10)
+    tracker.add(10**10)  # even if it got in: a count, not a list
+    assert tracker.missing_spans(None) == [(1, 10**10 - 1)]
+    assert "9,999,999,999 blocks" in warnings[0]
+
+
+# -- 4-7: processes that die, stop or are told to stop ---------------------------------------
+
+def children_of(pid: int) -> dict[str, int]:
+    """The service children of an `asmq run` process, by role."""
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            cmd = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == pid and len(cmd) > 3 and cmd[1:3] == [b"-m", b"asmq"]:
+            found[cmd[3].decode()] = int(entry.name)
+    return found
+
+
+FAULTS = {
+    "recorder SIGTERM": ("recorder", [signal.SIGTERM]),
+    "recorder kill -9": ("recorder", [signal.SIGKILL]),
+    "evaluator kill -9": ("evaluator", [signal.SIGKILL]),
+    "evaluator SIGSTOP then SIGTERM": ("evaluator", [signal.SIGSTOP, signal.SIGTERM]),
+    "trainer kill -9": ("trainer", [signal.SIGKILL]),
+    "asmq run kill -9, immediate resume": ("run", [signal.SIGKILL]),
+}
+
+
+@pytest.mark.parametrize("fault", list(FAULTS))
+def test_a_fault_costs_time_never_data(tmp_path, fault):
+    role, signals = FAULTS[fault]
+    out = tmp_path / "out"
+    run = spawn("run", *SMALL, "--episodes", EPISODES, "--run", "f", "--out", out, "--quiet",
+                "--checkpoint-every", "50", "--consumer-grace", "1")
+    ckpt = out / "checkpoints" / "f.ckpt.npz"
+    wait_for(lambda: ckpt.exists() or run.poll() is not None, 90, "the first checkpoint")
+    assert run.poll() is None, run.communicate()
+    kids = children_of(run.pid)
+    target = run.pid if role == "run" else kids[role]
+    for sig in signals:
+        os.kill(target, sig)
+        time.sleep(0.5)
+    if signal.SIGSTOP in signals:
+        os.kill(target, signal.SIGCONT)  # the pending SIGTERM lands now
+        started = time.monotonic()
+        while Path(f"/proc/{target}").exists() and time.monotonic() - started < 10:
+            try:
+                if (Path(f"/proc/{target}/stat").read_text().rsplit(")", 1)[1].split()[0]
+                        == "Z"):
+                    break
+            except OSError:
+                break
+            time.sleep(0.05)
+        assert time.monotonic() - started < 10, "the evaluator did not stop on SIGTERM"
+    out_text, err_text = run.communicate(timeout=180)
+    if role == "run":
+        time.sleep(0.2)
+        assert not any(Path(f"/proc/{pid}").exists() and
+                       "Z" not in Path(f"/proc/{pid}/stat").read_text().split()[2]
+                       for pid in kids.values()), "children outlived asmq run"
+    else:
+        assert run.returncode != 0, out_text
+        assert "resume with: asmq run --resume --run f" in out_text, out_text
+    resumed = asmq("run", "--resume", "--run", "f", "--out", out, "--quiet")
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert f"{int(EPISODES):,} episodes" in verify_ok(out / "f.mcap")
+    assert {p.name for p in tmp_path.iterdir()} == {"out"}
+    again = asmq("run", "--resume", "--run", "f", "--out", out, "--quiet")
+    assert again.returncode == 2 and "is finished" in again.stderr  # no empty segment
+
+
+def test_one_trainer_per_run(tmp_path):
+    from asmq.services.processes.lock import RunLock
+
+    with RunLock(tmp_path / "checkpoints", "busy", "trainer"):
+        result = asmq("trainer", *SMALL, "--run", "busy", "--checkpoint-dir",
+                      tmp_path / "checkpoints", "--wait", "1")
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "already has a trainer" in result.stderr
+
+
+# -- 9: the disk fills up -----------------------------------------------------------------
+
+def test_disk_full_costs_time_never_data(tmp_path):
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(disk)],
+                             capture_output=True, text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
+    try:
+        out = disk / "out"
+        full = asmq("run", *SMALL, "--episodes", "3000", "--run", "full", "--out", out,
+                    "--quiet", "--checkpoint-every", "20", timeout=240)
+        log = (out / "full.log").read_text() if (out / "full.log").exists() else ""
+        assert full.returncode != 0, full.stdout
+        assert "Traceback" not in log + full.stdout + full.stderr, log[-3000:]
+        assert "No space left on device" in log, log[-2000:]
+        grown = subprocess.run(["mount", "-o", "remount,size=200m", str(disk)],
+                               capture_output=True, text=True)
+        assert grown.returncode == 0, grown.stderr
+        resumed = asmq("run", "--resume", "--run", "full", "--out", out, "--quiet",
+                       timeout=240)
+        assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+        assert "3,000 episodes" in verify_ok(out / "full.mcap")
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+# -- 10: bad input is one line and exit status 2 -----------------------------------------
+
+def _datasets(folder: Path) -> dict[str, Path]:
+    base = folder / "ds.json"
+    assert asmq("dataset", *SMALL, "-o", base).returncode == 0
+    data = json.loads(base.read_text())
+    task = data["tasks"][0]
+    made = {}
+    for name, tasks in (("big", [task] * 10_000), ("none", []),
+                        ("far", [dict(task, forward=500)] + data["tasks"][1:])):
+        path = folder / f"{name}.json"
+        path.write_text(json.dumps(dict(data, tasks=tasks)))
+        made[name] = path
+    return made
+
+
+def _checkpoints(folder: Path) -> tuple[Path, bytes]:
+    out = folder / "ck"
+    assert asmq("run", *SMALL, "--episodes", "2", "--run", "ck", "--out", out,
+                "--quiet").returncode == 0
+    path = out / "checkpoints" / "ck.ckpt.npz"
+    return out, path.read_bytes()
+
+
+def bad_inputs(folder: Path):
+    """(input, the asmq arguments, a word the one line must hold, how to break things)."""
+    sets = _datasets(folder)
+    ck_out, good = _checkpoints(folder)
+    ck = ck_out / "checkpoints" / "ck.ckpt.npz"
+    flipped = bytearray(good)
+    flipped[len(flipped) // 2] ^= 0x10
+    resume = ["run", "--resume", "--run", "ck", "--episodes", "4", "--out", ck_out, "--quiet"]
+    train = ["train", *SMALL, "--episodes", "1", "--quiet"]
+    cases = [
+        ("dataset of 10,000 tasks", [*train, "--dataset", sets["big"]], "10,000 tasks", None),
+        ("dataset with no tasks", [*train, "--dataset", sets["none"]], "no tasks", None),
+        ("dataset with an unreachable task", [*train, "--dataset", sets["far"]],
+         "out of reach", None),
+        ("truncated checkpoint", resume, "damaged", lambda: ck.write_bytes(good[:1000])),
+        ("empty checkpoint", resume, "empty", lambda: ck.write_bytes(b"")),
+        ("random checkpoint", resume, "damaged", lambda: ck.write_bytes(os.urandom(5000))),
+        ("bit-flipped checkpoint", resume, "checksum", lambda: ck.write_bytes(bytes(flipped))),
+        ("resume of a finished run", ["run", "--resume", "--run", "ck", "--out", ck_out],
+         "is finished", lambda: ck.write_bytes(good)),
+        ("--set 'learner.alpha=[1'", [*train, "--set", "learner.alpha=[1"], "does not parse",
+         None),
+        ("--set uav.endurance_min=1e308", [*train, "--set", "uav.endurance_min=1e308"],
+         "infinity", None),
+        ("--seed 2**64", [*train, "--seed", str(2**64)], "too large", None),
+        ("--run ../../escape", ["run", *SMALL, "--run", "../../escape", "--out", folder / "o"],
+         "not a valid run id", None),
+        ("--run /abs/path", ["run", *SMALL, "--run", "/abs/path", "--out", folder / "o"],
+         "not a valid run id", None),
+        ("--run '*'", ["recorder", "--run", "*", "--out", folder / "o"], "not a valid run id",
+         None),
+        ("--run x?y", ["evaluator", "--run", "x?y"], "not a valid run id", None),
+        ("--run x#y", ["trainer", *SMALL, "--run", "x#y"], "not a valid run id", None),
+        ("--run sub/dir", ["run", *SMALL, "--run", "sub/dir"], "not a valid run id", None),
+        ("--run of 300 characters", ["run", *SMALL, "--run", "a" * 300], "not a valid run id",
+         None),
+        ("--zenoh-config missing.json5", ["recorder", "--run", "z", "--zenoh-config",
+                                          folder / "missing.json5"], "no such file", None),
+    ]
+    return cases
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path):
+    table = []
+    for name, args, needle, prepare in bad_inputs(tmp_path):
+        if prepare:
+            prepare()
+        result = asmq(*args, timeout=120)
+        lines = result.stderr.strip().splitlines()
+        table.append(f"| {name} | `{lines[-1] if lines else ''}` | {result.returncode} |")
+        assert result.returncode == 2, (name, result.stdout, result.stderr)
+        assert len(lines) == 1 and needle in lines[0], (name, result.stderr)
+        assert "Traceback" not in result.stdout + result.stderr, name
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(ro)],
+                             capture_output=True)
+    if mounted.returncode == 0:
+        try:
+            for name, args in (("read-only --out", ["run", *SMALL, "--out", ro / "x"]),
+                               ("train --summary to a read-only path",
+                                ["train", *SMALL, "--summary", ro / "s.json"])):
+                result = asmq(*args)
+                lines = result.stderr.strip().splitlines()
+                table.append(f"| {name} | `{lines[-1] if lines else ''}` | "
+                             f"{result.returncode} |")
+                assert result.returncode == 2 and len(lines) == 1, (name, result.stderr)
+                assert "Read-only file system" in lines[0]
+        finally:
+            subprocess.run(["umount", str(ro)], capture_output=True)
+    report = os.environ.get("ASMQ_BAD_INPUT_TABLE")
+    if report:
+        Path(report).write_text("\n".join(table) + "\n")
+
+
+# -- 11 is in tests/test_security.py ---------------------------------------------------------
+
+def test_zenoh_config_reaches_the_session(tmp_path):
+    config = tmp_path / "z.json5"
+    config.write_text('{ "id": "aa11bb22cc33dd44" }')
+    session = transport.open_session(transport.Endpoints(config_file=str(config)))
+    try:
+        assert str(session.zid()) == "aa11bb22cc33dd44"
+    finally:
+        session.close()
+    assert isinstance(zenoh.Config(), zenoh.Config)
