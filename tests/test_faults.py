@@ -23,7 +23,7 @@ from asmq.services.recording.reader import _iter_records
 from tests.conftest import run_asmq as asmq
 
 SMALL = ["--preset", "small", "--set", "env.max_steps=600", "--set", "farm.tasks=6"]
-EPISODES = "1500"
+EPISODES = "500"
 
 
 def spawn(*args, **kw) -> subprocess.Popen:

@@ -223,9 +223,14 @@ def cmd_evaluator(args) -> int:
             # What this session has put may still sit in its queues (a slow recorder holds
             # them back): closing now would drop it. Stay until the recorder has it all.
             deadline = time.monotonic() + args.ack_timeout
+            next_look = time.monotonic() + 1.0
             while not any(a.blocks >= end.blocks for a in acks) and not stopping \
                     and time.monotonic() < deadline:
                 time.sleep(0.05)
+                if time.monotonic() >= next_look:  # a recorder that died will not answer
+                    next_look += 1.0
+                    if "recorder" not in alive_roles(session, args.prefix, run_id):
+                        break
             if not acks:
                 print("evaluator: no acknowledgement from a recorder", file=sys.stderr)
         elif stopping:

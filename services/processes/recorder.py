@@ -274,6 +274,11 @@ class Recorder:
                 and idle >= min(timeout, GRACE_AFTER_ENDS_S)
             ):
                 return "incomplete"
+            if (item is None and self.end is not None and self.eval_end is None
+                    and idle >= GRACE_AFTER_ENDS_S and now - last_query >= 1.0):
+                last_query = now
+                if "evaluator" not in transport.alive_roles(session, self.prefix, self.run_id):
+                    return "evaluator gone"  # no eval end will come: finish with the gaps
             if item is None and idle >= timeout:
                 if self.end is not None:
                     return "timeout"
@@ -379,6 +384,8 @@ class Recorder:
             return 0
         if reason == "trainer gone":
             self.warn(f"the trainer left without finishing run {self.run_id}")
+        elif reason == "evaluator gone":
+            self.warn(f"the evaluator left without finishing run {self.run_id}")
         elif reason == "timeout":
             self.warn(f"gave up after {self.args.timeout:g} s without news after the end message")
         elif reason == "incomplete":
