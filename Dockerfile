@@ -12,6 +12,7 @@ COPY pyproject.toml README.md ./
 COPY asmq ./asmq
 COPY schemas ./schemas
 COPY services ./services
+COPY deploy ./deploy
 COPY recordings/sample.mcap ./recordings/sample.mcap
 RUN pip install . && mkdir -p /app/recordings
 

@@ -4,6 +4,11 @@
 #   docker compose up --build          # trains the small preset as run `compose-demo`
 #   docker compose run --rm --no-deps recorder verify /app/recordings/compose-demo.mcap
 #
+# The router admits only the run's three roles (user/password, deploy/zenoh/credentials.txt)
+# and its access-control list (`asmq.services.security.run_acl`) lets each publish only its
+# own topics; see docs/security.md. The passwords there are demo values: replace them (and
+# add TLS, same file) before the router is reachable from other hosts.
+#
 # The recording (and the trainer's checkpoints) land in the `recordings` volume. A run id
 # is used once: before another `up`, remove the volume (`docker compose down -v`) or change
 # `--run` in all three commands. tests/test_compose.py runs these very commands on loopback.
@@ -18,7 +23,8 @@ x-asmq: &asmq
 services:
   router:
     <<: *asmq
-    command: ["router", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["router", "--listen", "tcp/0.0.0.0:7447",
+              "--zenoh-config", "deploy/zenoh/router.json5"]
     healthcheck:
       test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 1)"]
       interval: 1s
@@ -28,6 +34,7 @@ services:
   trainer:
     <<: *asmq
     command: ["trainer", "--mode", "client", "--connect", "tcp/router:7447",
+              "--zenoh-config", "deploy/zenoh/trainer.json5",
               "--run", "compose-demo", "--preset", "small",
               "--checkpoint-dir", "/app/recordings/checkpoints"]
     volumes:
@@ -39,7 +46,7 @@ services:
   evaluator:
     <<: *asmq
     command: ["evaluator", "--mode", "client", "--connect", "tcp/router:7447",
-              "--run", "compose-demo"]
+              "--zenoh-config", "deploy/zenoh/evaluator.json5", "--run", "compose-demo"]
     depends_on:
       router:
         condition: service_healthy
@@ -47,6 +54,7 @@ services:
   recorder:
     <<: *asmq
     command: ["recorder", "--mode", "client", "--connect", "tcp/router:7447",
+              "--zenoh-config", "deploy/zenoh/recorder.json5",
               "--run", "compose-demo", "--out", "/app/recordings"]
     volumes:
       - recordings:/app/recordings

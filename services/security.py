@@ -33,30 +33,35 @@ ROLES = ("trainer", "evaluator", "recorder")
 
 def run_acl(prefix: str = "asmq", users: dict[str, str] | None = None) -> dict:
     """An access-control list for a router: each role (matched by its user name) may
-    publish only the run topics that `asmq.schemas.topics` says it sends, plus what every
-    participant needs (subscribe, query the config, liveliness, its own ack/progress); any
-    other client, authenticated or not, may do nothing. Deny is the default."""
+    publish (ingress `put`) only the run topics that `asmq.schemas.topics` says it sends,
+    and its own ack/progress; only the trainer may answer queries for the config; every role
+    may subscribe, query, hold a liveliness token and be sent (egress) what the run
+    publishes. Any other client, authenticated or not, may do nothing: deny is the default."""
     from asmq.schemas.topics import TOPICS
 
     users = users or {role: role for role in ROLES}
     run = f"{prefix}/run/*"
-    rules = [{
-        "id": "participate", "permission": "allow", "flows": ["ingress", "egress"],
-        "messages": ["declare_subscriber", "query", "liveliness_token",
-                     "declare_liveliness_subscriber", "liveliness_query"],
-        "key_exprs": [f"{run}/**"],
-    }]
+    both, ingress, egress = ["ingress", "egress"], ["ingress"], ["egress"]
+    rules = [
+        {"id": "participate", "permission": "allow", "flows": both,
+         "messages": ["declare_subscriber", "query", "liveliness_token",
+                      "declare_liveliness_subscriber", "liveliness_query"],
+         "key_exprs": [f"{run}/**"]},
+        {"id": "receive", "permission": "allow", "flows": egress,
+         "messages": ["put", "reply", "declare_queryable"], "key_exprs": [f"{run}/**"]},
+        {"id": "answer-config", "permission": "allow", "flows": ingress,
+         "messages": ["declare_queryable", "reply"], "key_exprs": [f"{run}/config"]},
+    ]
     policies = []
     for role in ROLES:
         keys = [f"{run}/{t.key}" for t in TOPICS if t.sender == role]
         if role != "trainer":
             keys += [f"{run}/ack/{role}", f"{run}/progress/{role}"]
-        rules.append({"id": f"send-{role}", "permission": "allow",
-                      "flows": ["ingress", "egress"], "messages": ["put"], "key_exprs": keys})
-        policies.append({"subjects": [role], "rules": ["participate", f"send-{role}"]})
-    rules.append({"id": "answer-config", "permission": "allow", "flows": ["ingress", "egress"],
-                  "messages": ["declare_queryable", "reply"], "key_exprs": [f"{run}/config"]})
-    policies[0]["rules"].append("answer-config")
+        rules.append({"id": f"send-{role}", "permission": "allow", "flows": ingress,
+                      "messages": ["put"], "key_exprs": keys})
+        extra = ["answer-config"] if role == "trainer" else []
+        policies.append({"subjects": [role],
+                         "rules": ["participate", "receive", f"send-{role}", *extra]})
     return {
         "enabled": True,
         "default_permission": "deny",

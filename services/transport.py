@@ -148,6 +148,9 @@ class Publisher:
     def undeclare(self) -> None:
         self._pub.undeclare()
 
+    def __getattr__(self, name: str):
+        return getattr(self._pub, name)  # matching_status, ... as on zenoh.Publisher
+
 
 def publisher(session: zenoh.Session, key: str) -> Publisher:
     return Publisher(session, key)

@@ -15,7 +15,7 @@ import signal
 import sys
 import threading
 
-from asmq.services.transport import Endpoints, open_session
+from asmq.services.transport import Endpoints, add_config_flag, config_file_from, open_session
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -30,15 +30,25 @@ def _check_locator(locator: str) -> None:
 
 
 def cmd_router(args) -> int:
-    listen = tuple(args.listen or (DEFAULT_LISTEN,))
+    config_file = config_file_from(args)
+    listen = tuple(args.listen or (() if config_file else (DEFAULT_LISTEN,)))
     for locator in listen:
         _check_locator(locator)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    session = open_session(Endpoints(listen=listen, mode="router"))
+    session = open_session(Endpoints(listen=listen, mode="router", config_file=config_file))
     try:
-        print(f"asmq router: listening on {', '.join(listen)} (zid {session.zid()}); "
+        if not listen:  # from the config file
+            import json
+
+            from asmq.services.transport import make_config
+
+            listen = tuple(json.loads(make_config(Endpoints(
+                mode="router", config_file=config_file)).get_json("listen/endpoints")))
+            if isinstance(listen, dict):
+                listen = tuple(listen.get("router", ()))
+        print(f"asmq router: listening on {', '.join(map(str, listen))} (zid {session.zid()}); "
               "Ctrl-C to stop", flush=True)
         while not stop.wait(0.5):
             pass
@@ -56,5 +66,7 @@ def register(sub) -> None:
         "SIGINT/SIGTERM. Exits 0 when stopped, 1 when it cannot listen (port in use).",
     )
     p.add_argument("--listen", action="append", metavar="LOCATOR",
-                   help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN})")
+                   help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN}, or "
+                   "the config file's)")
+    add_config_flag(p)
     p.set_defaults(func=cmd_router)
