@@ -87,7 +87,7 @@ def test_kill_the_trainer_then_resume_gives_the_uninterrupted_run(tmp_path):
     endpoint = f"tcp/127.0.0.1:{port}"
     common = ["--run", "fault", "--connect", endpoint]
     ckpt = tmp_path / "checkpoints"
-    trainer = spawn("trainer", *SMALL, "--episodes", "300", "--greedy-every", "4",
+    trainer = spawn("trainer", *SMALL, "--episodes", "1000", "--greedy-every", "4",
                     "--checkpoint-every", "4", "--checkpoint-dir", str(ckpt), "--run", "fault",
                     "--listen", endpoint)
     evaluator = spawn("evaluator", *common)
@@ -114,7 +114,7 @@ def test_kill_the_trainer_then_resume_gives_the_uninterrupted_run(tmp_path):
     assert (tmp_path / "fault.part1.mcap").exists()
     verify = asmq("verify", str(first))
     assert verify.returncode == 0, verify.stdout + verify.stderr
-    assert_same_steps(recorded_steps(first), expected_steps(300, 4))
+    assert_same_steps(recorded_steps(first), expected_steps(1000, 4))
 
 
 def test_bad_input_is_one_line_and_non_zero(tmp_path):

@@ -26,6 +26,7 @@ from asmq.services.processes import checkpoint
 from asmq.services.transport import Endpoints, free_port, open_session, run_key
 
 CHILD_EXIT_WAIT_S = 120.0
+CONSUMER_LEFT_GRACE_S = 5.0
 
 
 def _die_with_parent() -> None:
@@ -173,6 +174,7 @@ def cmd_run(args) -> int:
     session = None
     progress = None
     early: list[str] = []  # consumers that exited while the trainer ran: a fault
+    left_at = 0.0
     try:
         session = open_session(Endpoints(connect=(endpoint,), config_file=zenoh_config))
         progress = Progress(session, "asmq", run_id, total, start, args.quiet)
@@ -185,9 +187,13 @@ def cmd_run(args) -> int:
                 if (name != "trainer" and proc.poll() is not None and name not in early
                         and not progress.ended):
                     early.append(name)
-                    if not forwarded:
-                        children["trainer"].send_signal(signal.SIGTERM)  # a consumer left
-                        forwarded = 1
+                    left_at = time.monotonic()
+            # A consumer left: the trainer sees its token go and stops by itself; if it has
+            # not within a few seconds, tell it. (Not at once: a short run's end may have
+            # gone out before this session joined, and the consumer left as it should.)
+            if early and not forwarded and time.monotonic() - left_at > CONSUMER_LEFT_GRACE_S:
+                children["trainer"].send_signal(signal.SIGTERM)
+                forwarded = 1
             time.sleep(0.1)
         _wait_or_stop(children, CHILD_EXIT_WAIT_S)
     finally:
