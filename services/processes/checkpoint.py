@@ -146,7 +146,7 @@ def load(path: Path, episodes: int | None = None) -> tuple[Trainer, RunProgress]
 # carry a CRC-32: `check_intact` reads them all, so a truncated, empty, random or bit-flipped
 # file is one line, and `load_intact` falls back to the previous copy.
 
-FREE_SPACE_MARGIN = 16 << 20
+FREE_SPACE_MARGIN = 1 << 20
 
 
 def pending_path(path: Path) -> Path:

@@ -111,6 +111,7 @@ class TrainerService:
         self.acks: dict[str, pb.Ack] = {}
         self.recorded = progress.next_seq  # the recorder's progress: blocks safely on disk
         self.pending_seq: int | None = None  # blocks covered by the pending checkpoint
+        self.save_failed = False
         self.consumer_grace = consumer_grace
         self.lost: str | None = None
         self.rejections = trust.Rejections("trainer")
@@ -253,9 +254,12 @@ class TrainerService:
             self.pending_seq = checkpoint.save_pending(self.checkpoint_file, self.trainer,
                                                        self.progress)
         except checkpoint.CheckpointError as exc:
-            print(f"trainer: {exc}; training on from the last checkpoint", file=sys.stderr,
-                  flush=True)
+            if not self.save_failed:  # once, not at every episode
+                print(f"trainer: {exc}; training on (a resume starts from the last "
+                      "checkpoint)", file=sys.stderr, flush=True)
+            self.save_failed = True
             return
+        self.save_failed = False
         self.promote_checkpoint()
 
     def promote_checkpoint(self) -> None:
