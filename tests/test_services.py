@@ -94,7 +94,7 @@ def test_kill_the_trainer_then_resume_gives_the_uninterrupted_run(tmp_path):
     recorder = spawn("recorder", *common, "--out", str(tmp_path))
     # wait for the first checkpoint (promoted once the recorder has it all), then kill -9
     deadline = time.monotonic() + 60
-    while not (ckpt / "fault.ckpt.npz").exists():
+    while not (ckpt / "fault.ckpt.npz.prev").exists():  # a second one: past the start
         assert time.monotonic() < deadline and trainer.poll() is None
         time.sleep(0.02)
     time.sleep(0.05)

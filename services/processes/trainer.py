@@ -190,6 +190,10 @@ class TrainerService:
         deadline = time.monotonic() + 5.0
         while not CONSUMERS <= self.alive and time.monotonic() < deadline:
             time.sleep(0.02)  # the liveliness subscriber catches up with the query
+        if self.checkpoint_file and self.trainer.episode == 0 and self.progress.next_seq == 0:
+            # A checkpoint before the first block (nothing for the recorder to acknowledge),
+            # so a run killed before its first acknowledged one still resumes.
+            self.save_checkpoint()
         put(self.session, self.keys["config"], self.config_msg)
         started = time.perf_counter()
         between_episodes = True
