@@ -190,10 +190,18 @@ FAULTS = {
 def test_a_fault_costs_time_never_data(tmp_path, fault):
     role, signals = FAULTS[fault]
     out = tmp_path / "out"
+    extra = []
+    if signal.SIGSTOP in signals:
+        # A stopped consumer holds the trainer's BLOCK puts until Zenoh drops its link
+        # (wait_before_close, 60 s by default): 3 s here, through the config file.
+        config = tmp_path / "zenoh.json5"
+        config.write_text('{ transport: { link: { tx: { queue: { congestion_control: '
+                          '{ block: { wait_before_close: 3000000 } } } } } } }')
+        extra = ["--zenoh-config", config]
     run = spawn("run", *SMALL, "--episodes", EPISODES, "--run", "f", "--out", out, "--quiet",
-                "--checkpoint-every", "50", "--consumer-grace", "1")
-    ckpt = out / "checkpoints" / "f.ckpt.npz"
-    wait_for(lambda: ckpt.exists() or run.poll() is not None, 90, "the first checkpoint")
+                "--checkpoint-every", "50", "--consumer-grace", "1", *extra)
+    ckpt = out / "checkpoints" / "f.ckpt.npz.prev"  # a second checkpoint: well into the run
+    wait_for(lambda: ckpt.exists() or run.poll() is not None, 90, "a checkpoint")
     assert run.poll() is None, run.communicate()
     kids = children_of(run.pid)
     target = run.pid if role == "run" else kids[role]
@@ -224,7 +232,7 @@ def test_a_fault_costs_time_never_data(tmp_path, fault):
     resumed = asmq("run", "--resume", "--run", "f", "--out", out, "--quiet")
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert f"{int(EPISODES):,} episodes" in verify_ok(out / "f.mcap")
-    assert {p.name for p in tmp_path.iterdir()} == {"out"}
+    assert {p.name for p in tmp_path.iterdir()} <= {"out", "zenoh.json5"}
     again = asmq("run", "--resume", "--run", "f", "--out", out, "--quiet")
     assert again.returncode == 2 and "is finished" in again.stderr  # no empty segment
 
