@@ -304,6 +304,12 @@ def bad_inputs(folder: Path):
     sets = _datasets(folder)
     ck_out, good = _checkpoints(folder)
     ck = ck_out / "checkpoints" / "ck.ckpt.npz"
+    prev = ck.with_name(ck.name + ".prev")
+    good_prev = prev.read_bytes()
+
+    def both(data: bytes):  # newest and previous copy alike: no fallback left
+        return lambda: (ck.write_bytes(data), prev.write_bytes(data))
+
     flipped = bytearray(good)
     flipped[len(flipped) // 2] ^= 0x10
     resume = ["run", "--resume", "--run", "ck", "--episodes", "4", "--out", ck_out, "--quiet"]
@@ -313,12 +319,12 @@ def bad_inputs(folder: Path):
         ("dataset with no tasks", [*train, "--dataset", sets["none"]], "no tasks", None),
         ("dataset with an unreachable task", [*train, "--dataset", sets["far"]],
          "out of reach", None),
-        ("truncated checkpoint", resume, "damaged", lambda: ck.write_bytes(good[:1000])),
-        ("empty checkpoint", resume, "empty", lambda: ck.write_bytes(b"")),
-        ("random checkpoint", resume, "damaged", lambda: ck.write_bytes(os.urandom(5000))),
-        ("bit-flipped checkpoint", resume, "checksum", lambda: ck.write_bytes(bytes(flipped))),
+        ("truncated checkpoint (and its .prev)", resume, "damaged", both(good[:1000])),
+        ("empty checkpoint (and its .prev)", resume, "empty", both(b"")),
+        ("random checkpoint (and its .prev)", resume, "damaged", both(os.urandom(5000))),
+        ("bit-flipped checkpoint (and its .prev)", resume, "checksum", both(bytes(flipped))),
         ("resume of a finished run", ["run", "--resume", "--run", "ck", "--out", ck_out],
-         "is finished", lambda: ck.write_bytes(good)),
+         "is finished", lambda: (ck.write_bytes(good), prev.write_bytes(good_prev))),
         ("--set 'learner.alpha=[1'", [*train, "--set", "learner.alpha=[1"], "does not parse",
          None),
         ("--set uav.endurance_min=1e308", [*train, "--set", "uav.endurance_min=1e308"],
