@@ -4,12 +4,15 @@ loopback, one progress bar, one recording at the end.
 The trainer listens on a free port of 127.0.0.1 (or `--listen`) and writes the run file
 `<out>/<run_id>.json` with the port it really listens on; this process reads it (as any
 other client would), prints the endpoint, starts the evaluator and the recorder connected
-to it and adds their pids to the run file. The children
-run in their own process sessions, so Ctrl-C reaches only this process, which passes it on
+to it and adds their pids to the run file. The children run in a process group of their
+own, so Ctrl-C reaches only this process, which passes it on
 to the trainer: the trainer sends its end message, the evaluator scores up to it, the
-recorder finishes the file. If a child dies, the others are stopped the same way and the
-recording still closes cleanly; `--resume` continues the run from its last checkpoint
-into a new segment of the same recording.
+recorder finishes the file. Any child that exits before the trainer, with status 0 or not,
+is a fault: the trainer is stopped the same way and the recording still closes cleanly;
+`--resume` continues the run from its last checkpoint into a new segment of the same
+recording. The children go with this process: on Linux each has a parent-death signal
+(SIGKILL), and the group is killed on the way out, so a kill -9 of `asmq run` leaves nothing
+running and an immediate `--resume` finds the run free.
 """
 
 from __future__ import annotations
@@ -27,12 +30,24 @@ from asmq.services.processes import checkpoint
 from asmq.services.transport import Endpoints, TransportError, open_session, run_key
 
 CHILD_EXIT_WAIT_S = 120.0
+CONSUMER_LEFT_GRACE_S = 5.0
 
 
-def _child(args: list[str], log) -> subprocess.Popen:
-    """A service process in its own session (so Ctrl-C reaches only us), logging to `log`."""
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGKILL when the parent dies (Linux PR_SET_PDEATHSIG)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+
+
+def _child(args: list[str], log, group: int | None) -> subprocess.Popen:
+    """A service process in the children's process group (so Ctrl-C reaches only us),
+    logging to `log`; it dies with us."""
     return subprocess.Popen([sys.executable, "-m", "asmq", *args],
-                            start_new_session=True, stdout=log, stderr=log,
+                            process_group=group or 0, preexec_fn=_die_with_parent,
+                            stdout=log, stderr=log,
                             env={**os.environ, "ASMQ_RUN_PID": str(os.getpid())})
 
 
@@ -62,9 +77,23 @@ class Progress:
         self.last: pb.EpisodeScore | None = None
         self.greedy: pb.EpisodeScore | None = None
         self.sub = session.declare_subscriber(run_key(prefix, run_id, "eval/episodes"), self._on)
+        self.run_id = run_id
+        self.ended = False  # the trainer's end message went out: consumers may leave now
+        self.end_sub = session.declare_subscriber(run_key(prefix, run_id, "end"), self._on_end)
+
+    def _on_end(self, sample) -> None:
+        try:
+            end = pb.RunEnd.FromString(sample.payload.to_bytes())
+        except Exception:
+            return
+        if end.run_id == self.run_id:
+            self.ended = True
 
     def _on(self, sample) -> None:
-        score = pb.EpisodeScore.FromString(sample.payload.to_bytes())
+        try:
+            score = pb.EpisodeScore.FromString(sample.payload.to_bytes())
+        except Exception:
+            return  # not ours to judge: the recorder logs and counts it
         self.steps += score.total_steps
         if score.greedy:
             self.greedy = score
@@ -88,22 +117,31 @@ class Progress:
 
 
 def cmd_run(args) -> int:
-    from asmq.services.cli.common import UsageError, run_config
+    from asmq.services.cli.common import UsageError, check_folder_writable, run_config
+    from asmq.services.processes.lock import holder
     from asmq.services.recording.errors import RecordingError
     from asmq.services.recording.reader import read_recording
     from asmq.services.recording.segments import segment_paths
     from asmq.services.recording.verify import check
+    from asmq.services.transport import config_file_from
+    from asmq.services.trust import check_run_id
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if args.run is not None:
+        check_run_id(args.run)
+    zenoh_config = config_file_from(args)
+    out = check_folder_writable(args.out, "--out")
     ckpt_dir = out / "checkpoints"
     if args.resume:
         if not args.run:
             raise UsageError("--resume needs --run RUN_ID")
         path = checkpoint.checkpoint_path(ckpt_dir, args.run)
-        if not path.is_file():
+        if not path.is_file() and not checkpoint.previous_path(path).is_file():
             raise UsageError(f"no checkpoint for run {args.run} in {ckpt_dir}")
-        run_id, total, start = args.run, None, None
+        run_id = args.run
+        total, start = _resumed_budget(ckpt_dir, run_id, args.episodes)
+        if start >= total:
+            raise UsageError(f"run {run_id} is finished ({start:,} of {total:,} episodes); "
+                             "give --episodes N (more) to extend it")
     else:
         from asmq.services.processes.trainer import default_run_id
 
@@ -112,6 +150,10 @@ def cmd_run(args) -> int:
         total, start = config.episodes, 0
         if (out / f"{run_id}.mcap").exists():
             raise UsageError(f"{out / (run_id + '.mcap')} exists; choose another --run")
+    for role, folder in (("trainer", ckpt_dir), ("recorder", out)):
+        pid = holder(folder, run_id, role)
+        if pid is not None:
+            raise UsageError(f"run {run_id} is in use: its {role} (pid {pid}) is still running")
     listen = [f"--listen={locator}" for locator in args.listen or ()]
     trainer_args = ["trainer", *listen, "--run", run_id, "--out", str(out), "--checkpoint-dir",
                     str(ckpt_dir), "--greedy-every", str(args.greedy_every),
@@ -119,17 +161,20 @@ def cmd_run(args) -> int:
                     "--checkpoint-seconds", str(args.checkpoint_seconds), "--wait", str(args.wait)]
     trainer_args += ["--resume"] + ([f"--episodes={args.episodes}"] if args.episodes else []) \
         if args.resume else _config_args(args)
+    if args.consumer_grace is not None:
+        trainer_args += ["--consumer-grace", str(args.consumer_grace)]
+    extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
     log_path = out / f"{run_id}.log"
     log = open(log_path, "a")
-    children = {"trainer": _child(trainer_args, log)}
+    children = {"trainer": _child(trainer_args + extra, log, None)}
+    group = children["trainer"].pid
     interrupted = []
     signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
     signal.signal(signal.SIGTERM, lambda *_: interrupted.append(True))
-    trainer_pid = children["trainer"].pid
     try:  # the trainer says where it listens in the run file, as it does to everyone
         info = runfile.wait_for_run(
             out, run_id, timeout=args.wait, stop=lambda: children["trainer"].poll() is not None
-            or bool(interrupted), accept=lambda i: i.pids.get("trainer") == trainer_pid)
+            or bool(interrupted), accept=lambda i: i.pids.get("trainer") == group)
     except runfile.RunFileError:
         if children["trainer"].poll() is None:
             children["trainer"].kill()
@@ -141,35 +186,50 @@ def cmd_run(args) -> int:
                              f"are in {log_path}") from None
     print(f"run {run_id}: listening on {', '.join(info.connect)}; run file "
           f"{runfile.run_file_path(out, run_id)}", flush=True)
-    common = [*(f"--connect={locator}" for locator in info.connect), "--run", run_id]
-    children["evaluator"] = _child(["evaluator", *common], log)
+    common = [*(f"--connect={locator}" for locator in info.connect), "--run", run_id, *extra]
+    children["evaluator"] = _child(["evaluator", *common], log, group)
     children["recorder"] = _child(["recorder", *common, "--out", str(out),
-                                   *(["--per-step"] if args.per_step else [])], log)
+                                   *(["--per-step"] if args.per_step else [])], log, group)
     runfile.update_run_file(runfile.run_file_path(out, run_id), pids={
         "evaluator": children["evaluator"].pid, "recorder": children["recorder"].pid})
     viewer = _viewer(args.viewer, common) if args.viewer else None
-    session = open_session(Endpoints(connect=tuple(info.connect)))
+    session = None
     progress = None
+    early: list[str] = []  # consumers that exited while the trainer ran: a fault
+    left_at = 0.0
     try:
-        if total is None:  # resumed: the bar learns the budget from the config
-            total, start = _resumed_budget(ckpt_dir, run_id, args.episodes)
+        session = open_session(Endpoints(connect=tuple(info.connect), config_file=zenoh_config))
         progress = Progress(session, "asmq", run_id, total, start, args.quiet)
         forwarded = 0
         while children["trainer"].poll() is None:
             if len(interrupted) > forwarded:  # one Ctrl-C: end after this episode; two: now
                 children["trainer"].send_signal(signal.SIGINT)
                 forwarded += 1
-            if not forwarded and any(p.poll() not in (None, 0)
-                                     for n, p in children.items() if n != "trainer"):
-                children["trainer"].send_signal(signal.SIGTERM)  # a consumer died
+            for name, proc in children.items():
+                if (name != "trainer" and proc.poll() is not None and name not in early
+                        and not progress.ended):
+                    early.append(name)
+                    left_at = time.monotonic()
+            # A consumer left: the trainer sees its token go and stops by itself; if it has
+            # not within a few seconds, tell it. (Not at once: a short run's end may have
+            # gone out before this session joined, and the consumer left as it should.)
+            if early and not forwarded and time.monotonic() - left_at > CONSUMER_LEFT_GRACE_S:
+                children["trainer"].send_signal(signal.SIGTERM)
                 forwarded = 1
             time.sleep(0.1)
         _wait_or_stop(children, CHILD_EXIT_WAIT_S)
     finally:
-        session.close()
+        if session is not None:
+            session.close()
         for proc in children.values():
             if proc.poll() is None:
                 proc.kill()
+        try:
+            os.killpg(group, signal.SIGKILL)  # anything the children left behind
+        except (ProcessLookupError, PermissionError):
+            pass
+        for proc in children.values():
+            proc.wait()
         log.close()
         if viewer is not None:
             _end_viewer(viewer, args.viewer, interrupted)
@@ -188,13 +248,18 @@ def cmd_run(args) -> int:
     if report is not None:
         state = "complete" if report.ok else "; ".join(report.problems)
         print(f"recording: {recording}: {report.summary()}: {state}")
-    if any(codes.values()):
+    if report is not None and report.ok and codes["trainer"] in (0, 130):
+        early = [n for n in early if codes[n] != 0]  # it left after the end went out
+    for name in early:
+        print(f"the {name} exited (status {codes[name]}) before the trainer: a fault")
+    if any(codes.values()) or early:
         print(f"the services' own messages are in {log_path}")
-    if codes["trainer"] != 0:
+    if codes["trainer"] != 0 or early or (report is not None and not report.ok):
         print(f"resume with: asmq run --resume --run {run_id}")
     if interrupted:
         return 130
-    return 0 if all(c == 0 for c in codes.values()) and report is not None and report.ok else 1
+    fine = all(c == 0 for c in codes.values()) and not early
+    return 0 if fine and report is not None and report.ok else 1
 
 
 def _viewer(mode: str, common: list[str]) -> subprocess.Popen:
@@ -220,8 +285,28 @@ def _end_viewer(viewer: subprocess.Popen, mode: str, interrupted: list) -> None:
 
 
 def _resumed_budget(ckpt_dir: Path, run_id: str, episodes: int | None) -> tuple[int, int]:
-    meta = checkpoint.read_meta(checkpoint.checkpoint_path(ckpt_dir, run_id))
-    return (episodes or meta["config"]["episodes"]), meta["episode"]
+    """(episode budget, episode reached) of the checkpoint a resume would load."""
+    from asmq.services.cli.common import UsageError
+
+    path = checkpoint.checkpoint_path(ckpt_dir, run_id)
+    try:
+        try:
+            checkpoint.check_intact(path)
+        except checkpoint.CheckpointError as first:
+            prev = checkpoint.previous_path(path)
+            if not prev.is_file():
+                raise
+            try:
+                checkpoint.check_intact(prev)
+            except checkpoint.CheckpointError:
+                raise first from None
+            path = prev  # what the trainer will fall back to
+        meta = checkpoint.read_meta(path)
+        return (episodes or meta["config"]["episodes"]), int(meta["episode"])
+    except checkpoint.CheckpointError as exc:
+        raise UsageError(str(exc)) from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise UsageError(f"checkpoint {path} cannot be used: {exc}") from None
 
 
 def _wait_or_stop(children: dict, timeout: float) -> None:
@@ -274,4 +359,9 @@ def add_arguments(p) -> None:
                    help="watch it live in Rerun (asmq watch --viewer): spawn the native "
                    "viewer (default), serve the web viewer (web; it stays until Ctrl-C), "
                    "or send to a running viewer's rerun+http://... URL")
+    p.add_argument("--consumer-grace", type=float, metavar="S",
+                   help="how long the trainer pauses for a lost consumer (default 10 s)")
+    from asmq.services.transport import add_config_flag
+
+    add_config_flag(p)
     p.set_defaults(func=cmd_run)
