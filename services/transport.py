@@ -20,6 +20,7 @@ Keys: `{prefix}/run/{run_id}/{topic}`; `topic_of(key)` gives the MCAP topic (`/s
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import socket
 import time
@@ -180,16 +181,21 @@ def open_session_listening(endpoints: Endpoints) -> tuple[zenoh.Session, tuple[s
     with no `listen` listens on a port of 127.0.0.1; a `tcp/HOST:0` gets a free port of
     HOST. Such a port is picked, then bound by Zenoh: if another process took it in
     between, another is picked (so no race loses the session)."""
-    listen = endpoints.listen or (("tcp/127.0.0.1:0",) if endpoints.mode in ("peer", "router")
-                                  else ())
+    config = make_config(endpoints)  # what the flags and the config file make of it
+    file_listens = endpoints.config_file is not None and not endpoints.listen and \
+        json.loads(config.get_json("listen/endpoints")) != ["tcp/127.0.0.1:0"]
+    if file_listens:  # the file says where: as it says
+        listen = tuple(json.loads(config.get_json("listen/endpoints")))
+        return _open(config), listen
+    mode = json.loads(config.get_json("mode"))
+    listen = endpoints.listen or (("tcp/127.0.0.1:0",) if mode in ("peer", "router") else ())
     for locator in listen:
         check_port_free(locator)
     for attempt in range(BIND_ATTEMPTS):
         chosen = [_with_port(locator) for locator in listen]
         concrete = tuple(locator for locator, _ in chosen)
         try:
-            session = zenoh.open(make_config(Endpoints(concrete, endpoints.connect,
-                                                       endpoints.mode)))
+            session = zenoh.open(make_config(dataclasses.replace(endpoints, listen=concrete)))
             return session, concrete
         except zenoh.ZError as exc:
             text = str(exc).strip()
@@ -198,6 +204,19 @@ def open_session_listening(endpoints: Endpoints) -> tuple[zenoh.Session, tuple[s
             first = text.splitlines()[0] if text else "unknown error"
             raise TransportError(f"cannot open a Zenoh session: {first}") from None
     raise AssertionError("unreachable")
+
+
+def effective_mode(endpoints: Endpoints) -> str:
+    """The session mode the flags and the config file give: `peer` when neither says."""
+    return json.loads(make_config(endpoints).get_json("mode"))
+
+
+def _open(config: zenoh.Config) -> zenoh.Session:
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unknown error"
+        raise TransportError(f"cannot open a Zenoh session: {first}") from None
 
 
 def open_session(endpoints: Endpoints) -> zenoh.Session:

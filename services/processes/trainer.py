@@ -35,6 +35,7 @@ from asmq.services.processes import checkpoint
 from asmq.services.processes.lock import RunLock
 from asmq.services.transport import (
     add_network_flags,
+    effective_mode,
     encoding_of,
     endpoints_from,
     history_publisher,
@@ -362,7 +363,7 @@ def _serve(args, endpoints, trainer, progress) -> int:
     run_file, state, service = None, "failed", None
     try:
         run_file = runfile.start_run(args.out, progress.run_id, args.prefix, listening,
-                                     endpoints.connect, endpoints.mode,
+                                     endpoints.connect, effective_mode(endpoints),
                                      trainer.config.model_dump_json(), progress.segment,
                                      trainer.config.episodes)
         print(f"trainer: listening on {', '.join(listening) or '(nothing: client mode)'}; "

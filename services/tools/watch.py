@@ -52,6 +52,7 @@ every run under the prefix until Ctrl-C.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import queue
@@ -255,7 +256,7 @@ def find_run(args, stop: threading.Event) -> tuple[Endpoints, str]:
         raise TransportError(str(exc)) from None
     print(f"asmq watch: run {args.run} listens on {', '.join(info.connect)} (run file in "
           f"{args.out})", file=sys.stderr, flush=True)
-    return Endpoints(endpoints.listen, tuple(info.connect), endpoints.mode), info.prefix
+    return dataclasses.replace(endpoints, connect=tuple(info.connect)), info.prefix
 
 
 def connect(endpoints: Endpoints, timeout: float, stop: threading.Event):
