@@ -10,10 +10,12 @@ web viewer on 127.0.0.1 (software WebGL: it takes 30-90 s to draw), clicks into 
 panel's time field, types the time of an episode and a step on the `episode_step`
 timeline, and captures the page:
 
-  rerun-mid-learning.png  greedy episode 150 of asm-bootstrap, step 40 (the policy after
-                          150 learning episodes, half way through its tasks)
-  rerun-converged.png     greedy episode 300, step 60: the same run, every task done
-  rerun-two-runs.png      asm-bootstrap and asm side by side, greedy episode 300, step 40
+  rerun-mid-learning.png  greedy episode 150 of asm-bootstrap, early in it (the policy
+                          after 150 learning episodes, half way to doing every task)
+  rerun-converged.png     greedy episode 300 of the same run, which does every task
+  rerun-two-runs.png      asm-bootstrap and asm side by side, greedy episode 300
+(the typed time lands within some tens of steps of the one asked for: the viewer's time
+field is a drag value)
   rerun-live.png          `asmq watch --run live --serve-web` while `asmq run` trains
 
 It waits until the viewer has caught up (the top bar's "... s latency" is gone), finds
@@ -121,7 +123,7 @@ def go_to(page, when: int) -> None:
     page.keyboard.press("Enter")
     time.sleep(1.0)
     page.mouse.move(VIEWPORT["width"] // 2, 5)  # no hover tooltip on the picture
-    time.sleep(6.0)
+    time.sleep(25.0)  # the viewer fetches the chunks around the new time, then draws
 
 
 def shoot_replay(browser, files: list[Path], out: Path, when: int, load_s: float) -> None:
