@@ -45,8 +45,14 @@ SCRATCH = "asmq-study"
 
 
 def _run_files(rec_dir: Path, name: str) -> list[Path]:
-    logs = [rec_dir / f"{name}.log", rec_dir / f"{name}.study.log"]
-    return [*_files_of(rec_dir, name), *(p for p in logs if p.is_file())]
+    """The run's recordings, logs and run file (`RUN.json`): what comes back to the head."""
+    extra = [rec_dir / f"{name}{suffix}" for suffix in (".log", ".study.log", ".json")]
+    return [*_files_of(rec_dir, name), *(p for p in extra if p.is_file())]
+
+
+def _leftovers(rec_dir: Path, name: str) -> list[Path]:
+    """Per-run files that stay on the worker and go once the run is delivered (locks)."""
+    return [p for p in (rec_dir / f"{name}.recorder.lock",) if p.is_file()]
 
 
 def run_task(spec: RunSpec, greedy_every: int, run_args: tuple[str, ...], study_key: str,
@@ -63,7 +69,7 @@ def run_task(spec: RunSpec, greedy_every: int, run_args: tuple[str, ...], study_
     if not shared:
         result["files"] = {p.name: p.read_bytes() for p in _run_files(rec_dir, spec.name)}
         if code == 0:  # delivered; a failed run's files stay for the next attempt to resume
-            for path in _run_files(rec_dir, spec.name):
+            for path in [*_run_files(rec_dir, spec.name), *_leftovers(rec_dir, spec.name)]:
                 path.unlink()
     return result
 

@@ -79,15 +79,20 @@ def summarize(rec) -> dict:
     }
 
 
-def variant_keys(rows: list[dict]) -> list[str]:
-    """The config fields (other than the study's axes) whose values differ between runs."""
-    keys = sorted({k for r in rows for k in r["config"]} - NOT_VARIANT)
-    return [k for k in keys if len({json.dumps(r["config"].get(k)) for r in rows}) > 1]
+def variant_keys(rows: list[dict]) -> dict[str, list[str]]:
+    """Per learner, the config fields (other than the study's axes) whose values differ
+    between its runs (a learner's own defaults, the same in all its runs, are no variant)."""
+    out: dict[str, list[str]] = {}
+    for algo in dict.fromkeys(r["algo"] for r in rows):
+        mine = [r for r in rows if r["algo"] == algo]
+        keys = sorted({k for r in mine for k in r["config"]} - NOT_VARIANT)
+        out[algo] = [k for k in keys if len({json.dumps(r["config"].get(k)) for r in mine}) > 1]
+    return out
 
 
-def _variant(row: dict, keys: list[str]) -> tuple:
+def _variant(row: dict, keys: dict[str, list[str]]) -> tuple:
     return (row["algo"], row["cap"], row["similarity"],
-            tuple((k, row["config"].get(k)) for k in keys))
+            tuple((k, row["config"].get(k)) for k in keys.get(row["algo"], [])))
 
 
 def _label(variant: tuple) -> str:
