@@ -23,6 +23,9 @@ from asmq.services.recording.reader import _iter_records
 from tests.conftest import run_asmq as asmq
 
 SMALL = ["--preset", "small", "--set", "env.max_steps=600", "--set", "farm.tasks=6"]
+# The runs a fault hits: sampled similar sets make a step ~30x slower (its tree stays
+# small), so the run is still going when the fault lands, on a quiet machine too.
+SLOW = [*SMALL, "--set", "learner.similarity=sampled"]
 EPISODES = "500"
 
 
@@ -198,7 +201,7 @@ def test_a_fault_costs_time_never_data(tmp_path, fault):
         config.write_text('{ transport: { link: { tx: { queue: { congestion_control: '
                           '{ block: { wait_before_close: 3000000 } } } } } } }')
         extra = ["--zenoh-config", config]
-    run = spawn("run", *SMALL, "--episodes", EPISODES, "--run", "f", "--out", out, "--quiet",
+    run = spawn("run", *SLOW, "--episodes", EPISODES, "--run", "f", "--out", out, "--quiet",
                 "--checkpoint-every", "50", "--consumer-grace", "1", *extra)
     ckpt = out / "checkpoints" / "f.ckpt.npz.prev"  # a second checkpoint: well into the run
     wait_for(lambda: ckpt.exists() or run.poll() is not None, 90, "a checkpoint")
