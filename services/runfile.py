@@ -35,6 +35,7 @@ import hashlib
 import json
 import os
 import socket
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -141,10 +142,15 @@ def _locked(folder: Path):
 
 
 def _write(path: Path, info: RunInfo) -> None:
+    """Atomic: the old file stays whole if this one cannot be written (a full disk)."""
     info.updated_unix_ns = time.time_ns()
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(info.to_dict(), indent=2) + "\n")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(info.to_dict(), indent=2) + "\n")
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise RunFileError(f"cannot write the run file {path}: {exc.strerror or exc}") from None
 
 
 def write_run_file(path: str | Path, info: RunInfo) -> Path:
@@ -247,5 +253,10 @@ def start_run(out_dir: str | Path, run_id: str, prefix: str, listen, connect, mo
 
 
 def finish_run(path: str | Path, state: str, end: dict | None) -> RunInfo | None:
-    """The end: `state` finished, stopped or failed, and the totals of `RunEnd`."""
-    return update_run_file(path, state=state, end=end, ended_unix_ns=time.time_ns())
+    """The end: `state` finished, stopped or failed, and the totals of `RunEnd`. The run file
+    only helps others find the run, so failing to update it (a full disk) is a warning."""
+    try:
+        return update_run_file(path, state=state, end=end, ended_unix_ns=time.time_ns())
+    except RunFileError as exc:
+        print(f"asmq: {exc}; its state stays as it was", file=sys.stderr, flush=True)
+        return None

@@ -255,12 +255,12 @@ def test_one_trainer_per_run(tmp_path):
 
 # -- 9: the disk fills up -----------------------------------------------------------------
 
-@pytest.mark.skip(reason="hangs since the merge with the run file (issue 12): the trainer "
-                  "does not stop when the disk fills; issue 9 stays open for it")
 def test_disk_full_costs_time_never_data(tmp_path):
     disk = tmp_path / "disk"
     disk.mkdir()
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8m", "tmpfs", str(disk)],
+    # 3 MB: the checkpoint is refused first (free-space check), then the recorder's and the
+    # trainer's run-file writes fail; each must end cleanly, and the resume recover all.
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(disk)],
                              capture_output=True, text=True)
     if mounted.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")

@@ -88,6 +88,7 @@ def _command_in(argv: list[str]) -> str:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser(_command_in(argv)).parse_args(argv)
+    from asmq.services.runfile import RunFileError
     from asmq.services.transport import TransportError
 
     try:
@@ -95,6 +96,6 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as exc:
         print(f"asmq {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except TransportError as exc:
+    except (TransportError, RunFileError) as exc:
         print(f"asmq {args.command}: error: {exc}", file=sys.stderr)
         return 1

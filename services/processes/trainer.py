@@ -396,12 +396,14 @@ def _serve(args, endpoints, trainer, progress) -> int:
         state = "finished" if finished else "stopped"
         return 0 if finished else 130
     finally:
-        if run_file is not None:
-            end = service.end_msg if service is not None else None
-            runfile.finish_run(run_file, state, None if end is None else {
-                "episodes": end.episodes, "greedy_episodes": end.greedy_episodes,
-                "steps": end.steps, "blocks": end.blocks, "interrupted": end.interrupted})
-        session.close()
+        try:
+            if run_file is not None:
+                end = service.end_msg if service is not None else None
+                runfile.finish_run(run_file, state, None if end is None else {
+                    "episodes": end.episodes, "greedy_episodes": end.greedy_episodes,
+                    "steps": end.steps, "blocks": end.blocks, "interrupted": end.interrupted})
+        finally:
+            session.close()  # always: an open session keeps the process alive
 
 
 def add_arguments(p) -> None:
