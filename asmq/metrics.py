@@ -90,14 +90,25 @@ class Scorer:
 
     def per_task(self, records: np.ndarray) -> tuple[np.ndarray, np.ndarray, int | None]:
         """(steps per task reached, C*_k of those tasks, the frontier task or None)."""
-        n_tasks = len(self.task_optimal)
         done = int(records["completed"].sum()) if len(records) else 0
-        reached = min(done + 1, n_tasks) if len(records) else 0
-        steps = np.bincount(records["task"].astype(np.int64), minlength=n_tasks)[:reached]
+        return self.judge_tasks(self.task_counts(records["task"]), done)
+
+    def task_counts(self, tasks) -> np.ndarray:
+        """Steps per task index (all tasks) from a column of task indices: summed over the
+        blocks of an episode, they give `judge_tasks` what it needs."""
+        return np.bincount(np.asarray(tasks, dtype=np.int64), minlength=len(self.task_optimal))
+
+    def judge_tasks(self, counts: np.ndarray, done: int) -> tuple[np.ndarray, np.ndarray,
+                                                                 int | None]:
+        """(steps per task reached, C*_k of those tasks, the frontier task or None) from an
+        episode's steps per task and its number of tasks done."""
+        n_tasks = len(self.task_optimal)
+        reached = min(done + 1, n_tasks) if counts.sum() else 0
+        steps = counts[:reached]
         optimal = self.task_optimal[:reached]
         over = np.nonzero(steps > TASK_BUDGET_FACTOR * optimal)[0]
         frontier = int(over[0]) if len(over) else None
-        if frontier is None and done < n_tasks and len(records):
+        if frontier is None and done < n_tasks and reached:
             frontier = done  # the task the episode ended in, unfinished
         return steps, optimal, frontier
 

@@ -260,7 +260,7 @@ class LearnerEpisode(_message.Message):
     def __init__(self, episode: _Optional[int] = ..., greedy: _Optional[bool] = ..., total_steps: _Optional[int] = ..., total_reward: _Optional[int] = ..., tasks_completed: _Optional[int] = ..., crashes: _Optional[int] = ..., guided_steps: _Optional[int] = ..., random_steps: _Optional[int] = ..., history_nodes: _Optional[int] = ..., wall_seconds: _Optional[float] = ..., first_seq: _Optional[int] = ..., last_seq: _Optional[int] = ..., start_unix_ns: _Optional[int] = ..., end_unix_ns: _Optional[int] = ...) -> None: ...
 
 class EpisodeScore(_message.Message):
-    __slots__ = ("episode", "greedy", "total_score", "total_steps", "average_score", "tasks_completed", "crashes", "optimal_steps", "end_unix_ns")
+    __slots__ = ("episode", "greedy", "total_score", "total_steps", "average_score", "tasks_completed", "crashes", "optimal_steps", "end_unix_ns", "tasks_total", "task_steps", "task_optimal_steps", "frontier_task")
     EPISODE_FIELD_NUMBER: _ClassVar[int]
     GREEDY_FIELD_NUMBER: _ClassVar[int]
     TOTAL_SCORE_FIELD_NUMBER: _ClassVar[int]
@@ -270,6 +270,10 @@ class EpisodeScore(_message.Message):
     CRASHES_FIELD_NUMBER: _ClassVar[int]
     OPTIMAL_STEPS_FIELD_NUMBER: _ClassVar[int]
     END_UNIX_NS_FIELD_NUMBER: _ClassVar[int]
+    TASKS_TOTAL_FIELD_NUMBER: _ClassVar[int]
+    TASK_STEPS_FIELD_NUMBER: _ClassVar[int]
+    TASK_OPTIMAL_STEPS_FIELD_NUMBER: _ClassVar[int]
+    FRONTIER_TASK_FIELD_NUMBER: _ClassVar[int]
     episode: int
     greedy: bool
     total_score: int
@@ -279,7 +283,11 @@ class EpisodeScore(_message.Message):
     crashes: int
     optimal_steps: int
     end_unix_ns: int
-    def __init__(self, episode: _Optional[int] = ..., greedy: _Optional[bool] = ..., total_score: _Optional[int] = ..., total_steps: _Optional[int] = ..., average_score: _Optional[float] = ..., tasks_completed: _Optional[int] = ..., crashes: _Optional[int] = ..., optimal_steps: _Optional[int] = ..., end_unix_ns: _Optional[int] = ...) -> None: ...
+    tasks_total: int
+    task_steps: _containers.RepeatedScalarFieldContainer[int]
+    task_optimal_steps: _containers.RepeatedScalarFieldContainer[int]
+    frontier_task: int
+    def __init__(self, episode: _Optional[int] = ..., greedy: _Optional[bool] = ..., total_score: _Optional[int] = ..., total_steps: _Optional[int] = ..., average_score: _Optional[float] = ..., tasks_completed: _Optional[int] = ..., crashes: _Optional[int] = ..., optimal_steps: _Optional[int] = ..., end_unix_ns: _Optional[int] = ..., tasks_total: _Optional[int] = ..., task_steps: _Optional[_Iterable[int]] = ..., task_optimal_steps: _Optional[_Iterable[int]] = ..., frontier_task: _Optional[int] = ...) -> None: ...
 
 class RunEnd(_message.Message):
     __slots__ = ("run_id", "episodes", "greedy_episodes", "steps", "blocks", "interrupted", "segment")

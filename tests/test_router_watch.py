@@ -127,7 +127,7 @@ class FakeRun:
             self.pubs["eval/episodes"].put(pb.EpisodeScore(
                 episode=episode, greedy=greedy, total_score=-10 * episode, total_steps=steps,
                 average_score=-10 * episode / steps, tasks_completed=tasks, crashes=1,
-                optimal_steps=42,
+                optimal_steps=42, tasks_total=2, frontier_task=tasks if tasks < 2 else None,
             ).SerializeToString())
 
     def end(self, episodes: int, greedy: int, steps: int) -> None:
@@ -163,9 +163,9 @@ def test_watch_prints_each_episode_and_exits_at_the_end(fake_run):
     lines = [" ".join(line.split()) for line in out.strip().splitlines()]
     assert lines == [
         "watched T* 42 (the optimal episode length, the same for every episode from this start)",
-        "watched episode 0 learn steps 100 tasks 0 crashes 1 score 0 avg 0.000",
-        "watched episode 1 learn steps 101 tasks 1 crashes 1 score -10 avg -0.099",
-        "watched episode 2 greedy steps 102 tasks 2 crashes 1 score -20 avg -0.196",
+        "watched episode 0 learn steps 100 crashes 1 score 0 avg 0.000 tasks 0/2 frontier 0",
+        "watched episode 1 learn steps 101 crashes 1 score -10 avg -0.099 tasks 1/2 frontier 1",
+        "watched episode 2 greedy steps 102 crashes 1 score -20 avg -0.196 tasks 2/2 2.429xT*",
         "watched episode 2 learn steps 102 tasks 2 crashes 0 (no score received)",
         "watched end: finished, 3 episodes (+1 greedy), 405 steps in 4 blocks, segment 0",
     ], out

@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 
 from asmq.config import build_config
+from asmq.dataset import Dataset
+from asmq.metrics import Scorer
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_paths
 from asmq.services.transport import free_port
@@ -66,6 +68,21 @@ def assert_same_steps(recorded: dict, expected: dict) -> None:
             np.testing.assert_array_equal(got[name], records[name], err_msg=f"{key} {name}")
 
 
+def assert_scores_judge_episodes(recording, expected: dict) -> None:
+    """The evaluator's scores, summed block by block, judge each episode as the in-process
+    scorer does on its whole records: tasks, per-task steps against C*_k, the frontier."""
+    scorer = Scorer.for_dataset(Dataset.from_dict(recording.dataset()))
+    assert {(s.greedy, s.episode) for s in recording.scores} == expected.keys()
+    for s in recording.scores:
+        want = scorer.score_episode(expected[(s.greedy, s.episode)])
+        assert (s.total_steps, s.tasks_completed, s.total_score) == (
+            want.total_steps, want.tasks_completed, want.total_score)
+        assert s.tasks_total == len(scorer.task_optimal)
+        assert list(s.task_steps) == want.task_steps.tolist()
+        assert list(s.task_optimal_steps) == want.task_optimal.tolist()
+        assert (s.frontier_task if s.HasField("frontier_task") else None) == want.frontier_task
+
+
 def test_run_end_to_end_small_preset(tmp_path):
     proc = asmq("run", *SMALL, "--episodes", "6", "--greedy-every", "3", "--run", "e2e",
                 "--out", str(tmp_path), "--quiet")
@@ -76,6 +93,7 @@ def test_run_end_to_end_small_preset(tmp_path):
     scored = {b.seq: b.steps for b in recording.eval_steps}
     assert scored == {b.seq: b.steps for b in recording.steps}, "a step block was not scored"
     assert len([s for s in recording.scores if not s.greedy]) == 6
+    assert_scores_judge_episodes(recording, expected_steps(6, 3))
     assert asmq("verify", str(path)).returncode == 0
     check = subprocess.run([str(RERUN), "mcap", "check", str(path)], capture_output=True,
                            text=True, timeout=120)

@@ -95,9 +95,10 @@ def _greedy_row(trainer, scorer) -> dict:
 
 def _greedy_note(row: dict, n_tasks: int) -> str:
     """Greedy tasks and steps / T*, or where the greedy policy lost its way."""
-    if row["steps_ratio"] is not None:
-        return f"{n_tasks}/{n_tasks} {row['steps_ratio']:.3f}xT*"
-    return f"{row['tasks_completed']}/{n_tasks} frontier {row['frontier_task']}"
+    from asmq.services.tools.watch_output import verdict
+
+    return verdict(row["tasks_completed"], n_tasks, row["total_steps"], row["optimal_steps"],
+                   row["frontier_task"])
 
 
 def _print_train_report(config, dataset, episodes, total_steps, elapsed, summary, interrupted):

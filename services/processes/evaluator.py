@@ -51,11 +51,12 @@ PUT_WAIT_S = 0.2  # the callback's wait on a full queue between looks at `closin
 class EpisodeTally:
     """Running totals of one episode's scores."""
 
-    def __init__(self):
+    def __init__(self, n_tasks: int):
         self.score = 0
         self.steps = 0
         self.tasks = 0
         self.crashes = 0
+        self.task_steps = np.zeros(n_tasks, dtype=np.int64)  # steps per task index
 
 
 class Evaluator:
@@ -76,14 +77,18 @@ class Evaluator:
 
     def score_block(self, msg: pb.StepBlock) -> None:
         """Score one checked block (see `intake.Intake`)."""
-        columns = {name: getattr(msg, name) for name in SCORED_COLUMNS}
+        columns = {name: np.asarray(getattr(msg, name)) for name in SCORED_COLUMNS}
         scores, optimal, remaining = self.scorer.score_columns(columns)
         self.pub_steps.put(encode_eval_block(msg.seq, msg.episode, msg.greedy, msg.first_step,
                                              scores, optimal, remaining, msg.first_unix_ns,
                                              msg.last_unix_ns))
-        tally = self.tallies.setdefault((msg.episode, msg.greedy), EpisodeTally())
+        tally = self.tallies.get((msg.episode, msg.greedy))
+        if tally is None:
+            tally = self.tallies[(msg.episode, msg.greedy)] = EpisodeTally(
+                len(self.scorer.task_optimal))
         tally.score += int(scores.sum())
         tally.steps += len(scores)
+        tally.task_steps += self.scorer.task_counts(columns["task"])
         tally.tasks += int(np.count_nonzero(msg.completed))
         tally.crashes += int(np.count_nonzero(msg.crashed))
         self.blocks += 1
@@ -91,11 +96,15 @@ class Evaluator:
         if msg.episode_done:
             del self.tallies[(msg.episode, msg.greedy)]
             self.episodes += 1
+            task_steps, task_optimal, frontier = self.scorer.judge_tasks(tally.task_steps,
+                                                                         tally.tasks)
             self.pub_episodes.put(pb.EpisodeScore(
                 episode=msg.episode, greedy=msg.greedy, total_score=tally.score,
                 total_steps=tally.steps, average_score=tally.score / max(tally.steps, 1),
                 tasks_completed=tally.tasks, crashes=tally.crashes,
                 optimal_steps=self.scorer.optimal_episode_steps, end_unix_ns=msg.last_unix_ns,
+                tasks_total=len(self.scorer.task_optimal), task_steps=task_steps.tolist(),
+                task_optimal_steps=task_optimal.tolist(), frontier_task=frontier,
             ).SerializeToString())
 
     def wait_for_recorder(self, timeout: float, stopping) -> float:

@@ -188,6 +188,10 @@ class Intake:
     def _eval_episodes(self, payload: bytes) -> pb.EpisodeScore:
         msg = trust.decode(pb.EpisodeScore, payload)
         self._episode(msg.episode)
+        if len(msg.task_steps) != len(msg.task_optimal_steps) or (
+                msg.tasks_total and len(msg.task_steps) > msg.tasks_total):
+            raise Rejected(f"episode {msg.episode} score: {len(msg.task_steps)} task step "
+                           f"counts, {len(msg.task_optimal_steps)} C*, {msg.tasks_total} tasks")
         if (msg.episode, msg.greedy) in self.scores:
             raise Rejected(f"episode {msg.episode} score again")
         self.scores.add((msg.episode, msg.greedy))

@@ -27,6 +27,7 @@ from pathlib import Path
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services import runfile
 from asmq.services.processes import checkpoint
+from asmq.services.tools.watch_output import score_verdict
 from asmq.services.transport import Endpoints, TransportError, open_session, run_key
 
 CHILD_EXIT_WAIT_S = 120.0
@@ -104,8 +105,8 @@ class Progress:
         post = {"steps_s": f"{rate:,.0f}"}
         if self.last is not None:
             post |= {"tasks": self.last.tasks_completed, "avg": f"{self.last.average_score:.3f}"}
-        if self.greedy is not None:
-            post["greedy"] = self.greedy.total_score
+        if self.greedy is not None:  # tasks and steps / T*: never TS against T* (SPEC §3)
+            post["greedy"] = score_verdict(self.greedy)
         self.bar.set_postfix(post)
 
     def close(self, episodes: int | None = None) -> None:

@@ -19,14 +19,29 @@ from dataclasses import dataclass, field
 from asmq.schemas import asmq_v1_pb2 as pb
 
 
+def verdict(tasks: int, n_tasks: int, steps: int, optimal: int, frontier: int | None) -> str:
+    """An episode in a few characters, as SPEC §3 judges it: every task done and steps / T*,
+    or the tasks done and the frontier task where the policy lost its way."""
+    if n_tasks and tasks >= n_tasks and optimal:
+        return f"{tasks}/{n_tasks} {steps / optimal:.3f}xT*"
+    where = "" if frontier is None else f" frontier {frontier}"
+    return f"{tasks}/{n_tasks or '?'}{where}"
+
+
+def score_verdict(s: pb.EpisodeScore) -> str:
+    """`verdict` of an evaluator's score (recordings from before tasks_total say '?')."""
+    return verdict(s.tasks_completed, s.tasks_total, s.total_steps, s.optimal_steps,
+                   s.frontier_task if s.HasField("frontier_task") else None)
+
+
 def _kind(greedy: bool) -> str:
     return "greedy" if greedy else "learn"
 
 
 def score_line(run: str, s: pb.EpisodeScore) -> str:
     return (f"{run}  episode {s.episode:>5}  {_kind(s.greedy):<6}  steps {s.total_steps:>6}  "
-            f"tasks {s.tasks_completed:>3}  crashes {s.crashes:>2}  score {s.total_score:>8}  "
-            f"avg {s.average_score:7.3f}")
+            f"crashes {s.crashes:>2}  score {s.total_score:>8}  avg {s.average_score:7.3f}  "
+            f"tasks {score_verdict(s)}")
 
 
 def unscored_line(run: str, e: pb.LearnerEpisode) -> str:
@@ -73,7 +88,7 @@ class Hidden:
                          f"{self.learn.average_score:.3f}")
         if self.greedy is not None:
             parts.append(f"last greedy {self.greedy.episode}: steps {self.greedy.total_steps} "
-                         f"tasks {self.greedy.tasks_completed} score {self.greedy.total_score}")
+                         f"tasks {score_verdict(self.greedy)}")
         return "; ".join(parts)
 
 
