@@ -388,6 +388,11 @@ def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, ma
         ep[TASK_STEPS] = 0 if completed else ep[TASK_STEPS] + 1
         s = nxt
         n += 1
+    # A block that fills up exactly as the budget runs out ends the episode too: a next call
+    # would stop at once, and an empty last block is not a block (the trainer publishes it).
+    if (not learn and task_budget > 0 and ep[TASK_STEPS] >= task_budget
+            and ep[STEPS] < max_steps and k < n_tasks):
+        ep[STOPPED] = 1
     ep[K], ep[Y], ep[X], ep[SPRAYS], ep[USED] = k, y, x, sprays, used
     ep[NODE], ep[HLEN], ep[KE], ep[KV], ep[KH], ep[KT] = s, hlen, e, v, h, t
     return n

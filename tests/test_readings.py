@@ -131,3 +131,19 @@ def test_a_greedy_episode_without_information_stops_at_its_task_budget():
     never = make_learner(config.model_copy(update={"learner": config.learner.model_copy(
         update={"greedy_task_budget": 0})}))
     assert never.run_episode(greedy=True).summary.total_steps == config.env.max_steps
+
+
+@pytest.mark.parametrize("block", [100, 300, 1024])
+def test_a_budget_that_runs_out_at_a_block_boundary_ends_the_episode(block):
+    """Block by block, as the trainer runs it: the block in which the budget runs out is the
+    last, even when it is full (an empty block after it would be dropped by every consumer,
+    a hole in the recording for ever)."""
+    config = build_config("paper", overrides={"learner.algo": "asm",
+                                              "learner.greedy_task_budget": 300})
+    trainer = make_learner(config)
+    trainer.start_episode(True)
+    sizes = []
+    while not trainer.episode_done:
+        sizes.append(len(trainer.run_block(block)))
+    assert 0 not in sizes and sum(sizes) == 300
+    assert trainer.finish_episode().stopped

@@ -175,6 +175,9 @@ class TrainerService:
             block_ns = time.time_ns()
             block = trainer.run_block(BLOCK_STEPS)
             done = trainer.episode_done
+            if not len(block):  # a learner bug: no consumer would take it (trust.py)
+                raise RuntimeError(f"{type(trainer).__name__}.run_block gave no steps in "
+                                   f"episode {trainer.episode} (done: {done})")
             ended_ns = time.time_ns()  # an episode ends with its last block (its log time)
             payload = encode_step_block(block, progress.next_seq, trainer.episode, greedy,
                                         first_step, done, block_ns, ended_ns)
