@@ -404,7 +404,7 @@ def _decode_fast(payload: bytes, fields=None) -> tuple[BlockHeader, np.ndarray]:
             continue
         if wire == "bool":
             records[name] = w.bools(number, n)
-        elif wire in ("int32", "uint32", "sint32"):
+        elif wire in ("int32", "uint32", "enum", "sint32"):
             records[name] = w.ints(number, n, zigzag=wire == "sint32")
         elif wire == "float":
             records[name] = w.floats(number, width * n).reshape(n, width)

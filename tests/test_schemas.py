@@ -10,6 +10,7 @@ from asmq.config import build_config
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import (
     decode_eval_block,
+    _decode_fast,
     decode_step_block,
     encode_eval_block,
     encode_step_block,
@@ -41,8 +42,11 @@ def test_step_blocks_round_trip_every_field():
         payload = encode_step_block(block, 7, episode, False, int(block["step"][0]), True)
         msg, back = decode_step_block(payload)
         assert (msg.seq, msg.episode, msg.episode_done) == (7, episode, True)
+        # the fast path itself, not its protobuf fallback (which is ~3x slower)
+        _, fast = _decode_fast(payload)
         for name in records.dtype.names:
             np.testing.assert_array_equal(back[name], block[name], err_msg=name)
+            np.testing.assert_array_equal(fast[name], block[name], err_msg=name)
 
 
 def test_encoded_block_is_an_ordinary_protobuf_message():
@@ -55,8 +59,9 @@ def test_encoded_block_is_an_ordinary_protobuf_message():
     # what the library writes, the fast decoder reads
     again = pb.StepBlock()
     again.CopyFrom(msg)
-    _, back = decode_step_block(again.SerializeToString())
+    _, back = _decode_fast(again.SerializeToString())
     np.testing.assert_array_equal(back["q"], block["q"])
+    np.testing.assert_array_equal(back["action"], block["action"])
 
 
 def test_greedy_nodes_and_negative_values_survive():
