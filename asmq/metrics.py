@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from asmq.dataset import Dataset
-from asmq.oracle import OracleTables, score_block
+from asmq.oracle import OracleTables, score_block, tally_tasks
 
 # A task done in more than this many times its own C* marks the frontier. An optimal episode
 # spends at most C*_k + 1 + (the way out again) <= 2 C*_k on a task, recharge included.
@@ -34,7 +34,7 @@ class EpisodeScore:
     crashes: int
     optimal_steps: int  # T* = C*(start)
     step_scores: np.ndarray  # E(s, a) per step, int16
-    optimal_mask: np.ndarray  # Π* per step as a bitmask over the six actions
+    optimal_mask: np.ndarray | None  # Π* per step as a bitmask over the six actions
     task_steps: np.ndarray  # steps spent on each task the episode reached
     task_optimal: np.ndarray  # C*_k of those tasks
     frontier_task: int | None  # the first task not done within its budget; None: none
@@ -90,8 +90,15 @@ class Scorer:
 
     def per_task(self, records: np.ndarray) -> tuple[np.ndarray, np.ndarray, int | None]:
         """(steps per task reached, C*_k of those tasks, the frontier task or None)."""
-        done = int(records["completed"].sum()) if len(records) else 0
-        return self.judge_tasks(self.task_counts(records["task"]), done)
+        counts, done, _ = self._tally(records)
+        return self.judge_tasks(counts, done)
+
+    def _tally(self, records: np.ndarray) -> tuple[np.ndarray, int, int]:
+        """(steps per task index, tasks completed, crashes), in one compiled pass."""
+        counts = np.zeros(len(self.task_optimal), dtype=np.int64)
+        done, crashes = tally_tasks(records["task"], records["completed"], records["crashed"],
+                                    counts)
+        return counts, int(done), int(crashes)
 
     def task_counts(self, tasks) -> np.ndarray:
         """Steps per task index (all tasks) from a column of task indices: summed over the
@@ -116,10 +123,13 @@ class Scorer:
     def for_dataset(cls, dataset: Dataset) -> Scorer:
         return cls(dataset.tasks, dataset.battery_actions, dataset.reserve_actions)
 
-    def score_columns(self, columns) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def score_columns(self, columns, masks: bool = True) -> tuple[np.ndarray, np.ndarray,
+                                                                  np.ndarray]:
         """(E, Π* bitmask, C*) per step from the columns task, y, x, sprays, used and action
         (a mapping of arrays: step records, or a block's decoded columns), in one compiled
-        call per block (`asmq.oracle.score_block`, tens of ns a step)."""
+        call per block (`asmq.oracle.score_block`, tens of ns a step). Without `masks`,
+        E and C* alone, about three times faster; the masks then hold only the taken
+        action's bit."""
         t = self.tables
         # As they come (the record fields are strided int16 views): score_block reads each
         # value as int64 itself, so no column is copied.
@@ -129,7 +139,7 @@ class Scorer:
         optimal = np.empty(n, dtype=np.uint8)
         remaining = np.empty(n, dtype=np.int64)
         score_block(t.at_field, t.fresh, t.forward, t.right, t.need, t.battery, t.reserve,
-                    *physical, scores, optimal, remaining)
+                    *physical, scores, optimal, remaining, not masks)
         return scores, optimal, remaining
 
     def score_records(self, records: np.ndarray):
@@ -137,24 +147,26 @@ class Scorer:
         scores, optimal, _ = self.score_columns(records)
         return scores, optimal
 
-    def score_episode(self, records: np.ndarray) -> EpisodeScore:
-        if len(records) and records["episode"].min() != records["episode"].max():
-            raise ValueError("score_episode takes the records of one episode")
-        scores, optimal = self.score_records(records)
-        total = int(scores.sum(dtype=np.int64))
+    def score_episode(self, records: np.ndarray, masks: bool = True) -> EpisodeScore:
+        """One episode judged (SPEC §3). Without `masks` (what a training loop needs: the
+        totals), `optimal_mask` is None and scoring costs about a third."""
         steps = len(records)
-        done = records["completed"].sum() if steps else 0
-        task_steps, task_optimal, frontier = self.per_task(records)
+        if steps and records["episode"][0] != records["episode"][-1]:
+            raise ValueError("score_episode takes the records of one episode")
+        scores, optimal, _ = self.score_columns(records, masks)
+        total = int(scores.sum(dtype=np.int64))
+        counts, done, crashes = self._tally(records)
+        task_steps, task_optimal, frontier = self.judge_tasks(counts, done)
         return EpisodeScore(
             episode=int(records["episode"][0]) if steps else 0,
             total_score=total,
             total_steps=steps,
             average_score=total / steps if steps else 0.0,
-            tasks_completed=int(done),
-            crashes=int(records["crashed"].sum()) if steps else 0,
+            tasks_completed=done,
+            crashes=crashes,
             optimal_steps=self.optimal_episode_steps,
             step_scores=scores,
-            optimal_mask=optimal,
+            optimal_mask=optimal if masks else None,
             task_steps=task_steps,
             task_optimal=task_optimal,
             frontier_task=frontier,

@@ -222,14 +222,17 @@ def _after(forward_k, right_k, need_k, battery, k, y, x, sprays, used, action):
 
 @numba.njit(cache=True)
 def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x, sp, used,
-                act, scores, optimal, remaining):
+                act, scores, optimal, remaining, taken_only=False):
     """`score_steps` into preallocated outputs (int16 E, uint8 Π* mask, int64 C*), at
     the learner's speed: the seven C* lookups of a step (the state and its six successors)
-    are one loop over candidate states, on scalars."""
+    are one loop over candidate states, on scalars. `taken_only`: E and C* alone, from
+    two lookups (the state, and the one after the action taken); the mask then holds
+    only the taken action's bit."""
     n = len(act)
     n_tasks = len(forward)
     top = battery - reserve
     for i in range(n):
+        taken = np.int64(act[i])
         k0 = np.int64(k[i])
         y0 = np.int64(y[i])
         x0 = np.int64(x[i])
@@ -247,7 +250,7 @@ def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x
                 a = c - 1
                 if c == 0:
                     ck, cy, cx, cs, cu = k0, y0, x0, s0, u0
-                elif insufficient and a != 5:
+                elif (insufficient and a != 5) or (taken_only and a != taken):
                     continue
                 else:
                     ck, cy, cx, cs, cu = _after(f0, r0, n0, battery, k0, y0, x0, s0, u0, a)
@@ -268,10 +271,23 @@ def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x
                     mask |= 1 << a
         remaining[i] = here
         optimal[i] = mask
-        a = act[i]
+        a = taken
         if mask & (1 << a):
             scores[i] = OPTIMAL_SCORE
         elif insufficient and a != 5:
             scores[i] = IMPOSSIBLE_SCORE
         else:
             scores[i] = WRONG_SCORE
+
+
+@numba.njit(cache=True)
+def tally_tasks(task, completed, crashed, counts):
+    """One pass over an episode's columns (strided record fields as they come): steps per
+    task index into `counts`; returns (tasks completed, crashes)."""
+    done = 0
+    crashes = 0
+    for i in range(len(task)):
+        counts[task[i]] += 1
+        done += completed[i] != 0
+        crashes += crashed[i] != 0
+    return done, crashes

@@ -164,7 +164,14 @@ class LearnerState:
 
 
 def _grow(array: np.ndarray, size: int) -> np.ndarray:
+    """A copy with room for `size` rows; the new rows -1 (1-D int arrays) or 0. Each byte
+    is written once (zeros come from calloc, so untouched pages cost nothing)."""
     fill = -1 if array.dtype in (np.int32, np.int8) and array.ndim == 1 else 0
-    out = np.full((size, *array.shape[1:]), fill, dtype=array.dtype)
+    shape = (size, *array.shape[1:])
+    if fill:
+        out = np.empty(shape, dtype=array.dtype)
+        out[len(array):] = fill
+    else:
+        out = np.zeros(shape, dtype=array.dtype)
     out[: len(array)] = array
     return out

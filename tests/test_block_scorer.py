@@ -42,6 +42,13 @@ def assert_same(scorer: Scorer, records, plain: bool = True) -> None:
         for name, mine, theirs in zip(("E", "mask", "C*"), got,
                                       reference_scores(scorer.tables, records)):
             np.testing.assert_array_equal(mine, theirs, err_msg=name)
+    # the training loop's lean scoring: the same E and C* from two lookups a step, and
+    # of the mask only the taken action's bit
+    lean = scorer.score_columns(records, masks=False)
+    np.testing.assert_array_equal(lean[0], got[0], err_msg="lean E")
+    np.testing.assert_array_equal(lean[2], got[2], err_msg="lean C*")
+    taken = 1 << np.asarray(records["action"]).astype(np.int64)
+    np.testing.assert_array_equal(lean[1], got[1] & taken, err_msg="lean mask")
 
 
 @pytest.mark.parametrize("algo", ["q", "asm", "asm-bootstrap"])
@@ -107,3 +114,20 @@ def test_an_empty_block_scores_nothing():
     scorer = Scorer.for_dataset(make_learner(short_battery_config()).dataset)
     scores, optimal, remaining = scorer.score_columns(empty_records(0))
     assert len(scores) == len(optimal) == len(remaining) == 0
+
+
+def test_an_episode_scored_without_masks_has_the_same_totals():
+    config = short_battery_config(**{"learner.algo": "asm-bootstrap", "episodes": 4})
+    learner = make_learner(config)
+    scorer = Scorer.for_dataset(learner.dataset)
+    for _ in range(4):
+        records = learner.run_episode().records
+        full, lean = scorer.score_episode(records), scorer.score_episode(records, masks=False)
+        assert lean.optimal_mask is None and full.optimal_mask is not None
+        for name in ("total_score", "total_steps", "tasks_completed", "crashes",
+                     "frontier_task"):
+            assert getattr(lean, name) == getattr(full, name), name
+        np.testing.assert_array_equal(lean.task_steps, full.task_steps)
+        assert full.tasks_completed == int(records["completed"].sum())
+        assert full.crashes == int(records["crashed"].sum())
+        assert full.task_steps.sum() == len(records)

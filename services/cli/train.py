@@ -35,7 +35,7 @@ def cmd_train(args) -> int:
         raise UsageError(str(exc)) from None
     scorer = Scorer.for_dataset(trainer.dataset)
     trainer.prepare()  # the compiled code loaded (or compiled) before the clock starts
-    scorer.score_columns(empty_records(0))
+    scorer.score_episode(empty_records(0), masks=False)  # and the scorer's
     episodes = []
     total_steps = 0
     started = time.perf_counter()
@@ -52,7 +52,7 @@ def cmd_train(args) -> int:
     try:
         for _ in range(config.episodes):
             result = trainer.run_episode(copy_records=False)
-            scored = scorer.score_episode(result.records)
+            scored = scorer.score_episode(result.records, masks=False)
             row = scored.as_dict() | {"greedy": False,
                                       "history_nodes": result.summary.history_nodes}
             episodes.append(row)
@@ -88,7 +88,7 @@ def cmd_train(args) -> int:
 def _greedy_row(trainer, scorer) -> dict:
     """A frozen greedy episode after the learning episodes so far, judged as SPEC §3 says."""
     result = trainer.run_episode(greedy=True)
-    scored = scorer.score_episode(result.records)
+    scored = scorer.score_episode(result.records, masks=False)
     return scored.as_dict(per_task=True) | {"greedy": True, "stopped": result.summary.stopped,
                                             "history_nodes": result.summary.history_nodes}
 
