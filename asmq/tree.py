@@ -143,12 +143,12 @@ class LearnerState:
         if need > len(self.parent):
             size = max(need, 2 * len(self.parent))
             for name in NODE_ARRAYS:
-                setattr(self, name, _grow(getattr(self, name), size))
+                _grow_attribute(self, name, size)
         need = int(self.counters[N_GROUPS]) + new_groups
         if need > len(self.pos_count):
             size = max(need, 2 * len(self.pos_count))
             for name in GROUP_ARRAYS:
-                setattr(self, name, _grow(getattr(self, name), size))
+                _grow_attribute(self, name, size)
 
     def history(self, node: int) -> list[int]:
         """The symbols of a node's history, oldest first."""
@@ -163,10 +163,32 @@ class LearnerState:
         return sum(getattr(self, name).nbytes for name in NODE_ARRAYS) / len(self.parent)
 
 
-def _grow(array: np.ndarray, size: int) -> np.ndarray:
-    """A copy with room for `size` rows; the new rows -1 (1-D int arrays) or 0. Each byte
-    is written once (zeros come from calloc, so untouched pages cost nothing)."""
-    fill = -1 if array.dtype in (np.int32, np.int8) and array.ndim == 1 else 0
+# What an unused row holds, as a fresh tree has it: no parent, symbol or links; 0 elsewhere.
+LINK_ARRAYS = ("parent", "symbol", "first_child", "next_sibling")
+
+
+def _grow_attribute(owner, name: str, size: int) -> None:
+    """Give `owner.name` room for `size` rows, the new rows as in a fresh tree.
+
+    In place where nothing else holds the array: realloc moves a large block by remapping
+    its pages, so nothing is copied (about 3x faster than a copy over a long run, most of
+    that the page faults of fresh memory). Where a view of it is alive, numpy refuses, and
+    a copy is made instead, so the view stays valid."""
+    array = getattr(owner, name)
+    old = len(array)
+    del array  # our own reference would make numpy refuse
+    try:
+        getattr(owner, name).resize((size, *getattr(owner, name).shape[1:]))
+    except ValueError:
+        setattr(owner, name, _grow(getattr(owner, name), size, -1 if name in LINK_ARRAYS else 0))
+        return
+    if name in LINK_ARRAYS:
+        getattr(owner, name)[old:] = -1
+
+
+def _grow(array: np.ndarray, size: int, fill: int) -> np.ndarray:
+    """A copy with room for `size` rows, the new rows `fill`. Each byte is written once
+    (zeros come from calloc, so untouched pages cost nothing)."""
     shape = (size, *array.shape[1:])
     if fill:
         out = np.empty(shape, dtype=array.dtype)

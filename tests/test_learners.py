@@ -166,3 +166,29 @@ def test_blocks_join_up_to_the_whole_episode():
     blocks.finish_episode()
     assert max(len(p) for p in parts) == 97
     assert_same_records(np.concatenate(parts), expected)
+
+
+def test_the_tree_grows_in_place_and_keeps_what_others_hold():
+    """Growth keeps every value, fills new rows as a fresh tree has them (-1 for the node
+    links, 0 elsewhere), and never frees memory that a live view still reads."""
+    from asmq.tree import NODE_ARRAYS, LearnerState
+
+    state = LearnerState(n_tasks=3, battery_actions=20, capacity=8)
+    state.parent[:4] = [-1, 0, 1, 2]
+    state.q[:4] = np.arange(24, dtype=np.float32).reshape(4, 6)
+    state.counters[0] = 4
+    before = {name: getattr(state, name)[:4].copy() for name in NODE_ARRAYS}
+    view = state.q[:4]  # held across a growth: must stay valid
+    state.ensure_room(100, 0)
+    fresh = LearnerState(n_tasks=3, battery_actions=20, capacity=104)
+    for name in NODE_ARRAYS:
+        grown = getattr(state, name)
+        assert len(grown) == 104, name
+        np.testing.assert_array_equal(grown[:4], before[name], err_msg=name)
+        np.testing.assert_array_equal(grown[4:], getattr(fresh, name)[4:104], err_msg=name)
+    np.testing.assert_array_equal(view, before["q"])
+    del view
+    q = id(state.q)
+    state.ensure_room(1000, 0)  # nothing holds it now: in place
+    assert id(state.q) == q and len(state.q) == 1004
+    np.testing.assert_array_equal(state.q[:4], before["q"])
