@@ -9,8 +9,8 @@ import numpy as np
 from asmq.config import build_config
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import (
-    decode_eval_block,
     _decode_fast,
+    decode_eval_block,
     decode_step_block,
     encode_eval_block,
     encode_step_block,
