@@ -220,12 +220,12 @@ def _after(forward_k, right_k, need_k, battery, k, y, x, sprays, used, action):
     return k, y, x, sprays, used
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)  # no reference counting: c_star's array arguments
 def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x, sp, used,
                 act, scores, optimal, remaining, taken_only=False):
     """`score_steps` into preallocated outputs (int16 E, uint8 Π* mask, int64 C*), at
     the learner's speed: the seven C* lookups of a step (the state and its six successors)
-    are one loop over candidate states, on scalars. `taken_only`: E and C* alone, from
+    are one loop over candidate states (`c_star` each). `taken_only`: E and C* alone, from
     two lookups (the state, and the one after the action taken); the mask then holds
     only the taken action's bit."""
     n = len(act)
@@ -254,17 +254,7 @@ def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x
                     continue
                 else:
                     ck, cy, cx, cs, cu = _after(f0, r0, n0, battery, k0, y0, x0, s0, u0, a)
-                value = np.int64(0)
-                if ck < n_tasks:
-                    left = need[ck] - cs
-                    d = abs(cy - forward[ck]) + abs(cx - right[ck])
-                    value = 1 + fresh[ck, left]
-                    if cu + d <= top:
-                        straight = d + at_field[ck, left, cu + d]
-                        if straight < value:
-                            value = straight
-                    if value > INF:
-                        value = INF
+                value = c_star(at_field, fresh, forward, right, need, top, ck, cy, cx, cs, cu)
                 if c == 0:
                     here = value
                 elif 1 + value == here:
