@@ -88,22 +88,17 @@ class Scorer:
             dtype=np.int64,
         )
 
-    def per_task(self, records: np.ndarray) -> tuple[np.ndarray, np.ndarray, int | None]:
-        """(steps per task reached, C*_k of those tasks, the frontier task or None)."""
-        counts, done, _ = self._tally(records)
-        return self.judge_tasks(counts, done)
-
-    def _tally(self, records: np.ndarray) -> tuple[np.ndarray, int, int]:
-        """(steps per task index, tasks completed, crashes), in one compiled pass."""
-        counts = np.zeros(len(self.task_optimal), dtype=np.int64)
-        done, crashes = tally_tasks(records["task"], records["completed"], records["crashed"],
+    def tally(self, columns, counts: np.ndarray) -> tuple[int, int]:
+        """Add the steps per task index of some steps (the columns task, completed and
+        crashed: step records, or a block's) into `counts`, in one compiled pass; returns
+        their (tasks completed, crashes). Summed over an episode's blocks, `counts` is what
+        `judge_tasks` takes."""
+        done, crashes = tally_tasks(columns["task"], columns["completed"], columns["crashed"],
                                     counts)
-        return counts, int(done), int(crashes)
+        return int(done), int(crashes)
 
-    def task_counts(self, tasks) -> np.ndarray:
-        """Steps per task index (all tasks) from a column of task indices: summed over the
-        blocks of an episode, they give `judge_tasks` what it needs."""
-        return np.bincount(np.asarray(tasks, dtype=np.int64), minlength=len(self.task_optimal))
+    def new_counts(self) -> np.ndarray:
+        return np.zeros(len(self.task_optimal), dtype=np.int64)
 
     def judge_tasks(self, counts: np.ndarray, done: int) -> tuple[np.ndarray, np.ndarray,
                                                                  int | None]:
@@ -155,7 +150,8 @@ class Scorer:
             raise ValueError("score_episode takes the records of one episode")
         scores, optimal, _ = self.score_columns(records, masks)
         total = int(scores.sum(dtype=np.int64))
-        counts, done, crashes = self._tally(records)
+        counts = self.new_counts()
+        done, crashes = self.tally(records, counts)
         task_steps, task_optimal, frontier = self.judge_tasks(counts, done)
         return EpisodeScore(
             episode=int(records["episode"][0]) if steps else 0,

@@ -51,12 +51,12 @@ PUT_WAIT_S = 0.2  # the callback's wait on a full queue between looks at `closin
 class EpisodeTally:
     """Running totals of one episode's scores."""
 
-    def __init__(self, n_tasks: int):
+    def __init__(self, task_steps: np.ndarray):
         self.score = 0
         self.steps = 0
         self.tasks = 0
         self.crashes = 0
-        self.task_steps = np.zeros(n_tasks, dtype=np.int64)  # steps per task index
+        self.task_steps = task_steps  # steps per task index (Scorer.tally)
 
 
 class Evaluator:
@@ -77,7 +77,8 @@ class Evaluator:
 
     def score_block(self, msg: pb.StepBlock) -> None:
         """Score one checked block (see `intake.Intake`)."""
-        columns = {name: np.asarray(getattr(msg, name)) for name in SCORED_COLUMNS}
+        columns = {name: np.asarray(getattr(msg, name))
+                   for name in (*SCORED_COLUMNS, "completed", "crashed")}
         scores, optimal, remaining = self.scorer.score_columns(columns)
         self.pub_steps.put(encode_eval_block(msg.seq, msg.episode, msg.greedy, msg.first_step,
                                              scores, optimal, remaining, msg.first_unix_ns,
@@ -85,12 +86,12 @@ class Evaluator:
         tally = self.tallies.get((msg.episode, msg.greedy))
         if tally is None:
             tally = self.tallies[(msg.episode, msg.greedy)] = EpisodeTally(
-                len(self.scorer.task_optimal))
+                self.scorer.new_counts())
         tally.score += int(scores.sum())
         tally.steps += len(scores)
-        tally.task_steps += self.scorer.task_counts(columns["task"])
-        tally.tasks += int(np.count_nonzero(msg.completed))
-        tally.crashes += int(np.count_nonzero(msg.crashed))
+        done, crashes = self.scorer.tally(columns, tally.task_steps)
+        tally.tasks += done
+        tally.crashes += crashes
         self.blocks += 1
         self.steps += len(scores)
         if msg.episode_done:
