@@ -175,15 +175,16 @@ def _grow_attribute(owner, name: str, size: int) -> None:
     that the page faults of fresh memory). Where a view of it is alive, numpy refuses, and
     a copy is made instead, so the view stays valid."""
     array = getattr(owner, name)
-    old = len(array)
+    old, shape = len(array), (size, *array.shape[1:])
+    fill = -1 if name in LINK_ARRAYS else 0
     del array  # our own reference would make numpy refuse
     try:
-        getattr(owner, name).resize((size, *getattr(owner, name).shape[1:]))
+        getattr(owner, name).resize(shape)  # the new rows come zeroed
     except ValueError:
-        setattr(owner, name, _grow(getattr(owner, name), size, -1 if name in LINK_ARRAYS else 0))
+        setattr(owner, name, _grow(getattr(owner, name), size, fill))
         return
-    if name in LINK_ARRAYS:
-        getattr(owner, name)[old:] = -1
+    if fill:
+        getattr(owner, name)[old:] = fill
 
 
 def _grow(array: np.ndarray, size: int, fill: int) -> np.ndarray:
