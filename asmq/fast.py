@@ -278,9 +278,6 @@ def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, ma
     s, hlen, e, v, h, t = ep[NODE], ep[HLEN], ep[KE], ep[KV], ep[KH], ep[KT]
     n = 0
     while n < limit and ep[STEPS] < max_steps and k < n_tasks:
-        if not learn and task_budget > 0 and ep[TASK_STEPS] >= task_budget:
-            ep[STOPPED] = 1
-            break
         r = rec[n]
         guided = is_guided(q, s)
         tabled = algo != Q_LEARNING and not guided
@@ -388,11 +385,13 @@ def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, ma
         ep[TASK_STEPS] = 0 if completed else ep[TASK_STEPS] + 1
         s = nxt
         n += 1
-    # A block that fills up exactly as the budget runs out ends the episode too: a next call
-    # would stop at once, and an empty last block is not a block (the trainer publishes it).
-    if (not learn and task_budget > 0 and ep[TASK_STEPS] >= task_budget
-            and ep[STEPS] < max_steps and k < n_tasks):
-        ep[STOPPED] = 1
+        # Stopped by the step that spends the budget (the step cap, reached at once, wins),
+        # so the block it ends is the episode's last, even a full one: a check before the
+        # next step would give an empty block, which the trainer would publish.
+        if (not learn and task_budget > 0 and ep[TASK_STEPS] >= task_budget
+                and ep[STEPS] < max_steps):
+            ep[STOPPED] = 1
+            break
     ep[K], ep[Y], ep[X], ep[SPRAYS], ep[USED] = k, y, x, sprays, used
     ep[NODE], ep[HLEN], ep[KE], ep[KV], ep[KH], ep[KT] = s, hlen, e, v, h, t
     return n
