@@ -9,17 +9,19 @@ ordinary `asmq.v1.StepBlock` that any protobuf reader (Foxglove, Rerun, ours) pa
 
 Decoding is the same idea backwards, and this module holds the one wire decoder of the
 project: `decode_step_block` reads the columns straight off the wire (`Wire`: floats as raw
-little-endian float32, bools one byte each, integers packed varints, decoded vectorised)
-into `STEP_DTYPE` records, column by column from the field table `asmq.records.STEP_FIELDS`.
-Anything unexpected (an unpacked or repeated column, a bad length) falls back to the
-protobuf library, which also gives the error for a message that does not decode.
+little-endian float32; the packed varint and bool columns by one compiled pass, `unpack_varints`,
+straight into the bytes of `STEP_DTYPE` records, from the field table
+`asmq.records.STEP_FIELDS`). A value that its record field cannot hold (a uint32 task
+of 70,000 in an int16) is an error, never a silent wrap. Anything unexpected (an unpacked
+or repeated column, a bad length) falls back to the protobuf library, which also gives the
+error for a message that does not decode.
 """
 
 from __future__ import annotations
 
+import functools
 import sys
 import threading
-from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -27,6 +29,7 @@ import numpy as np
 import asmq.jit  # noqa: F401  (a note on stderr when something compiles)
 from asmq.records import STEP_DTYPE, STEP_FIELDS, VARINT_FIELDS
 from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.wire import BlockHeader, Wire, put_uvarint, unpack_varints
 
 # The integer and bool columns, as packed varints (a packed bool is one byte 0/1, the same
 # as a varint), from the one field table of the step record.
@@ -160,21 +163,6 @@ def _table_bits(records: np.ndarray, name: str) -> np.ndarray:
     return np.ascontiguousarray(records[name]).view(np.uint32)
 
 
-_U7 = np.uint64(7)
-_U127 = np.uint64(0x7F)
-_U128 = np.uint64(0x80)
-
-
-@numba.njit(cache=True, inline="always")
-def _put_uvarint(out, pos, u):
-    while u >= _U128:
-        out[pos] = np.uint8((u & _U127) | _U128)
-        u >>= _U7
-        pos += 1
-    out[pos] = np.uint8(u)
-    return pos + 1
-
-
 @numba.njit(cache=True, inline="always")
 def _length_prefix(out, start, end, reserved):
     """Turn out[start + reserved : end] (a field's body, written after `reserved` spare
@@ -186,7 +174,7 @@ def _length_prefix(out, start, end, reserved):
     if n_len != reserved:  # move the body down (forward: the ranges overlap)
         for j in range(size):
             out[start + n_len + j] = out[start + reserved + j]
-    _put_uvarint(out, start, np.uint64(size))
+    put_uvarint(out, start, np.uint64(size))
     return start + n_len + size
 
 
@@ -215,7 +203,7 @@ def _columns(columns, numbers, zigzag, q, t1, t2, float_numbers, out, pos):
     while (n * 10) >> (7 * reserved):
         reserved += 1
     for c in range(n_cols):
-        pos = _put_uvarint(out, pos, np.uint64(numbers[c] << 3 | 2))
+        pos = put_uvarint(out, pos, np.uint64(numbers[c] << 3 | 2))
         start = pos
         pos += reserved
         zz = zigzag[c]
@@ -227,15 +215,15 @@ def _columns(columns, numbers, zigzag, q, t1, t2, float_numbers, out, pos):
                 out[pos] = np.uint8(v)
                 pos += 1
             else:
-                pos = _put_uvarint(out, pos, np.uint64(v))
+                pos = put_uvarint(out, pos, np.uint64(v))
         pos = _length_prefix(out, start, pos, reserved)
-    pos = _put_uvarint(out, pos, np.uint64(float_numbers[0] << 3 | 2))
-    pos = _put_uvarint(out, pos, np.uint64(24 * n))
+    pos = put_uvarint(out, pos, np.uint64(float_numbers[0] << 3 | 2))
+    pos = put_uvarint(out, pos, np.uint64(24 * n))
     for i in range(n):
         pos = _put_floats(out, pos, q, i)
     # tabled: t1[0] is not NaN (not: an exponent of all ones and a mantissa that is not 0)
-    pos = _put_uvarint(out, pos, np.uint64(float_numbers[1] << 3 | 2))
-    pos = _put_uvarint(out, pos, np.uint64(n))
+    pos = put_uvarint(out, pos, np.uint64(float_numbers[1] << 3 | 2))
+    pos = put_uvarint(out, pos, np.uint64(n))
     flags = pos
     n_tabled = 0
     for i in range(n):
@@ -247,123 +235,12 @@ def _columns(columns, numbers, zigzag, q, t1, t2, float_numbers, out, pos):
     if n_tabled:
         for f in range(2):
             table = t1 if f == 0 else t2
-            pos = _put_uvarint(out, pos, np.uint64(float_numbers[2 + f] << 3 | 2))
-            pos = _put_uvarint(out, pos, np.uint64(24 * n_tabled))
+            pos = put_uvarint(out, pos, np.uint64(float_numbers[2 + f] << 3 | 2))
+            pos = put_uvarint(out, pos, np.uint64(24 * n_tabled))
             for i in range(n):
                 if out[flags + i]:
                     pos = _put_floats(out, pos, table, i)
     return pos
-
-
-class BlockHeader(NamedTuple):
-    """The scalar fields of a StepBlock (or an EvalStepBlock: `episode_done` False)."""
-
-    seq: int
-    episode: int
-    greedy: bool
-    first_step: int
-    steps: int
-    episode_done: bool = False
-    first_unix_ns: int = 0  # run clock: the trainer started the block's first step
-    last_unix_ns: int = 0  # ... and finished the block
-
-
-# -- the wire decoder --------------------------------------------------------------------
-
-
-def _read_varint(data: bytes, pos: int, end: int) -> tuple[int, int]:
-    value = shift = 0
-    while True:
-        if pos >= end or shift > 63:
-            raise ValueError("truncated varint")
-        b = data[pos]
-        pos += 1
-        value |= (b & 0x7F) << shift
-        if b < 0x80:
-            return value, pos
-        shift += 7
-
-
-def packed_varints(raw: np.ndarray, n: int, zigzag: bool = False) -> np.ndarray:
-    """The n packed varints in `raw` (uint8) as int64, vectorised."""
-    if len(raw) == n:  # every value fits one byte (the usual case)
-        if n and raw.max() >= 0x80:
-            raise ValueError("bad varints")
-        u = raw.astype(np.uint64)
-    else:
-        ends = np.flatnonzero(raw < 0x80)
-        if len(ends) != n or n == 0 or ends[-1] != len(raw) - 1:
-            raise ValueError("bad varints")
-        starts = np.empty(n, dtype=np.int64)
-        starts[0] = 0
-        starts[1:] = ends[:-1] + 1
-        lengths = ends - starts + 1
-        if lengths.max() > 10:
-            raise ValueError("bad varints")
-        within = np.arange(len(raw)) - np.repeat(starts, lengths)
-        parts = (raw & 0x7F).astype(np.uint64) << (7 * within).astype(np.uint64)
-        u = np.add.reduceat(parts, starts)  # disjoint bits: the sum is their OR
-    if zigzag:
-        return (u >> np.uint64(1)).view(np.int64) ^ -(u & np.uint64(1)).view(np.int64)
-    # (a negative int32 is written as 64-bit two's complement: the int64 view is right)
-    return u.view(np.int64)
-
-
-class Wire:
-    """One message's top-level fields, read off the wire: varint scalars by number, and
-    where each length-delimited field lies. ValueError for anything it does not expect
-    (the caller then lets protobuf decode the message)."""
-
-    __slots__ = ("buf", "scalars", "fields")
-
-    def __init__(self, data: bytes):
-        self.buf = np.frombuffer(data, dtype=np.uint8)
-        self.scalars: dict[int, int] = {}
-        self.fields: dict[int, tuple[int, int]] = {}
-        pos, end = 0, len(data)
-        while pos < end:
-            tag = data[pos]  # one byte for the fields up to 15, the usual case
-            if tag < 0x80:
-                pos += 1
-            else:
-                tag, pos = _read_varint(data, pos, end)
-            number, wire = tag >> 3, tag & 7
-            if number in self.scalars or number in self.fields:
-                raise ValueError("a field occurs twice")
-            if wire == 0:
-                self.scalars[number], pos = _read_varint(data, pos, end)
-            elif wire == 2:
-                length, pos = _read_varint(data, pos, end)
-                if pos + length > end:
-                    raise ValueError("truncated field")
-                self.fields[number] = (pos, length)
-                pos += length
-            else:  # an unpacked float column, or something this reader does not know
-                raise ValueError("unexpected wire type")
-
-    def ints(self, number: int, n: int, zigzag: bool = False) -> np.ndarray:
-        return packed_varints(self.raw(number, None, n), n, zigzag)
-
-    def bools(self, number: int, n: int) -> np.ndarray:
-        raw = self.raw(number, n, n)
-        if n and raw.max() > 1:
-            raise ValueError(f"field {number} is not packed bools")
-        return raw.view(bool)
-
-    def floats(self, number: int, n: int) -> np.ndarray:
-        """A read-only float32 view of the message's bytes."""
-        return self.raw(number, 4 * n, n).view("<f4")
-
-    def raw(self, number: int, size: int | None, n: int) -> np.ndarray:
-        where = self.fields.get(number)
-        if where is None:
-            if n:
-                raise ValueError(f"field {number} missing")
-            return np.zeros(0, dtype=np.uint8)
-        start, length = where
-        if size is not None and length != size:
-            raise ValueError(f"field {number} holds {length} bytes, not {size}")
-        return self.buf[start : start + length]
 
 
 # (record field, field number, kind) of every StepBlock column, from the field table
@@ -384,38 +261,81 @@ def _header(scalars: dict[int, int], numbers: dict[str, int]) -> BlockHeader:
                        get(numbers.get("last_unix_ns", -1), 0))
 
 
-def _fill_records(header: BlockHeader) -> np.ndarray:
+def _fill_records(header: BlockHeader, dtype: np.dtype = STEP_DTYPE) -> np.ndarray:
     n = header.steps
-    records = np.zeros(n, dtype=STEP_DTYPE)
-    records["episode"] = header.episode
-    records["step"] = np.arange(header.first_step, header.first_step + n)
+    records = np.zeros(n, dtype=dtype)
+    if "episode" in dtype.names:
+        records["episode"] = header.episode
+        records["step"] = np.arange(header.first_step, header.first_step + n)
     return records
 
 
-def _decode_fast(payload: bytes, fields=None) -> tuple[BlockHeader, np.ndarray]:
+def _decode_fast(payload: bytes, fields=None,
+                 dtype: np.dtype = STEP_DTYPE) -> tuple[BlockHeader, np.ndarray]:
+    """Every column checked (its count, its varints, its values' range); the ones in
+    `fields` (all: None) and in `dtype` written into records of `dtype`."""
     w = Wire(payload)
     header = _header(w.scalars, _HEADER)
     n = header.steps
-    records = _fill_records(header)
+    w.raw(_FIELD_NUMBER["q"], 24 * n, n)  # steps that are there, before room is made
+    records = _fill_records(header, dtype)
     tabled = w.bools(_TABLED, n)
     k = int(tabled.sum())
-    for name, number, wire, width in _STEP_WIRE:
-        if fields is not None and name not in fields:
+    kept = None if fields is None else frozenset(fields)
+    names, numbers, zigzag, low, high, offsets, widths = _varint_columns(kept, dtype)
+    where = [w.fields.get(number, (0, 0)) for number in numbers]
+    if n and any(size == 0 for _, size in where):
+        raise ValueError("a column is missing")
+    bad = unpack_varints(w.buf, np.array([p for p, _ in where], dtype=np.int64),
+                  np.array([size for _, size in where], dtype=np.int64), zigzag, low, high,
+                  records.view(np.uint8).reshape(n, dtype.itemsize), offsets, widths)
+    if bad >= 0:
+        raise ValueError(f"column {names[bad]} does not hold {n} values in range")
+    for name, number, width in _FLOAT_WIRE:
+        rows = n if name == "q" else k  # t1, t2: only the tabled steps
+        values = w.floats(number, width * rows).reshape(rows, width)
+        if (kept is not None and name not in kept) or name not in dtype.names:
             continue
-        if wire == "bool":
-            records[name] = w.bools(number, n)
-        elif wire in ("int32", "uint32", "enum", "sint32"):
-            records[name] = w.ints(number, n, zigzag=wire == "sint32")
-        elif wire == "float":
-            records[name] = w.floats(number, width * n).reshape(n, width)
-        elif wire == "tabled-float":
-            values = w.floats(number, width * k).reshape(k, width)
+        if rows == n:
+            records[name] = values
+        else:
             column = records[name]
             column[:] = np.nan
-            column[tabled] = values
-        else:
-            raise ValueError(f"unknown wire kind {wire}")
+            if rows:
+                column[tabled] = values
     return header, records
+
+
+@functools.cache
+def _varint_columns(fields: frozenset | None, dtype: np.dtype) -> tuple:
+    """What `unpack_varints` needs to know of every varint and bool column: names, field
+    numbers, zigzag, the values allowed, and where it goes in a record of `dtype` (width
+    0: checked, not kept, for the columns outside `fields` or `dtype`)."""
+    kept = [fields is None or f.name in fields for f in VARINT_FIELDS]
+    kept = [keep and f.name in dtype.names for keep, f in zip(kept, VARINT_FIELDS)]
+    ranges = [_value_range(f) for f in VARINT_FIELDS]
+    return ([f.name for f in VARINT_FIELDS], [_FIELD_NUMBER[f.name] for f in VARINT_FIELDS],
+            np.array([f.wire == "sint32" for f in VARINT_FIELDS]),
+            np.array([low for low, _ in ranges], dtype=np.int64),
+            np.array([high for _, high in ranges], dtype=np.int64),
+            np.array([dtype.fields[f.name][1] if keep else 0
+                      for keep, f in zip(kept, VARINT_FIELDS)], dtype=np.int64),
+            np.array([dtype[f.name].itemsize if keep else 0
+                      for keep, f in zip(kept, VARINT_FIELDS)], dtype=np.int64))
+
+
+def _value_range(field) -> tuple[int, int]:
+    """The values a column may hold: its record dtype's (bools 0 or 1)."""
+    if field.wire == "bool":
+        return 0, 1
+    info = np.iinfo(field.dtype)
+    return int(info.min), int(info.max)
+
+
+_RANGES = {f.name: _value_range(f) for f in VARINT_FIELDS}
+# (name, field number, width) of the float columns
+_FLOAT_WIRE = tuple((f.name, _FIELD_NUMBER[f.name], f.width)
+                    for f in STEP_FIELDS if f.wire in ("float", "tabled-float"))
 
 
 def _decode_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
@@ -423,6 +343,9 @@ def _decode_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
     header = BlockHeader(msg.seq, msg.episode, msg.greedy, msg.first_step, msg.steps,
                          msg.episode_done, msg.first_unix_ns, msg.last_unix_ns)
     n = msg.steps
+    if len(msg.q) != 6 * n:  # steps that are there, before room is made
+        raise ValueError(f"step block {msg.seq}: column q has {len(msg.q)} values, "
+                         f"expected {6 * n}")
     records = _fill_records(header)
     tabled = np.array(msg.tabled, dtype=bool)
     if len(tabled) != n:
@@ -437,6 +360,11 @@ def _decode_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
                              f"expected {rows * width}")
         if width > 1:
             values = values.astype(np.float32).reshape(rows, width)
+        elif len(values) and name in _RANGES:
+            low, high = _RANGES[name]
+            if values.min() < low or values.max() > high:
+                raise ValueError(f"step block {msg.seq}: column {name} holds values out of "
+                                 f"range {low}..{high}")
         if wire == "tabled-float":
             records[name] = np.nan
             records[name][tabled] = values
@@ -447,12 +375,40 @@ def _decode_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
 
 def decode_step_block(payload: bytes, fields=None) -> tuple[BlockHeader, np.ndarray]:
     """The block's header and its steps as `STEP_DTYPE` records (episode and step filled
-    in; t1/t2 NaN where no table was built). `fields`: decode only these columns (the
-    others stay zero). ValueError if it does not decode."""
+    in; t1/t2 NaN where no table was built). `fields`: keep only these columns (the
+    others stay zero; every column is checked all the same). ValueError if it does not
+    decode."""
     try:
         return _decode_fast(payload, fields)
     except ValueError:
         pass
+    return _decode_checked_protobuf(payload)
+
+
+def decode_step_columns(payload: bytes, names: tuple[str, ...]) -> tuple[BlockHeader,
+                                                                       np.ndarray]:
+    """As `decode_step_block`, every column checked, but only the columns `names` kept,
+    in records of their own dtype (`columns_dtype`): what a consumer that reads a few
+    columns needs (the evaluator, the recorder's checks), at a fraction of the cost."""
+    dtype = columns_dtype(names)
+    try:
+        return _decode_fast(payload, names, dtype)
+    except ValueError:
+        pass
+    header, full = _decode_checked_protobuf(payload)
+    records = np.zeros(len(full), dtype=dtype)
+    for name in names:
+        records[name] = full[name]
+    return header, records
+
+
+@functools.cache
+def columns_dtype(names: tuple[str, ...]) -> np.dtype:
+    """The step record's dtype cut to `names`, packed."""
+    return np.dtype([(name, STEP_DTYPE.fields[name][0]) for name in names])
+
+
+def _decode_checked_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
     try:
         return _decode_protobuf(payload)
     except ValueError:

@@ -193,3 +193,39 @@ def test_the_wire_decoder_matches_protobuf():
     assert len(empty) == 0 and head.seq == 1
     with pytest.raises(ValueError):
         decode_step_block(data[:-3])
+
+
+def test_a_value_that_does_not_fit_its_field_is_refused_not_wrapped():
+    """A uint32 on the wire that an int16 record field cannot hold (task 70,000 would
+    read as 4,464) is a ValueError from the wire decoder and from its protobuf fallback;
+    a bool byte of 2, from the wire decoder (protobuf reads it as true); a header that
+    claims steps the message does not carry, before any room is made for them."""
+    import pytest
+
+    from asmq.records import VARINT_FIELDS
+
+    def block(**columns):
+        m = pb.StepBlock(seq=1, steps=2)
+        for f in VARINT_FIELDS:
+            getattr(m, f.name).extend([0, 0])
+        m.q.extend([0.0] * 12)
+        m.tabled.extend([False, False])
+        for name, values in columns.items():
+            getattr(m, name)[:] = values
+        return m.SerializeToString()
+
+    _, records = _decode_fast(block(task=[3, 32767]))
+    assert records["task"].tolist() == [3, 32767]
+    for decode in (_decode_fast, decode_step_block):
+        with pytest.raises(ValueError, match="task"):
+            decode(block(task=[70_000, 0]))
+    guided = pb.StepBlock.DESCRIPTOR.fields_by_name["guided"].number
+    field = bytes([guided << 3 | 2, 2])  # tag, length: a packed bool column of two steps
+    two = block(guided=[True, True]).replace(field + b"\x01\x01", field + b"\x02\x01")
+    assert two != block(guided=[True, True])
+    with pytest.raises(ValueError, match="guided"):
+        _decode_fast(two)
+    huge = pb.StepBlock.FromString(block())
+    huge.steps = 2**32 - 1
+    with pytest.raises(ValueError):
+        decode_step_block(huge.SerializeToString())

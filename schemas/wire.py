@@ -1,0 +1,174 @@
+"""The protobuf wire format, read by hand: a message's top-level fields (`Wire`) and packed
+varint columns (`unpack_varints`, one compiled pass that checks each value as it goes).
+
+Why by hand: a step block is a few dozen packed columns of a thousand values each, and
+the protobuf library turns each value into a Python int before numpy sees it. Reading the
+bytes directly is several times faster, and `asmq.schemas.codec` falls back to protobuf
+for anything this reader does not expect, so nothing valid is refused.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+import asmq.jit  # noqa: F401  (a note on stderr when something compiles)
+
+U7 = np.uint64(7)
+U127 = np.uint64(0x7F)
+U128 = np.uint64(0x80)
+
+
+@numba.njit(cache=True, inline="always")
+def put_uvarint(out, pos, u):
+    """The varint of `u` (uint64) at out[pos:]; returns the position after it."""
+    while u >= U128:
+        out[pos] = np.uint8((u & U127) | U128)
+        u >>= U7
+        pos += 1
+    out[pos] = np.uint8(u)
+    return pos + 1
+
+
+class BlockHeader(NamedTuple):
+    """The scalar fields of a StepBlock (or an EvalStepBlock: `episode_done` False)."""
+
+    seq: int
+    episode: int
+    greedy: bool
+    first_step: int
+    steps: int
+    episode_done: bool = False
+    first_unix_ns: int = 0  # run clock: the trainer started the block's first step
+    last_unix_ns: int = 0  # ... and finished the block
+
+
+def read_varint(data: bytes, pos: int, end: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        if pos >= end or shift > 63:
+            raise ValueError("truncated varint")
+        b = data[pos]
+        pos += 1
+        value |= (b & 0x7F) << shift
+        if b < 0x80:
+            return value, pos
+        shift += 7
+
+
+def packed_varints(raw: np.ndarray, n: int, zigzag: bool = False) -> np.ndarray:
+    """The n packed varints in `raw` (uint8) as int64 (one compiled pass, `unpack_varints`)."""
+    out = np.empty(n, dtype=np.int64)
+    bad = unpack_varints(raw, _ZERO, np.array([len(raw)]), np.array([zigzag]), _INT64_LOW,
+                  _INT64_HIGH, out.view(np.uint8).reshape(n, 8), _ZERO, _EIGHT)
+    if bad >= 0:
+        raise ValueError("bad varints")
+    return out
+
+
+_ZERO, _EIGHT = np.zeros(1, dtype=np.int64), np.array([8])
+_INT64_LOW, _INT64_HIGH = np.array([np.iinfo(np.int64).min]), np.array([np.iinfo(np.int64).max])
+
+
+@numba.njit(cache=True)
+def unpack_varints(buf, starts, sizes, zigzag, low, high, rows, offsets, widths):
+    """Packed varint field c (buf[starts[c]:][:sizes[c]]) into bytes offsets[c] to
+    offsets[c] + widths[c] of each row of `rows` (uint8[n, row size]: a record array's
+    bytes; width 0: not kept), little-endian, for every c: exactly n well-formed varints (at most 10 bytes,
+    the last one ended), each within low[c]..high[c]. Returns the first column that
+    breaks this, or -1. (A negative int32 is written as 64-bit two's complement: its
+    int64 is right.)"""
+    n = rows.shape[0]
+    for c in range(len(starts)):
+        pos = starts[c]
+        end = pos + sizes[c]
+        off = offsets[c]
+        i = 0
+        while pos < end:
+            if i == n:
+                return c
+            u = np.uint64(buf[pos])
+            pos += 1
+            if u >= U128:  # more than one byte (most values are one)
+                u &= U127
+                shift = np.uint64(0)
+                while True:
+                    shift += U7
+                    if pos == end or shift > np.uint64(63):
+                        return c
+                    b = np.uint64(buf[pos])
+                    pos += 1
+                    u |= (b & U127) << shift
+                    if b < U128:
+                        break
+            if zigzag[c]:
+                v = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1))
+            else:
+                v = np.int64(u)
+            if v < low[c] or v > high[c]:
+                return c
+            for j in range(widths[c]):
+                rows[i, off + j] = np.uint8((v >> (8 * j)) & 0xFF)
+            i += 1
+        if i != n:
+            return c
+    return -1
+
+
+class Wire:
+    """One message's top-level fields, read off the wire: varint scalars by number, and
+    where each length-delimited field lies. ValueError for anything it does not expect
+    (the caller then lets protobuf decode the message)."""
+
+    __slots__ = ("buf", "scalars", "fields")
+
+    def __init__(self, data: bytes):
+        self.buf = np.frombuffer(data, dtype=np.uint8)
+        self.scalars: dict[int, int] = {}
+        self.fields: dict[int, tuple[int, int]] = {}
+        pos, end = 0, len(data)
+        while pos < end:
+            tag = data[pos]  # one byte for the fields up to 15, the usual case
+            if tag < 0x80:
+                pos += 1
+            else:
+                tag, pos = read_varint(data, pos, end)
+            number, wire = tag >> 3, tag & 7
+            if number in self.scalars or number in self.fields:
+                raise ValueError("a field occurs twice")
+            if wire == 0:
+                self.scalars[number], pos = read_varint(data, pos, end)
+            elif wire == 2:
+                length, pos = read_varint(data, pos, end)
+                if pos + length > end:
+                    raise ValueError("truncated field")
+                self.fields[number] = (pos, length)
+                pos += length
+            else:  # an unpacked float column, or something this reader does not know
+                raise ValueError("unexpected wire type")
+
+    def ints(self, number: int, n: int, zigzag: bool = False) -> np.ndarray:
+        return packed_varints(self.raw(number, None, n), n, zigzag)
+
+    def bools(self, number: int, n: int) -> np.ndarray:
+        raw = self.raw(number, n, n)
+        if n and raw.max() > 1:
+            raise ValueError(f"field {number} is not packed bools")
+        return raw.view(bool)
+
+    def floats(self, number: int, n: int) -> np.ndarray:
+        """A read-only float32 view of the message's bytes."""
+        return self.raw(number, 4 * n, n).view("<f4")
+
+    def raw(self, number: int, size: int | None, n: int) -> np.ndarray:
+        where = self.fields.get(number)
+        if where is None:
+            if n:
+                raise ValueError(f"field {number} missing")
+            return np.zeros(0, dtype=np.uint8)
+        start, length = where
+        if size is not None and length != size:
+            raise ValueError(f"field {number} holds {length} bytes, not {size}")
+        return self.buf[start : start + length]
