@@ -133,8 +133,12 @@ class Scorer:
         scores = np.empty(n, dtype=np.int16)
         optimal = np.empty(n, dtype=np.uint8)
         remaining = np.empty(n, dtype=np.int64)
-        score_block(t.at_field, t.fresh, t.forward, t.right, t.need, t.battery, t.reserve,
-                    *physical, scores, optimal, remaining, not masks)
+        bad = score_block(t.at_field, t.fresh, t.forward, t.right, t.need, t.battery,
+                          t.reserve, *physical, scores, optimal, remaining, not masks)
+        if bad >= 0:
+            state = ", ".join(f"{name} {int(column[bad])}"
+                              for name, column in zip(SCORED_COLUMNS, physical))
+            raise ValueError(f"step {bad} of the block cannot happen in this world ({state})")
         return scores, optimal, remaining
 
     def score_records(self, records: np.ndarray):

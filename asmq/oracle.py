@@ -220,6 +220,28 @@ def _after(forward_k, right_k, need_k, battery, k, y, x, sprays, used, action):
     return k, y, x, sprays, used
 
 
+@numba.njit(cache=True, inline="always")
+def impossible(need, battery, reach, k, y, x, sprays, used, action) -> bool:
+    """No step of this world starts in this state or takes this action: a task past the
+    last (k = len(need): all done), sprays not short of the task's need, energy used not
+    short of the battery, a position off 0..reach, an action that is not one of the six."""
+    if k < 0 or k > len(need) or y < 0 or x < 0 or y > reach or x > reach:
+        return True
+    if sprays < 0 or used < 0 or used >= battery or action < 0 or action > 5:
+        return True
+    return k < len(need) and sprays >= need[k]
+
+
+@numba.njit(cache=True)
+def first_impossible(need, battery, reach, k, y, x, sprays, used, action):
+    """The first step of these columns that `impossible` rules out, or -1."""
+    for i in range(len(action)):
+        if impossible(need, battery, reach, np.int64(k[i]), np.int64(y[i]), np.int64(x[i]),
+                      np.int64(sprays[i]), np.int64(used[i]), np.int64(action[i])):
+            return i
+    return -1
+
+
 @numba.njit(cache=True, _nrt=False)  # no reference counting: c_star's array arguments
 def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x, sp, used,
                 act, scores, optimal, remaining, taken_only=False):
@@ -227,7 +249,9 @@ def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x
     the learner's speed: the seven C* lookups of a step (the state and its six successors)
     are one loop over candidate states (`c_star` each). `taken_only`: E and C* alone, from
     two lookups (the state, and the one after the action taken); the mask then holds
-    only the taken action's bit."""
+    only the taken action's bit. Returns -1, or the first step whose state or action no
+    step of this world can have (nothing is scored from it on: the lookups would leave
+    the tables)."""
     n = len(act)
     n_tasks = len(forward)
     top = battery - reserve
@@ -238,6 +262,8 @@ def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x
         x0 = np.int64(x[i])
         s0 = np.int64(sp[i])
         u0 = np.int64(used[i])
+        if impossible(need, battery, INF, k0, y0, x0, s0, u0, taken):
+            return i
         insufficient = battery - u0 <= reserve
         here = np.int64(0)
         mask = 0
@@ -268,6 +294,7 @@ def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x
             scores[i] = IMPOSSIBLE_SCORE
         else:
             scores[i] = WRONG_SCORE
+    return -1
 
 
 @numba.njit(cache=True)

@@ -3,7 +3,9 @@
 Everything received is untrusted until it is decoded and checked here: the key is one of the
 run's topics, the payload decodes as that topic's message and its fields are in range (seq
 inside a window past what arrived, episode inside the run's budget, column lengths matching
-the step count), and its sender is the run's trainer or evaluator. A sender is the Zenoh id
+the step count, every value fitting its field, and each step one the run's world can have:
+`StepLimits`, which the evaluator's table lookups rely on), and its sender is the run's
+trainer or evaluator. A sender is the Zenoh id
 in the sample's `source_info` (every asmq publisher sets it, see `transport.Publisher`); the
 trainer's id is pinned by the first run config accepted (the queryable's `replier_id`, or the
 put's source), the evaluator's by its first accepted message. Without authentication these
@@ -21,8 +23,13 @@ import json
 import re
 import sys
 from collections import Counter
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
 
 from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.codec import BlockHeader, decode_step_columns
 from asmq.services.cli.common import UsageError
 
 RUN_ID_RULE = ("letters, digits, '-', '_' and '.', 1 to 64 characters, starting with a "
@@ -72,28 +79,68 @@ def decode(message_type, payload: bytes):
         raise Rejected(f"does not decode as {message_type.DESCRIPTOR.name}") from None
 
 
-PER_STEP = ("node", "history_length", "action", "random", "guided", "energy_key",
-            "vertical_key", "horizontal_key", "task_key", "task", "y", "x", "sprays", "used",
-            "reward", "bootstrap", "completed", "crashed", "tabled", "ene_size", "pos_size")
+# The columns a checked block keeps: the state before each step and its action (what
+# `StepLimits` checks and the evaluator scores), and what ends a task or a charge.
+STATE_COLUMNS = ("task", "y", "x", "sprays", "used", "action")
+CHECKED_COLUMNS = (*STATE_COLUMNS, "completed", "crashed")
 
 
-def check_step_block(payload: bytes) -> pb.StepBlock:
-    """A StepBlock whose columns agree with its step count."""
-    msg = decode(pb.StepBlock, payload)
-    n = msg.steps
+class CheckedBlock(NamedTuple):
+    """A StepBlock that passed `check_step_block`: its header and its steps as records of
+    `CHECKED_COLUMNS` (every column was checked)."""
+
+    header: BlockHeader
+    records: np.ndarray
+
+
+@dataclass(frozen=True)
+class StepLimits:
+    """What the state before a step and its action can be in one run's world."""
+
+    need: np.ndarray  # sprays per task
+    battery: int
+    max_steps: int
+
+    @classmethod
+    def of(cls, config: pb.RunConfig) -> StepLimits:
+        """From an accepted run config (see `check_config`)."""
+        from asmq.config import RunConfig
+        from asmq.dataset import Dataset
+
+        dataset = Dataset.from_dict(json.loads(config.dataset_json))
+        return cls(np.array([t.sprays for t in dataset.tasks], dtype=np.int64),
+                   dataset.battery_actions,
+                   RunConfig.model_validate_json(config.config_json).env.max_steps)
+
+    def check(self, records: np.ndarray) -> None:
+        """Rejected unless every step is one the run's world allows (`oracle.impossible`:
+        a task of it, sprays short of its need, energy used short of the battery, a
+        position within the step cap, one of the six actions). The evaluator's table
+        lookups rely on it."""
+        from asmq.oracle import first_impossible
+
+        bad = first_impossible(self.need, self.battery, self.max_steps,
+                               *(records[name] for name in STATE_COLUMNS))
+        if bad >= 0:
+            state = ", ".join(f"{name} {records[name][bad]}" for name in STATE_COLUMNS)
+            raise Rejected(f"step {bad} cannot happen in this run's world ({state})")
+
+
+def check_step_block(payload: bytes, limits: StepLimits | None = None) -> CheckedBlock:
+    """A StepBlock whose columns agree with its step count and fit their fields (the one
+    wire decoder, `asmq.schemas.codec`), and whose steps the run's world allows."""
+    try:
+        header, records = decode_step_columns(payload, CHECKED_COLUMNS)
+    except ValueError as exc:
+        raise Rejected(f"does not decode as StepBlock ({exc})") from None
+    n = header.steps
     if not 0 < n <= MAX_BLOCK_STEPS:
         raise Rejected(f"a block of {n} steps (1 to {MAX_BLOCK_STEPS})")
-    for name in PER_STEP:
-        if len(getattr(msg, name)) != n:
-            raise Rejected(f"column {name} has {len(getattr(msg, name))} values for {n} steps")
-    if len(msg.q) != 6 * n:
-        raise Rejected(f"column q has {len(msg.q)} values for {n} steps")
-    tabled = sum(msg.tabled)
-    if len(msg.t1) != 6 * tabled or len(msg.t2) != 6 * tabled:
-        raise Rejected("columns t1/t2 do not match the tabled steps")
-    if msg.first_step > 10**9:
-        raise Rejected(f"first_step {msg.first_step} out of range")
-    return msg
+    if header.first_step > 10**9:
+        raise Rejected(f"first_step {header.first_step} out of range")
+    if limits is not None:
+        limits.check(records)
+    return CheckedBlock(header, records)
 
 
 def check_eval_block(payload: bytes) -> pb.EvalStepBlock:

@@ -131,3 +131,19 @@ def test_an_episode_scored_without_masks_has_the_same_totals():
         assert full.tasks_completed == int(records["completed"].sum())
         assert full.crashes == int(records["crashed"].sum())
         assert full.task_steps.sum() == len(records)
+
+
+@pytest.mark.parametrize("column, value", [("sprays", 30_000), ("sprays", -3), ("used", 180),
+                                           ("task", -1), ("task", 81), ("y", -2),
+                                           ("action", 6)])
+def test_a_step_no_world_has_is_an_error_not_a_read_outside_the_tables(column, value):
+    """score_block looks C* up by (task, sprays to go, energy used + distance): a state
+    outside the world would read outside its tables (a crash, or a wrong score). It
+    stops at that step instead, and score_columns names it."""
+    scorer = Scorer.for_dataset(make_learner(short_battery_config()).dataset)
+    records = empty_records(5)
+    records["used"] = 3
+    scorer.score_columns(records)  # a sane block scores
+    records[column][2] = value
+    with pytest.raises(ValueError, match=f"step 2 of the block cannot happen.*{column} {value}"):
+        scorer.score_columns(records)

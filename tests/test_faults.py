@@ -78,13 +78,18 @@ class Attacker:
         self.run_id = run_id
         self.blocks: list[bytes] = []
         self.evals: list[bytes] = []
+        self.trainer = None  # the trainer's source_info, copied off its samples
         key = transport.run_key("asmq", run_id) + "/"
         self.subs = [
-            self.session.declare_subscriber(key + "steps",
-                                            lambda s: self.blocks.append(s.payload.to_bytes())),
+            self.session.declare_subscriber(key + "steps", self._on_block),
             self.session.declare_subscriber(key + "eval/steps",
                                             lambda s: self.evals.append(s.payload.to_bytes())),
         ]
+
+    def _on_block(self, sample) -> None:
+        if self.trainer is None and sample.source_info is not None:  # (not our own puts)
+            self.trainer = sample.source_info
+        self.blocks.append(sample.payload.to_bytes())
 
     def put(self, topic: str, payload: bytes) -> None:
         self.session.put(transport.run_key("asmq", self.run_id, topic), payload)
@@ -106,6 +111,17 @@ class Attacker:
             self.put("steps", block.SerializeToString())
         for payload in self.blocks[:3] + self.evals[:3]:  # replayed as they were
             self.put("steps" if payload in self.blocks else "eval/steps", payload)
+        # In the trainer's name (its id is only a claim without authentication) and in
+        # the seq window: a block whose steps no world has (they would take the
+        # evaluator's lookups out of its tables), then one that does not fit its fields.
+        for column, value in (("sprays", 30_000), ("task", 70_000)):
+            block = pb.StepBlock.FromString(self.blocks[0])
+            block.seq += 1000
+            block.episode = int(EPISODES) - 1  # after any episode the trainer has sent
+            getattr(block, column)[0] = value
+            self.session.put(transport.run_key("asmq", self.run_id, "steps"),
+                             block.SerializeToString(), source_info=zenoh.SourceInfo(
+                                 self.trainer.source_id, 1))
 
     def close(self) -> None:
         self.session.close()
@@ -141,6 +157,9 @@ def test_garbage_forged_and_replayed_messages_are_dropped_and_counted(tmp_path):
     assert rejected is not None and int(rejected["total"]) >= 20, rejected
     assert "rejected a message on asmq/run/attacked/steps from" in logs["recorder"]
     assert "rejected a message on asmq/run/attacked/end" in logs["evaluator"]
+    for log in (logs["evaluator"], logs["recorder"]):
+        assert "cannot happen in this run's world (task 0, y 0, x 0, sprays 30000" in log
+        assert "column task holds values out of range" in log
     assert "rejected a message on asmq/run/attacked/ack/recorder" in logs["trainer"]
     assert {p.name for p in tmp_path.iterdir()} == {"out"}
     assert not list(tmp_path.parent.glob("escape*"))

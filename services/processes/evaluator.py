@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from asmq.dataset import Dataset
-from asmq.metrics import SCORED_COLUMNS, Scorer
+from asmq.metrics import Scorer
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_eval_block
 from asmq.services import trust
@@ -75,10 +75,9 @@ class Evaluator:
         self.steps = 0
         self.episodes = 0
 
-    def score_block(self, msg: pb.StepBlock) -> None:
+    def score_block(self, block: trust.CheckedBlock) -> None:
         """Score one checked block (see `intake.Intake`)."""
-        columns = {name: np.asarray(getattr(msg, name))
-                   for name in (*SCORED_COLUMNS, "completed", "crashed")}
+        msg, columns = block.header, block.records
         scores, optimal, remaining = self.scorer.score_columns(columns)
         self.pub_steps.put(encode_eval_block(msg.seq, msg.episode, msg.greedy, msg.first_step,
                                              scores, optimal, remaining, msg.first_unix_ns,

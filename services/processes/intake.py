@@ -11,6 +11,7 @@ materialising a range, so no sequence number, however large, costs memory.
 from __future__ import annotations
 
 from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.codec import BlockHeader
 from asmq.schemas.topics import BY_KEY
 from asmq.services import trust
 from asmq.services.trust import Rejected
@@ -99,7 +100,8 @@ class Intake:
         self.budget = 0
         self.steps: SeqTracker | None = None
         self.evals: SeqTracker | None = None
-        self.last_block: pb.StepBlock | None = None
+        self.last_block: BlockHeader | None = None
+        self.limits: trust.StepLimits | None = None
         self.episodes: set[tuple[int, bool]] = set()
         self.scores: set[tuple[int, bool]] = set()
         self.done_blocks: dict[int, tuple[int, bool]] = {}  # seq of an episode's last block
@@ -118,6 +120,7 @@ class Intake:
             raise Rejected("a run config with no sender id")
         config, self.budget = trust.check_config(payload, self.run_id)
         self.config, self.config_bytes = config, bytes(payload)
+        self.limits = trust.StepLimits.of(config)
         self.pins.pin("trainer", sender)
         self.steps = SeqTracker("step", config.start_seq, self.warn)
         self.evals = SeqTracker("eval step", config.start_seq, self.warn)
@@ -142,8 +145,9 @@ class Intake:
         self.pins.pin(BY_KEY[topic].sender, sender)
         return msg
 
-    def _steps(self, payload: bytes) -> pb.StepBlock:
-        msg = trust.check_step_block(payload)
+    def _steps(self, payload: bytes) -> trust.CheckedBlock:
+        block = trust.check_step_block(payload, self.limits)
+        msg = block.header
         self.steps.admissible(msg.seq)
         self._episode(msg.episode)
         prev = self.last_block
@@ -164,7 +168,7 @@ class Intake:
             self.done_blocks[msg.seq] = (msg.episode, msg.greedy)
         if prev is None or msg.seq > prev.seq:
             self.last_block = msg
-        return msg
+        return block
 
     def _eval_steps(self, payload: bytes) -> pb.EvalStepBlock:
         msg = trust.check_eval_block(payload)

@@ -172,7 +172,7 @@ class Recorder:
             return
         self.writer.write(topic, payload, t_ns, sent_ns)
         if topic == "/steps":
-            self.step_count += msg.steps
+            self.step_count += msg.header.steps
             if self.args.throttle_ms > 0:
                 time.sleep(self.args.throttle_ms / 1000.0)
         elif topic == "/eval/steps":
