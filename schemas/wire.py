@@ -76,15 +76,14 @@ _INT64_LOW, _INT64_HIGH = np.array([np.iinfo(np.int64).min]), np.array([np.iinfo
 def unpack_varints(buf, starts, sizes, zigzag, low, high, rows, offsets, widths):
     """Packed varint field c (buf[starts[c]:][:sizes[c]]) into bytes offsets[c] to
     offsets[c] + widths[c] of each row of `rows` (uint8[n, row size]: a record array's
-    bytes; width 0: not kept), little-endian, for every c: exactly n well-formed varints (at most 10 bytes,
-    the last one ended), each within low[c]..high[c]. Returns the first column that
-    breaks this, or -1. (A negative int32 is written as 64-bit two's complement: its
-    int64 is right.)"""
+    bytes; width 0: checked, not kept), little-endian, for every c: exactly n well-formed
+    varints (at most 10 bytes, the last one ended), each within low[c]..high[c]. Returns
+    the first column that breaks this, or -1. (A negative int32 is written as 64-bit
+    two's complement: its int64 is right.)"""
     n = rows.shape[0]
     for c in range(len(starts)):
-        pos = starts[c]
-        end = pos + sizes[c]
-        off = offsets[c]
+        pos, end = starts[c], starts[c] + sizes[c]
+        off, width, lo, hi, zz = offsets[c], widths[c], low[c], high[c], zigzag[c]
         i = 0
         while pos < end:
             if i == n:
@@ -103,13 +102,10 @@ def unpack_varints(buf, starts, sizes, zigzag, low, high, rows, offsets, widths)
                     u |= (b & U127) << shift
                     if b < U128:
                         break
-            if zigzag[c]:
-                v = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1))
-            else:
-                v = np.int64(u)
-            if v < low[c] or v > high[c]:
+            v = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1)) if zz else np.int64(u)
+            if v < lo or v > hi:
                 return c
-            for j in range(widths[c]):
+            for j in range(width):
                 rows[i, off + j] = np.uint8((v >> (8 * j)) & 0xFF)
             i += 1
         if i != n:

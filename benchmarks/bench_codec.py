@@ -1,0 +1,98 @@
+"""What one step block costs each process that handles it, per step (issue 13).
+
+    python benchmarks/bench_codec.py
+    python benchmarks/bench_codec.py --algo asm-bootstrap --repeat 500
+
+A block of 1024 steps from a paper-preset run of the learner (after 50 learning episodes),
+each operation timed over `--repeat` calls and printed in ns per step: the trainer's
+encoding, protobuf's own parse of the same bytes (what a generic reader pays, and what
+the consumers' checks cost before they read the wire themselves), the full decode into
+step records (replay, readers), the consumers' check (`trust.check_step_block`: every
+column checked, the state columns kept and held to the world; beside it, the check as
+protobuf did it before, without the world's limits), the evaluator's scoring
+(Π* masks, as the evaluator sends them) and the recorder's zstd of ten such blocks
+(level 3, about one MCAP chunk).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import zstandard
+
+from asmq.config import build_config
+from asmq.metrics import Scorer
+from asmq.records import VARINT_FIELDS
+from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.codec import decode_step_block, encode_step_block
+from asmq.services import trust
+from asmq.training import make_learner
+
+BLOCK = 1024
+
+
+def per_step(call, repeat: int) -> float:
+    call()
+    started = time.perf_counter()
+    for _ in range(repeat):
+        call()
+    return (time.perf_counter() - started) / repeat / BLOCK * 1e9
+
+
+def protobuf_check(payload: bytes) -> dict:
+    """The consumers' check as it was before the wire decoder did it: protobuf's parse,
+    each column's length, then the state columns as arrays (no range checks)."""
+    msg = pb.StepBlock.FromString(payload)
+    n = msg.steps
+    for f in VARINT_FIELDS:
+        if len(getattr(msg, f.name)) != n:
+            raise ValueError(f.name)
+    if len(msg.q) != 6 * n or len(msg.t1) != 6 * sum(msg.tabled):
+        raise ValueError("floats")
+    return {name: np.asarray(getattr(msg, name)) for name in trust.CHECKED_COLUMNS}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--algo", default="asm")
+    parser.add_argument("--repeat", type=int, default=300)
+    args = parser.parse_args()
+    config = build_config("paper", overrides={"learner.algo": args.algo})
+    learner = make_learner(config)
+    for _ in range(50):
+        learner.run_episode(copy_records=False)
+    parts = []
+    while sum(map(len, parts)) < 11 * BLOCK:  # a converged learner's episodes are short
+        parts.append(learner.run_episode().records)
+    steps = np.concatenate(parts)
+    block = steps[BLOCK : 2 * BLOCK]
+    payload = encode_step_block(block, 1, 50, False, BLOCK, False)
+    limits = trust.StepLimits(learner.world[2].astype("int64"),
+                              learner.dataset.battery_actions, config.env.max_steps)
+    checked = trust.check_step_block(payload, limits)
+    scorer = Scorer.for_dataset(learner.dataset)
+    chunk = b"".join(encode_step_block(steps[i * BLOCK : (i + 1) * BLOCK], i, 50, False, 0,
+                                       False) for i in range(1, 11))  # about one MCAP chunk
+    zstd = zstandard.ZstdCompressor(level=3)
+    rows = [
+        ("trainer: encode_step_block", lambda: encode_step_block(block, 1, 50, False, BLOCK,
+                                                                 False)),
+        ("protobuf parse (StepBlock.FromString)", lambda: pb.StepBlock.FromString(payload)),
+        ("decode_step_block (all columns)", lambda: decode_step_block(payload)),
+        ("consumers: trust.check_step_block", lambda: trust.check_step_block(payload,
+                                                                             limits)),
+        ("  the same check done by protobuf", lambda: protobuf_check(payload)),
+        ("evaluator: score the checked block", lambda: scorer.score_columns(checked.records)),
+        ("recorder: zstd level 3", lambda: zstd.compress(chunk)),
+    ]
+    print(f"paper preset, {args.algo}, blocks of {BLOCK} steps, {len(payload) / BLOCK:.1f} "
+          f"B/step on the wire; {args.repeat} calls each")
+    for name, call in rows:
+        scale = 10 if name.startswith("recorder") else 1
+        print(f"  {name:<40} {per_step(call, args.repeat) / scale:7.1f} ns/step")
+
+
+if __name__ == "__main__":
+    main()
