@@ -15,32 +15,7 @@ from asmq.schemas.codec import BlockHeader
 from asmq.schemas.topics import BY_KEY
 from asmq.services import trust
 from asmq.services.trust import Rejected
-
-
-def ranges(values) -> str:
-    """1, 2, 3, 7 -> '1-3, 7' (the first 8 ranges)."""
-    return format_ranges(to_ranges(sorted(values)))
-
-
-def to_ranges(values: list[int]) -> list[tuple[int, int]]:
-    out: list[tuple[int, int]] = []
-    for v in values:
-        if out and v == out[-1][1] + 1:
-            out[-1] = (out[-1][0], v)
-        else:
-            out.append((v, v))
-    return out
-
-
-def format_ranges(spans: list[tuple[int, int]]) -> str:
-    text = [f"{a}" if a == b else f"{a}-{b}" for a, b in spans[:8]]
-    if len(spans) > 8:
-        text.append(f"... ({len(spans) - 8} more ranges)")
-    return ", ".join(text)
-
-
-def plural(n: int, word: str) -> str:
-    return f"{n:,} {word}" + ("" if n == 1 else "s")
+from asmq.services.wording import format_ranges, plural
 
 
 class SeqTracker:

@@ -33,11 +33,12 @@ from pathlib import Path
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services import transport, trust
-from asmq.services.processes.intake import Intake, format_ranges, plural, span_count
+from asmq.services.processes.intake import Intake, span_count
 from asmq.services.processes.lock import RunLock
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.segments import format_size, segment_file_name
 from asmq.services.recording.writer import RecordingWriter
+from asmq.services.wording import format_ranges, plural
 
 QUEUE_MESSAGES = 256  # samples waiting for the writer before Zenoh is made to wait
 CONFIG_QUERY_EVERY_S = 1.0

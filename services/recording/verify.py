@@ -25,8 +25,7 @@ from asmq.services.recording.segments import (
     recording_groups,
     segment_file_name,
 )
-
-MAX_LISTED = 8
+from asmq.services.wording import MAX_LISTED, plural, ranges
 
 
 def add_arguments(p) -> None:
@@ -43,28 +42,8 @@ def add_arguments(p) -> None:
     p.set_defaults(func=cmd_verify)
 
 
-def _plural(n: int, word: str) -> str:
-    return f"{n:,} {word}" + ("" if n == 1 else "s")
-
-
-def ranges(values) -> str:
-    """[1, 2, 3, 7] -> '1-3, 7' (the first few ranges)."""
-    values = sorted(set(values))
-    out: list[str] = []
-    i = 0
-    while i < len(values):
-        j = i
-        while j + 1 < len(values) and values[j + 1] == values[j] + 1:
-            j += 1
-        out.append(str(values[i]) if i == j else f"{values[i]}-{values[j]}")
-        i = j + 1
-    if len(out) > MAX_LISTED:
-        out = out[:MAX_LISTED] + [f"... ({len(out) - MAX_LISTED} more ranges)"]
-    return ", ".join(out)
-
-
 def _listed(values, word: str) -> str:
-    return f"{ranges(values)} ({_plural(len(set(values)), word)})"
+    return f"{ranges(values)} ({plural(len(set(values)), word)})"
 
 
 @dataclass
@@ -85,9 +64,9 @@ class Report:
 
     def summary(self) -> str:
         text = (
-            f"{self.run_id}, {_plural(self.steps, 'step')} in {_plural(self.blocks, 'block')}, "
-            f"{_plural(self.episodes, 'episode')} (+{self.greedy_episodes} greedy), "
-            f"{_plural(self.segments, 'segment')}"
+            f"{self.run_id}, {plural(self.steps, 'step')} in {plural(self.blocks, 'block')}, "
+            f"{plural(self.episodes, 'episode')} (+{self.greedy_episodes} greedy), "
+            f"{plural(self.segments, 'segment')}"
         )
         return text
 
@@ -294,7 +273,7 @@ def _episodes(keys) -> str:
         parts.append(ranges(learning))
     if greedy:
         parts.append(f"greedy {ranges(greedy)}")
-    return "; ".join(parts) + f" ({_plural(len(keys), 'episode')})"
+    return "; ".join(parts) + f" ({plural(len(keys), 'episode')})"
 
 
 def cmd_verify(args) -> int:
@@ -317,6 +296,6 @@ def cmd_verify(args) -> int:
         else:
             for line in report.problems:
                 print(line)
-            print(f"not ok: {report.summary()}: {_plural(len(report.problems), 'problem')}")
+            print(f"not ok: {report.summary()}: {plural(len(report.problems), 'problem')}")
             status = 1
     return status
