@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from asmq.dataset import Dataset
-from asmq.oracle import OracleTables, score_block, tally_tasks
+from asmq.oracle import OracleTables, score_block, score_taken, tally_tasks
 
 # A task done in more than this many times its own C* marks the frontier. An optimal episode
 # spends at most C*_k + 1 + (the way out again) <= 2 C*_k on a task, recharge included.
@@ -118,13 +118,11 @@ class Scorer:
     def for_dataset(cls, dataset: Dataset) -> Scorer:
         return cls(dataset.tasks, dataset.battery_actions, dataset.reserve_actions)
 
-    def score_columns(self, columns, masks: bool = True) -> tuple[np.ndarray, np.ndarray,
-                                                                  np.ndarray]:
+    def score_columns(self, columns) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(E, Π* bitmask, C*) per step from the columns task, y, x, sprays, used and action
         (a mapping of arrays: step records, or a block's decoded columns), in one compiled
-        call per block (`asmq.oracle.score_block`, tens of ns a step). Without `masks`,
-        E and C* alone, about three times faster; the masks then hold only the taken
-        action's bit."""
+        call per block (`asmq.oracle.score_block`, tens of ns a step). ValueError for a
+        step that cannot happen in this world."""
         t = self.tables
         # As they come (the record fields are strided int16 views): score_block reads each
         # value as int64 itself, so no column is copied.
@@ -134,12 +132,25 @@ class Scorer:
         optimal = np.empty(n, dtype=np.uint8)
         remaining = np.empty(n, dtype=np.int64)
         bad = score_block(t.at_field, t.fresh, t.forward, t.right, t.need, t.battery,
-                          t.reserve, *physical, scores, optimal, remaining, not masks)
+                          t.reserve, *physical, scores, optimal, remaining)
         if bad >= 0:
-            state = ", ".join(f"{name} {int(column[bad])}"
-                              for name, column in zip(SCORED_COLUMNS, physical))
-            raise ValueError(f"step {bad} of the block cannot happen in this world ({state})")
+            raise _impossible(physical, bad)
         return scores, optimal, remaining
+
+    def score_taken(self, columns, counts: np.ndarray) -> tuple[np.ndarray, int, int, int]:
+        """(E per step, its total, tasks completed, crashes) of some steps (the columns of
+        `score_columns`, completed and crashed), their steps per task added into
+        `counts`: one compiled pass (`asmq.oracle.score_taken`), what a training loop
+        needs. ValueError for a step that cannot happen in this world."""
+        t = self.tables
+        physical = [np.asarray(columns[name]) for name in SCORED_COLUMNS]
+        scores = np.empty(len(physical[-1]), dtype=np.int16)
+        bad, total, done, crashes = score_taken(
+            t.at_field, t.fresh, t.forward, t.right, t.need, t.battery, t.reserve, *physical,
+            columns["completed"], columns["crashed"], scores, counts)
+        if bad >= 0:
+            raise _impossible(physical, bad)
+        return scores, int(total), int(done), int(crashes)
 
     def score_records(self, records: np.ndarray):
         """(E per step, Π* bitmask per step) for any step records."""
@@ -148,14 +159,19 @@ class Scorer:
 
     def score_episode(self, records: np.ndarray, masks: bool = True) -> EpisodeScore:
         """One episode judged (SPEC §3). Without `masks` (what a training loop needs: the
-        totals), `optimal_mask` is None and scoring costs about a third."""
+        totals), `optimal_mask` is None and scoring is one pass of two lookups a step
+        (`score_taken`)."""
         steps = len(records)
         if steps and records["episode"][0] != records["episode"][-1]:
             raise ValueError("score_episode takes the records of one episode")
-        scores, optimal, _ = self.score_columns(records, masks)
-        total = int(scores.sum(dtype=np.int64))
         counts = self.new_counts()
-        done, crashes = self.tally(records, counts)
+        if masks:
+            scores, optimal, _ = self.score_columns(records)
+            total = int(scores.sum(dtype=np.int64))
+            done, crashes = self.tally(records, counts)
+        else:
+            scores, total, done, crashes = self.score_taken(records, counts)
+            optimal = None
         task_steps, task_optimal, frontier = self.judge_tasks(counts, done)
         return EpisodeScore(
             episode=int(records["episode"][0]) if steps else 0,
@@ -166,11 +182,17 @@ class Scorer:
             crashes=crashes,
             optimal_steps=self.optimal_episode_steps,
             step_scores=scores,
-            optimal_mask=optimal if masks else None,
+            optimal_mask=optimal,
             task_steps=task_steps,
             task_optimal=task_optimal,
             frontier_task=frontier,
         )
+
+
+def _impossible(physical, i: int) -> ValueError:
+    state = ", ".join(f"{name} {int(column[i])}" for name, column in zip(SCORED_COLUMNS,
+                                                                           physical))
+    return ValueError(f"step {i} of the block cannot happen in this world ({state})")
 
 
 def score(tasks, records: np.ndarray, battery_actions: int = 180, reserve_actions: int = 8):

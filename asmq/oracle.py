@@ -21,7 +21,9 @@ step). The difference is numba, not arithmetic: every call of a compiled helper 
 arrays (`c_star(at_field, ...)`, `step_physical(forward, ...)`) increments and decrements
 each array's reference count, and that churn, not the O(1) lookups, was the cost of a step.
 So `score_block` calls no helper with array arguments: it reads the task's figures once and
-writes out the step rule and the C* lookup on scalars.
+writes out the step rule and the C* lookup on scalars. A training loop needs less than the
+evaluator (no Π* masks, only E and its totals): `score_taken` makes two lookups a step and
+counts the steps per task in the same pass.
 """
 
 from __future__ import annotations
@@ -244,14 +246,12 @@ def first_impossible(need, battery, reach, k, y, x, sprays, used, action):
 
 @numba.njit(cache=True, _nrt=False)  # no reference counting: c_star's array arguments
 def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x, sp, used,
-                act, scores, optimal, remaining, taken_only=False):
+                act, scores, optimal, remaining):
     """`score_steps` into preallocated outputs (int16 E, uint8 Π* mask, int64 C*), at
     the learner's speed: the seven C* lookups of a step (the state and its six successors)
-    are one loop over candidate states (`c_star` each). `taken_only`: E and C* alone, from
-    two lookups (the state, and the one after the action taken); the mask then holds
-    only the taken action's bit. Returns -1, or the first step whose state or action no
-    step of this world can have (nothing is scored from it on: the lookups would leave
-    the tables)."""
+    are one loop over candidate states (`c_star` each). Returns -1, or the first step
+    whose state or action no step of this world can have (nothing is scored from it on:
+    the lookups would leave the tables)."""
     n = len(act)
     n_tasks = len(forward)
     top = battery - reserve
@@ -276,7 +276,7 @@ def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x
                 a = c - 1
                 if c == 0:
                     ck, cy, cx, cs, cu = k0, y0, x0, s0, u0
-                elif (insufficient and a != 5) or (taken_only and a != taken):
+                elif insufficient and a != 5:
                     continue
                 else:
                     ck, cy, cx, cs, cu = _after(f0, r0, n0, battery, k0, y0, x0, s0, u0, a)
@@ -287,14 +287,59 @@ def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x
                     mask |= 1 << a
         remaining[i] = here
         optimal[i] = mask
-        a = taken
-        if mask & (1 << a):
-            scores[i] = OPTIMAL_SCORE
-        elif insufficient and a != 5:
-            scores[i] = IMPOSSIBLE_SCORE
-        else:
-            scores[i] = WRONG_SCORE
+        scores[i] = step_score(mask & (1 << taken) != 0, insufficient, taken)
     return -1
+
+
+@numba.njit(cache=True, inline="always")
+def step_score(optimal: bool, insufficient: bool, action: int) -> int:
+    """E(s, a) of SPEC §3, from whether a is in Π*(s)."""
+    if optimal:
+        return OPTIMAL_SCORE
+    if insufficient and action != 5:
+        return IMPOSSIBLE_SCORE
+    return WRONG_SCORE
+
+
+@numba.njit(cache=True, _nrt=False)  # as score_block
+def score_taken(at_field, fresh, forward, right, need, battery, reserve, k, y, x, sp, used,
+                act, completed, crashed, scores, counts):
+    """What a training loop needs of an episode, in one pass over its steps: E(s, a)
+    into `scores` from two C* lookups a step (the state's, and the one after the action
+    taken: one less means optimal), and the steps per task added into `counts`. Returns
+    (the first step no step of this world can have, or -1; the total of E; tasks
+    completed; crashes): two lookups where score_block makes up to seven, and no second
+    pass for the tally."""
+    n_tasks = len(forward)
+    top = battery - reserve
+    total = 0
+    done = 0
+    crashes = 0
+    for i in range(len(act)):
+        a = np.int64(act[i])
+        k0 = np.int64(k[i])
+        y0 = np.int64(y[i])
+        x0 = np.int64(x[i])
+        s0 = np.int64(sp[i])
+        u0 = np.int64(used[i])
+        if impossible(need, battery, INF, k0, y0, x0, s0, u0, a):
+            return i, total, done, crashes
+        insufficient = battery - u0 <= reserve
+        optimal = False
+        if k0 < n_tasks:
+            counts[k0] += 1
+            if not (insufficient and a != 5):  # (else no action but e is in Π*)
+                here = c_star(at_field, fresh, forward, right, need, top, k0, y0, x0, s0, u0)
+                ck, cy, cx, cs, cu = _after(np.int64(forward[k0]), np.int64(right[k0]),
+                                            np.int64(need[k0]), battery, k0, y0, x0, s0, u0,
+                                            a)
+                optimal = 1 + c_star(at_field, fresh, forward, right, need, top, ck, cy, cx,
+                                     cs, cu) == here
+        scores[i] = step_score(optimal, insufficient, a)
+        total += scores[i]
+        done += completed[i] != 0
+        crashes += crashed[i] != 0
+    return -1, total, done, crashes
 
 
 @numba.njit(cache=True)
@@ -304,7 +349,8 @@ def tally_tasks(task, completed, crashed, counts):
     done = 0
     crashes = 0
     for i in range(len(task)):
-        counts[task[i]] += 1
+        if 0 <= task[i] < len(counts):  # (a step past the last task counts for none)
+            counts[task[i]] += 1
         done += completed[i] != 0
         crashes += crashed[i] != 0
     return done, crashes

@@ -42,13 +42,13 @@ def assert_same(scorer: Scorer, records, plain: bool = True) -> None:
         for name, mine, theirs in zip(("E", "mask", "C*"), got,
                                       reference_scores(scorer.tables, records)):
             np.testing.assert_array_equal(mine, theirs, err_msg=name)
-    # the training loop's lean scoring: the same E and C* from two lookups a step, and
-    # of the mask only the taken action's bit
-    lean = scorer.score_columns(records, masks=False)
-    np.testing.assert_array_equal(lean[0], got[0], err_msg="lean E")
-    np.testing.assert_array_equal(lean[2], got[2], err_msg="lean C*")
-    taken = 1 << np.asarray(records["action"]).astype(np.int64)
-    np.testing.assert_array_equal(lean[1], got[1] & taken, err_msg="lean mask")
+    # the training loop's lean pass: the same E from two lookups a step, and the tally
+    counts = scorer.new_counts()
+    lean, total, done, crashes = scorer.score_taken(records, counts)
+    np.testing.assert_array_equal(lean, got[0], err_msg="lean E")
+    expected = scorer.new_counts()
+    assert (total, done, crashes) == (int(got[0].sum()), *scorer.tally(records, expected))
+    np.testing.assert_array_equal(counts, expected, err_msg="lean tally")
 
 
 @pytest.mark.parametrize("algo", ["q", "asm", "asm-bootstrap"])
@@ -139,11 +139,13 @@ def test_an_episode_scored_without_masks_has_the_same_totals():
 def test_a_step_no_world_has_is_an_error_not_a_read_outside_the_tables(column, value):
     """score_block looks C* up by (task, sprays to go, energy used + distance): a state
     outside the world would read outside its tables (a crash, or a wrong score). It
-    stops at that step instead, and score_columns names it."""
+    stops at that step instead, and score_columns (and score_taken) names it."""
     scorer = Scorer.for_dataset(make_learner(short_battery_config()).dataset)
     records = empty_records(5)
     records["used"] = 3
     scorer.score_columns(records)  # a sane block scores
     records[column][2] = value
-    with pytest.raises(ValueError, match=f"step 2 of the block cannot happen.*{column} {value}"):
-        scorer.score_columns(records)
+    for score in (scorer.score_columns, lambda r: scorer.score_taken(r, scorer.new_counts())):
+        with pytest.raises(ValueError, match=f"step 2 of the block cannot happen.*{column} "
+                                             f"{value}"):
+            score(records)
