@@ -149,13 +149,21 @@ def shoot_live(browser, folder: Path, out: Path, load_s: float, run_s: float) ->
     watcher = subprocess.Popen([*ASMQ, "watch", "--run", "live", "--serve-web", "--port",
                                 str(port), "--out", str(folder), "--timeout", "600"])
     # the watcher finds the run through its run file, then serves the viewer
+    # enough episodes that the run is still going when the picture is taken (Ctrl-C after)
     run = subprocess.Popen([*ASMQ, "run", "--algo", "drqn", "--preset", "small",
-                            "--episodes", "200", "--greedy-every", "5", "--run", "live",
+                            "--episodes", "2000", "--greedy-every", "5", "--run", "live",
                             "--out", str(folder), "--quiet"])
     try:
         wait_for_port(port, 120)
         page = viewer_page(browser, port)
         time.sleep(load_s + run_s)  # mid-run: the view follows the newest data
+        # A viewer that is behind (the top bar's "... s latency") has not drawn the newest
+        # steps yet, and the per-step panels around the cursor are empty: let it catch up.
+        wait_until_loaded(page, load_s * 3)
+        # Stop following the newest data (the time panel's first button), so the cursor
+        # stays put while the picture is taken.
+        page.mouse.click(PLAY_X, time_field_y(page))
+        time.sleep(15)
         page.mouse.move(VIEWPORT["width"] // 2, 5)
         page.screenshot(path=str(out))
         page.close()

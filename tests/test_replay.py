@@ -401,21 +401,27 @@ def test_external_loader_streams_the_replay_view_and_refuses_other_files(runs, t
 # -- the live view ----------------------------------------------------------------------------
 
 
+def watch_then_run(folder: Path, run: str, live: Path, *extra) -> None:
+    """`asmq watch --run RUN --rrd LIVE` started first, then `asmq run` of that run in the
+    same folder with no endpoint given (the watcher finds it through its run file)."""
+    watcher = subprocess.Popen([*ASMQ, "watch", "--run", run, "--rrd", str(live), "--out",
+                                str(folder), "--timeout", "120", *extra],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        make_run(folder, run, 3)
+        _, err = watcher.communicate(timeout=120)
+    finally:
+        if watcher.poll() is None:
+            watcher.kill()
+    assert watcher.returncode == 0, err
+
+
 def test_live_rrd_started_before_the_run_matches_the_replay(tmp_path):
     """`asmq watch --run ID --rrd live.rrd`, started before `asmq run --run ID` in the same
     folder with no endpoint given (it finds the run through its run file), writes an .rrd
     that verifies and holds the entity paths of `asmq replay` of the recording."""
     live = tmp_path / "live.rrd"
-    watcher = subprocess.Popen([*ASMQ, "watch", "--run", "lv", "--rrd", str(live), "--out",
-                                str(tmp_path), "--timeout", "120"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        make_run(tmp_path, "lv", 3)
-        out, err = watcher.communicate(timeout=120)
-    finally:
-        if watcher.poll() is None:
-            watcher.kill()
-    assert watcher.returncode == 0, err
+    watch_then_run(tmp_path, "lv", live)
     # the run file stays, and says the run is over (which is what ended the view)
     assert json.loads((tmp_path / "lv.json").read_text())["state"] == "finished"
     rrd_verify(live)
@@ -432,6 +438,24 @@ def test_live_rrd_started_before_the_run_matches_the_replay(tmp_path):
     rows = read_rows(live)
     assert len(column(rows["/runs/lv/steps/state"], "episode_step")) == read_recording(
         tmp_path / "lv.mcap").total_steps
+
+
+def test_live_rrd_with_per_step_rows_for_greedy_episodes_only(tmp_path):
+    """`asmq watch --steps greedy` (for a viewer that cannot keep up with every step):
+    per-step rows for the greedy episodes and none for the others, as `asmq replay
+    --steps greedy` gives them."""
+    live = tmp_path / "live.rrd"
+    watch_then_run(tmp_path, "lg", live, "--steps", "greedy")
+    rrd_verify(live)
+    recording = read_recording(tmp_path / "lg.mcap")
+    greedy_steps = sum(b.steps for b in recording.steps if b.greedy)
+    assert 0 < greedy_steps < recording.total_steps
+    rows = read_rows(live)
+    assert len(column(rows["/runs/lg/steps/state"], "episode_step")) == greedy_steps
+    replayed = tmp_path / "replayed.rrd"
+    asmq("replay", tmp_path / "lg.mcap", "-o", replayed, "--steps", "greedy")
+    assert {e for e in rrd_stats(live)[0] if e.startswith("/runs/")} == {
+        e for e in rrd_stats(replayed)[0] if e.startswith("/runs/")}
 
 
 def test_watch_live_flags_are_checked_up_front(tmp_path):

@@ -79,6 +79,9 @@ from asmq.services.transport import (
     open_session,
 )
 
+# --steps of the live view: which episodes get per-step rows (as `asmq replay --steps`)
+LIVE_STEP_MODES = ("all", "greedy", "none")
+
 MESSAGES = {
     "episodes": pb.LearnerEpisode,
     "eval/episodes": pb.EpisodeScore,
@@ -379,4 +382,8 @@ def add_arguments(p) -> None:
     live.add_argument("--serve-web", action="store_true", help="the same as --viewer web")
     live.add_argument("--port", type=int, metavar="N",
                       help="web viewer port with --serve-web (default 9090; gRPC on N+1)")
+    live.add_argument("--steps", choices=LIVE_STEP_MODES, default="all",
+                      help="which episodes get per-step rows, as `asmq replay --steps`: all "
+                      "(default), greedy ones only (a viewer that falls behind a fast run "
+                      "keeps up), none")
     p.set_defaults(func=cmd_watch)

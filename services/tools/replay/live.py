@@ -43,8 +43,10 @@ class LiveRun:
     """One live run, from its Zenoh messages to a recording stream."""
 
     def __init__(self, rr_rec, prefix: str, run_id: str, connect_sink, linger: float = 5.0,
-                 run_file: Path | None = None, recording: Path | None = None):
+                 run_file: Path | None = None, recording: Path | None = None,
+                 steps: str = "all"):
         self.rec = rr_rec
+        self.steps = steps  # which episodes get per-step rows: all, greedy, none
         self.run_file = run_file
         self.recording = recording
         self.logged_blocks: set[int] = set()
@@ -106,7 +108,8 @@ class LiveRun:
         stride = stride_for(max_steps)
         self.connect_sink(build_blueprint([(label, base)], [dataset], max_steps=max_steps))
         self.rec.send_recording_name("asmq: " + name)
-        self.log = RunLog(self.rec, base, label, RUN_COLORS[0], dataset, stride)
+        self.log = RunLog(self.rec, base, label, RUN_COLORS[0], dataset, stride,
+                          per_step=self.steps != "none")
         for item in self.early:
             self.handle(*item)
         self.early = []
@@ -167,12 +170,15 @@ class LiveRun:
                 block.attach(*ev)
             block.global_first = self.next_step
             self.next_step += block.steps
-            self.log.block(block)
+            self.log.block(block, steps=self.with_steps(block))
             self.logged_blocks.add(seq)
             self.next_seq += 1
         if force and self.blocks:  # a gap: skip to what there is
             self.next_seq = min(self.blocks)
             self.advance(force=True)
+
+    def with_steps(self, block) -> bool:
+        return self.steps == "all" or (self.steps == "greedy" and block.greedy)
 
     def over(self) -> bool:
         if self.eval_end or self.gone:
@@ -230,7 +236,7 @@ class LiveRun:
         reader = RunReader(rec)
         for block in reader.blocks():
             if block.header.seq not in self.logged_blocks:
-                self.log.block(block)
+                self.log.block(block, steps=self.with_steps(block))
         for msg in reader.learner_episodes():
             if ("learner", msg.episode, msg.greedy) not in self.logged_episodes:
                 self.log.learner(msg)
@@ -280,7 +286,7 @@ def run_live(session, args, run_id: str, stop: threading.Event) -> int:
 
     run_file = getattr(args, "run_file", None)
     live = LiveRun(rr_rec, args.prefix, run_id, connect_sink, linger=args.linger,
-                   run_file=run_file,
+                   run_file=run_file, steps=getattr(args, "steps", "all"),
                    recording=getattr(args, "recording", None) or (
                        Path(args.out) / f"{run_id}.mcap" if getattr(args, "out", None) else None))
     subs = live.subscribe(session)
