@@ -16,7 +16,9 @@ timeline, and captures the page:
   rerun-two-runs.png      asm-bootstrap and asm side by side, greedy episode 300
 (the typed time lands within some tens of steps of the one asked for: the viewer's time
 field is a drag value)
-  rerun-live.png          `asmq watch --run live --serve-web` while `asmq run` trains
+  rerun-live.png          `asmq watch --run live --serve-web` while `asmq run` trains,
+                          once the viewer has caught up, paused on the newest step (while
+                          it follows the newest data, the per-step plots stay empty)
 
 It waits until the viewer has caught up (the top bar's "... s latency" is gone), finds
 the time panel's row by its blue play button, and types into the time field on that row;
