@@ -234,12 +234,20 @@ def impossible(need, battery, reach, k, y, x, sprays, used, action) -> bool:
     return k < len(need) and sprays >= need[k]
 
 
+@numba.njit(cache=True, inline="always")
+def step_state(i, k, y, x, sprays, used, action):
+    """Step i's (task, y, x, sprays, used, action) as int64: the columns come as they are
+    (strided int16 and int8 views of step records), read once each."""
+    return (np.int64(k[i]), np.int64(y[i]), np.int64(x[i]), np.int64(sprays[i]),
+            np.int64(used[i]), np.int64(action[i]))
+
+
 @numba.njit(cache=True)
 def first_impossible(need, battery, reach, k, y, x, sprays, used, action):
     """The first step of these columns that `impossible` rules out, or -1."""
     for i in range(len(action)):
-        if impossible(need, battery, reach, np.int64(k[i]), np.int64(y[i]), np.int64(x[i]),
-                      np.int64(sprays[i]), np.int64(used[i]), np.int64(action[i])):
+        k0, y0, x0, s0, u0, a = step_state(i, k, y, x, sprays, used, action)
+        if impossible(need, battery, reach, k0, y0, x0, s0, u0, a):
             return i
     return -1
 
@@ -256,12 +264,7 @@ def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x
     n_tasks = len(forward)
     top = battery - reserve
     for i in range(n):
-        taken = np.int64(act[i])
-        k0 = np.int64(k[i])
-        y0 = np.int64(y[i])
-        x0 = np.int64(x[i])
-        s0 = np.int64(sp[i])
-        u0 = np.int64(used[i])
+        k0, y0, x0, s0, u0, taken = step_state(i, k, y, x, sp, used, act)
         if impossible(need, battery, INF, k0, y0, x0, s0, u0, taken):
             return i
         insufficient = battery - u0 <= reserve
@@ -316,12 +319,7 @@ def score_taken(at_field, fresh, forward, right, need, battery, reserve, k, y, x
     done = 0
     crashes = 0
     for i in range(len(act)):
-        a = np.int64(act[i])
-        k0 = np.int64(k[i])
-        y0 = np.int64(y[i])
-        x0 = np.int64(x[i])
-        s0 = np.int64(sp[i])
-        u0 = np.int64(used[i])
+        k0, y0, x0, s0, u0, a = step_state(i, k, y, x, sp, used, act)
         if impossible(need, battery, INF, k0, y0, x0, s0, u0, a):
             return i, total, done, crashes
         insufficient = battery - u0 <= reserve

@@ -121,6 +121,11 @@ class StepLimits:
 
         bad = first_impossible(self.need, self.battery, self.max_steps,
                                *(records[name] for name in STATE_COLUMNS))
+        # No step starts with every task done either (the scorer takes such a state: it
+        # has nothing left to do), so a task index past the last is refused here too.
+        past_last = np.flatnonzero(records["task"] >= len(self.need))
+        if len(past_last) and (bad < 0 or past_last[0] < bad):
+            bad = int(past_last[0])
         if bad >= 0:
             state = ", ".join(f"{name} {records[name][bad]}" for name in STATE_COLUMNS)
             raise Rejected(f"step {bad} cannot happen in this run's world ({state})")

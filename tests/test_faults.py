@@ -165,6 +165,25 @@ def test_garbage_forged_and_replayed_messages_are_dropped_and_counted(tmp_path):
     assert not list(tmp_path.parent.glob("escape*"))
 
 
+def test_step_limits_refuse_the_first_step_no_world_has():
+    """trust.StepLimits, what the consumers hold each step block to before acting on it."""
+    import numpy as np
+
+    from asmq.records import empty_records
+    from asmq.services.trust import Rejected, StepLimits
+
+    limits = StepLimits(need=np.array([2, 3]), battery=20, max_steps=50)
+    records = empty_records(4)
+    records["task"] = [0, 0, 1, 1]
+    records["sprays"] = [0, 1, 0, 2]
+    limits.check(records)  # every step one the world has
+    for column, value in (("sprays", 3), ("task", 2), ("used", 20), ("y", 51), ("action", 6)):
+        bad = records.copy()
+        bad[column][3] = value
+        with pytest.raises(Rejected, match=f"step 3 cannot happen.*{column} {value}"):
+            limits.check(bad)
+
+
 def test_seq_tracker_never_materialises_a_range():
     from asmq.services.processes.intake import SeqTracker
     from asmq.services.trust import Rejected
