@@ -223,11 +223,12 @@ def _after(forward_k, right_k, need_k, battery, k, y, x, sprays, used, action):
 
 
 @numba.njit(cache=True, inline="always")
-def impossible(need, battery, reach, k, y, x, sprays, used, action) -> bool:
-    """No step of this world starts in this state or takes this action: a task past the
-    last (k = len(need): all done), sprays not short of the task's need, energy used not
-    short of the battery, a position off 0..reach, an action that is not one of the six."""
-    if k < 0 or k > len(need) or y < 0 or x < 0 or y > reach or x > reach:
+def impossible(need, battery, reach, last_task, k, y, x, sprays, used, action) -> bool:
+    """No step of this world starts in this state or takes this action: a task past
+    `last_task` (len(need) - 1 for a step record; the scorer also takes len(need), every
+    task done), sprays not short of the task's need, energy used not short of the battery,
+    a position off 0..reach, an action that is not one of the six."""
+    if k < 0 or k > last_task or y < 0 or x < 0 or y > reach or x > reach:
         return True
     if sprays < 0 or used < 0 or used >= battery or action < 0 or action > 5:
         return True
@@ -243,11 +244,11 @@ def step_state(i, k, y, x, sprays, used, action):
 
 
 @numba.njit(cache=True)
-def first_impossible(need, battery, reach, k, y, x, sprays, used, action):
+def first_impossible(need, battery, reach, last_task, k, y, x, sprays, used, action):
     """The first step of these columns that `impossible` rules out, or -1."""
     for i in range(len(action)):
         k0, y0, x0, s0, u0, a = step_state(i, k, y, x, sprays, used, action)
-        if impossible(need, battery, reach, k0, y0, x0, s0, u0, a):
+        if impossible(need, battery, reach, last_task, k0, y0, x0, s0, u0, a):
             return i
     return -1
 
@@ -265,7 +266,7 @@ def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x
     top = battery - reserve
     for i in range(n):
         k0, y0, x0, s0, u0, taken = step_state(i, k, y, x, sp, used, act)
-        if impossible(need, battery, INF, k0, y0, x0, s0, u0, taken):
+        if impossible(need, battery, INF, n_tasks, k0, y0, x0, s0, u0, taken):
             return i
         insufficient = battery - u0 <= reserve
         here = np.int64(0)
@@ -320,7 +321,7 @@ def score_taken(at_field, fresh, forward, right, need, battery, reserve, k, y, x
     crashes = 0
     for i in range(len(act)):
         k0, y0, x0, s0, u0, a = step_state(i, k, y, x, sp, used, act)
-        if impossible(need, battery, INF, k0, y0, x0, s0, u0, a):
+        if impossible(need, battery, INF, n_tasks, k0, y0, x0, s0, u0, a):
             return i, total, done, crashes
         insufficient = battery - u0 <= reserve
         optimal = False

@@ -287,8 +287,9 @@ def _decode_fast(payload: bytes, fields=None,
     if n and any(size == 0 for _, size in where):
         raise ValueError("a column is missing")
     bad = unpack_varints(w.buf, np.array([p for p, _ in where], dtype=np.int64),
-                  np.array([size for _, size in where], dtype=np.int64), zigzag, low, high,
-                  records.view(np.uint8).reshape(n, dtype.itemsize), offsets, widths)
+                         np.array([size for _, size in where], dtype=np.int64), zigzag, low,
+                         high, records.view(np.uint8).reshape(n, dtype.itemsize), offsets,
+                         widths)
     if bad >= 0:
         raise ValueError(f"column {names[bad]} does not hold {n} values in range")
     for name, number, width in _FLOAT_WIRE:
@@ -313,7 +314,7 @@ def _varint_columns(fields: frozenset | None, dtype: np.dtype) -> tuple:
     0: checked, not kept, for the columns outside `fields` or `dtype`)."""
     kept = [fields is None or f.name in fields for f in VARINT_FIELDS]
     kept = [keep and f.name in dtype.names for keep, f in zip(kept, VARINT_FIELDS)]
-    ranges = [_value_range(f) for f in VARINT_FIELDS]
+    ranges = [_RANGES[f.name] for f in VARINT_FIELDS]
     return ([f.name for f in VARINT_FIELDS], [_FIELD_NUMBER[f.name] for f in VARINT_FIELDS],
             np.array([f.wire == "sint32" for f in VARINT_FIELDS]),
             np.array([low for low, _ in ranges], dtype=np.int64),

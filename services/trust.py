@@ -114,18 +114,13 @@ class StepLimits:
 
     def check(self, records: np.ndarray) -> None:
         """Rejected unless every step is one the run's world allows (`oracle.impossible`:
-        a task of it, sprays short of its need, energy used short of the battery, a
-        position within the step cap, one of the six actions). The evaluator's table
-        lookups rely on it."""
+        one of its tasks, none starting with every task done; sprays short of its need;
+        energy used short of the battery; a position within the step cap; one of the six
+        actions). The evaluator's table lookups rely on it."""
         from asmq.oracle import first_impossible
 
-        bad = first_impossible(self.need, self.battery, self.max_steps,
+        bad = first_impossible(self.need, self.battery, self.max_steps, len(self.need) - 1,
                                *(records[name] for name in STATE_COLUMNS))
-        # No step starts with every task done either (the scorer takes such a state: it
-        # has nothing left to do), so a task index past the last is refused here too.
-        past_last = np.flatnonzero(records["task"] >= len(self.need))
-        if len(past_last) and (bad < 0 or past_last[0] < bad):
-            bad = int(past_last[0])
         if bad >= 0:
             state = ", ".join(f"{name} {records[name][bad]}" for name in STATE_COLUMNS)
             raise Rejected(f"step {bad} cannot happen in this run's world ({state})")
