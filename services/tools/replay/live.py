@@ -32,7 +32,7 @@ from asmq.services.tools.replay.layout import (
     short_labels,
     stride_for,
 )
-from asmq.services.tools.replay.runlog import RunLog
+from asmq.services.tools.replay.runlog import RunLog, with_steps
 from asmq.services.tools.replay.source import decode_block
 
 WAIT_FOR_EVAL = 256  # step blocks held for their eval block, at most
@@ -170,15 +170,12 @@ class LiveRun:
                 block.attach(*ev)
             block.global_first = self.next_step
             self.next_step += block.steps
-            self.log.block(block, steps=self.with_steps(block))
+            self.log.block(block, steps=with_steps(self.steps, block))
             self.logged_blocks.add(seq)
             self.next_seq += 1
         if force and self.blocks:  # a gap: skip to what there is
             self.next_seq = min(self.blocks)
             self.advance(force=True)
-
-    def with_steps(self, block) -> bool:
-        return self.steps == "all" or (self.steps == "greedy" and block.greedy)
 
     def over(self) -> bool:
         if self.eval_end or self.gone:
@@ -236,7 +233,7 @@ class LiveRun:
         reader = RunReader(rec)
         for block in reader.blocks():
             if block.header.seq not in self.logged_blocks:
-                self.log.block(block, steps=self.with_steps(block))
+                self.log.block(block, steps=with_steps(self.steps, block))
         for msg in reader.learner_episodes():
             if ("learner", msg.episode, msg.greedy) not in self.logged_episodes:
                 self.log.learner(msg)

@@ -18,6 +18,12 @@ SERIES_ROWS = 16384  # steps per chunk of the per-step rows
 FIRST_STEPS = 1 << 16  # episodes whose first step is remembered (for their curve rows)
 
 
+def with_steps(mode: str, block: Block) -> bool:
+    """Whether `block` gets per-step rows under a `--steps` mode (all, greedy, none; a
+    replay resolves auto to one of these first)."""
+    return mode == "all" or (mode == "greedy" and block.greedy)
+
+
 class RunLog:
     """One run's entities under `base`. `per_step`: whether any episode gets per-step rows
     (then `block(b, steps=...)` says which)."""

@@ -25,7 +25,7 @@ from asmq.services.tools.replay.layout import (
     short_labels,
     stride_for,
 )
-from asmq.services.tools.replay.runlog import RunLog
+from asmq.services.tools.replay.runlog import RunLog, with_steps
 from asmq.services.tools.replay.source import EpisodeRange, RunReader
 
 FLUSH_STEPS = 1 << 20  # per-step rows sent between two waits for the sink
@@ -104,11 +104,11 @@ def log_runs(rr_rec, recordings: list[Recording], steps: str = "auto",
             log.series.flush()
             unflushed = 0
             for block in reader.blocks():
-                with_steps = mode == "all" or (mode == "greedy" and block.greedy)
-                log.block(block, steps=with_steps)
+                steps = with_steps(mode, block)
+                log.block(block, steps=steps)
                 if bar is not None:
                     bar.update(block.steps)
-                if with_steps:
+                if steps:
                     unflushed += block.steps
                     if unflushed >= FLUSH_STEPS:
                         # wait for the sink now and then, so that what it has yet to write
