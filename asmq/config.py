@@ -134,8 +134,9 @@ PAPER_READING: dict[str, Any] = {
     "untried": "zero",
     "gamma": 1.0,
     "step_cost": 0.0,
+    "step_one": "t1",
 }
-EXTENSIONS = ("untried", "gamma", "step_cost")  # only learners whose spec has `extensions`
+EXTENSIONS = ("untried", "gamma", "step_cost", "step_one")  # only learners whose spec has `extensions`
 
 
 class LearnerConfig(_Model):
@@ -156,6 +157,10 @@ class LearnerConfig(_Model):
     gamma: float | None = Field(None, gt=0, le=1, description="asm-bootstrap: discount")
     step_cost: float | None = Field(
         None, ge=0, lt=1, description="asm-bootstrap: subtracted from every reward it learns"
+    )
+    step_one: Literal["t1", "task-cost"] | None = Field(
+        None, description="asm-bootstrap: at a task's base point, is e needed by T1 (the "
+        "paper) or by the fewest actions the task was seen to take against the energy left",
     )
     greedy_task_budget: int = Field(
         500, ge=0, description="a greedy episode stops after this many steps on one task (0: never)"

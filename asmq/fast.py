@@ -11,7 +11,11 @@ The learner's flags (`LearnerConfig`, SPEC §4): `step_two_all` (step two choose
 six actions, Algorithm 4's line 16 read literally; otherwise among f, b, l, r, p),
 `per_choice` (epsilon-greedy at each of lines 9, 13 and 17; otherwise one draw per step),
 and asm-bootstrap's extensions `untried_t2` (an action of a guided state whose Q is still 0
-is valued by T2), `gamma` and `step_cost` (target = r - step_cost + gamma max Q(s')).
+is valued by T2), `gamma` and `step_cost` (target = r - step_cost + gamma max Q(s')), and
+`step_one = task-cost` (at a task's base point, step one answers "is e needed?" from the
+fewest actions the task has been seen to take and the lowest energy key an action was
+punished at as insufficient, both learned from the history and its rewards; T1 answers
+while either is unknown: `recharge_plan`).
 
 The order of random draws in a step, which both implementations follow ("u" is one uniform
 draw, "explore" means u >= exploit, "pick n" one draw among n choices, "tie" one draw only
@@ -25,6 +29,7 @@ when an argmax has several maxima):
      is not e, tie over T2 (over five actions with not-e, six with all).
    - s not guided, per choice: u; explore -> pick 6, else tie over T1 (step one). If that
      is not e: u again; explore -> pick 5 (not-e) or 6 (all), else tie over T2 (step two).
+   - Where `step_one = task-cost` answers step one, its "tie over T1" makes no draw.
    The step's `random` flag says that some choice in it explored.
 3. learning episodes of asm-bootstrap only, when the step bootstraps: T2(s') for an
    unguided next state, or for a guided one with `untried_t2` (sampled mode draws again).
@@ -53,10 +58,13 @@ Q_LEARNING, ASM, ASM_BOOTSTRAP = 0, 1, 2
 # ep[...]: the episode in progress
 EP_FIELDS = ("task", "y", "x", "sprays", "used", "node", "history_length", "total_reward",
              "crashes", "steps", "energy_key", "vertical_key", "horizontal_key", "task_key",
-             "task_steps", "stopped")
+             "task_steps", "stopped", "task_start")
 (K, Y, X, SPRAYS, USED, NODE, HLEN, REWARD, CRASHES, STEPS, KE, KV, KH, KT, TASK_STEPS,
- STOPPED) = range(len(EP_FIELDS))
+ STOPPED, TASK_START) = range(len(EP_FIELDS))
 E = 5
+# step one's answer under `task_cost` (asm-bootstrap's `step_one`): ask T1, recharge now,
+# or go on (step two picks the action)
+ASK_T1, RECHARGE, GO_ON = -1, 1, 0
 
 
 @numba.njit(cache=True, inline="always")
@@ -87,9 +95,66 @@ def fill_untried(q_row, t2, out):
 
 
 @numba.njit(cache=True, inline="always")
-def choose_action(values, tabled, t1, t2, learn, exploit, per_choice, step_two_all, rng):
+def step_one(plan, t1, rng):
+    """Is e needed? e, or another action (step two picks which): by the task's cost
+    where `plan` knows (RECHARGE, GO_ON), else by T1 (one tie draw at most)."""
+    if plan == RECHARGE:
+        return E
+    if plan == GO_ON:
+        return 0
+    return argmax_ties(t1, rng)
+
+
+@numba.njit(cache=True, inline="always")
+def recharge_plan(task_cost, task, energy):
+    """asm-bootstrap's `step_one = task-cost`, at a task's base point: RECHARGE when the
+    energy key plus the fewest actions this task has been seen to take would reach the
+    lowest energy key at which an action was punished as insufficient; GO_ON when it
+    would not; ASK_T1 while either is unknown (-1). Both come from the history and its
+    rewards only (`learn_task_cost`)."""
+    cost = task_cost[task]
+    insufficient = task_cost[len(task_cost) - 1]
+    if cost < 0 or insufficient < 0:
+        return ASK_T1
+    return RECHARGE if energy + cost > insufficient else GO_ON
+
+
+@numba.njit(cache=True, inline="always")
+def learn_task_cost(task_cost, task, energy, start, reward, completed):
+    """What `recharge_plan` knows, from one step of a learning episode (energy key before
+    it; `start`: the energy key at the task's base point, -1 once it was broken off): a
+    task completed with no recharge or crash since its base point costs the energy keys
+    between; an action punished as insufficient (-1) at a lower energy key than any
+    before lowers that bound."""
+    if completed and start >= 0:
+        cost = energy + 1 - start
+        if task_cost[task] < 0 or cost < task_cost[task]:
+            task_cost[task] = cost
+    last = len(task_cost) - 1
+    if reward < 0 and (task_cost[last] < 0 or energy < task_cost[last]):
+        task_cost[last] = energy
+
+
+@numba.njit(cache=True, inline="always")
+def next_task_start(energy, start, action, completed, crashed):
+    """The energy key at the task's base point after this step (energy key before it):
+    the next task's base point on a completion, a recharge taken at the base point, -1
+    once the task was broken off (a recharge elsewhere, a crash)."""
+    if crashed:
+        return 0 if completed else -1
+    if completed:
+        return energy + 1
+    if action == E:
+        return 0 if energy == start else -1
+    return start
+
+
+@numba.njit(cache=True, inline="always")
+def choose_action(values, tabled, t1, t2, plan, learn, exploit, per_choice, step_two_all,
+                  rng):
     """(action, explored) by the order of draws in the module docstring. `values` are the
-    guided state's action values; `tabled` says s is unguided and T1, T2 decide."""
+    guided state's action values; `tabled` says s is unguided and T1, T2 decide, `plan`
+    whether step one asks T1 (`recharge_plan`)."""
     n_two = 6 if step_two_all else 5
     if not tabled:
         if learn and random01(rng) >= exploit:
@@ -98,12 +163,12 @@ def choose_action(values, tabled, t1, t2, learn, exploit, per_choice, step_two_a
     if not per_choice:
         if learn and random01(rng) >= exploit:
             return below(rng, 6), True
-        a = argmax_ties(t1, rng)
+        a = step_one(plan, t1, rng)
         if a != E:
             a = argmax_ties(t2, rng, n_two)
         return a, False
     explored = learn and random01(rng) >= exploit
-    a = below(rng, 6) if explored else argmax_ties(t1, rng)
+    a = below(rng, 6) if explored else step_one(plan, t1, rng)
     if a != E:
         second = learn and random01(rng) >= exploit
         a = below(rng, n_two) if second else argmax_ties(t2, rng, n_two)
@@ -206,7 +271,7 @@ def temporary_tables(e, v, h, t, side, sampled, match_limit, rng, tree, index, t
     """Fill T1 (mean Q over S_ene) and T2 (sum of max(Q, 0) over S_pos / |S_pos|) for the
     state with keys (e, v, h, t). Returns (|S_ene|, |S_pos|) as examined."""
     counters, q, keys, order = tree[0], tree[5], tree[6], tree[8]
-    ene_count, ene_sum, pos_map, pos_count, pos_sum = index
+    ene_count, ene_sum, pos_map, pos_count, pos_sum = index[:5]
     for a in range(6):
         t1[a] = 0.0
         t2[a] = 0.0
@@ -261,16 +326,18 @@ def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, ma
     """Advance the episode in `ep` by at most `limit` steps; fill `rec[:n]`; return n.
 
     tree = (counters, parent, symbol, first_child, next_sibling, q, keys, visited, order,
-    marker_chain), index = (ene_count, ene_sum, pos_map, pos_count, pos_sum),
+    marker_chain), index = (ene_count, ene_sum, pos_map, pos_count, pos_sum, task_cost),
     world = (forward, right, need), reading = [step_two_all, per_choice, untried_t2, gamma,
-    step_cost, task_budget] as a float array (`asmq.learners.tabular.reading_array`),
+    step_cost, task_budget, task_cost_step_one] as a float array
+    (`asmq.learners.tabular.reading_array`),
     scratch = float64 (4, 6) and q_here = float32 (6,), working rows (`scratch_rows()`)."""
     counters, parent, symbol, first_child, next_sibling, q, keys, visited, order, chain = tree
-    ene_count, ene_sum, pos_map, pos_count, pos_sum = index
+    ene_count, ene_sum, pos_map, pos_count, pos_sum, task_cost = index
     forward, right, need = world
     step_two_all, per_choice = reading[0] != 0, reading[1] != 0
     untried_t2 = algo == ASM_BOOTSTRAP and reading[2] != 0
     gamma, step_cost, task_budget = reading[3], reading[4], int(reading[5])
+    plans = algo == ASM_BOOTSTRAP and reading[6] != 0
     side = battery + 1
     n_tasks = len(forward)
     t1, t2, t2_next, values = scratch[0], scratch[1], scratch[2], scratch[3]
@@ -291,7 +358,10 @@ def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, ma
             values[j] = q_here[j]
         if guided and untried_t2:
             fill_untried(q_here, t2, values)
-        a, explore = choose_action(values, tabled, t1, t2, learn, exploit, per_choice,
+        plan = ASK_T1
+        if plans and tabled and e == ep[TASK_START]:  # at the task's base point
+            plan = recharge_plan(task_cost, t, e)
+        a, explore = choose_action(values, tabled, t1, t2, plan, learn, exploit, per_choice,
                                    step_two_all, rng)
         shown = tabled or (guided and untried_t2)
 
@@ -326,6 +396,10 @@ def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, ma
         r.completed = completed
         r.crashed = crashed
 
+        if plans:
+            if learn:
+                learn_task_cost(task_cost, t, e, ep[TASK_START], reward, completed)
+            ep[TASK_START] = next_task_start(e, ep[TASK_START], a, completed, crashed)
         e, v, h, t = next_keys(e, v, h, t, a)
         hlen += 1
         if learn:

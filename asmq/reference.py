@@ -50,6 +50,11 @@ class ReferenceLearner:
         self.markers: list[int] = [0]  # node of k markers
         self.visited: set[int] = set()
         self._visit(0)
+        # step_one = task-cost: the fewest actions seen per task key, and the lowest
+        # energy key at which an action was punished as insufficient (None: not yet seen)
+        self.task_cost: list[int | None] = [None] * len(dataset.tasks)
+        self.insufficient_from: int | None = None
+        self.decided_by_cost = {False: 0, True: 0}  # step one's answers by task cost: e?
 
     # -- the tree and the index ------------------------------------------------------
     def _child(self, node: int, symbol: int) -> int:
@@ -127,8 +132,39 @@ class ReferenceLearner:
     def _explores(self, learn: bool, rng: SplitMix64) -> bool:
         return learn and rng.random() >= self.learner.exploit
 
-    def _choose(self, values, tabled: bool, t1, t2, learn: bool, rng: SplitMix64):
-        """(action, explored): Algorithm 4's lines 8-19 under the learner's readings."""
+    @property
+    def _plans(self) -> bool:
+        return self.learner.algo == "asm-bootstrap" and self.learner.step_one == "task-cost"
+
+    def _recharge_plan(self, task: int, energy: int) -> bool | None:
+        """At a task's base point: is e needed? True when the energy key plus the task's
+        fewest actions seen would reach the energy punished as insufficient; None while
+        either is unknown (then T1 decides)."""
+        cost = self.task_cost[task]
+        if cost is None or self.insufficient_from is None:
+            return None
+        return energy + cost > self.insufficient_from
+
+    def _learn_task_cost(self, task: int, energy: int, start: int | None, out) -> None:
+        """What `_recharge_plan` knows, from one step of a learning episode (energy key
+        before it; `start`: at the task's base point)."""
+        if out.completed and start is not None:
+            cost = energy + 1 - start
+            if self.task_cost[task] is None or cost < self.task_cost[task]:
+                self.task_cost[task] = cost
+        if out.reward < 0 and (self.insufficient_from is None or energy < self.insufficient_from):
+            self.insufficient_from = energy
+
+    def _step_one(self, plan: bool | None, t1, rng: SplitMix64) -> int:
+        """Line 13's answer: e, or another action (step two picks which)."""
+        if plan is None:
+            return argmax_ties(t1, rng)
+        return E if plan else 0
+
+    def _choose(self, values, tabled: bool, t1, t2, learn: bool, rng: SplitMix64,
+                plan: bool | None = None):
+        """(action, explored): Algorithm 4's lines 8-19 under the learner's readings
+        (`plan`: step one's answer by the task's cost, None to ask T1)."""
         two = 6 if self.learner.step_two == "all" else 5
         if not tabled:  # line 9 (and the whole of `q`)
             if self._explores(learn, rng):
@@ -137,10 +173,10 @@ class ReferenceLearner:
         if self.learner.exploration == "per-step":
             if self._explores(learn, rng):
                 return rng.below(6), True
-            action = argmax_ties(t1, rng)
+            action = self._step_one(plan, t1, rng)
             return (action if action == E else argmax_ties(t2, rng, two)), False
         explored = self._explores(learn, rng)  # line 13: is e needed?
-        action = rng.below(6) if explored else argmax_ties(t1, rng)
+        action = rng.below(6) if explored else self._step_one(plan, t1, rng)
         if action != E:  # line 17
             second = self._explores(learn, rng)
             action = rng.below(two) if second else argmax_ties(t2, rng, two)
@@ -168,6 +204,7 @@ class ReferenceLearner:
         node, keys = 0, (0, 0, 0, 0)
         rows = []
         task_steps = 0
+        task_start: int | None = 0  # the energy key at the task's base point
         while not env.done:
             if not learn and budget and task_steps >= budget:
                 break
@@ -180,7 +217,12 @@ class ReferenceLearner:
             if shown:
                 t1, t2, n_ene, n_pos = self.temporary_tables(keys, rng)
             values = self._values(node, t2) if guided else list(q_here)
-            action, explore = self._choose(values, tabled, t1, t2, learn, rng)
+            plan = None
+            if self._plans and tabled and keys[0] == task_start:
+                plan = self._recharge_plan(keys[3], keys[0])
+                if plan is not None:
+                    self.decided_by_cost[plan] += 1
+            action, explore = self._choose(values, tabled, t1, t2, learn, rng, plan)
             before = env.physical
             row = dict(
                 episode=episode,
@@ -213,6 +255,10 @@ class ReferenceLearner:
                 crashed=out.crashed,
             )
             rows.append(row)
+            if self._plans:
+                if learn:
+                    self._learn_task_cost(keys[3], keys[0], task_start, out)
+                task_start = next_task_start(keys[0], task_start, action, out)
 
             follow = self._child if learn else self._known_child
             nxt, keys = follow(node, action), child_keys(keys, action)
@@ -235,6 +281,19 @@ class ReferenceLearner:
                 target += self.learner.gamma * self._next_value(nxt, keys, rng)
             self._update(row["node"], action, target)
         return rows_to_records(rows)
+
+
+def next_task_start(energy: int, start: int | None, action: int, out) -> int | None:
+    """The energy key at the task's base point after this step (energy key before it):
+    the next task's base point on a completion, a recharge taken at the base point, None
+    once the task was broken off (a recharge elsewhere, a crash)."""
+    if out.crashed:
+        return 0 if out.completed else None
+    if out.completed:
+        return energy + 1
+    if action == E:
+        return 0 if energy == start else None
+    return start
 
 
 def rows_to_records(rows: list[dict]) -> np.ndarray:

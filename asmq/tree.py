@@ -101,6 +101,9 @@ class LearnerState:
         self.pos_map = np.full((n_tasks + 1) * side * side, -1, dtype=np.int32)
         self.pos_count = np.zeros(1024, dtype=np.int64)
         self.pos_sum = np.zeros((1024, 6), dtype=np.float64)
+        # asm-bootstrap's `step_one = task-cost` (asmq.fast.learn_task_cost): the fewest
+        # actions seen per task key, then the lowest energy key punished as insufficient
+        self.task_cost = np.full(n_tasks + 1, -1, dtype=np.int64)
         # node 0: the empty history, visited at every episode start
         self.counters[N_NODES] = 1
         self.marker_chain[0] = 0
@@ -135,7 +138,8 @@ class LearnerState:
         )
 
     def index_arrays(self) -> tuple:
-        return (self.ene_count, self.ene_sum, self.pos_map, self.pos_count, self.pos_sum)
+        return (self.ene_count, self.ene_sum, self.pos_map, self.pos_count, self.pos_sum,
+                self.task_cost)
 
     def ensure_room(self, new_nodes: int, new_groups: int) -> None:
         """Grow the arrays (doubling) so that the next episode cannot run out of room."""

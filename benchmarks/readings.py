@@ -28,9 +28,11 @@ from asmq.training import make_learner
 PAIRS = [(101, 1001), (102, 1002), (103, 1003), (104, 1004), (105, 1005)]
 VARIANTS = {
     "asm-bootstrap": {"learner.algo": "asm-bootstrap"},
+    "boot step_one=t1": {"learner.algo": "asm-bootstrap", "learner.step_one": "t1"},
     "boot untried=zero": {"learner.algo": "asm-bootstrap", "learner.untried": "zero"},
     "boot as issue 10": {"learner.algo": "asm-bootstrap", "learner.untried": "zero",
-                         "learner.step_two": "all", "learner.exploration": "per-step"},
+                         "learner.step_one": "t1", "learner.step_two": "all",
+                         "learner.exploration": "per-step"},
     "asm": {"learner.algo": "asm"},
     "asm per-step": {"learner.algo": "asm", "learner.exploration": "per-step"},
     "asm all": {"learner.algo": "asm", "learner.step_two": "all"},

@@ -18,6 +18,7 @@ READINGS = [
     for how in ("per-choice", "per-step")
 ]
 EXTENSIONS = [
+    {"learner.step_one": "t1"},
     {"learner.untried": "t2"},
     {"learner.gamma": 0.9},
     {"learner.step_cost": 0.01},
@@ -155,6 +156,28 @@ def test_greedy_episodes_are_frozen_and_match_reference(algo, similarity):
     assert_same_records(fast.run_episode().records, alone.run_episode().records)
 
 
+@pytest.mark.parametrize("reading", READINGS, ids=case_id)
+def test_step_one_by_task_cost_matches_reference_learning_and_greedy(reading):
+    """asm-bootstrap's `step_one = task-cost` once it knows enough to answer both ways."""
+    from asmq.rng import SplitMix64
+    from asmq.training import greedy_seed
+
+    config = short_battery_config(**{"learner.algo": "asm-bootstrap", "learner.exploit": 0.9,
+                                     "learner.step_one": "task-cost", "seed": 3, **reading})
+    dataset = generate_dataset(config)
+    fast, plain = make_learner(config, dataset), ReferenceLearner(config, dataset)
+    for episode in range(30):
+        assert_same_records(fast.run_episode().records, plain.run_episode(episode))
+        greedy = fast.run_episode(greedy=True).records
+        seed = SplitMix64(greedy_seed(config.seed, episode + 1))
+        assert_same_records(greedy, plain.run_episode(episode + 1, seed))
+        if all(plain.decided_by_cost.values()):
+            break
+    assert all(plain.decided_by_cost.values()), plain.decided_by_cost  # e and not e, by cost
+    learned = [-1 if c is None else c for c in plain.task_cost] + [plain.insufficient_from]
+    np.testing.assert_array_equal(fast.state.task_cost, learned)
+
+
 def test_blocks_join_up_to_the_whole_episode():
     config = short_battery_config(**{"learner.algo": "asm-bootstrap"})
     whole, blocks = make_learner(config), make_learner(config)
@@ -192,3 +215,28 @@ def test_the_tree_grows_in_place_and_keeps_what_others_hold():
     state.ensure_room(1000, 0)  # nothing holds it now: in place
     assert id(state.q) == q and len(state.q) == 1004
     np.testing.assert_array_equal(state.q[:4], before["q"])
+
+
+def test_a_checkpoint_from_before_step_one_resumes_as_it_ran(tmp_path):
+    """Written before `learner.step_one` existed: no task_cost array, no step_one in its
+    config. It ran with T1, so it resumes with T1 (not today's default) and its state."""
+    import json
+
+    from asmq.services.processes import checkpoint
+
+    config = short_battery_config(**{"learner.algo": "asm-bootstrap", "learner.step_one": "t1"})
+    trainer = make_learner(config)
+    for _ in range(2):
+        trainer.run_episode()
+    new = checkpoint.save(tmp_path / "new.ckpt.npz", trainer, checkpoint.RunProgress("r"))
+    with np.load(new) as data:
+        arrays = {name: data[name] for name in data.files
+                  if name != checkpoint.LEARNER_PREFIX + "task_cost"}
+    meta = json.loads(arrays.pop("meta").tobytes())
+    del meta["config"]["learner"]["step_one"]
+    old = tmp_path / "old.ckpt.npz"
+    np.savez(old, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
+
+    resumed, _ = checkpoint.load(old)
+    assert resumed.config.learner.step_one == "t1"
+    assert_same_records(resumed.run_episode().records, trainer.run_episode().records)

@@ -17,7 +17,7 @@ def test_asm_follows_the_paper_and_asm_bootstrap_its_measured_defaults():
     assert (asm.step_two, asm.exploration, asm.untried, asm.gamma, asm.step_cost) == (
         "not-e", "per-choice", "zero", 1.0, 0.0)
     boot = build_config("paper", overrides={"learner.algo": "asm-bootstrap"}).learner
-    assert boot.untried == "t2"
+    assert (boot.untried, boot.step_one) == ("t2", "task-cost")
     chosen = build_config("paper", overrides={"learner.algo": "asm-bootstrap",
                                               "learner.untried": "zero"})
     assert chosen.learner.untried == "zero"
@@ -27,6 +27,8 @@ def test_asm_follows_the_paper_and_asm_bootstrap_its_measured_defaults():
 @pytest.mark.parametrize("overrides, needle", [
     ({"learner.gamma": 0.9}, "extension of asm-bootstrap"),
     ({"learner.algo": "q", "learner.untried": "t2"}, "extension of asm-bootstrap"),
+    ({"learner.step_one": "task-cost"}, "extension of asm-bootstrap"),
+    ({"learner.algo": "asm-bootstrap", "learner.step_one": "t3"}, "learner.step_one"),
     ({"learner.step_two": "some"}, "learner.step_two"),
     ({"learner.exploration": "never"}, "learner.exploration"),
     ({"learner.algo": "asm-bootstrap", "learner.gamma": 0}, "learner.gamma"),
@@ -88,6 +90,58 @@ def test_untried_actions_valued_by_t2_change_the_run():
     base = {"learner.algo": "asm-bootstrap"}
     zero = actions("paper", 30, **base, **{"learner.untried": "zero"})
     assert differ(actions("paper", 30, **base, **{"learner.untried": "t2"}), zero)
+
+
+def test_step_one_by_task_cost_changes_the_run():
+    # it answers once a task was done without a break and an action was punished as
+    # insufficient: on the short battery within a few episodes
+    base = {"learner.algo": "asm-bootstrap", "learner.exploit": 0.9, "seed": 3}
+    t1 = actions("short", 10, **base, **{"learner.step_one": "t1"})
+    assert differ(actions("short", 10, **base, **{"learner.step_one": "task-cost"}), t1)
+
+
+def trained_with_task_cost(episodes: int = 300):
+    config = build_config("paper", overrides={"learner.algo": "asm-bootstrap", "seed": 7,
+                                              "dataset_seed": 7})
+    assert config.learner.step_one == "task-cost"  # asm-bootstrap's default
+    trainer = make_learner(config)
+    for _ in range(episodes):
+        trainer.run_episode(copy_records=False)
+    return trainer
+
+
+def test_step_one_learns_each_tasks_cost_and_the_insufficient_energy_from_the_history():
+    trainer = trained_with_task_cost()
+    world = trainer.dataset
+    fewest = np.array([t.forward + t.right + t.sprays for t in world.tasks])
+    learned, insufficient = trainer.state.task_cost[:-1], trainer.state.task_cost[-1]
+    # an observed cost is a real way through the task, so never below the fewest actions
+    assert (learned >= fewest).all()
+    assert (learned == fewest).mean() >= 0.9
+    assert insufficient == world.battery_actions - world.reserve_actions
+
+
+def test_a_greedy_episode_recharges_at_the_base_point_exactly_when_the_task_would_not_fit():
+    trainer = trained_with_task_cost()
+    world = trainer.dataset
+    top = world.battery_actions - world.reserve_actions
+    cost = trainer.state.task_cost[:-1]
+    records = trainer.run_episode(greedy=True).records
+    # a task's base point: the episode's first step, the step after a completion, and the
+    # step after a recharge taken at a base point
+    base = np.zeros(len(records), dtype=bool)
+    base[0] = True
+    for i in range(1, len(records)):
+        base[i] = records["completed"][i - 1] or (base[i - 1] and records["action"][i - 1] == 5)
+    decided = base & ~records["guided"]
+    assert decided.sum() >= 40  # most of the 80 tasks start in a state no learning reached
+    rows = records[decided]
+    would_not_fit = rows["used"] + cost[rows["task"]] > top
+    assert would_not_fit.any() and not would_not_fit.all()
+    np.testing.assert_array_equal(rows["action"] == 5, would_not_fit)
+    # so no recharge comes a flight too late: no step where only e was optimal took another
+    _, optimal = Scorer.for_dataset(world).score_records(records)
+    assert not ((optimal == 1 << 5) & (records["action"] != 5)).any()
 
 
 def test_an_optimal_episode_is_one_t_star_and_has_no_frontier():

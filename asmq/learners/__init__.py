@@ -81,7 +81,8 @@ register_learner(LearnerSpec("asm", "asmq.learners.tabular:TabularLearner",
 # and any step cost stopped learning, so both stay as the paper has them.
 register_learner(LearnerSpec("asm-bootstrap", "asmq.learners.tabular:TabularLearner",
                              "asm that bootstraps from T2 at unguided next states (ours)",
-                             options={"loop_code": 2}, defaults={"untried": "t2"},
+                             options={"loop_code": 2},
+                             defaults={"untried": "t2", "step_one": "task-cost"},
                              extensions=True))
 register_learner(LearnerSpec("drqn", "asmq.learners.drqn:DRQNLearner",
                              "the deep-RL baseline: an LSTM over the history, trained like DQN",

@@ -23,7 +23,9 @@ from asmq.rng import new_state
 from asmq.tree import GROUP_ARRAYS, N_GROUPS, NODE_ARRAYS, LearnerState
 
 # Arrays a checkpoint keeps whole (the rest is cut to the nodes and groups in use).
-WHOLE_ARRAYS = ("counters", "marker_chain", "ene_count", "ene_sum", "pos_map")
+WHOLE_ARRAYS = ("counters", "marker_chain", "ene_count", "ene_sum", "pos_map", "task_cost")
+# ... of which a checkpoint of an earlier version may have none (it stays as new)
+ADDED_ARRAYS = ("task_cost",)
 
 
 def reading_array(learner) -> np.ndarray:
@@ -36,6 +38,7 @@ def reading_array(learner) -> np.ndarray:
             learner.gamma,
             learner.step_cost,
             learner.greedy_task_budget,
+            learner.step_one == "task-cost",
         ],
         dtype=np.float64,
     )
@@ -165,6 +168,7 @@ class TabularLearner(Learner):
         for name in GROUP_ARRAYS:
             getattr(st, name)[:n_groups] = arrays[name]
         for name in WHOLE_ARRAYS:
-            getattr(st, name)[...] = arrays[name]
+            if name in arrays or name not in ADDED_ARRAYS:
+                getattr(st, name)[...] = arrays[name]
         self.rng[...] = arrays["rng"]
         self.episode = int(arrays["episode"])

@@ -90,6 +90,9 @@ def load(path: Path, episodes: int | None = None):
     meta = read_meta(path)
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not an asmq checkpoint ({FORMAT})")
+    # a checkpoint from before `learner.step_one` ran with T1 (its default since is
+    # asm-bootstrap's task-cost): it resumes as it ran
+    meta["config"].get("learner", {}).setdefault("step_one", "t1")
     config = RunConfig.model_validate(meta["config"])
     if episodes is not None:
         config = config.model_copy(update={"episodes": episodes})

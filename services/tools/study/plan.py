@@ -33,6 +33,7 @@ VARIANTS = (
     ("asm", "all", "learner.step_two=all", "step two over all six actions (line 16)"),
     ("asm", "perstep", "learner.exploration=per-step", "one exploration draw per step"),
     ("asm-bootstrap", "untried0", "learner.untried=zero", "untried actions valued 0"),
+    ("asm-bootstrap", "t1", "learner.step_one=t1", "step one by T1, not by task cost"),
     ("asm-bootstrap", "cap5000", "env.max_steps=5000", "5000-step cap"),
 )
 
