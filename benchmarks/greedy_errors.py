@@ -7,7 +7,9 @@ Trains asm-bootstrap with its defaults on each (seed, dataset_seed) pair, runs t
 greedy episode after the last learning episode, scores every step against Π* and sorts
 the wrong actions: a move or a spray where e was the only optimal action (the recharge
 came too late: the rest of the task did not fit the charge), in an unguided state (so
-step one's T1 decided) or a guided one, and the rest. It also prints the greedy states
+step one decided) or a guided one; an overshoot (f or r once that coordinate of the field
+is reached, in an unguided state: step two's T2 decided); and the rest. It also prints
+the greedy states
 that were unguided, and T1's value of e against the best other action over the energy
 keys below the reserve (battery - reserve - 1 and down): when T1(e) is never the
 largest there, step one asks for e only once energy is insufficient, whatever the task.
@@ -40,6 +42,11 @@ def diagnose(seed: int, dataset_seed: int, episodes: int) -> dict:
     wrong = scores != 1
     only_e = optimal == 1 << E
     late = wrong & only_e & (greedy["action"] != E)
+    forward, right, _ = learner.dataset.arrays()
+    task = np.minimum(greedy["task"], len(forward) - 1)
+    overshoot = wrong & ~greedy["guided"] & (
+        ((greedy["action"] == 0) & (greedy["y"] >= forward[task]))
+        | ((greedy["action"] == 3) & (greedy["x"] >= right[task])))
     st = learner.state
     top = learner.dataset.battery_actions - learner.dataset.reserve_actions
     counts = np.maximum(st.ene_count[:top], 1)[:, None]
@@ -55,7 +62,8 @@ def diagnose(seed: int, dataset_seed: int, episodes: int) -> dict:
         "wrong": int(wrong.sum()),
         "late_unguided": int((late & ~greedy["guided"]).sum()),
         "late_guided": int((late & greedy["guided"]).sum()),
-        "other": int((wrong & ~late).sum()),
+        "overshoot": int(overshoot.sum()),
+        "other": int((wrong & ~late & ~overshoot).sum()),
         "unguided": float((~greedy["guided"]).mean()),
         "e_wins": e_wins,
         "keys": top,
@@ -71,14 +79,16 @@ def main() -> None:
     print(f"asm-bootstrap defaults, paper preset, greedy episode after {args.episodes} "
           "learning episodes")
     print(f"{'pair':>9} {'steps/T*':>9} {'steps':>6} {'T*':>4} {'wrong':>6} "
-          f"{'late e, unguided':>17} {'late e, guided':>15} {'other':>6} {'unguided':>9} "
+          f"{'late e, unguided':>17} {'late e, guided':>15} {'overshoot':>10} {'other':>6} "
+          f"{'unguided':>9} "
           f"{'T1(e) largest':>14} {'max T1(e)':>10}")
     for pair in args.pairs:
         seed, world = (int(part) for part in pair.split(":"))
         r = diagnose(seed, world, args.episodes)
         ratio = f"{r['ratio']:.3f}" if r["ratio"] else f"{r['tasks']}/80"
         print(f"{r['pair']:>9} {ratio:>9} {r['steps']:>6} {r['T*']:>4} {r['wrong']:>6} "
-              f"{r['late_unguided']:>17} {r['late_guided']:>15} {r['other']:>6} "
+              f"{r['late_unguided']:>17} {r['late_guided']:>15} {r['overshoot']:>10} "
+              f"{r['other']:>6} "
               f"{r['unguided']:>9.1%} {r['e_wins']:>6} of {r['keys']:<5} "
               f"{r['t1_e_max']:>10.2e}")
 

@@ -440,6 +440,19 @@ def test_live_rrd_started_before_the_run_matches_the_replay(tmp_path):
         tmp_path / "lv.mcap").total_steps
 
 
+def test_asmq_run_hands_its_viewer_steps_to_the_live_view():
+    from asmq.services.cli import build_parser
+    from asmq.services.processes.run import viewer_command
+
+    run = build_parser("run").parse_args(["run", "--viewer", "web", "--viewer-steps", "greedy"])
+    command = viewer_command(run.viewer, run.viewer_steps, ["--run", "r"])
+    assert command[1:4] == ["-m", "asmq", "watch"]
+    watch = build_parser("watch").parse_args(command[3:])
+    assert (watch.run, watch.viewer, watch.steps) == ("r", "web", "greedy")
+    default = build_parser("run").parse_args(["run", "--viewer"])
+    assert (default.viewer, default.viewer_steps) == ("spawn", "all")
+
+
 def test_live_rrd_with_per_step_rows_for_greedy_episodes_only(tmp_path):
     """`asmq watch --steps greedy` (for a viewer that cannot keep up with every step):
     per-step rows for the greedy episodes and none for the others, as `asmq replay

@@ -11,6 +11,9 @@ from pathlib import Path
 
 EXIT_USAGE = 2
 SEED_LIMIT = 2**63  # seeds travel as int64 (numpy, the recording)
+# which episodes a live view gives per-step rows (`asmq watch --steps`, `asmq run
+# --viewer-steps`; `asmq replay --steps` also has auto)
+LIVE_STEP_MODES = ("all", "greedy", "none")
 
 
 class UsageError(Exception):

@@ -193,7 +193,8 @@ def cmd_run(args) -> int:
                                    *(["--per-step"] if args.per_step else [])], log, group)
     runfile.update_run_file(runfile.run_file_path(out, run_id), pids={
         "evaluator": children["evaluator"].pid, "recorder": children["recorder"].pid})
-    viewer = _viewer(args.viewer, common) if args.viewer else None
+    viewer = (subprocess.Popen(viewer_command(args.viewer, args.viewer_steps, common),
+                               start_new_session=True) if args.viewer else None)
     session = None
     progress = None
     early: list[str] = []  # consumers that exited while the trainer ran: a fault
@@ -263,10 +264,10 @@ def cmd_run(args) -> int:
     return 0 if fine and report is not None and report.ok else 1
 
 
-def _viewer(mode: str, common: list[str]) -> subprocess.Popen:
-    """`asmq watch --viewer MODE` beside the run: the replay's view, live."""
-    return subprocess.Popen([sys.executable, "-m", "asmq", "watch", *common, "--viewer", mode,
-                             "--linger", "2"], start_new_session=True)
+def viewer_command(mode: str, steps: str, common: list[str]) -> list[str]:
+    """`asmq watch --viewer MODE --steps STEPS` beside the run: the replay's view, live."""
+    return [sys.executable, "-m", "asmq", "watch", *common, "--viewer", mode, "--steps", steps,
+            "--linger", "2"]
 
 
 def _end_viewer(viewer: subprocess.Popen, mode: str, interrupted: list) -> None:
@@ -331,7 +332,7 @@ def _wait_or_stop(children: dict, timeout: float) -> None:
 
 
 def add_arguments(p) -> None:
-    from asmq.services.cli.common import add_config_flags
+    from asmq.services.cli.common import LIVE_STEP_MODES, add_config_flags
 
     add_config_flags(p)
     p.add_argument("--run", metavar="RUN_ID", help="run id (default: algo, seed and time)")
@@ -360,6 +361,10 @@ def add_arguments(p) -> None:
                    help="watch it live in Rerun (asmq watch --viewer): spawn the native "
                    "viewer (default), serve the web viewer (web; it stays until Ctrl-C), "
                    "or send to a running viewer's rerun+http://... URL")
+    p.add_argument("--viewer-steps", choices=LIVE_STEP_MODES, default="all",
+                   help="with --viewer: which episodes get per-step rows (asmq watch "
+                   "--steps): all (default), greedy ones only (a viewer that falls behind a "
+                   "fast run keeps up), none")
     p.add_argument("--consumer-grace", type=float, metavar="S",
                    help="how long the trainer pauses for a lost consumer (default 10 s)")
     from asmq.services.transport import add_config_flag

@@ -79,9 +79,6 @@ from asmq.services.transport import (
     open_session,
 )
 
-# --steps of the live view: which episodes get per-step rows (as `asmq replay --steps`)
-LIVE_STEP_MODES = ("all", "greedy", "none")
-
 MESSAGES = {
     "episodes": pb.LearnerEpisode,
     "eval/episodes": pb.EpisodeScore,
@@ -349,6 +346,8 @@ def cmd_watch(args) -> int:
 
 
 def add_arguments(p) -> None:
+    from asmq.services.cli.common import LIVE_STEP_MODES
+
     p.description = (
         "Subscribe to a run's episodes, eval/episodes and end and print one "
         "line per episode (or one JSON line per message). Exits 0 at the run's end; with "
