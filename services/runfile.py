@@ -5,7 +5,10 @@ The trainer writes it once it listens (its real endpoints, not port 0), `asmq ru
 pids of the processes it started, and the trainer rewrites it at the end with the totals
 and `state` set to `finished`, `stopped` or `failed`. Every write goes to a temporary file
 that is renamed over the old one, so a reader never sees half a file; updates from two
-processes are serialised by a lock on the folder.
+processes are serialised by a lock on the folder. The last write must land even on a full
+disk, so that the file does not say `running` for ever: the trainer reserves the room for
+it when it starts (`.<run_id>.json.spare`, blank), and the end is written into that file
+and renamed over the old one when a new file cannot be written (`finish_run`).
 
 Format (`"format": "asmq.run/1"`; docs/services.md has the table):
 
@@ -141,16 +144,56 @@ def _locked(folder: Path):
         os.close(fd)  # releases the lock
 
 
-def _write(path: Path, info: RunInfo) -> None:
-    """Atomic: the old file stays whole if this one cannot be written (a full disk)."""
+SPARE_BYTES = 8192  # a run file with its end is ~2 kB
+
+
+def spare_path(path: Path) -> Path:
+    return path.with_name(f".{path.name}.spare")
+
+
+def reserve_room(path: Path) -> None:
+    """Write the blank spare file the last update may need (best effort: without it, a full
+    disk leaves the old state)."""
+    try:
+        spare_path(path).write_bytes(b" " * SPARE_BYTES)
+    except OSError:
+        spare_path(path).unlink(missing_ok=True)
+
+
+def _into_spare(path: Path, data: bytes) -> bool:
+    """Write `data` over the spare file's blank bytes (it takes no new room), then rename it
+    over `path`: atomic, as `_write`. False if there is no spare or it is too small."""
+    spare = spare_path(path)
+    try:
+        room = spare.stat().st_size
+        if len(data) > room:
+            return False
+        with open(spare, "r+b") as fh:
+            fh.write(data + b" " * (room - len(data)))  # JSON allows the trailing blanks
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(spare, path)
+        return True
+    except OSError:
+        return False
+
+
+def _write(path: Path, info: RunInfo, last: bool = False) -> None:
+    """Atomic: the old file stays whole if this one cannot be written (a full disk). The
+    `last` write may use the room reserved for it (`reserve_room`)."""
     info.updated_unix_ns = time.time_ns()
+    data = (json.dumps(info.to_dict(), indent=2) + "\n").encode()
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        tmp.write_text(json.dumps(info.to_dict(), indent=2) + "\n")
+        tmp.write_bytes(data)
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
+        if last and _into_spare(path, data):
+            return
         raise RunFileError(f"cannot write the run file {path}: {exc.strerror or exc}") from None
+    if last:
+        spare_path(path).unlink(missing_ok=True)
 
 
 def write_run_file(path: str | Path, info: RunInfo) -> Path:
@@ -162,9 +205,9 @@ def write_run_file(path: str | Path, info: RunInfo) -> Path:
     return path
 
 
-def update_run_file(path: str | Path, **changes) -> RunInfo | None:
+def update_run_file(path: str | Path, last: bool = False, **changes) -> RunInfo | None:
     """Change some fields of the run file (`pids` is merged, not replaced); None if the file
-    is not there or not a run file."""
+    is not there or not a run file. `last`: the run's end (see `_write`)."""
     path = Path(path)
     with _locked(path.parent):
         try:
@@ -176,7 +219,7 @@ def update_run_file(path: str | Path, **changes) -> RunInfo | None:
             info.pids = {**info.pids, **pids}
         for name, value in changes.items():
             setattr(info, name, value)
-        _write(path, info)
+        _write(path, info, last=last)
         return info
 
 
@@ -249,14 +292,18 @@ def start_run(out_dir: str | Path, run_id: str, prefix: str, listen, connect, mo
                    recording=str(out_dir / segment_file_name(run_id, segment)),
                    log=str(out_dir / f"{run_id}.log") if launcher else None,
                    pids=pids, topics=topic_encodings())
-    return write_run_file(path, info)
+    written = write_run_file(path, info)
+    reserve_room(written)
+    return written
 
 
 def finish_run(path: str | Path, state: str, end: dict | None) -> RunInfo | None:
     """The end: `state` finished, stopped or failed, and the totals of `RunEnd`. The run file
-    only helps others find the run, so failing to update it (a full disk) is a warning."""
+    only helps others find the run, so failing to update it is a warning; a full disk is not
+    a failure (the room was reserved at the start)."""
     try:
-        return update_run_file(path, state=state, end=end, ended_unix_ns=time.time_ns())
+        return update_run_file(path, last=True, state=state, end=end,
+                               ended_unix_ns=time.time_ns())
     except RunFileError as exc:
         print(f"asmq: {exc}; its state stays as it was", file=sys.stderr, flush=True)
         return None

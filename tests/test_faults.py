@@ -293,15 +293,46 @@ def test_one_trainer_per_run(tmp_path):
 
 # -- 9: the disk fills up -----------------------------------------------------------------
 
-def test_disk_full_costs_time_never_data(tmp_path):
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    # 3 MB: the checkpoint is refused first (free-space check), then the recorder's and the
-    # trainer's run-file writes fail; each must end cleanly, and the resume recover all.
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(disk)],
-                             capture_output=True, text=True)
+def mounted_tmpfs(folder: Path, size: str) -> Path:
+    folder.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs",
+                              str(folder)], capture_output=True, text=True)
     if mounted.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
+    return folder
+
+
+def test_the_run_files_last_write_lands_on_a_full_disk(tmp_path):
+    from asmq.services import runfile
+
+    disk = mounted_tmpfs(tmp_path / "disk", "1m")
+    try:
+        path = runfile.run_file_path(disk, "r")
+        info = runfile.RunInfo(run_id="r", prefix="asmq", connect=["tcp/127.0.0.1:7447"],
+                               topics=runfile.topic_encodings())
+        runfile.write_run_file(path, info)
+        runfile.reserve_room(path)
+        with open(disk / "filler", "wb") as fh, pytest.raises(OSError):  # fill the disk
+            while True:
+                fh.write(b"x" * 65536)
+                fh.flush()
+        with pytest.raises(runfile.RunFileError, match="No space left"):  # no room ...
+            runfile.update_run_file(path, pids={"recorder": 1})
+        assert runfile.read_run_file(path).pids == {}  # ... and the file whole, as it was
+        end = {"episodes": 3, "greedy_episodes": 0, "steps": 10, "blocks": 1,
+               "interrupted": False}
+        assert runfile.finish_run(path, "failed", end) is not None
+        back = runfile.read_run_file(path)
+        assert (back.state, back.end, back.pids) == ("failed", end, {})
+        assert not runfile.spare_path(path).exists()  # the room is used once
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+def test_disk_full_costs_time_never_data(tmp_path):
+    # 3 MB: the checkpoint is refused first (free-space check), then the recorder's and the
+    # trainer's run-file writes fail; each must end cleanly, and the resume recover all.
+    disk = mounted_tmpfs(tmp_path / "disk", "3m")
     try:
         out = disk / "out"
         full = asmq("run", *SMALL, "--episodes", "3000", "--run", "full", "--out", out,
@@ -310,6 +341,8 @@ def test_disk_full_costs_time_never_data(tmp_path):
         assert full.returncode != 0, full.stdout
         assert "Traceback" not in log + full.stdout + full.stderr, log[-3000:]
         assert "No space left on device" in log, log[-2000:]
+        # the run file's last write had its room reserved: it does not say running for ever
+        assert json.loads((out / "full.json").read_text())["state"] != "running"
         grown = subprocess.run(["mount", "-o", "remount,size=200m", str(disk)],
                                capture_output=True, text=True)
         assert grown.returncode == 0, grown.stderr
