@@ -151,6 +151,13 @@ def make_config(endpoints: Endpoints) -> zenoh.Config:
         config.insert_json5("scouting/gossip/enabled", "true")
     if unset("timestamping/enabled"):  # every sample carries its sender's clock (and
         config.insert_json5("timestamping/enabled", "true")  # zenoh.ext's history needs it)
+    # Zenoh's shared-memory transport optimization (on by default) hands a local subscriber
+    # a shared buffer, not a copy: a subscriber stalled for ~100 ms (a loaded machine) then
+    # reads a chunk the sender's watchdog has already invalidated and reused, so a sample
+    # arrives zeroed, or as another sample, or not at all (eclipse-zenoh/zenoh#2628).
+    # Measured here: benchmarks/bench_shm_stall.py. TCP on loopback costs a copy, never data.
+    if unset("transport/shared_memory/enabled"):
+        config.insert_json5("transport/shared_memory/enabled", "false")
     block = "transport/link/tx/queue/congestion_control/block/wait_before_close"
     if unset(block):
         config.insert_json5(block, str(WAIT_BEFORE_CLOSE_US))

@@ -127,8 +127,9 @@ def test_kill_the_trainer_then_resume_gives_the_uninterrupted_run(tmp_path):
     assert first.exists()
     assert asmq("verify", str(first)).returncode == 1  # no end message yet: incomplete
 
+    # no --greedy-every: the resume keeps the run's 4 (not the default 10)
     resumed = asmq("run", "--resume", "--run", "fault", "--out", str(tmp_path), "--quiet",
-                   "--greedy-every", "4", "--checkpoint-every", "4")
+                   "--checkpoint-every", "4")
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert (tmp_path / "fault.part1.mcap").exists()
     verify = asmq("verify", str(first))

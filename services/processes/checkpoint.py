@@ -37,6 +37,7 @@ class RunProgress:
     next_seq: int = 0
     steps: int = 0
     greedy_episodes: int = 0
+    greedy_every: int | None = None  # the run's --greedy-every, which a resume keeps
 
 
 def checkpoint_path(folder: str | Path, run_id: str) -> Path:

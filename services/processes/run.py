@@ -157,11 +157,12 @@ def cmd_run(args) -> int:
             raise UsageError(f"run {run_id} is in use: its {role} (pid {pid}) is still running")
     listen = [f"--listen={locator}" for locator in args.listen or ()]
     trainer_args = ["trainer", *listen, "--run", run_id, "--out", str(out), "--checkpoint-dir",
-                    str(ckpt_dir), "--greedy-every", str(args.greedy_every),
-                    "--checkpoint-every", str(args.checkpoint_every),
+                    str(ckpt_dir), "--checkpoint-every", str(args.checkpoint_every),
                     "--checkpoint-seconds", str(args.checkpoint_seconds), "--wait", str(args.wait)]
     trainer_args += ["--resume"] + ([f"--episodes={args.episodes}"] if args.episodes else []) \
         if args.resume else _config_args(args)
+    if args.greedy_every is not None:  # else the trainer's default, or the resumed run's
+        trainer_args += ["--greedy-every", str(args.greedy_every)]
     if args.consumer_grace is not None:
         trainer_args += ["--consumer-grace", str(args.consumer_grace)]
     extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
@@ -342,9 +343,9 @@ def add_arguments(p) -> None:
     p.add_argument("--listen", action="append", metavar="LOCATOR",
                    help="where the trainer listens, e.g. tcp/127.0.0.1:7447 (repeatable; "
                    "default: a free port of 127.0.0.1, written to the run file)")
-    p.add_argument("--greedy-every", type=int, default=10, metavar="N",
+    p.add_argument("--greedy-every", type=int, metavar="N",
                    help="a frozen greedy episode after every N learning episodes (0: none; "
-                   "default 10)")
+                   "default 10; --resume keeps the run's)")
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
                    help="also checkpoint every N episodes (default: every 60 s)")
     p.add_argument("--checkpoint-seconds", type=float, default=60.0, metavar="S",

@@ -305,6 +305,16 @@ class TrainerService:
         return self.acks.get("recorder")
 
 
+DEFAULT_GREEDY_EVERY = 10
+
+
+def greedy_every(flag: int | None, progress) -> int:
+    """The flag if given, else the run's own (kept in its checkpoints), else the default."""
+    if flag is not None:
+        return flag
+    return DEFAULT_GREEDY_EVERY if progress.greedy_every is None else progress.greedy_every
+
+
 def build_trainer(args):
     """(Trainer, RunProgress) from the flags: a fresh run or a resumed one."""
     from asmq.services.cli.common import UsageError, load_dataset, run_config
@@ -372,7 +382,8 @@ def _serve(args, endpoints, trainer, progress) -> int:
         print(f"trainer: listening on {', '.join(listening) or '(nothing: client mode)'}; "
               f"run file {run_file}", file=sys.stderr, flush=True)
         folder = Path(args.checkpoint_dir)
-        service = TrainerService(session, args.prefix, trainer, progress, args.greedy_every,
+        progress.greedy_every = greedy_every(args.greedy_every, progress)
+        service = TrainerService(session, args.prefix, trainer, progress, progress.greedy_every,
                                  checkpoint.checkpoint_path(folder, progress.run_id),
                                  args.checkpoint_every, args.checkpoint_seconds,
                                  args.consumer_grace)
@@ -418,8 +429,9 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="recordings", metavar="DIR",
                    help="folder for the run file {run_id}.json, how others find this run "
                    "(default: recordings)")
-    p.add_argument("--greedy-every", type=int, default=10, metavar="N",
-                   help="a frozen greedy episode after every N learning episodes (0: none)")
+    p.add_argument("--greedy-every", type=int, metavar="N",
+                   help="a frozen greedy episode after every N learning episodes (0: none; "
+                   f"default {DEFAULT_GREEDY_EVERY}, and a resume keeps the run's)")
     p.add_argument("--checkpoint-dir", default="recordings/checkpoints", metavar="DIR",
                    help="folder for the learner's checkpoints (default: recordings/checkpoints)")
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
