@@ -128,6 +128,11 @@ def test_worlds_and_grid_report_per_world_and_pooled_and_restart_skips(tmp_path)
                  "--grid", "learner.alpha=0.1,0.3", "--episodes", "3", "--out", out)
     assert again.returncode == 0, again.stderr
     assert again.stdout.count("already complete") == 4, again.stdout
+    # the runs' wall times are the ones that made them, not the second start's check
+    timed = [x for x in (out / "report.md").read_text().splitlines()
+             if x.startswith("Wall time per run: ")]
+    assert timed and timed == [x for x in lines if x.startswith("Wall time per run: ")]
+    assert all(f"quick-q-alpha{a}-{w}s0" in timed[0] for a in ("0.1", "0.3") for w in ("", "w1-"))
 
 
 def test_a_run_that_fails_twice_is_in_the_report(tmp_path):

@@ -85,7 +85,7 @@ def cmd_study(args) -> int:
         if failed:
             print(f"study: {len(failed)} run(s) failed twice: {', '.join(failed)}; see their "
                   f"logs in {out / 'recordings'}", file=sys.stderr)
-    timings = {name: o.seconds for name, o in outcomes.items() if o.how != ["complete"]}
+    timings = local.run_timings(out)
     try:
         text = report.report(out, f"{args.kind} study", timings)
     except FileNotFoundError as exc:

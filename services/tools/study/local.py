@@ -50,6 +50,9 @@ class Outcome:
     how: list[str] = field(default_factory=list)  # per attempt: fresh | resumed | restarted
     node: str = ""
     problems: list[str] = field(default_factory=list)
+    # the wall time of the attempts that made its recording, kept when a later start of the
+    # study finds the run complete (the report's "wall time per run")
+    run_seconds: float = 0.0
 
 
 def _files_of(rec_dir: Path, name: str) -> list[Path]:
@@ -293,6 +296,7 @@ class Status:
         # Attempts count per start of the study: a run that failed twice before gets two
         # more tries when the study is started again.
         self.outcomes = {spec.name: Outcome(spec.name) for spec in study.runs}
+        self.before = self._load(self.path).get("runs", {})
         self.data = {"kind": study.kind, "preset": study.preset, "backend": backend,
                      "runs": {s.name: s.describe() for s in study.runs}}
         self.save()
@@ -305,6 +309,10 @@ class Status:
             return {}
 
     def update(self, outcome: Outcome) -> None:
+        if outcome.how == ["complete"]:  # nothing run now: keep what made the recording
+            outcome.run_seconds = float(self.before.get(outcome.name, {}).get("run_seconds", 0))
+        else:
+            outcome.run_seconds = outcome.seconds
         with self.lock:
             self.outcomes[outcome.name] = outcome
             self.save()
@@ -320,6 +328,13 @@ class Status:
 
 def read_status(out: Path) -> dict:
     return Status._load(out / STATUS_FILE)
+
+
+def run_timings(out: Path) -> dict[str, float]:
+    """Each complete run's wall time, as the status file keeps it (0: not known)."""
+    runs = read_status(out).get("runs", {})
+    return {name: r["run_seconds"] for name, r in runs.items()
+            if r.get("state") == "complete" and r.get("run_seconds")}
 
 
 # -- the local runner ------------------------------------------------------------------------
