@@ -313,6 +313,35 @@ def test_truncated_recording_replays_up_to_the_truncation(runs, tmp_path):
     assert "/runs/alpha/steps/q" in entities
 
 
+def free_port_pair() -> int:
+    """A port P of 127.0.0.1 with P + 1 free too (the web viewer takes both)."""
+    import socket
+
+    from asmq.services.transport import free_port
+
+    while True:
+        port = free_port()
+        with socket.socket() as sock:
+            if port < 65534 and sock.connect_ex(("127.0.0.1", port + 1)) != 0:
+                return port
+
+
+def test_a_web_port_in_use_is_one_line_before_any_work(runs, tmp_path):
+    import socket
+
+    port = free_port_pair()
+    with socket.socket() as taken:  # the gRPC port, P + 1
+        taken.bind(("127.0.0.1", port + 1))
+        taken.listen()
+        result = subprocess.run([*ASMQ, "replay", str(runs[0]), "-o", str(tmp_path / "w.rrd"),
+                                 "--serve-web", "--port", str(port)], capture_output=True,
+                                text=True, timeout=120)
+    assert result.returncode == 2, result.stdout + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"port {port + 1}" in lines[0] and "in use" in lines[0]
+    assert not (tmp_path / "w.rrd").exists()
+
+
 @pytest.mark.parametrize(
     "args, needle",
     [
@@ -487,9 +516,7 @@ def test_serve_web_frees_its_ports_on_sigterm(runs, tmp_path):
     import socket
     import time
 
-    from asmq.services.transport import free_port
-
-    port = free_port()
+    port = free_port_pair()
     proc = subprocess.Popen([*ASMQ, "replay", str(runs[0]), "-o", str(tmp_path / "w.rrd"),
                              "--steps", "none", "--serve-web", "--port", str(port)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

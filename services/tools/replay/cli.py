@@ -10,7 +10,12 @@ from pathlib import Path
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import format_size, recording_groups
-from asmq.services.tools.replay.serve import DEFAULT_WEB_PORT, serve_web, spawn_viewer
+from asmq.services.tools.replay.serve import (
+    DEFAULT_WEB_PORT,
+    check_ports_free,
+    serve_web,
+    spawn_viewer,
+)
 from asmq.services.tools.replay.source import EpisodeRange
 from asmq.services.tools.replay.write import AUTO_ALL_STEPS, STEP_MODES, replay
 
@@ -108,6 +113,8 @@ def cmd_replay(args) -> int:
     else:
         out = Path("sample.rrd") if args.sample and not args.files else default_output(files[0])
     check_output(out, inputs)
+    if args.serve_web:  # before the replay's work, not after it
+        check_ports_free(args.port or DEFAULT_WEB_PORT)
     try:
         recordings = [read_recording(paths) for paths in runs]
         stats = replay(runs, out, steps=args.steps, recordings=recordings, episodes=episodes,

@@ -35,11 +35,26 @@ def viewer_url(port: int) -> str:
     return f"http://127.0.0.1:{port}/?url={grpc}"
 
 
+def check_ports_free(port: int) -> None:
+    """Both ports of the web viewer free, else one line (the server itself only warns,
+    and exits 0 without serving)."""
+    from asmq.services.cli.common import UsageError
+    from asmq.services.transport import TransportError, check_port_free
+
+    for p, what in ((port, "web viewer"), (port + 1, "its gRPC server")):
+        try:
+            check_port_free(f"tcp/127.0.0.1:{p}")
+        except TransportError:
+            raise UsageError(f"port {p} ({what}) is in use on 127.0.0.1; choose another "
+                             "--port (the server takes it and the one after)") from None
+
+
 def start_web_server(port: int, path: Path | None = None,
                      memory_limit_mib: int = 1024) -> subprocess.Popen:
     """`rerun --serve-web` on 127.0.0.1: the web viewer on `port`, gRPC on `port + 1`
     (a live view connects there), showing `path` if given. It drops the oldest data
     beyond its memory limit."""
+    check_ports_free(port)
     cmd = [*rerun_command(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
            str(port), "--port", str(port + 1), "--server-memory-limit",
            f"{memory_limit_mib}MiB"] + ([str(path)] if path else [])
