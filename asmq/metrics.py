@@ -76,6 +76,11 @@ class EpisodeScore:
 SCORED_COLUMNS = ("task", "y", "x", "sprays", "used", "action")
 
 
+def describe_step(columns, i: int) -> str:
+    """Step i's state and action, for an error line: 'task 3, y 0, ..., action 5'."""
+    return ", ".join(f"{name} {int(columns[name][i])}" for name in SCORED_COLUMNS)
+
+
 class Scorer:
     """The oracle's tables for one dataset, reused for every episode."""
 
@@ -134,7 +139,7 @@ class Scorer:
         bad = score_block(t.at_field, t.fresh, t.forward, t.right, t.need, t.battery,
                           t.reserve, *physical, scores, optimal, remaining)
         if bad >= 0:
-            raise _impossible(physical, bad)
+            raise _impossible(columns, bad)
         return scores, optimal, remaining
 
     def score_taken(self, columns, counts: np.ndarray) -> tuple[np.ndarray, int, int, int]:
@@ -149,7 +154,7 @@ class Scorer:
             t.at_field, t.fresh, t.forward, t.right, t.need, t.battery, t.reserve, *physical,
             columns["completed"], columns["crashed"], scores, counts)
         if bad >= 0:
-            raise _impossible(physical, bad)
+            raise _impossible(columns, bad)
         return scores, int(total), int(done), int(crashes)
 
     def score_records(self, records: np.ndarray):
@@ -189,10 +194,9 @@ class Scorer:
         )
 
 
-def _impossible(physical, i: int) -> ValueError:
-    state = ", ".join(f"{name} {int(column[i])}" for name, column in zip(SCORED_COLUMNS,
-                                                                           physical))
-    return ValueError(f"step {i} of the block cannot happen in this world ({state})")
+def _impossible(columns, i: int) -> ValueError:
+    return ValueError(f"step {i} of the block cannot happen in this world "
+                      f"({describe_step(columns, i)})")
 
 
 def score(tasks, records: np.ndarray, battery_actions: int = 180, reserve_actions: int = 8):

@@ -155,7 +155,7 @@ def make_config(endpoints: Endpoints) -> zenoh.Config:
     # a shared buffer, not a copy: a subscriber stalled for ~100 ms (a loaded machine) then
     # reads a chunk the sender's watchdog has already invalidated and reused, so a sample
     # arrives zeroed, or as another sample, or not at all (eclipse-zenoh/zenoh#2628).
-    # Measured here: benchmarks/bench_shm_stall.py. TCP on loopback costs a copy, never data.
+    # Shown by tests/stalled_subscriber.py. TCP on loopback costs a copy, never data.
     if unset("transport/shared_memory/enabled"):
         config.insert_json5("transport/shared_memory/enabled", "false")
     block = "transport/link/tx/queue/congestion_control/block/wait_before_close"

@@ -28,6 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from asmq.metrics import SCORED_COLUMNS, describe_step
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import BlockHeader, decode_step_columns
 from asmq.services.cli.common import UsageError
@@ -81,8 +82,7 @@ def decode(message_type, payload: bytes):
 
 # The columns a checked block keeps: the state before each step and its action (what
 # `StepLimits` checks and the evaluator scores), and what ends a task or a charge.
-STATE_COLUMNS = ("task", "y", "x", "sprays", "used", "action")
-CHECKED_COLUMNS = (*STATE_COLUMNS, "completed", "crashed")
+CHECKED_COLUMNS = (*SCORED_COLUMNS, "completed", "crashed")
 
 
 class CheckedBlock(NamedTuple):
@@ -120,10 +120,10 @@ class StepLimits:
         from asmq.oracle import first_impossible
 
         bad = first_impossible(self.need, self.battery, self.max_steps, len(self.need) - 1,
-                               *(records[name] for name in STATE_COLUMNS))
+                               *(records[name] for name in SCORED_COLUMNS))
         if bad >= 0:
-            state = ", ".join(f"{name} {records[name][bad]}" for name in STATE_COLUMNS)
-            raise Rejected(f"step {bad} cannot happen in this run's world ({state})")
+            raise Rejected(f"step {bad} cannot happen in this run's world "
+                           f"({describe_step(records, bad)})")
 
 
 def check_step_block(payload: bytes, limits: StepLimits | None = None) -> CheckedBlock:
