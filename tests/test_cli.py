@@ -83,6 +83,10 @@ def test_dataset_file_feeds_training(tmp_path):
         (["train", "--dataset", "missing.json"], "not found"),
         (["train", "--set", "novalue"], "KEY=VALUE"),
         (["train", "--greedy-every", "-1"], "--greedy-every"),
+        # a negative count reached the trainer's config message as a traceback in its log
+        (["run", "--greedy-every", "-1", "--out", "out"], "--greedy-every must be 0 or more"),
+        (["run", "--checkpoint-every", "-3", "--out", "out"], "--checkpoint-every"),
+        (["trainer", "--greedy-every", "-2"], "--greedy-every must be 0 or more"),
         (["train", "--set", "learner.gamma=0.9"], "extension of asm-bootstrap"),
         (["train", "--set", "learner.step_two=maybe"], "learner.step_two"),
         (["train", "--summary", "/no/such/folder/out.json"], "does not exist"),
@@ -94,6 +98,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, needle):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr
+    assert not (tmp_path / "out").exists()  # refused before anything was made
 
 
 def test_unknown_names_are_rejected_by_the_parser():

@@ -20,6 +20,15 @@ class UsageError(Exception):
     """Bad input from the user: printed as one line, exit status 2."""
 
 
+def check_counts(args, *flags: str) -> None:
+    """Counts given on the command line (`--greedy-every`, ...) are 0 or more (a negative
+    one reached the trainer's config message as a traceback)."""
+    for flag in flags:
+        value = getattr(args, flag.lstrip("-").replace("-", "_"), None)
+        if value is not None and value < 0:
+            raise UsageError(f"{flag} must be 0 or more, got {value}")
+
+
 def parse_set(pairs: list[str]) -> dict[str, object]:
     import yaml
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from asmq.services.cli.common import (
     UsageError,
     add_config_flags,
+    check_counts,
     check_writable,
     load_dataset,
     run_config,
@@ -25,8 +26,7 @@ def cmd_train(args) -> int:
     from asmq.training import make_learner
 
     config = run_config(args)
-    if args.greedy_every < 0:
-        raise UsageError(f"--greedy-every must be 0 or more, got {args.greedy_every}")
+    check_counts(args, "--greedy-every")
     summary_path = check_writable(args.summary)
     dataset = load_dataset(args, config)
     try:

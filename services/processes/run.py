@@ -118,7 +118,12 @@ class Progress:
 
 
 def cmd_run(args) -> int:
-    from asmq.services.cli.common import UsageError, check_folder_writable, run_config
+    from asmq.services.cli.common import (
+        UsageError,
+        check_counts,
+        check_folder_writable,
+        run_config,
+    )
     from asmq.services.processes.lock import holder
     from asmq.services.recording.errors import RecordingError
     from asmq.services.recording.reader import read_recording
@@ -127,6 +132,7 @@ def cmd_run(args) -> int:
     from asmq.services.transport import config_file_from
     from asmq.services.trust import check_run_id
 
+    check_counts(args, "--greedy-every", "--checkpoint-every")
     if args.run is not None:
         check_run_id(args.run)
     zenoh_config = config_file_from(args)

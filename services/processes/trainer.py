@@ -354,8 +354,9 @@ def build_trainer(args):
 
 
 def cmd_trainer(args) -> int:
-    from asmq.services.cli.common import check_folder_writable
+    from asmq.services.cli.common import check_counts, check_folder_writable
 
+    check_counts(args, "--greedy-every", "--checkpoint-every")
     endpoints = endpoints_from(args)
     folder = Path(args.checkpoint_dir)
     check_folder_writable(folder, "--checkpoint-dir")

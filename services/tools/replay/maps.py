@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 import asmq.services.tools.replay.columns as col
+import asmq.services.tools.replay.kernels as kernels
 from asmq.services.tools.replay.layout import episode_origin
 from asmq.services.tools.replay.rows import Rows
 from asmq.services.tools.replay.source import Block
@@ -37,42 +38,29 @@ class StepMap:
         self.rec = rr_rec
         self.base = base
         self.stride = stride
-        self.last: tuple[tuple[int, bool], np.ndarray] | None = None  # episode, position
+        self.last: tuple[tuple[int, bool], tuple[float, float]] | None = None  # episode, xy
 
     def send(self, rows: Rows) -> None:
-        send, base = self.rec.send_columns, self.base
-        x = rows.column("x").astype(np.int64)
-        y = rows.column("y").astype(np.int64)
-        action = rows.column("action").astype(np.int64)
-        xy = map_xy(x, y)
-        # the trail: a segment from each step's position to the next one's, where it moved
-        # by one cell (a jump back to the base is a recharge, a completed task or a crash)
-        prev = np.empty_like(xy)
-        prev[1:] = xy[:-1]
+        import rerun as rr
+
+        x, y, action = rows.column("x"), rows.column("y"), rows.column("action")
         first_key = (int(rows.episode[0]), bool(rows.greedy[0]))
-        if self.last is not None and self.last[0] == first_key:
-            prev[0] = self.last[1]
-        else:
-            prev[0] = xy[0]
-        moved = np.abs(xy - prev).sum(axis=1) == 1
-        moved[1:] &= ~rows.new_episode[1:]  # no segment from one episode into the next
-        self.last = ((int(rows.episode[-1]), bool(rows.greedy[-1])), xy[-1].copy())
-        acted = (action == 4) | (action == 5)
+        start = self.last[1] if self.last is not None and self.last[0] == first_key else (
+            np.nan, np.nan)  # the trail goes on from the chunk before, within an episode
+        self.last = ((int(rows.episode[-1]), bool(rows.greedy[-1])),
+                     (float(x[-1]), -float(y[-1])))
         for greedy, name in ((False, "trail"), (True, "greedy_trail")):
-            mine = rows.greedy == greedy
-            at = np.flatnonzero((moved | acted) & mine)
+            at, arrow_lengths, origins, vectors, point_lengths, xy, classes = (
+                kernels.trail_rows(x, y, action, rows.greedy, rows.new_episode, greedy,
+                                   *start))
             if not len(at):
                 continue
-            m, a = moved[at], acted[at]
-            go = at[m]
-            here = at[a]
-            import rerun as rr
-
-            columns = [*rr.Arrows2D.columns(origins=prev[go], vectors=xy[go] - prev[go]
-                                            ).partition(m.astype(np.int64)),
-                       *rr.Points2D.columns(positions=xy[here], class_ids=action[here].astype(
-                           np.uint16)).partition(a.astype(np.int64))]
-            send(f"{base}/map/{name}", rows.times(at), columns, strict=True)
+            columns = [*rr.Arrows2D.columns(origins=origins, vectors=vectors
+                                            ).partition(arrow_lengths),
+                       *rr.Points2D.columns(positions=xy, class_ids=classes
+                                            ).partition(point_lengths)]
+            self.rec.send_columns(f"{self.base}/map/{name}", rows.times(at), columns,
+                                  strict=True)
 
 
 class TaskMarks:

@@ -60,20 +60,3 @@ class Rows:
             for b in self.blocks
         ])
 
-
-def changed_rows(values: np.ndarray, present: np.ndarray, new_episode: np.ndarray) -> np.ndarray:
-    """Where a latest-at row must be logged: the value (or its presence) differs from the
-    step before, or an episode starts. `values` (n,) or (n, k): compared bitwise."""
-    n = len(present)
-    changed = np.ones(n, dtype=bool)
-    if n > 1:
-        v = np.ascontiguousarray(values).reshape(n, -1)
-        if (v.shape[1] * v.itemsize) % 8 == 0:  # compare 8 bytes at a time
-            v = v.view(np.uint64)
-        # bitwise: the NaN of an absent table equals itself, -0.0 differs from 0.0
-        same = v[1:, 0] == v[:-1, 0]
-        for j in range(1, v.shape[1]):
-            same &= v[1:, j] == v[:-1, j]
-        changed[1:] = (present[1:] != present[:-1]) | (present[1:] & ~same)
-    changed |= new_episode
-    return changed

@@ -21,6 +21,8 @@ from __future__ import annotations
 import numpy as np
 
 import asmq.services.tools.replay.columns as col
+import asmq.services.tools.replay.kernels as kernels
+from asmq.services.tools.replay.kernels import DECADE_CLASS, ZERO_CLASS
 from asmq.services.tools.replay.layout import (
     BAR,
     E_LEVELS,
@@ -29,13 +31,12 @@ from asmq.services.tools.replay.layout import (
     MARK_ROWS,
     OPTIMAL_CLASS,
 )
-from asmq.services.tools.replay.rows import Rows, changed_rows
+from asmq.services.tools.replay.rows import Rows
 from asmq.services.tools.replay.source import Block
 
-DECADE_CLASS = 1000  # class id 1000 + d: a table whose largest |value| is ~10^d
-ZERO_CLASS = 1  # ... a table of zeros (apart from every decade key)
-
-
+LANE_Y = np.array([lane for _, lane in FLAG_LANES], dtype=np.float64)
+E_KEYS = np.array(list(E_LEVELS), dtype=np.float64)
+E_Y = np.array(list(E_LEVELS.values()), dtype=np.float64)
 DECADE_LABELS = {ZERO_CLASS: "0", **{DECADE_CLASS + d: f"~1e{d:+03d}" for d in range(-30, 31)}}
 
 
@@ -85,66 +86,26 @@ class StepPanels:
         and their decades beside the bands."""
         import rerun as rr
 
-        if sets is None:
-            changed = changed_rows(values, present, rows.new_episode)
-        else:
-            changed = present.copy()
-            changed[1:] |= present[1:] != present[:-1]
-            changed |= rows.new_episode
-        idx = np.flatnonzero(changed)
-        shown = present[idx]
-        k = values.shape[1] // 6
-        v = values[idx[shown]].reshape(-1, k, 6)
-        scale = np.abs(v).max(axis=2)  # (rows, k), float32
-        safe = np.where(scale > 0, scale, np.float32(1))
-        vectors = np.zeros((len(v), k, 6, 2), dtype=np.float32)
-        np.divide(v, safe[..., None], out=vectors[..., 1])
-        vectors[..., 1] *= -BAR  # up is -y
-        columns = list(col.arrows(vectors, np.where(shown, 6 * k, 0)))
+        idx, lengths, vectors, label_idx, label_lengths, keys = kernels.table_rows(
+            np.ascontiguousarray(values, dtype=np.float32), present, rows.new_episode,
+            sets is not None, BAR)
+        columns = list(col.arrows(vectors, lengths))
         if sets is not None:
+            shown = idx[lengths > 0]
             columns += list(rr.Scalars.columns(
-                scalars=sets[idx[shown]].astype(np.float64).reshape(-1)).partition(
-                np.where(shown, sets.shape[1], 0)))
+                scalars=sets[shown].astype(np.float64).reshape(-1)).partition(
+                np.where(lengths > 0, sets.shape[1], 0)))
         self._send(f"steps/{name}", rows.times(idx), columns)
-        # the decades (as keys of DECADE_LABELS), a row where they change
-        with np.errstate(divide="ignore"):
-            decade = np.floor(np.log10(scale))
-        klass = np.where(np.isfinite(decade), DECADE_CLASS + np.clip(decade, -30, 30),
-                         ZERO_CLASS).astype(np.int64)
-        key = np.full((rows.n, k), -1, dtype=np.int64)
-        key[idx[shown]] = klass
-        held = np.maximum.accumulate(np.where(changed, np.arange(rows.n), 0))
-        key = key[held]
-        lidx = np.flatnonzero(changed_rows(key, present, rows.new_episode))
-        has = present[lidx]
-        labels = [DECADE_LABELS[c] for c in key[lidx][has].reshape(-1).tolist()]
-        self._send(f"steps/{name}_scale", rows.times(lidx),
-                   rr.Points2D.columns(labels=labels).partition(np.where(has, k, 0)))
+        labels = [DECADE_LABELS[c] for c in keys.tolist()]
+        self._send(f"steps/{name}_scale", rows.times(label_idx),
+                   rr.Points2D.columns(labels=labels).partition(label_lengths))
 
     def _marks(self, rows: Rows) -> None:
         """The action taken (class = the action) and Π* (class OPTIMAL_CLASS, one mark per
         optimal action), a row where either changes."""
-        mask = rows.optimal_mask()  # -1: not scored
-        taken = rows.column("action").astype(np.int64)
-        key = np.stack([taken, mask], axis=1)
-        idx = np.flatnonzero(changed_rows(key, np.ones(rows.n, dtype=bool), rows.new_episode))
-        m = np.maximum(mask[idx], 0)
-        bits = ((m[:, None] >> np.arange(6)) & 1).astype(bool)
-        counts = 1 + bits.sum(axis=1)
-        n_marks = int(counts.sum())
-        xy = np.empty((n_marks, 2), dtype=np.float32)
-        classes = np.empty(n_marks, dtype=np.int64)
-        starts = np.zeros(len(idx), dtype=np.int64)
-        np.cumsum(counts[:-1], out=starts[1:])
-        xy[starts, 0] = taken[idx]
-        xy[starts, 1] = MARK_ROWS["taken"]
-        classes[starts] = taken[idx]
-        rest = np.ones(n_marks, dtype=bool)
-        rest[starts] = False
-        _, action = np.nonzero(bits)
-        xy[rest, 0] = action
-        xy[rest, 1] = MARK_ROWS["optimal"]
-        classes[rest] = OPTIMAL_CLASS
+        idx, counts, xy, classes = kernels.mark_rows(
+            rows.column("action").astype(np.int64), rows.optimal_mask(), rows.new_episode,
+            MARK_ROWS["taken"], MARK_ROWS["optimal"], OPTIMAL_CLASS)
         self._send("steps/marks", rows.times(idx), col.points(xy, counts, class_ids=classes))
 
     def _lanes(self, rows: Rows) -> None:
@@ -152,21 +113,10 @@ class StepPanels:
         the lanes: greedy episode, guided, random, tabled, E(s, a) at three levels."""
         import rerun as rr
 
-        n = rows.n
-        score = rows.optional("score")
-        e_lane = np.full(n, np.nan)
-        for value, level in E_LEVELS.items():
-            e_lane[score == value] = level
-        tabled = ~np.isnan(rows.column("t1")[:, 0])
-        flags = np.empty((n, len(FLAG_LANES)))
-        for i, ((name, lane), values) in enumerate(zip(FLAG_LANES, (
-            rows.greedy, rows.column("guided"), rows.column("random"), tabled, None,
-        ))):
-            if name == "E(s,a)":
-                flags[:, i] = lane + e_lane
-            else:
-                flags[:, i] = lane + FLAG_HEIGHT * np.asarray(values, dtype=np.float64)
-        xy = np.empty((n, 2), dtype=np.float32)
+        flags = kernels.lane_values(
+            LANE_Y, FLAG_HEIGHT, rows.greedy, rows.column("guided"), rows.column("random"),
+            rows.column("t1"), rows.optional("score"), E_KEYS, E_Y)
+        xy = np.empty((rows.n, 2), dtype=np.float32)
         xy[:, 0] = rows.column("x")
         xy[:, 1] = rows.column("y")
         xy[:, 1] *= -1  # forward is drawn up
