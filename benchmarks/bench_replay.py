@@ -15,6 +15,9 @@ disturbs least), the first ("cold") replay's rate, the bytes per step of the .rr
 process's peak resident memory beside its resident memory before any replay. Memory should
 stay flat: the larger recording should peak about where the smaller one does. Then the
 whole `asmq replay` command (start-up and imports included) on the largest size.
+Then, for the smallest size, Rerun alone: the replay's own send_columns calls captured
+ahead and sent again to a fresh .rrd (no reading, decoding or building of columns), the
+fastest any replay of these rows could be through Rerun's SDK on this machine.
 Target (issue 11): replay with every per-step row at least as fast as `asmq train`.
 """
 
@@ -55,8 +58,30 @@ for name in ("cold", "warm"):
     out[name] = {"seconds": stats.seconds, "cpu": cpu() - c0}
     out["steps"], out["bytes"] = stats.steps, stats.bytes
     os.unlink(path)
-out["rss_before_kib"] = before
 out["rss_peak_kib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+out["rss_before_kib"] = before
+# Rerun alone (the smallest size only: the captured calls hold every row in memory): the
+# same send_columns calls, made ahead and captured, then sent to a fresh .rrd and flushed;
+# no reading, decoding or building of columns: the floor for these rows
+if sys.argv[3] == "floor":
+    from asmq.services.tools.replay.write import log_runs, new_stream
+    calls = []
+    class Capture:
+        def send_columns(self, *args, **kwargs):
+            calls.append((args, kwargs))
+        def __getattr__(self, name):
+            return lambda *a, **k: None
+    log_runs(Capture(), [rec], steps="all")
+    sink = new_stream()
+    sink.save(f"{sys.argv[2]}.floor.rrd")
+    t0 = time.perf_counter()
+    for args, kwargs in calls:
+        sink.send_columns(*args, **kwargs)
+    sink.flush()
+    out["rerun_only"] = time.perf_counter() - t0
+    sink.disconnect()
+    os.unlink(f"{sys.argv[2]}.floor.rrd")
+    del calls
 print(json.dumps(out))
 """
 
@@ -82,8 +107,9 @@ def train_rate(episodes: int) -> float:
     return max(rates)
 
 
-def replay_in_child(mcap: Path, out: Path) -> dict:
-    result = subprocess.run([sys.executable, "-c", CHILD, str(mcap), str(out)],
+def replay_in_child(mcap: Path, out: Path, floor: bool) -> dict:
+    result = subprocess.run([sys.executable, "-c", CHILD, str(mcap), str(out),
+                             "floor" if floor else "-"],
                             check=True, capture_output=True, text=True)
     return json.loads(result.stdout.strip().splitlines()[-1])
 
@@ -97,12 +123,13 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        rows = []
+        rows, floors = [], []
         for size in args.steps:
             episodes = max(1, math.ceil(size / PAPER_EPISODE_STEPS))
             mcap = record(folder, episodes)
-            runs = [replay_in_child(mcap, folder / f"r{episodes}.{i}")
+            runs = [replay_in_child(mcap, folder / f"r{episodes}.{i}", floor=not floors)
                     for i in range(args.repeat)]
+            floors += [(r["steps"], r["rerun_only"]) for r in runs if "rerun_only" in r]
             rows.append((
                 episodes, runs[0]["steps"], runs[0]["bytes"],
                 min(r["warm"]["seconds"] for r in runs), min(r["warm"]["cpu"] for r in runs),
@@ -130,6 +157,11 @@ def main() -> None:
     steps = rows[-1][1]
     print(f"whole `asmq replay` command, {steps:,} steps: {cli_wall:.2f} s "
           f"({steps / cli_wall:,.0f} steps/s, start-up and imports included)")
+    floor_steps, floor_seconds = floors[0][0], min(seconds for _, seconds in floors)
+    floor = floor_steps / floor_seconds
+    print(f"Rerun alone, the same rows ({floor_steps:,} steps: the replay's send_columns "
+          f"calls made ahead, then sent to an .rrd and flushed): {floor_seconds:.2f} s, "
+          f"{floor:,.0f} steps/s = {floor / rows[0][8]:.2f}x asmq train")
     for row in rows:
         rate, train = row[1] / row[3], row[8]
         print(f"{row[1]:,} steps: replay {rate:,.0f} steps/s vs asmq train {train:,.0f} "

@@ -539,3 +539,33 @@ def test_serve_web_frees_its_ports_on_sigterm(runs, tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+PAGE_FAULTS = r"""
+import resource, sys
+import numpy as np
+if sys.argv[1] == "keep":
+    from asmq.services.tools.replay.heap import keep_freed_memory
+    assert keep_freed_memory()
+def faults():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+first = np.ones(100 << 20, dtype=np.uint8)  # 100 MB, touched, then freed
+del first
+before = faults()
+again = np.ones(100 << 20, dtype=np.uint8)
+print(faults() - before)
+"""
+
+
+def test_a_replaying_process_reuses_freed_memory_instead_of_faulting_in_fresh_pages():
+    """What `heap.keep_freed_memory` (called by every stream a replay or live view opens)
+    is for: a large block freed and allocated again comes back without page faults; by
+    default glibc gives it back to the kernel and the new one faults its pages in."""
+    def faults(mode: str) -> int:
+        out = subprocess.run([sys.executable, "-c", PAGE_FAULTS, mode], check=True,
+                             capture_output=True, text=True).stdout
+        return int(out.strip().splitlines()[-1])
+
+    default, kept = faults("default"), faults("keep")
+    assert default >= 100, default
+    assert kept <= default // 10, (kept, default)

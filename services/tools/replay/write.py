@@ -18,6 +18,7 @@ from pathlib import Path
 
 from asmq.services.recording.reader import Recording, read_recording
 from asmq.services.tools.replay.blueprint import build_blueprint
+from asmq.services.tools.replay.heap import keep_freed_memory
 from asmq.services.tools.replay.layout import (
     RUN_COLORS,
     max_steps_of,
@@ -127,7 +128,11 @@ def log_runs(rr_rec, recordings: list[Recording], steps: str = "auto",
 
 
 def new_stream(recording_id: str | None = None, application_id: str = APPLICATION_ID):
+    """A recording stream for step rows; the process keeps freed memory for the next
+    chunk's arrays from now on (`heap`)."""
     import rerun as rr
+
+    keep_freed_memory()
 
     rr_rec = rr.RecordingStream(application_id, recording_id=recording_id or str(uuid.uuid4()),
                                 send_properties=True)
