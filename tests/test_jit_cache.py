@@ -5,10 +5,12 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 # One process's worth of the project's compiled code: every tabular learner, a greedy
-# episode, the scorer (on records and on decoded columns, as the evaluator calls it), and
-# the codec both ways. Prints what it compiled and numba's own cache statistics.
+# episode, the scorer (on records and on decoded columns, as the evaluator calls it), the
+# codec both ways, and a replay of the shipped sample (the per-step panels' kernels).
+# Prints what it compiled and numba's own cache statistics.
 CHILD = r"""
 import json, sys
 import numba
@@ -32,6 +34,12 @@ for algo in ("q", "asm", "asm-bootstrap"):
         decode_step_block(payload)
         encode_eval_block(0, 0, greedy, 0, scores, optimal, remaining)
 
+import tempfile
+from pathlib import Path
+from asmq.services.tools.replay.write import replay
+with tempfile.TemporaryDirectory() as tmp:
+    replay([[Path(sys.argv[1])]], Path(tmp) / "sample.rrd", steps="all")
+
 import asmq.jit
 dispatchers = [obj for name, module in list(sys.modules.items())
                if name.split(".")[0] == "asmq" and module is not None
@@ -48,8 +56,9 @@ print(json.dumps({
 
 
 def run_child():
-    out = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True,
-                         timeout=600)
+    sample = Path(__file__).resolve().parents[1] / "recordings" / "sample.mcap"
+    out = subprocess.run([sys.executable, "-c", CHILD, str(sample)], capture_output=True,
+                         text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout.strip().splitlines()[-1]), out.stderr
 
@@ -61,7 +70,9 @@ def test_a_second_process_compiles_nothing():
     assert second["misses"] == 0
     assert second["hits"] > 0
     for name in ("asmq.fast.run_steps", "asmq.oracle.score_block",
-                 "asmq.schemas.codec._packed_fields"):
+                 "asmq.schemas.codec._packed_fields",
+                 "asmq.services.tools.replay.kernels.table_rows",
+                 "asmq.services.tools.replay.kernels.trail_rows"):
         assert name in second["used"], second["used"]
     assert "compiling" not in stderr
 
