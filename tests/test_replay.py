@@ -569,3 +569,36 @@ def test_a_replaying_process_reuses_freed_memory_instead_of_faulting_in_fresh_pa
     default, kept = faults("default"), faults("keep")
     assert default >= 100, default
     assert kept <= default // 10, (kept, default)
+
+
+def test_table_rows_log_changes_scale_each_table_and_name_its_decade():
+    """`kernels.table_rows`, step by step: a row where a table appears, changes or goes
+    (an empty row), none where it stays; each table scaled to its largest |value|; the
+    decade of that value (float32 0.001 is ~1e-03: float32 log10 had put it at ~1e-04)."""
+    from asmq.services.tools.replay.kernels import DECADE_CLASS, ZERO_CLASS, table_rows
+
+    q = np.zeros((7, 12), dtype=np.float32)
+    q[0, 0], q[0, 8] = 0.001, -0.5  # T1 ~1e-03, T2 ~1e-01
+    q[1] = q[0]  # the same: no row
+    q[2, 1] = np.float32(0.0999999)  # T1 ~1e-02, T2 all zero
+    q[3:5] = np.nan  # no table: an empty row, then nothing
+    q[5, 5] = 4.0
+    q[6] = q[5]
+    present = ~np.isnan(q[:, 0])
+    new_episode = np.zeros(7, dtype=bool)
+    new_episode[0] = new_episode[6] = True  # step 6 starts an episode: a row all the same
+    idx, lengths, vectors, label_idx, label_lengths, keys = table_rows(
+        q, present, new_episode, False, 1.0)
+    assert idx.tolist() == [0, 2, 3, 5, 6]
+    assert lengths.tolist() == [12, 12, 0, 12, 12]
+    rows = vectors.reshape(-1, 12, 2)
+    assert np.all(rows[..., 0] == 0)
+    assert rows[0, 0, 1] == -1.0 and rows[0, 8, 1] == 1.0 and rows[0, 1, 1] == 0  # up is -y
+    assert rows[1, 1, 1] == -1.0 and np.all(rows[1, 6:, 1] == 0)
+    assert label_idx.tolist() == [0, 2, 3, 5, 6]
+    assert label_lengths.tolist() == [2, 2, 0, 2, 2]
+    assert keys.tolist() == [DECADE_CLASS - 3, DECADE_CLASS - 1, DECADE_CLASS - 2, ZERO_CLASS,
+                             DECADE_CLASS + 0, ZERO_CLASS, DECADE_CLASS + 0, ZERO_CLASS]
+    # with the set sizes: a row on every step where a table is present
+    idx, *_ = table_rows(q, present, new_episode, True, 1.0)
+    assert idx.tolist() == [0, 1, 2, 3, 5, 6]
