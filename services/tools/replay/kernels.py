@@ -2,7 +2,8 @@
 
 A replay turns millions of steps into Rerun columns; done with numpy, each chunk of rows
 took a dozen whole-array passes and temporaries (most of a replay's time). These make one
-pass each and write the columns' flat arrays directly. `steps.StepPanels` sends them.
+pass each and write the columns' flat arrays directly; `steps.StepPanels` and
+`maps.StepMap` send them.
 """
 
 from __future__ import annotations

@@ -34,6 +34,8 @@ from asmq.services.tools.replay.layout import (
 from asmq.services.tools.replay.rows import Rows
 from asmq.services.tools.replay.source import Block
 
+# kernels.lane_values writes the lanes in this order
+assert [name for name, _ in FLAG_LANES] == ["greedy", "guided", "random", "tabled", "E(s,a)"]
 LANE_Y = np.array([lane for _, lane in FLAG_LANES], dtype=np.float64)
 E_KEYS = np.array(list(E_LEVELS), dtype=np.float64)
 E_Y = np.array(list(E_LEVELS.values()), dtype=np.float64)
