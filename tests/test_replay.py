@@ -243,6 +243,12 @@ def test_two_runs_side_by_side(runs, tmp_path):
         for name in PER_EPISODE + MAP + PER_STEP:
             assert f"/runs/{run}/{name}" in entities, (run, name)
     assert {"episode", "step", "episode_step"} <= set(timelines)
+    # every run gets its per-step rows, not only the first (a loop variable once shadowed
+    # the --steps mode, and the second run got none)
+    rows = read_rows(out)
+    for run, path in zip(("alpha", "beta"), runs):
+        state = column(rows[f"/runs/{run}/steps/state"], "episode_step")
+        assert len(state) == read_recording(path).total_steps, run
 
 
 def test_same_run_twice_is_one_tree_and_same_id_twice_gets_a_suffix(runs, tmp_path):

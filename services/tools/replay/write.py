@@ -105,11 +105,11 @@ def log_runs(rr_rec, recordings: list[Recording], steps: str = "auto",
             log.series.flush()
             unflushed = 0
             for block in reader.blocks():
-                steps = with_steps(mode, block)
-                log.block(block, steps=steps)
+                per_step = with_steps(mode, block)
+                log.block(block, steps=per_step)
                 if bar is not None:
                     bar.update(block.steps)
-                if steps:
+                if per_step:
                     unflushed += block.steps
                     if unflushed >= FLUSH_STEPS:
                         # wait for the sink now and then, so that what it has yet to write
