@@ -198,6 +198,17 @@ def test_seq_tracker_never_materialises_a_range():
     assert "9,999,999,999 blocks" in warnings[0]
 
 
+def test_a_stalled_subscriber_gets_every_sample_whole_once_and_in_order():
+    """A consumer descheduled for 0.25 s at a time (a loaded machine) still gets every
+    100 kB sample intact. With Zenoh's shared-memory transport optimization (its default,
+    which `transport.make_config` turns off) this fails: samples arrive zeroed or as other
+    samples (`python tests/stalled_subscriber.py` shows both)."""
+    from tests.stalled_subscriber import intact, publish_to_stalled
+
+    result = publish_to_stalled()
+    assert intact(result), result
+
+
 # -- 4-7: processes that die, stop or are told to stop ---------------------------------------
 
 def children_of(pid: int) -> dict[str, int]:
@@ -292,17 +303,6 @@ def test_one_trainer_per_run(tmp_path):
 
 
 # -- 9: the disk fills up -----------------------------------------------------------------
-
-def test_a_stalled_subscriber_gets_every_sample_whole_once_and_in_order():
-    """A consumer descheduled for 0.25 s at a time (a loaded machine) still gets every
-    100 kB sample intact. With Zenoh's shared-memory transport optimization (its default,
-    which `transport.make_config` turns off) this fails: samples arrive zeroed or as other
-    samples (`python tests/stalled_subscriber.py` shows both)."""
-    from tests.stalled_subscriber import intact, publish_to_stalled
-
-    result = publish_to_stalled()
-    assert intact(result), result
-
 
 def mounted_tmpfs(folder: Path, size: str) -> Path:
     folder.mkdir()
