@@ -58,9 +58,9 @@ Q_LEARNING, ASM, ASM_BOOTSTRAP = 0, 1, 2
 # ep[...]: the episode in progress
 EP_FIELDS = ("task", "y", "x", "sprays", "used", "node", "history_length", "total_reward",
              "crashes", "steps", "energy_key", "vertical_key", "horizontal_key", "task_key",
-             "task_steps", "stopped", "task_start")
+             "task_steps", "stopped", "task_start", "guided_steps", "random_steps")
 (K, Y, X, SPRAYS, USED, NODE, HLEN, REWARD, CRASHES, STEPS, KE, KV, KH, KT, TASK_STEPS,
- STOPPED, TASK_START) = range(len(EP_FIELDS))
+ STOPPED, TASK_START, GUIDED_STEPS, RANDOM_STEPS) = range(len(EP_FIELDS))
 E = 5
 # step one's answer under `task_cost` (asm-bootstrap's `step_one`): ask T1, recharge now,
 # or go on (step two picks the action)
@@ -320,7 +320,8 @@ def scratch_rows() -> tuple[np.ndarray, np.ndarray]:
 # Reference counting off: every call of an inlined helper that takes arrays would otherwise
 # increment and decrement each array it is given, which cost ~6x the loop's arithmetic
 # (benchmarks/bench_all.py). So the loop allocates nothing: its scratch rows come in.
-@numba.njit(cache=True, _nrt=False)
+# No GIL held: `asmq train` scores one episode on another thread while this runs the next.
+@numba.njit(cache=True, _nrt=False, nogil=True)
 def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, match_limit,
               alpha, exploit, reading, learn, rng, episode, ep, limit, rec, scratch, q_here):
     """Advance the episode in `ep` by at most `limit` steps; fill `rec[:n]`; return n.
@@ -343,6 +344,7 @@ def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, ma
     t1, t2, t2_next, values = scratch[0], scratch[1], scratch[2], scratch[3]
     k, y, x, sprays, used = ep[K], ep[Y], ep[X], ep[SPRAYS], ep[USED]
     s, hlen, e, v, h, t = ep[NODE], ep[HLEN], ep[KE], ep[KV], ep[KH], ep[KT]
+    guided_steps, random_steps = ep[GUIDED_STEPS], ep[RANDOM_STEPS]
     n = 0
     while n < limit and ep[STEPS] < max_steps and k < n_tasks:
         r = rec[n]
@@ -372,6 +374,8 @@ def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, ma
         r.action = a
         r.random = explore
         r.guided = guided
+        guided_steps += guided
+        random_steps += explore
         r.energy_key = e
         r.vertical_key = v
         r.horizontal_key = h
@@ -468,4 +472,5 @@ def run_steps(tree, index, world, battery, reserve, max_steps, algo, sampled, ma
             break
     ep[K], ep[Y], ep[X], ep[SPRAYS], ep[USED] = k, y, x, sprays, used
     ep[NODE], ep[HLEN], ep[KE], ep[KV], ep[KH], ep[KT] = s, hlen, e, v, h, t
+    ep[GUIDED_STEPS], ep[RANDOM_STEPS] = guided_steps, random_steps
     return n

@@ -305,7 +305,7 @@ def step_score(optimal: bool, insufficient: bool, action: int) -> int:
     return WRONG_SCORE
 
 
-@numba.njit(cache=True, _nrt=False)  # as score_block
+@numba.njit(cache=True, _nrt=False, nogil=True)  # as score_block; and run beside the loop
 def score_taken(at_field, fresh, forward, right, need, battery, reserve, k, y, x, sp, used,
                 act, completed, crashed, scores, counts):
     """What a training loop needs of an episode, in one pass over its steps: E(s, a)

@@ -14,9 +14,16 @@ after a crash) are in the tree but not in the index until the learner actually v
 
 About 50 bytes per node: 24 (Q) + 8 (keys) + 4 + 4 + 4 (links) + 1 (symbol) + 1 (visited)
 + 4 (the visit order, which sampled mode draws from).
+
+Growth copies nothing: each array is a view of a reservation of address space
+(`RESERVE_ROWS` rows, which costs no memory until written), and growing writes the new
+rows' fresh values and widens the view. Memory is only the rows in use plus an eighth.
 """
 
 from __future__ import annotations
+
+import mmap
+import threading
 
 import numpy as np
 
@@ -27,8 +34,23 @@ ENERGY, VERTICAL, HORIZONTAL, TASK = range(N_KEYS)
 # counters[...] indices
 N_NODES, N_VISITED, N_GROUPS = range(3)
 
-NODE_ARRAYS = ("parent", "symbol", "first_child", "next_sibling", "q", "keys", "visited", "order")
-GROUP_ARRAYS = ("pos_count", "pos_sum")
+# Per node and per position group: (dtype, shape of a row)
+NODE_LAYOUT = {
+    "parent": (np.int32, ()),
+    "symbol": (np.int8, ()),
+    "first_child": (np.int32, ()),
+    "next_sibling": (np.int32, ()),
+    "q": (np.float32, (6,)),
+    "keys": (np.int16, (N_KEYS,)),
+    "visited": (np.uint8, ()),
+    "order": (np.int32, ()),
+}
+GROUP_LAYOUT = {"pos_count": (np.int64, ()), "pos_sum": (np.float64, (6,))}
+NODE_ARRAYS, GROUP_ARRAYS = tuple(NODE_LAYOUT), tuple(GROUP_LAYOUT)
+# Rows of address space set aside per node array (6.7 GB in all for 134 M nodes; a
+# 10,000-episode paper run makes at most 60 M): none of it is memory until written.
+RESERVE_ROWS = 1 << 27
+MIN_RESERVE = 1 << 16  # the least a reservation falls back to where the system refuses
 
 
 def child_keys(keys, symbol: int) -> tuple[int, int, int, int]:
@@ -87,20 +109,17 @@ class LearnerState:
         self.battery = battery_actions
         side = battery_actions + 1
         self.counters = np.zeros(3, dtype=np.int64)
-        self.parent = np.full(capacity, -1, dtype=np.int32)
-        self.symbol = np.full(capacity, -1, dtype=np.int8)
-        self.first_child = np.full(capacity, -1, dtype=np.int32)
-        self.next_sibling = np.full(capacity, -1, dtype=np.int32)
-        self.q = np.zeros((capacity, 6), dtype=np.float32)
-        self.keys = np.zeros((capacity, N_KEYS), dtype=np.int16)
-        self.visited = np.zeros(capacity, dtype=np.uint8)
-        self.order = np.zeros(capacity, dtype=np.int32)
         self.marker_chain = np.full(n_tasks + 1, -1, dtype=np.int32)
         self.ene_count = np.zeros(side, dtype=np.int64)
         self.ene_sum = np.zeros((side, 6), dtype=np.float64)
         self.pos_map = np.full((n_tasks + 1) * side * side, -1, dtype=np.int32)
-        self.pos_count = np.zeros(1024, dtype=np.int64)
-        self.pos_sum = np.zeros((1024, 6), dtype=np.float64)
+        self._reserved: dict[str, np.ndarray] = {}
+        self._written: dict[str, int] = {}  # rows of each reservation holding fresh values
+        self._growing = threading.Lock()  # `write_ahead` on another thread, growth on this
+        for name, (dtype, width) in NODE_LAYOUT.items():
+            self._widen(name, _reserve(dtype, width, RESERVE_ROWS), capacity)
+        for name, (dtype, width) in GROUP_LAYOUT.items():  # a group per position key at most
+            self._widen(name, _reserve(dtype, width, len(self.pos_map)), 1024)
         # asm-bootstrap's `step_one = task-cost` (asmq.fast.learn_task_cost): the fewest
         # actions seen per task key, then the lowest energy key punished as insufficient
         self.task_cost = np.full(n_tasks + 1, -1, dtype=np.int64)
@@ -142,17 +161,51 @@ class LearnerState:
                 self.task_cost)
 
     def ensure_room(self, new_nodes: int, new_groups: int) -> None:
-        """Grow the arrays (doubling) so that the next episode cannot run out of room."""
-        need = self.n_nodes + new_nodes
-        if need > len(self.parent):
-            size = max(need, 2 * len(self.parent))
-            for name in NODE_ARRAYS:
-                _grow_attribute(self, name, size)
-        need = int(self.counters[N_GROUPS]) + new_groups
-        if need > len(self.pos_count):
-            size = max(need, 2 * len(self.pos_count))
-            for name in GROUP_ARRAYS:
-                _grow_attribute(self, name, size)
+        """Room for `new_nodes` more nodes and `new_groups` more position groups, so that the
+        next episode cannot run out of it."""
+        for names, used, new in self._sizes(new_nodes, new_groups):
+            if used + new > len(getattr(self, names[0])):
+                with self._growing:
+                    for name in names:
+                        self._widen(name, self._reserved[name], _grown(used + new))
+
+    def write_ahead(self, new_nodes: int, new_groups: int) -> None:
+        """Write the fresh values of the rows that the next growth (for episodes that need
+        these counts) will take, so that it finds them written: the page faults of new
+        memory are paid here, on another thread while an episode runs, if the caller likes.
+        It touches no row in use, and holds growth up for one short write at most."""
+        for names, _, new in self._sizes(new_nodes, new_groups):
+            # growth comes once the rows in use pass len - new: it then asks for at most this
+            target = _grown(len(getattr(self, names[0])) + new)
+            for name in names:
+                reserved = self._reserved[name]
+                while True:
+                    with self._growing:
+                        start = self._written[name]
+                        stop = min(target, len(reserved), start + WRITE_AHEAD_ROWS)
+                        if reserved is not self._reserved[name] or start >= stop:
+                            break
+                        reserved[start:stop] = _fresh_value(name)
+                        self._written[name] = stop
+
+    def _sizes(self, new_nodes: int, new_groups: int):
+        """(arrays, rows in use, rows an episode may add) for the nodes, then the groups."""
+        yield NODE_ARRAYS, self.n_nodes, new_nodes
+        yield GROUP_ARRAYS, int(self.counters[N_GROUPS]), new_groups
+
+    def _widen(self, name: str, reserved: np.ndarray, rows: int) -> None:
+        """`self.name` becomes the first `rows` rows of `reserved` (or of a larger
+        reservation, the rows so far copied into it), its new rows as in a fresh tree."""
+        old = getattr(self, name, reserved[:0])
+        written = self._written.get(name, 0)
+        if rows > len(reserved):
+            dtype, width = reserved.dtype, reserved.shape[1:]
+            reserved = _reserve(dtype, width, max(rows, 2 * len(reserved)))
+            reserved[: len(old)] = old
+            written = len(old)
+        reserved[max(len(old), written) : rows] = _fresh_value(name)
+        self._reserved[name], self._written[name] = reserved, max(rows, written)
+        setattr(self, name, reserved[:rows])
 
     def history(self, node: int) -> list[int]:
         """The symbols of a node's history, oldest first."""
@@ -169,36 +222,32 @@ class LearnerState:
 
 # What an unused row holds, as a fresh tree has it: no parent, symbol or links; 0 elsewhere.
 LINK_ARRAYS = ("parent", "symbol", "first_child", "next_sibling")
+WRITE_AHEAD_ROWS = 1 << 14  # rows written at a time by `write_ahead`, between two growths
 
 
-def _grow_attribute(owner, name: str, size: int) -> None:
-    """Give `owner.name` room for `size` rows, the new rows as in a fresh tree.
-
-    In place where nothing else holds the array: realloc moves a large block by remapping
-    its pages, so nothing is copied (about 3x faster than a copy over a long run, most of
-    that the page faults of fresh memory). Where a view of it is alive, numpy refuses, and
-    a copy is made instead, so the view stays valid."""
-    array = getattr(owner, name)
-    old, shape = len(array), (size, *array.shape[1:])
-    fill = -1 if name in LINK_ARRAYS else 0
-    del array  # our own reference would make numpy refuse
-    try:
-        getattr(owner, name).resize(shape)  # the new rows come zeroed
-    except ValueError:
-        setattr(owner, name, _grow(getattr(owner, name), size, fill))
-        return
-    if fill:
-        getattr(owner, name)[old:] = fill
+def _fresh_value(name: str) -> int:
+    return -1 if name in LINK_ARRAYS else 0
 
 
-def _grow(array: np.ndarray, size: int, fill: int) -> np.ndarray:
-    """A copy with room for `size` rows, the new rows `fill`. Each byte is written once
-    (zeros come from calloc, so untouched pages cost nothing)."""
-    shape = (size, *array.shape[1:])
-    if fill:
-        out = np.empty(shape, dtype=array.dtype)
-        out[len(array):] = fill
-    else:
-        out = np.zeros(shape, dtype=array.dtype)
-    out[: len(array)] = array
-    return out
+def _grown(need: int) -> int:
+    """The rows a growth to `need` takes: an eighth more, so that growth is rare."""
+    return need + need // 8
+
+
+def _reserve(dtype, width, rows: int) -> np.ndarray:
+    """An unwritten array of `rows` rows (of `width`), zeroed: address space, not yet
+    memory (an anonymous mapping, whose pages become memory once written). Where the system
+    refuses that much address space, less; the tree grows past it by copy.
+
+    Not numpy's own allocation: numpy asks for transparent huge pages, and where the kernel
+    must compact memory to make them (its default on a busy machine), writing fresh rows
+    cost ~10x more in a new process (0.29 s against 0.03 for 300 paper episodes here)."""
+    row = np.dtype(dtype).itemsize * int(np.prod(width, dtype=np.int64))
+    while True:
+        try:
+            pages = mmap.mmap(-1, rows * row, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+            return np.frombuffer(pages, dtype=dtype).reshape(rows, *width)
+        except (OSError, MemoryError):
+            if rows <= MIN_RESERVE:
+                raise
+            rows //= 2

@@ -11,8 +11,9 @@ Measured, on the paper preset and the same seed:
   one compiled helper with array arguments (`kernels.step_physical`) for the step rule;
 - compiled asm loop: `asmq.fast.run_steps` as `asmq train` drives it (records into a
   buffer, no scoring), median-free: all `--episodes` after a warm-up episode;
-- `asmq train --quiet`: its own steps/s (training and scoring, the loop's first call
-  included) and its whole wall time (start-up and imports too);
+- `asmq train --quiet`: its own steps/s (training, and scoring on a second thread beside
+  the loop: `asmq.training.ScoringThread`; the loop's first call included) and its whole
+  wall time (start-up and imports too);
 - `asmq run` (trainer, evaluator and recorder, three processes on loopback), recorded and
   scored end to end: steady state (steps between the first and the last step block reaching
   the recorder) and the whole command; once for `asm`, once for `asm-bootstrap`;
@@ -220,7 +221,7 @@ def main() -> None:
         ("bare numba tabular Q loop", best["bare"]),
         ("bare loop + one helper with array args", best["bare+helper"]),
         ("compiled asm loop (asmq.fast)", best["loop"]),
-        ("asmq train (loop + scoring)", train),
+        ("asmq train (loop; scores beside it)", train),
         ("asmq run, recorded+scored, steady", run["steady"]),
         ("asmq run, whole command", run["steps"] / run["wall"]),
         ("asmq replay --steps all, whole command", replay),

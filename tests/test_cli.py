@@ -48,6 +48,49 @@ def test_train_writes_the_summary(tmp_path):
     assert "trained asm-bootstrap for 3 episodes" in proc.stdout
 
 
+def test_train_rows_are_each_episode_scored_in_order(tmp_path):
+    """Scored on a second thread while the loop runs on, the rows are still the episodes
+    in order, each the score of its own records (more episodes than record buffers)."""
+    from asmq.config import build_config
+    from asmq.dataset import generate_dataset
+    from asmq.metrics import Scorer
+    from asmq.training import train
+
+    out = tmp_path / "summary.json"
+    proc = cli("train", "--preset", "small", "--episodes", "30", "--seed", "2",
+               "--summary", out, "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads(out.read_text())["episodes"]
+    config = build_config("small", overrides={"episodes": 30, "seed": 2})
+    scorer = Scorer.for_dataset(generate_dataset(config))
+    for row, result in zip(rows, train(config), strict=True):
+        want = scorer.score_episode(result.records, masks=False)
+        assert row["episode"] == result.episode
+        assert row["total_score"] == want.total_score
+        assert row["tasks_completed"] == want.tasks_completed
+        assert row["history_nodes"] == result.summary.history_nodes
+
+
+def test_train_stopped_by_ctrl_c_keeps_a_row_for_every_episode_learnt(tmp_path, monkeypatch):
+    """Rows still being scored when the interrupt comes are waited for, not dropped."""
+    from asmq.learners.tabular import TabularLearner
+
+    run_episode = TabularLearner.run_episode
+
+    def interrupted_at_seven(self, *args, **kwargs):
+        if self.episode == 7 and not kwargs.get("greedy"):
+            raise KeyboardInterrupt
+        return run_episode(self, *args, **kwargs)
+
+    monkeypatch.setattr(TabularLearner, "run_episode", interrupted_at_seven)
+    out = tmp_path / "summary.json"
+    proc = cli("train", "--preset", "small", "--episodes", "30", "--summary", out, "--quiet")
+    assert proc.returncode == 130
+    rows = json.loads(out.read_text())["episodes"]
+    assert [r["episode"] for r in rows] == list(range(7))
+    assert "stopped asm after 7 episodes (" in proc.stdout
+
+
 def test_greedy_episodes_go_into_the_summary(tmp_path):
     out = tmp_path / "summary.json"
     proc = asmq("train", "--preset", "small", "--episodes", "4", "--greedy-every", "2",

@@ -193,7 +193,8 @@ def test_blocks_join_up_to_the_whole_episode():
 
 def test_the_tree_grows_in_place_and_keeps_what_others_hold():
     """Growth keeps every value, fills new rows as a fresh tree has them (-1 for the node
-    links, 0 elsewhere), and never frees memory that a live view still reads."""
+    links, 0 elsewhere), copies nothing within the reservation, and never frees memory
+    that a live view still reads."""
     from asmq.tree import NODE_ARRAYS, LearnerState
 
     state = LearnerState(n_tasks=3, battery_actions=20, capacity=8)
@@ -202,19 +203,74 @@ def test_the_tree_grows_in_place_and_keeps_what_others_hold():
     state.counters[0] = 4
     before = {name: getattr(state, name)[:4].copy() for name in NODE_ARRAYS}
     view = state.q[:4]  # held across a growth: must stay valid
+    address = state.q.ctypes.data
     state.ensure_room(100, 0)
-    fresh = LearnerState(n_tasks=3, battery_actions=20, capacity=104)
+    fresh = LearnerState(n_tasks=3, battery_actions=20, capacity=200)
     for name in NODE_ARRAYS:
         grown = getattr(state, name)
-        assert len(grown) == 104, name
+        assert len(grown) >= 104, name
         np.testing.assert_array_equal(grown[:4], before[name], err_msg=name)
-        np.testing.assert_array_equal(grown[4:], getattr(fresh, name)[4:104], err_msg=name)
+        np.testing.assert_array_equal(grown[4:], getattr(fresh, name)[4 : len(grown)],
+                                      err_msg=name)
     np.testing.assert_array_equal(view, before["q"])
-    del view
-    q = id(state.q)
-    state.ensure_room(1000, 0)  # nothing holds it now: in place
-    assert id(state.q) == q and len(state.q) == 1004
-    np.testing.assert_array_equal(state.q[:4], before["q"])
+    assert state.q.ctypes.data == address  # widened where it was: nothing copied
+    state.q[:4] = 7  # and the view reads the same memory
+    np.testing.assert_array_equal(view, 7)
+
+
+def test_growth_past_the_reservation_copies_into_a_larger_one(monkeypatch):
+    import asmq.tree as tree
+
+    monkeypatch.setattr(tree, "RESERVE_ROWS", 64)
+    state = tree.LearnerState(n_tasks=3, battery_actions=20, capacity=8)
+    state.parent[:4] = [-1, 0, 1, 2]
+    state.counters[0] = 4
+    state.write_ahead(30, 0)
+    state.ensure_room(200, 0)
+    assert len(state.parent) >= 204 and len(state.q) == len(state.parent)
+    np.testing.assert_array_equal(state.parent[:4], [-1, 0, 1, 2])
+    assert (state.parent[4:] == -1).all() and (state.q[4:] == 0).all()
+
+
+def test_rows_written_ahead_hold_fresh_values_and_growth_keeps_them():
+    """write_ahead writes beyond the rows in use only: what growth then takes is as fresh
+    as growth would have made it, and no row in use changes."""
+    from asmq.tree import LINK_ARRAYS, NODE_ARRAYS, LearnerState
+
+    state = LearnerState(n_tasks=3, battery_actions=20, capacity=64)
+    for name in NODE_ARRAYS:  # rows in use, marked so that a write into them shows
+        getattr(state, name)[:] = 5
+    state.write_ahead(100, 10)
+    for name in NODE_ARRAYS:
+        assert (getattr(state, name) == 5).all(), name
+    state.counters[0] = 64
+    state.ensure_room(100, 0)
+    for name in NODE_ARRAYS:
+        grown = getattr(state, name)
+        assert len(grown) >= 164, name
+        assert (grown[:64] == 5).all() and (grown[64:] == (-1 if name in LINK_ARRAYS else 0)).all()
+
+
+def test_writing_ahead_on_another_thread_changes_no_step():
+    """`asmq train` writes the tree's next rows on a second thread while the loop runs:
+    the run is step for step the one without it."""
+    import threading
+
+    config = short_battery_config(**{"learner.algo": "asm-bootstrap", "episodes": 6})
+    plain, beside = make_learner(config), make_learner(config)
+    for _ in range(config.episodes):
+        expected = plain.run_episode().records
+        writer = threading.Thread(target=beside.write_ahead)
+        beside.start_episode()
+        writer.start()
+        records = beside.run_block(config.env.max_steps).copy()
+        writer.join()
+        beside.finish_episode()
+        assert_same_records(records, expected)
+    for name in ("q", "parent", "keys"):
+        n = plain.state.n_nodes
+        np.testing.assert_array_equal(getattr(beside.state, name)[:n],
+                                      getattr(plain.state, name)[:n])
 
 
 def test_a_checkpoint_from_before_step_one_resumes_as_it_ran(tmp_path):
@@ -240,3 +296,16 @@ def test_a_checkpoint_from_before_step_one_resumes_as_it_ran(tmp_path):
     resumed, _ = checkpoint.load(old)
     assert resumed.config.learner.step_one == "t1"
     assert_same_records(resumed.run_episode().records, trainer.run_episode().records)
+
+
+def test_the_summary_counts_the_guided_and_random_steps_of_the_records():
+    """The loop counts them as it goes (no pass over the records afterwards)."""
+    config = short_battery_config(**{"learner.algo": "asm-bootstrap", "learner.exploit": 0.7})
+    learner = make_learner(config)
+    guided = 0
+    for _ in range(8):
+        result = learner.run_episode()
+        assert result.summary.guided_steps == int(result.records["guided"].sum())
+        assert result.summary.random_steps == int(result.records["random"].sum())
+        guided += result.summary.guided_steps
+    assert guided > 0  # the count was put to the test

@@ -82,6 +82,12 @@ class Learner:
         """Load (or, once per environment, compile) the code the episodes run, so the first
         episode's time is the episode's. Changes no state."""
 
+    def write_ahead(self, episodes: int = 1) -> None:
+        """Make ready the memory that the next `episodes` episodes may grow into, if the
+        learner grows (the history tree does): safe on another thread while an episode
+        runs, so that a caller with a core to spare keeps the page faults of new memory
+        off the loop."""
+
     def state_arrays(self) -> dict[str, np.ndarray]:
         """The whole learner state between episodes, as named arrays (for checkpoints)."""
         raise NotImplementedError
@@ -90,12 +96,13 @@ class Learner:
         """Continue from `state_arrays()` of a learner built with the same config."""
         raise NotImplementedError
 
-    def run_episode(self, copy_records: bool = True, greedy: bool = False) -> EpisodeResult:
+    def run_episode(self, copy_records: bool = True, greedy: bool = False,
+                    out: np.ndarray | None = None) -> EpisodeResult:
         """One episode. With `copy_records=False` the records are a view of a buffer that
         the next episode overwrites (no copy: for consumers that are done with them before
-        asking for the next episode)."""
+        asking for the next episode), or of `out` (records of `max_steps` rows) if given."""
         self.start_episode(greedy)
-        records = self.run_block(self.config.env.max_steps)
+        records = self.run_block(self.config.env.max_steps, out)
         if copy_records:
             records = records.copy()
         summary = self.finish_episode()

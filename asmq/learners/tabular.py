@@ -67,7 +67,6 @@ class TabularLearner(Learner):
         self.greedy = False
         self._episode_rng = self.rng
         self._records = empty_records(config.env.max_steps)
-        self._guided = self._random = 0
         self._wall = 0.0
         self._open = False
         self._reading = reading_array(config.learner)
@@ -76,17 +75,24 @@ class TabularLearner(Learner):
     # -- block by block ----------------------------------------------------------------
     def start_episode(self, greedy: bool = False) -> None:
         """Begin a learning episode, or a frozen greedy one (no exploration, no learning)."""
-        max_steps = self.config.env.max_steps
-        self.state.ensure_room(2 * max_steps + len(self.world[0]) + 2, max_steps + 1)
+        self.state.ensure_room(*self._episode_growth())
         self.ep[:] = 0
         self.ep[NODE] = 0
         self.greedy = greedy
         self._episode_rng = (
             new_state(greedy_seed(self.config.seed, self.episode)) if greedy else self.rng
         )
-        self._guided = self._random = 0
         self._wall = 0.0
         self._open = True
+
+    def _episode_growth(self) -> tuple[int, int]:
+        """The most nodes and position groups one episode can add to the tree."""
+        max_steps = self.config.env.max_steps
+        return 2 * max_steps + len(self.world[0]) + 2, max_steps + 1
+
+    def write_ahead(self, episodes: int = 1) -> None:
+        nodes, groups = self._episode_growth()
+        self.state.write_ahead(episodes * nodes, episodes * groups)
 
     @property
     def episode_done(self) -> bool:
@@ -112,10 +118,7 @@ class TabularLearner(Learner):
             self._scratch, self._q_here,
         )  # fmt: skip
         self._wall += time.perf_counter() - started
-        block = out[:n]
-        self._guided += int(block["guided"].sum())
-        self._random += int(block["random"].sum())
-        return block
+        return out[:n]
 
     def prepare(self) -> None:
         """Load the compiled loop (numba's cache; a compilation the first time in an
@@ -133,8 +136,8 @@ class TabularLearner(Learner):
             total_reward=int(self.ep[REWARD]),
             tasks_completed=int(self.ep[K]),
             crashes=int(self.ep[fast.CRASHES]),
-            guided_steps=self._guided,
-            random_steps=self._random,
+            guided_steps=int(self.ep[fast.GUIDED_STEPS]),
+            random_steps=int(self.ep[fast.RANDOM_STEPS]),
             history_nodes=self.history_nodes,
             terminated=int(self.ep[K]) == len(self.world[0]),
             wall_seconds=self._wall,

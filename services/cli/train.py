@@ -23,7 +23,7 @@ def cmd_train(args) -> int:
     from asmq.config import ConfigError
     from asmq.metrics import Scorer
     from asmq.records import empty_records
-    from asmq.training import make_learner
+    from asmq.training import ScoringThread, make_learner
 
     config = run_config(args)
     check_counts(args, "--greedy-every")
@@ -47,33 +47,42 @@ def cmd_train(args) -> int:
         disable=args.quiet,
         dynamic_ncols=True,
     )
-    interrupted = False
     greedy_note = "-"
-    try:
-        for _ in range(config.episodes):
-            result = trainer.run_episode(copy_records=False)
-            scored = scorer.score_episode(result.records, masks=False)
-            row = scored.as_dict() | {"greedy": False,
-                                      "history_nodes": result.summary.history_nodes}
-            episodes.append(row)
-            total_steps += result.summary.total_steps
-            if args.greedy_every and trainer.episode % args.greedy_every == 0:
-                greedy = _greedy_row(trainer, scorer)
-                episodes.append(greedy)
-                greedy_note = _greedy_note(greedy, len(dataset.tasks))
-            elapsed = time.perf_counter() - started
-            bar.update(1)
-            postfix = {
-                "steps_s": f"{total_steps / max(elapsed, 1e-9):,.0f}",
-                "tasks": f"{row['tasks_completed']}/{len(dataset.tasks)}",
-                "avg": f"{row['average_score']:.3f}",
-            }
-            if args.greedy_every:
-                postfix["greedy"] = greedy_note
-            bar.set_postfix(postfix)
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
+
+    def report(result, scored) -> None:
+        """An episode's row, once its score is in; the progress bar moved on."""
+        nonlocal total_steps
+        row = scored.as_dict() | {"greedy": False, "history_nodes": result.summary.history_nodes}
+        episodes.append(row)
+        total_steps += result.summary.total_steps
+        elapsed = time.perf_counter() - started
+        bar.update(1)
+        postfix = {
+            "steps_s": f"{total_steps / max(elapsed, 1e-9):,.0f}",
+            "tasks": f"{row['tasks_completed']}/{len(dataset.tasks)}",
+            "avg": f"{row['average_score']:.3f}",
+        }
+        if args.greedy_every:
+            postfix["greedy"] = greedy_note
+        bar.set_postfix(postfix, refresh=False)
+
+    interrupted = False
+    with ScoringThread(trainer, scorer) as scoring:  # scores on a second core, the loop runs on
+        try:
+            for _ in range(config.episodes):
+                result = trainer.run_episode(copy_records=False, out=scoring.buffer())
+                for done in scoring.add(result):
+                    report(*done)
+                if args.greedy_every and trainer.episode % args.greedy_every == 0:
+                    for done in scoring.drain():
+                        report(*done)
+                    greedy = _greedy_row(trainer, scorer)
+                    episodes.append(greedy)
+                    greedy_note = _greedy_note(greedy, len(dataset.tasks))
+        except KeyboardInterrupt:
+            interrupted = True
+        for done in scoring.drain():  # the last episodes learnt from
+            report(*done)
         bar.close()
     elapsed = time.perf_counter() - started
     if summary_path is not None:
@@ -106,9 +115,9 @@ def _print_train_report(config, dataset, episodes, total_steps, elapsed, summary
     greedy = [e for e in episodes if e["greedy"]]
     episodes = [e for e in episodes if not e["greedy"]]
     first_all = next((e["episode"] for e in episodes if e["tasks_completed"] == n_tasks), None)
-    verb = "stopped after" if interrupted else "trained"
+    what = "stopped {} after" if interrupted else "trained {} for"
     print(
-        f"{verb} {config.learner.algo} for {len(episodes)} episodes "
+        f"{what.format(config.learner.algo)} {len(episodes)} episodes "
         f"({total_steps:,} steps, {total_steps / max(elapsed, 1e-9):,.0f} steps/s, "
         f"seed {config.seed}, dataset seed {dataset.seed}, {n_tasks} tasks)"
     )
