@@ -23,6 +23,7 @@ rows' fresh values and widens the view. Memory is only the rows in use plus an e
 from __future__ import annotations
 
 import mmap
+import resource
 import threading
 
 import numpy as np
@@ -50,7 +51,6 @@ NODE_ARRAYS, GROUP_ARRAYS = tuple(NODE_LAYOUT), tuple(GROUP_LAYOUT)
 # Rows of address space set aside per node array (6.7 GB in all for 134 M nodes; a
 # 10,000-episode paper run makes at most 60 M): none of it is memory until written.
 RESERVE_ROWS = 1 << 27
-MIN_RESERVE = 1 << 16  # the least a reservation falls back to where the system refuses
 
 
 def child_keys(keys, symbol: int) -> tuple[int, int, int, int]:
@@ -117,9 +117,9 @@ class LearnerState:
         self._written: dict[str, int] = {}  # rows of each reservation holding fresh values
         self._growing = threading.Lock()  # `write_ahead` on another thread, growth on this
         for name, (dtype, width) in NODE_LAYOUT.items():
-            self._widen(name, _reserve(dtype, width, RESERVE_ROWS), capacity)
+            self._widen(name, _reserve(dtype, width, reserve_rows(), least=capacity), capacity)
         for name, (dtype, width) in GROUP_LAYOUT.items():  # a group per position key at most
-            self._widen(name, _reserve(dtype, width, len(self.pos_map)), 1024)
+            self._widen(name, _reserve(dtype, width, len(self.pos_map), least=1024), 1024)
         # asm-bootstrap's `step_one = task-cost` (asmq.fast.learn_task_cost): the fewest
         # actions seen per task key, then the lowest energy key punished as insufficient
         self.task_cost = np.full(n_tasks + 1, -1, dtype=np.int64)
@@ -200,7 +200,7 @@ class LearnerState:
         written = self._written.get(name, 0)
         if rows > len(reserved):
             dtype, width = reserved.dtype, reserved.shape[1:]
-            reserved = _reserve(dtype, width, max(rows, 2 * len(reserved)))
+            reserved = _reserve(dtype, width, max(rows, 2 * len(reserved)), least=rows)
             reserved[: len(old)] = old
             written = len(old)
         reserved[max(len(old), written) : rows] = _fresh_value(name)
@@ -234,10 +234,22 @@ def _grown(need: int) -> int:
     return need + need // 8
 
 
-def _reserve(dtype, width, rows: int) -> np.ndarray:
+def reserve_rows() -> int:
+    """`RESERVE_ROWS`, or fewer where the process's address space is limited (`ulimit -v`,
+    as some clusters set it): the tree's reservations then take at most a quarter of it."""
+    limit, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if limit == resource.RLIM_INFINITY:
+        return RESERVE_ROWS
+    per_row = sum(np.dtype(d).itemsize * int(np.prod(w, dtype=np.int64))
+                  for d, w in NODE_LAYOUT.values())
+    return max(1, min(RESERVE_ROWS, limit // 4 // per_row))
+
+
+def _reserve(dtype, width, rows: int, least: int = 0) -> np.ndarray:
     """An unwritten array of `rows` rows (of `width`), zeroed: address space, not yet
     memory (an anonymous mapping, whose pages become memory once written). Where the system
-    refuses that much address space, less; the tree grows past it by copy.
+    refuses that much address space, less, but at least `least` rows (the tree grows past a
+    reservation by copy).
 
     Not numpy's own allocation: numpy asks for transparent huge pages, and where the kernel
     must compact memory to make them (its default on a busy machine), writing fresh rows
@@ -247,7 +259,7 @@ def _reserve(dtype, width, rows: int) -> np.ndarray:
         try:
             pages = mmap.mmap(-1, rows * row, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
             return np.frombuffer(pages, dtype=dtype).reshape(rows, *width)
-        except (OSError, MemoryError):
-            if rows <= MIN_RESERVE:
-                raise
-            rows //= 2
+        except OSError:
+            if rows <= least:
+                raise MemoryError(f"no room for {rows:,} rows of the history tree") from None
+            rows = max(least, rows // 2)

@@ -309,3 +309,30 @@ def test_the_summary_counts_the_guided_and_random_steps_of_the_records():
         assert result.summary.random_steps == int(result.records["random"].sum())
         guided += result.summary.guided_steps
     assert guided > 0  # the count was put to the test
+
+
+def test_a_process_with_limited_address_space_reserves_less_and_still_trains():
+    """Under `ulimit -v` (some clusters set one) the tree's reservation shrinks to a
+    quarter of the limit instead of taking the address space the process needs."""
+    import resource
+    import subprocess
+    import sys
+
+    limit = 5 * 2**30
+
+    def limited():
+        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
+    child = subprocess.run(
+        [sys.executable, "-c",
+         "from asmq.tree import reserve_rows, RESERVE_ROWS\n"
+         "from asmq.config import build_config\n"
+         "from asmq.training import make_learner\n"
+         "t = make_learner(build_config('small', overrides={'episodes': 3}))\n"
+         "for _ in range(3): t.run_episode(copy_records=False)\n"
+         "print(reserve_rows(), RESERVE_ROWS, len(t.state._reserved['q']))"],
+        preexec_fn=limited, capture_output=True, text=True, timeout=300)
+    assert child.returncode == 0, child.stderr
+    rows, default, reserved = map(int, child.stdout.split())
+    assert rows == reserved < default
+    assert rows * 50 <= limit // 4
