@@ -17,7 +17,8 @@ About 50 bytes per node: 24 (Q) + 8 (keys) + 4 + 4 + 4 (links) + 1 (symbol) + 1 
 
 Growth copies nothing: each array is a view of a reservation of address space
 (`RESERVE_ROWS` rows, which costs no memory until written), and growing writes the new
-rows' fresh values and widens the view. Memory is only the rows in use plus an eighth.
+rows' fresh values and widens the view. Memory is the rows in use plus an eighth (and the
+next growth's rows, where `write_ahead` wrote them early on another thread).
 """
 
 from __future__ import annotations

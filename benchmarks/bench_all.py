@@ -184,7 +184,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=300,
                         help="episodes of the compiled loop, train and run (default 300)")
     parser.add_argument("--plain-episodes", type=int, default=3)
-    parser.add_argument("--repeat", type=int, default=2,
+    parser.add_argument("--repeat", type=int, default=3,
                         help="interleaved repeats of the loops and train; the best is kept")
     args = parser.parse_args()
 

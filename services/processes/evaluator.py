@@ -31,6 +31,7 @@ from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_eval_block
 from asmq.services import trust
 from asmq.services.processes.intake import Intake
+from asmq.services.processes.startup import freeze_startup_objects
 from asmq.services.transport import (
     TransportError,
     add_network_flags,
@@ -179,6 +180,7 @@ def cmd_evaluator(args) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopping.append(True))
     session = open_session(endpoints)
+    freeze_startup_objects()
     subs = []
     try:
         run_id = args.run or discover_run(session, args.prefix, args.timeout)

@@ -35,6 +35,7 @@ from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services import transport, trust
 from asmq.services.processes.intake import Intake, span_count
 from asmq.services.processes.lock import RunLock
+from asmq.services.processes.startup import freeze_startup_objects
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.segments import format_size, segment_file_name
 from asmq.services.recording.writer import RecordingWriter
@@ -417,6 +418,7 @@ class Recorder:
     def run(self) -> int:
         args = self.args
         session = transport.open_session(transport.endpoints_from(args))
+        freeze_startup_objects()
         token = None
         try:
             self.run_id = args.run or self.discover(session)

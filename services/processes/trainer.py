@@ -33,6 +33,7 @@ from asmq.schemas.codec import encode_step_block
 from asmq.services import runfile, trust
 from asmq.services.processes import checkpoint
 from asmq.services.processes.lock import RunLock
+from asmq.services.processes.startup import freeze_startup_objects
 from asmq.services.transport import (
     add_network_flags,
     effective_mode,
@@ -374,6 +375,7 @@ def cmd_trainer(args) -> int:
 def _serve(args, endpoints, trainer, progress) -> int:
     stop = Stop()
     session, listening = open_session_listening(endpoints)
+    freeze_startup_objects()
     run_file, state, service = None, "failed", None
     try:
         run_file = runfile.start_run(args.out, progress.run_id, args.prefix, listening,
