@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from asmq.services.cli.common import (
@@ -67,7 +69,8 @@ def cmd_train(args) -> int:
         bar.set_postfix(postfix, refresh=False)
 
     interrupted = False
-    with ScoringThread(trainer, scorer) as scoring:  # scores on a second core, the loop runs on
+    # scores on a second core while the loop runs on
+    with _sigterm_as_ctrl_c() as stopped_by, ScoringThread(trainer, scorer) as scoring:
         try:
             for _ in range(config.episodes):
                 result = trainer.run_episode(copy_records=False, out=scoring.buffer())
@@ -91,7 +94,25 @@ def cmd_train(args) -> int:
         tmp.write_text(json.dumps(payload, indent=1))
         tmp.replace(summary_path)
     _print_train_report(config, dataset, episodes, total_steps, elapsed, summary_path, interrupted)
-    return 130 if interrupted else 0
+    return 128 + stopped_by.get("signal", signal.SIGINT) if interrupted else 0
+
+
+@contextmanager
+def _sigterm_as_ctrl_c():
+    """SIGTERM (`kill`, a batch scheduler's time limit) stops training as Ctrl-C does: the
+    episodes learnt so far are reported and the summary written. Yields where the signal
+    is noted, for the exit status (128 + its number)."""
+    noted: dict = {}
+
+    def stop(signum, frame):
+        noted["signal"] = signum
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield noted
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _greedy_row(trainer, scorer) -> dict:
