@@ -204,3 +204,17 @@ def test_every_flag_of_every_command_has_help():
             if not action.help or action.help == argparse.SUPPRESS:
                 bare.append(f"asmq {name} {'/'.join(action.option_strings) or action.dest}")
     assert not bare, "flags without help: " + ", ".join(bare)
+
+
+def test_running_out_of_memory_is_one_line_and_exit_1(monkeypatch):
+    """The tree outgrowing what the system gives the process (a `ulimit -v`, say)."""
+    from asmq.learners.tabular import TabularLearner
+
+    def no_room(self, *args, **kwargs):
+        raise MemoryError("no room for 10,001,916 rows of the history tree")
+
+    monkeypatch.setattr(TabularLearner, "run_episode", no_room)
+    proc = cli("train", "--preset", "small", "--episodes", "3", "--quiet")
+    assert proc.returncode == 1
+    assert proc.stderr.strip() == ("asmq train: error: out of memory "
+                                   "(no room for 10,001,916 rows of the history tree)")

@@ -99,3 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     except (TransportError, RunFileError) as exc:
         print(f"asmq {args.command}: error: {exc}", file=sys.stderr)
         return 1
+    except MemoryError as exc:  # the tree outgrew what the system gives this process
+        print(f"asmq {args.command}: error: out of memory ({exc or 'no detail'})",
+              file=sys.stderr)
+        return 1
