@@ -241,9 +241,12 @@ def reserve_rows() -> int:
     limit, _ = resource.getrlimit(resource.RLIMIT_AS)
     if limit == resource.RLIM_INFINITY:
         return RESERVE_ROWS
-    per_row = sum(np.dtype(d).itemsize * int(np.prod(w, dtype=np.int64))
-                  for d, w in NODE_LAYOUT.values())
+    per_row = sum(_row_bytes(dtype, width) for dtype, width in NODE_LAYOUT.values())
     return max(1, min(RESERVE_ROWS, limit // 4 // per_row))
+
+
+def _row_bytes(dtype, width) -> int:
+    return np.dtype(dtype).itemsize * int(np.prod(width, dtype=np.int64))
 
 
 def _reserve(dtype, width, rows: int, least: int = 0) -> np.ndarray:
@@ -255,7 +258,7 @@ def _reserve(dtype, width, rows: int, least: int = 0) -> np.ndarray:
     Not numpy's own allocation: numpy asks for transparent huge pages, and where the kernel
     must compact memory to make them (its default on a busy machine), writing fresh rows
     cost ~10x more in a new process (0.29 s against 0.03 for 300 paper episodes here)."""
-    row = np.dtype(dtype).itemsize * int(np.prod(width, dtype=np.int64))
+    row = _row_bytes(dtype, width)
     while True:
         try:
             pages = mmap.mmap(-1, rows * row, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)

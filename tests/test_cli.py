@@ -93,28 +93,19 @@ def test_train_stopped_by_ctrl_c_keeps_a_row_for_every_episode_learnt(tmp_path, 
 
 def test_sigterm_stops_train_as_ctrl_c_does_and_the_summary_is_written(tmp_path):
     """A batch scheduler's time limit sends SIGTERM: what was learnt is still reported."""
-    import os
     import signal
     import subprocess
     import sys
-    import threading
     import time
 
-    out = tmp_path / "summary.json"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "asmq", "train", "--preset", "paper", "--episodes", "1000000",
-         "--summary", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    seen = []
-
-    def read_progress():
-        for chunk in iter(lambda: os.read(proc.stderr.fileno(), 4096), b""):
-            seen.append(chunk)
-
-    reader = threading.Thread(target=read_progress, daemon=True)
-    reader.start()
+    out, progress = tmp_path / "summary.json", tmp_path / "progress.txt"
+    with progress.open("wb") as stderr:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "asmq", "train", "--preset", "paper", "--episodes",
+             "1000000", "--summary", str(out)], stdout=subprocess.PIPE, stderr=stderr)
     deadline = time.monotonic() + 180
-    while b"steps_s=" not in b"".join(seen):  # the progress bar: episodes are being learnt
-        assert time.monotonic() < deadline and proc.poll() is None, b"".join(seen)[-500:]
+    while b"steps_s=" not in progress.read_bytes():  # the bar: episodes are being learnt
+        assert time.monotonic() < deadline and proc.poll() is None, progress.read_bytes()[-500:]
         time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)
     stdout = proc.communicate(timeout=60)[0].decode()
