@@ -143,6 +143,14 @@ class LearnerConfig(_Model):
     algo: str = Field("asm", description="a learner of the registry (asmq.learners)")
     alpha: float = Field(0.1, gt=0, le=1, description="learning rate (the paper gives none)")
     exploit: float = Field(0.9, ge=0, le=1, description="probability of the greedy action")
+    exploit_start: float | None = Field(
+        None, ge=0, le=1, description="greedy-choice probability at the first learning episode "
+        "(default: exploit); with exploit_ramp it rises linearly to exploit"
+    )
+    exploit_ramp: int = Field(
+        0, ge=0, le=10**9, description="learning episodes over which the greedy-choice "
+        "probability rises from exploit_start to exploit (0: no ramp)"
+    )
     similarity: Literal["exact", "sampled"] = "exact"
     match_limit: int = Field(200, ge=1, description="past states examined in sampled mode")
     step_two: Literal["not-e", "all"] | None = Field(
@@ -177,7 +185,19 @@ class LearnerConfig(_Model):
             return data
         spec = learners().get(data.get("algo", "asm"))
         defaults = PAPER_READING | (spec.defaults if spec else {})
-        return {**data, **{k: v for k, v in defaults.items() if data.get(k) is None}}
+        data = {**data, **{k: v for k, v in defaults.items() if data.get(k) is None}}
+        if data.get("exploit_start") is None:  # no schedule: the constant exploit
+            data["exploit_start"] = data.get("exploit", 0.9)
+        return data
+
+    def exploit_at(self, episode: int) -> float:
+        """The greedy-choice probability of learning episode `episode` (0-based): exploit_start,
+        rising linearly to exploit over the first exploit_ramp episodes, then exploit (SPEC §4,
+        "exploration over time")."""
+        if self.exploit_ramp <= 0 or episode >= self.exploit_ramp:
+            return self.exploit
+        return self.exploit_start + (self.exploit - self.exploit_start) * (
+            max(episode, 0) / self.exploit_ramp)
 
     @field_validator("algo")
     @classmethod
