@@ -4,7 +4,6 @@ differ), and it verifies."""
 
 from __future__ import annotations
 
-import json
 import shlex
 import subprocess
 from pathlib import Path
@@ -12,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from asmq.config import RunConfig
 from asmq.services.recording.reader import read_recording
 from tests.conftest import run_asmq
 
@@ -86,9 +86,11 @@ def test_sample_regenerates_step_for_step(tmp_path):
     fresh = read_recording([tmp_path / "sample.mcap"])
     committed = read_recording([SAMPLE])
 
-    assert json.loads(fresh.configs[0].config_json) == json.loads(
-        committed.configs[0].config_json
-    ), "the README's command makes another config"
+    # Compared as validated configs: a key added since the sample was made, at its
+    # default, is the same run.
+    assert RunConfig.model_validate_json(fresh.configs[0].config_json) == \
+        RunConfig.model_validate_json(committed.configs[0].config_json), \
+        "the README's command makes another config"
     assert fresh.dataset() == committed.dataset()
     blocks = 0
     for (got_msg, got), (want_msg, want) in zip(
