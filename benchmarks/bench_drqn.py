@@ -20,7 +20,7 @@ import torch
 
 from asmq.config import build_config
 from asmq.learners.drqn import DRQNLearner
-from asmq.services.cli.common import parse_set
+from asmq.services.flags import parse_set
 
 
 def measure(preset: str, episodes: int, greedy: int, overrides: dict) -> dict:

@@ -21,7 +21,7 @@ import time
 
 from asmq.config import ConfigError, build_config
 from asmq.metrics import Scorer
-from asmq.services.cli.common import parse_set
+from asmq.services.flags import parse_set
 from asmq.training import make_learner
 
 # Held out: no test, doc or tuning run uses these worlds or seeds.

@@ -43,13 +43,11 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from asmq.services.errors import RunFileError
+
 FORMAT = "asmq.run/1"
 STATES = ("running", "finished", "stopped", "failed")
 POLL_S = 0.2
-
-
-class RunFileError(Exception):
-    """A run file that is missing, unreadable or not a run file; or no live run in time."""
 
 
 @dataclass

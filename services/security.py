@@ -13,7 +13,7 @@ from pathlib import Path
 
 import zenoh
 
-from asmq.services.cli.common import UsageError
+from asmq.services.errors import UsageError
 
 
 def load_config(path: str | Path) -> zenoh.Config:

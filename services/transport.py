@@ -29,13 +29,11 @@ from functools import cache
 
 import zenoh
 
+from asmq.services.errors import TransportError
+
 DEFAULT_PREFIX = "asmq"
 WAIT_BEFORE_CLOSE_US = 60_000_000
 TOPICS = ("config", "steps", "episodes", "eval/steps", "eval/episodes", "end", "eval/end")
-
-
-class TransportError(RuntimeError):
-    """A Zenoh problem worded for the user (port in use, nothing to connect to, ...)."""
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ import numpy as np
 from asmq.metrics import SCORED_COLUMNS, describe_step
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import BlockHeader, decode_step_columns
-from asmq.services.cli.common import UsageError
+from asmq.services.errors import UsageError
 
 RUN_ID_RULE = ("letters, digits, '-', '_' and '.', 1 to 64 characters, starting with a "
                "letter or a digit")

@@ -153,6 +153,53 @@ def test_no_learner_imports_another_learner_or_the_services():
         assert not bad, f"{name} imports {bad}"
 
 
+# The services' layers, lowest first: what every command shares (errors, flags, wording,
+# transport, trust, the run file, locks), then recording, then the processes, then the tools;
+# the CLI's command table loads them all by name. A layer imports only the ones below it.
+LAYERS = {
+    "asmq.services.recording": ("asmq.services.processes", "asmq.services.tools",
+                                "asmq.services.cli"),
+    "asmq.services.processes": ("asmq.services.tools", "asmq.services.cli"),
+    "asmq.services.tools": ("asmq.services.cli",),
+}
+
+
+def _in(name: str, package: str) -> bool:
+    return name == package or name.startswith(package + ".")
+
+
+def upward_imports(graph: dict[str, set[str]], layer: str) -> dict[str, set[str]]:
+    """The modules of `layer` that import a layer above it, and what they import there."""
+    out = {}
+    for name, deps in graph.items():
+        if _in(name, layer):
+            bad = {d for d in deps if any(_in(d, above) for above in LAYERS[layer])}
+            if bad:
+                out[name] = bad
+    return out
+
+
+@pytest.mark.parametrize("layer", sorted(LAYERS))
+def test_each_layer_imports_only_the_layers_below_it(layer):
+    assert upward_imports(import_graph(), layer) == {}
+
+
+def test_only_the_command_table_imports_the_cli():
+    graph = import_graph()
+    for name, deps in graph.items():
+        if _in(name, "asmq.services.cli") or name == "asmq.__main__":
+            continue
+        bad = {d for d in deps if _in(d, "asmq.services.cli")}
+        assert not bad, f"{name} imports {sorted(bad)}: only the command table may"
+
+
+def test_the_layer_test_sees_a_wrong_import():
+    graph = import_graph()
+    graph["asmq.services.recording.verify"] |= {"asmq.services.processes.trainer"}
+    assert upward_imports(graph, "asmq.services.recording") == {
+        "asmq.services.recording.verify": {"asmq.services.processes.trainer"}}
+
+
 @pytest.mark.parametrize("name", sorted(project_modules()))
 def test_no_hand_written_module_over_the_limit(name):
     lines = len(project_modules()[name].read_text().splitlines())

@@ -293,7 +293,7 @@ def test_a_fault_costs_time_never_data(tmp_path, fault):
 
 
 def test_one_trainer_per_run(tmp_path):
-    from asmq.services.processes.lock import RunLock
+    from asmq.services.lock import RunLock
 
     with RunLock(tmp_path / "checkpoints", "busy", "trainer"):
         result = asmq("trainer", *SMALL, "--run", "busy", "--checkpoint-dir",

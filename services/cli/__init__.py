@@ -3,7 +3,7 @@
 Every command validates its inputs up front and exits with status 2 and one line on
 stderr when they are wrong; a traceback means a bug. The commands are the table
 `COMMANDS`: each names the function that adds the command's arguments (and its `func`) to
-the subparser made here; command modules import only `asmq.services.cli.common`.
+the subparser made here; command modules import only `asmq.services.flags`.
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ import importlib
 import sys
 from typing import NamedTuple
 
-from asmq.services.cli.common import EXIT_USAGE, UsageError
+from asmq.errors import ConfigError
+from asmq.services.errors import EXIT_FAULT, EXIT_USAGE, AsmqError
 
 
 class Command(NamedTuple):
@@ -88,18 +89,15 @@ def _command_in(argv: list[str]) -> str:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser(_command_in(argv)).parse_args(argv)
-    from asmq.services.runfile import RunFileError
-    from asmq.services.transport import TransportError
-
     try:
         return args.func(args)
-    except UsageError as exc:
+    except AsmqError as exc:  # bad input (2), a fault (1): one line, as the error says
+        print(f"asmq {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except ConfigError as exc:
         print(f"asmq {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except (TransportError, RunFileError) as exc:
-        print(f"asmq {args.command}: error: {exc}", file=sys.stderr)
-        return 1
     except MemoryError as exc:  # the tree outgrew what the system gives this process
         print(f"asmq {args.command}: error: out of memory ({exc or 'no detail'})",
               file=sys.stderr)
-        return 1
+        return EXIT_FAULT

@@ -9,14 +9,15 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from asmq.services.cli.common import (
-    UsageError,
+from asmq.services.errors import UsageError
+from asmq.services.flags import (
     add_config_flags,
     check_counts,
     check_writable,
     load_dataset,
     run_config,
 )
+from asmq.services.wording import verdict
 
 
 def cmd_train(args) -> int:
@@ -125,8 +126,6 @@ def _greedy_row(trainer, scorer) -> dict:
 
 def _greedy_note(row: dict, n_tasks: int) -> str:
     """Greedy tasks and steps / T*, or where the greedy policy lost its way."""
-    from asmq.services.tools.watch_output import verdict
-
     return verdict(row["tasks_completed"], n_tasks, row["total_steps"], row["optimal_steps"],
                    row["frontier_task"])
 

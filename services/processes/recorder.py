@@ -33,8 +33,9 @@ from pathlib import Path
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services import transport, trust
+from asmq.services.errors import UsageError
+from asmq.services.lock import RunLock
 from asmq.services.processes.intake import Intake, span_count
-from asmq.services.processes.lock import RunLock
 from asmq.services.processes.startup import freeze_startup_objects
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.segments import format_size, segment_file_name
@@ -91,8 +92,6 @@ def add_arguments(p) -> None:
 
 
 def _usage(message: str):
-    from asmq.services.cli.common import UsageError
-
     return UsageError(message)
 
 
@@ -455,7 +454,7 @@ def run_recorder(args) -> int:
         raise _usage(f"--timeout must be positive, got {args.timeout:g}")
     if args.throttle_ms < 0:
         raise _usage(f"--throttle-ms must be 0 or more, got {args.throttle_ms:g}")
-    from asmq.services.cli.common import check_folder_writable
+    from asmq.services.flags import check_folder_writable
 
     transport.endpoints_from(args)  # --run and --zenoh-config, checked before anything
     out = Path(args.out)

@@ -15,14 +15,13 @@ import signal
 import sys
 import threading
 
+from asmq.services.errors import UsageError
 from asmq.services.transport import Endpoints, add_config_flag, config_file_from, open_session
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 
 def _check_locator(locator: str) -> None:
-    from asmq.services.cli.common import UsageError
-
     proto, sep, address = locator.partition("/")
     if not sep or not proto or not address:
         raise UsageError(f"--listen expects a Zenoh locator such as {DEFAULT_LISTEN}, "

@@ -26,9 +26,10 @@ from pathlib import Path
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services import runfile
+from asmq.services.errors import UsageError
 from asmq.services.processes import checkpoint
-from asmq.services.tools.watch_output import score_verdict
 from asmq.services.transport import Endpoints, TransportError, open_session, run_key
+from asmq.services.wording import score_verdict
 
 CHILD_EXIT_WAIT_S = 120.0
 CONSUMER_LEFT_GRACE_S = 5.0
@@ -118,13 +119,8 @@ class Progress:
 
 
 def cmd_run(args) -> int:
-    from asmq.services.cli.common import (
-        UsageError,
-        check_counts,
-        check_folder_writable,
-        run_config,
-    )
-    from asmq.services.processes.lock import holder
+    from asmq.services.flags import check_counts, check_folder_writable, run_config
+    from asmq.services.lock import holder
     from asmq.services.recording.errors import RecordingError
     from asmq.services.recording.reader import read_recording
     from asmq.services.recording.segments import segment_paths
@@ -295,8 +291,6 @@ def _end_viewer(viewer: subprocess.Popen, mode: str, interrupted: list) -> None:
 
 def _resumed_budget(ckpt_dir: Path, run_id: str, episodes: int | None) -> tuple[int, int]:
     """(episode budget, episode reached) of the checkpoint a resume would load."""
-    from asmq.services.cli.common import UsageError
-
     path = checkpoint.checkpoint_path(ckpt_dir, run_id)
     try:
         try:
@@ -339,7 +333,7 @@ def _wait_or_stop(children: dict, timeout: float) -> None:
 
 
 def add_arguments(p) -> None:
-    from asmq.services.cli.common import LIVE_STEP_MODES, add_config_flags
+    from asmq.services.flags import LIVE_STEP_MODES, add_config_flags
 
     add_config_flags(p)
     p.add_argument("--run", metavar="RUN_ID", help="run id (default: algo, seed and time)")

@@ -31,8 +31,9 @@ from asmq.config import ConfigError
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_step_block
 from asmq.services import runfile, trust
+from asmq.services.errors import UsageError
+from asmq.services.lock import RunLock
 from asmq.services.processes import checkpoint
-from asmq.services.processes.lock import RunLock
 from asmq.services.processes.startup import freeze_startup_objects
 from asmq.services.transport import (
     add_network_flags,
@@ -318,7 +319,7 @@ def greedy_every(flag: int | None, progress) -> int:
 
 def build_trainer(args):
     """(Trainer, RunProgress) from the flags: a fresh run or a resumed one."""
-    from asmq.services.cli.common import UsageError, load_dataset, run_config
+    from asmq.services.flags import load_dataset, run_config
     from asmq.training import make_learner
 
     folder = Path(args.checkpoint_dir)
@@ -355,7 +356,7 @@ def build_trainer(args):
 
 
 def cmd_trainer(args) -> int:
-    from asmq.services.cli.common import check_counts, check_folder_writable
+    from asmq.services.flags import check_counts, check_folder_writable
 
     check_counts(args, "--greedy-every", "--checkpoint-every")
     endpoints = endpoints_from(args)
@@ -424,7 +425,7 @@ def _serve(args, endpoints, trainer, progress) -> int:
 
 
 def add_arguments(p) -> None:
-    from asmq.services.cli.common import add_config_flags
+    from asmq.services.flags import add_config_flags
 
     add_config_flags(p)
     add_network_flags(p)

@@ -1,9 +1,9 @@
-"""What the writer and the reader of recordings share: the error and the record names."""
+"""What the writer and the reader of recordings share: the record names (and the error, from
+`asmq.services.errors`)."""
+
+from asmq.services.errors import RecordingError, RecordingWriteError  # noqa: F401
 
 MESSAGE_ENCODING = "protobuf"
 METADATA_NAME = "asmq.run"
 DATASET_ATTACHMENT = "dataset.json"
 
-
-class RecordingError(ValueError):
-    """A recording that cannot be read or written, worded as one line for the user."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections import defaultdict
 from dataclasses import dataclass, field
 
+from asmq.services.errors import UsageError
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.reader import BlockInfo, Recording, read_recording
 from asmq.services.recording.segments import (
@@ -78,7 +79,7 @@ def check(rec: Recording) -> Report:
     problems = report.problems
 
     # -- files and segments -------------------------------------------------------------
-    from asmq.services.processes.lock import holder
+    from asmq.services.lock import holder
     from asmq.services.trust import is_run_id
 
     for i, f in enumerate(files):
@@ -277,8 +278,6 @@ def _episodes(keys) -> str:
 
 
 def cmd_verify(args) -> int:
-    from asmq.services.cli.common import UsageError
-
     recordings = []
     try:
         for paths in recording_groups(args.files):

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from asmq.services.errors import UsageError
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.reader import Recording, read_recording
 from asmq.services.recording.segments import recording_groups
@@ -533,8 +534,6 @@ def make_figures(runs: list[Run], out: Path) -> tuple[dict[str, str], dict[str, 
 
 
 def cmd_figures(args) -> int:
-    from asmq.services.cli.common import UsageError
-
     out = Path(args.out) if args.out else Path(args.files[0]).parent
     runs = []
     try:

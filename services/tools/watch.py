@@ -68,6 +68,7 @@ from google.protobuf.message import DecodeError
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services import runfile
+from asmq.services.errors import UsageError
 from asmq.services.tools.watch_output import EpisodeLines, end_line, unscored_line
 from asmq.services.transport import (
     Endpoints,
@@ -274,8 +275,6 @@ def connect(endpoints: Endpoints, timeout: float, stop: threading.Event):
 
 def _live_args(args) -> bool:
     """--rrd / --viewer / --serve-web: log the run to Rerun (`replay.live`)."""
-    from asmq.services.cli.common import UsageError
-
     if args.serve_web:
         if args.viewer not in (None, "web"):
             raise UsageError("--serve-web is --viewer web; give one of them")
@@ -301,8 +300,6 @@ def _live_args(args) -> bool:
 
 
 def cmd_watch(args) -> int:
-    from asmq.services.cli.common import UsageError
-
     if args.run and args.all:
         raise UsageError("give --run RUN_ID or --all, not both")
     if args.linger < 0 or args.timeout <= 0:
@@ -346,7 +343,7 @@ def cmd_watch(args) -> int:
 
 
 def add_arguments(p) -> None:
-    from asmq.services.cli.common import LIVE_STEP_MODES
+    from asmq.services.flags import LIVE_STEP_MODES
 
     p.description = (
         "Subscribe to a run's episodes, eval/episodes and end and print one "

@@ -17,21 +17,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from asmq.schemas import asmq_v1_pb2 as pb
-
-
-def verdict(tasks: int, n_tasks: int, steps: int, optimal: int, frontier: int | None) -> str:
-    """An episode in a few characters, as SPEC §3 judges it: every task done and steps / T*,
-    or the tasks done and the frontier task where the policy lost its way."""
-    if n_tasks and tasks >= n_tasks and optimal:
-        return f"{tasks}/{n_tasks} {steps / optimal:.3f}xT*"
-    where = "" if frontier is None else f" frontier {frontier}"
-    return f"{tasks}/{n_tasks or '?'}{where}"
-
-
-def score_verdict(s: pb.EpisodeScore) -> str:
-    """`verdict` of an evaluator's score (recordings from before tasks_total say '?')."""
-    return verdict(s.tasks_completed, s.tasks_total, s.total_steps, s.optimal_steps,
-                   s.frontier_task if s.HasField("frontier_task") else None)
+from asmq.services.wording import score_verdict
 
 
 def _kind(greedy: bool) -> str:

@@ -7,6 +7,7 @@ import sys
 from collections.abc import Iterable
 from pathlib import Path
 
+from asmq.services.errors import UsageError
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import format_size, recording_groups
@@ -78,8 +79,6 @@ def default_output(first: str | Path) -> Path:
 
 
 def check_output(out: Path, inputs: list[Path]) -> None:
-    from asmq.services.cli.common import UsageError
-
     if out.suffix != ".rrd":
         raise UsageError(f"output {out} must end in .rrd")
     if not out.parent.is_dir():
@@ -91,8 +90,6 @@ def check_output(out: Path, inputs: list[Path]) -> None:
 
 
 def cmd_replay(args) -> int:
-    from asmq.services.cli.common import UsageError
-
     if args.port is not None and not args.serve_web:
         raise UsageError("--port goes with --serve-web")
     if args.port is not None and not 1 <= args.port <= 65534:

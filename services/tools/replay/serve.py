@@ -14,6 +14,8 @@ import sys
 from pathlib import Path
 from urllib.parse import quote
 
+from asmq.services.errors import UsageError
+
 DEFAULT_WEB_PORT = 9090
 
 
@@ -38,7 +40,6 @@ def viewer_url(port: int) -> str:
 def check_ports_free(port: int) -> None:
     """Both ports of the web viewer free, else one line (the server itself only warns,
     and exits 0 without serving)."""
-    from asmq.services.cli.common import UsageError
     from asmq.services.transport import TransportError, check_port_free
 
     for p, what in ((port, "web viewer"), (port + 1, "its gRPC server")):

@@ -29,12 +29,12 @@ import sys
 from pathlib import Path
 
 from asmq.learners import get_learner, learner_names
+from asmq.services.errors import UsageError
 
 __all__ = ["add_arguments", "cmd_study"]
 
 
 def cmd_study(args) -> int:
-    from asmq.services.cli.common import UsageError
     from asmq.services.tools.study import local, plan, report
 
     out = Path(args.out or f"studies/{args.kind}")

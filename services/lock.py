@@ -14,7 +14,7 @@ import os
 import time
 from pathlib import Path
 
-from asmq.services.cli.common import UsageError
+from asmq.services.errors import UsageError
 
 WAIT_FOR_DYING_OWNER_S = 3.0  # an owner killed a moment ago may take that long to go
 

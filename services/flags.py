@@ -1,7 +1,7 @@
-"""What every command shares, and nothing more: the usage error, config and dataset flags.
+"""What the commands share: their common flags and the checks of what those flags name.
 
-Command modules (the processes, the tools, `asmq.services.cli.train`) import this module
-only, never the CLI's entry point (`asmq.services.cli`), so the import graph has no cycle.
+The processes, the tools and `asmq.services.cli.train` build their parsers from these; none
+of them imports the CLI itself (`asmq.services.cli`, the command table), which imports them.
 """
 
 from __future__ import annotations
@@ -9,15 +9,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-EXIT_USAGE = 2
+from asmq.services.errors import UsageError
+
 SEED_LIMIT = 2**63  # seeds travel as int64 (numpy, the recording)
 # which episodes a live view gives per-step rows (`asmq watch --steps`, `asmq run
 # --viewer-steps`; `asmq replay --steps` also has auto)
 LIVE_STEP_MODES = ("all", "greedy", "none")
-
-
-class UsageError(Exception):
-    """Bad input from the user: printed as one line, exit status 2."""
 
 
 def check_counts(args, *flags: str) -> None:

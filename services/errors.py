@@ -1,0 +1,56 @@
+"""The services' errors, each worded as one line for the user, and the exit status each gives.
+
+One table of exit statuses for every `asmq` command (docs/services.md, "Exit status"):
+
+| status | meaning |
+| --- | --- |
+| 0 | done: the run finished and its recording is complete, the file verifies, ... |
+| 1 | a fault: a run that did not finish, a recording with gaps, the network, the disk |
+| 2 | bad input: flags, configs, files; one line on stderr, nothing done |
+| 128 + N | stopped by signal N (130 for Ctrl-C, 143 for SIGTERM), after a clean stop |
+
+`asmq.services.cli.main` turns an `AsmqError` that reaches it into its line and its status.
+"""
+
+from __future__ import annotations
+
+EXIT_OK = 0
+EXIT_FAULT = 1
+EXIT_USAGE = 2
+
+
+def exit_for_signal(signum: int) -> int:
+    """The status of a process that stopped because of signal `signum` (the shell's rule)."""
+    return 128 + int(signum)
+
+
+class AsmqError(Exception):
+    """An error worded for the user; `exit_code` is the status it gives."""
+
+    exit_code = EXIT_FAULT
+
+
+class UsageError(AsmqError):
+    """Bad input from the user: printed as one line, exit status 2."""
+
+    exit_code = EXIT_USAGE
+
+
+class TransportError(AsmqError, RuntimeError):
+    """A Zenoh problem worded for the user (port in use, nothing to connect to, ...)."""
+
+
+class RunFileError(AsmqError):
+    """A run file that is missing, unreadable or not a run file; or no live run in time."""
+
+
+class RecordingError(AsmqError, ValueError):
+    """A recording that cannot be read (bad input: status 2) or written (see `exit_code`)."""
+
+    exit_code = EXIT_USAGE
+
+
+class RecordingWriteError(RecordingError):
+    """A recording that cannot be written (a full disk, a vanished folder): an I/O fault."""
+
+    exit_code = EXIT_FAULT
