@@ -230,7 +230,7 @@ class RunConfig(_Model):
     # A factory, not an instance: validating a learner config consults the learner registry,
     # which may import plugins that import this module.
     learner: LearnerConfig = Field(default_factory=LearnerConfig)
-    episodes: int = Field(10000, ge=1)
+    episodes: int = Field(10000, ge=1, le=10**9)  # a RunEnd counts them in 32 bits
     seed: int = Field(0, ge=0, description="the learner's random stream")
     dataset_seed: int = Field(0, ge=0, description="the task generator's seed")
 
@@ -294,6 +294,8 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
     except (tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
         first = str(exc).strip().splitlines()[0]
         raise ConfigError(f"cannot parse {path}: {first}") from None
+    except RecursionError:
+        raise ConfigError(f"cannot parse {path}: nested too deep for a config") from None
     if not isinstance(data, dict):
         raise ConfigError(f"config file must hold a mapping at the top: {path}")
     return data
@@ -323,12 +325,17 @@ def build_config(
     data = dict(PRESETS[preset])
     if file is not None:
         data = _merge(data, read_config_file(file))
-    for dotted, value in (overrides or {}).items():
-        data = set_path(data, dotted, value)
+    try:
+        for dotted, value in (overrides or {}).items():
+            data = set_path(data, dotted, value)
+    except RecursionError:
+        raise ConfigError("invalid config: nested too deep") from None
     try:
         return RunConfig.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(describe_validation_error(exc)) from None
+    except RecursionError:
+        raise ConfigError("invalid config: nested too deep") from None
 
 
 def preset(name: str, **overrides: Any) -> RunConfig:

@@ -114,6 +114,8 @@ class Dataset:
             data = json.loads(path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise DatasetError(f"dataset file is not valid JSON: {path}: {exc}") from None
+        except RecursionError:
+            raise DatasetError(f"dataset file {path} is nested too deep for a dataset") from None
         return cls.from_dict(data)
 
 

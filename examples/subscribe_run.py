@@ -4,8 +4,10 @@
     python examples/subscribe_run.py recordings/demo.json --proto path/to/asmq_v1.proto
 
 What it does, as any third party can:
-1. reads the run file (`<out>/<run_id>.json`): where the run listens (`connect`) and the key
-   below which its topics live (`key`);
+1. reads the run file (`<out>/<run_id>.json`): the key below which its topics live (`key`)
+   and, for a closed run (the default), `client_config`: a Zenoh client config, readable by
+   the run's user only, with the endpoints and the read-only watcher's credentials, which
+   `zenoh.Config.from_file` loads as it is (an open run, `--insecure`: `connect`);
 2. compiles the .proto with protoc (grpcio-tools' `grpc_tools.protoc`, or `protoc` on
    PATH) into a temporary folder and loads the generated module;
 3. connects, asks the config queryable for the run config, and declares zenoh.ext
@@ -103,11 +105,13 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         decode = decoder(compile_proto(args.proto, Path(tmp)))
 
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')  # peers learn the run's other processes by gossip
-    config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-    config.insert_json5("connect/endpoints", json.dumps(run["connect"]))
-    config.insert_json5("scouting/multicast/enabled", "false")
+    if run.get("client_config"):  # closed: the watcher's credentials and endpoints
+        config = zenoh.Config.from_file(run["client_config"])
+    else:  # open: any client may connect where the trainer listens
+        config = zenoh.Config()
+        config.insert_json5("mode", '"client"')
+        config.insert_json5("connect/endpoints", json.dumps(run["connect"]))
+        config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("timestamping/enabled", "true")  # needed by zenoh.ext
     inbox: queue.Queue = queue.Queue()
     counts = {"episodes": set(), "scores": set(), "end": False, "eval_end": False}

@@ -308,26 +308,34 @@ class RunEnd(_message.Message):
     def __init__(self, run_id: _Optional[str] = ..., episodes: _Optional[int] = ..., greedy_episodes: _Optional[int] = ..., steps: _Optional[int] = ..., blocks: _Optional[int] = ..., interrupted: _Optional[bool] = ..., segment: _Optional[int] = ...) -> None: ...
 
 class EvalEnd(_message.Message):
-    __slots__ = ("blocks", "steps", "episodes")
+    __slots__ = ("blocks", "steps", "episodes", "run_id", "segment")
     BLOCKS_FIELD_NUMBER: _ClassVar[int]
     STEPS_FIELD_NUMBER: _ClassVar[int]
     EPISODES_FIELD_NUMBER: _ClassVar[int]
+    RUN_ID_FIELD_NUMBER: _ClassVar[int]
+    SEGMENT_FIELD_NUMBER: _ClassVar[int]
     blocks: int
     steps: int
     episodes: int
-    def __init__(self, blocks: _Optional[int] = ..., steps: _Optional[int] = ..., episodes: _Optional[int] = ...) -> None: ...
+    run_id: str
+    segment: int
+    def __init__(self, blocks: _Optional[int] = ..., steps: _Optional[int] = ..., episodes: _Optional[int] = ..., run_id: _Optional[str] = ..., segment: _Optional[int] = ...) -> None: ...
 
 class Ack(_message.Message):
-    __slots__ = ("role", "blocks", "steps", "path")
+    __slots__ = ("role", "blocks", "steps", "path", "run_id", "segment")
     ROLE_FIELD_NUMBER: _ClassVar[int]
     BLOCKS_FIELD_NUMBER: _ClassVar[int]
     STEPS_FIELD_NUMBER: _ClassVar[int]
     PATH_FIELD_NUMBER: _ClassVar[int]
+    RUN_ID_FIELD_NUMBER: _ClassVar[int]
+    SEGMENT_FIELD_NUMBER: _ClassVar[int]
     role: str
     blocks: int
     steps: int
     path: str
-    def __init__(self, role: _Optional[str] = ..., blocks: _Optional[int] = ..., steps: _Optional[int] = ..., path: _Optional[str] = ...) -> None: ...
+    run_id: str
+    segment: int
+    def __init__(self, role: _Optional[str] = ..., blocks: _Optional[int] = ..., steps: _Optional[int] = ..., path: _Optional[str] = ..., run_id: _Optional[str] = ..., segment: _Optional[int] = ...) -> None: ...
 
 class ActionValues(_message.Message):
     __slots__ = ("forward", "back", "left", "right", "spray", "recharge")

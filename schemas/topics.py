@@ -1,8 +1,12 @@
 """The one table of run topics: the Zenoh key below `{prefix}/run/{run_id}/`, the protobuf
-message it carries, and who sends it.
+message it carries, who sends it, whether it is recorded and whether late joiners get its
+history; and the roles and their liveliness tokens.
 
-Transport, recorder, reader, watch and docs/services.md all derive from `TOPICS`; a new
-topic is one row here (and its message in `asmq_v1.proto`).
+Everything that names a key derives from here: the publishers and subscribers of every
+process, each sample's encoding, the recorder's channels, the reader's dispatch, the access
+rules of a run (`asmq.services.security.run_acl`), `asmq watch` and docs/services.md
+(tests/test_schemas.py holds that nothing else spells a key). A new topic is one row here
+and its message in `asmq_v1.proto`.
 """
 
 from __future__ import annotations
@@ -11,6 +15,11 @@ from dataclasses import dataclass
 
 from asmq.schemas import asmq_v1_pb2 as pb
 
+TRAINER, EVALUATOR, RECORDER = "trainer", "evaluator", "recorder"
+ROLES = (TRAINER, EVALUATOR, RECORDER)
+CONSUMERS = (EVALUATOR, RECORDER)
+WATCHER = "watcher"  # a read-only follower of a run: `asmq watch`, a viewer, any Zenoh client
+
 
 @dataclass(frozen=True)
 class Topic:
@@ -18,23 +27,54 @@ class Topic:
     message: type  # the protobuf class of its payload
     sender: str  # the role that publishes it
     about: str
+    recorded: bool = True  # written to the recording (an MCAP channel)
+    history: bool = False  # kept by its publisher for late joiners (zenoh.ext)
 
     @property
     def mcap_topic(self) -> str:
         """The MCAP channel topic: the key with a leading slash."""
         return "/" + self.key
 
+    @property
+    def encoding(self) -> str:
+        """Each sample's Zenoh encoding: the protobuf message it carries."""
+        return f"application/protobuf;{self.message.DESCRIPTOR.full_name}"
 
-TOPICS: tuple[Topic, ...] = (
-    Topic("config", pb.RunConfig, "trainer", "run config and dataset (also from a queryable)"),
-    Topic("steps", pb.StepBlock, "trainer", "consecutive steps of one episode, columnar"),
-    Topic("episodes", pb.LearnerEpisode, "trainer", "the learner's own episode summary"),
-    Topic("eval/steps", pb.EvalStepBlock, "evaluator", "per-step scores, same seq as the block"),
-    Topic("eval/episodes", pb.EpisodeScore, "evaluator", "per-episode scores against the oracle"),
-    Topic("end", pb.RunEnd, "trainer", "end of run: the trainer's totals"),
-    Topic("eval/end", pb.EvalEnd, "evaluator", "the evaluator has scored everything"),
-)
+
+CONFIG = Topic("config", pb.RunConfig, TRAINER,
+               "run config and dataset (once; a queryable answers late joiners)")
+STEPS = Topic("steps", pb.StepBlock, TRAINER, "consecutive steps of one episode, columnar")
+EPISODES = Topic("episodes", pb.LearnerEpisode, TRAINER, "the learner's own episode summary",
+                 history=True)
+EVAL_STEPS = Topic("eval/steps", pb.EvalStepBlock, EVALUATOR,
+                   "per-step scores, same seq as the block")
+EVAL_EPISODES = Topic("eval/episodes", pb.EpisodeScore, EVALUATOR,
+                      "per-episode scores against the oracle", history=True)
+END = Topic("end", pb.RunEnd, TRAINER, "end of run: the trainer's totals", history=True)
+EVAL_END = Topic("eval/end", pb.EvalEnd, EVALUATOR, "the evaluator has scored everything",
+                 history=True)
+ACK = Topic("ack/recorder", pb.Ack, RECORDER, "the file is complete and closed",
+            recorded=False)
+RECORDER_PROGRESS = Topic("progress/recorder", pb.Ack, RECORDER,
+                          "every 0.5 s: blocks on disk with their scores", recorded=False)
+EVALUATOR_PROGRESS = Topic("progress/evaluator", pb.Ack, EVALUATOR,
+                           "every 0.5 s: blocks scored", recorded=False)
+
+TOPICS: tuple[Topic, ...] = (CONFIG, STEPS, EPISODES, EVAL_STEPS, EVAL_EPISODES, END, EVAL_END,
+                             ACK, RECORDER_PROGRESS, EVALUATOR_PROGRESS)
+RECORDED: tuple[Topic, ...] = tuple(t for t in TOPICS if t.recorded)
 BY_KEY: dict[str, Topic] = {t.key: t for t in TOPICS}
-BY_MCAP_TOPIC: dict[str, Topic] = {t.mcap_topic: t for t in TOPICS}
-# Not recorded: consumers acknowledge the end on `ack/{role}` with this message.
-ACK_MESSAGE = pb.Ack
+BY_MCAP_TOPIC: dict[str, Topic] = {t.mcap_topic: t for t in RECORDED}
+PROGRESS: dict[str, Topic] = {t.sender: t for t in (RECORDER_PROGRESS, EVALUATOR_PROGRESS)}
+
+
+def sent_by(role: str) -> tuple[Topic, ...]:
+    return tuple(t for t in TOPICS if t.sender == role)
+
+
+def alive_key(role: str) -> str:
+    """The liveliness token a role holds while it is up (below the run)."""
+    return f"alive/{role}"
+
+
+ALIVE_ANY = alive_key("*")

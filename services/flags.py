@@ -108,6 +108,8 @@ def check_folder_writable(folder: str | Path, flag: str) -> Path:
     import tempfile
 
     folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise UsageError(f"{flag} {folder} is a file, not a folder")
     try:
         folder.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".asmq-probe-", dir=folder)
@@ -154,3 +156,40 @@ def add_config_flags(parser: argparse.ArgumentParser, with_learner: bool = True)
         parser.add_argument("--algo", choices=learner_names(), help="learner (default: asm)")
         parser.add_argument("--episodes", type=int, help="number of episodes")
         parser.add_argument("--seed", type=int, help="the learner's random seed")
+
+
+DEFAULT_GREEDY_EVERY = 10
+
+
+def add_trainer_flags(parser: argparse.ArgumentParser) -> None:
+    """What `asmq trainer` and `asmq run` (which passes them on) share: the learner's
+    schedule of greedy episodes and checkpoints, resuming, waiting for the consumers, and
+    whether the run is closed."""
+    parser.add_argument("--greedy-every", type=int, metavar="N",
+                        help="a frozen greedy episode after every N learning episodes (0: "
+                        f"none; default {DEFAULT_GREEDY_EVERY}; --resume keeps the run's)")
+    parser.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
+                        help="also checkpoint every N episodes (default: by time only)")
+    parser.add_argument("--checkpoint-seconds", type=float, default=60.0, metavar="S",
+                        help="checkpoint at the first episode end after S seconds (default 60)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue --run from its last checkpoint")
+    parser.add_argument("--wait", type=float, default=60.0, metavar="S",
+                        help="how long the trainer waits for an evaluator and a recorder "
+                        "(default 60 s)")
+    parser.add_argument("--consumer-grace", type=float, default=None, metavar="S",
+                        help="pause this long when the evaluator or the recorder goes, then "
+                        "stop cleanly, resumable (default 10 s)")
+    parser.add_argument("--insecure", action="store_true",
+                        help="an open run: no credentials, any local process can read it and "
+                        "publish on its keys (the default run admits only its own processes "
+                        "and the watchers given its credentials)")
+
+
+def check_trainer_flags(args) -> None:
+    """One line for a bad value of `add_trainer_flags`' flags."""
+    check_counts(args, "--greedy-every", "--checkpoint-every")
+    for flag in ("checkpoint_seconds", "wait", "consumer_grace"):
+        value = getattr(args, flag, None)
+        if value is not None and not value >= 0:
+            raise UsageError(f"--{flag.replace('_', '-')} must be 0 or more, got {value}")

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from asmq.services.errors import UsageError
+from asmq.services.files import open_fd
 
 WAIT_FOR_DYING_OWNER_S = 3.0  # an owner killed a moment ago may take that long to go
 
@@ -33,7 +34,7 @@ class RunLock:
         self.path = lock_path(folder, run_id, role)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            self._fd = open_fd(self.path, os.O_RDWR | os.O_CREAT)
         except OSError as exc:
             raise UsageError(f"cannot take the lock {self.path}: {exc.strerror or exc}") from None
         deadline = time.monotonic() + wait
@@ -45,8 +46,10 @@ class RunLock:
                 if time.monotonic() >= deadline:
                     pid = _read_pid(self._fd)
                     os.close(self._fd)
-                    raise RunLocked(f"run {run_id} already has a {role} (pid {pid or '?'}, "
-                                    f"lock {self.path}); wait for it to end or stop it") from None
+                    who = "an asmq run" if role == "run" else f"a {role}"
+                    raise RunLocked(f"run {run_id} is in use: it already has {who} (pid "
+                                    f"{pid or '?'}, lock {self.path}); wait for it to end or "
+                                    "stop it") from None
                 time.sleep(0.1)
         os.ftruncate(self._fd, 0)
         os.write(self._fd, f"{os.getpid()}\n".encode())
@@ -74,9 +77,9 @@ def _read_pid(fd: int) -> int | None:
 def holder(folder: str | Path, run_id: str, role: str) -> int | None:
     """The pid holding the run's lock for `role`, or None when nobody does."""
     path = lock_path(folder, run_id, role)
-    if not path.is_file():
+    if not path.is_file() or path.is_symlink():
         return None
-    fd = os.open(path, os.O_RDONLY)
+    fd = open_fd(path, os.O_RDONLY)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)

@@ -37,6 +37,7 @@ import fcntl
 import hashlib
 import json
 import os
+import re
 import socket
 import sys
 import time
@@ -44,8 +45,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from asmq.services.errors import RunFileError
+from asmq.services.files import open_fd, replace_atomically, write_new
 
 FORMAT = "asmq.run/1"
+_PREFIX = re.compile(r"[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*")
+_LOCATOR = re.compile(r"[a-z0-9]+/[^\s#]+(#[^\s]*)?")
 STATES = ("running", "finished", "stopped", "failed")
 POLL_S = 0.2
 
@@ -70,6 +74,8 @@ class RunInfo:
     ended_unix_ns: int | None = None
     topics: dict[str, str] = field(default_factory=dict)
     end: dict | None = None
+    # a closed run: the Zenoh client config (0600) a watcher loads to follow it read-only
+    client_config: str | None = None
     format: str = FORMAT
 
     @property
@@ -104,10 +110,11 @@ class RunInfo:
             raise RunFileError(f"not a run file (expected \"format\": \"{FORMAT}\")")
         checks = {"run_id": str, "prefix": str, "connect": list, "listen": list, "mode": str,
                   "state": str, "config_hash": str, "segment": int, "pids": dict,
-                  "topics": dict, "started_unix_ns": int}
+                  "topics": dict, "started_unix_ns": int, "client_config": (str, type(None))}
         for name, kind in checks.items():
             if name in data and not isinstance(data[name], kind):
-                raise RunFileError(f"run file field {name!r} is not a {kind.__name__}")
+                what = kind.__name__ if isinstance(kind, type) else kind[0].__name__
+                raise RunFileError(f"run file field {name!r} is not a {what}")
         for name in ("run_id", "prefix", "connect"):
             if name not in data:
                 raise RunFileError(f"run file has no {name!r}")
@@ -115,8 +122,15 @@ class RunInfo:
             raise RunFileError("run file endpoints are not strings")
         if data.get("state", "running") not in STATES:
             raise RunFileError(f"run file state {data['state']!r} is not one of {STATES}")
-        if not all(isinstance(v, int) for v in data.get("pids", {}).values()):
-            raise RunFileError("run file pids are not integers")
+        if not all(isinstance(v, int) and not isinstance(v, bool) and 0 < v < 2**31
+                   for v in data.get("pids", {}).values()):
+            raise RunFileError("run file pids are not process ids")
+        if not _PREFIX.fullmatch(data["prefix"]):
+            raise RunFileError(f"run file prefix {data['prefix'][:40]!r} is not a key prefix "
+                               "(letters, digits, '-', '_', '.', chunks joined by '/')")
+        if not data["connect"] or not all(_LOCATOR.fullmatch(c) for c in data["connect"]):
+            raise RunFileError(f"run file connect {data['connect'][:3]!r} holds no Zenoh "
+                               "locator (such as tcp/127.0.0.1:7447)")
         known = {f for f in cls.__dataclass_fields__}
         return cls(**{k: v for k, v in data.items() if k in known})
 
@@ -153,7 +167,7 @@ def reserve_room(path: Path) -> None:
     """Write the blank spare file the last update may need (best effort: without it, a full
     disk leaves the old state)."""
     try:
-        spare_path(path).write_bytes(b" " * SPARE_BYTES)
+        write_new(spare_path(path), b" " * SPARE_BYTES)
     except OSError:
         spare_path(path).unlink(missing_ok=True)
 
@@ -163,10 +177,12 @@ def _into_spare(path: Path, data: bytes) -> bool:
     over `path`: atomic, as `_write`. False if there is no spare or it is too small."""
     spare = spare_path(path)
     try:
-        room = spare.stat().st_size
+        if spare.is_symlink():
+            return False
+        room = spare.lstat().st_size
         if len(data) > room:
             return False
-        with open(spare, "r+b") as fh:
+        with os.fdopen(open_fd(spare, os.O_RDWR), "r+b") as fh:
             fh.write(data + b" " * (room - len(data)))  # JSON allows the trailing blanks
             fh.flush()
             os.fsync(fh.fileno())
@@ -181,12 +197,9 @@ def _write(path: Path, info: RunInfo, last: bool = False) -> None:
     `last` write may use the room reserved for it (`reserve_room`)."""
     info.updated_unix_ns = time.time_ns()
     data = (json.dumps(info.to_dict(), indent=2) + "\n").encode()
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
+        replace_atomically(path, data)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         if last and _into_spare(path, data):
             return
         raise RunFileError(f"cannot write the run file {path}: {exc.strerror or exc}") from None
@@ -231,8 +244,8 @@ def read_run_file(path: str | Path) -> RunInfo:
         raise RunFileError(f"cannot read {path}: {exc.strerror}") from None
     try:
         data = json.loads(text)
-    except ValueError:
-        raise RunFileError(f"{path} is not JSON") from None
+    except (ValueError, RecursionError):
+        raise RunFileError(f"{path} is not JSON (or is nested too deep)") from None
     return RunInfo.from_dict(data)
 
 
@@ -242,7 +255,8 @@ def wait_for_run(out_dir: str | Path, run_id: str, timeout: float | None = 60.0,
     the run is running with its trainer alive: a file left by an earlier segment of the
     same run is waited past. `timeout` None waits for ever; `stop` (a callable) ends the
     wait early; `accept(info)` may refuse a file (e.g. not the trainer one started). Raises
-    RunFileError when the time is up."""
+    RunFileError when the time is up, and at once for a file that is there but not a run
+    file (it is written atomically: no reader ever sees half of one)."""
     path = run_file_path(out_dir, run_id)
     deadline = None if timeout is None else time.monotonic() + timeout
     last = "no run file yet"
@@ -254,6 +268,8 @@ def wait_for_run(out_dir: str | Path, run_id: str, timeout: float | None = 60.0,
             last = f"its run file says {info.state}" if info.state != "running" else \
                 "its run file names a trainer that is gone"
         except RunFileError as exc:
+            if path.exists():
+                raise
             last = str(exc)
         if stop is not None and stop():
             raise RunFileError(f"stopped while waiting for run {run_id} ({last})")
@@ -266,15 +282,14 @@ def wait_for_run(out_dir: str | Path, run_id: str, timeout: float | None = 60.0,
 
 def topic_encodings() -> dict[str, str]:
     """Each topic below the run and the encoding of its samples (from the topic table)."""
-    from asmq.schemas.topics import ACK_MESSAGE, TOPICS
+    from asmq.schemas.topics import TOPICS
 
-    out = {t.key: f"application/protobuf;{t.message.DESCRIPTOR.full_name}" for t in TOPICS}
-    out["ack/{role}"] = f"application/protobuf;{ACK_MESSAGE.DESCRIPTOR.full_name}"
-    return out
+    return {t.key: t.encoding for t in TOPICS}
 
 
 def start_run(out_dir: str | Path, run_id: str, prefix: str, listen, connect, mode: str,
-              config_json: str, segment: int, episodes: int | None) -> Path:
+              config_json: str, segment: int, episodes: int | None,
+              client_config: Path | None = None) -> Path:
     """The trainer's run file once it listens: `listen` are its real locators."""
     from asmq.services.recording.segments import segment_file_name
 
@@ -289,7 +304,9 @@ def start_run(out_dir: str | Path, run_id: str, prefix: str, listen, connect, mo
                    segment=segment, episodes=episodes,
                    recording=str(out_dir / segment_file_name(run_id, segment)),
                    log=str(out_dir / f"{run_id}.log") if launcher else None,
-                   pids=pids, topics=topic_encodings())
+                   pids=pids, topics=topic_encodings(),
+                   client_config=None if client_config is None else str(
+                       Path(client_config).resolve()))
     written = write_run_file(path, info)
     reserve_room(written)
     return written

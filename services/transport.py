@@ -1,8 +1,11 @@
 """Zenoh sessions and key expressions, with the defaults measured in ARCHITECTURE.md.
 
 - RELIABLE + BLOCK on every publisher: the Zenoh default (DROP) loses data.
-- `wait_before_close` raised to 60 s, so a slow consumer stalls the trainer instead of
-  having its link closed and its data dropped.
+- `wait_before_close` at 8 s (Zenoh's default is 5 s): a slow consumer stalls the trainer
+  instead of having its link closed, and a frozen one (SIGSTOP, a hung host) is cut off
+  after 8 s, so the run notices it (its token goes) and stops, resumable, instead of the
+  trainer waiting in `put` for ever. A link closed that way has lost what it held: the
+  recorder's gap check and the resume rule make that a fault that costs time, not data.
 - Multicast scouting off and every endpoint on 127.0.0.1 unless the user gives another.
 - Timestamping on: every sample carries its sender's HLC timestamp (`sample.timestamp`),
   and `publisher()` / `put()` set each sample's encoding to the protobuf message its topic
@@ -12,7 +15,8 @@
   it really listens on (zenoh-python 1.10 reports them only through the admin space, which
   would be readable by every peer; see docs/services.md).
 - A Zenoh config file (`--zenoh-config FILE` or `ZENOH_CONFIG`, see `services.security`) is
-  the base every one of these defaults is laid over; what the file sets, it keeps.
+  the base every one of these defaults is laid over; what the file sets, it keeps. A
+  listening trainer's own access settings (`security.RunAccess`) go over both.
 - Every sample names its sender (`source_info`), so receivers can check who sent it.
 
 Keys: `{prefix}/run/{run_id}/{topic}`; `topic_of(key)` gives the MCAP topic (`/steps`, ...).
@@ -29,11 +33,11 @@ from functools import cache
 
 import zenoh
 
-from asmq.services.errors import TransportError
+from asmq.schemas.topics import ALIVE_ANY, TRAINER, alive_key
+from asmq.services.errors import TransportError, UsageError
 
 DEFAULT_PREFIX = "asmq"
-WAIT_BEFORE_CLOSE_US = 60_000_000
-TOPICS = ("config", "steps", "episodes", "eval/steps", "eval/episodes", "end", "eval/end")
+WAIT_BEFORE_CLOSE_US = 8_000_000
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,9 @@ class Endpoints:
     connect: tuple[str, ...] = ()
     mode: str | None = None  # None: the config file's, else peer
     config_file: str | None = None  # a Zenoh config (JSON5) the defaults are laid over
+    # Zenoh config keys and JSON values set last (a closed run's listener: its user file
+    # and access rules, `security.RunAccess.listener_settings`)
+    settings: tuple[tuple[str, str], ...] = ()
 
     @classmethod
     def parse(cls, listen: list[str] | None, connect: list[str] | None,
@@ -81,15 +88,11 @@ def _topic_below_run(key: str) -> str | None:
 @cache
 def encoding_of(key: str) -> str | None:
     """The encoding of a run key's samples: `application/protobuf;<message full name>` from
-    the one topic table (`ack/*` carries `Ack`); None for keys outside it."""
-    from asmq.schemas.topics import ACK_MESSAGE, BY_KEY
+    the one topic table; None for keys outside it."""
+    from asmq.schemas.topics import BY_KEY
 
-    topic = _topic_below_run(key)
-    if topic is None:
-        return None
-    message = BY_KEY[topic].message if topic in BY_KEY else (
-        ACK_MESSAGE if topic.startswith("ack/") else None)
-    return None if message is None else f"application/protobuf;{message.DESCRIPTOR.full_name}"
+    topic = BY_KEY.get(_topic_below_run(key) or "")
+    return None if topic is None else topic.encoding
 
 
 def message_of_encoding(encoding) -> str | None:
@@ -124,7 +127,16 @@ def check_port_free(locator: str) -> None:
 
 def make_config(endpoints: Endpoints) -> zenoh.Config:
     """Our defaults over the user's config file (if any): a key the file sets is kept,
-    except multicast scouting, which is always off, and the flags, which always win."""
+    except multicast scouting, which is always off, and the flags, which always win. A
+    locator or setting Zenoh refuses is one line (UsageError)."""
+    try:
+        return _make_config(endpoints)
+    except zenoh.ZError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "refused"
+        raise UsageError(f"Zenoh refuses these endpoints or settings: {first[:200]}") from None
+
+
+def _make_config(endpoints: Endpoints) -> zenoh.Config:
     from asmq.services.security import load_config
 
     config = load_config(endpoints.config_file) if endpoints.config_file else zenoh.Config()
@@ -163,6 +175,8 @@ def make_config(endpoints: Endpoints) -> zenoh.Config:
     if unset("connect/retry"):
         config.insert_json5("connect/retry",
                             json.dumps({"period_init_ms": 200, "period_max_ms": 2000}))
+    for key, value in endpoints.settings:
+        config.insert_json5(key, value)
     return config
 
 
@@ -311,20 +325,24 @@ def put(session: zenoh.Session, key: str, payload: bytes) -> None:
 def alive_roles(session: zenoh.Session, prefix: str, run_id: str) -> set[str]:
     """The roles whose liveliness tokens are up for this run, right now."""
     roles = set()
-    for reply in session.liveliness().get(run_key(prefix, run_id, "alive/*"), timeout=1.0):
+    for reply in session.liveliness().get(run_key(prefix, run_id, ALIVE_ANY), timeout=1.0):
         if reply.ok is not None:
             roles.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
     return roles
 
 
-def wait_for_roles(session, prefix: str, run_id: str, roles: set[str], timeout: float) -> None:
-    """Block until every role has a liveliness token, or raise with who is missing."""
+def wait_for_roles(session, prefix: str, run_id: str, roles: set[str], timeout: float,
+                   stop=None) -> bool:
+    """Block until every role has a liveliness token (True), or `stop()` is true (False);
+    raise with who is missing when the time is up."""
     deadline = time.monotonic() + timeout
     while True:
         present = alive_roles(session, prefix, run_id)
         missing = roles - present
         if not missing:
-            return
+            return True
+        if stop is not None and stop():
+            return False
         if time.monotonic() >= deadline:
             raise TransportError(
                 f"waited {timeout:g} s for {', '.join(sorted(missing))} on run {run_id}; "
@@ -334,13 +352,17 @@ def wait_for_roles(session, prefix: str, run_id: str, roles: set[str], timeout: 
         time.sleep(0.1)
 
 
-def discover_run(session, prefix: str, timeout: float) -> str:
-    """The id of a run whose trainer is alive (the first one found with a safe id)."""
+def discover_run(session, prefix: str, timeout: float, stop=None) -> str | None:
+    """The id of a run whose trainer is alive (the first one found with a safe id); None
+    if `stop()` became true first."""
     from asmq.services.trust import is_run_id
 
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        for reply in session.liveliness().get(f"{prefix}/run/*/alive/trainer", timeout=1.0):
+        if stop is not None and stop():
+            return None
+        for reply in session.liveliness().get(run_key(prefix, "*", alive_key(TRAINER)),
+                                              timeout=1.0):
             if reply.ok is not None:
                 run_id = str(reply.ok.key_expr).split("/")[-3]
                 if is_run_id(run_id):

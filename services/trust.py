@@ -34,8 +34,9 @@ from asmq.schemas.codec import BlockHeader, decode_step_columns
 from asmq.services.errors import UsageError
 
 RUN_ID_RULE = ("letters, digits, '-', '_' and '.', 1 to 64 characters, starting with a "
-               "letter or a digit")
+               "letter or a digit, not ending in .part<N> (the name of a resumed segment)")
 _RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+_SEGMENT_SUFFIX = re.compile(r".*\.part\d+")  # RUN.part1 would be RUN's segment 1
 # A step block further ahead than this of the last one is not a gap, it is a forgery: the
 # trainer numbers blocks one by one and each sender's samples arrive in order.
 SEQ_WINDOW = 4096
@@ -51,14 +52,15 @@ class BadRunId(UsageError):
 def check_run_id(run_id: str, what: str = "--run") -> str:
     """`run_id` if it is a safe name (a file name and a Zenoh key chunk with no wildcard or
     separator), else one line saying the rule."""
-    if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
+    if not is_run_id(run_id):
         shown = run_id if len(str(run_id)) <= 70 else str(run_id)[:67] + "..."
         raise BadRunId(f"{what} {shown!r} is not a valid run id: use {RUN_ID_RULE}")
     return run_id
 
 
 def is_run_id(text: str) -> bool:
-    return isinstance(text, str) and _RUN_ID.fullmatch(text) is not None
+    return (isinstance(text, str) and _RUN_ID.fullmatch(text) is not None
+            and _SEGMENT_SUFFIX.fullmatch(text) is None)
 
 
 class Rejected(Exception):
@@ -74,10 +76,28 @@ def sender_of(sample) -> str | None:
 
 
 def decode(message_type, payload: bytes):
+    """The message, or Rejected. An empty payload is no message of the run's: protobuf reads
+    it as every field at its default, which is how a forgery of nothing looks."""
+    if not payload:
+        raise Rejected(f"an empty payload, not a {message_type.DESCRIPTOR.name}")
     try:
         return message_type.FromString(payload)
     except Exception:  # google.protobuf.message.DecodeError and friends
         raise Rejected(f"does not decode as {message_type.DESCRIPTOR.name}") from None
+
+
+def check_ack(payload: bytes, role: str, run_id: str, segment: int | None,
+              sent_blocks: int) -> pb.Ack:
+    """An acknowledgement or progress report of `role` (the role of the key it came on) for
+    this run and segment, counting no more blocks than were sent."""
+    ack = decode(pb.Ack, payload)
+    if ack.role != role:
+        raise Rejected(f"an ack for role {ack.role[:40]!r} on a key of the {role}")
+    if ack.run_id != run_id or (segment is not None and ack.segment != segment):
+        raise Rejected(f"an ack for run {ack.run_id[:80]!r} segment {ack.segment}")
+    if ack.blocks > sent_blocks:
+        raise Rejected(f"{ack.blocks} blocks acknowledged, {sent_blocks} sent")
+    return ack
 
 
 # The columns a checked block keeps: the state before each step and its action (what

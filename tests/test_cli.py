@@ -72,23 +72,27 @@ def test_train_rows_are_each_episode_scored_in_order(tmp_path):
 
 
 def test_train_stopped_by_ctrl_c_keeps_a_row_for_every_episode_learnt(tmp_path, monkeypatch):
-    """Rows still being scored when the interrupt comes are waited for, not dropped."""
+    """Ctrl-C during episode 7: that episode ends, and the rows still being scored are
+    waited for, not dropped."""
+    import os
+    import signal
+
     from asmq.learners.tabular import TabularLearner
 
     run_episode = TabularLearner.run_episode
 
-    def interrupted_at_seven(self, *args, **kwargs):
+    def ctrl_c_at_seven(self, *args, **kwargs):
         if self.episode == 7 and not kwargs.get("greedy"):
-            raise KeyboardInterrupt
+            os.kill(os.getpid(), signal.SIGINT)  # a real signal, to this very process
         return run_episode(self, *args, **kwargs)
 
-    monkeypatch.setattr(TabularLearner, "run_episode", interrupted_at_seven)
+    monkeypatch.setattr(TabularLearner, "run_episode", ctrl_c_at_seven)
     out = tmp_path / "summary.json"
     proc = cli("train", "--preset", "small", "--episodes", "30", "--summary", out, "--quiet")
     assert proc.returncode == 130
     rows = json.loads(out.read_text())["episodes"]
-    assert [r["episode"] for r in rows] == list(range(7))
-    assert "stopped asm after 7 episodes (" in proc.stdout
+    assert [r["episode"] for r in rows] == list(range(8))
+    assert "stopped asm after 8 episodes (" in proc.stdout
 
 
 def test_sigterm_stops_train_as_ctrl_c_does_and_the_summary_is_written(tmp_path):

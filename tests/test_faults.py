@@ -10,7 +10,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -18,20 +17,16 @@ import pytest
 import zenoh
 
 from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.topics import TOPICS
 from asmq.services import transport
 from asmq.services.recording.reader import _iter_records
 from tests.conftest import run_asmq as asmq
+from tests.helpers import SMALL, listening, spawn, wait_for
 
-SMALL = ["--preset", "small", "--set", "env.max_steps=600", "--set", "farm.tasks=6"]
 # The runs a fault hits: sampled similar sets make a step ~30x slower (its tree stays
 # small), so the run is still going when the fault lands, on a quiet machine too.
 SLOW = [*SMALL, "--set", "learner.similarity=sampled"]
 EPISODES = "500"
-
-
-def spawn(*args, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "asmq", *map(str, args)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
 def files_under(folder: Path) -> set[Path]:
@@ -51,21 +46,6 @@ def metadata(path: Path, name: str) -> dict | None:
         if isinstance(record, Metadata) and record.name == name:
             return dict(record.metadata)
     return None
-
-
-def wait_for(condition, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.05)
-
-
-def listening(endpoint: str) -> bool:
-    import socket
-
-    host, port = endpoint[4:].rsplit(":", 1)
-    with socket.socket() as sock:
-        return sock.connect_ex((host, int(port))) == 0
 
 
 # -- 1-3: what arrives over the network ----------------------------------------------------
@@ -96,11 +76,13 @@ class Attacker:
 
     def attack(self) -> None:
         garbage = os.urandom(300)
-        for topic in (*transport.TOPICS, "ack/recorder", "progress/recorder", "ack/evaluator"):
+        for topic in (*(t.key for t in TOPICS), "ack/evaluator"):
             self.put(topic, garbage)
             self.put(topic, b"\x08\x01\x12")  # decodes as some message, means nothing
         self.put("end", pb.RunEnd(run_id=self.run_id, blocks=0, episodes=0).SerializeToString())
         self.put("eval/end", pb.EvalEnd(blocks=0).SerializeToString())
+        for topic in ("eval/end", "eval/episodes", "ack/recorder", "progress/recorder"):
+            self.put(topic, b"")  # an empty payload is no message of the run
         for topic in ("ack/recorder", "progress/recorder"):
             self.put(topic, pb.Ack(role="recorder", blocks=10**9, steps=10**9).SerializeToString())
         for run in ("../../../escape", self.run_id, "*"):
@@ -131,8 +113,10 @@ def test_garbage_forged_and_replayed_messages_are_dropped_and_counted(tmp_path):
     out = tmp_path / "out"
     endpoint = f"tcp/127.0.0.1:{transport.free_port()}"
     common = ["--run", "attacked", "--connect", endpoint]
-    trainer = spawn("trainer", *SMALL, "--episodes", EPISODES, "--run", "attacked",
-                    "--listen", endpoint, "--checkpoint-dir", out / "checkpoints")
+    # An open run (--insecure): the message checks are all there is (a closed run refuses
+    # the attacker at the handshake: tests/test_closed.py).
+    trainer = spawn("trainer", *SMALL, "--episodes", EPISODES, "--run", "attacked", "--insecure",
+                    "--listen", endpoint, "--checkpoint-dir", out / "checkpoints", "--out", out)
     wait_for(lambda: listening(endpoint), 30, "the trainer's endpoint")
     attacker = Attacker(endpoint, "attacked")
     time.sleep(0.5)  # the attacker is a peer like the others: let it join first

@@ -13,14 +13,9 @@ from pathlib import Path
 import pytest
 
 from asmq.services import runfile
+from tests.helpers import SMALL, joins, spawn, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = ["--preset", "small", "--set", "env.max_steps=600", "--set", "farm.tasks=6"]
-
-
-def spawn(*args, cwd) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "asmq", *map(str, args)], cwd=cwd,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def test_run_file_round_trip_update_and_bad_files(tmp_path):
@@ -51,8 +46,7 @@ def test_watch_started_before_the_run_prints_live_episodes_and_exits_0(tmp_path)
     waits for the run file, connects, prints every episode and exits 0 at the end."""
     watch = spawn("watch", "--run", "early", "--out", tmp_path, "--timeout", "120",
                   cwd=tmp_path)
-    time.sleep(0.5)  # it is waiting: no run file yet
-    assert watch.poll() is None
+    assert watch.poll() is None and not (tmp_path / "early.json").exists()  # it waits
     run = spawn("run", *SMALL, "--episodes", "4", "--greedy-every", "2", "--run", "early",
                 "--out", tmp_path, "--quiet", cwd=tmp_path)
     try:
@@ -97,6 +91,7 @@ def test_the_example_subscriber_joins_mid_run_and_gets_every_episode(tmp_path):
     episode summary and score of the run, from history and live, each decoded by the
     message its encoding names."""
     from asmq.schemas import asmq_v1_pb2 as pb
+    from asmq.schemas.topics import EVAL_EPISODES
     from asmq.services.recording.reader import read_recording
     from asmq.services.transport import Endpoints, open_session, run_key
 
@@ -106,18 +101,15 @@ def test_the_example_subscriber_joins_mid_run_and_gets_every_episode(tmp_path):
     procs = [trainer]
     try:
         info = runfile.wait_for_run(tmp_path, "mid", 60)
-        common = [*(f"--connect={c}" for c in info.connect), "--run", "mid"]
-        procs.append(spawn("evaluator", *common, cwd=tmp_path))
-        session = open_session(Endpoints(connect=tuple(info.connect)))
+        procs.append(spawn("evaluator", *joins(tmp_path, "mid"), cwd=tmp_path))
+        session = open_session(Endpoints(config_file=info.client_config))
         scored = []
-        sub = session.declare_subscriber(run_key("asmq", "mid", "eval/episodes"),
+        sub = session.declare_subscriber(run_key("asmq", "mid", EVAL_EPISODES.key),
                                          lambda s: scored.append(1))
-        procs.append(spawn("recorder", *common, "--out", tmp_path, "--throttle-ms", "6",
+        procs.append(spawn("recorder", *joins(tmp_path, "mid"), "--throttle-ms", "6",
                            cwd=tmp_path))
-        deadline = time.monotonic() + 120
-        while len(scored) < 5:
-            assert time.monotonic() < deadline and trainer.poll() is None, "no scores"
-            time.sleep(0.02)
+        wait_for(lambda: len(scored) >= 5 or trainer.poll() is not None, 120, "five scores")
+        assert trainer.poll() is None, trainer.communicate()
         joined = time.time_ns()
         example = subprocess.run([sys.executable, str(EXAMPLE), str(tmp_path / "mid.json")],
                                  capture_output=True, text=True, timeout=180, cwd=tmp_path)

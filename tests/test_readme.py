@@ -13,9 +13,17 @@ def setup_commands():
 
 
 def test_ci_runs_the_readme_test_command():
+    """Each part of the README's test command is a line of its own in .ci/run, where
+    `set -e` stops at the first that fails (on one line joined by `&&` a failed install
+    would not stop it)."""
     _, test_command = setup_commands()
     assert "pytest" in test_command
-    assert test_command in (ROOT / ".ci" / "run").read_text()
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert "set -euo pipefail" in ci
+    lines = [line.strip() for line in ci.splitlines()]
+    for part in test_command.split("&&"):
+        assert any(line.startswith(part.strip()) for line in lines), part
+    assert not any("&&" in line for line in lines if not line.startswith("#"))
 
 
 def test_readme_main_command_names_real_flags():

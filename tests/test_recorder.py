@@ -25,6 +25,7 @@ from asmq.dataset import generate_dataset
 from asmq.metrics import Scorer
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_eval_block, encode_step_block
+from asmq.schemas.topics import ACK, RECORDED, RECORDER_PROGRESS, STEPS
 from asmq.services import transport
 from asmq.services.cli import main as cli_main
 from asmq.services.recording.errors import RecordingError
@@ -143,7 +144,8 @@ def run_messages(block_steps: int, greedy_every: int = 2) -> tuple[tuple[str, by
     out.append(
         (
             "eval/end",
-            pb.EvalEnd(blocks=seq, steps=steps, episodes=trainer.episode).SerializeToString(),
+            pb.EvalEnd(blocks=seq, steps=steps, episodes=trainer.episode, run_id=RUN_ID,
+                       segment=0).SerializeToString(),
         )
     )
     return tuple(out)
@@ -158,14 +160,18 @@ class FakeRun:
         self.locator = f"tcp/127.0.0.1:{self.port}"
         self.session = transport.open_session(transport.Endpoints(listen=(self.locator,)))
         key = functools.partial(transport.run_key, PREFIX, RUN_ID)
-        self.pubs = {t: transport.publisher(self.session, key(t)) for t in transport.TOPICS}
+        self.pubs = {t.key: transport.publisher(self.session, key(t.key)) for t in RECORDED}
         self.config = dict(messages)["config"]
         self.queryable = self.session.declare_queryable(
             key("config"), lambda query: query.reply(key("config"), self.config)
         )
         self.acks: dict[str, pb.Ack] = {}
         self.acked = threading.Event()
-        self.ack_sub = self.session.declare_subscriber(key("ack/*"), self._on_ack)
+        self.ack_sub = self.session.declare_subscriber(key(ACK.key), self._on_ack)
+        self.progress: pb.Ack | None = None  # the recorder's latest report
+        self.progress_sub = self.session.declare_subscriber(
+            key(RECORDER_PROGRESS.key),
+            lambda sample: setattr(self, "progress", pb.Ack.FromString(sample.payload.to_bytes())))
         self.tokens = [
             self.session.liveliness().declare_token(key(f"alive/{role}"))
             for role in ("trainer", "evaluator")
@@ -204,6 +210,18 @@ class FakeRun:
             assert time.monotonic() < deadline, "the recorder never declared alive/recorder"
             time.sleep(0.05)
 
+    def wait_until_on_disk(self, proc: subprocess.Popen, timeout: float = 20.0) -> None:
+        """Until the recorder reports, after a flush, every step block sent so far (the
+        messages sent end with a step block: the recorder handles them in order)."""
+        sent = self.messages[: self.sent]
+        assert sent[-1][0] == STEPS.key, "end what is sent with a step block"
+        steps = sum(pb.StepBlockHeader.FromString(m).steps for t, m in sent if t == STEPS.key)
+        deadline = time.monotonic() + timeout
+        while self.progress is None or self.progress.steps < steps:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, f"the recorder never reported {steps} steps"
+            time.sleep(0.05)
+
     def publish(self, count: int | None = None) -> None:
         """Publish the next `count` messages (all that are left by default)."""
         stop = len(self.messages) if count is None else min(self.sent + count, len(self.messages))
@@ -227,6 +245,12 @@ def fake_runs():
     yield make
     for run in made:
         run.close()
+
+
+def last_step_block_before(messages, n: int) -> int:
+    """How many messages to send so that they end with the last step block among the first
+    `n` (so the recorder's report of its steps says every one of them was handled)."""
+    return max(i + 1 for i, (topic, _) in enumerate(messages[:n]) if topic == STEPS.key)
 
 
 def finish(proc: subprocess.Popen, timeout: float = 20.0) -> tuple[int, str, str]:
@@ -302,7 +326,7 @@ def test_everything_published_is_recorded_byte_for_byte(tmp_path, fake_runs, cap
     assert "error" not in (check.stdout + check.stderr).lower()
     rows = check.stdout.split("─")[-1].strip().splitlines()
     topics = {row.split()[-2]: row.split()[0] for row in rows}
-    assert set(topics) == {"/" + t for t in transport.TOPICS}, check.stdout
+    assert set(topics) == {t.mcap_topic for t in RECORDED}, check.stdout
     assert set(topics.values()) == {"ok"}, check.stdout
 
 
@@ -311,9 +335,9 @@ def test_killed_recorder_keeps_what_was_flushed(tmp_path, fake_runs, capsys):
     run = fake_runs(messages)
     proc = run.recorder(tmp_path)
     run.wait_for_recorder(proc)
-    half = len(messages) // 2
+    half = last_step_block_before(messages, len(messages) // 2)
     run.publish(half)
-    time.sleep(1.5)  # more than the flush interval: all of it is on disk
+    run.wait_until_on_disk(proc)
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=10)
     path = tmp_path / f"{RUN_ID}.mcap"
@@ -324,7 +348,7 @@ def test_killed_recorder_keeps_what_was_flushed(tmp_path, fake_runs, capsys):
 
     code, text = verify(capsys, path)
     assert code == 1, text
-    assert f"file truncated: {path} (writer was killed)" in text
+    assert f"file cut short: {path} ends before its summary" in text
     assert "no end message: the run did not finish" in text
     assert text.strip().splitlines()[-1].startswith(f"not ok: {RUN_ID}")
 
@@ -415,15 +439,16 @@ def test_sigterm_finishes_the_file(tmp_path, fake_runs, capsys):
     run = fake_runs(messages)
     proc = run.recorder(tmp_path)
     run.wait_for_recorder(proc)
-    run.publish(10)
-    time.sleep(0.3)
+    sent = last_step_block_before(messages, 10)
+    run.publish(sent)
+    run.wait_until_on_disk(proc)
     proc.send_signal(signal.SIGTERM)
     code, out, err = finish(proc)
-    assert code == 0, out + err
-    assert "was not complete" in out
+    assert code == 128 + signal.SIGTERM, out + err
+    assert "was not complete" in err
     path = tmp_path / f"{RUN_ID}.mcap"
     rec = read_recording(path)
     assert rec.truncated == []  # finished with its summary
-    assert recorded(path) == by_topic(messages[:10])
+    assert recorded(path) == by_topic(messages[:sent])
     code, text = verify(capsys, path)
-    assert code == 1 and "no end message" in text and "truncated" not in text
+    assert code == 1 and "no end message" in text and "cut short" not in text

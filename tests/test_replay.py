@@ -480,10 +480,10 @@ def test_asmq_run_hands_its_viewer_steps_to_the_live_view():
     from asmq.services.processes.run import viewer_command
 
     run = build_parser("run").parse_args(["run", "--viewer", "web", "--viewer-steps", "greedy"])
-    command = viewer_command(run.viewer, run.viewer_steps, ["--run", "r"])
+    command = viewer_command(run.viewer, run.viewer_steps, "r", Path("recs"))
     assert command[1:4] == ["-m", "asmq", "watch"]
     watch = build_parser("watch").parse_args(command[3:])
-    assert (watch.run, watch.viewer, watch.steps) == ("r", "web", "greedy")
+    assert (watch.run, watch.out, watch.viewer, watch.steps) == ("r", "recs", "web", "greedy")
     default = build_parser("run").parse_args(["run", "--viewer"])
     assert (default.viewer, default.viewer_steps) == ("spawn", "all")
 

@@ -17,18 +17,12 @@ from asmq.dataset import Dataset
 from asmq.metrics import Scorer
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_paths
-from asmq.services.transport import free_port
 from asmq.training import make_learner
 from tests.conftest import cli
 from tests.conftest import run_asmq as asmq
+from tests.helpers import SMALL, joins, spawn, wait_for
 
 RERUN = Path(sys.executable).parent / "rerun"
-SMALL = ["--preset", "small", "--set", "env.max_steps=600", "--set", "farm.tasks=6"]
-
-
-def spawn(*args) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "asmq", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def expected_steps(episodes: int, greedy_every: int, seed: int = 0) -> dict:
@@ -102,21 +96,17 @@ def test_run_end_to_end_small_preset(tmp_path):
 
 
 def test_kill_the_trainer_then_resume_gives_the_uninterrupted_run(tmp_path):
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    common = ["--run", "fault", "--connect", endpoint]
     ckpt = tmp_path / "checkpoints"
     trainer = spawn("trainer", *SMALL, "--episodes", "1000", "--greedy-every", "4",
                     "--checkpoint-every", "4", "--checkpoint-dir", str(ckpt), "--run", "fault",
-                    "--listen", endpoint, "--out", str(tmp_path))
-    evaluator = spawn("evaluator", *common)
-    recorder = spawn("recorder", *common, "--out", str(tmp_path))
-    # wait for the first checkpoint (promoted once the recorder has it all), then kill -9
-    deadline = time.monotonic() + 60
-    while not (ckpt / "fault.ckpt.npz.prev").exists():  # a second one: past the start
-        assert time.monotonic() < deadline and trainer.poll() is None
-        time.sleep(0.02)
-    time.sleep(0.05)
+                    "--out", str(tmp_path))
+    # the consumers find the run, and its credentials, through its run file
+    evaluator = spawn("evaluator", *joins(tmp_path, "fault"))
+    recorder = spawn("recorder", *joins(tmp_path, "fault"))
+    # a checkpoint promoted once the recorder had it all (the first one is the run's start)
+    wait_for(lambda: (ckpt / "fault.ckpt.npz.prev").exists() or trainer.poll() is not None,
+             60, "a checkpoint past the start")
+    assert trainer.poll() is None, trainer.communicate()
     trainer.send_signal(signal.SIGKILL)
     trainer.wait(10)
     for proc in (evaluator, recorder):  # what `asmq run` does when its trainer dies
@@ -159,9 +149,10 @@ def test_a_port_in_use_is_one_line(tmp_path):
         busy.listen()
         port = busy.getsockname()[1]
         proc = asmq("trainer", *SMALL, "--listen", f"tcp/127.0.0.1:{port}", "--run", "busy",
-                    "--checkpoint-dir", str(tmp_path), "--wait", "1")
+                    "--checkpoint-dir", str(tmp_path), "--out", str(tmp_path), "--wait", "1")
     assert proc.returncode == 1
     assert proc.stderr.strip().count("\n") == 0 and "in use" in proc.stderr
+    assert list(tmp_path.iterdir()) == [], "a trainer that cannot listen leaves nothing"
 
 
 def test_trainer_waits_for_its_consumers_with_a_clear_message(tmp_path):
@@ -173,14 +164,12 @@ def test_trainer_waits_for_its_consumers_with_a_clear_message(tmp_path):
 
 
 def test_a_slow_recorder_makes_the_trainer_wait_and_loses_nothing(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    common = ["--run", "slow", "--connect", endpoint]
     throttle_s, episodes = 0.01, 1000  # one 1024-step block (~100 kB) per episode
     trainer = spawn("trainer", "--preset", "small", "--set", "env.max_steps=1024", "--episodes",
-                    str(episodes), "--greedy-every", "0", "--run", "slow", "--listen", endpoint,
+                    str(episodes), "--greedy-every", "0", "--run", "slow",
                     "--checkpoint-dir", str(tmp_path), "--out", str(tmp_path))
-    evaluator = spawn("evaluator", *common)
-    recorder = spawn("recorder", *common, "--out", str(tmp_path), "--throttle-ms",
+    evaluator = spawn("evaluator", *joins(tmp_path, "slow"))
+    recorder = spawn("recorder", *joins(tmp_path, "slow"), "--throttle-ms",
                      str(throttle_s * 1000))
     assert trainer.wait(120) == 0
     assert recorder.wait(60) == 0 and evaluator.wait(60) == 0
@@ -205,10 +194,9 @@ def test_ctrl_c_stops_asmq_run_cleanly_with_a_usable_file(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     path = tmp_path / "stopped.mcap"
-    deadline = time.monotonic() + 60
-    while not (path.exists() and path.stat().st_size > 200_000):
-        assert time.monotonic() < deadline and proc.poll() is None
-        time.sleep(0.05)
+    wait_for(lambda: (path.exists() and path.stat().st_size > 200_000) or
+             proc.poll() is not None, 60, "a recording under way")
+    assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, out + err

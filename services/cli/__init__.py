@@ -89,6 +89,7 @@ def _command_in(argv: list[str]) -> str:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser(_command_in(argv)).parse_args(argv)
+    args.argv = argv  # what was typed, for the commands that print a command to run again
     try:
         return args.func(args)
     except AsmqError as exc:  # bad input (2), a fault (1): one line, as the error says

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 from asmq.services.errors import UsageError
@@ -17,6 +15,7 @@ from asmq.services.flags import (
     load_dataset,
     run_config,
 )
+from asmq.services.signals import capture_signals
 from asmq.services.wording import verdict
 
 
@@ -69,22 +68,23 @@ def cmd_train(args) -> int:
             postfix["greedy"] = greedy_note
         bar.set_postfix(postfix, refresh=False)
 
-    interrupted = False
-    # scores on a second core while the loop runs on
-    with _sigterm_as_ctrl_c() as stopped_by, ScoringThread(trainer, scorer) as scoring:
-        try:
-            for _ in range(config.episodes):
-                result = trainer.run_episode(copy_records=False, out=scoring.buffer())
-                for done in scoring.add(result):
+    # Ctrl-C or SIGTERM (a batch scheduler's time limit) stops after the episode in hand: the
+    # episodes learnt so far are reported and the summary written (exit 128 + the signal).
+    # Scores are made on a second core while the loop runs on.
+    with capture_signals("asmq train") as stop, ScoringThread(trainer, scorer) as scoring:
+        for _ in range(config.episodes):
+            if stop:
+                break
+            result = trainer.run_episode(copy_records=False, out=scoring.buffer())
+            for done in scoring.add(result):
+                report(*done)
+            if args.greedy_every and trainer.episode % args.greedy_every == 0:
+                for done in scoring.drain():
                     report(*done)
-                if args.greedy_every and trainer.episode % args.greedy_every == 0:
-                    for done in scoring.drain():
-                        report(*done)
-                    greedy = _greedy_row(trainer, scorer)
-                    episodes.append(greedy)
-                    greedy_note = _greedy_note(greedy, len(dataset.tasks))
-        except KeyboardInterrupt:
-            interrupted = True
+                greedy = _greedy_row(trainer, scorer)
+                episodes.append(greedy)
+                greedy_note = _greedy_note(greedy, len(dataset.tasks))
+        interrupted = bool(stop)
         for done in scoring.drain():  # the last episodes learnt from
             report(*done)
         bar.close()
@@ -95,25 +95,7 @@ def cmd_train(args) -> int:
         tmp.write_text(json.dumps(payload, indent=1))
         tmp.replace(summary_path)
     _print_train_report(config, dataset, episodes, total_steps, elapsed, summary_path, interrupted)
-    return 128 + stopped_by.get("signal", signal.SIGINT) if interrupted else 0
-
-
-@contextmanager
-def _sigterm_as_ctrl_c():
-    """SIGTERM (`kill`, a batch scheduler's time limit) stops training as Ctrl-C does: the
-    episodes learnt so far are reported and the summary written. Yields where the signal
-    is noted, for the exit status (128 + its number)."""
-    noted: dict = {}
-
-    def stop(signum, frame):
-        noted["signal"] = signum
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, stop)
-    try:
-        yield noted
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    return stop.exit_code if interrupted else 0
 
 
 def _greedy_row(trainer, scorer) -> dict:

@@ -10,13 +10,16 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pydantic import ValidationError
 
-from asmq.config import RunConfig
+from asmq.config import RunConfig, describe_validation_error
 from asmq.dataset import Dataset
+from asmq.services.files import open_fd, replace_atomically
 from asmq.training import make_learner
 
 # 2: one npz file for every learner, its state as the arrays the learner names.
@@ -46,12 +49,28 @@ def checkpoint_path(folder: str | Path, run_id: str) -> Path:
 
 def next_segment(path: Path, progress: RunProgress) -> int:
     """The segment number for a new trainer start of this run. A sidecar file counts the
-    starts, so a segment stopped before its first checkpoint still gets a number of its own."""
-    counter = path.with_name(path.name + ".segments")
-    last = int(counter.read_text()) if counter.is_file() else progress.segment
-    segment = max(last, progress.segment) + 1
-    counter.write_text(str(segment))
+    starts, so a segment stopped before its first checkpoint still gets a number of its own
+    (one that never got a file is skipped by the readers: segment numbers need not be
+    consecutive, only the blocks)."""
+    last = segment_counter(path)
+    segment = max(progress.segment if last is None else last, progress.segment) + 1
+    replace_atomically(path.with_name(path.name + ".segments"), str(segment).encode())
     return segment
+
+
+def segment_counter(path: Path) -> int | None:
+    """The last segment number the sidecar counter holds (None: no counter yet)."""
+    counter = path.with_name(path.name + ".segments")
+    if not (counter.is_file() or counter.is_symlink()):
+        return None
+    try:
+        text = counter.read_text(errors="replace").strip()
+    except OSError as exc:
+        raise CheckpointError(f"cannot read {counter}: {exc.strerror}") from None
+    if not text.isdigit() or len(text) > 9:
+        raise CheckpointError(f"{counter} holds {text[:20]!r}, not a segment number: remove "
+                              "it (the next segment is then counted from the checkpoint)")
+    return int(text)
 
 
 def save(path: Path, trainer, progress: RunProgress) -> Path:
@@ -66,7 +85,9 @@ def save(path: Path, trainer, progress: RunProgress) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     arrays = {LEARNER_PREFIX + name: value for name, value in trainer.state_arrays().items()}
-    with open(tmp, "wb") as fh:
+    if tmp.is_symlink() or tmp.exists():
+        tmp.unlink()  # a stale one (or a symlink): never written through
+    with os.fdopen(open_fd(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL), "wb") as fh:
         np.savez(fh, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
         fh.flush()
         os.fsync(fh.fileno())
@@ -81,22 +102,30 @@ def read_meta(path: Path) -> dict:
     try:
         with np.load(path) as data:
             return json.loads(data["meta"].tobytes())
-    except (OSError, ValueError, KeyError, EOFError) as exc:
+    except (OSError, ValueError, KeyError, EOFError, RecursionError, zipfile.BadZipFile) as exc:
         raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from None
 
 
 def load(path: Path, episodes: int | None = None):
     """A learner that continues where the checkpoint left off (optionally with a new
-    episode budget), and the run's counters."""
+    episode budget), and the run's counters. A damaged file is one CheckpointError."""
+    check_intact(path)
+    return _load(path, episodes)
+
+
+def _load(path: Path, episodes: int | None):
     meta = read_meta(path)
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not an asmq checkpoint ({FORMAT})")
     # a checkpoint from before `learner.step_one` ran with T1 (its default since is
     # asm-bootstrap's task-cost): it resumes as it ran
     meta["config"].get("learner", {}).setdefault("step_one", "t1")
-    config = RunConfig.model_validate(meta["config"])
-    if episodes is not None:
-        config = config.model_copy(update={"episodes": episodes})
+    if episodes is not None:  # validated as any config is (a budget has its bounds)
+        meta["config"]["episodes"] = episodes
+    try:
+        config = RunConfig.model_validate(meta["config"])
+    except ValidationError as exc:
+        raise CheckpointError(describe_validation_error(exc)) from None
     learner = make_learner(config, Dataset.from_dict(meta["dataset"]))
     with np.load(path) as data:
         learner.load_state_arrays({name.removeprefix(LEARNER_PREFIX): data[name]
@@ -141,6 +170,51 @@ def check_free_space(folder: Path, need: int) -> None:
                               "free")
 
 
+def save_first(path: Path, trainer, progress: RunProgress) -> None:
+    """A fresh run's checkpoint at episode 0, before anything is published: with it, a run
+    killed at any moment after it resumes; without it (no room), nothing of the run exists
+    but its run file and log, and the same command starts it again."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        check_free_space(path.parent, estimated_size(trainer, path))
+        save(path, trainer, progress)
+    except OSError as exc:
+        path.with_name(path.name + ".tmp").unlink(missing_ok=True)
+        raise CheckpointError(f"cannot save run {progress.run_id}'s first checkpoint in "
+                              f"{path.parent}: {exc.strerror or exc}") from None
+
+
+def resume_point(folder: Path, run_id: str, episodes: int | None = None) -> tuple[int, int]:
+    """(episode budget, episode reached) of the checkpoint a resume would load: the newest
+    intact one, or its previous copy. CheckpointError says why there is none."""
+    path = checkpoint_path(folder, run_id)
+    if not path.is_file() and not previous_path(path).is_file():
+        raise CheckpointError(f"run {run_id} has no checkpoint in {folder}")
+    try:
+        check_intact(path)
+    except CheckpointError as first:
+        prev = previous_path(path)
+        if not prev.is_file():
+            raise
+        try:
+            check_intact(prev)
+        except CheckpointError:
+            raise first from None
+        path = prev  # what the trainer will fall back to
+    meta = read_meta(path)
+    segment_counter(path)  # a resume takes the next number: it must be readable
+    try:
+        config = dict(meta["config"])
+        if episodes is not None:
+            config["episodes"] = episodes
+        budget = RunConfig.model_validate(config).episodes
+        return budget, int(meta["episode"])
+    except ValidationError as exc:
+        raise CheckpointError(describe_validation_error(exc)) from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {path} cannot be used: {exc}") from None
+
+
 def save_pending(path: Path, trainer, progress: RunProgress) -> int:
     """Save a candidate checkpoint after a free-space check; its block count (next_seq).
     A failed write leaves no partial file behind and the checkpoints before untouched."""
@@ -173,8 +247,6 @@ def discard_pending(path: Path) -> None:
 
 def check_intact(path: Path) -> None:
     """One line unless `path` is a whole checkpoint file (every member's CRC checks)."""
-    import zipfile
-
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
     if path.stat().st_size == 0:
@@ -197,14 +269,14 @@ def load_intact(path: Path, episodes: int | None = None):
     (trainer, progress, note) where note says which was used when it was not `path`."""
     try:
         check_intact(path)
-        return (*load(path, episodes), None)
+        return (*_load(path, episodes), None)
     except CheckpointError as first:
         prev = previous_path(path)
         if not prev.is_file():
             raise
         try:
             check_intact(prev)
-            trainer, progress = load(prev, episodes)
+            trainer, progress = _load(prev, episodes)
         except CheckpointError:
             raise first from None
         return trainer, progress, f"{first}; resuming from the previous copy {prev}"

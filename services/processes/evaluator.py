@@ -3,25 +3,30 @@
 It is the only process that holds the oracle (the learners never see it). For each step
 block it publishes an `EvalStepBlock` with the same sequence number (E(s, a), Π* and C*
 per step), and an `EpisodeScore` when an episode's last block has been scored. After the
-trainer's end message, once every block up to it is scored, it publishes `eval/end`.
-Blocks are handled in the order they arrive, on one thread, from a bounded queue: when the
-evaluator falls behind, the queue fills and Zenoh's BLOCK congestion control holds the
-trainer back instead of dropping steps. The callback waits on that queue with a timeout and
-gives up once the evaluator is closing, so SIGTERM ends it within seconds even when the
-queue is full (or the process was stopped and continued).
+trainer's end message, once every block up to it is scored, it publishes `eval/end`, and
+every 0.5 s `progress/evaluator` (its heartbeat). Blocks are handled in the order they
+arrive, on one thread, from a bounded queue: when the evaluator falls behind, the queue
+fills and Zenoh's BLOCK congestion control holds the trainer back instead of dropping
+steps. The callback waits on that queue with a timeout and gives up once the evaluator is
+closing, so a stop signal ends it within seconds even when the queue is full.
 
 Nothing from the wire is acted on unchecked (`intake.Intake`: schema, run id, seq window,
 episode numbering, sender): a garbage or forged block or end is logged and dropped.
+
+Exit status: 0 once everything up to the end is scored and the recorder has it; 128 + N
+when stopped by signal N; 1 when the run ended without its end (the trainer left) or on a
+network error; 2 on bad input.
 """
 
 from __future__ import annotations
 
 import json
 import queue
-import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -29,11 +34,28 @@ from asmq.dataset import Dataset
 from asmq.metrics import Scorer
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_eval_block
+from asmq.schemas.topics import (
+    ACK,
+    CONFIG,
+    END,
+    EVAL_END,
+    EVAL_EPISODES,
+    EVAL_STEPS,
+    EVALUATOR,
+    RECORDER,
+    STEPS,
+    TRAINER,
+    alive_key,
+)
 from asmq.services import trust
+from asmq.services.errors import EXIT_FAULT, EXIT_OK, TransportError, UsageError
+from asmq.services.joining import find_run
 from asmq.services.processes.intake import Intake
+from asmq.services.processes.progress import ProgressReporter
 from asmq.services.processes.startup import freeze_startup_objects
+from asmq.services.signals import Signals, capture_signals
 from asmq.services.transport import (
-    TransportError,
+    Endpoints,
     add_network_flags,
     alive_roles,
     discover_run,
@@ -47,6 +69,26 @@ from asmq.services.transport import (
 
 TRAINER_GONE_S = 3.0  # no steps and no trainer token this long: the trainer died
 PUT_WAIT_S = 0.2  # the callback's wait on a full queue between looks at `closing`
+
+
+@dataclass(frozen=True)
+class EvaluatorOptions:
+    """What `asmq evaluator` was asked to do (its command builds this from the flags)."""
+
+    run_id: str | None
+    prefix: str
+    endpoints: Endpoints
+    out: Path  # where the run file is, to find the run without --connect
+    timeout: float
+    queue: int
+    ack_timeout: float
+
+    @classmethod
+    def from_args(cls, args) -> EvaluatorOptions:
+        if args.timeout <= 0 or args.ack_timeout < 0 or args.queue < 1:
+            raise UsageError("--timeout must be > 0, --ack-timeout >= 0 and --queue >= 1")
+        return cls(args.run, args.prefix, endpoints_from(args), Path(args.out), args.timeout,
+                   args.queue, args.ack_timeout)
 
 
 class EpisodeTally:
@@ -66,11 +108,11 @@ class Evaluator:
         self.config = config
         dataset = Dataset.from_dict(json.loads(config.dataset_json))
         self.scorer = Scorer.for_dataset(dataset)
-        self.pub_steps = publisher(session, run_key(prefix, run_id, "eval/steps"))
-        self.pub_episodes = history_publisher(session, run_key(prefix, run_id, "eval/episodes"),
-                                              history_size(json.loads(config.config_json)
-                                                           .get("episodes", 0)))
-        self.pub_end = history_publisher(session, run_key(prefix, run_id, "eval/end"), 1)
+        self.pub_steps = publisher(session, run_key(prefix, run_id, EVAL_STEPS.key))
+        episodes = json.loads(config.config_json).get("episodes", 0)
+        self.pub_episodes = history_publisher(session, run_key(prefix, run_id, EVAL_EPISODES.key),
+                                              history_size(episodes))
+        self.pub_end = history_publisher(session, run_key(prefix, run_id, EVAL_END.key), 1)
         self.tallies: dict[tuple[int, bool], EpisodeTally] = {}
         self.blocks = 0
         self.steps = 0
@@ -108,7 +150,7 @@ class Evaluator:
                 task_optimal_steps=task_optimal.tolist(), frontier_task=frontier,
             ).SerializeToString())
 
-    def wait_for_recorder(self, timeout: float, stopping) -> float:
+    def wait_for_recorder(self, timeout: float, stop: Signals) -> float:
         """Block until a subscriber of eval/steps is reachable from here; seconds waited.
 
         Peers meet through the trainer's endpoint and then find each other by gossip: the
@@ -117,7 +159,7 @@ class Evaluator:
         the blocks lost at the start of a resumed segment under heavy load). Meanwhile the
         blocks wait in the bounded queue and hold the trainer back."""
         started = time.monotonic()
-        while not self.pub_steps.matching and not stopping:
+        while not self.pub_steps.matching and not stop:
             if time.monotonic() - started > timeout:
                 raise TransportError(f"no recorder reachable for eval/steps of run "
                                      f"{self.run_id} within {timeout:g} s")
@@ -126,16 +168,17 @@ class Evaluator:
 
     def finish(self) -> None:
         self.pub_end.put(pb.EvalEnd(blocks=self.blocks, steps=self.steps,
-                                    episodes=self.episodes).SerializeToString())
+                                    episodes=self.episodes, run_id=self.run_id,
+                                    segment=self.config.segment).SerializeToString())
 
 
 def fetch_config(session, prefix: str, run_id: str, intake: Intake, timeout: float,
-                 stopping) -> pb.RunConfig | None:
+                 stop: Signals) -> pb.RunConfig | None:
     """The run's config from the trainer's queryable (it answers late joiners), checked
     by `intake`; None if a signal came first."""
     deadline = time.monotonic() + timeout
-    key = run_key(prefix, run_id, "config")
-    while time.monotonic() < deadline and not stopping:
+    key = run_key(prefix, run_id, CONFIG.key)
+    while time.monotonic() < deadline and not stop:
         for reply in session.get(key, timeout=2.0):
             if reply.ok is None or intake.config is not None:
                 continue
@@ -147,8 +190,8 @@ def fetch_config(session, prefix: str, run_id: str, intake: Intake, timeout: flo
                       file=sys.stderr, flush=True)
         if intake.config is not None:
             return intake.config
-        time.sleep(0.2)
-    if stopping:
+        stop.wait(0.2)
+    if stop:
         return None
     raise TransportError(f"no config for run {run_id} within {timeout:g} s (is its trainer up?)")
 
@@ -174,47 +217,60 @@ class Inbox:
 
 
 def cmd_evaluator(args) -> int:
-    endpoints = endpoints_from(args)
-    inbox = Inbox(args.queue)
-    stopping: list[bool] = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stopping.append(True))
+    options = EvaluatorOptions.from_args(args)
+    with capture_signals("asmq evaluator") as stop:
+        return evaluate(options, stop)
+
+
+def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
+    endpoints, _ = find_run(options.endpoints, options.out, options.run_id, EVALUATOR,
+                            options.timeout, stop=lambda: bool(stop))
+    inbox = Inbox(options.queue)
     session = open_session(endpoints)
     freeze_startup_objects()
-    subs = []
+    subs, reporter, token = [], None, None
+    prefix = options.prefix
     try:
-        run_id = args.run or discover_run(session, args.prefix, args.timeout)
+        run_id = options.run_id or discover_run(session, prefix, options.timeout,
+                                                stop=lambda: bool(stop))
+        if run_id is None:
+            return stop.exit_code
         intake = Intake(run_id, lambda text: print(f"evaluator: {text}", file=sys.stderr,
                                                    flush=True))
         rejections = trust.Rejections("evaluator")
-        subs = [session.declare_subscriber(run_key(args.prefix, run_id, topic),
-                                           inbox.callback(topic))
-                for topic in ("steps", "end")]
+        subs = [session.declare_subscriber(run_key(prefix, run_id, topic.key),
+                                           inbox.callback(topic.key))
+                for topic in (STEPS, END)]
         acks: list[pb.Ack] = []
+        sent = [0]  # one past the last seq handed to the recorder
 
         def on_ack(sample) -> None:
             try:
-                acks.append(pb.Ack.FromString(sample.payload.to_bytes()))
-            except Exception:
-                rejections.add(str(sample.key_expr), trust.sender_of(sample), "not an Ack")
+                acks.append(trust.check_ack(sample.payload.to_bytes(), RECORDER, run_id,
+                                            None, sent[0]))
+            except trust.Rejected as exc:
+                rejections.add(str(sample.key_expr), trust.sender_of(sample), str(exc))
 
-        subs.append(session.declare_subscriber(run_key(args.prefix, run_id, "ack/recorder"),
-                                               on_ack))
-        token = session.liveliness().declare_token(run_key(args.prefix, run_id, "alive/evaluator"))
-        config = fetch_config(session, args.prefix, run_id, intake, args.timeout, stopping)
+        subs.append(session.declare_subscriber(run_key(prefix, run_id, ACK.key), on_ack))
+        token = session.liveliness().declare_token(run_key(prefix, run_id,
+                                                           alive_key(EVALUATOR)))
+        config = fetch_config(session, prefix, run_id, intake, options.timeout, stop)
         if config is None:
-            return 1
-        evaluator = Evaluator(session, args.prefix, run_id, config)
-        waited = evaluator.wait_for_recorder(args.timeout, stopping)
+            return stop.exit_code
+        evaluator = Evaluator(session, prefix, run_id, config)
+        reporter = ProgressReporter(session, prefix, run_id, EVALUATOR, config.segment)
+        reporter.update(config.start_seq, 0)
+        sent[0] = config.start_seq
+        waited = evaluator.wait_for_recorder(options.timeout, stop)
         print(f"evaluator: scoring run {run_id} segment {config.segment} (the recorder was "
               f"reachable after {waited:.2f} s)", file=sys.stderr, flush=True)
         end = None
         quiet_since = time.monotonic()
-        while not stopping:
+        while not stop:
             try:
                 topic, key, payload, sender = inbox.queue.get(timeout=0.5)
             except queue.Empty:
-                gone = "trainer" not in alive_roles(session, args.prefix, run_id)
+                gone = TRAINER not in alive_roles(session, prefix, run_id)
                 if gone and time.monotonic() - quiet_since > TRAINER_GONE_S:
                     print(f"evaluator: the trainer of {run_id} is gone; stopping",
                           file=sys.stderr)
@@ -226,45 +282,61 @@ def cmd_evaluator(args) -> int:
             except trust.Rejected as exc:
                 rejections.add(key, sender, str(exc))
                 continue
-            if topic == "steps":
+            if topic == STEPS.key:
                 evaluator.score_block(msg)
+                sent[0] = config.start_seq + evaluator.blocks
+                reporter.update(sent[0], evaluator.steps)
             else:
                 end = msg
             if end is not None and evaluator.blocks >= end.blocks - config.start_seq:
                 break
-        if end is not None and not stopping:
-            evaluator.finish()
-            print(f"evaluator: scored {evaluator.steps:,} steps in {evaluator.blocks} blocks, "
-                  f"{evaluator.episodes} episodes", file=sys.stderr, flush=True)
-            # What this session has put may still sit in its queues (a slow recorder holds
-            # them back): closing now would drop it. Stay until the recorder has it all.
-            deadline = time.monotonic() + args.ack_timeout
-            next_look = time.monotonic() + 1.0
-            while not any(a.blocks >= end.blocks for a in acks) and not stopping \
-                    and time.monotonic() < deadline:
-                time.sleep(0.05)
-                if time.monotonic() >= next_look:  # a recorder that died will not answer
-                    next_look += 1.0
-                    if "recorder" not in alive_roles(session, args.prefix, run_id):
-                        break
-            if not acks:
-                print("evaluator: no acknowledgement from a recorder", file=sys.stderr)
-        elif stopping:
-            print("evaluator: stopped by a signal", file=sys.stderr, flush=True)
-        del token
-        return 0 if end is not None and acks and not stopping else 1
+        if stop:
+            print(f"evaluator: stopped by {stop.name}", file=sys.stderr, flush=True)
+            return stop.exit_code
+        if end is None:
+            return EXIT_FAULT
+        evaluator.finish()
+        print(f"evaluator: scored {evaluator.steps:,} steps in {evaluator.blocks} blocks, "
+              f"{evaluator.episodes} episodes", file=sys.stderr, flush=True)
+        # What this session has put may still sit in its queues (a slow recorder holds
+        # them back): closing now would drop it. Stay until the recorder has it all.
+        deadline = time.monotonic() + options.ack_timeout
+        next_look = time.monotonic() + 1.0
+        while not any(a.blocks >= end.blocks for a in acks) and not stop \
+                and time.monotonic() < deadline:
+            stop.wait(0.05)
+            if time.monotonic() >= next_look:  # a recorder that died will not answer
+                next_look += 1.0
+                if RECORDER not in alive_roles(session, prefix, run_id):
+                    break
+        if stop:
+            return stop.exit_code
+        if not acks:
+            print("evaluator: no acknowledgement from a recorder", file=sys.stderr)
+            return EXIT_FAULT
+        return EXIT_OK
     finally:
         inbox.closing.set()  # a callback waiting on the full queue gives up
+        if reporter is not None:
+            reporter.close()
         for sub in subs:
             try:
                 sub.undeclare()
             except Exception:
                 pass
+        del token
         session.close()
 
 
 def add_arguments(p) -> None:
+    p.description = ("Score every step and episode of a run with the exact oracle. Exits 0 "
+                     "when the run is scored to its end, 128+N when stopped by signal N, 1 "
+                     "on a fault, 2 on bad input.")
     add_network_flags(p)
+    p.add_argument("--out", default="recordings", metavar="DIR",
+                   help="with --run and no --connect/--zenoh-config: the folder of the run "
+                   "file {run_id}.json, which says where the run is and (closed runs) where "
+                   "its credentials are (default: recordings)")
     p.add_argument("--timeout", type=float, default=60.0, metavar="S",
                    help="how long to wait for a run / a silent trainer (default 60 s)")
     p.add_argument("--queue", type=int, default=64, help="blocks held before the trainer waits")

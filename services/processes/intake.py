@@ -159,6 +159,9 @@ class Intake:
     def _episodes(self, payload: bytes) -> pb.LearnerEpisode:
         msg = trust.decode(pb.LearnerEpisode, payload)
         self._episode(msg.episode)
+        if msg.total_steps < 1 or msg.last_seq < msg.first_seq:
+            raise Rejected(f"episode {msg.episode} summary of {msg.total_steps} steps in "
+                           f"blocks {msg.first_seq}..{msg.last_seq}")
         if (msg.episode, msg.greedy) in self.episodes:
             raise Rejected(f"episode {msg.episode} summary again")
         self.episodes.add((msg.episode, msg.greedy))
@@ -167,6 +170,8 @@ class Intake:
     def _eval_episodes(self, payload: bytes) -> pb.EpisodeScore:
         msg = trust.decode(pb.EpisodeScore, payload)
         self._episode(msg.episode)
+        if msg.total_steps < 1:
+            raise Rejected(f"episode {msg.episode} score of {msg.total_steps} steps")
         if len(msg.task_steps) != len(msg.task_optimal_steps) or (
                 msg.tasks_total and len(msg.task_steps) > msg.tasks_total):
             raise Rejected(f"episode {msg.episode} score: {len(msg.task_steps)} task step "
@@ -186,6 +191,13 @@ class Intake:
             raise Rejected(f"an end at {msg.blocks} blocks, {self.steps.expected} arrived")
         if msg.episodes > self.budget:
             raise Rejected(f"an end after {msg.episodes} episodes, budget {self.budget}")
+        if self.eval_end is not None:  # it came first: it must fit, or it was not the
+            try:                       # evaluator's
+                self._eval_end_fits(self.eval_end, msg)
+            except Rejected:
+                self.eval_end = None
+                raise Rejected("an eval end that does not fit the end message came before "
+                               "it; dropped") from None
         self.end = msg
         return msg
 
@@ -193,8 +205,18 @@ class Intake:
         msg = trust.decode(pb.EvalEnd, payload)
         if self.eval_end is not None:
             raise Rejected("a second eval end message")
+        if msg.run_id != self.run_id or msg.segment != self.config.segment:
+            raise Rejected(f"an eval end for run {msg.run_id[:80]!r} segment {msg.segment}")
+        if self.end is not None:
+            self._eval_end_fits(msg, self.end)
         self.eval_end = msg
         return msg
+
+    def _eval_end_fits(self, eval_end: pb.EvalEnd, end: pb.RunEnd) -> None:
+        """The evaluator scored exactly the blocks of the segment that the end announces."""
+        want = end.blocks - self.config.start_seq
+        if eval_end.blocks != want:
+            raise Rejected(f"an eval end after {eval_end.blocks} blocks, the segment has {want}")
 
     def settled(self, start: int) -> int:
         """One past the last seq from `start` on such that every block up to it has its

@@ -3,43 +3,61 @@
 Order of business: open the session, find the run, subscribe to `{run}/**`, then declare
 `alive/recorder` (so a trainer that sees the token already has the subscription). The run
 config comes from the trainer's put or, when that was missed, from its queryable. Messages
-that arrive before the config are held and written once the file is open.
+that arrive before the config are held (up to `PENDING_MAX` and `PENDING_MAX_BYTES`) and
+written once the file is open.
 
 Nothing is written unchecked: every sample goes through `intake.Intake` (schema, run id,
 seq window, episode numbering, sender) and one that fails is logged, counted (the MCAP
 metadata record `asmq.rejected`) and dropped. The file's name comes from `--out` and
-`--run` only. While it writes, the recorder publishes `progress/recorder` (an Ack whose
-`blocks` is one past the last block that is flushed with its eval block, summary and score),
-so the trainer keeps no checkpoint ahead of the file.
+`--run` only. While it writes, the recorder reports `progress/recorder` every 0.5 s (an Ack
+whose `blocks` is one past the last block that is flushed with its eval block, summary and
+score), so the trainer keeps no checkpoint ahead of the file.
 
 The Zenoh callback hands samples to a bounded queue that the main thread writes out: when
 the recorder falls behind the queue fills, the callback waits, and the trainer's BLOCK
 congestion control stalls the trainer instead of dropping data.
 
-Exit status: 0 when every block from the segment's start_seq to RunEnd.blocks - 1 of both
-steps and eval steps was recorded (or when stopped by SIGINT/SIGTERM, with a note); 1 when
-blocks are missing, the end never came, or on a network error; 2 on bad input (an existing
-output file included).
+Why it stopped, and the exit status of each reason, is the table `STOPS`.
 """
 
 from __future__ import annotations
 
+import enum
 import queue
-import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.topics import (
+    ACK,
+    BY_MCAP_TOPIC,
+    CONFIG,
+    EVALUATOR,
+    RECORDER,
+    STEPS,
+    TRAINER,
+    alive_key,
+)
 from asmq.services import transport, trust
-from asmq.services.errors import UsageError
+from asmq.services.errors import (
+    EXIT_FAULT,
+    EXIT_OK,
+    RecordingError,
+    TransportError,
+    UsageError,
+)
+from asmq.services.flags import check_folder_writable
+from asmq.services.joining import find_run
 from asmq.services.lock import RunLock
 from asmq.services.processes.intake import Intake, span_count
+from asmq.services.processes.progress import ProgressReporter
 from asmq.services.processes.startup import freeze_startup_objects
-from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.segments import format_size, segment_file_name
 from asmq.services.recording.writer import RecordingWriter
+from asmq.services.signals import Signals, capture_signals
 from asmq.services.wording import format_ranges, plural
 
 QUEUE_MESSAGES = 256  # samples waiting for the writer before Zenoh is made to wait
@@ -48,81 +66,95 @@ LINGER_AFTER_ACK_S = 0.3
 # With both end messages in, a block still missing is lost (each sender's messages arrive in
 # order); wait this long for news before finishing with the gaps reported.
 GRACE_AFTER_ENDS_S = 2.0
-RUN_TOPICS = frozenset("/" + t for t in transport.TOPICS)
 PENDING_MAX = 1024  # samples held before the config; a flood beyond is dropped
+PENDING_MAX_BYTES = 64 << 20  # ... and their bytes
 PROGRESS_EVERY_S = 0.5
 REJECTED_METADATA = "asmq.rejected"
 
 
-def add_arguments(p) -> None:
-    p.description = (
-        "Subscribe to a run and write every message to {out}/{run_id}.mcap "
-        "(segment n > 0: {run_id}.part{n}.mcap). Exits 0 when nothing is missing, 1 when "
-        "blocks are missing or the run did not end, 2 on bad input."
-    )
-    p.add_argument(
-        "--out",
-        default="recordings",
-        metavar="DIR",
-        help="folder for the recordings (default: recordings)",
-    )
-    p.add_argument(
-        "--timeout",
-        type=float,
-        default=60.0,
-        metavar="S",
-        help="give up after this many seconds without news: finding the run, "
-        "or waiting for missing blocks after the end message (default: 60)",
-    )
-    p.add_argument(
-        "--throttle-ms",
-        type=float,
-        default=0.0,
-        metavar="MS",
-        help="sleep this long per step block written (to test a slow consumer)",
-    )
-    p.add_argument(
-        "--per-step",
-        action="store_true",
-        help="also write one message per step (/step, /eval/step) for plots in generic "
-        "tools such as Foxglove; ~10 us a step, for small runs",
-    )
-    transport.add_network_flags(p)
-    p.set_defaults(func=run_recorder)
+class Stop(enum.Enum):
+    """Why the recorder stopped."""
+
+    COMPLETE = "complete"
+    SIGNAL = "signal"
+    DISK = "disk"
+    INCOMPLETE = "incomplete"
+    TIMEOUT = "timeout"
+    TRAINER_GONE = "trainer gone"
+    EVALUATOR_GONE = "evaluator gone"
 
 
-def _usage(message: str):
-    return UsageError(message)
+# Each reason's exit status and the line that explains it ({run}, {timeout}).
+STOPS: dict[Stop, tuple[int | None, str]] = {
+    Stop.COMPLETE: (EXIT_OK, ""),
+    Stop.SIGNAL: (None, "stopped by a signal; run {run} was not complete (the file is "
+                        "finished and readable)"),
+    Stop.DISK: (EXIT_FAULT, "the disk refused a write; the file keeps what was flushed before "
+                            "(free space, then resume the run)"),
+    Stop.INCOMPLETE: (EXIT_FAULT, "both end messages arrived but blocks are missing: they "
+                                  "were lost (resume the run)"),
+    Stop.TIMEOUT: (EXIT_FAULT, "gave up after {timeout:g} s without news after the end "
+                               "message"),
+    Stop.TRAINER_GONE: (EXIT_FAULT, "the trainer left without finishing run {run}"),
+    Stop.EVALUATOR_GONE: (EXIT_FAULT, "the evaluator left without finishing run {run}"),
+}
+
+
+@dataclass(frozen=True)
+class RecorderOptions:
+    """What `asmq recorder` was asked to do (its command builds this from the flags)."""
+
+    run_id: str | None
+    prefix: str
+    endpoints: transport.Endpoints
+    out: Path
+    timeout: float
+    throttle_ms: float = 0.0
+    per_step: bool = False
+
+    @classmethod
+    def from_args(cls, args) -> RecorderOptions:
+        if args.timeout <= 0:
+            raise UsageError(f"--timeout must be positive, got {args.timeout:g}")
+        if args.throttle_ms < 0:
+            raise UsageError(f"--throttle-ms must be 0 or more, got {args.throttle_ms:g}")
+        endpoints = transport.endpoints_from(args)  # --run and --zenoh-config, checked first
+        out = Path(args.out)
+        if not out.exists() and not out.parent.exists():
+            raise UsageError(f"--out {out}: folder {out.parent} does not exist")
+        check_folder_writable(out, "--out")
+        return cls(args.run, args.prefix, endpoints, out, args.timeout, args.throttle_ms,
+                   args.per_step)
 
 
 class Recorder:
-    def __init__(self, args):
-        self.args = args
-        self.prefix = args.prefix
-        self.out = Path(args.out)
+    def __init__(self, options: RecorderOptions, stop: Signals):
+        self.options = options
+        self.prefix = options.prefix
+        self.out = options.out
+        self.stop = stop
         self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_MESSAGES)
-        self.stopping = threading.Event()  # set by a signal
         self.closing = threading.Event()  # set when the recorder stops taking samples
         self.subscriber = None
-        self.stop_signal: str | None = None
         self.writer: RecordingWriter | None = None
         self.config: pb.RunConfig | None = None
         self.intake: Intake | None = None
         self.rejections = trust.Rejections("asmq recorder")
         self.pending: list[tuple[str, bytes, int, str | None, int | None]] = []
+        self.pending_bytes = 0
         self.step_count = 0
-        self.eval_step_count = 0
         self.last_news = time.monotonic()
-        self.progress_sent = -1
         self.last_progress = 0.0
-        self.progress_box = b""
-        self.progress_ready = threading.Event()
-        self.progress_thread: threading.Thread | None = None
+        self.reporter: ProgressReporter | None = None
+        self.run_id: str | None = options.run_id
 
     # -- Zenoh side (callback threads) --------------------------------------------------
     def on_sample(self, sample) -> None:
-        item = (str(sample.key_expr), sample.payload.to_bytes(), time.time_ns(),
-                trust.sender_of(sample), transport.timestamp_ns(sample.timestamp))
+        key = str(sample.key_expr)
+        if transport.topic_of(key, self.prefix, self.run_id) not in BY_MCAP_TOPIC:
+            return  # acks, progress (its own too) and liveliness: not recorded, not news
+        item = (key, sample.payload.to_bytes(), time.time_ns(), trust.sender_of(sample),
+                transport.timestamp_ns(sample.timestamp))
         while not self.closing.is_set():
             try:
                 self.queue.put(item, timeout=0.2)
@@ -133,14 +165,6 @@ class Recorder:
     # -- main thread ------------------------------------------------------------------
     def warn(self, message: str) -> None:
         print(f"asmq recorder: {message}", file=sys.stderr, flush=True)
-
-    @property
-    def steps(self):
-        return self.intake.steps
-
-    @property
-    def evals(self):
-        return self.intake.evals
 
     @property
     def end(self) -> pb.RunEnd | None:
@@ -154,11 +178,11 @@ class Recorder:
                sent_ns: int | None = None) -> None:
         """One received sample (`sent_ns`: its sender's timestamp, the MCAP publish time)."""
         topic = transport.topic_of(key, self.prefix, self.run_id)
-        if topic not in RUN_TOPICS:
-            return  # acks, progress and liveliness below the run are not recorded
-        if self.config is None and topic != "/config":
-            if len(self.pending) < PENDING_MAX:
+        if self.config is None and topic != CONFIG.mcap_topic:
+            if len(self.pending) < PENDING_MAX and \
+                    self.pending_bytes + len(payload) <= PENDING_MAX_BYTES:
                 self.pending.append((key, payload, t_ns, sender, sent_ns))
+                self.pending_bytes += len(payload)
             else:
                 self.rejections.add(key, sender, "too many messages before the run config")
             return
@@ -167,86 +191,63 @@ class Recorder:
         except trust.Rejected as exc:
             self.rejections.add(key, sender, str(exc))
             return
-        if topic == "/config":
+        if topic == CONFIG.mcap_topic:
             if msg is not None:
                 self.open(msg, payload)
             return
-        self.writer.write(topic, payload, t_ns, sent_ns)
-        if topic == "/steps":
-            self.step_count += msg.header.steps
-            if self.args.throttle_ms > 0:
-                time.sleep(self.args.throttle_ms / 1000.0)
-        elif topic == "/eval/steps":
-            self.eval_step_count += msg.steps
+        steps = msg.header.steps if topic == STEPS.mcap_topic else 0
+        self.writer.write(topic, payload, t_ns, sent_ns, steps=steps)
+        if steps:
+            self.step_count += steps
+            if self.options.throttle_ms > 0:
+                time.sleep(self.options.throttle_ms / 1000.0)
 
     def open(self, config: pb.RunConfig, config_bytes: bytes) -> None:
         """Open the segment's file: its name from --out and --run, never from the wire."""
         path = self.out / segment_file_name(self.run_id, config.segment)
         try:
-            self.writer = RecordingWriter(path, config_bytes,
-                                          per_step=getattr(self.args, "per_step", False))
+            self.writer = RecordingWriter(path, config_bytes, per_step=self.options.per_step)
         except RecordingError as exc:
-            raise _usage(str(exc)) from None
+            raise UsageError(str(exc)) from None
         except OSError as exc:
-            raise _usage(f"cannot write {path}: {exc.strerror or exc}") from None
+            raise UsageError(f"cannot write {path}: {exc.strerror or exc}") from None
         self.config = config
-        pending, self.pending = self.pending, []
+        pending, self.pending, self.pending_bytes = self.pending, [], 0
         for item in pending:
             self.handle(*item)
 
     def done(self) -> bool:
         if self.config is None or self.end is None or self.eval_end is None:
             return False
-        return self.steps.complete(self.end.blocks) and self.evals.complete(self.end.blocks)
+        return (self.intake.steps.complete(self.end.blocks)
+                and self.intake.evals.complete(self.end.blocks))
 
     def settled(self) -> int:
         return self.intake.settled(self.config.start_seq)
 
-    def send_progress(self, session) -> None:
-        """Flush, then tell the trainer how far the file is whole (see the module doc).
-        The put happens on a thread of its own: from this thread it could wait on Zenoh
-        while Zenoh's callback waits on this thread's queue."""
+    def report_progress(self, session) -> None:
+        """Flush, then say how far the file is whole (see the module doc)."""
         self.writer.flush()
-        blocks = self.settled()
-        if blocks != self.progress_sent:
-            self.progress_sent = blocks
-            self.progress_box = pb.Ack(role="recorder", blocks=blocks,
-                                       steps=self.step_count).SerializeToString()
-            if self.progress_thread is None:
-                self.progress_thread = threading.Thread(
-                    target=self._progress_loop, args=(session,), name="progress", daemon=True)
-                self.progress_thread.start()
-            self.progress_ready.set()
-
-    def _progress_loop(self, session) -> None:
-        key = transport.run_key(self.prefix, self.run_id, "progress/recorder")
-        while not self.closing.is_set():
-            if not self.progress_ready.wait(0.2):
-                continue
-            self.progress_ready.clear()
-            try:
-                transport.put(session, key, self.progress_box)
-            except Exception:
-                return  # the session is closing
+        if self.reporter is None:
+            self.reporter = ProgressReporter(session, self.prefix, self.run_id, RECORDER,
+                                             self.config.segment)
+        self.reporter.update(self.settled(), self.step_count)
 
     def query_config(self, session) -> None:
-        key = transport.run_key(self.prefix, self.run_id, "config")
+        key = transport.run_key(self.prefix, self.run_id, CONFIG.key)
         for reply in session.get(key, timeout=1.0):
             if reply.ok is not None and self.config is None:
                 sender = str(reply.replier_id.zid) if reply.replier_id is not None else None
                 self.handle(str(reply.ok.key_expr), reply.ok.payload.to_bytes(),
                             time.time_ns(), sender)
 
-    def trainer_alive(self, session) -> bool:
-        return "trainer" in transport.alive_roles(session, self.prefix, self.run_id)
-
-    def loop(self, session) -> str:
+    def loop(self, session) -> Stop:
         """Write until the run is complete, a signal, or the timeout; says which."""
-        timeout = self.args.timeout
+        timeout = self.options.timeout
         last_query = 0.0
         while True:
-            if self.stopping.is_set():
-                return "signal"
+            if self.stop:
+                return Stop.SIGNAL
             try:
                 item = self.queue.get(timeout=0.1)
             except queue.Empty:
@@ -263,39 +264,43 @@ class Recorder:
                         except queue.Empty:
                             break
                 if self.done():
-                    return "complete"
+                    return Stop.COMPLETE
                 if self.config is not None and now - self.last_progress >= PROGRESS_EVERY_S:
                     self.last_progress = now
-                    self.send_progress(session)
+                    self.report_progress(session)
             except RecordingError:
-                return "disk"  # ENOSPC and the like: stop taking samples, keep the file
+                return Stop.DISK  # ENOSPC and the like: stop taking samples, keep the file
             if self.config is None and now - last_query >= CONFIG_QUERY_EVERY_S:
                 last_query = now
                 self.query_config(session)
                 if self.done():
-                    return "complete"
+                    return Stop.COMPLETE
             idle = now - self.last_news
-            if (
-                item is None
-                and self.end is not None
-                and self.eval_end is not None
-                and idle >= min(timeout, GRACE_AFTER_ENDS_S)
-            ):
-                return "incomplete"
-            if (item is None and self.end is not None and self.eval_end is None
+            ends = self.config is not None and self.end is not None
+            if item is None and ends and self.eval_end is not None \
+                    and idle >= min(timeout, GRACE_AFTER_ENDS_S):
+                return Stop.INCOMPLETE
+            if (item is None and ends and self.eval_end is None
                     and idle >= GRACE_AFTER_ENDS_S and now - last_query >= 1.0):
                 last_query = now
-                if "evaluator" not in transport.alive_roles(session, self.prefix, self.run_id):
-                    return "evaluator gone"  # no eval end will come: finish with the gaps
+                if EVALUATOR not in transport.alive_roles(session, self.prefix, self.run_id):
+                    return Stop.EVALUATOR_GONE  # no eval end will come: finish with the gaps
             if item is None and idle >= timeout:
-                if self.end is not None:
-                    return "timeout"
-                if not self.trainer_alive(session):
-                    return "trainer gone"
+                if ends:
+                    return Stop.TIMEOUT
+                if TRAINER not in transport.alive_roles(session, self.prefix, self.run_id):
+                    if self.config is None:
+                        raise TransportError(
+                            f"no run config for {self.run_id} within {timeout:g} s and no "
+                            "trainer alive for it; start the trainer or check --run and the "
+                            "endpoints")
+                    return Stop.TRAINER_GONE
                 self.last_news = now  # the trainer is alive, only quiet: keep waiting
 
     def stop_listening(self) -> None:
         self.closing.set()  # a callback waiting on a full queue gives up
+        if self.reporter is not None:
+            self.reporter.close()
         if self.subscriber is not None:
             try:
                 self.subscriber.undeclare()
@@ -303,45 +308,29 @@ class Recorder:
                 pass
             self.subscriber = None
 
-    def finish(self, session, reason: str) -> int:
-        self.stop_listening()
-        cfg = self.config
-        if cfg is None:
-            if reason == "signal":
-                print(
-                    f"asmq recorder: stopped before run {self.run_id} sent its config; "
-                    "nothing was written"
-                )
-                return 0
-            raise transport.TransportError(
-                f"no run config for {self.run_id} within {self.args.timeout:g} s and no "
-                "trainer alive for it; start the trainer or check --run and the endpoints"
-            )
-        # What is still queued was received: write it before closing.
-        if reason != "disk":
-            while True:
-                try:
-                    self.handle(*self.queue.get_nowait())
-                except queue.Empty:
-                    break
-                except RecordingError:
-                    reason = "disk"
-                    break
-        if self.rejections.total:
+    def close_file(self, reason: Stop) -> Stop:
+        """Write what is still queued (it was received), the rejections, the summary."""
+        if reason is not Stop.DISK:
             try:
-                self.writer.add_metadata(REJECTED_METADATA, self.rejections.as_metadata())
+                while True:
+                    self.handle(*self.queue.get_nowait())
+            except queue.Empty:
+                pass
             except RecordingError:
-                reason = "disk"
+                reason = Stop.DISK
         try:
+            if self.rejections.total:
+                self.writer.add_metadata(REJECTED_METADATA, self.rejections.as_metadata())
             self.writer.close()
         except RecordingError:
-            reason = "disk"
-        if reason == "disk":
-            self.warn(f"{self.writer.error}; the file keeps what was flushed before "
-                      f"(free space, then resume the run)")
+            reason = Stop.DISK
+        return reason
+
+    def report(self, reason: Stop) -> None:
+        """What the file holds, the gaps, and why it stopped: one line each."""
         end_blocks = self.end.blocks if self.end is not None else None
-        missing_steps = self.steps.missing_spans(end_blocks)
-        missing_evals = self.evals.missing_spans(end_blocks)
+        missing_steps = self.intake.steps.missing_spans(end_blocks)
+        missing_evals = self.intake.evals.missing_spans(end_blocks)
         n_steps, n_evals = span_count(missing_steps), span_count(missing_evals)
         if missing_steps:
             self.warn(f"missing step blocks {format_ranges(missing_steps)} "
@@ -356,122 +345,107 @@ class Recorder:
         if self.rejections.total:
             self.warn(f"rejected {plural(self.rejections.total, 'message')} "
                       f"(counted in the file's {REJECTED_METADATA} metadata)")
-        complete = reason == "complete"
-        blocks = len(self.steps.seen)
-        if complete:
+        writer = self.writer
+        steps, blocks = writer.flushed_steps, writer.flushed_blocks
+        if reason is Stop.DISK:
+            self.warn(f"{writer.error}")
+        size = writer.path.stat().st_size
+        gaps = (f"missing {plural(n_steps, 'step block')} and {plural(n_evals, 'eval block')}"
+                if missing_steps or missing_evals else "no gaps")
+        per_step = f"{size / steps:.1f} B/step" if steps else "no steps"
+        print(f"recorded {writer.path}: {plural(steps, 'step')} in {plural(blocks, 'block')} "
+              f"on disk, {gaps}, {format_size(size)} ({per_step})", flush=True)
+
+    def finish(self, session, reason: Stop) -> int:
+        self.stop_listening()
+        reason = self.close_file(reason)
+        if reason is Stop.COMPLETE:
             # Ack.blocks counts like RunEnd.blocks: seqs start_seq .. blocks-1 are here,
             # each with its eval block, summary and score.
-            ack = pb.Ack(role="recorder", blocks=self.settled(), steps=self.step_count,
-                         path=str(self.writer.path))
-            transport.put(
-                session,
-                transport.run_key(self.prefix, self.run_id, "ack/recorder"),
-                ack.SerializeToString(),
-            )
-        size = self.writer.path.stat().st_size
-        if missing_steps or missing_evals:
-            gaps = (f"missing {plural(n_steps, 'step block')} and "
-                    f"{plural(n_evals, 'eval block')}")
-        else:
-            gaps = "no gaps"
-        per_step = f"{size / self.step_count:.1f} B/step" if self.step_count else "no steps"
-        print(
-            f"recorded {self.writer.path}: {plural(self.step_count, 'step')} in "
-            f"{plural(blocks, 'block')}, {gaps}, {format_size(size)} ({per_step})",
-            flush=True,
-        )
-        if reason == "signal":
-            print(
-                f"note: stopped by {self.stop_signal}; run {self.run_id} was not complete "
-                "(the file is finished and readable)",
-                flush=True,
-            )
-            return 0
-        if complete:
+            ack = pb.Ack(role=RECORDER, blocks=self.settled(), steps=self.step_count,
+                         path=str(self.writer.path), run_id=self.run_id,
+                         segment=self.config.segment)
+            transport.put(session, transport.run_key(self.prefix, self.run_id, ACK.key),
+                          ack.SerializeToString())
+        self.report(reason)
+        status, line = STOPS[reason]
+        if line:
+            self.warn(line.format(run=self.run_id, timeout=self.options.timeout))
+        if reason is Stop.COMPLETE:
             time.sleep(LINGER_AFTER_ACK_S)  # let the ack leave before the session closes
-            return 0
-        if reason == "trainer gone":
-            self.warn(f"the trainer left without finishing run {self.run_id}")
-        elif reason == "evaluator gone":
-            self.warn(f"the evaluator left without finishing run {self.run_id}")
-        elif reason == "timeout":
-            self.warn(f"gave up after {self.args.timeout:g} s without news after the end message")
-        elif reason == "incomplete":
-            self.warn("both end messages arrived but blocks are missing: they were lost")
-        return 1 if reason != "disk" else 3
+        return self.stop.exit_code if reason is Stop.SIGNAL else status
 
     def discover(self, session) -> str | None:
         """The first run with a live trainer (None if a signal came first)."""
-        deadline = time.monotonic() + self.args.timeout
-        while not self.stopping.is_set():
-            try:
-                return transport.discover_run(session, self.prefix, 1.0)
-            except transport.TransportError:
-                if time.monotonic() >= deadline:
-                    raise transport.TransportError(
-                        f"no trainer found under {self.prefix}/run/* within "
-                        f"{self.args.timeout:g} s; start one or give --run and the endpoints"
-                    ) from None
-        return None
+        run_id = transport.discover_run(session, self.prefix, self.options.timeout,
+                                        stop=lambda: bool(self.stop))
+        return run_id
 
     def run(self) -> int:
-        args = self.args
-        session = transport.open_session(transport.endpoints_from(args))
+        endpoints, _ = find_run(self.options.endpoints, self.out, self.run_id, RECORDER,
+                                self.options.timeout, stop=lambda: bool(self.stop))
+        session = transport.open_session(endpoints)
         freeze_startup_objects()
-        token = None
+        token, lock = None, None
         try:
-            self.run_id = args.run or self.discover(session)
+            self.run_id = self.run_id or self.discover(session)
             if self.run_id is None:
                 print("asmq recorder: stopped before a run was found; nothing was written")
-                return 0
+                return self.stop.exit_code
             trust.check_run_id(self.run_id)
             self.intake = Intake(self.run_id, self.warn)
-            self.lock = RunLock(self.out, self.run_id, "recorder")
+            lock = RunLock(self.out, self.run_id, RECORDER)
             self.subscriber = session.declare_subscriber(
-                transport.run_key(self.prefix, self.run_id, "**"), self.on_sample
-            )
+                transport.run_key(self.prefix, self.run_id, "**"), self.on_sample)
             token = session.liveliness().declare_token(
-                transport.run_key(self.prefix, self.run_id, "alive/recorder")
-            )
+                transport.run_key(self.prefix, self.run_id, alive_key(RECORDER)))
             reason = self.loop(session)
+            if self.config is None:
+                self.stop_listening()
+                print(f"asmq recorder: stopped before run {self.run_id} sent its config; "
+                      "nothing was written")
+                return self.stop.exit_code if reason is Stop.SIGNAL else EXIT_FAULT
             return self.finish(session, reason)
         finally:
             self.stop_listening()
             if self.writer is not None and not self.writer.closed:
-                self.writer.close()
+                try:
+                    self.writer.close()
+                except RecordingError:
+                    pass
             if token is not None:
                 try:
                     token.undeclare()
                 except Exception:
                     pass
             session.close()
-            if getattr(self, "lock", None) is not None:
-                self.lock.release()
+            if lock is not None:
+                lock.release()
 
 
 def run_recorder(args) -> int:
-    if args.timeout <= 0:
-        raise _usage(f"--timeout must be positive, got {args.timeout:g}")
-    if args.throttle_ms < 0:
-        raise _usage(f"--throttle-ms must be 0 or more, got {args.throttle_ms:g}")
-    from asmq.services.flags import check_folder_writable
+    options = RecorderOptions.from_args(args)
+    with capture_signals("asmq recorder") as stop:
+        return Recorder(options, stop).run()
 
-    transport.endpoints_from(args)  # --run and --zenoh-config, checked before anything
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise _usage(f"--out {out} is a file, not a folder")
-    if not out.exists() and not out.parent.exists():
-        raise _usage(f"--out {out}: folder {out.parent} does not exist")
-    check_folder_writable(out, "--out")
-    recorder = Recorder(args)
 
-    def on_signal(signum, _frame):
-        recorder.stop_signal = signal.Signals(signum).name
-        recorder.stopping.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        return recorder.run()
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+def add_arguments(p) -> None:
+    p.description = (
+        "Subscribe to a run and write every message to {out}/{run_id}.mcap "
+        "(segment n > 0: {run_id}.part{n}.mcap). Exits 0 when nothing is missing, 1 when "
+        "blocks are missing, the run did not end or the disk refused a write, 128+N when "
+        "stopped by signal N, 2 on bad input."
+    )
+    p.add_argument("--out", default="recordings", metavar="DIR",
+                   help="folder for the recordings, where the run file {run_id}.json is "
+                   "found too (default: recordings)")
+    p.add_argument("--timeout", type=float, default=60.0, metavar="S",
+                   help="give up after this many seconds without news: finding the run, "
+                   "or waiting for missing blocks after the end message (default: 60)")
+    p.add_argument("--throttle-ms", type=float, default=0.0, metavar="MS",
+                   help="sleep this long per step block written (to test a slow consumer)")
+    p.add_argument("--per-step", action="store_true",
+                   help="also write one message per step (/step, /eval/step) for plots in "
+                   "generic tools such as Foxglove; ~10 us a step, for small runs")
+    transport.add_network_flags(p)
+    p.set_defaults(func=run_recorder)

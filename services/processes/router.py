@@ -5,17 +5,16 @@ mode "router" (the same transport defaults as every other session: multicast sco
 `wait_before_close` raised). Clients (`--mode client --connect tcp/HOST:7447`) reach each
 other through it; it keeps no data and has nothing to do with the run itself.
 
-It prints one line with the locators it listens on, runs until SIGINT or SIGTERM and exits
-0; a port in use is one line on stderr and exit status 1.
+It prints one line with the locators it listens on and runs until SIGINT or SIGTERM (exit
+128 + the signal's number); a port in use is one line on stderr and exit status 1.
 """
 
 from __future__ import annotations
 
-import signal
 import sys
-import threading
 
 from asmq.services.errors import UsageError
+from asmq.services.signals import capture_signals
 from asmq.services.transport import Endpoints, add_config_flag, config_file_from, open_session
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -33,9 +32,11 @@ def cmd_router(args) -> int:
     listen = tuple(args.listen or (() if config_file else (DEFAULT_LISTEN,)))
     for locator in listen:
         _check_locator(locator)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    with capture_signals("asmq router") as stop:
+        return _serve(listen, config_file, stop)
+
+
+def _serve(listen, config_file, stop) -> int:
     session = open_session(Endpoints(listen=listen, mode="router", config_file=config_file))
     try:
         if not listen:  # from the config file
@@ -53,14 +54,15 @@ def cmd_router(args) -> int:
             pass
     finally:
         session.close()
-    print("asmq router: stopped", file=sys.stderr, flush=True)
-    return 0
+    print(f"asmq router: stopped by {stop.name}", file=sys.stderr, flush=True)
+    return stop.exit_code
 
 
 def add_arguments(p) -> None:
     p.description = (
         "Open a Zenoh session in router mode and relay between clients until "
-        "SIGINT/SIGTERM. Exits 0 when stopped, 1 when it cannot listen (port in use)."
+        "SIGINT/SIGTERM. Exits 128+N when stopped by signal N, 1 when it cannot listen (port "
+        "in use)."
     )
     p.add_argument("--listen", action="append", metavar="LOCATOR",
                    help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN}, or "

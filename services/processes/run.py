@@ -1,23 +1,27 @@
 """`asmq run`: the embedded default. Trainer, evaluator and recorder as three processes on
 loopback, one progress bar, one recording at the end.
 
-The trainer listens on a free port of 127.0.0.1 (or `--listen`) and writes the run file
+The trainer listens on a free port of 127.0.0.1 (or `--listen`), closed by default (fresh
+credentials for the run, `asmq.services.security`), and writes the run file
 `<out>/<run_id>.json` with the port it really listens on; this process reads it (as any
-other client would), prints the endpoint, starts the evaluator and the recorder connected
-to it and adds their pids to the run file. The children run in a process group of their
-own, so Ctrl-C reaches only this process, which passes it on
-to the trainer: the trainer sends its end message, the evaluator scores up to it, the
-recorder finishes the file. Any child that exits before the trainer, with status 0 or not,
-is a fault: the trainer is stopped the same way and the recording still closes cleanly;
-`--resume` continues the run from its last checkpoint into a new segment of the same
-recording. The children go with this process: on Linux each has a parent-death signal
-(SIGKILL), and the group is killed on the way out, so a kill -9 of `asmq run` leaves nothing
-running and an immediate `--resume` finds the run free.
+other client would), prints the endpoint, starts the evaluator and the recorder with their
+credentials and adds their pids to the run file. The children run in a process group of
+their own, so Ctrl-C reaches only this process, which passes it on to the trainer: the
+trainer sends its end message, the evaluator scores up to it, the recorder finishes the
+file. Any child that exits before the trainer, with status 0 or not, is a fault: the trainer
+is stopped the same way and the recording still closes cleanly. The children go with this
+process: on Linux each has a parent-death signal (SIGKILL), and the group is killed on the
+way out, so a kill -9 of `asmq run` leaves nothing running and an immediate `--resume` finds
+the run free. One `asmq run` per run id (a lock beside the recording).
+
+What `--resume` does from each state of a run, and what the last line says, is the state
+machine in docs/services.md ("A run's life"): the command it prints is one that works.
 """
 
 from __future__ import annotations
 
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -25,14 +29,47 @@ import time
 from pathlib import Path
 
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.services import runfile
-from asmq.services.errors import UsageError
+from asmq.schemas.topics import END, EVAL_EPISODES, EVALUATOR, RECORDER, WATCHER
+from asmq.services import joining, runfile
+from asmq.services.errors import (
+    EXIT_FAULT,
+    EXIT_OK,
+    RecordingError,
+    RunFileError,
+    TransportError,
+    UsageError,
+)
+from asmq.services.files import open_append
+from asmq.services.flags import (
+    LIVE_STEP_MODES,
+    add_config_flags,
+    add_trainer_flags,
+    check_folder_writable,
+    check_trainer_flags,
+    run_config,
+)
+from asmq.services.lock import RunLock, holder
 from asmq.services.processes import checkpoint
-from asmq.services.transport import Endpoints, TransportError, open_session, run_key
+from asmq.services.recording.reader import read_recording
+from asmq.services.recording.segments import segment_file_name, segment_paths
+from asmq.services.recording.verify import check
+from asmq.services.signals import STOP_DEADLINE_S, Signals, capture_signals
+from asmq.services.transport import (
+    Endpoints,
+    add_config_flag,
+    config_file_from,
+    open_session,
+    run_key,
+)
+from asmq.services.trust import check_run_id
 from asmq.services.wording import score_verdict
 
 CHILD_EXIT_WAIT_S = 120.0
-CONSUMER_LEFT_GRACE_S = 5.0
+# A consumer that exits while the trainer runs is a fault; the trainer sees its token go and
+# stops by itself, or is told to after this long (a short run's end may have gone out
+# before this process's own session joined, and the consumer left as it should).
+CONSUMER_LEFT_GRACE_S = 2.0
+RUN_DEADLINE_S = STOP_DEADLINE_S + 1.0  # its children stop within theirs; then this one
 
 
 def _die_with_parent() -> None:
@@ -78,10 +115,12 @@ class Progress:
         self.steps = 0
         self.last: pb.EpisodeScore | None = None
         self.greedy: pb.EpisodeScore | None = None
-        self.sub = session.declare_subscriber(run_key(prefix, run_id, "eval/episodes"), self._on)
+        self.sub = session.declare_subscriber(run_key(prefix, run_id, EVAL_EPISODES.key),
+                                              self._on)
         self.run_id = run_id
         self.ended = False  # the trainer's end message went out: consumers may leave now
-        self.end_sub = session.declare_subscriber(run_key(prefix, run_id, "end"), self._on_end)
+        self.end_sub = session.declare_subscriber(run_key(prefix, run_id, END.key),
+                                                  self._on_end)
 
     def _on_end(self, sample) -> None:
         try:
@@ -118,111 +157,195 @@ class Progress:
         self.bar.close()
 
 
-def cmd_run(args) -> int:
-    from asmq.services.flags import check_counts, check_folder_writable, run_config
-    from asmq.services.lock import holder
-    from asmq.services.recording.errors import RecordingError
-    from asmq.services.recording.reader import read_recording
-    from asmq.services.recording.segments import segment_paths
-    from asmq.services.recording.verify import check
-    from asmq.services.transport import config_file_from
-    from asmq.services.trust import check_run_id
+def resume_command(args, run_id: str) -> str:
+    """`asmq run --resume` for this run, with the flags a resume needs to find it again."""
+    words = ["asmq", "run", "--resume", "--run", run_id]
+    if Path(args.out) != Path("recordings"):
+        words += ["--out", str(args.out)]
+    for flag in ("zenoh_config",):
+        if getattr(args, flag, None):
+            words += [f"--{flag.replace('_', '-')}", str(getattr(args, flag))]
+    if args.insecure:
+        words.append("--insecure")
+    return shlex.join(words)
 
-    check_counts(args, "--greedy-every", "--checkpoint-every")
-    if args.run is not None:
-        check_run_id(args.run)
-    zenoh_config = config_file_from(args)
-    out = check_folder_writable(args.out, "--out")
-    ckpt_dir = out / "checkpoints"
+
+def next_step(args, run_id: str, ckpt_dir: Path) -> str:
+    """The line that says what to do now, with a command that works: resume from the last
+    checkpoint; or, with none, start again (nothing was recorded)."""
+    try:
+        total, start = checkpoint.resume_point(ckpt_dir, run_id)
+    except checkpoint.CheckpointError as exc:
+        if (Path(args.out) / segment_file_name(run_id, 0)).exists():
+            return f"cannot resume: {exc}"
+        return f"nothing to resume ({exc}); start it again with: {shlex.join(args.argv_run)}"
+    if start >= total:
+        return f"run {run_id} is finished; give --episodes N (more) to extend it"
+    return f"resume with: {resume_command(args, run_id)}"
+
+
+def check_new_run(args, out: Path, ckpt_dir: Path) -> tuple[str, int, int]:
+    """(run id, episode budget, first episode) of the run to start, or one line why not."""
     if args.resume:
         if not args.run:
             raise UsageError("--resume needs --run RUN_ID")
-        path = checkpoint.checkpoint_path(ckpt_dir, args.run)
-        if not path.is_file() and not checkpoint.previous_path(path).is_file():
-            raise UsageError(f"no checkpoint for run {args.run} in {ckpt_dir}")
-        run_id = args.run
-        total, start = _resumed_budget(ckpt_dir, run_id, args.episodes)
+        try:
+            total, start = checkpoint.resume_point(ckpt_dir, args.run, args.episodes)
+        except checkpoint.CheckpointError as exc:
+            if (out / segment_file_name(args.run, 0)).exists():
+                raise UsageError(str(exc)) from None
+            raise UsageError(f"{exc}: it stopped before its first checkpoint and nothing was "
+                             "recorded; start it again (asmq run --run "
+                             f"{args.run} with its config flags)") from None
         if start >= total:
-            raise UsageError(f"run {run_id} is finished ({start:,} of {total:,} episodes); "
-                             "give --episodes N (more) to extend it")
-    else:
-        from asmq.services.processes.trainer import default_run_id
+            raise UsageError(f"run {args.run} is finished ({start:,} of {total:,} episodes) "
+                             "and its recording was acknowledged complete; give --episodes N "
+                             "(more) to extend it")
+        return args.run, total, start
+    from asmq.services.processes.trainer import default_run_id
 
-        config = run_config(args)
-        run_id = args.run or default_run_id(config)
-        total, start = config.episodes, 0
-        if (out / f"{run_id}.mcap").exists():
-            raise UsageError(f"{out / (run_id + '.mcap')} exists; choose another --run")
+    config = run_config(args)
+    run_id = args.run or default_run_id(config)
+    if (out / f"{run_id}.mcap").exists():
+        raise UsageError(f"{out / (run_id + '.mcap')} exists; choose another --run")
+    if checkpoint.checkpoint_path(ckpt_dir, run_id).exists():
+        raise UsageError(f"run {run_id} already has a checkpoint in {ckpt_dir}; resume it "
+                         f"with: {resume_command(args, run_id)}")
+    return run_id, config.episodes, 0
+
+
+def trainer_args(args, run_id: str, out: Path, ckpt_dir: Path) -> list[str]:
+    words = ["trainer", *(f"--listen={locator}" for locator in args.listen or ()),
+             "--run", run_id, "--out", str(out), "--checkpoint-dir", str(ckpt_dir),
+             "--checkpoint-every", str(args.checkpoint_every),
+             "--checkpoint-seconds", str(args.checkpoint_seconds), "--wait", str(args.wait)]
+    words += (["--resume"] + ([f"--episodes={args.episodes}"] if args.episodes else [])
+              if args.resume else _config_args(args))
+    if args.greedy_every is not None:  # else the trainer's default, or the resumed run's
+        words += ["--greedy-every", str(args.greedy_every)]
+    if args.consumer_grace is not None:
+        words += ["--consumer-grace", str(args.consumer_grace)]
+    if args.insecure:
+        words.append("--insecure")
+    return words
+
+
+def consumer_args(info: runfile.RunInfo, role: str, zenoh_config: str | None) -> list[str]:
+    """How a consumer joins: the run's credentials for its role (closed), else the user's
+    config file or the trainer's locators, as a client of the trainer."""
+    config = joining.role_config(info, role)
+    if config is not None:
+        return ["--zenoh-config", str(config), "--run", info.run_id]
+    extra = ["--zenoh-config", zenoh_config] if zenoh_config else ["--mode", "client"]
+    return [*(f"--connect={locator}" for locator in info.connect), "--run", info.run_id, *extra]
+
+
+def last_words(log_path: Path) -> str:
+    """The last line the services wrote to the log (why the trainer stopped early)."""
+    try:
+        lines = [line for line in log_path.read_text(errors="replace").splitlines()
+                 if line.strip()]
+    except OSError:
+        return ""
+    return lines[-1][:300] if lines else ""
+
+
+def cmd_run(args) -> int:
+    check_trainer_flags(args)
+    if args.run is not None:
+        check_run_id(args.run)
+    args.argv_run = ["asmq", *getattr(args, "argv", ["run"])]
+    zenoh_config = config_file_from(args)
+    out = check_folder_writable(args.out, "--out")
+    ckpt_dir = out / "checkpoints"
+    run_id, total, start = check_new_run(args, out, ckpt_dir)
     for role, folder in (("trainer", ckpt_dir), ("recorder", out)):
         pid = holder(folder, run_id, role)
         if pid is not None:
             raise UsageError(f"run {run_id} is in use: its {role} (pid {pid}) is still running")
-    listen = [f"--listen={locator}" for locator in args.listen or ()]
-    trainer_args = ["trainer", *listen, "--run", run_id, "--out", str(out), "--checkpoint-dir",
-                    str(ckpt_dir), "--checkpoint-every", str(args.checkpoint_every),
-                    "--checkpoint-seconds", str(args.checkpoint_seconds), "--wait", str(args.wait)]
-    trainer_args += ["--resume"] + ([f"--episodes={args.episodes}"] if args.episodes else []) \
-        if args.resume else _config_args(args)
-    if args.greedy_every is not None:  # else the trainer's default, or the resumed run's
-        trainer_args += ["--greedy-every", str(args.greedy_every)]
-    if args.consumer_grace is not None:
-        trainer_args += ["--consumer-grace", str(args.consumer_grace)]
-    extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
+    children: dict[str, subprocess.Popen] = {}
+
+    def kill_children() -> None:
+        for proc in children.values():
+            if proc.poll() is None:
+                proc.kill()
+
+    with RunLock(out, run_id, "run", wait=0.0), \
+            capture_signals("asmq run", RUN_DEADLINE_S, on_deadline=kill_children) as stop:
+        return _run(args, run_id, total, start, out, ckpt_dir, zenoh_config, children, stop)
+
+
+def _run(args, run_id, total, start, out, ckpt_dir, zenoh_config, children, stop: Signals):
     log_path = out / f"{run_id}.log"
-    log = open(log_path, "a")
-    children = {"trainer": _child(trainer_args + extra, log, None)}
+    log = open_append(log_path)
+    extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
+    children["trainer"] = _child(trainer_args(args, run_id, out, ckpt_dir) + extra, log, None)
     group = children["trainer"].pid
-    interrupted = []
-    signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
-    signal.signal(signal.SIGTERM, lambda *_: interrupted.append(True))
     try:  # the trainer says where it listens in the run file, as it does to everyone
         info = runfile.wait_for_run(
-            out, run_id, timeout=args.wait, stop=lambda: children["trainer"].poll() is not None
-            or bool(interrupted), accept=lambda i: i.pids.get("trainer") == group)
-    except runfile.RunFileError:
+            out, run_id, timeout=args.wait + 30.0,
+            stop=lambda: children["trainer"].poll() is not None or bool(stop),
+            accept=lambda i: i.pids.get("trainer") == group)
+    except RunFileError:
         if children["trainer"].poll() is None:
+            children["trainer"].send_signal(signal.SIGTERM)
+        try:
+            code = children["trainer"].wait(STOP_DEADLINE_S)
+        except subprocess.TimeoutExpired:
             children["trainer"].kill()
-        code = children["trainer"].wait()
+            code = children["trainer"].wait()
         log.close()
-        if interrupted:
-            return 130
-        raise TransportError(f"the trainer exited ({code}) before it listened; its messages "
-                             f"are in {log_path}") from None
+        if stop:
+            print(f"run {run_id}: stopped by {stop.name} before the trainer listened; "
+                  f"{next_step(args, run_id, ckpt_dir)}")
+            return stop.exit_code
+        print(f"run {run_id}: the trainer exited ({code}) before it listened: "
+              f"{last_words(log_path)}")
+        print(next_step(args, run_id, ckpt_dir))
+        return EXIT_FAULT
+    if info.client_config is None:
+        print(f"run {run_id}: OPEN to every process that reaches it "
+              + ("(--insecure)" if args.insecure else f"({zenoh_config} asks for no "
+                 "credentials)" if zenoh_config else "") + "; anyone can read it and publish "
+              "on its keys", flush=True)
     print(f"run {run_id}: listening on {', '.join(info.connect)}; run file "
           f"{runfile.run_file_path(out, run_id)}", flush=True)
-    common = [*(f"--connect={locator}" for locator in info.connect), "--run", run_id, *extra]
-    children["evaluator"] = _child(["evaluator", *common], log, group)
-    children["recorder"] = _child(["recorder", *common, "--out", str(out),
-                                   *(["--per-step"] if args.per_step else [])], log, group)
+    children[EVALUATOR] = _child([EVALUATOR, *consumer_args(info, EVALUATOR, zenoh_config)],
+                                 log, group)
+    children[RECORDER] = _child([RECORDER, *consumer_args(info, RECORDER, zenoh_config), "--out",
+                                 str(out), *(["--per-step"] if args.per_step else [])],
+                                log, group)
     runfile.update_run_file(runfile.run_file_path(out, run_id), pids={
-        "evaluator": children["evaluator"].pid, "recorder": children["recorder"].pid})
-    viewer = (subprocess.Popen(viewer_command(args.viewer, args.viewer_steps, common),
+        EVALUATOR: children[EVALUATOR].pid, RECORDER: children[RECORDER].pid})
+    viewer = (subprocess.Popen(viewer_command(args.viewer, args.viewer_steps, run_id, out),
                                start_new_session=True) if args.viewer else None)
     session = None
     progress = None
     early: list[str] = []  # consumers that exited while the trainer ran: a fault
     left_at = 0.0
     try:
-        session = open_session(Endpoints(connect=tuple(info.connect), config_file=zenoh_config))
-        progress = Progress(session, "asmq", run_id, total, start, args.quiet)
+        session = open_session(joining.endpoints_for(info, WATCHER, Endpoints(
+            config_file=zenoh_config)))
+        progress = Progress(session, info.prefix, run_id, total, start, args.quiet)
         forwarded = 0
         while children["trainer"].poll() is None:
-            if len(interrupted) > forwarded:  # one Ctrl-C: end after this episode; two: now
+            if stop.count > forwarded:  # one Ctrl-C: end after this episode; two: now
                 children["trainer"].send_signal(signal.SIGINT)
-                forwarded += 1
+                forwarded = stop.count
             for name, proc in children.items():
                 if (name != "trainer" and proc.poll() is not None and name not in early
                         and not progress.ended):
                     early.append(name)
                     left_at = time.monotonic()
-            # A consumer left: the trainer sees its token go and stops by itself; if it has
-            # not within a few seconds, tell it. (Not at once: a short run's end may have
-            # gone out before this session joined, and the consumer left as it should.)
             if early and not forwarded and time.monotonic() - left_at > CONSUMER_LEFT_GRACE_S:
                 children["trainer"].send_signal(signal.SIGTERM)
                 forwarded = 1
-            time.sleep(0.1)
-        _wait_or_stop(children, CHILD_EXIT_WAIT_S)
+            stop.wait(0.1)
+        _wait_or_stop(children, STOP_DEADLINE_S if stop else CHILD_EXIT_WAIT_S)
+    except TransportError as exc:
+        print(f"run {run_id}: {exc}")
+        children["trainer"].send_signal(signal.SIGTERM)
+        _wait_or_stop(children, STOP_DEADLINE_S)
     finally:
         if session is not None:
             session.close()
@@ -237,85 +360,73 @@ def cmd_run(args) -> int:
             proc.wait()
         log.close()
         if viewer is not None:
-            _end_viewer(viewer, args.viewer, interrupted)
+            _end_viewer(viewer, args.viewer, stop)
+    return _final_word(args, run_id, out, ckpt_dir, children, early, progress, stop, log_path)
+
+
+def _final_word(args, run_id, out, ckpt_dir, children, early, progress, stop,
+                log_path) -> int:
+    """What happened, in a few lines, the last of which says what to do next."""
     codes = {name: proc.returncode for name, proc in children.items()}
     recording = out / f"{run_id}.mcap"
     report = None
-    if recording.exists():
+    if not stop and (recording.exists() or len(segment_paths(recording)) > 1):
         try:
             report = check(read_recording(segment_paths(recording)))
         except RecordingError as exc:
             print(f"recording: {exc}")
     if progress is not None:
         progress.close(report.episodes if report is not None else None)
-    print(f"run {run_id}: trainer exit {codes['trainer']}, evaluator {codes['evaluator']}, "
-          f"recorder {codes['recorder']}")
+    print(f"run {run_id}: trainer exit {codes['trainer']}, evaluator {codes[EVALUATOR]}, "
+          f"recorder {codes[RECORDER]}")
     if report is not None:
         state = "complete" if report.ok else "; ".join(report.problems)
         print(f"recording: {recording}: {report.summary()}: {state}")
-    if report is not None and report.ok and codes["trainer"] in (0, 130):
+    if report is not None and report.ok and codes["trainer"] == EXIT_OK:
         early = [n for n in early if codes[n] != 0]  # it left after the end went out
     for name in early:
         print(f"the {name} exited (status {codes[name]}) before the trainer: a fault")
     if any(codes.values()) or early:
         print(f"the services' own messages are in {log_path}")
-    if codes["trainer"] != 0 or early or (report is not None and not report.ok):
-        print(f"resume with: asmq run --resume --run {run_id}")
-    if interrupted:
-        return 130
+    if stop:
+        print(f"run {run_id}: stopped by {stop.name}; {next_step(args, run_id, ckpt_dir)}")
+        return stop.exit_code
     fine = all(c == 0 for c in codes.values()) and not early
-    return 0 if fine and report is not None and report.ok else 1
+    if fine and report is not None and report.ok:
+        return EXIT_OK
+    print(next_step(args, run_id, ckpt_dir))
+    return EXIT_FAULT
 
 
-def viewer_command(mode: str, steps: str, common: list[str]) -> list[str]:
-    """`asmq watch --viewer MODE --steps STEPS` beside the run: the replay's view, live."""
-    return [sys.executable, "-m", "asmq", "watch", *common, "--viewer", mode, "--steps", steps,
-            "--linger", "2"]
+def viewer_command(mode: str, steps: str, run_id: str, out: Path) -> list[str]:
+    """`asmq watch --viewer MODE --steps STEPS` beside the run: the replay's view, live (it
+    finds the run, and a closed run's watcher credentials, through the run file)."""
+    return [sys.executable, "-m", "asmq", "watch", "--run", run_id, "--out", str(out),
+            "--viewer", mode, "--steps", steps, "--linger", "2"]
 
 
-def _end_viewer(viewer: subprocess.Popen, mode: str, interrupted: list) -> None:
+def _end_viewer(viewer: subprocess.Popen, mode: str, stop: Signals) -> None:
     """The live view ends with the run; a web viewer stays until Ctrl-C."""
-    seen = len(interrupted)
+    seen = stop.count
     deadline = time.monotonic() + 30.0
     while viewer.poll() is None and (mode == "web" or time.monotonic() < deadline):
-        if len(interrupted) > seen or (mode == "web" and interrupted):
+        if stop.count > seen or (mode == "web" and stop):
             break
-        time.sleep(0.2)
+        stop.wait(0.2)
     if viewer.poll() is None:
         viewer.send_signal(signal.SIGTERM)
         try:
-            viewer.wait(15)
+            viewer.wait(STOP_DEADLINE_S)
         except subprocess.TimeoutExpired:
             viewer.kill()
-
-
-def _resumed_budget(ckpt_dir: Path, run_id: str, episodes: int | None) -> tuple[int, int]:
-    """(episode budget, episode reached) of the checkpoint a resume would load."""
-    path = checkpoint.checkpoint_path(ckpt_dir, run_id)
-    try:
-        try:
-            checkpoint.check_intact(path)
-        except checkpoint.CheckpointError as first:
-            prev = checkpoint.previous_path(path)
-            if not prev.is_file():
-                raise
-            try:
-                checkpoint.check_intact(prev)
-            except checkpoint.CheckpointError:
-                raise first from None
-            path = prev  # what the trainer will fall back to
-        meta = checkpoint.read_meta(path)
-        return (episodes or meta["config"]["episodes"]), int(meta["episode"])
-    except checkpoint.CheckpointError as exc:
-        raise UsageError(str(exc)) from None
-    except (KeyError, TypeError, ValueError) as exc:
-        raise UsageError(f"checkpoint {path} cannot be used: {exc}") from None
 
 
 def _wait_or_stop(children: dict, timeout: float) -> None:
     """Let the consumers finish (they end on the end message); stop them if they do not."""
     deadline = time.monotonic() + timeout
-    trainer_failed = children["trainer"].returncode not in (0, 130)
+    code = children["trainer"].returncode
+    # killed (no end message went out) or failed before it could send one
+    trainer_failed = code is not None and (code < 0 or code == 2)
     for name, proc in children.items():
         if name == "trainer":
             continue
@@ -327,33 +438,21 @@ def _wait_or_stop(children: dict, timeout: float) -> None:
         except subprocess.TimeoutExpired:
             proc.send_signal(signal.SIGTERM)
             try:
-                proc.wait(10)
+                proc.wait(STOP_DEADLINE_S)
             except subprocess.TimeoutExpired:
                 proc.kill()
 
 
 def add_arguments(p) -> None:
-    from asmq.services.flags import LIVE_STEP_MODES, add_config_flags
-
     add_config_flags(p)
+    add_trainer_flags(p)
     p.add_argument("--run", metavar="RUN_ID", help="run id (default: algo, seed and time)")
     p.add_argument("--out", default="recordings", metavar="DIR",
-                   help="where the recording, the log and the run file {run_id}.json go "
-                   "(default: recordings)")
+                   help="where the recording, the log, the run file {run_id}.json and the "
+                   "run's credentials go (default: recordings)")
     p.add_argument("--listen", action="append", metavar="LOCATOR",
                    help="where the trainer listens, e.g. tcp/127.0.0.1:7447 (repeatable; "
                    "default: a free port of 127.0.0.1, written to the run file)")
-    p.add_argument("--greedy-every", type=int, metavar="N",
-                   help="a frozen greedy episode after every N learning episodes (0: none; "
-                   "default 10; --resume keeps the run's)")
-    p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
-                   help="also checkpoint every N episodes (default: every 60 s)")
-    p.add_argument("--checkpoint-seconds", type=float, default=60.0, metavar="S",
-                   help="checkpoint at the first episode end after S seconds (default 60)")
-    p.add_argument("--resume", action="store_true", help="continue --run from its checkpoint")
-    p.add_argument("--wait", type=float, default=60.0, metavar="S",
-                   help="how long the trainer waits for the evaluator and the recorder, "
-                   "and this command for the trainer to listen (default 60 s)")
     p.add_argument("--per-step", action="store_true",
                    help="the recording also gets one message per step (/step, /eval/step) "
                    "for plots in Foxglove; for small runs")
@@ -366,9 +465,5 @@ def add_arguments(p) -> None:
                    help="with --viewer: which episodes get per-step rows (asmq watch "
                    "--steps): all (default), greedy ones only (a viewer that falls behind a "
                    "fast run keeps up), none")
-    p.add_argument("--consumer-grace", type=float, metavar="S",
-                   help="how long the trainer pauses for a lost consumer (default 10 s)")
-    from asmq.services.transport import add_config_flag
-
     add_config_flag(p)
     p.set_defaults(func=cmd_run)

@@ -1,27 +1,33 @@
 """`asmq trainer`: runs the learner and publishes every step over Zenoh.
 
-What it publishes, below `{prefix}/run/{run_id}/` (see `schemas/asmq_v1.proto`): the run
-config once (and to anyone who asks later, through a queryable), step blocks of at most
-1024 steps with a sequence number (a block also closes at the episode's end; the compiled
-loop makes 1024 steps in well under the 50 ms bound), one learner summary per episode, a
-frozen greedy episode every `--greedy-every` episodes, and the end message. It holds the
-liveliness token `alive/trainer`, waits until an evaluator and a recorder are there, and
-after the end message waits for the recorder's acknowledgement before it closes, so the
-tail of the run is never lost in a closing socket.
+What it publishes, below `{prefix}/run/{run_id}/` (the topic table, `asmq.schemas.topics`):
+the run config once (and to the run's processes who ask later, through a queryable), step
+blocks of at most `BLOCK_STEPS` steps with a sequence number (a block also closes at the
+episode's end), one learner summary per episode, a frozen greedy episode every
+`--greedy-every` episodes, and the end message. It holds the liveliness token
+`alive/trainer`, waits until an evaluator and a recorder are there, and after the end
+message waits for the recorder's acknowledgement before it closes, so the tail of the run
+is never lost in a closing socket.
 
-The consumers are part of the run: the trainer watches their liveliness tokens and when one
-goes it pauses (publishes nothing) for `--consumer-grace` seconds, then stops cleanly. A
-checkpoint is first saved as pending and only becomes the checkpoint once the recorder's
-progress says every block up to it is on disk with its scores, so a resume never starts
-past a hole. One trainer per run: a lock in the checkpoint folder.
+Closed by default: a trainer that listens makes fresh credentials for its run and admits
+only them (`asmq.services.security`); `--insecure` opens it, and says so first.
+
+The consumers are part of the run: the trainer watches their liveliness tokens and their
+progress reports (a heartbeat every 0.5 s); when one goes it pauses (publishes nothing) for
+`--consumer-grace` seconds, then stops cleanly. Checkpoints follow the run's state machine
+(docs/services.md, "A run's life"): a fresh run's first one is written before anything is
+published; later ones are saved as pending and become the checkpoint only once the
+recorder's progress covers them; the last one of a finished run only once the recorder has
+acknowledged the end, so a checkpoint never says "finished" before the recording is. One
+trainer per run: a lock in the checkpoint folder.
 """
 
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
@@ -30,13 +36,39 @@ from asmq import __version__
 from asmq.config import ConfigError
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_step_block
-from asmq.services import runfile, trust
-from asmq.services.errors import UsageError
+from asmq.schemas.topics import (
+    ACK,
+    CONFIG,
+    CONSUMERS,
+    END,
+    EPISODES,
+    EVALUATOR_PROGRESS,
+    RECORDER,
+    RECORDER_PROGRESS,
+    STEPS,
+    TRAINER,
+    WATCHER,
+    alive_key,
+)
+from asmq.services import runfile, security, trust
+from asmq.services.errors import EXIT_FAULT, EXIT_OK, AsmqError, UsageError
+from asmq.services.flags import (
+    DEFAULT_GREEDY_EVERY,
+    add_config_flags,
+    add_trainer_flags,
+    check_folder_writable,
+    check_trainer_flags,
+    load_dataset,
+    run_config,
+)
 from asmq.services.lock import RunLock
 from asmq.services.processes import checkpoint
 from asmq.services.processes.startup import freeze_startup_objects
+from asmq.services.signals import Signals, capture_signals
 from asmq.services.transport import (
+    Endpoints,
     add_network_flags,
+    check_port_free,
     effective_mode,
     encoding_of,
     endpoints_from,
@@ -50,7 +82,11 @@ from asmq.services.transport import (
 )
 
 BLOCK_STEPS = 1024
-CONSUMERS = {"evaluator", "recorder"}
+CONSUMER_GRACE_S = 10.0
+# A consumer whose progress reports stop for this long while the trainer waits on it is
+# taken as frozen (they come every 0.5 s; Zenoh's own lease notices a dead host later).
+FROZEN_AFTER_S = 5.0
+ACK_AFTER_SIGNAL_S = 2.0  # after a stop signal, how long the end still waits for the ack
 
 
 def default_run_id(config) -> str:
@@ -58,35 +94,47 @@ def default_run_id(config) -> str:
     return f"{config.learner.algo}-s{config.seed}-{stamp}"
 
 
-class Stop:
-    """SIGINT/SIGTERM: finish the episode in hand (a second signal: the block in hand),
-    save a checkpoint, send the end message, close."""
-
-    def __init__(self):
-        self.signals = 0
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._on_signal)
-
-    def _on_signal(self, *_) -> None:
-        self.signals += 1
-
-    def __bool__(self) -> bool:
-        return self.signals > 0
-
-    @property
-    def now(self) -> bool:
-        """Stop inside the episode too."""
-        return self.signals > 1
+class FirstCheckpointFailed(AsmqError):
+    """A fresh run could not save its first checkpoint (an I/O fault: exit 1)."""
 
 
-class ConsumerLost(Exception):
-    """An evaluator or recorder went away during the run."""
+@dataclass(frozen=True)
+class TrainerOptions:
+    """What `asmq trainer` was asked to do (its command builds this from the flags)."""
+
+    run_id: str | None
+    prefix: str
+    out: Path
+    checkpoint_dir: Path
+    endpoints: Endpoints
+    greedy_every: int | None
+    checkpoint_every: int
+    checkpoint_seconds: float
+    wait: float
+    ack_timeout: float
+    consumer_grace: float
+    resume: bool
+    episodes: int | None  # a resume's new budget
+    insecure: bool
+
+    @classmethod
+    def from_args(cls, args) -> TrainerOptions:
+        check_trainer_flags(args)
+        if args.ack_timeout < 0:
+            raise UsageError(f"--ack-timeout must be 0 or more, got {args.ack_timeout}")
+        if args.resume and not args.run:
+            raise UsageError("--resume needs --run RUN_ID (the run to continue)")
+        grace = CONSUMER_GRACE_S if args.consumer_grace is None else args.consumer_grace
+        return cls(args.run, args.prefix, Path(args.out), Path(args.checkpoint_dir),
+                   endpoints_from(args), args.greedy_every, args.checkpoint_every,
+                   args.checkpoint_seconds, args.wait, args.ack_timeout, grace, args.resume,
+                   args.episodes, args.insecure)
 
 
 class TrainerService:
     def __init__(self, session, prefix: str, trainer, progress, greedy_every: int,
                  checkpoint_file: Path | None, checkpoint_every: int,
-                 checkpoint_seconds: float, consumer_grace: float = 10.0):
+                 checkpoint_seconds: float, consumer_grace: float = CONSUMER_GRACE_S):
         self.session = session
         self.prefix = prefix
         self.trainer = trainer
@@ -97,12 +145,12 @@ class TrainerService:
         self.checkpoint_seconds = checkpoint_seconds
         self.last_checkpoint = time.monotonic()
         run = progress.run_id
-        self.keys = {t: run_key(prefix, run, t) for t in ("config", "steps", "episodes", "end")}
-        self.pubs = {t: publisher(session, k) for t, k in self.keys.items() if t != "config"}
-        # Late joiners get every episode summary of the segment and the end (zenoh.ext).
-        self.pubs["episodes"] = history_publisher(session, self.keys["episodes"],
-                                                  history_size(trainer.config.episodes))
-        self.pubs["end"] = history_publisher(session, self.keys["end"], 1)
+        self.config_key = run_key(prefix, run, CONFIG.key)
+        self.pubs = {STEPS.key: publisher(session, run_key(prefix, run, STEPS.key)),
+                     # late joiners get every episode summary of the segment and the end
+                     EPISODES.key: history_publisher(session, run_key(prefix, run, EPISODES.key),
+                                                     history_size(trainer.config.episodes)),
+                     END.key: history_publisher(session, run_key(prefix, run, END.key), 1)}
         self.start_episode = trainer.episode
         self.config_msg = pb.RunConfig(
             run_id=run,
@@ -116,12 +164,15 @@ class TrainerService:
             greedy_every=greedy_every,
         ).SerializeToString()
         self.queryable = session.declare_queryable(
-            self.keys["config"], lambda query: query.reply(
-                self.keys["config"], self.config_msg, encoding=encoding_of(self.keys["config"]),
+            self.config_key, lambda query: query.reply(
+                self.config_key, self.config_msg, encoding=encoding_of(self.config_key),
                 timestamp=session.new_timestamp())
         )
         self.end_msg: pb.RunEnd | None = None
+        self.ended_at = 0.0
+        self.publish_seconds = 0.0
         self.acks: dict[str, pb.Ack] = {}
+        self.heard: dict[str, float] = {}  # role -> when its last progress report came
         self.recorded = progress.next_seq  # the recorder's progress: blocks safely on disk
         self.pending_seq: int | None = None  # blocks covered by the pending checkpoint
         self.save_failed = False
@@ -130,12 +181,12 @@ class TrainerService:
         self.rejections = trust.Rejections("trainer")
         self.pins = trust.SenderPins()
         self.alive: set[str] = set()
-        self.ack_subs = [session.declare_subscriber(run_key(prefix, run, f"{kind}/*"),
-                                                    self._on_ack)
-                         for kind in ("ack", "progress")]
+        self.ack_subs = [session.declare_subscriber(run_key(prefix, run, topic.key),
+                                                    lambda sample, t=topic: self._on_ack(t, sample))
+                         for topic in (ACK, RECORDER_PROGRESS, EVALUATOR_PROGRESS)]
         self.alive_sub = session.liveliness().declare_subscriber(
-            run_key(prefix, run, "alive/*"), self._on_alive, history=True)
-        self.token = session.liveliness().declare_token(run_key(prefix, run, "alive/trainer"))
+            run_key(prefix, run, alive_key("*")), self._on_alive, history=True)
+        self.token = session.liveliness().declare_token(run_key(prefix, run, alive_key(TRAINER)))
 
     def _on_alive(self, sample) -> None:
         role = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -144,35 +195,33 @@ class TrainerService:
         else:
             self.alive.discard(role)
 
-    def _on_ack(self, sample) -> None:
-        """An acknowledgement (final) or progress report, believed only when it is the
-        recorder's (the first one heard, then the same sender) and in range."""
-        key, sender = str(sample.key_expr), trust.sender_of(sample)
-        kind, role = key.rsplit("/", 2)[-2:]
+    def _on_ack(self, topic, sample) -> None:
+        """An acknowledgement (final) or a progress report, believed only when it is the
+        role's (the key's role, authenticated in a closed run; then the same sender), for
+        this run and segment, and in range."""
+        key, sender, role = str(sample.key_expr), trust.sender_of(sample), topic.sender
         try:
-            ack = trust.decode(pb.Ack, sample.payload.to_bytes())
-            if ack.role != role or role not in CONSUMERS:
-                raise trust.Rejected(f"an ack for role {ack.role!r} on {kind}/{role}")
+            ack = trust.check_ack(sample.payload.to_bytes(), role, self.progress.run_id,
+                                  self.progress.segment, self.progress.next_seq)
             self.pins.check(role, sender)
-            if ack.blocks > self.progress.next_seq:
-                raise trust.Rejected(f"{ack.blocks} blocks acknowledged, "
-                                     f"{self.progress.next_seq} sent")
         except trust.Rejected as exc:
             self.rejections.add(key, sender, str(exc))
             return
         self.pins.pin(role, sender)
-        if role == "recorder":
+        self.heard[role] = time.monotonic()
+        if role == RECORDER:
             self.recorded = max(self.recorded, ack.blocks)
-        if kind == "ack":
+        if topic is ACK:
             self.acks[role] = ack
 
-    def run_episode(self, greedy: bool, stop: Stop) -> bool:
+    def run_episode(self, greedy: bool, stop: Signals) -> bool:
         """One episode, block by block; False if a stop cut it short."""
         trainer, progress = self.trainer, self.progress
         trainer.start_episode(greedy)
         first_seq = progress.next_seq
         first_step = 0
         started_ns = ended_ns = time.time_ns()  # the run's clock: this process's wall clock
+        steps = self.pubs[STEPS.key]
         while not trainer.episode_done:
             block_ns = time.time_ns()
             block = trainer.run_block(BLOCK_STEPS)
@@ -183,17 +232,17 @@ class TrainerService:
             ended_ns = time.time_ns()  # an episode ends with its last block (its log time)
             payload = encode_step_block(block, progress.next_seq, trainer.episode, greedy,
                                         first_step, done, block_ns, ended_ns)
-            self.pubs["steps"].put(payload)
+            steps.put(payload)
             progress.next_seq += 1
             progress.steps += len(block)
             first_step += len(block)
             if stop.now and not done:
                 return False
-            if not CONSUMERS <= self.alive and not self.consumers_back():
+            if not set(CONSUMERS) <= self.alive and not self.consumers_back(stop):
                 return False
         summary = trainer.finish_episode()
         progress.greedy_episodes += greedy
-        self.pubs["episodes"].put(pb.LearnerEpisode(
+        self.pubs[EPISODES.key].put(pb.LearnerEpisode(
             episode=summary.episode, greedy=greedy, total_steps=summary.total_steps,
             total_reward=summary.total_reward, tasks_completed=summary.tasks_completed,
             crashes=summary.crashes, guided_steps=summary.guided_steps,
@@ -203,17 +252,21 @@ class TrainerService:
         ).SerializeToString())
         return True
 
-    def run(self, stop: Stop, wait: float) -> bool:
-        """Train to the episode budget (or until stopped); True if the run finished."""
-        wait_for_roles(self.session, self.prefix, self.progress.run_id, CONSUMERS, wait)
+    def wait_for_consumers(self, stop: Signals, wait: float) -> bool:
+        """Both consumers' tokens are up (True), or a stop signal came first (False)."""
+        if not wait_for_roles(self.session, self.prefix, self.progress.run_id, set(CONSUMERS),
+                              wait, stop=lambda: bool(stop)):
+            return False
         deadline = time.monotonic() + 5.0
-        while not CONSUMERS <= self.alive and time.monotonic() < deadline:
+        while not set(CONSUMERS) <= self.alive and time.monotonic() < deadline and not stop:
             time.sleep(0.02)  # the liveliness subscriber catches up with the query
-        if self.checkpoint_file and self.trainer.episode == 0 and self.progress.next_seq == 0:
-            # A checkpoint before the first block (nothing for the recorder to acknowledge),
-            # so a run killed before its first acknowledged one still resumes.
-            self.save_checkpoint()
-        put(self.session, self.keys["config"], self.config_msg)
+        return not stop
+
+    def run(self, stop: Signals, wait: float) -> bool:
+        """Train to the episode budget (or until stopped); True if every episode ran."""
+        if not self.wait_for_consumers(stop, wait):
+            return False  # stopped before anything was published: the checkpoint stands
+        put(self.session, self.config_key, self.config_msg)
         started = time.perf_counter()
         between_episodes = True
         while self.trainer.episode < self.trainer.config.episodes and not stop and not self.lost:
@@ -238,7 +291,7 @@ class TrainerService:
             blocks=self.progress.next_seq, interrupted=not finished,
             segment=self.progress.segment,
         )
-        self.pubs["end"].put(self.end_msg.SerializeToString())
+        self.pubs[END.key].put(self.end_msg.SerializeToString())
         self.ended_at = time.monotonic()
         self.publish_seconds = time.perf_counter() - started
         return finished
@@ -252,15 +305,15 @@ class TrainerService:
         by_time = time.monotonic() - self.last_checkpoint >= self.checkpoint_seconds
         return by_episode or by_time
 
-    def consumers_back(self) -> bool:
+    def consumers_back(self, stop: Signals) -> bool:
         """A consumer's token went: publish nothing for the grace period; True if it came
         back (a flapping link), else note the loss for a clean stop."""
-        gone = sorted(CONSUMERS - self.alive)
+        gone = sorted(set(CONSUMERS) - self.alive)
         print(f"trainer: {' and '.join(gone)} gone; pausing up to {self.consumer_grace:g} s",
               file=sys.stderr, flush=True)
         deadline = time.monotonic() + self.consumer_grace
-        while time.monotonic() < deadline:
-            if CONSUMERS <= self.alive:
+        while time.monotonic() < deadline and not stop:
+            if set(CONSUMERS) <= self.alive:
                 print("trainer: consumers back; continuing", file=sys.stderr, flush=True)
                 return True
             time.sleep(0.05)
@@ -284,30 +337,41 @@ class TrainerService:
             self.save_failed = True
             return
         self.save_failed = False
-        self.promote_checkpoint()
+        if not final:
+            self.promote_checkpoint()
 
     def promote_checkpoint(self) -> None:
         if self.pending_seq is not None and self.recorded >= self.pending_seq:
             checkpoint.promote(self.checkpoint_file)
             self.pending_seq = None
 
-    def wait_for_ack(self, timeout: float) -> pb.Ack | None:
-        """The recorder's acknowledgement; None after `timeout`, or soon after the
-        recorder's liveliness token has gone (it died: nobody will answer). A checkpoint
-        the recorder has covered by then is promoted; one beyond it is dropped."""
+    def wait_for_ack(self, timeout: float, stop: Signals, finished: bool) -> pb.Ack | None:
+        """The recorder's acknowledgement of the end; None after `timeout`, soon after the
+        recorder's token goes (it died) or its reports stop (frozen), or shortly after a
+        stop signal. Then the end's checkpoint: a finished run's becomes the checkpoint only
+        with the acknowledgement (the recording is complete); a stopped run's once the
+        recorder's progress covers it; otherwise it is dropped and the one before stands."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and "recorder" not in self.acks:
-            time.sleep(0.05)
-            if "recorder" not in self.alive and time.monotonic() > self.ended_at + 1.0:
+        while RECORDER not in self.acks:
+            now = time.monotonic()
+            if now >= deadline or (stop and stop.since() > ACK_AFTER_SIGNAL_S):
                 break
-        if self.checkpoint_file:
-            self.promote_checkpoint()
-            if self.pending_seq is not None:
+            if RECORDER not in self.alive and now > self.ended_at + 1.0:
+                break
+            heard = max(self.heard.get(RECORDER, 0.0), self.ended_at)
+            if now - heard > FROZEN_AFTER_S:
+                print(f"trainer: no word from the recorder for {FROZEN_AFTER_S:g} s after the "
+                      "end; not waiting for its acknowledgement", file=sys.stderr, flush=True)
+                break
+            time.sleep(0.05)
+        ack = self.acks.get(RECORDER)
+        if self.checkpoint_file and self.pending_seq is not None:
+            if ack is not None or (not finished and self.recorded >= self.pending_seq):
+                checkpoint.promote(self.checkpoint_file)
+            else:
                 checkpoint.discard_pending(self.checkpoint_file)
-        return self.acks.get("recorder")
-
-
-DEFAULT_GREEDY_EVERY = 10
+            self.pending_seq = None
+        return ack
 
 
 def greedy_every(flag: int | None, progress) -> int:
@@ -317,86 +381,132 @@ def greedy_every(flag: int | None, progress) -> int:
     return DEFAULT_GREEDY_EVERY if progress.greedy_every is None else progress.greedy_every
 
 
-def build_trainer(args):
-    """(Trainer, RunProgress) from the flags: a fresh run or a resumed one."""
-    from asmq.services.flags import load_dataset, run_config
-    from asmq.training import make_learner
-
-    folder = Path(args.checkpoint_dir)
-    if args.run is not None:
-        trust.check_run_id(args.run)
-    if args.resume:
-        if not args.run:
-            raise UsageError("--resume needs --run RUN_ID (the run to continue)")
-        path = checkpoint.checkpoint_path(folder, args.run)
-        try:
-            trainer, progress, note = checkpoint.load_intact(path, args.episodes)
-        except checkpoint.CheckpointError as exc:
-            raise UsageError(str(exc)) from None
-        except (ConfigError, ValueError, KeyError) as exc:
-            raise UsageError(f"checkpoint {path} cannot be used: {exc}") from None
+def resumed_trainer(options: TrainerOptions):
+    """(Trainer, RunProgress) continuing a run from its checkpoint, as a new segment."""
+    path = checkpoint.checkpoint_path(options.checkpoint_dir, options.run_id)
+    try:
+        trainer, progress, note = checkpoint.load_intact(path, options.episodes)
         if note:
             print(f"trainer: {note}", file=sys.stderr, flush=True)
         if trainer.episode >= trainer.config.episodes:
-            raise UsageError(f"run {args.run} is finished ({trainer.episode:,} of "
-                             f"{trainer.config.episodes:,} episodes); give --episodes N "
-                             "(more) to extend it")
+            raise UsageError(f"run {options.run_id} is finished ({trainer.episode:,} of "
+                             f"{trainer.config.episodes:,} episodes) and its recording was "
+                             "acknowledged complete; give --episodes N (more) to extend it")
         progress.segment = checkpoint.next_segment(path, progress)
-        return trainer, progress
-    config = run_config(args)
-    run_id = args.run or default_run_id(config)
-    if checkpoint.checkpoint_path(folder, run_id).exists():
-        raise UsageError(f"run {run_id} already has a checkpoint in {folder}; use --resume "
-                         "to continue it or another --run")
+    except checkpoint.CheckpointError as exc:
+        raise UsageError(str(exc)) from None
+    except (ConfigError, ValueError, KeyError) as exc:
+        raise UsageError(f"checkpoint {path} cannot be used: {exc}") from None
+    return trainer, progress
+
+
+def fresh_trainer(options: TrainerOptions, config, dataset):
+    """(Trainer, RunProgress) of a new run, its first checkpoint saved (see the module doc)."""
+    from asmq.training import make_learner
+
+    run_id = options.run_id or default_run_id(config)
+    path = checkpoint.checkpoint_path(options.checkpoint_dir, run_id)
+    if path.exists() or checkpoint.previous_path(path).exists():
+        raise UsageError(f"run {run_id} already has a checkpoint in {options.checkpoint_dir}; "
+                         "use --resume to continue it or another --run")
     try:
-        trainer = make_learner(config, load_dataset(args, config))
+        trainer = make_learner(config, dataset)
     except (ConfigError, ValueError) as exc:
         raise UsageError(str(exc)) from None
-    return trainer, checkpoint.RunProgress(run_id=run_id)
+    progress = checkpoint.RunProgress(run_id=run_id)
+    try:
+        checkpoint.save_first(path, trainer, progress)
+    except checkpoint.CheckpointError as exc:
+        raise FirstCheckpointFailed(f"{exc}; nothing was published or recorded: free space "
+                                    "and start the run again") from None
+    return trainer, progress
 
 
 def cmd_trainer(args) -> int:
-    from asmq.services.flags import check_counts, check_folder_writable
+    options = TrainerOptions.from_args(args)
+    check_folder_writable(options.checkpoint_dir, "--checkpoint-dir")
+    check_folder_writable(options.out, "--out")
+    for locator in options.endpoints.listen:  # before the run's first checkpoint
+        check_port_free(locator)
+    with capture_signals("asmq trainer") as stop:
+        lock = RunLock(options.checkpoint_dir, options.run_id, "trainer") \
+            if options.run_id else None
+        try:
+            if options.resume:
+                trainer, progress = resumed_trainer(options)
+            else:
+                config = run_config(args)
+                trainer, progress = fresh_trainer(options, config, load_dataset(args, config))
+            if lock is None:
+                lock = RunLock(options.checkpoint_dir, progress.run_id, "trainer")
+            return serve(options, trainer, progress, stop)
+        finally:
+            if lock is not None:
+                lock.release()
 
-    check_counts(args, "--greedy-every", "--checkpoint-every")
-    endpoints = endpoints_from(args)
-    folder = Path(args.checkpoint_dir)
-    check_folder_writable(folder, "--checkpoint-dir")
-    lock = RunLock(folder, args.run, "trainer") if args.run else None
-    try:
-        trainer, progress = build_trainer(args)
-        if lock is None:
-            lock = RunLock(folder, progress.run_id, "trainer")
-        return _serve(args, endpoints, trainer, progress)
-    finally:
-        if lock is not None:
-            lock.release()
+
+def access_of(options: TrainerOptions, run_id: str) -> tuple[security.RunAccess | None, str]:
+    """The run's fresh credentials when it is closed (the default), and the line that says
+    who the run admits."""
+    endpoints = options.endpoints
+    if options.insecure:
+        return None, (f"run {run_id} is OPEN (--insecure): any local process can read it and "
+                      "publish on its keys")
+    if endpoints.config_file is not None:
+        config = security.load_config(endpoints.config_file)
+        if security.config_authenticates(config):
+            return None, (f"run {run_id} admits whom {endpoints.config_file} admits (its "
+                          "user/password or TLS and access rules)")
+        return None, (f"run {run_id} is OPEN: {endpoints.config_file} asks for no "
+                      "user/password or TLS, so any process that reaches it can read and "
+                      "publish")
+    if effective_mode(endpoints) == "client":
+        return None, (f"run {run_id} is OPEN: it connects as a client with no credentials "
+                      "(give --zenoh-config with user/password for a router that checks)")
+    access = security.new_run_access(options.out, run_id)
+    return access, (f"run {run_id} is closed: it admits its evaluator, its recorder and "
+                    f"watchers that hold {access.client_config(WATCHER)}")
 
 
-def _serve(args, endpoints, trainer, progress) -> int:
-    stop = Stop()
+def serve(options: TrainerOptions, trainer, progress, stop: Signals) -> int:
+    access, admits = access_of(options, progress.run_id)
+    endpoints = options.endpoints
+    if access is not None:
+        settings = access.listener_settings(options.prefix, progress.run_id)
+        endpoints = Endpoints(endpoints.listen, endpoints.connect, endpoints.mode,
+                              endpoints.config_file, tuple(settings.items()))
     session, listening = open_session_listening(endpoints)
+    print(f"trainer: {admits}", file=sys.stderr, flush=True)
     freeze_startup_objects()
     run_file, state, service = None, "failed", None
     try:
-        run_file = runfile.start_run(args.out, progress.run_id, args.prefix, listening,
-                                     endpoints.connect, effective_mode(endpoints),
-                                     trainer.config.model_dump_json(), progress.segment,
-                                     trainer.config.episodes)
+        if access is not None:
+            access.write_client_configs(list(listening))
+        run_file = runfile.start_run(
+            options.out, progress.run_id, options.prefix, listening, endpoints.connect,
+            effective_mode(endpoints), trainer.config.model_dump_json(), progress.segment,
+            trainer.config.episodes,
+            client_config=access.client_config(WATCHER) if access is not None else None)
         print(f"trainer: listening on {', '.join(listening) or '(nothing: client mode)'}; "
               f"run file {run_file}", file=sys.stderr, flush=True)
-        folder = Path(args.checkpoint_dir)
-        progress.greedy_every = greedy_every(args.greedy_every, progress)
-        service = TrainerService(session, args.prefix, trainer, progress, progress.greedy_every,
-                                 checkpoint.checkpoint_path(folder, progress.run_id),
-                                 args.checkpoint_every, args.checkpoint_seconds,
-                                 args.consumer_grace)
+        progress.greedy_every = greedy_every(options.greedy_every, progress)
+        service = TrainerService(session, options.prefix, trainer, progress,
+                                 progress.greedy_every,
+                                 checkpoint.checkpoint_path(options.checkpoint_dir,
+                                                            progress.run_id),
+                                 options.checkpoint_every, options.checkpoint_seconds,
+                                 options.consumer_grace)
         print(f"trainer: run {progress.run_id} segment {progress.segment}, episodes "
               f"{trainer.episode}..{trainer.config.episodes - 1}, waiting for evaluator and "
               "recorder", file=sys.stderr, flush=True)
         started = time.perf_counter()
-        finished = service.run(stop, args.wait)
-        ack = service.wait_for_ack(args.ack_timeout)
+        finished = service.run(stop, options.wait)
+        if service.end_msg is None:  # stopped while waiting for the consumers
+            print(f"trainer: stopped by {stop.name} before run {progress.run_id} published "
+                  "anything; its checkpoint stands", file=sys.stderr, flush=True)
+            state = "stopped"
+            return stop.exit_code
+        ack = service.wait_for_ack(options.ack_timeout, stop, finished)
         elapsed = time.perf_counter() - started
         verb = "finished" if finished else "stopped"
         print(f"trainer: {verb} run {progress.run_id} at episode {trainer.episode} "
@@ -405,14 +515,17 @@ def _serve(args, endpoints, trainer, progress) -> int:
               "steps/s overall); "
               + (f"recorder has {ack.steps:,} steps in {ack.path}" if ack else
                  "no acknowledgement from a recorder"), file=sys.stderr, flush=True)
+        if stop:
+            state = "stopped"
+            return stop.exit_code
         if service.lost:
             print(f"trainer: stopped because the {service.lost} left the run; resume it "
                   f"with --resume --run {progress.run_id}", file=sys.stderr, flush=True)
-            return 1
+            return EXIT_FAULT
         if not ack:
-            return 1
+            return EXIT_FAULT
         state = "finished" if finished else "stopped"
-        return 0 if finished else 130
+        return EXIT_OK
     finally:
         try:
             if run_file is not None:
@@ -425,29 +538,16 @@ def _serve(args, endpoints, trainer, progress) -> int:
 
 
 def add_arguments(p) -> None:
-    from asmq.services.flags import add_config_flags
-
     add_config_flags(p)
     add_network_flags(p)
+    add_trainer_flags(p)
     p.add_argument("--dataset", metavar="FILE", help="a dataset file from `asmq dataset`")
     p.add_argument("--out", default="recordings", metavar="DIR",
-                   help="folder for the run file {run_id}.json, how others find this run "
-                   "(default: recordings)")
-    p.add_argument("--greedy-every", type=int, metavar="N",
-                   help="a frozen greedy episode after every N learning episodes (0: none; "
-                   f"default {DEFAULT_GREEDY_EVERY}, and a resume keeps the run's)")
+                   help="folder for the run file {run_id}.json, how others find this run, "
+                   "and its credentials {run_id}.access/ (default: recordings)")
     p.add_argument("--checkpoint-dir", default="recordings/checkpoints", metavar="DIR",
                    help="folder for the learner's checkpoints (default: recordings/checkpoints)")
-    p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
-                   help="also save the learner every N episodes (default: by time only)")
-    p.add_argument("--checkpoint-seconds", type=float, default=60.0, metavar="S",
-                   help="save the learner at the first episode end after S seconds (default 60)")
-    p.add_argument("--resume", action="store_true", help="continue --run from its checkpoint")
-    p.add_argument("--wait", type=float, default=60.0, metavar="S",
-                   help="how long to wait for an evaluator and a recorder (default 60 s)")
     p.add_argument("--ack-timeout", type=float, default=120.0, metavar="S",
-                   help="how long to wait for the recorder after the end (default 120 s)")
-    p.add_argument("--consumer-grace", type=float, default=10.0, metavar="S",
-                   help="pause this long when the evaluator or recorder goes, then stop "
-                   "cleanly (default 10 s)")
+                   help="how long to wait for the recorder after the end, while it reports "
+                   "progress (default 120 s)")
     p.set_defaults(func=cmd_trainer)

@@ -72,6 +72,9 @@ class Recording:
     ends: list[pb.RunEnd]
     eval_ends: list[pb.EvalEnd]
     unknown_topics: dict[str, int]
+    # segment files that hold nothing readable (empty, or cut before their run config: a
+    # recorder killed as it began), left out when other segments of the run exist
+    skipped: list[tuple[Path, str]] = field(default_factory=list)
 
     @property
     def paths(self) -> list[Path]:
@@ -259,9 +262,22 @@ def _read_file(path: Path, index: int, rec: Recording) -> SegmentFile:
         )
     if state.config is None:
         if state.truncated:
-            raise RecordingError(f"{path}: truncated before its run config (writer was killed)")
+            raise NothingReadable(f"{path}: cut short before its run config (its recorder "
+                                  "was killed, or its disk was full)")
         raise RecordingError(f"{path}: no run config in this file, not an asmq recording")
     return state
+
+
+class NothingReadable(RecordingError):
+    """A segment file with nothing of the run in it: empty, or cut before its config."""
+
+
+def _check_segment(path: Path) -> None:
+    """`_check_file`, an empty file being a file with nothing readable."""
+    if path.is_file() and path.stat().st_size == 0:
+        raise NothingReadable(f"{path}: empty file (its recorder was killed as it began, or "
+                              "its disk was full)")
+    _check_file(path)
 
 
 def read_recording(paths: str | Path | Iterable[str | Path]) -> Recording:
@@ -271,13 +287,19 @@ def read_recording(paths: str | Path | Iterable[str | Path]) -> Recording:
     paths = [Path(p) for p in paths]
     if not paths:
         raise RecordingError("no recording given")
+    empty: list[tuple[Path, str]] = []
     for p in paths:
-        _check_file(p)
+        try:
+            _check_segment(p)
+        except NothingReadable as exc:
+            empty.append((p, str(exc)))
+    if len(empty) == len(paths):
+        raise RecordingError(empty[0][1])
     # Segment order first (from each file's config), then read for real.
     order = []
     for p in paths:
-        seg = _peek_segment(p)
-        order.append((seg, str(p), p))
+        if all(p != e for e, _ in empty):
+            order.append((_peek_segment(p), str(p), p))
     order.sort()
     rec = Recording(
         files=[],
@@ -288,9 +310,15 @@ def read_recording(paths: str | Path | Iterable[str | Path]) -> Recording:
         ends=[],
         eval_ends=[],
         unknown_topics={},
+        skipped=empty,
     )
-    for index, (_, _, p) in enumerate(order):
-        rec.files.append(_read_file(p, index, rec))
+    for _, _, p in order:
+        try:
+            rec.files.append(_read_file(p, len(rec.files), rec))
+        except NothingReadable as exc:
+            rec.skipped.append((p, str(exc)))
+    if not rec.files:
+        raise RecordingError(rec.skipped[0][1])
     runs = {f.config.run_id for f in rec.files}
     if len(runs) > 1:
         raise RecordingError(f"these files belong to different runs: {', '.join(sorted(runs))}")

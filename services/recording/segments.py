@@ -24,8 +24,9 @@ def segment_paths(path: str | Path) -> list[Path]:
     """Every segment file of the run that `path` belongs to, in segment order.
 
     `recordings/RUN.mcap` (or `recordings/RUN.part2.mcap`) gives `RUN.mcap` (when it
-    exists), then `RUN.part1.mcap`, `RUN.part2.mcap`, ... as found. `path` itself is always
-    in the list, so a missing file still reaches the reader and its error."""
+    exists), then `RUN.part1.mcap`, `RUN.part2.mcap`, ... as found. `path` itself is in the
+    list when it exists or nothing else does, so a missing file still reaches the reader and
+    its error (a run whose first segment never got a file is read from its others)."""
     path = Path(path)
     match = SEGMENT_NAME.match(path.name)
     if not match:
@@ -41,7 +42,8 @@ def segment_paths(path: str | Path) -> list[Path]:
             if m and m.group("run") == run and m.group("n") is not None:
                 found[int(m.group("n"))] = candidate
     own = int(match.group("n") or 0)
-    found.setdefault(own, path)
+    if path.exists() or not found:
+        found.setdefault(own, path)
     return [found[n] for n in sorted(found)]
 
 

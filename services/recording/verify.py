@@ -19,13 +19,14 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 
 from asmq.services.errors import UsageError
+from asmq.services.lock import holder
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.reader import BlockInfo, Recording, read_recording
 from asmq.services.recording.segments import (
     effective_blocks,
     recording_groups,
-    segment_file_name,
 )
+from asmq.services.trust import is_run_id
 from asmq.services.wording import MAX_LISTED, plural, ranges
 
 
@@ -58,6 +59,7 @@ class Report:
     superseded: int = 0  # blocks replayed by a later segment
     interrupted: bool = False
     problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # said, but not problems
 
     @property
     def ok(self) -> bool:
@@ -79,9 +81,6 @@ def check(rec: Recording) -> Report:
     problems = report.problems
 
     # -- files and segments -------------------------------------------------------------
-    from asmq.services.lock import holder
-    from asmq.services.trust import is_run_id
-
     for i, f in enumerate(files):
         writer = None
         if f.truncated and is_run_id(rec.run_id):
@@ -92,15 +91,16 @@ def check(rec: Recording) -> Report:
         elif writer is not None and i == len(files) - 1:
             problems.append(f"file still being written: {f.path} (recorder pid {writer})")
         elif f.truncated and i == len(files) - 1:
-            problems.append(f"file truncated: {f.path} (writer was killed)")
+            problems.append(f"file cut short: {f.path} ends before its summary (its recorder "
+                            "was killed, or its disk was full)")
         # An earlier segment cut short by a killed recorder is fine when the later
         # segments hold what it lost: the block checks below say whether they do.
+    # Segment numbers need not be consecutive: a trainer start that never got a recorder
+    # (killed as it listened, a recorder that never joined) burns its number and leaves no
+    # file; what counts is that the blocks are all there, which the checks below say.
     numbers = [c.segment for c in configs]
-    wanted = set(range(max(numbers) + 1))
-    absent = sorted(wanted - set(numbers))
-    if absent:
-        names = ", ".join(segment_file_name(rec.run_id, n) for n in absent[:MAX_LISTED])
-        problems.append(f"missing segment files: {names}")
+    for path, why in rec.skipped:
+        report.notes.append(f"{path.name} skipped: {why.split(': ', 1)[-1]}")
     starts = [c.start_seq for c in configs]
     if starts[0] != 0 and numbers[0] == 0:
         problems.append(f"segment 0 starts at seq {starts[0]}, not 0")
@@ -292,6 +292,8 @@ def cmd_verify(args) -> int:
             if report.interrupted:
                 note = " (interrupted: resume the trainer to continue)"
             print(f"ok: {report.summary()}{note}")
+            for line in report.notes:
+                print(f"note: {line}")
         else:
             for line in report.problems:
                 print(line)

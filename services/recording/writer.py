@@ -29,6 +29,7 @@ from asmq.services.recording.errors import (
     MESSAGE_ENCODING,
     METADATA_NAME,
     RecordingError,
+    RecordingWriteError,
 )
 
 FLUSH_INTERVAL_S = 0.5
@@ -85,6 +86,9 @@ class RecordingWriter:
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
         self._last_time = 0
+        self._unflushed = [0, 0]  # step blocks and their steps since the last flush
+        self.flushed_blocks = 0  # ... and what is on disk (handed to the OS)
+        self.flushed_steps = 0
         self._dirty = False
         self._closed = False
         self._interval = flush_interval
@@ -152,10 +156,11 @@ class RecordingWriter:
         self._dirty = True
 
     def write(self, topic: str, payload: bytes, receive_ns: int | None = None,
-              publish_time_ns: int | None = None) -> None:
+              publish_time_ns: int | None = None, steps: int = 0) -> None:
         """Append one message to `topic` (e.g. "/steps"), the payload as it came:
         `receive_ns` when it arrived, `publish_time_ns` when its sender sent it (the
-        sample's timestamp); the log time comes from the message (`times.log_time`)."""
+        sample's timestamp); the log time comes from the message (`times.log_time`). A step
+        block names its `steps`, so `flushed_steps` counts what is on disk."""
         payload = bytes(payload)
         extra = ()
         if self.per_step and topic == "/steps":
@@ -177,14 +182,22 @@ class RecordingWriter:
                     self._write_locked(step_topic, message, t, sent)
             except OSError as exc:
                 raise self._failed(exc) from None
+            if steps:
+                self._unflushed[0] += 1
+                self._unflushed[1] += steps
             # Under steady traffic the writer flushes here; the thread covers quiet times.
             if time.monotonic() - self._last_flush >= self._interval:
                 self._flush_locked()
 
     def _failed(self, exc: OSError) -> RecordingError:
         """The disk said no (ENOSPC, EIO): remember it; the file ends at the last chunk."""
-        self.error = RecordingError(f"cannot write {self.path}: {exc.strerror or exc}")
+        self.error = RecordingWriteError(f"cannot write {self.path}: {exc.strerror or exc}")
         return self.error
+
+    def _flushed(self) -> None:
+        self.flushed_blocks += self._unflushed[0]
+        self.flushed_steps += self._unflushed[1]
+        self._unflushed = [0, 0]
 
     def _flush_locked(self) -> None:
         if not self._closed and self._dirty and self.error is None:
@@ -193,6 +206,7 @@ class RecordingWriter:
             except OSError as exc:
                 raise self._failed(exc) from None
             self._dirty = False
+            self._flushed()
         self._last_flush = time.monotonic()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
@@ -227,6 +241,7 @@ class RecordingWriter:
         try:
             if self.error is None:
                 self._writer.finish()
+                self._flushed()
             self._file.close()
         except OSError as exc:
             try:

@@ -52,11 +52,9 @@ every run under the prefix until Ctrl-C.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import queue
-import signal
 import sys
 import threading
 import time
@@ -67,8 +65,18 @@ from google.protobuf.json_format import MessageToDict
 from google.protobuf.message import DecodeError
 
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.services import runfile
+from asmq.schemas.topics import (
+    END,
+    EPISODES,
+    EVAL_EPISODES,
+    TOPICS,
+    TRAINER,
+    WATCHER,
+    alive_key,
+)
+from asmq.services import joining, runfile
 from asmq.services.errors import UsageError
+from asmq.services.signals import Signals, capture_signals
 from asmq.services.tools.watch_output import EpisodeLines, end_line, unscored_line
 from asmq.services.transport import (
     Endpoints,
@@ -80,15 +88,11 @@ from asmq.services.transport import (
     open_session,
 )
 
-MESSAGES = {
-    "episodes": pb.LearnerEpisode,
-    "eval/episodes": pb.EpisodeScore,
-    "end": pb.RunEnd,
-    "eval/end": pb.EvalEnd,
-}
-# Below the run: every key whose last chunk starts with "e" (episodes, eval/episodes, end,
-# eval/end), and not the step blocks.
+# What watch prints from: the topics whose history late joiners get (episodes,
+# eval/episodes, end, eval/end), which are the keys whose last chunk starts with "e".
+MESSAGES = {t.key: t.message for t in TOPICS if t.history}
 KEY_TAIL = "**/e$*"
+assert all(key.rsplit("/", 1)[-1].startswith("e") for key in MESSAGES), MESSAGES
 TRAINER_GONE_GRACE_S = 2.0  # the end message may still be on its way when the token goes
 
 
@@ -143,7 +147,7 @@ class Watcher:
         # their own thread, so with four an end could overtake the episode sent before it.
         return [
             history_subscriber(session, f"{self.base}{run}/{KEY_TAIL}", self.on_sample),
-            session.liveliness().declare_subscriber(f"{self.base}{run}/alive/trainer",
+            session.liveliness().declare_subscriber(f"{self.base}{run}/{alive_key(TRAINER)}",
                                                     self.on_alive),
         ]
 
@@ -171,7 +175,7 @@ class Watcher:
                 self.emit(json_line(run, topic, key, msg))
         state = self.runs.setdefault(run, RunState())
         if state.closed:
-            if msg is None or topic not in ("episodes", "eval/episodes"):
+            if msg is None or topic not in (EPISODES.key, EVAL_EPISODES.key):
                 return  # the tail of a run already closed (eval/end, its token going)
             state = self.runs[run] = RunState()  # a resumed run: its next segment
         state.last_news = time.monotonic()
@@ -180,17 +184,17 @@ class Watcher:
                 state.gone_at = time.monotonic()
             return
         ident = (getattr(msg, "episode", 0), getattr(msg, "greedy", False))
-        if topic == "episodes":
+        if topic == EPISODES.key:
             if ident in state.scored:
                 state.scored.discard(ident)  # its score came first and was printed
             else:
                 state.pending[ident] = msg
-        elif topic == "eval/episodes":
+        elif topic == EVAL_EPISODES.key:
             if state.pending.pop(ident, None) is None:
                 state.scored.add(ident)
             if not self.as_json:
                 self.lines.episode(run, msg)
-        elif topic == "end":
+        elif topic == END.key:
             state.end = msg
         else:
             state.eval_end = True
@@ -228,10 +232,12 @@ class Watcher:
                 if self.run_id is not None:
                     self.result = 1
 
-    def loop(self, stop: threading.Event) -> int:
+    def loop(self, stop: threading.Event) -> int | None:
+        """The watched run's result (0 ended, 1 the trainer left without an end); None when
+        stopped first."""
         while self.result is None:
             if stop.is_set():
-                return 0 if self.run_id is None else 130
+                return None
             try:
                 item = self.inbox.get(timeout=0.2)
             except queue.Empty:
@@ -247,17 +253,17 @@ CONNECT_RETRY_S = 0.5
 
 def find_run(args, stop: threading.Event) -> tuple[Endpoints, str]:
     """Where to connect and the key prefix: with `--run` and no `--connect`, from the run's
-    file in `--out` (waiting for it up to `--timeout`); otherwise from the flags."""
-    endpoints = endpoints_from(args)
-    if not args.run or args.connect or args.all:
+    file in `--out` (waiting for it up to `--timeout`; a closed run's watcher credentials
+    with it); otherwise from the flags."""
+    base = endpoints_from(args)
+    endpoints, info = joining.find_run(base, args.out, None if args.all else args.run,
+                                       WATCHER, args.timeout, stop=stop.is_set)
+    if info is None:
         return endpoints, args.prefix
-    try:
-        info = runfile.wait_for_run(args.out, args.run, args.timeout, stop=stop.is_set)
-    except runfile.RunFileError as exc:
-        raise TransportError(str(exc)) from None
-    print(f"asmq watch: run {args.run} listens on {', '.join(info.connect)} (run file in "
-          f"{args.out})", file=sys.stderr, flush=True)
-    return dataclasses.replace(endpoints, connect=tuple(info.connect)), info.prefix
+    how = "closed: joining as its watcher" if info.client_config else "open"
+    print(f"asmq watch: run {args.run} listens on {', '.join(info.connect)} ({how}; run file "
+          f"in {args.out})", file=sys.stderr, flush=True)
+    return endpoints, info.prefix
 
 
 def connect(endpoints: Endpoints, timeout: float, stop: threading.Event):
@@ -307,9 +313,12 @@ def cmd_watch(args) -> int:
     if args.summary_every <= 0:
         raise UsageError("--summary-every must be > 0")
     live = _live_args(args)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    with capture_signals("asmq watch") as caught:
+        return _watch(args, live, caught)
+
+
+def _watch(args, live: bool, caught: Signals) -> int:
+    stop = caught.event
     if live:
         import asmq.services.tools.replay.live  # noqa: F401  (imports first: subscribe in time)
     endpoints, prefix = find_run(args, stop)
@@ -322,8 +331,10 @@ def cmd_watch(args) -> int:
             from asmq.services.tools.replay.live import run_live
 
             return run_live(session, args, args.run, stop)
-        run_id = None if args.all else (args.run or discover_run(session, args.prefix,
-                                                                 args.timeout))
+        run_id = None if args.all else (args.run or discover_run(
+            session, args.prefix, args.timeout, stop=stop.is_set))
+        if run_id is None and not args.all:
+            return caught.exit_code
         watcher = Watcher(args.prefix, run_id, args.json, args.linger, sys.stdout,
                           args.max_rate, args.summary_every)
         subs = watcher.subscribe(session)
@@ -331,7 +342,8 @@ def cmd_watch(args) -> int:
         print(f"asmq watch: watching {what}" + (" (Ctrl-C to stop)" if run_id is None else ""),
               file=sys.stderr, flush=True)
         try:
-            return watcher.loop(stop)
+            result = watcher.loop(stop)
+            return caught.exit_code if result is None else result
         except BrokenPipeError:  # `asmq watch | head`: the reader has gone
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             return 0

@@ -51,8 +51,14 @@ def _run_files(rec_dir: Path, name: str) -> list[Path]:
 
 
 def _leftovers(rec_dir: Path, name: str) -> list[Path]:
-    """Per-run files that stay on the worker and go once the run is delivered (locks)."""
-    return [p for p in (rec_dir / f"{name}.recorder.lock",) if p.is_file()]
+    """Per-run files that stay on the worker and go once the run is delivered: the locks
+    and the credentials of the run's last trainer start (useless once it has ended)."""
+    from asmq.services.security import access_folder
+
+    locks = [rec_dir / f"{name}.{role}.lock" for role in ("recorder", "run")]
+    access = access_folder(rec_dir, name)
+    secrets = sorted(access.iterdir()) + [access] if access.is_dir() else []
+    return [p for p in locks if p.is_file()] + secrets
 
 
 def run_task(spec: RunSpec, greedy_every: int, run_args: tuple[str, ...], study_key: str,
@@ -70,7 +76,7 @@ def run_task(spec: RunSpec, greedy_every: int, run_args: tuple[str, ...], study_
         result["files"] = {p.name: p.read_bytes() for p in _run_files(rec_dir, spec.name)}
         if code == 0:  # delivered; a failed run's files stay for the next attempt to resume
             for path in [*_run_files(rec_dir, spec.name), *_leftovers(rec_dir, spec.name)]:
-                path.unlink()
+                path.rmdir() if path.is_dir() else path.unlink()
     return result
 
 

@@ -1,0 +1,136 @@
+"""One way to stop, for every `asmq` process: `capture_signals()`.
+
+SIGINT (Ctrl-C) and SIGTERM (a scheduler's time limit, `docker stop`, `kill`) ask for a clean
+stop: the first at the next safe point (the trainer finishes its episode, sends its end
+message and saves a checkpoint; the recorder finishes its file), a second one now. The
+process then exits with 128 + the first signal's number (130 for Ctrl-C, 143 for SIGTERM),
+whatever it was doing. The old handlers come back when the block ends.
+
+A clean stop can hang where Python cannot see the signal: a put that Zenoh blocks because a
+consumer is frozen never returns to the interpreter, so no handler runs. So the signal is
+also written to a pipe (`signal.set_wakeup_fd`, which the C-level handler does at once) that
+a watchdog thread reads: if the process is still in the block `deadline` seconds after the
+first signal, the watchdog says so in one line and ends the process with the same status.
+That costs time, never data: checkpoints and the run file are written atomically, and a
+checkpoint is only used once the recorder has everything it covers.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+from asmq.services.errors import exit_for_signal
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+# How long a clean stop may take before the watchdog ends the process (the issue's bound for
+# every process is 5 s; `asmq run` waits for its children a little longer than they take).
+STOP_DEADLINE_S = 4.0
+
+
+class Signals:
+    """What arrived so far: how many stop signals, and the first one."""
+
+    def __init__(self):
+        self.count = 0
+        self.first: int | None = None
+        self.at: float | None = None  # time.monotonic() of the first
+        self.event = threading.Event()
+
+    def _add(self, signum: int) -> None:
+        self.count += 1
+        if self.first is None:
+            self.first, self.at = signum, time.monotonic()
+        self.event.set()
+
+    def __bool__(self) -> bool:
+        return self.count > 0
+
+    @property
+    def now(self) -> bool:
+        """A second signal: stop at once, not at the next safe point."""
+        return self.count > 1
+
+    @property
+    def name(self) -> str | None:
+        return None if self.first is None else signal.Signals(self.first).name
+
+    @property
+    def exit_code(self) -> int | None:
+        """128 + the first signal's number, or None when none came."""
+        return None if self.first is None else exit_for_signal(self.first)
+
+    def since(self) -> float:
+        """Seconds since the first signal (0 when none came)."""
+        return 0.0 if self.at is None else time.monotonic() - self.at
+
+    def wait(self, timeout: float) -> bool:
+        """Sleep up to `timeout`, waking at once on a signal; True if one has come."""
+        return self.event.wait(timeout)
+
+
+class _Watchdog:
+    """Reads the wakeup pipe; ends the process `deadline` s after the first signal."""
+
+    def __init__(self, who: str, deadline: float, on_deadline: Callable[[], None] | None):
+        self.who, self.deadline, self.on_deadline = who, deadline, on_deadline
+        self.read_fd, self.write_fd = os.pipe()
+        os.set_blocking(self.write_fd, False)
+        self.done = threading.Event()
+        self.previous_fd = signal.set_wakeup_fd(self.write_fd, warn_on_full_buffer=False)
+        self.thread = threading.Thread(target=self._watch, name="stop-watchdog", daemon=True)
+        self.thread.start()
+
+    def _watch(self) -> None:
+        signum = None
+        while signum not in STOP_SIGNALS:  # the pipe also hears other handled signals
+            try:
+                data = os.read(self.read_fd, 1)
+            except OSError:
+                return
+            if not data or self.done.is_set():
+                return
+            signum = data[0]
+        if self.done.wait(self.deadline):
+            return
+        print(f"{self.who}: still stopping {self.deadline:g} s after "
+              f"{signal.Signals(signum).name}; exiting now "
+              "(what was saved stays; a resume continues from the last checkpoint)",
+              file=sys.stderr, flush=True)
+        if self.on_deadline is not None:
+            try:
+                self.on_deadline()
+            except Exception:
+                pass
+        os._exit(exit_for_signal(signum))
+
+    def close(self) -> None:
+        self.done.set()
+        signal.set_wakeup_fd(self.previous_fd)
+        os.close(self.write_fd)  # the reader wakes with b"" and ends
+        self.thread.join(1.0)
+        os.close(self.read_fd)
+
+
+@contextlib.contextmanager
+def capture_signals(who: str, deadline: float | None = STOP_DEADLINE_S,
+                    on_deadline: Callable[[], None] | None = None) -> Iterator[Signals]:
+    """Count SIGINT/SIGTERM inside the block (see the module doc); restore the old handlers
+    after it. `who` names the process in the watchdog's line; `deadline` None: no watchdog
+    (a process that cannot block, or one run inside a test's own process)."""
+    caught = Signals()
+    previous = {sig: signal.signal(sig, lambda signum, _frame: caught._add(signum))
+                for sig in STOP_SIGNALS}
+    watchdog = _Watchdog(who, deadline, on_deadline) if deadline is not None else None
+    try:
+        yield caught
+    finally:
+        if watchdog is not None:
+            watchdog.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
