@@ -1,4 +1,4 @@
-"""The per-step record: one row per action, the fields of ARCHITECTURE.md's data flow.
+"""The per-step record: one row per action, the fields of docs/architecture.md's data flow.
 
 `STEP_FIELDS` is the one table of the record's fields. `STEP_DTYPE` (what both learner
 implementations fill, the evaluator scores and the recorder stores) and the codec's

@@ -18,7 +18,7 @@ by case, where each formula holds and where it does not, under a few natural
 readings of the paper (the full 6-action alphabet, and the 1-D world with
 actions f, b, p, e that the proof's intermediate sum "1 + 1 + 4 + ..." implies).
 
-Actions follow SPEC.md: f=0, b=1, l=2, r=3, p=4, e=5; the task marker 6 is not
+Actions follow docs/spec.md: f=0, b=1, l=2, r=3, p=4, e=5; the task marker 6 is not
 an action. The key functions honour the marker as SPEC section 4 says, but the
 counts here are over single-task histories (no markers).
 """

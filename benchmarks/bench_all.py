@@ -1,4 +1,4 @@
-"""Every speed figure of issue 13 from one run on one machine, as steps/s and as ratios.
+"""Every speed figure of the core from one run on one machine, as steps/s and as ratios.
 
     python benchmarks/bench_all.py                 # paper preset, 300 episodes
     python benchmarks/bench_all.py --episodes 100 --repeat 1
@@ -22,7 +22,7 @@ Measured, on the paper preset and the same seed:
   zstd-compressed on their own, per 1 MiB of messages, as the recorder's chunks are).
 
 The machine is shared: `--repeat` runs the in-process loops and `asmq train` that many
-times, interleaved, and keeps each one's best. Targets (issue 13): `asmq train` >= 40x
+times, interleaved, and keeps each one's best. Targets: `asmq train` >= 40x
 plain Python and within 1.3x of the compiled loop; a recorded and scored run <= 1.5x the
 time of `asmq train`; <= 16 B/step for asm-bootstrap; replay >= `asmq train`.
 """

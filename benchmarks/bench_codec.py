@@ -1,4 +1,4 @@
-"""What one step block costs each process that handles it, per step (issue 13).
+"""What one step block costs each process that handles it, per step (the stages of a recorded run).
 
     python benchmarks/bench_codec.py
     python benchmarks/bench_codec.py --algo asm-bootstrap --repeat 500

@@ -7,7 +7,7 @@ Prints, per learner: steps/s of the compiled loop (median over episodes, after a
 episode that includes compilation), steps/s of the plain-Python implementation on the same
 first episodes of the same run, their ratio, and the history tree's bytes per node with
 what that means for a 10,000-episode paper run. The compiled loop is single-threaded: one
-core. Targets (issue 2): compiled >= 40x plain, >= 3 M steps/s for asm, <= 64 B per node.
+core. Targets: compiled >= 40x plain, >= 3 M steps/s for asm, <= 64 B per node.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ whole `asmq replay` command (start-up and imports included) on the largest size.
 Then, for the smallest size, Rerun alone: the replay's own send_columns calls captured
 ahead and sent again to a fresh .rrd (no reading, decoding or building of columns), the
 fastest any replay of these rows could be through Rerun's SDK on this machine.
-Target (issue 11): replay with every per-step row at least as fast as `asmq train`.
+Target: replay with every per-step row at least as fast as `asmq train`.
 """
 
 from __future__ import annotations

@@ -5,11 +5,11 @@
 Runs, in one command: the learner alone in this process (no recording), then `asmq run`
 (three processes on loopback) on the same config, and prints both rates, their ratio and
 the bytes per recorded step on disk. The recorded rate is steady state: recorded steps
-divided by the time between the first and the last step block's log time (since issue 12
-the trainer's time of making the block, the run's clock: with BLOCK flow control the
+divided by the time between the first and the last step block's log time (a block's log
+time is the trainer's time of making it, the run's clock: with BLOCK flow control the
 trainer runs at most the consumers' queues, 256 blocks, ahead of the recorder, so on long
 runs this is the recorded rate), so process start-up is left out; the wall
-time of the whole command is printed beside it. Targets (issue 3): recording costs at most
+time of the whole command is printed beside it. Targets: recording costs at most
 2x, at least 1 M recorded steps/s, at most 16 bytes per recorded step.
 """
 

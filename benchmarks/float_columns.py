@@ -1,4 +1,4 @@
-"""Issue 13: what re-coding asm-bootstrap's T1 and T2 columns could save on disk, losslessly.
+"""What re-coding asm-bootstrap's T1 and T2 columns could save on disk, losslessly.
 
     python benchmarks/float_columns.py                  # records 300 paper episodes first
     python benchmarks/float_columns.py --recording recordings/RUN.mcap

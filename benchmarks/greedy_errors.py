@@ -1,4 +1,4 @@
-"""Issue 10: where asm-bootstrap's greedy episode loses its steps against T*.
+"""Where asm-bootstrap's greedy episode loses its steps against T*.
 
     python benchmarks/greedy_errors.py                    # the held-out pairs, 600 episodes
     python benchmarks/greedy_errors.py --pairs 0:0 --episodes 1500

@@ -1,4 +1,4 @@
-"""The learning figure of issue 2: when does each learner first finish all tasks, and how
+"""The learning figure: when does each learner first finish all tasks, and how
 well does it score at the end? Prints one row per learner over several seeds.
 
     python benchmarks/learning_curve.py --episodes 1000 --seeds 0 1 2 3 4

@@ -1,4 +1,4 @@
-"""Issue 10's table: how each reading of Algorithm 4 and each extension learns, judged by
+"""The table of readings: how each reading of Algorithm 4 and each extension learns, judged by
 SPEC §3 (steps / T*, tasks, average score), over (seed, dataset_seed) pairs that no test or
 doc uses, on the paper preset.
 
@@ -30,7 +30,7 @@ VARIANTS = {
     "asm-bootstrap": {"learner.algo": "asm-bootstrap"},
     "boot step_one=t1": {"learner.algo": "asm-bootstrap", "learner.step_one": "t1"},
     "boot untried=zero": {"learner.algo": "asm-bootstrap", "learner.untried": "zero"},
-    "boot as issue 10": {"learner.algo": "asm-bootstrap", "learner.untried": "zero",
+    "boot, untried zero": {"learner.algo": "asm-bootstrap", "learner.untried": "zero",
                          "learner.step_one": "t1", "learner.step_two": "all",
                          "learner.exploration": "per-step"},
     "asm": {"learner.algo": "asm"},

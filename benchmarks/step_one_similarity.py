@@ -1,4 +1,4 @@
-"""Issue 10's negative result: step one's T1 over finer similar sets does not help.
+"""A negative result: step one's T1 over finer similar sets does not help.
 
     python benchmarks/step_one_similarity.py energy-pos 0:0
     python benchmarks/step_one_similarity.py energy-task 4:4 --episodes 600

@@ -41,7 +41,13 @@ class TransportError(AsmqError, RuntimeError):
 
 
 class RunFileError(AsmqError):
-    """A run file that is missing, unreadable or not a run file; or no live run in time."""
+    """A run file that is missing or unreadable; or no live run in time (a fault: 1)."""
+
+
+class BadRunFile(RunFileError):
+    """A file in the run file's place that is not one (bad input: 2)."""
+
+    exit_code = EXIT_USAGE
 
 
 class RecordingError(AsmqError, ValueError):

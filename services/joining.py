@@ -14,7 +14,7 @@ from pathlib import Path
 
 from asmq.schemas.topics import WATCHER
 from asmq.services import runfile
-from asmq.services.errors import RunFileError, TransportError
+from asmq.services.errors import TransportError
 from asmq.services.transport import Endpoints
 
 
@@ -52,8 +52,5 @@ def find_run(base: Endpoints, out: str | Path, run_id: str | None, role: str,
     live up to `timeout`, or until `stop()`)."""
     if not run_id or base.connect or base.config_file:
         return base, None
-    try:
-        info = runfile.wait_for_run(out, run_id, timeout, stop=stop)
-    except RunFileError as exc:
-        raise TransportError(str(exc)) from None
+    info = runfile.wait_for_run(out, run_id, timeout, stop=stop)
     return endpoints_for(info, role, base), info

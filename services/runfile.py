@@ -44,7 +44,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from asmq.services.errors import RunFileError
+from asmq.services.errors import BadRunFile, RunFileError
 from asmq.services.files import open_fd, replace_atomically, write_new
 
 FORMAT = "asmq.run/1"
@@ -107,29 +107,29 @@ class RunInfo:
     @classmethod
     def from_dict(cls, data: object) -> RunInfo:
         if not isinstance(data, dict) or data.get("format") != FORMAT:
-            raise RunFileError(f"not a run file (expected \"format\": \"{FORMAT}\")")
+            raise BadRunFile(f"not a run file (expected \"format\": \"{FORMAT}\")")
         checks = {"run_id": str, "prefix": str, "connect": list, "listen": list, "mode": str,
                   "state": str, "config_hash": str, "segment": int, "pids": dict,
                   "topics": dict, "started_unix_ns": int, "client_config": (str, type(None))}
         for name, kind in checks.items():
             if name in data and not isinstance(data[name], kind):
                 what = kind.__name__ if isinstance(kind, type) else kind[0].__name__
-                raise RunFileError(f"run file field {name!r} is not a {what}")
+                raise BadRunFile(f"run file field {name!r} is not a {what}")
         for name in ("run_id", "prefix", "connect"):
             if name not in data:
-                raise RunFileError(f"run file has no {name!r}")
+                raise BadRunFile(f"run file has no {name!r}")
         if not all(isinstance(x, str) for x in data["connect"] + data.get("listen", [])):
-            raise RunFileError("run file endpoints are not strings")
+            raise BadRunFile("run file endpoints are not strings")
         if data.get("state", "running") not in STATES:
-            raise RunFileError(f"run file state {data['state']!r} is not one of {STATES}")
+            raise BadRunFile(f"run file state {data['state']!r} is not one of {STATES}")
         if not all(isinstance(v, int) and not isinstance(v, bool) and 0 < v < 2**31
                    for v in data.get("pids", {}).values()):
-            raise RunFileError("run file pids are not process ids")
+            raise BadRunFile("run file pids are not process ids")
         if not _PREFIX.fullmatch(data["prefix"]):
-            raise RunFileError(f"run file prefix {data['prefix'][:40]!r} is not a key prefix "
+            raise BadRunFile(f"run file prefix {data['prefix'][:40]!r} is not a key prefix "
                                "(letters, digits, '-', '_', '.', chunks joined by '/')")
         if not data["connect"] or not all(_LOCATOR.fullmatch(c) for c in data["connect"]):
-            raise RunFileError(f"run file connect {data['connect'][:3]!r} holds no Zenoh "
+            raise BadRunFile(f"run file connect {data['connect'][:3]!r} holds no Zenoh "
                                "locator (such as tcp/127.0.0.1:7447)")
         known = {f for f in cls.__dataclass_fields__}
         return cls(**{k: v for k, v in data.items() if k in known})
@@ -245,8 +245,11 @@ def read_run_file(path: str | Path) -> RunInfo:
     try:
         data = json.loads(text)
     except (ValueError, RecursionError):
-        raise RunFileError(f"{path} is not JSON (or is nested too deep)") from None
-    return RunInfo.from_dict(data)
+        raise BadRunFile(f"{path} is not a run file: not JSON (or nested too deep)") from None
+    try:
+        return RunInfo.from_dict(data)
+    except BadRunFile as exc:
+        raise BadRunFile(f"{path}: {exc}") from None
 
 
 def wait_for_run(out_dir: str | Path, run_id: str, timeout: float | None = 60.0,
@@ -267,9 +270,9 @@ def wait_for_run(out_dir: str | Path, run_id: str, timeout: float | None = 60.0,
                 return info
             last = f"its run file says {info.state}" if info.state != "running" else \
                 "its run file names a trainer that is gone"
+        except BadRunFile:
+            raise  # written atomically: a reader never sees half of one
         except RunFileError as exc:
-            if path.exists():
-                raise
             last = str(exc)
         if stop is not None and stop():
             raise RunFileError(f"stopped while waiting for run {run_id} ({last})")

@@ -1,4 +1,4 @@
-"""Zenoh sessions and key expressions, with the defaults measured in ARCHITECTURE.md.
+"""Zenoh sessions and key expressions, with the defaults measured in docs/architecture.md.
 
 - RELIABLE + BLOCK on every publisher: the Zenoh default (DROP) loses data.
 - `wait_before_close` at 8 s (Zenoh's default is 5 s): a slow consumer stalls the trainer

@@ -65,3 +65,8 @@ def cli(*args, cwd=None) -> subprocess.CompletedProcess:
         except SystemExit as exc:  # argparse's own errors and --help
             code = exc.code if isinstance(exc.code, int) else 1
     return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())
+
+
+def pytest_addoption(parser):
+    parser.addoption("--kill-matrix", action="store_true",
+                     help="also run every case of benchmarks/kill_matrix.py (~72 runs)")

@@ -1,4 +1,4 @@
-"""The fault matrix (issue 9): bad messages on every key of a live run, each process killed,
+"""The fault matrix: bad messages on every key of a live run, each process killed,
 stopped or signalled, `asmq run` itself killed, the disk filling up. After each: at most one
 `asmq run --resume` and `asmq verify` calls the recording complete, and nothing was written
 outside `--out`. Real processes, real Zenoh on 127.0.0.1, real MCAP files.
@@ -226,16 +226,8 @@ FAULTS = {
 def test_a_fault_costs_time_never_data(tmp_path, fault):
     role, signals = FAULTS[fault]
     out = tmp_path / "out"
-    extra = []
-    if signal.SIGSTOP in signals:
-        # A stopped consumer holds the trainer's BLOCK puts until Zenoh drops its link
-        # (wait_before_close, 60 s by default): 3 s here, through the config file.
-        config = tmp_path / "zenoh.json5"
-        config.write_text('{ transport: { link: { tx: { queue: { congestion_control: '
-                          '{ block: { wait_before_close: 3000000 } } } } } } }')
-        extra = ["--zenoh-config", config]
     run = spawn("run", *SLOW, "--episodes", EPISODES, "--run", "f", "--out", out, "--quiet",
-                "--checkpoint-every", "50", "--consumer-grace", "1", *extra)
+                "--checkpoint-every", "50", "--consumer-grace", "1")
     ckpt = out / "checkpoints" / "f.ckpt.npz.prev"  # a second checkpoint: well into the run
     wait_for(lambda: ckpt.exists() or run.poll() is not None, 90, "a checkpoint")
     assert run.poll() is None, run.communicate()
@@ -262,18 +254,76 @@ def test_a_fault_costs_time_never_data(tmp_path, fault):
         assert not any(Path(f"/proc/{pid}").exists() and
                        "Z" not in Path(f"/proc/{pid}/stat").read_text().split()[2]
                        for pid in kids.values()), "children outlived asmq run"
-    elif "resume with: asmq run --resume --run f" not in out_text:
-        # The run outpaced the fault (it had ended before the fault took hold): then the
-        # recording must already be whole, and there is nothing to resume.
-        assert f"{int(EPISODES):,} episodes" in verify_ok(out / "f.mcap"), out_text
-    if "resume with: asmq run --resume --run f" in out_text or role == "run":
-        assert role == "run" or run.returncode != 0, out_text
-        resumed = asmq("run", "--resume", "--run", "f", "--out", out, "--quiet")
-        assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    else:  # the fault took hold (the run was a fifth of the way in): it says how to go on
+        assert run.returncode != 0, out_text
+        assert out_text.strip().splitlines()[-1] == \
+            f"resume with: asmq run --resume --run f --out {out}", out_text
+    resumed = asmq("run", "--resume", "--run", "f", "--out", out, "--quiet")
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert f"{int(EPISODES):,} episodes" in verify_ok(out / "f.mcap")
-    assert {p.name for p in tmp_path.iterdir()} <= {"out", "zenoh.json5"}
+    assert {p.name for p in tmp_path.iterdir()} == {"out"}
     again = asmq("run", "--resume", "--run", "f", "--out", out, "--quiet")
     assert again.returncode == 2 and "is finished" in again.stderr  # no empty segment
+
+
+def _kill_matrix():
+    """benchmarks/kill_matrix.py, the script anyone can run, as a module."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "kill_matrix.py"
+    spec = importlib.util.spec_from_file_location("kill_matrix", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+KILL_MATRIX = _kill_matrix()
+# The run's edges, where a fault used to leave a run id that never verified again: a
+# consumer killed at the end message or as it starts, the trainer stopped before it
+# listens, and a frozen evaluator (the run must end, resumable, within 30 s).
+EDGES = [("evaluator", "kill -9", "end"), ("recorder", "kill -9", "end"),
+         ("recorder", "kill -9", "start"), ("trainer", "SIGTERM", "start"),
+         ("evaluator", "SIGSTOP+TERM+CONT", "mid-run")]
+
+
+@pytest.mark.parametrize("edge", EDGES, ids=[" ".join(e) for e in EDGES])
+def test_a_fault_at_a_runs_edge_ends_complete_after_one_command(tmp_path, edge):
+    outcome = KILL_MATRIX.run_case(KILL_MATRIX.Case(*edge), tmp_path)
+    assert outcome.complete, (outcome.detail, outcome.resumed)
+    if edge[1].startswith("SIGSTOP") and outcome.hit:
+        frozen_for = KILL_MATRIX.FROZEN_S
+        assert outcome.run_seconds < frozen_for + 30, outcome.run_seconds
+    if outcome.stop_seconds is not None:
+        assert outcome.stop_seconds < 5.0, outcome.stop_seconds
+
+
+@pytest.mark.parametrize("case", KILL_MATRIX.cases(), ids=lambda c: c.name)
+def test_the_kill_matrix(tmp_path, case, request):
+    if not request.config.getoption("--kill-matrix"):
+        pytest.skip("the whole kill matrix: give --kill-matrix (benchmarks/kill_matrix.py)")
+    outcome = KILL_MATRIX.run_case(case, tmp_path)
+    assert outcome.complete, (outcome.detail, outcome.resumed)
+
+
+def test_a_resume_killed_as_it_listens_burns_only_its_segment_number(tmp_path):
+    """kill -9 of `asmq run --resume` as soon as its trainer listens: that segment never
+    gets a file; the next resume takes the next number and the recording is whole."""
+    out = tmp_path / "out"
+    first = asmq("run", *SMALL, "--episodes", "60", "--run", "b", "--out", out, "--quiet")
+    assert first.returncode == 0, first.stdout + first.stderr
+    # extend it, and kill the extension as it listens
+    resume = spawn("run", "--resume", "--run", "b", "--episodes", "90", "--out", out,
+                   "--quiet")
+    run_file = out / "b.json"
+    wait_for(lambda: (run_file.exists() and json.loads(run_file.read_text())["segment"] == 1)
+             or resume.poll() is not None, 60, "the resumed trainer listening")
+    resume.kill()
+    resume.communicate()
+    assert not (out / "b.part1.mcap").exists() or (out / "b.part1.mcap").stat().st_size == 0
+    again = asmq("run", "--resume", "--run", "b", "--episodes", "90", "--out", out, "--quiet")
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "90 episodes" in verify_ok(out / "b.mcap")
+    assert (out / "b.part2.mcap").exists()
 
 
 def test_one_trainer_per_run(tmp_path):
@@ -388,6 +438,11 @@ def bad_inputs(folder: Path):
     flipped[len(flipped) // 2] ^= 0x10
     resume = ["run", "--resume", "--run", "ck", "--episodes", "4", "--out", ck_out, "--quiet"]
     train = ["train", *SMALL, "--episodes", "1", "--quiet"]
+    odd = _odd_files(folder, good)
+
+    def watch(field: str) -> list:
+        return ["watch", "--run", "r", "--out", odd[f"rf-{field}"], "--timeout", "5"]
+
     cases = [
         ("dataset of 10,000 tasks", [*train, "--dataset", sets["big"]], "10,000 tasks", None),
         ("dataset with no tasks", [*train, "--dataset", sets["none"]], "no tasks", None),
@@ -417,8 +472,56 @@ def bad_inputs(folder: Path):
          None),
         ("--zenoh-config missing.json5", ["recorder", "--run", "z", "--zenoh-config",
                                           folder / "missing.json5"], "no such file", None),
+        ("--run r1.part1 (a segment's name)", ["run", *SMALL, "--run", "r1.part1", "--out",
+                                               folder / "o"], "not a valid run id", None),
+        ("--out an existing file", ["run", *SMALL, "--out", odd["file"]], "is a file", None),
+        ("a config nested 5,000 deep", [*train, "--config", odd["deep.yaml"]], "too deep",
+         None),
+        ("a dataset nested 3,000 deep", [*train, "--dataset", odd["deep.json"]], "too deep",
+         None),
+        ("--episodes 2**63", [*train, "--episodes", str(2**63 - 1)], "less than or equal",
+         None),
+        ("lemmas --checkpoint of a truncated .npz", ["lemmas", "--checkpoint",
+                                                     odd["cut.npz"]], "damaged", None),
+        ("a run file with prefix ''", watch("prefix"), "not a key prefix", None),
+        ("a run file with connect ['bogus']", watch("connect"), "holds no Zenoh locator",
+         None),
+        ("a run file with pid 10**20", watch("pid"), "not process ids", None),
+        ("a run lock that is a symlink", ["run", *SMALL, "--run", "sym", "--out",
+                                          odd["symlock"]], "is a symlink", None),
+        ("a log that is a symlink", ["run", *SMALL, "--run", "sym", "--out", odd["symlog"]],
+         "is a symlink", None),
+        ("resume with a .segments counter holding 'abc'", resume, "not a segment number",
+         lambda: (ck.write_bytes(good), prev.write_bytes(good_prev),
+                  ck.with_name(ck.name + ".segments").write_text("abc"))),
     ]
     return cases
+
+
+def _odd_files(folder: Path, good_checkpoint: bytes) -> dict[str, Path]:
+    """Inputs of odd shapes: nested too deep, cut short, symlinks where files go."""
+    made = {"file": folder / "a-file", "deep.yaml": folder / "deep.yaml",
+            "deep.json": folder / "deep.json", "cut.npz": folder / "cut.npz"}
+    made["file"].write_text("not a folder")
+    made["deep.yaml"].write_text("x: " + "[" * 5000 + "]" * 5000 + "\n")
+    made["deep.json"].write_text('{"tasks": ' + "[" * 3000 + "]" * 3000 + "}")
+    made["cut.npz"].write_bytes(good_checkpoint[:1000])
+    target = folder / "precious"
+    target.write_text("precious")
+    for name, link in (("symlock", "sym.run.lock"), ("symlog", "sym.log")):
+        made[name] = folder / name
+        made[name].mkdir()
+        (made[name] / link).symlink_to(target)
+    for field, value in (("prefix", ""), ("connect", ["bogus"]), ("pid", 10**20)):
+        out = folder / f"rf-{field}"
+        out.mkdir()
+        info = {"format": "asmq.run/1", "run_id": "r", "prefix": "asmq",
+                "connect": ["tcp/127.0.0.1:7447"], "pids": {"trainer": 1}}
+        info["pids" if field == "pid" else field] = {"trainer": value} if field == "pid" \
+            else value
+        (out / "r.json").write_text(json.dumps(info))
+        made[f"rf-{field}"] = out
+    return made
 
 
 def test_bad_input_is_one_line_and_exit_2(tmp_path):
@@ -432,6 +535,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
         assert result.returncode == 2, (name, result.stdout, result.stderr)
         assert len(lines) == 1 and needle in lines[0], (name, result.stderr)
         assert "Traceback" not in result.stdout + result.stderr, name
+    assert (tmp_path / "precious").read_text() == "precious"  # no symlink was followed
     ro = tmp_path / "ro"
     ro.mkdir()
     mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(ro)],

@@ -163,3 +163,30 @@ def test_compiled_scorer_agrees_with_the_plain_evaluation():
         assert s == tables.evaluate(state, int(r["action"]))
         assert {a for a in range(6) if m >> a & 1} == tables.optimal_actions(state)
     assert set(np.unique(scores)) == {-50, -1, 1}
+
+
+def test_the_scorers_scalar_step_is_the_step_rule():
+    """`oracle._after`, the step rule written on one task's scalars for the scorer's speed,
+    gives the physical state `kernels.step_physical` gives, in every state of a small world
+    (every task, position, spray count and charge, every action)."""
+    from asmq.kernels import step_physical
+    from asmq.oracle import _after
+
+    forward = np.array([2, 1, 3], dtype=np.int64)
+    right = np.array([1, 0, 2], dtype=np.int64)
+    need = np.array([2, 1, 3], dtype=np.int64)
+    battery, reserve = 12, 2
+    checked = 0
+    for k in range(len(need)):
+        for y in range(5):
+            for x in range(4):
+                for sprays in range(need[k]):
+                    for used in range(battery):
+                        for action in range(6):
+                            want = step_physical(forward, right, need, battery, reserve, k, y,
+                                                 x, sprays, used, action)[:5]
+                            got = _after(forward[k], right[k], need[k], battery, k, y, x,
+                                         sprays, used, action)
+                            assert tuple(got) == tuple(want), (k, y, x, sprays, used, action)
+                            checked += 1
+    assert checked == 6 * 5 * 4 * battery * int(need.sum())

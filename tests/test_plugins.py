@@ -51,6 +51,28 @@ def test_study_takes_the_toy_learner(tmp_path):
     assert "| toy |" in (tmp_path / "report.md").read_text()
 
 
+def test_an_installed_package_s_entry_point_needs_no_variable(tmp_path):
+    """A distribution that names its spec under the `asmq.learners` entry points (here the
+    metadata pip would write, on the path) is found by every process, with no ASMQ_PLUGINS."""
+    dist = tmp_path / "toy_plugin-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: toy-plugin\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text("[asmq.learners]\ntoy = tests.toy_learner:SPEC\n")
+    env = {k: v for k, v in os.environ.items() if k != "ASMQ_PLUGINS"}
+    env["PYTHONPATH"] = f"{tmp_path}{os.pathsep}{ROOT}"
+    summary = tmp_path / "s.json"
+    proc = subprocess.run([sys.executable, "-m", "asmq", "run", "--algo", "toy", *SMALL,
+                           "--episodes", "2", "--run", "ep", "--out", tmp_path / "out",
+                           "--quiet"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=180)
+    assert proc.returncode == 0, proc.stdout + proc.stderr  # the run's children found it too
+    (dist / "entry_points.txt").write_text("[asmq.learners]\nbroken = no_such_module:SPEC\n")
+    proc = subprocess.run([sys.executable, "-m", "asmq", "train", *SMALL, "--episodes", "1",
+                           "--quiet", "--summary", summary], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0 and "learner plugin broken" in proc.stderr, proc.stderr
+
+
 def test_without_the_plugin_the_name_is_unknown():
     proc = subprocess.run([sys.executable, "-m", "asmq", "train", "--set", "learner.algo=toy"],
                           cwd=ROOT, capture_output=True, text=True, timeout=60,

@@ -34,3 +34,15 @@ def test_draws_are_in_range_and_roughly_uniform():
 
 def test_seeds_give_different_streams():
     assert SplitMix64(1).next_u64() != SplitMix64(2).next_u64()
+
+
+# SplitMix64's published first outputs for seed 0 (Vigna's reference splitmix64.c): the two
+# implementations above agree with each other, and these hold them to the generator itself.
+KNOWN_FROM_SEED_0 = (0xE220A8397B1DCDAF, 0x6E789E6AA1B965F4, 0x06C45D188009454F)
+
+
+def test_both_streams_give_splitmix64s_known_answer():
+    plain = SplitMix64(0)
+    assert tuple(plain.next_u64() for _ in KNOWN_FROM_SEED_0) == KNOWN_FROM_SEED_0
+    state = new_state(0)
+    assert tuple(int(next_u64(state)) for _ in KNOWN_FROM_SEED_0) == KNOWN_FROM_SEED_0

@@ -45,16 +45,29 @@ def client(endpoint: str, extra: dict | None = None) -> zenoh.Session:
     return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
 
 
-def exchange(publisher: zenoh.Session, listeners: list[zenoh.Session], key: str = KEY):
-    """What each listener received of one put by `publisher`."""
+def exchange(publisher: zenoh.Session, listeners: list[zenoh.Session],
+             canary: zenoh.Session, key: str = KEY):
+    """What each listener received of one put by `publisher`. No fixed sleeps: `canary` (a
+    session allowed to publish on `key`) first puts until every listener that may receive
+    has heard it (their subscriptions are in place), then once more right after the put;
+    the put is judged once that last canary has arrived, so a refused put is told from a
+    slow one."""
     got: list[list[bytes]] = [[] for _ in listeners]
     subs = [s.declare_subscriber(key, lambda sample, g=g: g.append(sample.payload.to_bytes()))
             for s, g in zip(listeners, got)]
-    time.sleep(0.5)
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and not all(b"warm" in g for g in got):
+        canary.put(key, b"warm")
+        time.sleep(0.05)
+    hearing = [b"warm" in g for g in got]
     publisher.put(key, b"payload")
-    time.sleep(0.8)
+    canary.put(key, b"canary")
+    deadline = time.monotonic() + 10.0
+    while not all(b"canary" in g for g, h in zip(got, hearing) if h):
+        assert time.monotonic() < deadline, "the canary never arrived"
+        time.sleep(0.01)
     del subs
-    return got
+    return [[p for p in g if p == b"payload"] for g in got]
 
 
 def refused(endpoint: str, extra: dict | None = None) -> bool:
@@ -110,7 +123,7 @@ def test_mutual_tls_admits_only_clients_with_a_certificate(tmp_path, certs):
         assert refused(endpoint, tls_client(certs, None)), "a client without a certificate"
         trainer = client(endpoint, tls_client(certs, "trainer"))
         recorder = client(endpoint, tls_client(certs, "recorder"))
-        assert exchange(trainer, [recorder]) == [[b"payload"]]
+        assert exchange(trainer, [recorder], canary=trainer) == [[b"payload"]]
         trainer.close()
         recorder.close()
     finally:
@@ -141,11 +154,13 @@ def test_user_password_and_acl_let_only_the_run_roles_publish(tmp_path):
         trainer = client(endpoint, user("trainer", "t-secret"))
         recorder = client(endpoint, user("recorder", "r-secret"))
         snoop = client(endpoint, user("snoop", "s-secret"))  # authenticated, in no policy
-        assert exchange(trainer, [recorder, snoop]) == [[b"payload"], []]
-        assert exchange(snoop, [recorder]) == [[]], "a put from outside the roles went through"
+        second = client(endpoint, user("trainer", "t-secret"))  # a canary for the trainer
+        assert exchange(trainer, [recorder, snoop], canary=trainer) == [[b"payload"], []]
+        assert exchange(snoop, [recorder], canary=trainer) == [[]], \
+            "a put from outside the roles went through"
         # the recorder may not speak for the trainer either
-        assert exchange(recorder, [trainer]) == [[]]
-        for s in (trainer, recorder, snoop):
+        assert exchange(recorder, [trainer], canary=second) == [[]]
+        for s in (trainer, recorder, snoop, second):
             s.close()
     finally:
         proc.terminate()
@@ -202,8 +217,8 @@ def test_across_hosts_a_client_without_credentials_gets_nothing(tmp_path, netns)
         trainer = client(endpoint, user("trainer", "t-secret"))
         recorder = client(endpoint, user("recorder", "r-secret"))
         snoop = client(endpoint, user("snoop", "s-secret"))
-        assert exchange(trainer, [recorder, snoop]) == [[b"payload"], []]
-        assert exchange(snoop, [recorder]) == [[]]
+        assert exchange(trainer, [recorder, snoop], canary=trainer) == [[b"payload"], []]
+        assert exchange(snoop, [recorder], canary=trainer) == [[]]
         for s in (trainer, recorder, snoop):
             s.close()
     finally:

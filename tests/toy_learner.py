@@ -3,8 +3,9 @@ learner needs no edit anywhere else.
 
 `toy` learns nothing: it flies straight to each field, sprays until the task is done and
 recharges when energy runs low, with a random action now and then, from a SplitMix64
-stream seeded by the run's seed (so a resumed run repeats itself exactly). Load it with
-`ASMQ_PLUGINS=tests.toy_learner` (every process of a run inherits it).
+stream seeded by the run's seed (so a resumed run repeats itself exactly). A package would
+name `SPEC` as an entry point of the group `asmq.learners`; `ASMQ_PLUGINS=tests.toy_learner`
+loads it as an unpackaged module (tests/test_plugins.py does both).
 """
 
 from __future__ import annotations
@@ -100,5 +101,5 @@ class ToyLearner(Learner):
         self.episode = int(arrays["episode"])
 
 
-register_learner(LearnerSpec("toy", f"{__name__}:ToyLearner",
-                             "flies straight to each field (a test of the registry)"))
+SPEC = register_learner(LearnerSpec("toy", f"{__name__}:ToyLearner",
+                                    "flies straight to each field (a test of the registry)"))

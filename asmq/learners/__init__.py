@@ -4,18 +4,27 @@ A learner is a class that follows `asmq.learners.base.Learner` and is registered
 `register_learner(LearnerSpec(...))`. The config's choices (`learner.algo`), the CLI's
 `--algo`, the study's list and the compiled loop's codes all come from this registry, so a
 new learner is one module and one registration. This module only names the learners;
-`asmq.training.make_learner` imports and builds them. Out-of-tree learners register from their
-own module, named in the environment variable `ASMQ_PLUGINS` (comma-separated module names,
-imported on the registry's first use, in every process of a run).
+`asmq.training.make_learner` imports and builds them. Out-of-tree learners come from
+installed packages, as Gymnasium's environments do: a package names its `LearnerSpec` (or a
+function that returns one) under the entry point group `asmq.learners`,
+
+    [project.entry-points."asmq.learners"]
+    mine = "my_package.my_module:SPEC"
+
+and every process finds it on the registry's first use (child processes and Ray workers
+too, with nothing to set). A module that is not packaged can be named in the environment
+variable `ASMQ_PLUGINS` instead (comma-separated module names, imported the same way).
 """
 
 from __future__ import annotations
 
 import importlib
 import os
+import sys
 from dataclasses import dataclass, field
 
 PLUGINS_ENV = "ASMQ_PLUGINS"
+ENTRY_POINTS = "asmq.learners"
 
 
 @dataclass(frozen=True)
@@ -49,6 +58,19 @@ def _load_plugins() -> None:
     if _plugins_loaded:
         return
     _plugins_loaded = True
+    from importlib.metadata import entry_points
+
+    for point in entry_points(group=ENTRY_POINTS):
+        try:
+            target = point.load()
+            spec = target if isinstance(target, LearnerSpec) else target()
+            if not isinstance(spec, LearnerSpec):
+                raise TypeError(f"it gives a {type(spec).__name__}, not a LearnerSpec")
+            register_learner(spec)
+        except Exception as exc:  # a broken plugin must not break every command
+            print(f"asmq: learner plugin {point.name} ({point.value}) is left out: "
+                  f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
+                  file=sys.stderr)
     for name in filter(None, (m.strip() for m in os.environ.get(PLUGINS_ENV, "").split(","))):
         importlib.import_module(name)
 

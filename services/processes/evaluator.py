@@ -158,11 +158,17 @@ class Evaluator:
         yet, and a put with no matching subscriber is dropped without a word (the cause of
         the blocks lost at the start of a resumed segment under heavy load). Meanwhile the
         blocks wait in the bounded queue and hold the trainer back."""
-        started = time.monotonic()
+        started = next_look = time.monotonic()
         while not self.pub_steps.matching and not stop:
-            if time.monotonic() - started > timeout:
+            now = time.monotonic()
+            if now - started > timeout:
                 raise TransportError(f"no recorder reachable for eval/steps of run "
                                      f"{self.run_id} within {timeout:g} s")
+            if now >= next_look:  # a trainer that has gone will not bring one
+                next_look = now + 1.0
+                if TRAINER not in alive_roles(self.session, self.prefix, self.run_id):
+                    raise TransportError(f"the trainer of run {self.run_id} left before a "
+                                         "recorder was reachable")
             time.sleep(0.02)
         return time.monotonic() - started
 

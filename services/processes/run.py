@@ -64,7 +64,10 @@ from asmq.services.transport import (
 from asmq.services.trust import check_run_id
 from asmq.services.wording import score_verdict
 
-CHILD_EXIT_WAIT_S = 120.0
+CHILD_EXIT_WAIT_S = 120.0  # after a trainer that finished: the consumers end on its end
+# After a trainer that did not finish: consumers still at it by then are stopped (one that
+# waits for a recorder that never came, say, would otherwise wait out its own timeout).
+CHILD_AFTER_FAULT_S = 10.0
 # A consumer that exits while the trainer runs is a fault; the trainer sees its token go and
 # stops by itself, or is told to after this long (a short run's end may have gone out
 # before this process's own session joined, and the consumer left as it should).
@@ -341,7 +344,9 @@ def _run(args, run_id, total, start, out, ckpt_dir, zenoh_config, children, stop
                 children["trainer"].send_signal(signal.SIGTERM)
                 forwarded = 1
             stop.wait(0.1)
-        _wait_or_stop(children, STOP_DEADLINE_S if stop else CHILD_EXIT_WAIT_S)
+        code = children["trainer"].returncode
+        _wait_or_stop(children, STOP_DEADLINE_S if stop else
+                      CHILD_EXIT_WAIT_S if code == EXIT_OK else CHILD_AFTER_FAULT_S)
     except TransportError as exc:
         print(f"run {run_id}: {exc}")
         children["trainer"].send_signal(signal.SIGTERM)
@@ -370,7 +375,7 @@ def _final_word(args, run_id, out, ckpt_dir, children, early, progress, stop,
     codes = {name: proc.returncode for name, proc in children.items()}
     recording = out / f"{run_id}.mcap"
     report = None
-    if not stop and (recording.exists() or len(segment_paths(recording)) > 1):
+    if not stop and any(p.exists() for p in segment_paths(recording)):
         try:
             report = check(read_recording(segment_paths(recording)))
         except RecordingError as exc:

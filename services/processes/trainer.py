@@ -230,10 +230,10 @@ class TrainerService:
                 raise RuntimeError(f"{type(trainer).__name__}.run_block gave no steps in "
                                    f"episode {trainer.episode} (done: {done})")
             ended_ns = time.time_ns()  # an episode ends with its last block (its log time)
-            payload = encode_step_block(block, progress.next_seq, trainer.episode, greedy,
-                                        first_step, done, block_ns, ended_ns)
-            steps.put(payload)
-            progress.next_seq += 1
+            seq = progress.next_seq
+            progress.next_seq += 1  # before the put: a report of it may come back at once
+            steps.put(encode_step_block(block, seq, trainer.episode, greedy, first_step, done,
+                                        block_ns, ended_ns))
             progress.steps += len(block)
             first_step += len(block)
             if stop.now and not done:
