@@ -229,3 +229,54 @@ def test_a_value_that_does_not_fit_its_field_is_refused_not_wrapped():
     huge.steps = 2**32 - 1
     with pytest.raises(ValueError):
         decode_step_block(huge.SerializeToString())
+
+
+def _spelled_keys(path: Path) -> list[str]:
+    """String literals in a module that spell a run key ("/steps", "eval/end", "alive/x")
+    or hand one to `run_key`, docstrings and help texts left out."""
+    import ast
+
+    from asmq.schemas.topics import TOPICS
+
+    keys = {t.key for t in TOPICS}
+    tree = ast.parse(path.read_text())
+    prose = set()
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if isinstance(body, list) and body and isinstance(body[0], ast.Expr) and \
+                isinstance(body[0].value, ast.Constant):
+            prose.add(id(body[0].value))  # a docstring
+        if isinstance(node, ast.keyword) and node.arg in ("help", "description"):
+            prose |= {id(n) for n in ast.walk(node.value)}
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and \
+                id(node) not in prose:
+            text = node.value
+            if (text.startswith("/") and text[1:] in keys) or ("/" in text and text in keys) \
+                    or text.startswith("alive/"):
+                found.append(f"{path}:{node.lineno}: {text!r}")
+        if isinstance(node, ast.Call) and getattr(node.func, "id", getattr(
+                node.func, "attr", None)) == "run_key" and len(node.args) >= 3:
+            topic = node.args[2]
+            if isinstance(topic, ast.Constant) and topic.value != "**":
+                found.append(f"{path}:{node.lineno}: run_key(..., {topic.value!r})")
+    return found
+
+
+def test_nothing_but_the_topic_table_spells_a_key():
+    """Every key of a run comes from `asmq.schemas.topics` (its Topic rows, `alive_key`):
+    a new topic is one row there, not a string in eight files."""
+    root = Path(__file__).resolve().parents[1]
+    modules = [p for folder in ("asmq", "services", "schemas") for p in (root / folder).rglob(
+        "*.py") if p.name != "topics.py" and not p.name.endswith("_pb2.py")]
+    found = [line for path in modules for line in _spelled_keys(path)]
+    assert found == []
+
+
+def test_the_key_check_sees_a_spelled_key(tmp_path):
+    module = tmp_path / "m.py"
+    module.write_text('"""A docstring may name /steps."""\n'
+                      'x = "/eval/end"\ny = run_key(p, r, "steps")\n')
+    assert [line.split(": ", 1)[1] for line in _spelled_keys(module)] == [
+        "'/eval/end'", "run_key(..., 'steps')"]

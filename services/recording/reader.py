@@ -18,6 +18,15 @@ from mcap.records import Attachment, Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
 from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.schemas.topics import (
+    CONFIG,
+    END,
+    EPISODES,
+    EVAL_END,
+    EVAL_EPISODES,
+    EVAL_STEPS,
+    STEPS,
+)
 from asmq.services.recording.errors import DATASET_ATTACHMENT, METADATA_NAME, RecordingError
 from asmq.services.recording.segments import SEGMENT_NAME
 
@@ -137,14 +146,14 @@ class Recording:
         if decode:
             from asmq.schemas.codec import decode_step_block
 
-            for raw in self.iter_raw("/steps"):
+            for raw in self.iter_raw(STEPS.mcap_topic):
                 yield decode_step_block(raw.data)
         else:
-            for raw in self.iter_raw("/steps"):
+            for raw in self.iter_raw(STEPS.mcap_topic):
                 yield pb.StepBlock.FromString(raw.data)
 
     def iter_eval_blocks(self) -> Iterator[pb.EvalStepBlock]:
-        for raw in self.iter_raw("/eval/steps"):
+        for raw in self.iter_raw(EVAL_STEPS.mcap_topic):
             yield pb.EvalStepBlock.FromString(raw.data)
 
     def step_records(self):
@@ -218,28 +227,28 @@ def _read_file(path: Path, index: int, rec: Recording) -> SegmentFile:
         state.messages += 1
         data = msg.data
         try:
-            if topic == "/steps":
+            if topic == STEPS.mcap_topic:
                 b = pb.StepBlockHeader.FromString(data)
                 rec.steps.append(
                     BlockInfo(b.seq, b.episode, b.greedy, b.first_step, b.steps, b.episode_done,
                               index)
                 )
-            elif topic == "/eval/steps":
+            elif topic == EVAL_STEPS.mcap_topic:
                 e = pb.EvalStepBlockHeader.FromString(data)
                 rec.eval_steps.append(
                     BlockInfo(e.seq, e.episode, e.greedy, e.first_step, e.steps, False, index)
                 )
-            elif topic == "/config":
+            elif topic == CONFIG.mcap_topic:
                 if state.config is None:
                     state.config = pb.RunConfig.FromString(data)
-            elif topic == "/episodes":
+            elif topic == EPISODES.mcap_topic:
                 rec.episodes.append(pb.LearnerEpisode.FromString(data))
-            elif topic == "/eval/episodes":
+            elif topic == EVAL_EPISODES.mcap_topic:
                 rec.scores.append(pb.EpisodeScore.FromString(data))
-            elif topic == "/end":
+            elif topic == END.mcap_topic:
                 state.run_end = pb.RunEnd.FromString(data)
                 rec.ends.append(state.run_end)
-            elif topic == "/eval/end":
+            elif topic == EVAL_END.mcap_topic:
                 state.eval_end = pb.EvalEnd.FromString(data)
                 rec.eval_ends.append(state.eval_end)
             else:
@@ -336,7 +345,7 @@ def _peek_segment(path: Path) -> int:
             return int(record.metadata.get("segment", 0) or 0)
         if isinstance(record, Channel):
             channels[record.id] = record.topic
-        if isinstance(record, Message) and channels.get(record.channel_id) == "/config":
+        if isinstance(record, Message) and channels.get(record.channel_id) == CONFIG.mcap_topic:
             try:
                 return pb.RunConfig.FromString(record.data).segment
             except Exception:

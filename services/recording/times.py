@@ -21,15 +21,19 @@ import numpy as np
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import decode_step_block
+from asmq.schemas.topics import CONFIG, EPISODES, EVAL_EPISODES, EVAL_STEPS, STEPS
 
 ACTION_FIELDS = ("forward", "back", "left", "right", "spray", "recharge")
-PER_STEP_TOPICS = {"/step": pb.Step, "/eval/step": pb.EvalStep}
+# The MCAP-only channels of --per-step, one per step of a block channel.
+STEP, EVAL_STEP = "/step", "/eval/step"
+PER_STEP_TOPICS = {STEP: pb.Step, EVAL_STEP: pb.EvalStep}
+PER_STEP_OF = {STEPS.mcap_topic: STEP, EVAL_STEPS.mcap_topic: EVAL_STEP}
 _TIME_OF = {
-    "/steps": (pb.StepBlockHeader, "last_unix_ns"),
-    "/eval/steps": (pb.EvalStepBlockHeader, "last_unix_ns"),
-    "/episodes": (pb.LearnerEpisode, "end_unix_ns"),
-    "/eval/episodes": (pb.EpisodeScore, "end_unix_ns"),
-    "/config": (pb.RunConfig, "created_unix_ns"),
+    STEPS.mcap_topic: (pb.StepBlockHeader, "last_unix_ns"),
+    EVAL_STEPS.mcap_topic: (pb.EvalStepBlockHeader, "last_unix_ns"),
+    EPISODES.mcap_topic: (pb.LearnerEpisode, "end_unix_ns"),
+    EVAL_EPISODES.mcap_topic: (pb.EpisodeScore, "end_unix_ns"),
+    CONFIG.mcap_topic: (pb.RunConfig, "created_unix_ns"),
 }
 
 

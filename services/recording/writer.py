@@ -22,7 +22,7 @@ from google.protobuf import descriptor_pb2
 from mcap.writer import CompressionType, Writer
 
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.schemas.topics import BY_MCAP_TOPIC
+from asmq.schemas.topics import BY_MCAP_TOPIC, CONFIG, EVAL_STEPS, STEPS
 from asmq.services.recording import times
 from asmq.services.recording.errors import (
     DATASET_ATTACHMENT,
@@ -116,8 +116,8 @@ class RecordingWriter:
             data=config.dataset_json.encode(),
         )
         # The config travels as the first message too, exactly as it was received.
-        self._write_locked("/config", config_bytes, times.log_time("/config", config_bytes, now),
-                           now)
+        self._write_locked(CONFIG.mcap_topic, config_bytes,
+                           times.log_time(CONFIG.mcap_topic, config_bytes, now), now)
         self._writer.flush()
         self._dirty = False
         self._stop = threading.Event()
@@ -163,10 +163,10 @@ class RecordingWriter:
         block names its `steps`, so `flushed_steps` counts what is on disk."""
         payload = bytes(payload)
         extra = ()
-        if self.per_step and topic == "/steps":
-            extra = [("/step", t, m) for t, m in times.step_messages(payload)]
-        elif self.per_step and topic == "/eval/steps":
-            extra = [("/eval/step", t, m) for t, m in times.eval_step_messages(payload)]
+        if self.per_step and topic == STEPS.mcap_topic:
+            extra = [(times.STEP, t, m) for t, m in times.step_messages(payload)]
+        elif self.per_step and topic == EVAL_STEPS.mcap_topic:
+            extra = [(times.EVAL_STEP, t, m) for t, m in times.eval_step_messages(payload)]
         with self._lock:
             if self._closed:
                 raise RecordingError(f"{self.path} is closed")

@@ -24,6 +24,17 @@ from pathlib import Path
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import decode_eval_columns
+from asmq.schemas.topics import (
+    CONFIG,
+    END,
+    EPISODES,
+    EVAL_END,
+    EVAL_EPISODES,
+    EVAL_STEPS,
+    STEPS,
+    TRAINER,
+    alive_key,
+)
 from asmq.services.tools.replay.blueprint import build_blueprint
 from asmq.services.tools.replay.layout import (
     RUN_COLORS,
@@ -82,7 +93,7 @@ class LiveRun:
     def subscribe(self, session) -> list:
         self.session = session
         subs = [session.declare_subscriber(self.base_key + "**", self.on_sample),
-                session.liveliness().declare_subscriber(self.base_key + "alive/trainer",
+                session.liveliness().declare_subscriber(self.base_key + alive_key(TRAINER),
                                                         self.on_alive)]
         self.ask_config()
         return subs
@@ -119,7 +130,7 @@ class LiveRun:
             self.gone = True
             return
         topic = key[len(self.base_key):]
-        if topic == "config":
+        if topic == CONFIG.key:
             if self.log is None:
                 try:
                     self.start(pb.RunConfig.FromString(payload))
@@ -131,27 +142,27 @@ class LiveRun:
                 self.early.append((key, payload))
             return
         try:
-            if topic == "steps":
+            if topic == STEPS.key:
                 block = decode_block(payload)
                 if block.header.seq >= self.next_seq:
                     self.blocks[block.header.seq] = block
                 if not self.logged_blocks and self.next_seq < min(self.blocks):
                     self.next_seq = min(self.blocks)  # joined late: the rest is backfilled
-            elif topic == "eval/steps":
+            elif topic == EVAL_STEPS.key:
                 ev = decode_eval_columns(payload)
                 if ev[0].seq >= self.next_seq:
                     self.evals[ev[0].seq] = ev
-            elif topic == "episodes":
+            elif topic == EPISODES.key:
                 msg = pb.LearnerEpisode.FromString(payload)
                 self.logged_episodes.add(("learner", msg.episode, msg.greedy))
                 self.log.learner(msg)
-            elif topic == "eval/episodes":
+            elif topic == EVAL_EPISODES.key:
                 msg = pb.EpisodeScore.FromString(payload)
                 self.logged_episodes.add(("score", msg.episode, msg.greedy))
                 self.log.score(msg)
-            elif topic == "end":
+            elif topic == END.key:
                 self.end_at = time.monotonic()
-            elif topic == "eval/end":
+            elif topic == EVAL_END.key:
                 self.eval_end = True
         except Exception:  # a message that does not decode: counted, dropped
             self.bad += 1

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from asmq.schemas.codec import BlockHeader, decode_eval_columns, decode_step_block
+from asmq.schemas.topics import EVAL_STEPS, STEPS
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.reader import Recording
 from asmq.services.recording.segments import effective_blocks
@@ -138,10 +139,10 @@ class RunReader:
         The evaluator can lag the trainer by any number of blocks, so the eval blocks are
         read by a second reader over the same files, advanced in step with the first:
         memory holds one block at a time whatever the lag."""
-        evals = self.rec.iter_raw("/eval/steps")
+        evals = self.rec.iter_raw(EVAL_STEPS.mcap_topic)
         early: dict[tuple[int, int], tuple] = {}  # eval blocks read past the step reader
         exhausted = False
-        for raw in self.rec.iter_raw("/steps"):
+        for raw in self.rec.iter_raw(STEPS.mcap_topic):
             block = decode_block(raw.data)
             key = (raw.segment, block.header.seq)
             if key not in self.offsets:
