@@ -159,9 +159,14 @@ def _moment(case: Case, out: Path, run: subprocess.Popen, watcher_box: list) -> 
 
 
 def _target(case: Case, run: subprocess.Popen) -> int | None:
+    """The process to hit: asmq run itself, or its child of the case's role (a consumer is
+    started just after the trainer listens: waited for a moment)."""
     if case.role == "run":
         return run.pid
-    return children_of(run.pid).get(case.role)
+    found: list[int] = []
+    wait_until(lambda: bool(found.extend(filter(None, [children_of(run.pid).get(case.role)])))
+               or bool(found), 10, lambda: run.poll() is not None)
+    return found[0] if found else None
 
 
 def _hit(case: Case, pid: int) -> float | None:

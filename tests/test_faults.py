@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -273,6 +275,7 @@ def _kill_matrix():
     path = Path(__file__).resolve().parents[1] / "benchmarks" / "kill_matrix.py"
     spec = importlib.util.spec_from_file_location("kill_matrix", path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # (its dataclasses look their module up)
     spec.loader.exec_module(module)
     return module
 
@@ -397,6 +400,52 @@ def test_disk_full_costs_time_never_data(tmp_path):
         assert "3,000 episodes" in verify_ok(out / "full.mcap")
     finally:
         subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+def test_no_room_for_the_first_checkpoint_leaves_nothing_and_the_printed_command_works(
+        tmp_path):
+    """A disk full before the run's first checkpoint: nothing of the run is published or
+    recorded, the run says so and prints the command that starts it again, and that very
+    command works once there is room (no '.mcap exists', no 'no checkpoint')."""
+    disk = mounted_tmpfs(tmp_path / "disk", "600k")
+    try:
+        out = disk / "out"
+        with open(disk / "filler", "wb") as fh:  # leave a few kB: the run file fits, no more
+            fh.write(b"x" * (600 * 1024 - 64 * 1024))  # (a checkpoint asks for 1 MB more)
+        full = asmq("run", *SMALL, "--episodes", "20", "--run", "first", "--out", out,
+                    "--quiet", timeout=120)
+        assert full.returncode == 1, full.stdout + full.stderr
+        assert "Traceback" not in full.stdout + full.stderr
+        assert "first checkpoint" in full.stdout, full.stdout
+        assert not list(out.glob("first*.mcap"))
+        last = full.stdout.strip().splitlines()[-1]
+        assert "start it again with: asmq run" in last, last
+        command = shlex.split(last.split("start it again with: ", 1)[1])
+        grown = subprocess.run(["mount", "-o", "remount,size=200m", str(disk)],
+                               capture_output=True, text=True)
+        assert grown.returncode == 0, grown.stderr
+        again = asmq(*command[1:], timeout=120)
+        assert again.returncode == 0, again.stdout + again.stderr
+        assert "20 episodes" in verify_ok(out / "first.mcap")
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+def test_a_recorder_waiting_for_its_config_holds_a_bounded_backlog():
+    """Messages that come before the run config are held up to a byte budget (40 of 50 MB
+    grew a waiting recorder to 2.3 GB), the rest counted as rejected."""
+    from asmq.services.processes import recorder as rec
+    from asmq.services.signals import Signals
+
+    options = rec.RecorderOptions("r1", "asmq", transport.Endpoints(), Path("."), 10.0)
+    waiting = rec.Recorder(options, Signals())
+    waiting.intake = None  # no config yet: nothing is checked, only held
+    payload = b"x" * (4 << 20)
+    for _ in range(40):
+        waiting.handle("asmq/run/r1/steps", payload, 0, "someone")
+    assert waiting.pending_bytes <= rec.PENDING_MAX_BYTES
+    assert len(waiting.pending) == rec.PENDING_MAX_BYTES // len(payload)
+    assert waiting.rejections.total == 40 - len(waiting.pending)
 
 
 # -- 10: bad input is one line and exit status 2 -----------------------------------------

@@ -41,6 +41,19 @@ def test_run_file_round_trip_update_and_bad_files(tmp_path):
         runfile.run_file_path(tmp_path, "../x")
 
 
+def test_the_run_files_spare_room_never_follows_a_symlink(tmp_path):
+    precious = tmp_path / "precious"
+    precious.write_text("precious")
+    path = runfile.run_file_path(tmp_path, "s")
+    runfile.spare_path(path).symlink_to(precious)
+    runfile.write_run_file(path, runfile.RunInfo(run_id="s", prefix="asmq",
+                                                 connect=["tcp/127.0.0.1:7447"]))
+    runfile.reserve_room(path)
+    runfile.finish_run(path, "finished", None)
+    assert precious.read_text() == "precious"
+    assert runfile.read_run_file(path).state == "finished"
+
+
 def test_watch_started_before_the_run_prints_live_episodes_and_exits_0(tmp_path):
     """`asmq watch --run ID` first, `asmq run --run ID` second, the same folder: the watcher
     waits for the run file, connects, prints every episode and exits 0 at the end."""

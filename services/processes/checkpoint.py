@@ -178,6 +178,9 @@ def save_first(path: Path, trainer, progress: RunProgress) -> None:
     try:
         check_free_space(path.parent, estimated_size(trainer, path))
         save(path, trainer, progress)
+    except CheckpointError as exc:
+        raise CheckpointError(f"cannot save run {progress.run_id}'s first checkpoint: "
+                              f"{exc}") from None
     except OSError as exc:
         path.with_name(path.name + ".tmp").unlink(missing_ok=True)
         raise CheckpointError(f"cannot save run {progress.run_id}'s first checkpoint in "

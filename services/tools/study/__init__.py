@@ -25,11 +25,12 @@ from __future__ import annotations
 
 import importlib.util
 import shutil
+import signal
 import sys
 from pathlib import Path
 
 from asmq.learners import get_learner, learner_names
-from asmq.services.errors import UsageError
+from asmq.services.errors import UsageError, exit_for_signal
 
 __all__ = ["add_arguments", "cmd_study"]
 
@@ -101,7 +102,7 @@ def cmd_study(args) -> int:
         report.write_into(doc, args.kind, text.replace("](figures/", f"](figures/{args.kind}/"))
         print(f"study: updated the {args.kind} block of {doc}, figures in {figures_dir}")
     if not args.report_only and local.STOP.is_set():
-        return 130
+        return exit_for_signal(local.STOPPED_BY[0] if local.STOPPED_BY else signal.SIGINT)
     return 1 if any(o.state != "complete" for o in outcomes.values()) else 0
 
 

@@ -34,6 +34,7 @@ from asmq.services.tools.study.plan import RunSpec, StudyPlan
 ATTEMPTS = 2
 CHILD_STOP_S = 120.0  # a stopped run ends its episode, checkpoints and closes its file
 STOP = threading.Event()  # set on Ctrl-C/SIGTERM: runs are stopped, nothing more starts
+STOPPED_BY: list[int] = []  # the signals that set it (the study exits 128 + the first)
 RUNNING: set[subprocess.Popen] = set()
 STOPPED: set[subprocess.Popen] = set()
 STATUS_FILE = "study.json"
@@ -370,10 +371,12 @@ def stopping_on_signals(interrupt_main: bool = False):
     KeyboardInterrupt in the main thread once, so a Ray driver can cancel its tasks)."""
     STOP.clear()
     STOPPED.clear()
+    STOPPED_BY.clear()
 
     def handler(signum, frame):
         first = not STOP.is_set()
         STOP.set()
+        STOPPED_BY.append(signum)
         print(f"study: {signal.Signals(signum).name}: stopping the runs in hand (they "
               "checkpoint); the same command resumes them", file=sys.stderr, flush=True)
         if first and interrupt_main:
