@@ -163,10 +163,13 @@ def _target(case: Case, run: subprocess.Popen) -> int | None:
     started just after the trainer listens: waited for a moment)."""
     if case.role == "run":
         return run.pid
-    found: list[int] = []
-    wait_until(lambda: bool(found.extend(filter(None, [children_of(run.pid).get(case.role)])))
-               or bool(found), 10, lambda: run.poll() is not None)
-    return found[0] if found else None
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and run.poll() is None:
+        pid = children_of(run.pid).get(case.role)
+        if pid is not None:
+            return pid
+        time.sleep(0.01)
+    return None
 
 
 def _hit(case: Case, pid: int) -> float | None:
