@@ -34,6 +34,10 @@ when an argmax has several maxima):
 3. learning episodes of asm-bootstrap only, when the step bootstraps: T2(s') for an
    unguided next state, or for a guided one with `untried_t2` (sampled mode draws again).
 
+`exploit`, the probability of the greedy choice, is the episode's own: the caller reads it
+from `LearnerConfig.exploit_at(episode)` (SPEC §4, "exploration over time"), so a schedule
+changes nothing inside the loop, and greedy episodes, which never explore, ignore it.
+
 A greedy episode also stops once it has spent `task_budget` steps on one task (0: never),
 so a policy with no information does not random-walk to the step cap; `ep[STOPPED]` says so.
 

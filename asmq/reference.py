@@ -130,7 +130,7 @@ class ReferenceLearner:
         return [q if q != 0 else t for q, t in zip(q_here, t2)]
 
     def _explores(self, learn: bool, rng: SplitMix64) -> bool:
-        return learn and rng.random() >= self.learner.exploit
+        return learn and rng.random() >= self._exploit
 
     @property
     def _plans(self) -> bool:
@@ -198,6 +198,7 @@ class ReferenceLearner:
     def run_episode(self, episode: int, greedy_rng: SplitMix64 | None = None) -> np.ndarray:
         """A learning episode, or with `greedy_rng` a frozen greedy one (see `asmq.fast`)."""
         learn = greedy_rng is None
+        self._exploit = self.learner.exploit_at(episode)  # SPEC §4's schedule, per episode
         env, rng, algo = self.env, (self.rng if learn else greedy_rng), self.learner.algo
         budget = self.learner.greedy_task_budget
         env.reset()

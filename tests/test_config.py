@@ -85,3 +85,30 @@ def test_configs_are_frozen_and_round_trip():
     assert RunConfig.model_validate(cfg.model_dump()) == cfg
     with pytest.raises(ValidationError):
         cfg.episodes = 3
+
+
+def test_exploit_schedule_rises_linearly_over_the_ramp_then_stays():
+    learner = build_config("paper", overrides={"learner.exploit_start": 0.0,
+                                               "learner.exploit_ramp": 4400}).learner
+    assert learner.exploit_at(0) == 0.0
+    assert learner.exploit_at(2200) == pytest.approx(0.45)
+    assert learner.exploit_at(4399) == pytest.approx(0.9 * 4399 / 4400)
+    assert learner.exploit_at(4400) == learner.exploit_at(10**6) == 0.9
+    # no ramp: the constant exploit, whatever the start says; no start: the exploit
+    assert build_config("paper", overrides={"learner.exploit_start": 0.2}).learner.exploit_at(0) \
+        == 0.9
+    plain = build_config("paper", overrides={"learner.exploit": 0.7}).learner
+    assert plain.exploit_start == 0.7 and plain.exploit_ramp == 0 and plain.exploit_at(0) == 0.7
+
+
+@pytest.mark.parametrize("pair, needle", [
+    ("learner.exploit_ramp=-1", "learner.exploit_ramp"),
+    ("learner.exploit_start=1.5", "learner.exploit_start"),
+    ("learner.exploit_ramp=many", "learner.exploit_ramp"),
+])
+def test_a_bad_schedule_is_one_line_and_exit_2(tmp_path, pair, needle):
+    from tests.conftest import cli
+
+    proc = cli("train", "--preset", "small", "--set", pair, cwd=tmp_path)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and needle in lines[0], proc.stderr

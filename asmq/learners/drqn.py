@@ -254,7 +254,7 @@ class DRQNLearner(Learner):
         started = time.perf_counter()
         env, rng, q = self.env, self._episode_rng, self._q
         learn = not self.greedy
-        explore_above = self.config.learner.exploit
+        explore_above = self.config.learner.exploit_at(self.episode)  # SPEC §4's schedule
         train_every, learning_starts = self.hp.train_every, self.hp.learning_starts
         cols = [out[name] for name in (
             "history_length", "action", "random", "energy_key", "vertical_key",

@@ -1,0 +1,101 @@
+"""SPEC §4's exploration over time: the greedy-choice probability of each learning episode
+comes from `LearnerConfig.exploit_at`, in the compiled loop and the reference alike, and
+survives a checkpoint mid-ramp; the defaults leave every run as it was."""
+
+import numpy as np
+import pytest
+
+from asmq.dataset import generate_dataset
+from asmq.reference import ReferenceLearner
+from asmq.rng import SplitMix64
+from asmq.training import greedy_seed, make_learner
+from tests.conftest import short_battery_config
+from tests.test_learners import assert_same_records
+
+# every choice random at first, the paper's 0.9 after six learning episodes
+RAMP = {"learner.exploit_start": 0.0, "learner.exploit": 0.9, "learner.exploit_ramp": 6}
+LEARNERS = [
+    {"learner.algo": "q"},
+    {"learner.algo": "asm"},
+    {"learner.algo": "asm", "learner.step_two": "all", "learner.exploration": "per-step"},
+    {"learner.algo": "asm-bootstrap", "learner.step_one": "t1"},
+    {"learner.algo": "asm-bootstrap", "learner.step_one": "t1", "learner.untried": "t2"},
+    {"learner.algo": "asm-bootstrap", "learner.step_one": "task-cost", "learner.untried": "t2"},
+]
+
+
+def ids(case):
+    return ",".join(f"{k.split('.')[-1]}={v}" for k, v in case.items())
+
+
+def records(config, episodes):
+    learner = make_learner(config)
+    return [learner.run_episode().records for _ in range(episodes)]
+
+
+@pytest.mark.parametrize("learner", LEARNERS, ids=ids)
+def test_defaults_give_the_runs_of_a_constant_exploit(learner):
+    """No schedule given, or the defaults written out (start = exploit, no ramp), or a
+    start with no ramp: the same records, bit for bit."""
+    base = short_battery_config(**learner, seed=5)
+    same = [
+        short_battery_config(**learner, seed=5, **{"learner.exploit_start": 0.3,
+                                                   "learner.exploit_ramp": 0}),
+        short_battery_config(**learner, seed=5, **{"learner.exploit_start": 0.1,
+                                                   "learner.exploit_ramp": 0}),
+    ]
+    assert base.learner.exploit == 0.3 and base.learner.exploit_start == 0.3  # the fixture's
+    expected = records(base, 4)
+    for config in same:
+        for a, b in zip(records(config, 4), expected):
+            assert_same_records(a, b)
+
+
+def test_a_ramp_changes_the_run_and_its_share_of_random_choices():
+    """The schedule is read: with exploit rising from 0 the first episodes explore almost
+    every step, the ones after the ramp as often as without it."""
+    plain = short_battery_config(**{"learner.algo": "asm-bootstrap", "learner.exploit": 0.9})
+    ramped = short_battery_config(**{"learner.algo": "asm-bootstrap", **RAMP})
+    first = records(ramped, 1)[0]
+    assert first["random"].mean() > 0.9  # exploit 0.0: every u draw explores
+    assert not np.array_equal(first["action"], records(plain, 1)[0]["action"])
+    learner = make_learner(ramped)
+    shares = [learner.run_episode().records["random"].mean() for _ in range(10)]
+    assert shares[0] > 0.9 and max(shares[7:]) < 0.4, shares
+
+
+@pytest.mark.parametrize("learner", LEARNERS, ids=ids)
+@pytest.mark.parametrize("similarity", ["exact", "sampled"])
+def test_fast_loop_matches_reference_along_a_ramp(learner, similarity):
+    """Step for step, through the ramp and past its end, greedy episodes between."""
+    config = short_battery_config(**learner, **RAMP, seed=7, **{
+        "learner.similarity": similarity, "learner.match_limit": 50})
+    dataset = generate_dataset(config)
+    fast, plain = make_learner(config, dataset), ReferenceLearner(config, dataset)
+    for episode in range(9):
+        assert_same_records(fast.run_episode().records, plain.run_episode(episode))
+        if episode % 3 == 2:  # a greedy episode never explores, whatever the schedule says
+            greedy = fast.run_episode(greedy=True).records
+            assert not greedy["random"].any()
+            seed = SplitMix64(greedy_seed(config.seed, episode + 1))
+            assert_same_records(greedy, plain.run_episode(episode + 1, seed))
+    np.testing.assert_array_equal(fast.state.q[: fast.state.n_nodes],
+                                  np.array(plain.q, np.float32))
+
+
+@pytest.mark.parametrize("algo", ["asm", "asm-bootstrap"])
+def test_a_checkpoint_mid_ramp_resumes_identically(tmp_path, algo):
+    """Saved after 3 of the 6 ramp episodes: the resumed learner goes on at episode 3's
+    exploit, not at the start of the ramp, and makes the same records as a straight run."""
+    from asmq.services.processes import checkpoint
+
+    config = short_battery_config(**{"learner.algo": algo, **RAMP})
+    straight, saved = make_learner(config), make_learner(config)
+    for _ in range(3):
+        assert_same_records(saved.run_episode().records, straight.run_episode().records)
+    path = checkpoint.save(tmp_path / "r.ckpt.npz", saved, checkpoint.RunProgress("r"))
+    resumed, _ = checkpoint.load(path)
+    assert resumed.episode == 3
+    assert (resumed.config.learner.exploit_start, resumed.config.learner.exploit_ramp) == (0.0, 6)
+    for _ in range(5):  # past the ramp's end
+        assert_same_records(resumed.run_episode().records, straight.run_episode().records)
