@@ -63,6 +63,8 @@ def cmd_train(args) -> int:
             "steps_s": f"{total_steps / max(elapsed, 1e-9):,.0f}",
             "tasks": f"{row['tasks_completed']}/{len(dataset.tasks)}",
             "avg": f"{row['average_score']:.3f}",
+            # this episode's greedy-choice probability (SPEC §4's schedule)
+            "exploit": f"{config.learner.exploit_at(result.summary.episode):.3f}",
         }
         if args.greedy_every:
             postfix["greedy"] = greedy_note

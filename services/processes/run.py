@@ -81,6 +81,22 @@ class Progress:
         self.run_id = run_id
         self.ended = False  # the trainer's end message went out: consumers may leave now
         self.end_sub = session.declare_subscriber(run_key(prefix, run_id, "end"), self._on_end)
+        self.learner = self._learner_config(session, run_key(prefix, run_id, "config"))
+
+    @staticmethod
+    def _learner_config(session, key: str):
+        """The run's learner config, from the trainer's config queryable (it is up before
+        the run file names it), for the bar's exploit probability; None if not to be had."""
+        from asmq.config import RunConfig
+
+        try:
+            for reply in session.get(key, timeout=2.0):
+                if reply.ok is not None:
+                    msg = pb.RunConfig.FromString(reply.ok.payload.to_bytes())
+                    return RunConfig.model_validate_json(msg.config_json).learner
+        except Exception:
+            pass  # the bar goes without it
+        return None
 
     def _on_end(self, sample) -> None:
         try:
@@ -105,6 +121,8 @@ class Progress:
         post = {"steps_s": f"{rate:,.0f}"}
         if self.last is not None:
             post |= {"tasks": self.last.tasks_completed, "avg": f"{self.last.average_score:.3f}"}
+            if getattr(self, "learner", None) is not None:  # SPEC §4's schedule: this episode's exploit
+                post["exploit"] = f"{self.learner.exploit_at(self.last.episode):.3f}"
         if self.greedy is not None:  # tasks and steps / T*: never TS against T* (SPEC §3)
             post["greedy"] = score_verdict(self.greedy)
         self.bar.set_postfix(post)
