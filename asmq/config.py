@@ -168,7 +168,8 @@ class LearnerConfig(_Model):
     )
     step_one: Literal["t1", "task-cost"] | None = Field(
         None, description="asm-bootstrap: at a task's base point, is e needed by T1 (the "
-        "paper) or by the fewest actions the task was seen to take against the energy left",
+        "paper, the default) or by the fewest actions the task was seen to take against the "
+        "energy left (task-cost: a planning extension, SPEC §4)",
     )
     greedy_task_budget: int = Field(
         500, ge=0, description="a greedy episode stops after this many steps on one task (0: never)"

@@ -18,7 +18,7 @@ READINGS = [
     for how in ("per-choice", "per-step")
 ]
 EXTENSIONS = [
-    {"learner.step_one": "t1"},
+    {"learner.step_one": "task-cost"},  # the planning extension (t1 is the default)
     {"learner.untried": "t2"},
     {"learner.gamma": 0.9},
     {"learner.step_cost": 0.01},
@@ -275,7 +275,8 @@ def test_writing_ahead_on_another_thread_changes_no_step():
 
 def test_a_checkpoint_from_before_step_one_resumes_as_it_ran(tmp_path):
     """Written before `learner.step_one` existed: no task_cost array, no step_one in its
-    config. It ran with T1, so it resumes with T1 (not today's default) and its state."""
+    config. It ran with T1, so it resumes with T1 (the default again since issue 26, after
+    a time when it was task-cost) and its state."""
     import json
 
     from asmq.services.processes import checkpoint

@@ -17,7 +17,8 @@ def test_asm_follows_the_paper_and_asm_bootstrap_its_measured_defaults():
     assert (asm.step_two, asm.exploration, asm.untried, asm.gamma, asm.step_cost) == (
         "not-e", "per-choice", "zero", 1.0, 0.0)
     boot = build_config("paper", overrides={"learner.algo": "asm-bootstrap"}).learner
-    assert (boot.untried, boot.step_one) == ("t2", "task-cost")
+    # step one stays the paper's T1: task cost is a planning extension, never the default
+    assert (boot.untried, boot.step_one) == ("t2", "t1")
     chosen = build_config("paper", overrides={"learner.algo": "asm-bootstrap",
                                               "learner.untried": "zero"})
     assert chosen.learner.untried == "zero"
@@ -102,8 +103,8 @@ def test_step_one_by_task_cost_changes_the_run():
 
 def trained_with_task_cost(episodes: int = 300):
     config = build_config("paper", overrides={"learner.algo": "asm-bootstrap", "seed": 7,
-                                              "dataset_seed": 7})
-    assert config.learner.step_one == "task-cost"  # asm-bootstrap's default
+                                              "dataset_seed": 7,
+                                              "learner.step_one": "task-cost"})
     trainer = make_learner(config)
     for _ in range(episodes):
         trainer.run_episode(copy_records=False)

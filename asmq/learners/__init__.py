@@ -78,11 +78,13 @@ register_learner(LearnerSpec("asm", "asmq.learners.tabular:TabularLearner",
                              options={"loop_code": 1}))
 # Measured on five tuning pairs (docs/core-results.md): T2 for untried actions took the last
 # greedy episode from 1.05-1.31 to 1.02-1.04 x T*; gamma 0.5-0.99 changed nothing measurable
-# and any step cost stopped learning, so both stay as the paper has them.
+# and any step cost stopped learning, so both stay as the paper has them. Step one stays the
+# paper's T1: `step_one = task-cost` learns better, but it is a planning rule, not state
+# matching (SPEC §4), so it is a flag reported beside this learner, never its default.
 register_learner(LearnerSpec("asm-bootstrap", "asmq.learners.tabular:TabularLearner",
                              "asm that bootstraps from T2 at unguided next states (ours)",
                              options={"loop_code": 2},
-                             defaults={"untried": "t2", "step_one": "task-cost"},
+                             defaults={"untried": "t2"},
                              extensions=True))
 register_learner(LearnerSpec("drqn", "asmq.learners.drqn:DRQNLearner",
                              "the deep-RL baseline: an LSTM over the history, trained like DQN",
