@@ -26,15 +26,22 @@ OWN_FIELDS = {"seed": "--seeds", "dataset_seed": "--worlds", "episodes": "--epis
               "learner.algo": "--learners"}
 
 
-# The paper study's one-seed variants (learner, name part, setting, what it is): the other
-# readings of Algorithm 4 for asm, asm-bootstrap without its default extension, and the
-# step-cap question (claim 3) for the learner that converges.
+# The paper study's one-seed variants (learner, name part, settings, what it is): the other
+# readings of Algorithm 4 for asm, asm-bootstrap without its default extension, the
+# planning extension beside it (SPEC §4: reported as such, never as the ASM result), the
+# exploration schedule (issue 26: the ramp whose first all-task episode lands nearest the
+# paper's drop, docs/reproduction.md) and the step-cap question (claim 3) for the learner
+# that converges.
+SCHEDULE = ("learner.exploit_start=0", "learner.exploit_ramp=5300")
 VARIANTS = (
-    ("asm", "all", "learner.step_two=all", "step two over all six actions (line 16)"),
-    ("asm", "perstep", "learner.exploration=per-step", "one exploration draw per step"),
-    ("asm-bootstrap", "untried0", "learner.untried=zero", "untried actions valued 0"),
-    ("asm-bootstrap", "t1", "learner.step_one=t1", "step one by T1, not by task cost"),
-    ("asm-bootstrap", "cap5000", "env.max_steps=5000", "5000-step cap"),
+    ("asm", "all", ("learner.step_two=all",), "step two over all six actions (line 16)"),
+    ("asm", "perstep", ("learner.exploration=per-step",), "one exploration draw per step"),
+    ("asm", "ramp", SCHEDULE, "exploit 0 -> 0.9 over 5,300 episodes"),
+    ("asm-bootstrap", "untried0", ("learner.untried=zero",), "untried actions valued 0"),
+    ("asm-bootstrap", "taskcost", ("learner.step_one=task-cost",),
+     "planning extension: step one by the task's learned cost, not T1"),
+    ("asm-bootstrap", "ramp", SCHEDULE, "exploit 0 -> 0.9 over 5,300 episodes"),
+    ("asm-bootstrap", "cap5000", ("env.max_steps=5000",), "5000-step cap"),
 )
 
 
@@ -169,10 +176,11 @@ def plan(kind: str, seeds: int, episodes: int | None, slow_episodes: int | None,
                 study.runs.append(RunSpec(run_name(kind, algo, seed, world, point), algo, seed,
                                           n, preset, world=world, grid=point))
     if kind == "paper":  # the readings and extensions of SPEC §4, one run each
-        for algo, variant, setting, note in VARIANTS:
+        for algo, variant, settings, note in VARIANTS:
             if algo in learners:
+                flags = tuple(a for setting in settings for a in ("--set", setting))
                 study.runs.append(RunSpec(run_name(kind, algo, 0, variant=variant), algo, 0,
-                                          episodes, preset, ("--set", setting), note))
+                                          episodes, preset, flags, note))
     if kind == "paper" and "asm" in learners:
         study.runs.append(RunSpec(run_name(kind, "asm", 0, variant="cap5000"), "asm", 0,
                                   episodes, preset, ("--set", "env.max_steps=5000"),

@@ -90,16 +90,24 @@ def variant_keys(rows: list[dict]) -> dict[str, list[str]]:
     return out
 
 
+# Settings that make a learner more than state matching (SPEC §4): a row with one is
+# labelled a planning extension, reported beside the ASM result, never as it.
+PLANNING = {"learner.step_one": "task-cost"}
+
+
 def _variant(row: dict, keys: dict[str, list[str]]) -> tuple:
+    planning = tuple((k, v) for k, v in PLANNING.items() if row["config"].get(k) == v)
     return (row["algo"], row["cap"], row["similarity"],
-            tuple((k, row["config"].get(k)) for k in keys.get(row["algo"], [])))
+            tuple((k, row["config"].get(k)) for k in keys.get(row["algo"], [])), planning)
 
 
 def _label(variant: tuple) -> str:
-    algo, _, similarity, settings = variant
+    algo, _, similarity, settings, planning = variant
     extra = ([f"{k.rsplit('.', 1)[-1]}={v}" for k, v in settings]
+             + [f"{k.rsplit('.', 1)[-1]}={v}" for k, v in planning if (k, v) not in settings]
              + (["sampled"] if similarity == "sampled" else []))
-    return algo + (f" ({', '.join(extra)})" if extra else "")
+    label = algo + (f" ({', '.join(extra)})" if extra else "")
+    return label + (" **planning extension**" if planning else "")
 
 
 HEADER = [

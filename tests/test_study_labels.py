@@ -1,0 +1,32 @@
+"""The study table names a planning extension as such (SPEC §4): beside the state-matching
+rows of the same learner, never folded into them."""
+
+from asmq.services.tools.study.report import results_table
+
+
+def row(run: str, step_one: str, world: int = 0) -> dict:
+    config = {"learner.algo": "asm-bootstrap", "learner.step_one": step_one,
+              "learner.untried": "t2", "seed": world, "dataset_seed": world}
+    return {"run": run, "config": config, "algo": "asm-bootstrap", "seed": world,
+            "world": world, "cap": 6000, "similarity": "exact", "episodes": 10, "tasks": 80,
+            "t_star": 721, "first_all_tasks": 5, "tail_steps": 900.0, "tail_average": 0.8,
+            "tail_tasks": 80.0, "last_greedy_tasks": 80, "last_greedy_ratio": 1.01,
+            "best_greedy_ratio": 1.01, "first_greedy_all": 5}
+
+
+def test_task_cost_rows_are_labelled_a_planning_extension():
+    table = results_table([row("p-asm-bootstrap-s0", "t1"),
+                           row("p-asm-bootstrap-taskcost-s0", "task-cost")])
+    lines = table.splitlines()[2:]
+    assert len(lines) == 2
+    assert "planning extension" not in lines[0] and "step_one=t1" in lines[0]
+    assert "step_one=task-cost" in lines[1] and "**planning extension**" in lines[1]
+
+
+def test_a_study_of_the_planning_rule_alone_still_says_so():
+    """No variant key (every run has task-cost): the label still names it."""
+    table = results_table([row("p-asm-bootstrap-s0", "task-cost"),
+                           row("p-asm-bootstrap-w1-s1", "task-cost", world=1)])
+    lines = table.splitlines()[2:]
+    assert len(lines) == 3 and all("step_one=task-cost" in line and "planning extension" in line
+                                   for line in lines)
