@@ -2,8 +2,10 @@
 
     python benchmarks/greedy_errors.py                    # the held-out pairs, 600 episodes
     python benchmarks/greedy_errors.py --pairs 0:0 --episodes 1500
+    python benchmarks/greedy_errors.py --pairs 0:0 --episodes 10000 \
+        --set learner.step_one=task-cost --set learner.exploit_start=0 --set learner.exploit_ramp=4400
 
-Trains asm-bootstrap with its defaults on each (seed, dataset_seed) pair, runs the frozen
+Trains asm-bootstrap with its defaults (and any `--set`) on each (seed, dataset_seed) pair, runs the frozen
 greedy episode after the last learning episode, scores every step against Π* and sorts
 the wrong actions: a move or a spray where e was the only optimal action (the recharge
 came too late: the rest of the task did not fit the charge), in an unguided state (so
@@ -23,16 +25,17 @@ import numpy as np
 
 from asmq.config import build_config
 from asmq.metrics import Scorer
+from asmq.services.cli.common import parse_set
 from asmq.training import make_learner
 
 HELD_OUT = ["101:1001", "102:1002", "103:1003", "104:1004", "105:1005"]
 E = 5
 
 
-def diagnose(seed: int, dataset_seed: int, episodes: int) -> dict:
+def diagnose(seed: int, dataset_seed: int, episodes: int, overrides: dict | None = None) -> dict:
     config = build_config("paper", overrides={"learner.algo": "asm-bootstrap", "seed": seed,
                                               "dataset_seed": dataset_seed,
-                                              "episodes": episodes})
+                                              "episodes": episodes, **(overrides or {})})
     learner = make_learner(config)
     scorer = Scorer.for_dataset(learner.dataset)
     for _ in range(episodes):
@@ -75,16 +78,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", nargs="*", default=HELD_OUT, metavar="SEED:WORLD")
     parser.add_argument("--episodes", type=int, default=600)
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
-    print(f"asm-bootstrap defaults, paper preset, greedy episode after {args.episodes} "
-          "learning episodes")
+    overrides = parse_set(args.set)
+    print(f"asm-bootstrap defaults {overrides or ''}, paper preset, greedy episode after "
+          f"{args.episodes} learning episodes")
     print(f"{'pair':>9} {'steps/T*':>9} {'steps':>6} {'T*':>4} {'wrong':>6} "
           f"{'late e, unguided':>17} {'late e, guided':>15} {'overshoot':>10} {'other':>6} "
           f"{'unguided':>9} "
           f"{'T1(e) largest':>14} {'max T1(e)':>10}")
     for pair in args.pairs:
         seed, world = (int(part) for part in pair.split(":"))
-        r = diagnose(seed, world, args.episodes)
+        r = diagnose(seed, world, args.episodes, overrides)
         ratio = f"{r['ratio']:.3f}" if r["ratio"] else f"{r['tasks']}/80"
         print(f"{r['pair']:>9} {ratio:>9} {r['steps']:>6} {r['T*']:>4} {r['wrong']:>6} "
               f"{r['late_unguided']:>17} {r['late_guided']:>15} {r['overshoot']:>10} "

@@ -28,7 +28,8 @@ from asmq.training import make_learner
 PAIRS = [(101, 1001), (102, 1002), (103, 1003), (104, 1004), (105, 1005)]
 VARIANTS = {
     "asm-bootstrap": {"learner.algo": "asm-bootstrap"},
-    "boot step_one=t1": {"learner.algo": "asm-bootstrap", "learner.step_one": "t1"},
+    # the planning extension (SPEC §4), beside the state-matching defaults above
+    "boot task-cost": {"learner.algo": "asm-bootstrap", "learner.step_one": "task-cost"},
     "boot untried=zero": {"learner.algo": "asm-bootstrap", "learner.untried": "zero"},
     "boot as issue 10": {"learner.algo": "asm-bootstrap", "learner.untried": "zero",
                          "learner.step_one": "t1", "learner.step_two": "all",
