@@ -174,14 +174,54 @@ def cmd_report(args) -> int:
         ratio = r["drop"] / ramp if r["drop"] is not None and ramp else None
         span = (f"{r['hi']} -> {r['lo']} ({r['width']})" if r["width"] is not None else "-")
         print(f"| {reading} | {ramp} | {world} | {r['t_star']} | {fmt(r['below_cap'])} | "
-              f"{fmt(r['jump'], ',.0f')} | {fmt(r['raw_drop'])} | {fmt(r['drop'])} | {fmt(ratio, '.2f')} | {span} | "
+              f"{fmt(r['jump'], ',.0f')} | {fmt(r['raw_drop'])} | {fmt(r['drop'])} | "
+              f"{fmt(ratio, '.2f')} | {span} | "
               f"{fmt(r['at_cap_before'], '.0%')} | {fmt(r['avg_5000'], '.3f')} | "
               f"{fmt(r['avg_end'], '.3f')} | {fmt(r['tasks_peak'], '.1f')} | "
               f"{fmt(r['tasks_last'], '.1f')} | "
               f"{fmt(r['last_greedy'], '.3f')} | {fmt(r['best_greedy'], '.3f')} |")
+    if args.pooled:
+        pooled(runs)
     if args.figures:
         figures(runs, Path(args.figures))
     return 0
+
+
+def pooled(runs: dict) -> None:
+    """One row per reading and ramp: each figure's range over the worlds (min-max)."""
+
+    def span(values, spec=""):
+        """'lo to hi' over the worlds; 'never' where none has one; a greedy episode that
+        did not finish shows its tasks."""
+        if all(v is None for v in values):
+            return "never"
+        if any(isinstance(v, str) for v in values):
+            return ", ".join(dict.fromkeys("-" if v is None else
+                                           (v if isinstance(v, str) else format(v, spec))
+                                           for v in values))
+        if any(v is None for v in values):
+            return f"{sum(v is None for v in values)} of {len(values)} never"
+        lo, hi = format(min(values), spec), format(max(values), spec)
+        return lo if lo == hi else f"{lo} to {hi}"
+
+    print("\n| reading | ramp | worlds | first below cap | drop (smoothed) | drop / ramp | "
+          "0.9 -> 0.25 cap takes | avg 5,000-5,500 | avg last 500 | tasks: most (mean of 50) "
+          "| last greedy steps / T* | best greedy |")
+    print("|" + " --- |" * 12)
+    for reading in READINGS:
+        for ramp in RAMPS:
+            mine = [runs[(reading, ramp, w)] for w in WORLDS if (reading, ramp, w) in runs]
+            if not mine:
+                continue
+            ratio = [r["drop"] / ramp if r["drop"] is not None and ramp else None for r in mine]
+            print(f"| {reading} | {ramp:,} | {len(mine)} | "
+                  f"{span([r['below_cap'] for r in mine])} | {span([r['drop'] for r in mine])} | "
+                  f"{span(ratio, '.2f') if ramp else '-'} | {span([r['width'] for r in mine])} | "
+                  f"{span([r['avg_5000'] for r in mine], '.3f')} | "
+                  f"{span([r['avg_end'] for r in mine], '.3f')} | "
+                  f"{span([r['tasks_peak'] for r in mine], '.1f')} | "
+                  f"{span([r['last_greedy'] for r in mine], '.3f')} | "
+                  f"{span([r['best_greedy'] for r in mine], '.3f')} |")
 
 
 COLOURS = {0: "tab:gray", 1000: "tab:blue", 2500: "tab:green", 4400: "tab:red",
@@ -286,6 +326,7 @@ def main(argv=None) -> int:
     rep = sub.add_parser("report", help="the table (markdown) and, with --figures, the PNGs")
     rep.add_argument("--out", required=True)
     rep.add_argument("--figures", help="folder for the PNGs")
+    rep.add_argument("--pooled", action="store_true", help="also one row per reading and ramp")
     args = parser.parse_args(argv)
     os.environ.setdefault("PYTHONHASHSEED", "0")
     return cmd_run(args) if args.cmd == "run" else cmd_report(args)
