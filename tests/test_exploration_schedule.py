@@ -99,3 +99,17 @@ def test_a_checkpoint_mid_ramp_resumes_identically(tmp_path, algo):
     assert (resumed.config.learner.exploit_start, resumed.config.learner.exploit_ramp) == (0.0, 6)
     for _ in range(5):  # past the ramp's end
         assert_same_records(resumed.run_episode().records, straight.run_episode().records)
+
+
+def test_drqn_reads_the_schedule_too():
+    """The deep baseline explores by the same formula: every step random at exploit 0,
+    then its share falls as the ramp goes on."""
+    pytest.importorskip("torch")
+    config = short_battery_config(**{"learner.algo": "drqn", "learner.drqn.hidden": 8,
+                                     "learner.drqn.embedding": 4, "env.max_steps": 200,
+                                     "learner.exploit_start": 0.0, "learner.exploit": 1.0,
+                                     "learner.exploit_ramp": 4})
+    learner = make_learner(config)
+    shares = [learner.run_episode().records["random"].mean() for _ in range(5)]
+    assert shares[0] == 1.0 and shares[4] == 0.0, shares  # exploit 0, then 1 after the ramp
+    assert 0.0 < shares[2] < 1.0
