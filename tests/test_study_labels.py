@@ -30,3 +30,15 @@ def test_a_study_of_the_planning_rule_alone_still_says_so():
     lines = table.splitlines()[2:]
     assert len(lines) == 3 and all("step_one=task-cost" in line and "planning extension" in line
                                    for line in lines)
+
+
+def test_an_exploration_ramp_is_one_setting_in_the_label():
+    ramped = row("p-asm-bootstrap-ramp-s0", "t1")
+    ramped["config"] = ramped["config"] | {"learner.exploit_start": 0.0,
+                                           "learner.exploit": 0.9, "learner.exploit_ramp": 5300}
+    plain = row("p-asm-bootstrap-s0", "t1")
+    plain["config"] = plain["config"] | {"learner.exploit_start": 0.9, "learner.exploit": 0.9,
+                                         "learner.exploit_ramp": 0}
+    lines = results_table([plain, ramped]).splitlines()[2:]
+    assert len(lines) == 2 and "exploit" not in lines[0]
+    assert "exploit 0 -> 0.9 over 5,300 episodes" in lines[1] and "exploit_start" not in lines[1]

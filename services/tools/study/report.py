@@ -95,17 +95,29 @@ def variant_keys(rows: list[dict]) -> dict[str, list[str]]:
 PLANNING = {"learner.step_one": "task-cost"}
 
 
+# The exploration schedule (docs/spec.md §4) is one setting in a label, not two.
+SCHEDULE = ("learner.exploit_start", "learner.exploit_ramp")
+
+
 def _variant(row: dict, keys: dict[str, list[str]]) -> tuple:
-    planning = tuple((k, v) for k, v in PLANNING.items() if row["config"].get(k) == v)
+    config = row["config"]
+    planning = tuple((k, v) for k, v in PLANNING.items() if config.get(k) == v)
+    ramp = config.get("learner.exploit_ramp") or 0
+    schedule = (config.get("learner.exploit_start"), config.get("learner.exploit"), ramp) \
+        if ramp else ()
     return (row["algo"], row["cap"], row["similarity"],
-            tuple((k, row["config"].get(k)) for k in keys.get(row["algo"], [])), planning)
+            tuple((k, config.get(k)) for k in keys.get(row["algo"], []) if k not in SCHEDULE),
+            planning, schedule)
 
 
 def _label(variant: tuple) -> str:
-    algo, _, similarity, settings, planning = variant
+    algo, _, similarity, settings, planning, schedule = variant
     extra = ([f"{k.rsplit('.', 1)[-1]}={v}" for k, v in settings]
              + [f"{k.rsplit('.', 1)[-1]}={v}" for k, v in planning if (k, v) not in settings]
              + (["sampled"] if similarity == "sampled" else []))
+    if schedule:
+        start, end, ramp = schedule
+        extra.append(f"exploit {start:g} -> {end:g} over {ramp:,} episodes")
     label = algo + (f" ({', '.join(extra)})" if extra else "")
     return label + (" **planning extension**" if planning else "")
 
@@ -265,7 +277,8 @@ def report(study_dir: Path, title: str, timings: dict | None = None) -> str:
         "deviation over seeds, per world (the task generator's `dataset_seed`) and pooled "
         "over worlds; 'last 10%' is the mean over the last tenth of the learning "
         "episodes; greedy episodes are frozen policies (no exploration, no learning), judged "
-        "as SPEC §3 says: the tasks they finish and, once they finish all, their steps / T* "
+        "as docs/spec.md §3 says: the tasks they finish and, once they finish all, their "
+        "steps / T* "
         "(1.000 is optimal). Total scores are not compared with T*: TS is unbounded.",
         "",
         results_table(rows, failures),
