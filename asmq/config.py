@@ -1,6 +1,6 @@
 """Validated configuration: the UAV, the farm, the environment, the learner and the run.
 
-Every number of SPEC §1 is a field here with the paper's value as its default; the derived
+Every number of docs/spec.md §1 is a field here with the paper's value as its default; the derived
 numbers (move length, spray area, battery and reserve in actions) are computed from the UAV
 figures, never typed in. `PRESETS` holds `paper` (the paper's experiment) and `small` (10
 tasks, for tests and demos). Files are YAML or TOML with the same nesting as `RunConfig`.
@@ -124,7 +124,7 @@ class DRQNConfig(_Model):
         return self
 
 
-# The readings of Algorithm 4 (SPEC §4) and asm-bootstrap's extensions. A field left unset
+# The readings of Algorithm 4 (docs/spec.md §4) and asm-bootstrap's extensions. A field left unset
 # takes its learner's default (`LearnerSpec.defaults` in asmq.learners), else the paper's
 # text: `asm` follows the paper, `asm-bootstrap` the combination that learned best
 # (docs/core-results.md, "Readings and extensions").
@@ -168,7 +168,8 @@ class LearnerConfig(_Model):
     )
     step_one: Literal["t1", "task-cost"] | None = Field(
         None, description="asm-bootstrap: at a task's base point, is e needed by T1 (the "
-        "paper) or by the fewest actions the task was seen to take against the energy left",
+        "paper, the default) or by the fewest actions the task was seen to take against the "
+        "energy left (task-cost: a planning extension, docs/spec.md §4)",
     )
     greedy_task_budget: int = Field(
         500, ge=0, description="a greedy episode stops after this many steps on one task (0: never)"
@@ -192,7 +193,7 @@ class LearnerConfig(_Model):
 
     def exploit_at(self, episode: int) -> float:
         """The greedy-choice probability of learning episode `episode` (0-based): exploit_start,
-        rising linearly to exploit over the first exploit_ramp episodes, then exploit (SPEC §4,
+        rising linearly to exploit over the first exploit_ramp episodes, then exploit (docs/spec.md §4,
         "exploration over time")."""
         if self.exploit_ramp <= 0 or episode >= self.exploit_ramp:
             return self.exploit

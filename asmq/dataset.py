@@ -1,4 +1,4 @@
-"""Tasks and datasets (SPEC §1): what the UAV must do, generated from one seed, kept as a file.
+"""Tasks and datasets (docs/spec.md §1): what the UAV must do, generated from one seed, kept as a file.
 
 A task is a field `forward` moves ahead and `right` moves to the right of its base point,
 needing `sprays` spray actions. A dataset is the task list plus the figures it came from, so
@@ -127,7 +127,7 @@ def task_arrays(tasks) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def generate_tasks(farm: FarmSpec, uav: UAVSpec, seed: int) -> tuple[Task, ...]:
-    """SPEC §1: distance, area and heading drawn per task from one seeded generator."""
+    """docs/spec.md §1: distance, area and heading drawn per task from one seeded generator."""
     rng = np.random.default_rng(seed)
     step = uav.move_length_m
     tasks = []

@@ -1,4 +1,4 @@
-"""The plant-protection world of SPEC §2, in plain Python.
+"""The plant-protection world of docs/spec.md §2, in plain Python.
 
 This is the readable statement of the rules. The compiled training loop (`asmq.fast`)
 implements the same rules again for speed, and the tests hold the two to the same steps.
@@ -43,7 +43,7 @@ def is_insufficient(used: int, battery_actions: int, reserve_actions: int) -> bo
 
 
 def physical_step(tasks, state: Physical, action: int, battery_actions: int, reserve_actions: int):
-    """Apply one action to a physical state (SPEC §2 steps 1-3 and 5).
+    """Apply one action to a physical state (docs/spec.md §2 steps 1-3 and 5).
 
     Returns (next_state, reward, bootstrap, completed, crashed). The history is not touched
     here: the environment appends the symbols.
@@ -87,7 +87,7 @@ def physical_step(tasks, state: Physical, action: int, battery_actions: int, res
 
 
 class PlantProtectionEnv:
-    """The paper's environment with SPEC §5's API."""
+    """The paper's environment with docs/spec.md §5's API."""
 
     def __init__(
         self,

@@ -1,13 +1,13 @@
 """The compiled hot loop: environment and learner together, one episode per call.
 
-Rules: SPEC §2 (through `asmq.kernels.step_physical`) and §4. The plain-Python twin is
+Rules: docs/spec.md §2 (through `asmq.kernels.step_physical`) and §4. The plain-Python twin is
 `asmq.reference`; `tests/test_learners.py` and `tests/test_readings.py` hold the two to
 the same actions, rewards and Q values, step for step, on identical seeds.
 
 The loop runs in blocks: `run_steps` advances the episode held in `ep` by at most `limit`
 steps and returns, so the trainer can publish a block of at most 1024 steps at a time.
 
-The learner's flags (`LearnerConfig`, SPEC §4): `step_two_all` (step two chooses among all
+The learner's flags (`LearnerConfig`, docs/spec.md §4): `step_two_all` (step two chooses among all
 six actions, Algorithm 4's line 16 read literally; otherwise among f, b, l, r, p),
 `per_choice` (epsilon-greedy at each of lines 9, 13 and 17; otherwise one draw per step),
 and asm-bootstrap's extensions `untried_t2` (an action of a guided state whose Q is still 0
@@ -33,6 +33,10 @@ when an argmax has several maxima):
    The step's `random` flag says that some choice in it explored.
 3. learning episodes of asm-bootstrap only, when the step bootstraps: T2(s') for an
    unguided next state, or for a guided one with `untried_t2` (sampled mode draws again).
+
+`exploit`, the probability of the greedy choice, is the episode's own: the caller reads it
+from `LearnerConfig.exploit_at(episode)` (docs/spec.md §4, "exploration over time"), so a schedule
+changes nothing inside the loop, and greedy episodes, which never explore, ignore it.
 
 A greedy episode also stops once it has spent `task_budget` steps on one task (0: never),
 so a policy with no information does not random-walk to the step cap; `ep[STOPPED]` says so.
@@ -188,7 +192,7 @@ def is_guided(q, node):
 
 @numba.njit(cache=True)
 def next_keys(energy, vertical, horizontal, task, sym):
-    """SPEC §4's keys of history + [sym] from those of history (as `tree.child_keys`)."""
+    """docs/spec.md §4's keys of history + [sym] from those of history (as `tree.child_keys`)."""
     if sym == MARKER:
         return energy, 0, 0, task + 1
     if sym == 5:

@@ -1,4 +1,4 @@
-"""A Gymnasium face for the plant-protection world (SPEC §5), so outside agents can use it.
+"""A Gymnasium face for the plant-protection world (docs/spec.md §5), so outside agents can use it.
 
 The rules are those of `asmq.env.PlantProtectionEnv`, which this wraps rather than restates.
 As in the paper, the agent sees only the history of its own actions (symbols 0..6, oldest

@@ -1,4 +1,4 @@
-"""SPEC §2's step rule, compiled, shared by the training loop and the oracle's scorer.
+"""docs/spec.md §2's step rule, compiled, shared by the training loop and the oracle's scorer.
 
 `asmq.env.physical_step` is the same rule in plain Python; the tests run both on the same
 actions and compare every field.

@@ -1,4 +1,4 @@
-"""Episode metrics of SPEC §3 (paper Definitions 9-11, §5.2), from step records.
+"""Episode metrics of docs/spec.md §3 (paper Definitions 9-11, §5.2), from step records.
 
 Only the evaluator side uses this: it needs the physical state, which the learners never see.
 
@@ -163,7 +163,7 @@ class Scorer:
         return scores, optimal
 
     def score_episode(self, records: np.ndarray, masks: bool = True) -> EpisodeScore:
-        """One episode judged (SPEC §3). Without `masks` (what a training loop needs: the
+        """One episode judged (docs/spec.md §3). Without `masks` (what a training loop needs: the
         totals), `optimal_mask` is None and scoring is one pass of two lookups a step
         (`score_taken`)."""
         steps = len(records)
@@ -200,7 +200,7 @@ def _impossible(columns, i: int) -> ValueError:
 
 
 def score(tasks, records: np.ndarray, battery_actions: int = 180, reserve_actions: int = 8):
-    """Evaluate one episode's records (SPEC §3). `tasks` may be a `Dataset`."""
+    """Evaluate one episode's records (docs/spec.md §3). `tasks` may be a `Dataset`."""
     if isinstance(tasks, Dataset):
         battery_actions, reserve_actions = tasks.battery_actions, tasks.reserve_actions
         tasks = tasks.tasks

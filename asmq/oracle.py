@@ -1,4 +1,4 @@
-"""The exact oracle of SPEC §3: C* (fewest actions to finish), Π* (optimal actions), E(s, a).
+"""The exact oracle of docs/spec.md §3: C* (fewest actions to finish), Π* (optimal actions), E(s, a).
 
 Why it is small: within a task only three things matter, the Manhattan distance d to the
 field, the sprays still needed s and the energy used u. Moving away from the field or
@@ -87,7 +87,7 @@ class OracleTables:
         return best
 
     def evaluate(self, physical, action: int) -> int:
-        """E(s, a) of SPEC §3."""
+        """E(s, a) of docs/spec.md §3."""
         if action in self.optimal_actions(physical):
             return OPTIMAL_SCORE
         if action != E and is_insufficient(physical[4], self.battery, self.reserve):
@@ -189,7 +189,7 @@ def score_steps(at_field, fresh, forward, right, need, battery, reserve, k, y, x
 
 @numba.njit(cache=True, inline="always")
 def _after(forward_k, right_k, need_k, battery, k, y, x, sprays, used, action):
-    """The physical state after `action` (SPEC §2, as `kernels.step_physical`), on the
+    """The physical state after `action` (docs/spec.md §2, as `kernels.step_physical`), on the
     task's scalars, so no array reference is taken per call."""
     if action == 0:
         y += 1
@@ -297,7 +297,7 @@ def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x
 
 @numba.njit(cache=True, inline="always")
 def step_score(optimal: bool, insufficient: bool, action: int) -> int:
-    """E(s, a) of SPEC §3, from whether a is in Π*(s)."""
+    """E(s, a) of docs/spec.md §3, from whether a is in Π*(s)."""
     if optimal:
         return OPTIMAL_SCORE
     if insufficient and action != 5:

@@ -50,7 +50,7 @@ STEP_FIELDS: tuple[StepField, ...] = (
     StepField("x", np.int16, "uint32", "... moves right of the base point"),
     StepField("sprays", np.int16, "uint32", "... sprays done on the task"),
     StepField("used", np.int16, "uint32", "... energy used since the last recharge"),
-    StepField("reward", np.int8, "sint32", "the reward of SPEC §2"),
+    StepField("reward", np.int8, "sint32", "the reward of docs/spec.md §2"),
     StepField("bootstrap", np.bool_, "bool", "the update bootstraps from s'"),
     StepField("completed", np.bool_, "bool", "the action completed a task"),
     StepField("crashed", np.bool_, "bool", "the UAV ran out of energy"),

@@ -1,4 +1,4 @@
-"""The history's alphabet (SPEC §2): the six actions in their fixed order and the marker.
+"""The history's alphabet (docs/spec.md §2): the six actions in their fixed order and the marker.
 
 Arrays, enums and files use these codes everywhere; import them from here.
 """

@@ -1,7 +1,7 @@
 """The history tree and the similarity index, as flat arrays.
 
 A state is a history; histories share prefixes, so the states form a tree: node 0 is the
-empty history and a node's parent is its history minus the last symbol (SPEC §4). Each node
+empty history and a node's parent is its history minus the last symbol (docs/spec.md §4). Each node
 stores its symbol, its parent, a first-child / next-sibling link (at most 7 children, so a
 short scan finds one), its Q row in float32 and its four similarity keys (energy, vertical,
 horizontal, task), computed from the parent's keys when the node is made.
@@ -55,7 +55,7 @@ RESERVE_ROWS = 1 << 27
 
 
 def child_keys(keys, symbol: int) -> tuple[int, int, int, int]:
-    """SPEC §4's keys of history + [symbol], from the keys of history."""
+    """docs/spec.md §4's keys of history + [symbol], from the keys of history."""
     energy, vertical, horizontal, task = keys
     if symbol == MARKER:
         return energy, 0, 0, task + 1

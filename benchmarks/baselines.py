@@ -1,6 +1,6 @@
-"""Two yardsticks for the compiled learner, on the same world (SPEC §2) as `asmq train`.
+"""Two yardsticks for the compiled learner, on the same world (docs/spec.md §2) as `asmq train`.
 
-- `PlainASM`: the `asm` learner (SPEC §4, exact similarity sets) as a Python user would
+- `PlainASM`: the `asm` learner (docs/spec.md §4, exact similarity sets) as a Python user would
   write it: the history tree as a dict of (node, symbol) -> child, Q as a dict of node ->
   list of six floats, the similarity index as dicts of running sums, `random` for the draws,
   no step records. It is not `asmq.reference` (which mirrors the compiled loop field by
@@ -116,7 +116,7 @@ class PlainASM:
                 a = self.argmax(t1)
                 if a != E:
                     a = self.argmax(t2)
-            # the world (SPEC §2)
+            # the world (docs/spec.md §2)
             forward, right, need = tasks[k]
             insufficient = battery - used <= reserve
             completed = False

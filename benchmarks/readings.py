@@ -1,5 +1,5 @@
 """The table of readings: how each reading of Algorithm 4 and each extension learns, judged by
-SPEC §3 (steps / T*, tasks, average score), over (seed, dataset_seed) pairs that no test or
+docs/spec.md §3 (steps / T*, tasks, average score), over (seed, dataset_seed) pairs that no test or
 doc uses, on the paper preset.
 
     python benchmarks/readings.py                       # the table of docs/core-results.md
@@ -28,7 +28,8 @@ from asmq.training import make_learner
 PAIRS = [(101, 1001), (102, 1002), (103, 1003), (104, 1004), (105, 1005)]
 VARIANTS = {
     "asm-bootstrap": {"learner.algo": "asm-bootstrap"},
-    "boot step_one=t1": {"learner.algo": "asm-bootstrap", "learner.step_one": "t1"},
+    # the planning extension (docs/spec.md §4), beside the state-matching defaults above
+    "boot task-cost": {"learner.algo": "asm-bootstrap", "learner.step_one": "task-cost"},
     "boot untried=zero": {"learner.algo": "asm-bootstrap", "learner.untried": "zero"},
     "boot, untried zero": {"learner.algo": "asm-bootstrap", "learner.untried": "zero",
                          "learner.step_one": "t1", "learner.step_two": "all",

@@ -40,7 +40,7 @@ def ranges(values) -> str:
 
 
 def verdict(tasks: int, n_tasks: int, steps: int, optimal: int, frontier: int | None) -> str:
-    """An episode in a few characters, as SPEC §3 judges it: every task done and steps / T*,
+    """An episode in a few characters, as docs/spec.md §3 judges it: every task done and steps / T*,
     or the tasks done and the frontier task where the policy lost its way."""
     if n_tasks and tasks >= n_tasks and optimal:
         return f"{tasks}/{n_tasks} {steps / optimal:.3f}xT*"

@@ -1,4 +1,4 @@
-"""The Gymnasium wrapper keeps the API contract and the rules of `asmq.env` (SPEC §5)."""
+"""The Gymnasium wrapper keeps the API contract and the rules of `asmq.env` (docs/spec.md §5)."""
 
 import subprocess
 import sys

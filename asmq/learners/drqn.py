@@ -1,4 +1,4 @@
-"""DRQN: the paper's deep-RL baseline (§5.3; SPEC §4 `drqn`), in one file, CleanRL style.
+"""DRQN: the paper's deep-RL baseline (§5.3; docs/spec.md §4 `drqn`), in one file, CleanRL style.
 
 The network. An LSTM reads the history one symbol at a time: the six actions, the task
 marker (6) as a step of its own, and a start symbol (7) that this module adds at the start
@@ -254,7 +254,7 @@ class DRQNLearner(Learner):
         started = time.perf_counter()
         env, rng, q = self.env, self._episode_rng, self._q
         learn = not self.greedy
-        explore_above = self.config.learner.exploit
+        explore_above = self.config.learner.exploit_at(self.episode)  # docs/spec.md §4's schedule
         train_every, learning_starts = self.hp.train_every, self.hp.learning_starts
         cols = [out[name] for name in (
             "history_length", "action", "random", "energy_key", "vertical_key",

@@ -1,4 +1,4 @@
-"""The compiled tabular learners `q`, `asm` and `asm-bootstrap` (SPEC §4).
+"""The compiled tabular learners `q`, `asm` and `asm-bootstrap` (docs/spec.md §4).
 
 One class for the three: the compiled loop (`asmq.fast.run_steps`) takes the learner's
 code from the registry (`asmq.learners`), and the history tree and similarity index
@@ -112,7 +112,8 @@ class TabularLearner(Learner):
             st.tree_arrays(), st.index_arrays(), self.world,
             self.dataset.battery_actions, self.dataset.reserve_actions, cfg.env.max_steps,
             self.loop_code, cfg.learner.similarity == "sampled",
-            cfg.learner.match_limit, cfg.learner.alpha, cfg.learner.exploit, self._reading,
+            cfg.learner.match_limit, cfg.learner.alpha, cfg.learner.exploit_at(self.episode),
+            self._reading,
             not self.greedy,
             self._episode_rng, self.episode, self.ep, min(limit, len(out)), out,
             self._scratch, self._q_here,

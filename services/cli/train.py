@@ -63,6 +63,8 @@ def cmd_train(args) -> int:
             "steps_s": f"{total_steps / max(elapsed, 1e-9):,.0f}",
             "tasks": f"{row['tasks_completed']}/{len(dataset.tasks)}",
             "avg": f"{row['average_score']:.3f}",
+            # this episode's greedy-choice probability (docs/spec.md §4's schedule)
+            "exploit": f"{config.learner.exploit_at(result.summary.episode):.3f}",
         }
         if args.greedy_every:
             postfix["greedy"] = greedy_note
@@ -99,7 +101,7 @@ def cmd_train(args) -> int:
 
 
 def _greedy_row(trainer, scorer) -> dict:
-    """A frozen greedy episode after the learning episodes so far, judged as SPEC §3 says."""
+    """A frozen greedy episode after the learning episodes so far, judged as docs/spec.md §3 says."""
     result = trainer.run_episode(greedy=True)
     scored = scorer.score_episode(result.records, masks=False)
     return scored.as_dict(per_task=True) | {"greedy": True, "stopped": result.summary.stopped,

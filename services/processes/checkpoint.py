@@ -187,9 +187,10 @@ def save_first(path: Path, trainer, progress: RunProgress) -> None:
                               f"{path.parent}: {exc.strerror or exc}") from None
 
 
-def resume_point(folder: Path, run_id: str, episodes: int | None = None) -> tuple[int, int]:
-    """(episode budget, episode reached) of the checkpoint a resume would load: the newest
-    intact one, or its previous copy. CheckpointError says why there is none."""
+def resume_point(folder: Path, run_id: str, episodes: int | None = None
+                 ) -> tuple[int, int, RunConfig]:
+    """(episode budget, episode reached, run config) of the checkpoint a resume would load:
+    the newest intact one, or its previous copy. CheckpointError says why there is none."""
     path = checkpoint_path(folder, run_id)
     if not path.is_file() and not previous_path(path).is_file():
         raise CheckpointError(f"run {run_id} has no checkpoint in {folder}")
@@ -210,8 +211,8 @@ def resume_point(folder: Path, run_id: str, episodes: int | None = None) -> tupl
         config = dict(meta["config"])
         if episodes is not None:
             config["episodes"] = episodes
-        budget = RunConfig.model_validate(config).episodes
-        return budget, int(meta["episode"])
+        config = RunConfig.model_validate(config)
+        return config.episodes, int(meta["episode"]), config
     except ValidationError as exc:
         raise CheckpointError(describe_validation_error(exc)) from None
     except (KeyError, TypeError, ValueError) as exc:

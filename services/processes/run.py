@@ -109,7 +109,8 @@ def _config_args(args) -> list[str]:
 class Progress:
     """One bar for the whole run, fed by the evaluator's episode scores."""
 
-    def __init__(self, session, prefix: str, run_id: str, total: int, start: int, quiet: bool):
+    def __init__(self, session, prefix: str, run_id: str, total: int, start: int, quiet: bool,
+                 learner=None):
         from tqdm import tqdm
 
         self.bar = tqdm(total=total, initial=start, unit="ep", desc=f"run {run_id}",
@@ -121,6 +122,7 @@ class Progress:
         self.sub = session.declare_subscriber(run_key(prefix, run_id, EVAL_EPISODES.key),
                                               self._on)
         self.run_id = run_id
+        self.learner = learner  # its schedule gives each episode's exploit probability
         self.ended = False  # the trainer's end message went out: consumers may leave now
         self.end_sub = session.declare_subscriber(run_key(prefix, run_id, END.key),
                                                   self._on_end)
@@ -148,7 +150,9 @@ class Progress:
         post = {"steps_s": f"{rate:,.0f}"}
         if self.last is not None:
             post |= {"tasks": self.last.tasks_completed, "avg": f"{self.last.average_score:.3f}"}
-        if self.greedy is not None:  # tasks and steps / T*: never TS against T* (SPEC §3)
+            if self.learner is not None:  # docs/spec.md §4's schedule: this episode's exploit
+                post["exploit"] = f"{self.learner.exploit_at(self.last.episode):.3f}"
+        if self.greedy is not None:  # tasks and steps / T*: never TS against T* (docs/spec.md §3)
             post["greedy"] = score_verdict(self.greedy)
         self.bar.set_postfix(post)
 
@@ -177,7 +181,7 @@ def next_step(args, run_id: str, ckpt_dir: Path) -> str:
     """The line that says what to do now, with a command that works: resume from the last
     checkpoint; or, with none, start again (nothing was recorded)."""
     try:
-        total, start = checkpoint.resume_point(ckpt_dir, run_id)
+        total, start, _ = checkpoint.resume_point(ckpt_dir, run_id)
     except checkpoint.CheckpointError as exc:
         if (Path(args.out) / segment_file_name(run_id, 0)).exists():
             return f"cannot resume: {exc}"
@@ -187,13 +191,14 @@ def next_step(args, run_id: str, ckpt_dir: Path) -> str:
     return f"resume with: {resume_command(args, run_id)}"
 
 
-def check_new_run(args, out: Path, ckpt_dir: Path) -> tuple[str, int, int]:
-    """(run id, episode budget, first episode) of the run to start, or one line why not."""
+def check_new_run(args, out: Path, ckpt_dir: Path) -> tuple[str, int, int, object]:
+    """(run id, episode budget, first episode, run config) of the run to start, or one line
+    why not."""
     if args.resume:
         if not args.run:
             raise UsageError("--resume needs --run RUN_ID")
         try:
-            total, start = checkpoint.resume_point(ckpt_dir, args.run, args.episodes)
+            total, start, config = checkpoint.resume_point(ckpt_dir, args.run, args.episodes)
         except checkpoint.CheckpointError as exc:
             if (out / segment_file_name(args.run, 0)).exists():
                 raise UsageError(str(exc)) from None
@@ -204,7 +209,7 @@ def check_new_run(args, out: Path, ckpt_dir: Path) -> tuple[str, int, int]:
             raise UsageError(f"run {args.run} is finished ({start:,} of {total:,} episodes) "
                              "and its recording was acknowledged complete; give --episodes N "
                              "(more) to extend it")
-        return args.run, total, start
+        return args.run, total, start, config
     from asmq.services.processes.trainer import default_run_id
 
     config = run_config(args)
@@ -214,7 +219,7 @@ def check_new_run(args, out: Path, ckpt_dir: Path) -> tuple[str, int, int]:
     if checkpoint.checkpoint_path(ckpt_dir, run_id).exists():
         raise UsageError(f"run {run_id} already has a checkpoint in {ckpt_dir}; resume it "
                          f"with: {resume_command(args, run_id)}")
-    return run_id, config.episodes, 0
+    return run_id, config.episodes, 0, config
 
 
 def trainer_args(args, run_id: str, out: Path, ckpt_dir: Path) -> list[str]:
@@ -261,7 +266,7 @@ def cmd_run(args) -> int:
     zenoh_config = config_file_from(args)
     out = check_folder_writable(args.out, "--out")
     ckpt_dir = out / "checkpoints"
-    run_id, total, start = check_new_run(args, out, ckpt_dir)
+    run_id, total, start, config = check_new_run(args, out, ckpt_dir)
     for role, folder in (("trainer", ckpt_dir), ("recorder", out)):
         pid = holder(folder, run_id, role)
         if pid is not None:
@@ -275,10 +280,11 @@ def cmd_run(args) -> int:
 
     with RunLock(out, run_id, "run", wait=0.0), \
             capture_signals("asmq run", RUN_DEADLINE_S, on_deadline=kill_children) as stop:
-        return _run(args, run_id, total, start, out, ckpt_dir, zenoh_config, children, stop)
+        return _run(args, run_id, (total, start, config.learner), out, ckpt_dir, zenoh_config,
+                    children, stop)
 
 
-def _run(args, run_id, total, start, out, ckpt_dir, zenoh_config, children, stop: Signals):
+def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Signals):
     log_path = out / f"{run_id}.log"
     log = open_append(log_path)
     extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
@@ -329,7 +335,8 @@ def _run(args, run_id, total, start, out, ckpt_dir, zenoh_config, children, stop
     try:
         session = open_session(joining.endpoints_for(info, WATCHER, Endpoints(
             config_file=zenoh_config)))
-        progress = Progress(session, info.prefix, run_id, total, start, args.quiet)
+        total, start, learner = budget
+        progress = Progress(session, info.prefix, run_id, total, start, args.quiet, learner)
         forwarded = 0
         while children["trainer"].poll() is None:
             if stop.count > forwarded:  # one Ctrl-C: end after this episode; two: now

@@ -363,7 +363,7 @@ def plot_step_cap(groups: dict[str, list[Run]], path: Path) -> None:
 
 
 def plot_greedy(runs: list[Run], path: Path) -> None:
-    """Greedy episodes as SPEC §3 judges them: tasks done, and steps / T* once every task is."""
+    """Greedy episodes as docs/spec.md §3 judges them: tasks done, and steps / T* once every task is."""
     fig, axes = _figure(2, height=3.0)
     tasks_ax, ratio_ax = axes[:, 0]
     for r in runs:
@@ -469,7 +469,7 @@ def markdown(runs: list[Run], made: dict[str, str], skipped: dict[str, str]) -> 
         f"Means over the last {TAIL_FRACTION:.0%} of each run's learning episodes; "
         "T* is the optimal episode's number of steps. The greedy column is the last greedy "
         "episode's steps / T* (1.000 is optimal), or its tasks when it did not finish them "
-        "all; total scores are not compared with T* (SPEC §3: TS is unbounded).",
+        "all; total scores are not compared with T* (docs/spec.md §3: TS is unbounded).",
         "",
         "| " + " | ".join(TABLE_HEADER) + " |",
         "|" + "---|" * len(TABLE_HEADER),

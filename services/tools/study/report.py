@@ -57,7 +57,7 @@ def summarize(rec) -> dict:
     finished = [s for s in greedy if s.tasks_completed >= n_tasks]
     last_greedy = greedy[-1] if greedy else None
 
-    def ratio(s):  # SPEC §3: an episode is judged by steps / T*, once every task is done
+    def ratio(s):  # docs/spec.md §3: an episode is judged by steps / T*, once every task is done
         return s.total_steps / t_star if s is not None and t_star and \
             s.tasks_completed >= n_tasks else None
 
@@ -90,16 +90,36 @@ def variant_keys(rows: list[dict]) -> dict[str, list[str]]:
     return out
 
 
+# Settings that make a learner more than state matching (docs/spec.md §4): a row with one is
+# labelled a planning extension, reported beside the ASM result, never as it.
+PLANNING = {"learner.step_one": "task-cost"}
+
+
+# The exploration schedule (docs/spec.md §4) is one setting in a label, not two.
+SCHEDULE = ("learner.exploit_start", "learner.exploit_ramp")
+
+
 def _variant(row: dict, keys: dict[str, list[str]]) -> tuple:
+    config = row["config"]
+    planning = tuple((k, v) for k, v in PLANNING.items() if config.get(k) == v)
+    ramp = config.get("learner.exploit_ramp") or 0
+    schedule = (config.get("learner.exploit_start"), config.get("learner.exploit"), ramp) \
+        if ramp else ()
     return (row["algo"], row["cap"], row["similarity"],
-            tuple((k, row["config"].get(k)) for k in keys.get(row["algo"], [])))
+            tuple((k, config.get(k)) for k in keys.get(row["algo"], []) if k not in SCHEDULE),
+            planning, schedule)
 
 
 def _label(variant: tuple) -> str:
-    algo, _, similarity, settings = variant
+    algo, _, similarity, settings, planning, schedule = variant
     extra = ([f"{k.rsplit('.', 1)[-1]}={v}" for k, v in settings]
+             + [f"{k.rsplit('.', 1)[-1]}={v}" for k, v in planning if (k, v) not in settings]
              + (["sampled"] if similarity == "sampled" else []))
-    return algo + (f" ({', '.join(extra)})" if extra else "")
+    if schedule:
+        start, end, ramp = schedule
+        extra.append(f"exploit {start:g} -> {end:g} over {ramp:,} episodes")
+    label = algo + (f" ({', '.join(extra)})" if extra else "")
+    return label + (" **planning extension**" if planning else "")
 
 
 HEADER = [
@@ -257,7 +277,8 @@ def report(study_dir: Path, title: str, timings: dict | None = None) -> str:
         "deviation over seeds, per world (the task generator's `dataset_seed`) and pooled "
         "over worlds; 'last 10%' is the mean over the last tenth of the learning "
         "episodes; greedy episodes are frozen policies (no exploration, no learning), judged "
-        "as SPEC §3 says: the tasks they finish and, once they finish all, their steps / T* "
+        "as docs/spec.md §3 says: the tasks they finish and, once they finish all, their "
+        "steps / T* "
         "(1.000 is optimal). Total scores are not compared with T*: TS is unbounded.",
         "",
         results_table(rows, failures),
