@@ -197,23 +197,6 @@ def test_a_stalled_subscriber_gets_every_sample_whole_once_and_in_order():
 
 # -- 4-7: processes that die, stop or are told to stop ---------------------------------------
 
-def children_of(pid: int) -> dict[str, int]:
-    """The service children of an `asmq run` process, by role."""
-    found = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            cmd = (entry / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == pid and len(cmd) > 3 and cmd[1:3] == [b"-m", b"asmq"]:
-            found[cmd[3].decode()] = int(entry.name)
-    return found
-
-
 FAULTS = {
     "recorder SIGTERM": ("recorder", [signal.SIGTERM]),
     "recorder kill -9": ("recorder", [signal.SIGKILL]),
@@ -233,7 +216,7 @@ def test_a_fault_costs_time_never_data(tmp_path, fault):
     ckpt = out / "checkpoints" / "f.ckpt.npz.prev"  # a second checkpoint: well into the run
     wait_for(lambda: ckpt.exists() or run.poll() is not None, 90, "a checkpoint")
     assert run.poll() is None, run.communicate()
-    kids = children_of(run.pid)
+    kids = KILL_MATRIX.children_of(run.pid)
     target = run.pid if role == "run" else kids[role]
     for sig in signals:
         os.kill(target, sig)

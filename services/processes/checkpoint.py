@@ -191,22 +191,12 @@ def resume_point(folder: Path, run_id: str, episodes: int | None = None
                  ) -> tuple[int, int, RunConfig]:
     """(episode budget, episode reached, run config) of the checkpoint a resume would load:
     the newest intact one, or its previous copy. CheckpointError says why there is none."""
-    path = checkpoint_path(folder, run_id)
-    if not path.is_file() and not previous_path(path).is_file():
+    newest = checkpoint_path(folder, run_id)
+    if not newest.is_file() and not previous_path(newest).is_file():
         raise CheckpointError(f"run {run_id} has no checkpoint in {folder}")
-    try:
-        check_intact(path)
-    except CheckpointError as first:
-        prev = previous_path(path)
-        if not prev.is_file():
-            raise
-        try:
-            check_intact(prev)
-        except CheckpointError:
-            raise first from None
-        path = prev  # what the trainer will fall back to
+    path, _ = intact_copy(newest)  # what the trainer will load
     meta = read_meta(path)
-    segment_counter(path)  # a resume takes the next number: it must be readable
+    segment_counter(newest)  # a resume takes the next number: it must be readable
     try:
         config = dict(meta["config"])
         if episodes is not None:
@@ -268,19 +258,25 @@ def check_intact(path: Path) -> None:
                               "checksum)")
 
 
-def load_intact(path: Path, episodes: int | None = None):
-    """`load` of the checkpoint, or of the previous copy when the newest is damaged;
-    (trainer, progress, note) where note says which was used when it was not `path`."""
+def intact_copy(path: Path) -> tuple[Path, str | None]:
+    """The checkpoint to use: `path` when it is whole, else its previous copy when that is;
+    with a note when it is the copy. CheckpointError (the newest one's) when neither is."""
     try:
         check_intact(path)
-        return (*_load(path, episodes), None)
+        return path, None
     except CheckpointError as first:
         prev = previous_path(path)
         if not prev.is_file():
             raise
         try:
             check_intact(prev)
-            trainer, progress = _load(prev, episodes)
         except CheckpointError:
             raise first from None
-        return trainer, progress, f"{first}; resuming from the previous copy {prev}"
+        return prev, f"{first}; resuming from the previous copy {prev}"
+
+
+def load_intact(path: Path, episodes: int | None = None):
+    """`load` of the checkpoint, or of the previous copy when the newest is damaged;
+    (trainer, progress, note) where note says which was used when it was not `path`."""
+    used, note = intact_copy(path)
+    return (*_load(used, episodes), note)

@@ -272,7 +272,8 @@ def report(study_dir: Path, title: str, timings: dict | None = None) -> str:
     parts = [
         f"## {title}",
         "",
-        f"{len(recs)} complete recorded runs in `{rec_dir}`; every number below is "
+        f"{len(recs)} complete recorded runs in the study's `{rec_dir.relative_to(study_dir)}/`"
+        " (its --out); every number below is "
         "computed from those recordings by `asmq study --report-only`. Means ± standard "
         "deviation over seeds, per world (the task generator's `dataset_seed`) and pooled "
         "over worlds; 'last 10%' is the mean over the last tenth of the learning "
