@@ -30,7 +30,7 @@ from pathlib import Path
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.topics import END, EVAL_EPISODES, EVALUATOR, RECORDER, WATCHER
-from asmq.services import joining, runfile
+from asmq.services import joining, runfile, security
 from asmq.services.errors import (
     EXIT_FAULT,
     EXIT_OK,
@@ -312,11 +312,12 @@ def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Sign
               f"{last_words(log_path)}")
         print(next_step(args, run_id, ckpt_dir))
         return EXIT_FAULT
-    if info.client_config is None:
-        print(f"run {run_id}: OPEN to every process that reaches it "
-              + ("(--insecure)" if args.insecure else f"({zenoh_config} asks for no "
-                 "credentials)" if zenoh_config else "") + "; anyone can read it and publish "
-              "on its keys", flush=True)
+    why_open = "--insecure" if args.insecure else (
+        f"{zenoh_config} asks for no credentials" if zenoh_config and not
+        security.config_authenticates(security.load_config(zenoh_config)) else None)
+    if info.client_config is None and why_open:
+        print(f"run {run_id}: OPEN to every process that reaches it ({why_open}); anyone can "
+              "read it and publish on its keys", flush=True)
     print(f"run {run_id}: listening on {', '.join(info.connect)}; run file "
           f"{runfile.run_file_path(out, run_id)}", flush=True)
     children[EVALUATOR] = _child([EVALUATOR, *consumer_args(info, EVALUATOR, zenoh_config)],
