@@ -23,7 +23,7 @@ SMALL = ["--preset", "small", "--set", "env.max_steps=500", "--greedy-every", "2
 PER_EPISODE = layout.PER_EPISODE
 GREEDY = layout.PER_GREEDY
 MAP = layout.MAP_ENTITIES
-EPISODE_MAP = ["map/path", "map/sprays", "map/recharges"]  # episodes without per-step rows
+EPISODE_MAP = ["map/path", "map/visits", "map/sprays"]  # every episode, whatever --steps
 PER_STEP = layout.STEP_ENTITIES
 STRIDE = layout.STRIDE
 
@@ -124,19 +124,25 @@ def test_rows_match_the_recording(alpha_rrd, runs):
     total = rec.total_steps
     evals = list(rec.iter_eval_blocks())
 
-    # int64 timelines: per-step rows on episode and episode_step, per-episode rows on all
+    # int64 timelines: per-step rows on episode_step alone, per-episode rows on all three
+    # (greedy episodes' paths: not on `episode`, where the map shows the learning episode)
     from rerun.chunk import RrdReader
 
+    per_step = ("/steps/", "/map/task", "/map/done")
     for chunk in RrdReader(alpha_rrd).stream():
         if chunk.is_static or str(chunk.entity_path).startswith("/__"):
             continue
         names = set(chunk.timeline_names)
-        assert {"episode", "episode_step"} <= names <= {"episode", "step", "episode_step"}, (
-            chunk.entity_path, names)
+        if any(part in str(chunk.entity_path) for part in per_step):
+            assert names == {"episode_step"}, (chunk.entity_path, names)
+        else:
+            assert {"step", "episode_step"} <= names <= {"episode", "step", "episode_step"}, (
+                chunk.entity_path, names)
         batch = chunk.to_record_batch()
         assert all(str(batch.schema.field(t).type) == "int64" for t in names)
 
-    # per step: the lanes and the UAV on every step, in block order on episode_step
+    # per step (a run this small gets per-step rows for every episode by default): one row
+    # of steps/state per step, in block order on episode_step
     state = rows[f"{base}/steps/state"]
     at = column(state, "episode_step")
     assert at.dtype == np.int64 and len(np.unique(at)) == total == len(at)
@@ -147,7 +153,7 @@ def test_rows_match_the_recording(alpha_rrd, runs):
     assert np.array_equal(at[order], origin + records["step"])
     values = scalars(state)[order]
     lanes = dict(layout.FLAG_LANES)
-    assert values.shape == (total, len(lanes))
+    assert values.shape == (total, len(lanes) + len(layout.SET_SERIES))
 
     def flag(name):
         i = [n for n, _ in layout.FLAG_LANES].index(name)
@@ -162,21 +168,28 @@ def test_rows_match_the_recording(alpha_rrd, runs):
     e_lane = values[:, list(lanes).index("E(s,a)")] - lanes["E(s,a)"]
     levels = layout.E_LEVELS
     assert np.allclose(e_lane, [levels[int(v)] for v in expected])
+    # the similar sets' sizes after the lanes, on every tabled step (NaN elsewhere)
+    sets = values[:, len(lanes):]
+    assert np.array_equal(sets[tabled], np.stack([records["ene_size"], records["pos_size"]],
+                                                  axis=1)[tabled].astype(float))
+    assert np.isnan(sets[~tabled]).all()
     positions = np.array([r[0] for b in state for r in b.column("Points2D:positions").to_pylist()])
     assert np.array_equal(positions[order], np.stack([records["x"], -records["y"]], axis=1))
-    # the set sizes on every tabled step, with T1/T2
-    tables = rows[f"{base}/steps/tables"]
-    sets = [r for b in tables for r in b.column("Scalars:scalars").to_pylist()]
-    at_tables = column(tables, "episode_step")
-    with_sets = {t: v for t, v in zip(at_tables, sets) if v}
-    tabled_at = (origin + records["step"])[tabled]
-    assert sorted(with_sets) == sorted(tabled_at.tolist())
-    first = tabled_at[0] if len(tabled_at) else None
-    if first is not None:
-        i = int(np.flatnonzero(tabled)[0])
-        assert with_sets[first] == [records["ene_size"][i], records["pos_size"][i]]
-    arrows = [len(r) for b in tables for r in b.column("Arrows2D:vectors").to_pylist()]
-    assert set(arrows) <= {0, 12}
+    # T1 and T2: twelve bars on the shared log scale where tabled, none elsewhere (up, -y,
+    # for a positive value)
+    bars = [r for b in state for r in b.column("Arrows2D:vectors").to_pylist()]
+    bars = [bars[i] for i in order]
+    assert {len(r) for r in bars} <= {0, 12}
+    assert [len(r) == 12 for r in bars] == tabled.tolist()
+    got = np.array([[v[1] for v in r] for r in bars if r])
+    both = np.concatenate([records["t1"], records["t2"]], axis=1)[tabled]
+    assert np.allclose(got, -layout.bar_length(both), atol=1e-6)
+    # the marks: per action, in Π* (+1) and taken (+2), as their class
+    marks = [r for b in state for r in b.column("Boxes2D:class_ids").to_pylist()]
+    marks = np.array([marks[i] for i in order])
+    masks = np.concatenate([np.array(e.optimal_mask) for e in evals])
+    k = ((masks[:, None] >> np.arange(6)) & 1) + 2 * (records["action"][:, None] == np.arange(6))
+    assert np.array_equal(marks, np.array(layout.MARK_CLASSES)[k])
 
     # per episode: one row per scored learning episode, on the episode timeline
     learning = [s for s in rec.scores if not s.greedy]
@@ -191,28 +204,36 @@ def test_rows_match_the_recording(alpha_rrd, runs):
     assert list(scalars(nodes)) == [float(e.history_nodes) for e in rec.episodes if not e.greedy]
     assert list(scalars(rows[f"{base}/episodes/optimal_steps"])) == [
         float(s.optimal_steps) for s in learning]
+    # the exploration schedule from the run config (this one: constant exploit)
+    exploit = json.loads(rec.configs[0].config_json)["learner"]["exploit"]
+    assert set(scalars(rows[f"{base}/episodes/exploit"])) == {float(exploit)}
 
-    # the map: the fields of the dataset; the trail, an arrow per move
-    fields = read_rows(alpha_rrd, static=True)[f"{base}/map/fields"][0].column(
-        "Points2D:positions").to_pylist()[0]
+    # the map: each cell of the fields labelled with its tasks; per episode its path in
+    # order (strips of moves, light to dark) and its visits, counted
+    static = read_rows(alpha_rrd, static=True)
+    fields = static[f"{base}/map/fields"][0]
+    cells = [tuple(p) for p in fields.column("Points2D:positions").to_pylist()[0]]
+    labels = fields.column("Points2D:labels").to_pylist()[0]
     tasks = rec.dataset()["tasks"]
-    assert [tuple(p) for p in fields] == [(t["right"], -t["forward"]) for t in tasks]
-    trail = rows[f"{base}/map/trail"]
-    vectors = [v for b in trail for r in b.column("Arrows2D:vectors").to_pylist() for v in r]
-    assert vectors and all(abs(x) + abs(y) == 1 for x, y in vectors)
+    for k, t in enumerate(tasks):
+        assert str(k) in labels[cells.index((t["right"], -t["forward"]))].split(",")
+    path = rows[f"{base}/map/path"]
+    episodes = len(rec.episodes)
+    assert len(column(path, "episode_step")) == episodes
+    strips = [s for b in path for r in b.column("LineStrips2D:strips").to_pylist() for s in r]
+    moves = [(b[0] - a[0], b[1] - a[1]) for s in strips for a, b in zip(s, s[1:])]
+    assert moves and {abs(x) + abs(y) for x, y in moves} <= {0, 1}
+    visits = rows[f"{base}/map/visits"]
+    counts = [sum(int(c) for c in r) for b in visits for r in b.column("Points2D:labels").to_pylist()]
+    assert sum(counts) == total
 
-    # Q(s, .): six arrows or none (Q all zero); Π*: one mark per optimal action, after the
-    # mark of the action taken
+    # Q(s, .): six bars or none (s not guided)
     q = rows[f"{base}/steps/q"]
     assert {len(r) for b in q for r in b.column("Arrows2D:vectors").to_pylist()} <= {0, 6}
-    marks = rows[f"{base}/steps/marks"]
-    masks = np.concatenate([np.array(e.optimal_mask) for e in evals])
-    where = {t: i for i, t in enumerate((origin + records["step"]).tolist())}
-    for t, row in zip(column(marks, "episode_step"),
-                      [r for b in marks for r in b.column("Points2D:class_ids").to_pylist()]):
-        i = where[int(t)]
-        assert row[0] == records["action"][i]
-        assert row[1:] == [6] * bin(int(masks[i])).count("1")
+    # the policy-formation panel: a small map per greedy episode (this run has few)
+    labels = static[f"{base}/policy/labels"][0].column("Points2D:labels").to_pylist()[0]
+    assert [int(label.split()[1]) for label in labels] == sorted(
+        {s.episode for s in greedy_scores})
 
 
 def test_the_blueprint_names_the_views(alpha_rrd):
@@ -227,7 +248,8 @@ def test_the_blueprint_names_the_views(alpha_rrd):
             if field.endswith("display_name"):
                 names += [v for row in batch.column(field).to_pylist() for v in (row or [])]
     for view in ("total score E", "history tree nodes", "map · alpha",
-                 "Q · T1 · T2 over f b l r p e · alpha", "flags, E · alpha"):
+                 "Q · T1 · T2 (log scale) · alpha", "policy forming: greedy episodes · alpha",
+                 "exploration: P(greedy choice)"):
         assert view in names, (view, names)
 
 
@@ -284,7 +306,12 @@ def test_steps_option(runs, tmp_path):
             rows = read_rows(out)
             rec = read_recording(alpha)
             greedy_steps = sum(b.steps for b in rec.steps if b.greedy)
-            assert len(column(rows["/runs/alpha/steps/state"], "episode")) == greedy_steps
+            state = rows["/runs/alpha/steps/state"]
+            uav = [r for b in state for r in b.column("Points2D:positions").to_pylist()]
+            # a row per greedy step, and an empty row at the start of each learning episode
+            assert sum(1 for r in uav if r) == greedy_steps
+            assert sum(1 for r in uav if not r) == len({b.episode for b in rec.steps
+                                                        if not b.greedy})
     assert sizes["none"] < sizes["greedy"] < sizes["all"]
 
 
@@ -471,6 +498,7 @@ def test_live_rrd_started_before_the_run_matches_the_replay(tmp_path):
     assert runs(live_entities) == runs(replay_entities)
     assert {"episode", "step", "episode_step"} <= set(live_timelines)
     rows = read_rows(live)
+    # a run this small: every episode gets per-step rows by default, as in the replay
     assert len(column(rows["/runs/lv/steps/state"], "episode_step")) == read_recording(
         tmp_path / "lv.mcap").total_steps
 
@@ -499,7 +527,8 @@ def test_live_rrd_with_per_step_rows_for_greedy_episodes_only(tmp_path):
     greedy_steps = sum(b.steps for b in recording.steps if b.greedy)
     assert 0 < greedy_steps < recording.total_steps
     rows = read_rows(live)
-    assert len(column(rows["/runs/lg/steps/state"], "episode_step")) == greedy_steps
+    uav = [r for b in rows["/runs/lg/steps/state"] for r in b.column("Points2D:positions").to_pylist()]
+    assert sum(1 for r in uav if r) == greedy_steps  # (and an empty row per learning episode)
     replayed = tmp_path / "replayed.rrd"
     asmq("replay", tmp_path / "lg.mcap", "-o", replayed, "--steps", "greedy")
     assert {e for e in rrd_stats(live)[0] if e.startswith("/runs/")} == {
@@ -577,34 +606,58 @@ def test_a_replaying_process_reuses_freed_memory_instead_of_faulting_in_fresh_pa
     assert kept <= default // 10, (kept, default)
 
 
-def test_table_rows_log_changes_scale_each_table_and_name_its_decade():
-    """`kernels.table_rows`, step by step: a row where a table appears, changes or goes
-    (an empty row), none where it stays; each table scaled to its largest |value|; the
-    decade of that value (float32 0.001 is ~1e-03: float32 log10 had put it at ~1e-04)."""
-    from asmq.services.tools.replay.kernels import DECADE_CLASS, ZERO_CLASS, table_rows
+def test_bars_share_one_log_scale():
+    """Every table on one log scale: 1 and beyond is the longest bar, 1e-10 half of it,
+    1e-20 and below (and 0) nothing; a negative value draws the other way; a T2 of 1e-17
+    is a stub beside a T1 of 1e-3 (each table scaled to its own maximum drew them alike)."""
+    bar = layout.BAR
+    lengths = layout.bar_length([1.0, 5.0, 1e-10, 1e-20, 1e-30, 0.0, -1e-10, 1e-3, 1e-17])
+    assert np.allclose(lengths[:7], [bar, bar, bar / 2, 0, 0, 0, -bar / 2])
+    assert lengths[8] < lengths[7] / 5
+    # the kernel draws the same lengths (up is -y in the panel)
+    from asmq.services.tools.replay.kernels import q_rows
+    from asmq.services.tools.replay.steps import SCALE
 
-    q = np.zeros((7, 12), dtype=np.float32)
-    q[0, 0], q[0, 8] = 0.001, -0.5  # T1 ~1e-03, T2 ~1e-01
+    q = np.zeros((4, 6), dtype=np.float32)
+    q[0] = [1.0, 1e-10, 0, -1e-10, 1e-3, 1e-17]
     q[1] = q[0]  # the same: no row
-    q[2, 1] = np.float32(0.0999999)  # T1 ~1e-02, T2 all zero
-    q[3:5] = np.nan  # no table: an empty row, then nothing
-    q[5, 5] = 4.0
-    q[6] = q[5]
-    present = ~np.isnan(q[:, 0])
-    new_episode = np.zeros(7, dtype=bool)
-    new_episode[0] = new_episode[6] = True  # step 6 starts an episode: a row all the same
-    idx, lengths, vectors, label_idx, label_lengths, keys = table_rows(
-        q, present, new_episode, False, 1.0)
-    assert idx.tolist() == [0, 2, 3, 5, 6]
-    assert lengths.tolist() == [12, 12, 0, 12, 12]
-    rows = vectors.reshape(-1, 12, 2)
-    assert np.all(rows[..., 0] == 0)
-    assert rows[0, 0, 1] == -1.0 and rows[0, 8, 1] == 1.0 and rows[0, 1, 1] == 0  # up is -y
-    assert rows[1, 1, 1] == -1.0 and np.all(rows[1, 6:, 1] == 0)
-    assert label_idx.tolist() == [0, 2, 3, 5, 6]
-    assert label_lengths.tolist() == [2, 2, 0, 2, 2]
-    assert keys.tolist() == [DECADE_CLASS - 3, DECADE_CLASS - 1, DECADE_CLASS - 2, ZERO_CLASS,
-                             DECADE_CLASS + 0, ZERO_CLASS, DECADE_CLASS + 0, ZERO_CLASS]
-    # with the set sizes: a row on every step where a table is present
-    idx, *_ = table_rows(q, present, new_episode, True, 1.0)
-    assert idx.tolist() == [0, 1, 2, 3, 5, 6]
+    q[3, 0] = 0.5  # after a step with no Q (s not guided): an empty row, then this
+    present = np.any(q != 0, axis=1)
+    idx, lens, vectors = q_rows(q, present, np.array([True, False, False, False]), *SCALE)
+    assert idx.tolist() == [0, 2, 3] and lens.tolist() == [6, 0, 6]
+    assert np.allclose(vectors[:6, 1], -layout.bar_length(q[0]), atol=1e-6)
+    assert np.all(vectors[:, 0] == 0)
+
+
+def test_default_steps_are_the_greedy_episodes_and_the_learning_episodes_that_matter():
+    """`--steps auto` on a long run: per-step rows for every greedy episode (at most
+    AUTO_GREEDY, spread), the first learning episode that does every task, and
+    AUTO_LEARNING learning episodes spread over the run, the first and last among them."""
+    from types import SimpleNamespace
+
+    from asmq.services.tools.replay.choice import AUTO_GREEDY, AUTO_LEARNING, StepChoice
+
+    tasks = 80
+    scores = [SimpleNamespace(episode=e, greedy=False, tasks_completed=80 if e >= 58 else 3)
+              for e in range(1000)]
+    scores += [SimpleNamespace(episode=e, greedy=True, tasks_completed=80 if e >= 60 else 0)
+               for e in range(10, 1001, 10)]
+    choice = StepChoice.for_replay("auto", scores, tasks, list(range(10, 1001, 10)),
+                                   list(range(1000)))
+    learning = sorted(e for e in range(1000) if choice.wants(e, False))
+    greedy = [e for e in range(10, 1001, 10) if choice.wants(e, True)]
+    assert 58 in learning and learning[0] == 0 and learning[-1] == 999
+    assert len(learning) == AUTO_LEARNING + 1
+    assert len(greedy) == 100 <= AUTO_GREEDY
+    many = StepChoice.for_replay("auto", [], tasks, list(range(10, 10001, 10)), [])
+    assert sum(many.wants(e, True) for e in range(10, 10001, 10)) == AUTO_GREEDY
+    # the explicit modes
+    assert StepChoice("all").wants(3, False) and not StepChoice("none").wants(3, True)
+    assert StepChoice("greedy").wants(3, True) and not StepChoice("greedy").wants(3, False)
+    # a live view cannot choose ahead: the first greedy episodes, then every tenth; the
+    # learning episodes 0, 1, 2, 4, 8, ... and every 200th
+    live = StepChoice("auto")
+    chosen = [e for e in range(10, 20001, 10) if live.wants(e, True)]
+    assert chosen[:50] == list(range(10, 501, 10)) and len(chosen) == 50 + 195
+    assert [e for e in range(1000) if live.wants(e, False)] == [
+        0, 1, 2, 4, 8, 16, 32, 64, 128, 200, 256, 400, 512, 600, 800]

@@ -300,6 +300,20 @@ def _live_args(args) -> bool:
     return True
 
 
+def _say_if_finished(args) -> None:
+    """A run whose run file says it is over: say so at once (then wait, as for any run that
+    is not up: it may be resumed)."""
+    try:
+        info = runfile.read_run_file(runfile.run_file_path(args.out, args.run))
+    except runfile.RunFileError:
+        return  # no run file yet
+    if info.state != "running":
+        seen = f"; to see it: asmq replay {info.recording}" if info.recording else ""
+        print(f"asmq watch: run {args.run} is over (its run file says {info.state}){seen}; "
+              f"waiting up to {args.timeout:g} s for it to start again", file=sys.stderr,
+              flush=True)
+
+
 def cmd_watch(args) -> int:
     from asmq.services.cli.common import UsageError
 
@@ -313,18 +327,30 @@ def cmd_watch(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    waiting = None
     if live:
-        import asmq.services.tools.replay.live  # noqa: F401  (imports first: subscribe in time)
-    endpoints, prefix = find_run(args, stop)
-    args.prefix = prefix
-    if live and args.run and not args.connect:  # the run file says when the run is over
-        args.run_file = runfile.run_file_path(args.out, args.run)
-    session = connect(endpoints, args.timeout, stop)
+        # imported first, so that it subscribes in time
+        from asmq.services.tools.replay.live import WaitingPage
+
+        if args.viewer == "web":  # the page at once, "waiting for run ID" until it is found
+            waiting = WaitingPage(args)
+    try:
+        if args.run and not args.connect and not args.all:
+            _say_if_finished(args)
+        endpoints, prefix = find_run(args, stop)
+        args.prefix = prefix
+        if live and args.run and not args.connect:  # the run file says when the run is over
+            args.run_file = runfile.run_file_path(args.out, args.run)
+        session = connect(endpoints, args.timeout, stop)
+    except BaseException:
+        if waiting is not None:
+            waiting.close()
+        raise
     try:
         if live:
             from asmq.services.tools.replay.live import run_live
 
-            return run_live(session, args, args.run, stop)
+            return run_live(session, args, args.run, stop, waiting)
         run_id = None if args.all else (args.run or discover_run(session, args.prefix,
                                                                  args.timeout))
         watcher = Watcher(args.prefix, run_id, args.json, args.linger, sys.stdout,
@@ -381,8 +407,9 @@ def add_arguments(p) -> None:
     live.add_argument("--serve-web", action="store_true", help="the same as --viewer web")
     live.add_argument("--port", type=int, metavar="N",
                       help="web viewer port with --serve-web (default 9090; gRPC on N+1)")
-    live.add_argument("--steps", choices=LIVE_STEP_MODES, default="all",
-                      help="which episodes get per-step rows, as `asmq replay --steps`: all "
-                      "(default), greedy ones only (a viewer that falls behind a fast run "
-                      "keeps up), none")
+    live.add_argument("--steps", choices=("auto", *LIVE_STEP_MODES), default="auto",
+                      help="which episodes get per-step rows: auto (default: the greedy "
+                      "episodes, thinned after the first 50, and a few learning episodes; "
+                      "a viewer keeps up with a fast run), all, greedy, none. Every "
+                      "episode's summary and path are always there")
     p.set_defaults(func=cmd_watch)

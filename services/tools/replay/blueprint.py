@@ -1,20 +1,33 @@
 """The blueprint: what the viewer opens on.
 
-Left, the per-episode curves of every run (each run's series in the same views; learning
-episodes as lines, greedy ones as dark diamonds). Then one column per run (tabs beyond
-three runs): the field map, the action-value panel (Q, T1, T2 over f b l r p e, the action
-taken and Π*), and per step E(s, a), the flags and the similar sets' sizes in a window
-around the time cursor. Titles are short: the panel, then the run's short label. Legends
-(with several runs) name the runs' colours in the first curve only (with several runs), and are off elsewhere:
-nothing covers the data. The lanes' plot is titled "flags, E": greedy, guided, random,
-tabled and E(s, a), top to bottom; "|S|" plots |S_ene| and |S_pos|.
-The time panel opens on `episode_step`: the curves sit there at their episodes, so a click
-on an episode and the arrow keys reach its steps.
+Left, the per-episode curves of every run on the `episode` timeline (episode numbers on
+the x axis; each run's series in the same views, learning episodes as lines, greedy ones
+as dark diamonds; every plot has its legend). Then one column per run (tabs beyond three
+runs): the field map and the action-value panel (Q, T1, T2 over f b l r p e on one log
+scale, the action taken and Π*), the policy-formation panel (greedy episodes' paths side by
+side), and per step the lanes of flags with E(s, a) and the similar sets' sizes in a window
+around the time cursor. The time panel opens paused on `episode`; `when` (the first
+learning episode that does every task, else the last greedy one) is where a viewer URL's
+`#when=episode@N` puts the cursor (`serve.viewer_url`).
+
+A replay knows its data before the blueprint is written, so the curves' y axes are set to
+the data's real range (a plot of 0s and one 1 reads 0 to 1); a live view's axes fit
+themselves.
 """
 
 from __future__ import annotations
 
-from asmq.services.tools.replay.layout import BAND, MARK_ROWS, STEP_WINDOW, TABLES
+from dataclasses import dataclass, field
+
+from asmq.services.tools.replay.layout import (
+    BAND,
+    EXPLOIT_SERIES,
+    FLAG_LANES,
+    MARK_ROW,
+    SET_SERIES,
+    STEP_WINDOW,
+    TABLES,
+)
 
 # (title, [(subtree, entity)], legend corner: where the curve usually leaves room)
 EPISODE_VIEWS = (
@@ -22,14 +35,36 @@ EPISODE_VIEWS = (
     ("average score", [("episodes", "average_score"), ("greedy", "average_score")],
      "RightBottom"),
     ("tasks done", [("episodes", "tasks_completed"), ("greedy", "tasks_completed")],
-     "LeftTop"),
+     "RightBottom"),
     ("steps and T*", [("episodes", "total_steps"), ("episodes", "optimal_steps"),
                       ("greedy", "total_steps")], "RightTop"),
     ("crashes", [("episodes", "crashes"), ("greedy", "crashes")], "RightTop"),
     ("history tree nodes", [("episodes", "history_nodes")], "LeftTop"),
     ("guided and random steps", [("episodes", "guided_steps"), ("episodes", "random_steps")],
-     "LeftTop"),
+     "RightTop"),
+    ("exploration: P(greedy choice)", [("episodes", EXPLOIT_SERIES[0])], "RightBottom"),
 )
+
+
+@dataclass
+class RunView:
+    """One run in the blueprint: its short label, entity base, dataset; the real range of
+    each curve view's data (title -> (low, high); none: the axis fits itself); how many
+    small maps its policy panel has."""
+
+    label: str
+    base: str
+    dataset: dict | None = None
+    ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
+    panels: int = 12
+
+
+def axis_range(low: float, high: float) -> tuple[float, float]:
+    """A y range that shows [low, high] whole: from 0 when the data are >= 0, a margin
+    above, and at least 1 tall (a plot of 0s and one 1 reads 0 to 1)."""
+    low = min(0.0, low)
+    span = max(high - low, 1.0)
+    return (low - 0.04 * span if low < 0 else 0.0, high + 0.06 * span)
 
 
 def _map_bounds(dataset: dict | None):
@@ -53,65 +88,88 @@ def _ranges(episode_step: tuple[int, int], step: tuple[int, int], episode=(0, 0)
             around("episode", *episode)]
 
 
-def build_blueprint(runs: list[tuple[str, str]], datasets: list[dict | None] | None = None,
-                    max_steps: int = 6000):
-    """`runs`: (short label, entity base) per run."""
+def _curves(runs: list[RunView]):
     import rerun.blueprint as rrb
 
-    datasets = datasets or [None] * len(runs)
     everything = [rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(),
                                        end=rrb.TimeRangeBoundary.infinite())
                   for t in ("episode", "step", "episode_step")]
-    full_axis = rrb.TimeAxis(view_range=rrb.TimeRange(
-        start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite()))
-    curves = rrb.Grid(
-        *[rrb.TimeSeriesView(name=title, origin="/",
-                             contents=[f"+ /{base}/{sub}/{name}" for _, base in runs
-                                       for sub, name in pairs],
-                             time_ranges=everything, axis_x=full_axis,
-                             # the first view names the runs' colours (several runs only);
-                             # the others leave the data uncovered
-                             plot_legend=rrb.PlotLegend(corner=corner,
-                                                        visible=len(runs) > 1 and i == 0))
-          for i, (title, pairs, corner) in enumerate(EPISODE_VIEWS)],
-        grid_columns=2, name="per episode",
-    )
-    window = _ranges((-STEP_WINDOW, STEP_WINDOW), (-STEP_WINDOW, STEP_WINDOW))
-    per_step = dict(time_ranges=window, axis_x=rrb.TimeAxis(link="Independent"),
-                    plot_legend=rrb.PlotLegend(visible=False))
+    views = []
+    for title, pairs, corner in EPISODE_VIEWS:
+        known = [r.ranges[title] for r in runs if title in r.ranges]
+        axis = None
+        if known and len(known) == len(runs):
+            axis = rrb.ScalarAxis(range=axis_range(min(k[0] for k in known),
+                                                   max(k[1] for k in known)))
+        views.append(rrb.TimeSeriesView(
+            name=title, origin="/",
+            contents=[f"+ /{r.base}/{sub}/{name}" for r in runs for sub, name in pairs],
+            time_ranges=everything, axis_y=axis,
+            plot_legend=rrb.PlotLegend(corner=corner, visible=True)))
+    return rrb.Grid(*views, grid_columns=2, name="per episode")
+
+
+def _run_column(run: RunView, max_steps: int, policy_bounds):
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    base = run.base
+    state = f"/{base}/steps/state"
     latest = rrb.VisibleTimeRanges(_ranges((0, 0), (0, 0)))
-    columns = []
-    for (label, base), dataset in zip(runs, datasets):
-        values = [f"+ /{base}/steps/{name}" for name in (
-            "q", "tables", "q_scale", "tables_scale", "marks")] + [f"+ /{base}/values/**"]
-        columns.append(rrb.Vertical(
-            rrb.Spatial2DView(
-                name=f"map · {label}", origin=f"/{base}/map",
-                contents=["+ $origin/**", f"+ /{base}/steps/state"],
-                visual_bounds=_map_bounds(dataset),
-                # the path so far: the episode's trail up to the cursor on episode_step
-                time_ranges=_ranges((-max_steps, 0), (0, 0)),
-                overrides={f"/{base}/steps/state": latest, f"/{base}/map/task": latest}),
-            rrb.Spatial2DView(
-                name=f"Q · T1 · T2 over f b l r p e · {label}", origin=f"/{base}",
-                contents=values,
-                visual_bounds=rrb.VisualBounds2D(
-                    x_range=[-2.3, 7.0], y_range=[MARK_ROWS["taken"] - 0.7, len(TABLES) * BAND])),
-            rrb.Horizontal(
-                rrb.TimeSeriesView(name=f"flags, E · {label}",
-                                   contents=[f"+ /{base}/steps/state"], **per_step),
-                rrb.TimeSeriesView(name=f"|S| · {label}",
-                                   contents=[f"+ /{base}/steps/tables"], **per_step),
-            ),
-            row_shares=[3, 4, 2],
-            name=label,
-        ))
+    window = _ranges((-STEP_WINDOW, STEP_WINDOW), (-STEP_WINDOW, STEP_WINDOW))
+
+    lanes = len(FLAG_LANES)
+
+    def series(visible: list[bool]):
+        """A plot of some of the state's scalars (the others hidden)."""
+        return dict(time_ranges=window, axis_x=rrb.TimeAxis(link="Independent"),
+                    plot_legend=rrb.PlotLegend(corner="RightTop", visible=True),
+                    contents=[f"+ {state}"],
+                    overrides={state: [rr.SeriesLines.from_fields(
+                        visible_series=visible).visualizer()]})
+
+    the_map = rrb.Spatial2DView(
+        name=f"map · {run.label}", origin=f"/{base}/map",
+        contents=["+ $origin/**", f"+ {state}"], visual_bounds=_map_bounds(run.dataset),
+        # the episode's rows: its path, visits, sprays (at its origin) and the fields
+        # finished up to the cursor; the UAV and the current field at the cursor
+        time_ranges=_ranges((-max_steps, 0), (0, 0)),
+        overrides={state: [latest, rr.Points2D.from_fields().visualizer()],
+                   f"/{base}/map/task": latest})
+    values = rrb.Spatial2DView(
+        name=f"Q · T1 · T2 (log scale) · {run.label}", origin=f"/{base}",
+        contents=[f"+ {state}", f"+ /{base}/steps/q", f"+ /{base}/values/**"],
+        visual_bounds=rrb.VisualBounds2D(
+            x_range=[-2.0, 6.6], y_range=[MARK_ROW - 1.0, len(TABLES) * BAND]),
+        overrides={state: [rr.Arrows2D.from_fields().visualizer(),
+                           rr.Boxes2D.from_fields().visualizer()]})
+    policy = rrb.Spatial2DView(
+        name=f"policy forming: greedy episodes · {run.label}", origin=f"/{base}/policy",
+        visual_bounds=rrb.VisualBounds2D(x_range=policy_bounds[0], y_range=policy_bounds[1]))
+    flags = rrb.TimeSeriesView(
+        name=f"flags, E (lanes: {', '.join(n for n, _ in FLAG_LANES)}) · {run.label}",
+        **series([True] * lanes + [False] * len(SET_SERIES)))
+    sets = rrb.TimeSeriesView(name=f"|S| · {run.label}",
+                              **series([False] * lanes + [True] * len(SET_SERIES)))
+    return rrb.Vertical(
+        rrb.Horizontal(the_map, values, column_shares=[1, 1]),
+        policy,
+        rrb.Horizontal(flags, sets, column_shares=[3, 2]),
+        row_shares=[4, 4, 2], name=run.label)
+
+
+def build_blueprint(runs: list[RunView], max_steps: int = 6000, live: bool = False):
+    import rerun.blueprint as rrb
+
+    from asmq.services.tools.replay.policy import panel_bounds
+
+    columns = [_run_column(r, max_steps, panel_bounds(r.dataset, r.panels)) for r in runs]
     right = columns[0] if len(columns) == 1 else (
         rrb.Horizontal(*columns, name="runs") if len(columns) <= 3
         else rrb.Tabs(*columns, name="runs"))
     return rrb.Blueprint(
-        rrb.Horizontal(curves, right, column_shares=[2, 3 if len(columns) > 1 else 2]),
-        rrb.TimePanel(timeline="episode_step"),
+        rrb.Horizontal(_curves(runs), right, column_shares=[2, 3 if len(columns) > 1 else 2]),
+        rrb.TimePanel(timeline="episode", play_state="following" if live else "paused"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         collapse_panels=False,

@@ -10,6 +10,7 @@ from pathlib import Path
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import format_size, recording_groups
+from asmq.services.tools.replay.choice import AUTO_GREEDY, AUTO_LEARNING, STEP_MODES
 from asmq.services.tools.replay.serve import (
     DEFAULT_WEB_PORT,
     check_ports_free,
@@ -17,7 +18,7 @@ from asmq.services.tools.replay.serve import (
     spawn_viewer,
 )
 from asmq.services.tools.replay.source import EpisodeRange
-from asmq.services.tools.replay.write import AUTO_ALL_STEPS, STEP_MODES, replay
+from asmq.services.tools.replay.write import replay
 
 
 def add_arguments(p) -> None:
@@ -41,9 +42,11 @@ def add_arguments(p) -> None:
                    "work too)")
     p.add_argument("--steps", choices=STEP_MODES, default="auto",
                    help="which episodes get per-step rows (the action values, flags, E, "
-                   "position): all, greedy ones only, none; auto (default): all up to "
-                   f"{AUTO_ALL_STEPS:,} steps, else greedy. Per-step rows cost about 60 B "
-                   "a step in the file")
+                   "position): auto (default): the greedy episodes (at most "
+                   f"{AUTO_GREEDY}, spread over the run) and {AUTO_LEARNING} learning "
+                   "episodes spread over the run with the first that does every task; "
+                   "all; greedy (every greedy one); none. Every episode's curves and path "
+                   "are always there. Per-step rows cost about 55 B a step in the file")
     view = p.add_mutually_exclusive_group()
     view.add_argument("--spawn", action="store_true",
                       help="open the native viewer on the written file")

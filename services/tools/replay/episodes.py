@@ -2,7 +2,9 @@
 
 One row per episode on every timeline: `episode`, `step` (its first step) and
 `episode_step` (`layout.episode_origin`), learning episodes under
-`episodes/`, greedy ones under `greedy/`. Rows are gathered and sent in chunks.
+`episodes/`, greedy ones under `greedy/`; with each learning episode's summary, the
+greedy-choice probability that the run config's exploration schedule gives it
+(`exploit_schedule`). Rows are gathered and sent in chunks.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import numpy as np
 
 import asmq.services.tools.replay.columns as col
 from asmq.services.tools.replay.layout import (
+    EXPLOIT_SERIES,
     GREEDY_SERIES,
     LEARNER_SERIES,
     SCORE_SERIES,
@@ -21,8 +24,9 @@ CHUNK_ROWS = 4096  # rows per chunk of the per-episode series
 
 
 class EpisodeSeries:
-    def __init__(self, rr_rec, base: str, stride: int):
+    def __init__(self, rr_rec, base: str, stride: int, exploit=None):
         self.rec = rr_rec
+        self.exploit = exploit  # episode -> the greedy-choice probability (run config)
         self.base = base
         self.stride = stride
         # (subtree, entity) -> rows of (episode, first step, episode_step, value)
@@ -57,6 +61,9 @@ class EpisodeSeries:
         self.episodes.add(msg.episode)
         for attr, name, _ in LEARNER_SERIES:
             self._add("episodes", name, msg.episode, False, first_step, getattr(msg, attr))
+        if self.exploit is not None:
+            self._add("episodes", EXPLOIT_SERIES[0], msg.episode, False, first_step,
+                      self.exploit(msg.episode))
         if self.rows >= CHUNK_ROWS:
             self.flush()
 
@@ -71,3 +78,25 @@ class EpisodeSeries:
                 col.scalars(a[:, 3]), strict=True)
         self.pending = {}
         self.rows = 0
+
+
+def exploit_schedule(config_json: str | None):
+    """episode -> the probability of the greedy choice in that learning episode, from the
+    run config's learner section (`LearnerConfig.exploit_at`); a recording from before the
+    schedule (no exploit_start / exploit_ramp) has a constant exploit."""
+    import json
+
+    try:
+        learner = json.loads(config_json or "{}").get("learner", {}) or {}
+    except (ValueError, AttributeError):
+        learner = {}
+    try:
+        from asmq.config import LearnerConfig
+
+        return LearnerConfig.model_validate(learner).exploit_at
+    except Exception:  # an older or foreign config: its exploit, constant
+        try:
+            exploit = float(learner.get("exploit", 0.9))
+        except (TypeError, ValueError):
+            exploit = 0.9
+        return lambda episode: exploit

@@ -5,7 +5,8 @@ loader (`rerun-loader-asmq`) write the same shape, so one blueprint fits all thr
 
 Timelines (int64 sequences; every scalar is float64, as `rerun rrd verify` wants):
   `episode`       the episode number (a greedy episode k is the frozen policy after k
-                  learning episodes: it shares k with learning episode k)
+                  learning episodes: it shares k with learning episode k). The viewer opens
+                  on it: the per-episode curves read episode numbers on their axis.
   `step`          on the per-episode rows: the global index (every episode, greedy ones
                   included, in block order) of the episode's first step, to plot the curves
                   against environment steps
@@ -13,37 +14,35 @@ Timelines (int64 sequences; every scalar is float64, as `rerun rrd verify` wants
                   learning episode, half a STRIDE less for a greedy one (greedy episode k
                   runs between learning episodes k - 1 and k). With STRIDE = 100000, read
                   1200042 as episode 12, step 42, and 1150042 as greedy episode 12, step 42.
-                  The per-episode curves sit at episode * STRIDE too, so on this
-                  one timeline (the one the viewer opens on) a click on an episode's point,
-                  then the arrow keys, walk that episode's steps.
+                  The timeline to walk an episode's steps on.
 
 Entity tree, per run (`runs/{run}`; see `run_names`):
-  episodes/{...}   Scalars per learning episode (SCORE_SERIES, LEARNER_SERIES)
+  episodes/{...}   Scalars per learning episode (SCORE_SERIES, LEARNER_SERIES, and
+                   `exploit`, the greedy-choice probability of the run config's schedule)
   greedy/{...}     Scalars per greedy episode (GREEDY_SERIES)
-  map/base, map/fields                 Points2D, static: the base at the origin, each task's
-                                       field at (right, -forward), labelled by its index
-  map/task                             Points2D: the current task's field (per task change)
-  map/trail, map/greedy_trail          per step that moved, an arrow (Arrows2D) from where it
-                                       was; per spray or recharge, a point (Points2D, class
-                                       = the action): the map shows the episode's rows up
-                                       to the cursor, the path so far
-  map/path, map/greedy_path, map/sprays, map/recharges (and greedy_ ones)   per episode,
-                                       only for episodes without per-step rows (--steps)
-  values/*                             static: the action-value panel's axes and labels
-  steps/q, steps/tables                Arrows2D where the table changes (an empty row where
-                                       it does not exist): Q(s, .), and T1 with T2, six
-                                       values each over f b l r p e, each table scaled to
-                                       its largest |value|, whose decade
-                                       steps/{q,tables}_scale label
-  steps/marks                          Points2D: the action taken (class = the action) and
-                                       Π* (class 6, one mark per optimal action)
-  steps/state                          per step: the UAV (Points2D, class = the action
-                                       taken; drawn on the map) and Scalars, one lane each:
-                                       greedy episode, guided, random, tabled, and E(s, a)
-                                       at three levels (drawn in the lanes' plot)
-  (steps/tables also holds Scalars on each tabled step: |S_ene|, |S_pos|)
+  map/base, map/fields   Points2D, static: the base at the origin, the fields at (right,
+                         -forward), each cell labelled with the numbers of its tasks
+  map/path         LineStrips2D per episode (on every timeline, at the episode's origin on
+                   episode_step): its path in order, coloured from light (first step) to
+                   dark (last); an episode without per-step rows gets its distinct moves
+  map/visits       Points2D per episode: each cell it visited, labelled with the count
+  map/sprays       Points2D per episode: each cell it sprayed
+  map/task         Points2D where the task changes: the current task's field
+  map/done         Points2D where a task is done: its field (the map shows the episode's
+                   rows up to the cursor on episode_step: the fields finished so far)
+  steps/state      one row per step: the UAV (Points2D; drawn by the map), the lanes
+                   (Scalars: greedy, guided, random, tabled, E(s, a), then |S_ene|, |S_pos|;
+                   each plot shows its own), T1 and T2 (Arrows2D, twelve bars on the shared
+                   log scale, none where untabled) and a mark per action (Boxes2D, class:
+                   in Π*, taken, or both)
+  steps/q          Arrows2D where Q(s, .) changes (none where s is not guided)
+  values/*         static: the action-value panel's axes, decades and labels
+  policy/*         static: the policy-formation panel, the paths of some greedy episodes
+                   side by side over small copies of the map
 
-Per-step rows carry `episode` and `episode_step`; per-episode rows all three timelines.
+Per-step rows (steps/*, map/task, map/done) carry `episode_step` only; per-episode rows
+all three timelines (greedy episodes' paths: `step` and `episode_step` only, so that the
+map on `episode` shows the learning episode).
 
 The map is drawn with forward pointing up: 2-D views draw y downward, so positions are
 stored as (right, -forward).
@@ -68,6 +67,8 @@ RUN_COLORS = (
 TABLE_COLORS = {"q": (66, 133, 244), "t1": (52, 168, 83), "t2": (251, 140, 0)}
 PATH_COLOR, GREEDY_PATH_COLOR = (66, 133, 244), (230, 81, 0)
 SPRAY_COLOR, RECHARGE_COLOR = (46, 160, 67), (220, 50, 50)
+DONE_COLOR, FIELD_COLOR, TASK_COLOR = (21, 101, 192), (176, 190, 197), (255, 193, 7)
+PATH_STRIP = 24  # steps per strip of a path (each strip has its shade)
 OPTIMAL_COLOR = (255, 179, 0)
 ACTION_COLORS = ((33, 33, 33), (97, 97, 97), (123, 31, 162), (0, 137, 123), SPRAY_COLOR,
                  RECHARGE_COLOR)
@@ -86,33 +87,54 @@ LEARNER_SERIES = (
     ("guided_steps", "guided_steps", "guided"),
     ("random_steps", "random_steps", "random"),
 )
+EXPLOIT_SERIES = ("exploit", "P(greedy choice)")  # from the run config, per learning episode
 GREEDY_SERIES = ("total_score", "average_score", "total_steps", "tasks_completed", "crashes")
 
 # the per-step lanes, top to bottom: (name, lane); a flag that is set draws FLAG_HEIGHT
 # above its lane, E(s, a) at one of three levels (+1: the action is in Π*)
 FLAG_LANES = (("greedy", 4), ("guided", 3), ("random", 2), ("tabled", 1), ("E(s,a)", 0))
+SET_SERIES = ("|S_ene|", "|S_pos|")  # after the lanes in steps/state
 FLAG_HEIGHT = 0.7
 E_LEVELS = {1: 0.7, -1: 0.35, -50: 0.0}
-OPTIMAL_CLASS = 6  # the class id of a Π* mark (0-5 are the actions)
+# the marks over f b l r p e, one per action, by class id (0-5 are the actions themselves)
+EMPTY_CLASS, OPTIMAL_CLASS, TAKEN_CLASS, TAKEN_OPTIMAL_CLASS = 7, 6, 8, 9
+MARK_CLASSES = (EMPTY_CLASS, OPTIMAL_CLASS, TAKEN_CLASS, TAKEN_OPTIMAL_CLASS)  # by k below
+# k = 1 if the action is in Π* + 2 if it is the action taken
 
-# the action-value panel: one band per table, top to bottom (T1 and T2 share an entity)
+# the action-value panel: one band per table, top to bottom. Every bar is on one log
+# scale: |value| 10^LOG_MIN (or less) draws nothing, 10^LOG_MAX (or more) BAR long; up for a
+# positive value, down for a negative one.
 TABLES = ("q", "t1", "t2")
 TABLE_TITLES = {"q": "Q(s,·)", "t1": "T1 S_ene", "t2": "T2 S_pos"}
-BAND = 2.6  # band height, in the panel's units (an action is 1 wide)
-BAR = 1.0  # the largest |value| of a row draws this long
-MARK_ROWS = {"taken": -1.4, "optimal": -0.6}  # y of the rows of marks above the bands
+BAND = 3.4  # band height, in the panel's units (an action is 1 wide)
+BAR = 1.5  # the longest bar (|value| >= 10^LOG_MAX)
+LOG_MIN, LOG_MAX = -20, 0
+LOG_STEPS = 50  # bar lengths are rounded to BAR / LOG_STEPS (0.4 of a decade)
+DECADE_LINES = (0, -5, -10, -15)  # the decades drawn (and labelled) across each band
+MARK_ROW = -0.7  # y of the row of marks above the bands
 
-PER_EPISODE = [f"episodes/{name}" for _, name, _ in SCORE_SERIES + LEARNER_SERIES]
+PER_EPISODE = [f"episodes/{name}" for _, name, _ in SCORE_SERIES + LEARNER_SERIES] + [
+    f"episodes/{EXPLOIT_SERIES[0]}"]
 PER_GREEDY = [f"greedy/{name}" for name in GREEDY_SERIES]
-# (and map/path & co. for the episodes without per-step rows)
-MAP_ENTITIES = ["map/base", "map/fields", "map/task", "map/trail", "map/greedy_trail"]
-STEP_ENTITIES = ["steps/q", "steps/tables", "steps/q_scale", "steps/tables_scale",
-                 "steps/marks", "steps/state"]
+MAP_ENTITIES = ["map/base", "map/fields", "map/path", "map/visits", "map/sprays"]
+STEP_MAP_ENTITIES = ["map/task", "map/done"]  # only with per-step rows
+STEP_ENTITIES = ["steps/state", "steps/q"]
+POLICY_ENTITIES = ["policy/fields", "policy/paths", "policy/labels"]
 
 
 def baseline(table: str) -> float:
     """The y of a table's zero line in the action-value panel (y grows downward)."""
     return TABLES.index(table) * BAND + BAND / 2
+
+
+def bar_length(values):
+    """The signed length of a bar on the shared log scale (numpy arrays or floats)."""
+    import numpy as np
+
+    v = np.asarray(values, dtype=np.float64)
+    mag = np.log10(np.maximum(np.abs(v), 10.0 ** (LOG_MIN - 1)))
+    frac = np.clip((mag - LOG_MIN) / (LOG_MAX - LOG_MIN), 0.0, 1.0)
+    return np.sign(v) * np.round(frac * LOG_STEPS) * (BAR / LOG_STEPS)
 
 
 def episode_origin(episode, greedy, stride: int):

@@ -8,6 +8,14 @@ so that E(s, a) and Π* come with it. The view ends with the run: at the evaluat
 message (or `linger` seconds after the trainer's end), when the trainer leaves, or when
 the run file goes away (`asmq run` removes it at the end).
 
+Keeping up (`--steps auto`, the default): every episode's summary and path, the greedy
+episodes' steps and a thinned few learning episodes' steps (`choice.StepChoice`), so that
+a viewer keeps up with a fast run and its memory holds the whole run (none of the early
+episodes is dropped). What the sink has not sent yet is waited for every FLUSH_SECONDS,
+and while the messages waiting to be logged pile up beyond BEHIND, per-step rows are left
+out (the episodes' summaries and paths never are): the watcher's memory stays bounded
+whatever the viewer does.
+
 Zenoh delivers what is published after the subscriber is declared; a view that joined
 late (the run started before it subscribed) fills in what it missed from the run's
 recording once the run is over, so its file holds the whole run.
@@ -24,7 +32,9 @@ from pathlib import Path
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import decode_eval_columns
-from asmq.services.tools.replay.blueprint import build_blueprint
+from asmq.services.tools.replay.blueprint import RunView, build_blueprint
+from asmq.services.tools.replay.choice import StepChoice
+from asmq.services.tools.replay.episodes import exploit_schedule
 from asmq.services.tools.replay.layout import (
     RUN_COLORS,
     max_steps_of,
@@ -32,11 +42,13 @@ from asmq.services.tools.replay.layout import (
     short_labels,
     stride_for,
 )
-from asmq.services.tools.replay.runlog import RunLog, with_steps
+from asmq.services.tools.replay.runlog import RunLog
 from asmq.services.tools.replay.source import decode_block
 
 WAIT_FOR_EVAL = 256  # step blocks held for their eval block, at most
 FLUSH_SECONDS = 0.5  # how often what was gathered goes to the viewer
+POLICY_SECONDS = 5.0  # how often the policy-formation panel is logged again (if it changed)
+BEHIND = 512  # messages waiting beyond this: per-step rows are left out until caught up
 
 
 class LiveRun:
@@ -44,9 +56,11 @@ class LiveRun:
 
     def __init__(self, rr_rec, prefix: str, run_id: str, connect_sink, linger: float = 5.0,
                  run_file: Path | None = None, recording: Path | None = None,
-                 steps: str = "all"):
+                 steps: str = "auto"):
         self.rec = rr_rec
-        self.steps = steps  # which episodes get per-step rows: all, greedy, none
+        self.steps = steps  # which episodes get per-step rows: auto, all, greedy, none
+        self.choice = StepChoice(steps)
+        self.skipped_rows = 0  # steps left out while behind
         self.run_file = run_file
         self.recording = recording
         self.logged_blocks: set[int] = set()
@@ -106,10 +120,12 @@ class LiveRun:
         dataset = json.loads(config.dataset_json) if config.dataset_json else None
         max_steps = max_steps_of(config.config_json)
         stride = stride_for(max_steps)
-        self.connect_sink(build_blueprint([(label, base)], [dataset], max_steps=max_steps))
+        self.connect_sink(build_blueprint([RunView(label, base, dataset)], max_steps=max_steps,
+                                          live=True))
         self.rec.send_recording_name("asmq: " + name)
         self.log = RunLog(self.rec, base, label, RUN_COLORS[0], dataset, stride,
-                          per_step=self.steps != "none")
+                          per_step=self.steps != "none",
+                          exploit=exploit_schedule(config.config_json))
         for item in self.early:
             self.handle(*item)
         self.early = []
@@ -170,12 +186,20 @@ class LiveRun:
                 block.attach(*ev)
             block.global_first = self.next_step
             self.next_step += block.steps
-            self.log.block(block, steps=with_steps(self.steps, block))
+            self.log.block(block, steps=self.wants(block))
             self.logged_blocks.add(seq)
             self.next_seq += 1
         if force and self.blocks:  # a gap: skip to what there is
             self.next_seq = min(self.blocks)
             self.advance(force=True)
+
+    def wants(self, block) -> bool:
+        """Per-step rows for this block: the choice's, unless the view is behind."""
+        wanted = self.choice.wants(block.episode, block.greedy)
+        if wanted and self.inbox.qsize() > BEHIND:
+            self.skipped_rows += block.steps
+            return False
+        return wanted
 
     def over(self) -> bool:
         if self.eval_end or self.gone:
@@ -185,7 +209,7 @@ class LiveRun:
         return self.end_at is not None and time.monotonic() - self.end_at >= self.linger
 
     def loop(self, stop: threading.Event) -> int:
-        last_flush = time.monotonic()
+        last_flush = last_policy = time.monotonic()
         while not stop.is_set():
             try:
                 self.handle(*self.inbox.get(timeout=0.1))
@@ -193,8 +217,14 @@ class LiveRun:
                 pass
             if self.log is None and time.monotonic() - self.asked >= 1.0:
                 self.ask_config()
-            if self.log is not None and time.monotonic() - last_flush >= FLUSH_SECONDS:
-                self.log.flush()
+            now = time.monotonic()
+            if self.log is not None and now - last_flush >= FLUSH_SECONDS:
+                policy = now - last_policy >= POLICY_SECONDS
+                self.log.flush(policy=policy)
+                last_policy = now if policy else last_policy
+                # what the sink has yet to send stays bounded: wait for it (meanwhile the
+                # messages pile up in the inbox, and per-step rows are left out)
+                self.rec.flush(timeout_sec=10.0)
                 last_flush = time.monotonic()
             if self.over() and self.inbox.empty():
                 break
@@ -233,7 +263,7 @@ class LiveRun:
         reader = RunReader(rec)
         for block in reader.blocks():
             if block.header.seq not in self.logged_blocks:
-                self.log.block(block, steps=with_steps(self.steps, block))
+                self.log.block(block, steps=self.choice.wants(block.episode, block.greedy))
         for msg in reader.learner_episodes():
             if ("learner", msg.episode, msg.greedy) not in self.logged_episodes:
                 self.log.learner(msg)
@@ -243,28 +273,59 @@ class LiveRun:
         return rec.run_end is not None
 
 
-def run_live(session, args, run_id: str, stop: threading.Event) -> int:
+class WaitingPage:
+    """`asmq watch --serve-web`: the web viewer served at once, before the run is found,
+    showing "waiting for run ID" until the run's data and blueprint replace it."""
+
+    def __init__(self, args):
+        import rerun as rr
+        import rerun.blueprint as rrb
+
+        from asmq.services.tools.replay.serve import (
+            DEFAULT_WEB_PORT,
+            start_web_server,
+            viewer_url,
+        )
+        from asmq.services.tools.replay.write import new_stream
+
+        self.port = args.port or DEFAULT_WEB_PORT
+        self.server = start_web_server(self.port)
+        print(f"web viewer: {viewer_url(self.port)} (Ctrl-C to stop)", flush=True)
+        self.rec = new_stream()
+        self.rec.set_sinks(rr.GrpcSink(f"rerun+http://127.0.0.1:{self.port + 1}/proxy"),
+                           default_blueprint=rrb.Blueprint(
+                               rrb.TextDocumentView(origin="/waiting", name="asmq watch"),
+                               collapse_panels=True))
+        self.rec.log("waiting", rr.TextDocument(
+            f"waiting for run {args.run} (`asmq run --run {args.run}`) ..."), static=True)
+        self.rec.flush(timeout_sec=5.0)
+
+    def close(self) -> None:
+        from asmq.services.tools.replay.serve import stop_server
+
+        if self.server is not None:
+            stop_server(self.server)
+            self.server = None
+
+
+def run_live(session, args, run_id: str, stop: threading.Event,
+             waiting: WaitingPage | None = None) -> int:
     """The live view of `run_id`: an .rrd (`args.rrd`), a viewer (`args.viewer`: spawn,
-    web, or a viewer's rerun+http URL), or both."""
+    web, or a viewer's rerun+http URL), or both. `waiting`: the web viewer, already
+    served (`WaitingPage`)."""
     import sys
 
-    from asmq.services.tools.replay.serve import (
-        DEFAULT_WEB_PORT,
-        start_web_server,
-        stop_server,
-        viewer_url,
-    )
+    from asmq.services.tools.replay.serve import DEFAULT_WEB_PORT
     from asmq.services.tools.replay.write import new_stream
 
-    rr_rec = new_stream()
     out = Path(args.rrd) if args.rrd else None
     tmp = out.with_name(f".{out.name}.{os.getpid()}.partial") if out else None
-    server = None
     viewer = args.viewer
-    port = args.port or DEFAULT_WEB_PORT
-    if viewer == "web":
-        server = start_web_server(port)
-        print(f"web viewer: {viewer_url(port)} (Ctrl-C to stop)", flush=True)
+    if viewer == "web" and waiting is None:
+        waiting = WaitingPage(args)
+    rr_rec = waiting.rec if waiting is not None else new_stream()
+    server = waiting.server if waiting is not None else None
+    port = waiting.port if waiting is not None else (args.port or DEFAULT_WEB_PORT)
 
     def connect_sink(blueprint) -> None:
         import rerun as rr
@@ -280,10 +341,13 @@ def run_live(session, args, run_id: str, stop: threading.Event) -> int:
         elif viewer:
             sinks.append(rr.GrpcSink(viewer))
         rr_rec.set_sinks(*sinks, default_blueprint=blueprint)
+        if waiting is not None:  # the run's view replaces "waiting for run ..."
+            rr_rec.send_blueprint(blueprint, make_active=True, make_default=True)
+            rr_rec.log("waiting", rr.Clear(recursive=True), static=True)
 
     run_file = getattr(args, "run_file", None)
     live = LiveRun(rr_rec, args.prefix, run_id, connect_sink, linger=args.linger,
-                   run_file=run_file, steps=getattr(args, "steps", "all"),
+                   run_file=run_file, steps=getattr(args, "steps", "auto"),
                    recording=getattr(args, "recording", None) or (
                        Path(args.out) / f"{run_id}.mcap" if getattr(args, "out", None) else None))
     subs = live.subscribe(session)
@@ -312,8 +376,8 @@ def run_live(session, args, run_id: str, stop: threading.Event) -> int:
             sub.undeclare()
         if tmp is not None:
             tmp.unlink(missing_ok=True)
-        if server is not None:
-            stop_server(server)
+        if waiting is not None:
+            waiting.close()
 
 
 def _still_running(path: Path) -> bool:

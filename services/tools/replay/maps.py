@@ -1,10 +1,14 @@
-"""The field map: the UAV per step, the path so far, the current field, each episode's path.
+"""The field map: each episode's path, visits and sprays; the current field and the fields
+finished so far.
 
-Per step (on `episode` and `episode_step`; the UAV itself is `steps/state`):
-`map/trail` / `map/greedy_trail` (an arrow per move, a point per spray and recharge: the
-map view shows the episode's rows up to the cursor, the path so far). Per task change:
-`map/task`. Per episode, for the episodes without per-step rows only (on `episode` and
-`step`): the whole path as arrows, its sprays and its recharges.
+Per episode (`map/path`, `map/visits`, `map/sprays`): one row, at the episode (learning
+episodes on `episode` too, so that the map on that timeline shows them) and at its
+origin on `episode_step`, so that every step of the episode shows its whole path. An
+episode with per-step rows gets its path in order, in strips shaded from light (first
+steps) to dark (last steps); one without gets each distinct move once (a converged
+policy flies the same cells again and again), in one shade. Per task change, in the
+episodes with per-step rows: `map/task` (the current field) and `map/done` (the field just
+finished: the map shows the episode's rows up to the cursor).
 """
 
 from __future__ import annotations
@@ -12,12 +16,15 @@ from __future__ import annotations
 import numpy as np
 
 import asmq.services.tools.replay.columns as col
-import asmq.services.tools.replay.kernels as kernels
-from asmq.services.tools.replay.layout import episode_origin
-from asmq.services.tools.replay.rows import Rows
+from asmq.services.tools.replay.layout import (
+    GREEDY_PATH_COLOR,
+    PATH_COLOR,
+    PATH_STRIP,
+    episode_origin,
+)
 from asmq.services.tools.replay.source import Block
 
-MAP_EPISODES = 256  # episodes per chunk of the per-episode paths and marks
+MAP_EPISODES = 256  # episodes per chunk of the per-episode rows
 MAP_POINTS = 1 << 18  # ... or path points
 TASK_ROWS = 4096  # rows per chunk of the task marks
 
@@ -31,40 +38,63 @@ def map_xy(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return xy
 
 
-class StepMap:
-    """The map's per-step rows: the trail, the sprays and recharges."""
+def shades(color, n: int, light: float = 0.8) -> np.ndarray:
+    """n shades of `color`, from mostly white (first) to the colour itself (last)."""
+    t = np.linspace(light, 0.0, n) if n > 1 else np.zeros(1)
+    c = np.asarray(color, dtype=np.float64)
+    out = np.empty((n, 4), dtype=np.uint8)
+    out[:, :3] = np.round(c + (255 - c) * t[:, None])
+    out[:, 3] = 255
+    return out
 
-    def __init__(self, rr_rec, base: str, stride: int):
-        self.rec = rr_rec
-        self.base = base
-        self.stride = stride
-        self.last: tuple[tuple[int, bool], tuple[float, float]] | None = None  # episode, xy
 
-    def send(self, rows: Rows) -> None:
-        import rerun as rr
+def ordered_strips(x: np.ndarray, y: np.ndarray, color, strip: int = PATH_STRIP):
+    """The path in order, as strips of `strip` moves, broken where it jumps (a recharge, a
+    task done or a crash sends the UAV back to the base); a shorter strip repeats its last
+    point. Returns (strips (k, strip + 1, 2) float32, colours (k, 4) uint8)."""
+    xy = map_xy(x, y)
+    if len(xy) < 2:
+        return np.zeros((0, strip + 1, 2), np.float32), np.zeros((0, 4), np.uint8)
+    jumps = np.abs(np.diff(x.astype(np.int64))) + np.abs(np.diff(y.astype(np.int64))) > 1
+    # each strip's first point: every `strip` moves within a stretch without jumps
+    stretch = np.concatenate([[0], np.cumsum(jumps)])  # the stretch each point is in
+    starts_of_stretch = np.concatenate([[0], np.flatnonzero(jumps) + 1])
+    into = np.arange(len(xy)) - starts_of_stretch[stretch]
+    ends_of_stretch = np.concatenate([starts_of_stretch[1:] - 1, [len(xy) - 1]])
+    first = np.flatnonzero((into % strip == 0) & (np.arange(len(xy)) < ends_of_stretch[stretch]))
+    idx = first[:, None] + np.arange(strip + 1)[None, :]
+    idx = np.minimum(idx, ends_of_stretch[stretch[first]][:, None])
+    order = first / max(1, len(xy) - 1)
+    palette = shades(color, 64)
+    return xy[idx], palette[np.minimum(63, (order * 63).astype(np.int64))]
 
-        x, y, action = rows.column("x"), rows.column("y"), rows.column("action")
-        first_key = (int(rows.episode[0]), bool(rows.greedy[0]))
-        start = self.last[1] if self.last is not None and self.last[0] == first_key else (
-            np.nan, np.nan)  # the trail goes on from the chunk before, within an episode
-        self.last = ((int(rows.episode[-1]), bool(rows.greedy[-1])),
-                     (float(x[-1]), -float(y[-1])))
-        for greedy, name in ((False, "trail"), (True, "greedy_trail")):
-            at, arrow_lengths, origins, vectors, point_lengths, xy, classes = (
-                kernels.trail_rows(x, y, action, rows.greedy, rows.new_episode, greedy,
-                                   *start))
-            if not len(at):
-                continue
-            columns = [*rr.Arrows2D.columns(origins=origins, vectors=vectors
-                                            ).partition(arrow_lengths),
-                       *rr.Points2D.columns(positions=xy, class_ids=classes
-                                            ).partition(point_lengths)]
-            self.rec.send_columns(f"{self.base}/map/{name}", rows.times(at), columns,
-                                  strict=True)
+
+def distinct_moves(x: np.ndarray, y: np.ndarray, color):
+    """Each distinct move of the path once, as two-point strips in one shade:
+    (strips (k, 2, 2) float32, colours (k, 4) uint8)."""
+    x, y = x.astype(np.int64), y.astype(np.int64)
+    moved = np.abs(np.diff(x)) + np.abs(np.diff(y)) == 1
+    span = int(max(x.max(initial=0), y.max(initial=0))) + 2
+    key = np.unique(((x[:-1][moved] * span + y[:-1][moved]) * span + x[1:][moved]) * span
+                    + y[1:][moved])
+    y1, key = key % span, key // span
+    x1, key = key % span, key // span
+    y0, x0 = key % span, key // span
+    ends = np.stack([map_xy(x0, y0), map_xy(x1, y1)], axis=1)
+    return ends, np.tile(shades(color, 3)[1], (len(ends), 1))
+
+
+def cell_counts(x: np.ndarray, y: np.ndarray):
+    """(cells as map positions, how many steps were spent on each)."""
+    x, y = x.astype(np.int64), y.astype(np.int64)
+    span = int(max(x.max(initial=0), y.max(initial=0))) + 1
+    keys, counts = np.unique(x * span + y, return_counts=True)
+    return map_xy(keys // span, keys % span), counts
 
 
 class TaskMarks:
-    """`map/task`: the current task's field, one row wherever the task changes."""
+    """`map/task`, the current task's field, and `map/done`, the field just finished: a
+    row wherever the task changes (episodes with per-step rows only)."""
 
     def __init__(self, rr_rec, base: str, fields: np.ndarray, stride: int):
         self.rec = rr_rec
@@ -72,19 +102,21 @@ class TaskMarks:
         self.fields = fields  # (tasks, 2): (right, -forward)
         self.stride = stride
         self.last: tuple[int, bool, int] | None = None
-        self.pending: list[tuple[int, int, int]] = []  # (episode, episode_step, task)
+        self.pending: list[tuple[int, int, int, int]] = []  # episode, at, task, done
 
     def add(self, block: Block) -> None:
         task = block.records["task"].astype(np.int64)
         if not len(task):
             return
-        change = np.empty(len(task), dtype=bool)
-        change[1:] = task[1:] != task[:-1]
-        change[0] = self.last != (block.episode, block.greedy, int(task[0]))
+        before = np.empty(len(task), dtype=np.int64)
+        before[1:] = task[:-1]
+        same = self.last is not None and self.last[:2] == (block.episode, block.greedy)
+        before[0] = self.last[2] if same else -1
         offset = episode_origin(block.episode, block.greedy, self.stride)
-        for i in np.flatnonzero(change):
+        for i in np.flatnonzero(task != before):
+            done = int(task[i]) - 1 if before[i] >= 0 and task[i] == before[i] + 1 else -1
             self.pending.append((block.episode, offset + block.first_step + int(i),
-                                 int(task[i])))
+                                 int(task[i]), done))
         self.last = (block.episode, block.greedy, int(task[-1]))
         if len(self.pending) >= TASK_ROWS:
             self.flush()
@@ -94,18 +126,25 @@ class TaskMarks:
             return
         rows = np.array(self.pending, dtype=np.int64)
         self.pending = []
+        times = col.timelines(episode_step=rows[:, 1])
         tasks = rows[:, 2]
         valid = tasks < len(self.fields)  # task == len(tasks): every task done, no field
-        xy = self.fields[tasks[valid]]
-        self.rec.send_columns(
-            f"{self.base}/map/task",
-            col.timelines(episode=rows[:, 0], episode_step=rows[:, 1]),
-            col.points(xy, valid.astype(np.int64)), strict=True)
+        self.rec.send_columns(f"{self.base}/map/task", times,
+                              col.points(self.fields[tasks[valid]], valid.astype(np.int64)),
+                              strict=True)
+        done = rows[:, 3]
+        finished = (done >= 0) & (done < len(self.fields))
+        if finished.any():
+            self.rec.send_columns(
+                f"{self.base}/map/done",
+                col.timelines(episode_step=rows[finished, 1]),
+                col.points(self.fields[done[finished]], np.ones(int(finished.sum()), np.int64)),
+                strict=True)
 
 
 class EpisodePaths:
-    """Each episode's path, sprays and recharges; sent as columns, one row per episode,
-    every MAP_EPISODES episodes (or MAP_POINTS points)."""
+    """Each episode's path, visits and sprays, gathered block by block; sent as columns,
+    one row per episode, every MAP_EPISODES episodes (or MAP_POINTS points)."""
 
     def __init__(self, rr_rec, base: str, stride: int):
         self.rec = rr_rec
@@ -113,18 +152,20 @@ class EpisodePaths:
         self.stride = stride
         self.key: tuple[int, bool] | None = None
         self.first = 0
+        self.ordered = False
         self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        self.done: dict[str, list[tuple]] = {"": [], "greedy_": []}
+        self.done: dict[bool, list[tuple]] = {False: [], True: []}
         self.points = 0
+        self.on_episode = None  # called with (episode, greedy, x, y) at each episode's end
 
-    def add(self, block: Block) -> None:
+    def add(self, block: Block, ordered: bool) -> None:
         key = (block.episode, block.greedy)
         if key != self.key:
             self.end_episode()
-            self.key, self.first = key, block.global_first
+            self.key, self.first, self.ordered = key, block.global_first, ordered
         r = block.records
-        self.parts.append((r["x"].astype(np.int64), r["y"].astype(np.int64),
-                           r["action"].astype(np.int64)))
+        self.parts.append((r["x"].astype(np.int16), r["y"].astype(np.int16),
+                           r["action"].astype(np.int8)))
         if block.done:
             self.end_episode()
 
@@ -135,48 +176,53 @@ class EpisodePaths:
         (episode, greedy), parts = self.key, self.parts
         self.key, self.parts = None, []
         x, y, action = (np.concatenate([p[i] for p in parts]) for i in range(3))
-        # an arrow per move (a jump back to the base is a recharge, a task done or a crash),
-        # each distinct move once: the UAV flies the same cells again and again
-        moved = np.abs(np.diff(x)) + np.abs(np.diff(y)) == 1
-        span = int(max(x.max(initial=0), y.max(initial=0))) + 2
-        key = np.unique(((x[:-1][moved] * span + y[:-1][moved]) * span + x[1:][moved]) * span
-                        + y[1:][moved])
-        y1, key = key % span, key // span
-        x1, key = key % span, key // span
-        y0, x0 = key % span, key // span
-        start = map_xy(x0, y0)
-        end = map_xy(x1, y1)
-        marks = []
-        for act in (4, 5):  # sprays, recharges: each place once
-            at = action == act
-            keys = np.unique(x[at] * span + y[at]) if at.any() else np.zeros(0, np.int64)
-            marks.append(map_xy(keys // span, keys % span))
-        self.done["greedy_" if greedy else ""].append(
-            (episode, self.first, start, end - start, marks[0], marks[1]))
-        self.points += len(start)
+        if self.on_episode is not None:
+            self.on_episode(episode, greedy, x, y)
+        color = GREEDY_PATH_COLOR if greedy else PATH_COLOR
+        strips, colors = (ordered_strips if self.ordered else distinct_moves)(x, y, color)
+        cells, counts = cell_counts(x, y)
+        sprayed = action == 4
+        sprays, _ = cell_counts(x[sprayed], y[sprayed]) if sprayed.any() else (
+            np.zeros((0, 2), np.float32), None)
+        self.done[greedy].append((episode, self.first, strips, colors, cells,
+                                  [str(c) for c in counts.tolist()], sprays))
+        self.points += sum(len(s) for s in strips) + len(cells)
         if sum(len(v) for v in self.done.values()) >= MAP_EPISODES or self.points >= MAP_POINTS:
             self.flush()
 
     def flush(self) -> None:
-        for prefix, rows in self.done.items():
+        import rerun as rr
+
+        for greedy, rows in self.done.items():
             if not rows:
                 continue
-            greedy = bool(prefix)
-            times = col.timelines(episode=[r[0] for r in rows], step=[r[1] for r in rows],
-                                  episode_step=[episode_origin(r[0], greedy, self.stride)
-                                                for r in rows])
-            import rerun as rr
-
-            arrows = rr.Arrows2D.columns(origins=np.concatenate([r[2] for r in rows]),
-                                         vectors=np.concatenate([r[3] for r in rows]))
-            self.rec.send_columns(f"{self.base}/map/{prefix}path", times,
-                                  arrows.partition([len(r[2]) for r in rows]), strict=True)
-            for i, name in ((4, "sprays"), (5, "recharges")):
+            at = {"step": np.array([r[1] for r in rows], np.int64),
+                  "episode_step": np.array([episode_origin(r[0], greedy, self.stride)
+                                            for r in rows], np.int64)}
+            if not greedy:  # the map on `episode` shows the learning episode
+                at["episode"] = np.array([r[0] for r in rows], np.int64)
+            times = col.timelines(**at)
+            for width in sorted({r[2].shape[1] for r in rows}):
+                # rows of one strip length at a time (a numpy column is fast to convert);
+                # the others get an empty row here and theirs in the other call
+                mine = [r[2].shape[1] == width for r in rows]
+                strips = np.concatenate([r[2] for r, m in zip(rows, mine) if m])
+                colors = np.concatenate([r[3] for r, m in zip(rows, mine) if m])
+                keep = np.flatnonzero(mine)
+                path = rr.LineStrips2D.columns(strips=strips, colors=colors)
                 self.rec.send_columns(
-                    f"{self.base}/map/{prefix}{name}", times,
-                    col.points(np.concatenate([r[i] for r in rows]),
-                               np.array([len(r[i]) for r in rows], dtype=np.int64)),
-                    strict=True)
+                    f"{self.base}/map/path",
+                    col.timelines(**{name: v[keep] for name, v in at.items()}),
+                    path.partition([len(rows[i][2]) for i in keep]), strict=True)
+            self.rec.send_columns(
+                f"{self.base}/map/visits", times,
+                col.points(np.concatenate([r[4] for r in rows]),
+                           np.array([len(r[4]) for r in rows], dtype=np.int64),
+                           labels=[label for r in rows for label in r[5]]), strict=True)
+            self.rec.send_columns(
+                f"{self.base}/map/sprays", times,
+                col.points(np.concatenate([r[6] for r in rows]),
+                           np.array([len(r[6]) for r in rows], dtype=np.int64)), strict=True)
             rows.clear()
         self.points = 0
 

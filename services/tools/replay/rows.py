@@ -33,11 +33,12 @@ class Rows:
             self.new_episode[0] = True
 
     def times(self, idx=None) -> list:
-        """The per-step rows' timelines: `episode` and `episode_step` (the global `step`
-        would cost a third more for what episode_step orders already)."""
+        """The per-step rows' timeline: `episode_step` alone (on `episode`, where the
+        viewer opens, the per-step panels stay empty instead of showing one step of each
+        episode; the global `step` would cost more for what episode_step orders already)."""
         if idx is None:
-            return timelines(episode=self.episode, episode_step=self.episode_step)
-        return timelines(episode=self.episode[idx], episode_step=self.episode_step[idx])
+            return timelines(episode_step=self.episode_step)
+        return timelines(episode_step=self.episode_step[idx])
 
     def column(self, name: str) -> np.ndarray:
         """One record field over every step (contiguous; computed once)."""

@@ -8,13 +8,14 @@ both write the same entities (`layout`) for the same blueprint (`blueprint`).
 from __future__ import annotations
 
 from asmq.services.tools.replay.episodes import EpisodeSeries
-from asmq.services.tools.replay.maps import EpisodePaths, StepMap, TaskMarks
+from asmq.services.tools.replay.maps import EpisodePaths, TaskMarks
+from asmq.services.tools.replay.policy import PolicyPanel
 from asmq.services.tools.replay.rows import Rows
 from asmq.services.tools.replay.source import Block
 from asmq.services.tools.replay.steps import StepPanels
 from asmq.services.tools.replay.styles import log_static
 
-SERIES_ROWS = 16384  # steps per chunk of the per-step rows
+SERIES_ROWS = 8192  # steps per chunk of the per-step rows (about 2 MiB, uncompressed)
 FIRST_STEPS = 1 << 16  # episodes whose first step is remembered (for their curve rows)
 
 
@@ -29,17 +30,19 @@ class RunLog:
     (then `block(b, steps=...)` says which)."""
 
     def __init__(self, rr_rec, base: str, label: str, color, dataset: dict | None,
-                 stride: int, per_step: bool = True):
+                 stride: int, per_step: bool = True, several: bool = False, exploit=None):
         self.rec = rr_rec
         self.base = base
         self.stride = stride
         self.per_step = per_step
-        fields = log_static(rr_rec, base, label, color, dataset, per_step=per_step)
-        self.series = EpisodeSeries(rr_rec, base, stride)
+        fields = log_static(rr_rec, base, label, color, dataset, per_step=per_step,
+                            several=several)
+        self.series = EpisodeSeries(rr_rec, base, stride, exploit)
         self.paths = EpisodePaths(rr_rec, base, stride)
+        self.policy = PolicyPanel(rr_rec, base, fields, len(fields))
+        self.paths.on_episode = self.policy.add
         self.tasks = TaskMarks(rr_rec, base, fields, stride)
         self.panels = StepPanels(rr_rec, base, stride)
-        self.step_map = StepMap(rr_rec, base, stride)
         self.pending: list[Block] = []
         self.pending_rows = 0
         self.first_steps: dict[tuple[int, bool], int] = {}
@@ -56,10 +59,9 @@ class RunLog:
                 self.first_steps.pop(next(iter(self.first_steps)))
             self.first_steps[key] = block.global_first
         self.steps += block.steps
-        self.tasks.add(block)
-        if not steps:
-            self.paths.add(block)  # (with per-step rows, the trail draws the path)
+        self.paths.add(block, ordered=steps)
         if steps:
+            self.tasks.add(block)
             self.pending.append(block)
             self.pending_rows += block.steps
             self.step_rows += block.steps
@@ -67,7 +69,6 @@ class RunLog:
                 self.flush_steps()
         elif self.per_step and self.cleared != key:
             # an episode without per-step rows: clear the panels at its start
-            self.flush_steps()
             self.panels.clear(block)
             self.cleared = key
 
@@ -77,30 +78,36 @@ class RunLog:
         rows = Rows(self.pending, self.stride)
         self.pending, self.pending_rows = [], 0
         self.panels.send(rows)
-        self.step_map.send(rows)
 
     # -- per episode ----------------------------------------------------------------------
     def score(self, msg) -> None:
         """An EpisodeScore (the evaluator's)."""
         self.series.score(msg, self.first_steps.get((msg.episode, msg.greedy), 0))
+        self.policy.score(msg.episode, msg.greedy, msg.tasks_completed, msg.total_steps)
 
     def learner(self, msg) -> None:
         """A LearnerEpisode (the trainer's)."""
         self.series.learner(msg, self.first_steps.get((msg.episode, msg.greedy), 0))
 
     # -- the end --------------------------------------------------------------------------
-    def flush(self) -> None:
-        """Send everything gathered so far (a live view does this now and then)."""
+    def flush(self, policy: bool = False) -> None:
+        """Send everything gathered so far (a live view does this now and then; with
+        `policy`, the policy-formation panel too, if its choice changed)."""
         self.flush_steps()
+        self.panels.flush()
         self.tasks.flush()
         self.paths.flush()
         self.series.flush()
+        if policy:
+            self.policy.log()
 
     def finish(self) -> None:
         self.flush_steps()
+        self.panels.flush()
         self.tasks.flush()
         self.paths.finish()
         self.series.flush()
+        self.policy.log()
 
     @property
     def episodes(self) -> int:

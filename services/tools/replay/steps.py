@@ -1,19 +1,13 @@
-"""Per-step rows: the action-value panel (Q, T1 and T2, the action taken, Π*), the lanes
-of flags with E(s, a), and the similar sets' sizes.
+"""Per-step rows: the UAV, the lanes of flags with E(s, a), the similar sets' sizes, T1 and
+T2, the marks of the action taken and of Π* (all in one row per step: `steps/state`), and
+Q(s, .) where it changes (`steps/q`).
 
-The action-value panel is drawn, not charted: a table is six arrows from a zero line over
-f b l r p e (static origins; a row holds the vectors), scaled to the row's largest |value|
-(T1 at 1e-6 and T2 at 0 look different: the one has bars, the other none), with that
-value's decade written beside the band. A panel shows the latest row at the time cursor,
-so its rows are logged only where they change, and an empty row where a table does not
-exist at a step (Q on an unguided state, T1/T2 on a guided one): nothing stale. The lanes
-get a row on every step, the set sizes on every tabled step.
-
-Rows cost: the writer and the viewer pay per entity row, so what shares a time shares an
-entity, and a view picks the archetype it draws: `steps/state` holds the UAV (Points2D,
-drawn by the map) and the lanes (Scalars, drawn by the lanes' plot) of every step;
-`steps/tables` T1 with T2 (twelve arrows) and the set sizes (Scalars); `steps/marks` the
-action taken with Π*.
+Rows cost: the writer and the viewer pay per entity row (its row id and its times), so
+what every step has shares one entity, and each view draws the part it is for (the
+blueprint names the visualizer: the map draws the UAV, the action-value panel the bars and
+the marks, each plot its own scalars). Every table is drawn on one log scale (`layout`:
+LOG_MIN to LOG_MAX, static decade lines), so a T2 of 1e-17 is a stub beside a T1 of 1e-3,
+and a bar's length reads off the decade lines.
 """
 
 from __future__ import annotations
@@ -22,107 +16,108 @@ import numpy as np
 
 import asmq.services.tools.replay.columns as col
 import asmq.services.tools.replay.kernels as kernels
-from asmq.services.tools.replay.kernels import DECADE_CLASS, ZERO_CLASS
 from asmq.services.tools.replay.layout import (
     BAR,
     E_LEVELS,
+    EMPTY_CLASS,
     FLAG_HEIGHT,
     FLAG_LANES,
-    MARK_ROWS,
-    OPTIMAL_CLASS,
+    LOG_MAX,
+    LOG_MIN,
+    LOG_STEPS,
+    MARK_CLASSES,
 )
 from asmq.services.tools.replay.rows import Rows
 from asmq.services.tools.replay.source import Block
 
-# kernels.lane_values writes the lanes in this order
+# kernels.state_rows writes the lanes in this order
 assert [name for name, _ in FLAG_LANES] == ["greedy", "guided", "random", "tabled", "E(s,a)"]
 LANE_Y = np.array([lane for _, lane in FLAG_LANES], dtype=np.float64)
 E_KEYS = np.array(list(E_LEVELS), dtype=np.float64)
 E_Y = np.array(list(E_LEVELS.values()), dtype=np.float64)
-DECADE_LABELS = {ZERO_CLASS: "0", **{DECADE_CLASS + d: f"~1e{d:+03d}" for d in range(-30, 31)}}
+SCALE = (float(LOG_MIN), float(LOG_MAX), float(LOG_STEPS), float(BAR))
+CLASSES = np.array(MARK_CLASSES, dtype=np.uint16)
+Q_ROWS = 4096  # rows of steps/q gathered before they are sent (a chunk)
 
 
 class StepPanels:
-    """The per-step entities of one run (but the map's), from chunks of rows."""
+    """The per-step entities of one run, from chunks of rows."""
 
     def __init__(self, rr_rec, base: str, stride: int):
         self.rec = rr_rec
         self.base = base
         self.stride = stride
+        # (episode, episode_step, lengths, values) of the rows gathered, per entity
+        self.pending: dict[str, list[tuple]] = {"q": [], "state": []}  # "state": clears
+        self.pending_rows = 0
 
     def send(self, rows: Rows) -> None:
-        self._tables(rows)
-        self._marks(rows)
-        self._lanes(rows)
+        self._q(rows)
+        self._state(rows)
 
-    def clear(self, block: Block) -> None:
-        """A block without per-step rows (`--steps greedy`): an empty row at its first
-        step, so that nothing of an earlier episode stays on screen."""
+    def flush(self) -> None:
+        """Send the gathered rows of Q(s, .) and the empty rows of the state."""
         import rerun as rr
 
-        times = Rows([block], self.stride).times(np.array([0]))
+        for name, parts in self.pending.items():
+            if not parts:
+                continue
+            episode, at, lengths, values = (np.concatenate([p[i] for p in parts])
+                                            for i in range(4))
+            times = col.timelines(episode_step=at)
+            if name == "q":
+                columns = col.arrows(values.reshape(-1, 2), lengths)
+            else:  # empty rows: no UAV, no lanes, no bars, every mark empty
+                n = len(lengths)
+                columns = [
+                    *rr.Points2D.columns(positions=np.zeros((0, 2), np.float32)).partition(lengths),
+                    *rr.Scalars.columns(scalars=np.zeros(0)).partition(lengths),
+                    *rr.Arrows2D.columns(vectors=np.zeros((0, 2), np.float32)).partition(lengths),
+                    *rr.Boxes2D.columns(class_ids=np.full(6 * n, EMPTY_CLASS, np.uint16)
+                                        ).partition(np.full(n, 6))]
+            self._send(f"steps/{name}", times, columns)
+            parts.clear()
+        self.pending_rows = 0
+
+    def _gather(self, name: str, rows: Rows, idx, lengths, values) -> None:
+        self.pending[name].append((rows.episode[idx], rows.episode_step[idx], lengths, values))
+        self.pending_rows += len(idx)
+        if self.pending_rows >= Q_ROWS:
+            self.flush()
+
+    def clear(self, block: Block) -> None:
+        """A block without per-step rows: an empty row at its first step, so that nothing
+        of an earlier episode stays on screen (gathered, and sent in one chunk)."""
+        one = Rows([block], self.stride)
         zero = np.zeros(1, dtype=np.int64)
-        for name in ("q", "tables"):
-            self._send(f"steps/{name}", times, col.arrows(np.zeros((0, 2)), zero))
-            self._send(f"steps/{name}_scale", times,
-                       rr.Points2D.columns(labels=[]).partition(zero))
-        self._send("steps/marks", times, col.points(np.zeros((0, 2)), zero))
+        self._gather("q", one, np.array([0]), zero, np.zeros((0, 2), np.float32))
+        self._gather("state", one, np.array([0]), zero, np.zeros((0, 2), np.float32))
 
     def _send(self, name: str, times, columns) -> None:
         self.rec.send_columns(f"{self.base}/{name}", times, columns, strict=True)
 
-    def _tables(self, rows: Rows) -> None:
-        q = rows.column("q")
-        self._table("q", q, np.any(q != 0, axis=1), rows)  # all zero: s is not guided
-        both = np.concatenate([rows.column("t1"), rows.column("t2")], axis=1)  # (n, 12)
-        tabled = ~np.isnan(both[:, 0])
-        # T1/T2 change on almost every tabled step: a row on each (no comparison), which
-        # also carries the similar sets' sizes
-        sets = np.stack([rows.column("ene_size"), rows.column("pos_size")], axis=1)
-        self._table("tables", both, tabled, rows, sets=sets)
+    def _q(self, rows: Rows) -> None:
+        """Q(s, .): a row where it changes; an empty row where s is not guided (Q all
+        zero)."""
+        q = np.ascontiguousarray(rows.column("q"), dtype=np.float32)
+        idx, lengths, vectors = kernels.q_rows(q, np.any(q != 0, axis=1), rows.new_episode,
+                                               *SCALE)
+        self._gather("q", rows, idx, lengths, vectors)
 
-    def _table(self, name: str, values: np.ndarray, present: np.ndarray, rows: Rows,
-               sets: np.ndarray | None = None) -> None:
-        """Rows of `values` ((n, 6k): k tables of six) where they change (with `sets`: on
-        every step where present), each table of a row scaled to its own largest |value|;
-        and their decades beside the bands."""
+    def _state(self, rows: Rows) -> None:
         import rerun as rr
 
-        idx, lengths, vectors, label_idx, label_lengths, keys = kernels.table_rows(
-            np.ascontiguousarray(values, dtype=np.float32), present, rows.new_episode,
-            sets is not None, BAR)
-        columns = list(col.arrows(vectors, lengths))
-        if sets is not None:
-            shown = idx[lengths > 0]
-            columns += list(rr.Scalars.columns(
-                scalars=sets[shown].astype(np.float64).reshape(-1)).partition(
-                np.where(lengths > 0, sets.shape[1], 0)))
-        self._send(f"steps/{name}", rows.times(idx), columns)
-        labels = [DECADE_LABELS[c] for c in keys.tolist()]
-        self._send(f"steps/{name}_scale", rows.times(label_idx),
-                   rr.Points2D.columns(labels=labels).partition(label_lengths))
-
-    def _marks(self, rows: Rows) -> None:
-        """The action taken (class = the action) and Π* (class OPTIMAL_CLASS, one mark per
-        optimal action), a row where either changes."""
-        idx, counts, xy, classes = kernels.mark_rows(
-            rows.column("action").astype(np.int64), rows.optimal_mask(), rows.new_episode,
-            MARK_ROWS["taken"], MARK_ROWS["optimal"], OPTIMAL_CLASS)
-        self._send("steps/marks", rows.times(idx), col.points(xy, counts, class_ids=classes))
-
-    def _lanes(self, rows: Rows) -> None:
-        """`steps/state`, every step: the UAV on the map (class = the action taken) and
-        the lanes: greedy episode, guided, random, tabled, E(s, a) at three levels."""
-        import rerun as rr
-
-        flags = kernels.lane_values(
-            LANE_Y, FLAG_HEIGHT, rows.greedy, rows.column("guided"), rows.column("random"),
-            rows.column("t1"), rows.optional("score"), E_KEYS, E_Y)
-        xy = np.empty((rows.n, 2), dtype=np.float32)
-        xy[:, 0] = rows.column("x")
-        xy[:, 1] = rows.column("y")
-        xy[:, 1] *= -1  # forward is drawn up
-        action = rows.column("action").astype(np.uint16)
-        columns = [*rr.Points2D.columns(positions=xy, class_ids=action),
-                   *col.scalars(flags, len(FLAG_LANES))]
+        positions, scalars, arrow_lengths, vectors, boxes = kernels.state_rows(
+            rows.column("x"), rows.column("y"), rows.column("action").astype(np.int64),
+            rows.greedy, rows.column("guided"), rows.column("random"),
+            np.ascontiguousarray(rows.column("t1"), dtype=np.float32),
+            np.ascontiguousarray(rows.column("t2"), dtype=np.float32),
+            rows.optional("score"), rows.optimal_mask(), rows.column("ene_size"),
+            rows.column("pos_size"), LANE_Y, FLAG_HEIGHT, E_KEYS, E_Y, *SCALE, CLASSES)
+        columns = [
+            *rr.Points2D.columns(positions=positions),
+            *col.scalars(scalars, scalars.shape[1]),
+            *rr.Arrows2D.columns(vectors=vectors).partition(arrow_lengths),
+            *rr.Boxes2D.columns(class_ids=boxes).partition(np.full(rows.n, 6)),
+        ]
         self._send("steps/state", rows.times(), columns)

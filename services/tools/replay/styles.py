@@ -1,5 +1,6 @@
 """What is logged once per run (static): series names and colours, the map's base and
-fields, the action-value panel's axes and labels, the actions' names and colours."""
+fields, the action-value panel's axes, decades and labels, the actions' names and
+colours."""
 
 from __future__ import annotations
 
@@ -12,22 +13,39 @@ from asmq.services.tools.replay.layout import (
     ACTION_NAMES,
     ACTIONS,
     BAND,
+    BAR,
+    DECADE_LINES,
+    DONE_COLOR,
+    EMPTY_CLASS,
+    EXPLOIT_SERIES,
+    FIELD_COLOR,
     FLAG_LANES,
-    GREEDY_PATH_COLOR,
     GREEDY_SERIES,
     LEARNER_SERIES,
-    MARK_ROWS,
+    LOG_MAX,
+    LOG_MIN,
+    MARK_ROW,
     OPTIMAL_CLASS,
     OPTIMAL_COLOR,
-    PATH_COLOR,
-    RECHARGE_COLOR,
     SCORE_SERIES,
+    SET_SERIES,
     SPRAY_COLOR,
     TABLE_COLORS,
     TABLE_TITLES,
     TABLES,
+    TAKEN_CLASS,
+    TAKEN_OPTIMAL_CLASS,
+    TASK_COLOR,
     baseline,
 )
+
+LANE_COLORS = [(90, 90, 90), (52, 168, 83), (251, 140, 0), (66, 133, 244), (31, 119, 180),
+               (0, 121, 107), (194, 24, 91)]
+
+
+# the decade lines that are labelled (positive, then negative values): the others are
+# 1e-5 apart
+LABELLED_DECADES = ((0, 1), (-10, 1), (0, -1))
 
 
 def dataset_fields(dataset: dict | None) -> np.ndarray:
@@ -37,29 +55,51 @@ def dataset_fields(dataset: dict | None) -> np.ndarray:
                     dtype=np.float32).reshape(-1, 2)
 
 
+def cell_labels(fields: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """The distinct cells of the fields, each labelled with its tasks' numbers (several
+    tasks can share a cell: `3,17,45`)."""
+    cells: dict[tuple[float, float], list[int]] = {}
+    for k, (x, y) in enumerate(fields.tolist()):
+        cells.setdefault((x, y), []).append(k)
+    positions = np.array(list(cells), dtype=np.float32).reshape(-1, 2)
+    return positions, [",".join(map(str, ks)) for ks in cells.values()]
+
+
 def log_static(rr_rec, base: str, label: str, color, dataset: dict | None,
-               per_step: bool = True) -> np.ndarray:
-    """Styles, names and the static map of one run; returns the fields' map positions."""
+               per_step: bool = True, several: bool = False) -> np.ndarray:
+    """Styles, names and the static map of one run; returns the fields' map positions.
+    `several`: more than one run in the recording (the series names say which)."""
     import rerun as rr
 
     log = functools.partial(rr_rec.log, strict=True)
-    labels = dict((n, lab) for _, n, lab in SCORE_SERIES + LEARNER_SERIES)
-    for _, name, _ in SCORE_SERIES + LEARNER_SERIES:
-        log(f"{base}/episodes/{name}", rr.SeriesLines(colors=color, names=label), static=True)
+    prefix = f"{label} " if several else ""
+    # each series named for the legend: the learning episodes' curve is "learning" beside
+    # the greedy episodes' diamonds; the second series of a plot has its own name and shade
+    names = {"optimal_steps": "T*", "guided_steps": "guided", "random_steps": "random",
+             EXPLOIT_SERIES[0]: EXPLOIT_SERIES[1]}
+    darker = tuple(int(c * 0.5) for c in color)
+    lighter = tuple(int(c * 0.5 + 127) for c in color)
+    series = [name for _, name, _ in SCORE_SERIES + LEARNER_SERIES] + [EXPLOIT_SERIES[0]]
+    for name in series:
+        log(f"{base}/episodes/{name}", rr.SeriesLines(
+            colors={"optimal_steps": lighter, "random_steps": darker}.get(name, color),
+            names=prefix + names.get(name, "learning"),
+            widths=2.0 if name == "optimal_steps" else 1.0, aggregation_policy="MinMax"),
+            static=True)
     greedy_color = tuple(int(c * 0.55) for c in color)  # a darker shade of the run's colour
     for name in GREEDY_SERIES:
         log(f"{base}/greedy/{name}",
             rr.SeriesPoints(colors=greedy_color, markers="diamond", marker_sizes=4.0,
-                            names=f"{label} greedy"), static=True)
-    for name in ("optimal_steps",):  # T* beside the steps: its own name
-        log(f"{base}/episodes/{name}", rr.SeriesLines(
-            colors=tuple(int(c * 0.5 + 127) for c in color), names=f"{label} {labels[name]}",
-            widths=2.0), static=True)
-    # the actions, by class id: the UAV, the marks of the action taken, sprays, recharges
+                            names=f"{prefix}greedy"), static=True)
+    # the actions, by class id: the UAV, the marks of the action taken; Π*; an empty mark
     log(base, rr.AnnotationContext([
         rr.ClassDescription(info=(k, name, c))
         for k, (name, c) in enumerate(zip(ACTION_NAMES, ACTION_COLORS))
-    ] + [rr.ClassDescription(info=(OPTIMAL_CLASS, "in Π*", OPTIMAL_COLOR))]), static=True)
+    ] + [rr.ClassDescription(info=(OPTIMAL_CLASS, "in Π*", OPTIMAL_COLOR)),
+         rr.ClassDescription(info=(EMPTY_CLASS, "", (236, 239, 241))),
+         rr.ClassDescription(info=(TAKEN_CLASS, "taken, not in Π*", (211, 47, 47))),
+         rr.ClassDescription(info=(TAKEN_OPTIMAL_CLASS, "taken, in Π*", (46, 125, 50)))]),
+        static=True)
     _log_map(rr_rec, base, dataset)
     if per_step:
         _log_step_styles(rr_rec, base)
@@ -72,22 +112,16 @@ def _log_map(rr_rec, base: str, dataset: dict | None) -> None:
 
     log = functools.partial(rr_rec.log, strict=True)
     log(f"{base}/map/task", rr.Points2D.from_fields(
-        colors=(255, 193, 7), radii=rr.Radius.ui_points(11.0), draw_order=1.0), static=True)
-    for prefix, path_color, width in (("", PATH_COLOR, 1.0), ("greedy_", GREEDY_PATH_COLOR, 2.0)):
-        log(f"{base}/map/{prefix}path", rr.LineStrips2D.from_fields(
-            colors=path_color, radii=rr.Radius.ui_points(width), draw_order=2.0), static=True)
-        log(f"{base}/map/{prefix}trail", [
-            *rr.Arrows2D.from_fields(colors=path_color, radii=rr.Radius.ui_points(width + 0.5),
-                                     draw_order=3.0).as_component_batches(),
-            *rr.Points2D.from_fields(radii=rr.Radius.ui_points(4.5), show_labels=False,
-                                     draw_order=4.0).as_component_batches()],
-            static=True)
-        log(f"{base}/map/{prefix}sprays", rr.Points2D.from_fields(
-            colors=SPRAY_COLOR, radii=rr.Radius.ui_points(5.0), draw_order=4.0), static=True)
-        log(f"{base}/map/{prefix}recharges", rr.Points2D.from_fields(
-            colors=RECHARGE_COLOR, radii=rr.Radius.ui_points(4.0), draw_order=4.0),
-            static=True)
-    # the base's label sits below-left of it, away from the recharge marks on the base
+        colors=TASK_COLOR, radii=rr.Radius.ui_points(11.0), draw_order=1.0), static=True)
+    log(f"{base}/map/done", rr.Points2D.from_fields(
+        colors=DONE_COLOR, radii=rr.Radius.ui_points(8.0), draw_order=1.5), static=True)
+    log(f"{base}/map/path", rr.LineStrips2D.from_fields(
+        radii=rr.Radius.ui_points(1.5), draw_order=2.0), static=True)
+    log(f"{base}/map/visits", rr.Points2D.from_fields(
+        colors=(120, 120, 120, 0), radii=0.0, show_labels=True, draw_order=2.5), static=True)
+    log(f"{base}/map/sprays", rr.Points2D.from_fields(
+        colors=SPRAY_COLOR, radii=rr.Radius.ui_points(3.5), draw_order=4.0), static=True)
+    # the base's label sits below-left of it
     log(f"{base}/map/base", rr.Points2D([[0.0, 0.0]], colors=(0, 0, 0),
                                         radii=rr.Radius.ui_points(8.0), draw_order=0.0),
         static=True)
@@ -95,56 +129,70 @@ def _log_map(rr_rec, base: str, dataset: dict | None) -> None:
                                               radii=0.0, colors=(0, 0, 0)), static=True)
     fields = dataset_fields(dataset)
     if len(fields):
-        labels = [f"{k}" for k in range(len(fields))]  # task k, in the dataset's order
-        log(f"{base}/map/fields", rr.Points2D(fields, labels=labels, colors=(120, 144, 156),
-                                              radii=rr.Radius.ui_points(6.0), draw_order=0.5),
-            static=True)
+        cells, labels = cell_labels(fields)
+        log(f"{base}/map/fields", rr.Points2D(cells, labels=labels, colors=FIELD_COLOR,
+                                              radii=rr.Radius.ui_points(6.0), draw_order=0.5,
+                                              show_labels=True), static=True)
 
 
 def _log_step_styles(rr_rec, base: str) -> None:
     import rerun as rr
 
     log = functools.partial(rr_rec.log, strict=True)
-    # steps/state: the UAV on the map, the lanes in their plot
-    log(f"{base}/steps/state", rr.Points2D.from_fields(
-        radii=rr.Radius.ui_points(7.0), show_labels=False, draw_order=10.0), static=True)
-    log(f"{base}/steps/state", rr.SeriesLines(
-        colors=[(90, 90, 90), (52, 168, 83), (251, 140, 0), (66, 133, 244), (31, 119, 180)],
-        names=[name for name, _ in FLAG_LANES]), static=True)
-    log(f"{base}/steps/tables", rr.SeriesPoints(
-        colors=[(52, 168, 83), (251, 140, 0)], names=["|S_ene|", "|S_pos|"],
-        markers=["circle", "square"], marker_sizes=[2.0, 2.0]), static=True)
+    x = np.arange(6, dtype=np.float32)
+    # steps/state: the UAV on the map, the lanes and set sizes in their plots, T1 and T2's
+    # bars and the marks in the action-value panel
+    origins = np.concatenate([np.stack([x, np.full(6, baseline(t), np.float32)], axis=1)
+                              for t in ("t1", "t2")])
+    centers = np.stack([x, np.full(6, MARK_ROW, np.float32)], axis=1)
+    log(f"{base}/steps/state", [
+        *rr.Points2D.from_fields(radii=rr.Radius.ui_points(7.0), show_labels=False,
+                                 draw_order=10.0).as_component_batches(),
+        *rr.Arrows2D.from_fields(origins=origins,
+                                 colors=[TABLE_COLORS[t] for t in ("t1", "t2") for _ in x],
+                                 radii=0.12).as_component_batches(),
+        *rr.Boxes2D.from_fields(centers=centers, half_sizes=[[0.2, 0.12]] * 6,
+                                radii=0.12,
+                                show_labels=False).as_component_batches(),
+        *rr.SeriesLines.from_fields(
+            colors=LANE_COLORS, names=[name for name, _ in FLAG_LANES] + list(SET_SERIES)
+        ).as_component_batches()], static=True)
+    log(f"{base}/steps/q", rr.Arrows2D.from_fields(
+        origins=np.stack([x, np.full(6, baseline("q"), np.float32)], axis=1),
+        colors=TABLE_COLORS["q"], radii=0.12), static=True)
 
 
 def _log_value_axes(rr_rec, base: str) -> None:
-    """The action-value panel's fixed parts: each band's zero line, title, action names
-    and arrow origins; the rows of marks (the action taken, Π*) above the bands."""
+    """The action-value panel's fixed parts: each band's decade lines (labelled), title and
+    action names; the labels of the rows of marks above the bands."""
     import rerun as rr
 
     log = functools.partial(rr_rec.log, strict=True)
     x = np.arange(6, dtype=np.float32)
-    for name, tables in (("q", ("q",)), ("tables", ("t1", "t2"))):
-        origins = np.concatenate([np.stack([x, np.full(6, baseline(t), np.float32)], axis=1)
-                                  for t in tables])
-        log(f"{base}/steps/{name}", rr.Arrows2D.from_fields(
-            origins=origins, colors=[TABLE_COLORS[t] for t in tables for _ in range(6)],
-            radii=0.09), static=True)
-        # the decade marks: positions static, labels per row
-        log(f"{base}/steps/{name}_scale", rr.Points2D.from_fields(
-            positions=[[6.1, baseline(t) - BAND / 2 + 0.35] for t in tables], radii=0.0,
-            colors=[TABLE_COLORS[t] for t in tables], show_labels=True), static=True)
+    span = LOG_MAX - LOG_MIN
     for table in TABLES:
         y0 = baseline(table)
-        log(f"{base}/values/{table}/zero", rr.LineStrips2D(
-            [[[-0.5, y0], [5.5, y0]]], colors=(160, 160, 160), radii=0.015), static=True)
+        lines, labels, at = [[[-0.5, y0], [5.5, y0]]], [], []
+        for d in DECADE_LINES:
+            h = (d - LOG_MIN) / span * BAR
+            for sign in (1, -1):
+                lines.append([[-0.5, y0 - sign * h], [5.5, y0 - sign * h]])
+        for d, sign in LABELLED_DECADES:
+            h = (d - LOG_MIN) / span * BAR
+            labels.append(("-" if sign < 0 else "") + (f"1e{d}" if d else "1"))
+            at.append([5.55, y0 - sign * h])
+        log(f"{base}/values/{table}/decades", rr.LineStrips2D(
+            lines, colors=[(150, 150, 150)] + [(225, 225, 225)] * (len(lines) - 1),
+            radii=0.012), static=True)
+        log(f"{base}/values/{table}/decade_labels", rr.Points2D(
+            at, labels=labels, radii=0.0, colors=(150, 150, 150)), static=True)
         log(f"{base}/values/{table}/title", rr.Points2D(
             [[-1.3, y0 - BAND / 2 + 0.35]], labels=TABLE_TITLES[table], radii=0.0,
             colors=TABLE_COLORS[table]), static=True)
         log(f"{base}/values/{table}/actions", rr.Points2D(
-            np.stack([x, np.full(6, y0 + 0.3, np.float32)], axis=1), labels=list(ACTIONS),
+            np.stack([x - 0.25, np.full(6, y0 + 0.3, np.float32)], axis=1), labels=list(ACTIONS),
             radii=0.0, colors=(90, 90, 90)), static=True)
     log(f"{base}/values/marks", rr.Points2D(
-        [[-1.3, MARK_ROWS["taken"]], [-1.3, MARK_ROWS["optimal"]]], labels=["a", "Π*"],
+        [[-1.3, MARK_ROW], [2.5, MARK_ROW - 0.55]],
+        labels=["a, Π*", "green: a ∈ Π*   red: a ∉ Π*   amber: Π*"],
         radii=0.0, colors=(60, 60, 60)), static=True)
-    log(f"{base}/steps/marks", rr.Points2D.from_fields(radii=0.2, show_labels=False),
-        static=True)

@@ -1,10 +1,10 @@
 """Recordings -> a Rerun recording stream: `log_runs` (any sink), `replay` (an .rrd file).
 
 Everything is logged columnar (`send_columns`), block by block as the recording is read.
-Memory stays flat however long the run is: a chunk of per-step rows, one episode's path
-and a bounded backlog of the sink. `--steps` picks which episodes get per-step rows
-(`all`, `greedy`, `none`; `auto`, the default, is `all` up to AUTO_ALL_STEPS steps and
-`greedy` beyond: they are most of the file, about 60 bytes a step).
+Memory stays flat however long the run is: a chunk of per-step rows, one episode's path,
+the policy panel's paths and a bounded backlog of the sink. `--steps` picks which episodes
+get per-step rows (`choice`: by default the greedy episodes and the learning episodes that
+matter; they are most of the file).
 """
 
 from __future__ import annotations
@@ -17,7 +17,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from asmq.services.recording.reader import Recording, read_recording
-from asmq.services.tools.replay.blueprint import build_blueprint
+from asmq.services.tools.replay.blueprint import EPISODE_VIEWS, RunView, build_blueprint
+from asmq.services.tools.replay.choice import STEP_MODES, StepChoice
+from asmq.services.tools.replay.episodes import exploit_schedule
 from asmq.services.tools.replay.heap import keep_freed_memory
 from asmq.services.tools.replay.layout import (
     RUN_COLORS,
@@ -26,12 +28,11 @@ from asmq.services.tools.replay.layout import (
     short_labels,
     stride_for,
 )
-from asmq.services.tools.replay.runlog import RunLog, with_steps
+from asmq.services.tools.replay.runlog import RunLog
 from asmq.services.tools.replay.source import EpisodeRange, RunReader
 
 FLUSH_STEPS = 1 << 20  # per-step rows sent between two waits for the sink
-AUTO_ALL_STEPS = 2_000_000  # --steps auto: per-step rows for every episode up to this
-STEP_MODES = ("auto", "all", "greedy", "none")
+__all__ = ["STEP_MODES", "Stats", "log_runs", "new_stream", "replay"]
 APPLICATION_ID = "asmq"
 
 
@@ -46,12 +47,14 @@ class Stats:
     seconds: float = 0.0
     bytes: int = 0
     modes: dict[str, str] = field(default_factory=dict)
+    when: int | None = None  # the episode the view opens at (`key_episode`)
 
 
-def step_mode(mode: str, total_steps: int) -> str:
-    if mode == "auto":
-        return "all" if total_steps <= AUTO_ALL_STEPS else "greedy"
-    return mode
+def choose_steps(mode: str, reader: RunReader, tasks: int) -> StepChoice:
+    scores = reader.scores()
+    greedy = sorted({e for (e, g) in reader.first_steps if g})
+    learning = sorted({e for (e, g) in reader.first_steps if not g})
+    return StepChoice.for_replay(mode, scores, tasks, greedy, learning)
 
 
 def run_layout(recordings: list[Recording], prefix: str = ""):
@@ -67,9 +70,52 @@ def run_layout(recordings: list[Recording], prefix: str = ""):
     return names, labels, bases, datasets, stride_for(max_steps), max_steps
 
 
+def data_ranges(rec: Recording) -> dict[str, tuple[float, float]]:
+    """Each curve view's data range (its title -> (low, high)) in one run."""
+    scores = list(rec.scores)
+    learner = [e for e in rec.episodes if not e.greedy]
+    values = {"episodes": {}, "greedy": {}}
+    for s in scores:
+        into = values["greedy" if s.greedy else "episodes"]
+        for name in ("total_score", "average_score", "tasks_completed", "total_steps",
+                     "optimal_steps", "crashes"):
+            into.setdefault(name, []).append(float(getattr(s, name)))
+    for e in learner:
+        for name in ("history_nodes", "guided_steps", "random_steps"):
+            values["episodes"].setdefault(name, []).append(float(getattr(e, name)))
+    values["episodes"]["exploit"] = [0.0, 1.0]
+    out = {}
+    for title, pairs, _ in EPISODE_VIEWS:
+        seen = [v for sub, name in pairs for v in values[sub].get(name, [])]
+        if seen:
+            out[title] = (min(seen), max(seen))
+    return out
+
+
+def key_episode(rec: Recording) -> int | None:
+    """Where the view opens: the first learning episode that does every task, else the last
+    greedy episode, else the last episode."""
+    tasks = len((rec.dataset() or {}).get("tasks") or [])
+    learning = sorted(s.episode for s in rec.scores
+                      if not s.greedy and s.tasks_completed >= tasks > 0)
+    if learning:
+        return learning[0]
+    greedy = sorted(s.episode for s in rec.scores if s.greedy)
+    if greedy:
+        return greedy[-1]
+    return max((s.episode for s in rec.scores), default=None)
+
+
 def blueprint_for(recordings: list[Recording], prefix: str = ""):
+    from asmq.services.tools.replay.policy import PANELS
+
     _, labels, bases, datasets, _, max_steps = run_layout(recordings, prefix)
-    return build_blueprint(list(zip(labels, bases)), datasets, max_steps=max_steps)
+    views = []
+    for label, base, dataset, rec in zip(labels, bases, datasets, recordings):
+        greedy = len({s.episode for s in rec.scores if s.greedy})
+        views.append(RunView(label, base, dataset, data_ranges(rec),
+                             panels=min(PANELS, greedy or PANELS)))
+    return build_blueprint(views, max_steps=max_steps)
 
 
 def log_runs(rr_rec, recordings: list[Recording], steps: str = "auto",
@@ -92,10 +138,13 @@ def log_runs(rr_rec, recordings: list[Recording], steps: str = "auto",
                 zip(readers, names, labels, bases, datasets)):
             stats.runs.append(name)
             stats.truncated += reader.rec.truncated
-            mode = step_mode(steps, reader.selected_steps)
-            stats.modes[name] = mode
+            tasks = len((dataset or {}).get("tasks") or [])
+            choice = choose_steps(steps, reader, tasks)
+            stats.modes[name] = choice.describe()
+            config = reader.rec.configs[0].config_json if reader.rec.configs else None
             log = RunLog(rr_rec, base, label, RUN_COLORS[i % len(RUN_COLORS)], dataset,
-                         stride, per_step=mode != "none")
+                         stride, per_step=steps != "none", several=len(recordings) > 1,
+                         exploit=exploit_schedule(config))
             # the curves first: a viewer loading the file shows them at once
             log.first_steps.update(reader.first_steps)
             for msg in reader.scores():
@@ -105,7 +154,7 @@ def log_runs(rr_rec, recordings: list[Recording], steps: str = "auto",
             log.series.flush()
             unflushed = 0
             for block in reader.blocks():
-                per_step = with_steps(mode, block)
+                per_step = choice.wants(block.episode, block.greedy)
                 log.block(block, steps=per_step)
                 if bar is not None:
                     bar.update(block.steps)
@@ -164,6 +213,7 @@ def replay(runs: list[list[Path]] | list[Recording], out: str | Path, steps: str
         finally:
             tmp.unlink(missing_ok=True)
         raise
+    stats.when = key_episode(recordings[0]) if recordings else None
     stats.seconds = time.perf_counter() - started
     stats.bytes = out.stat().st_size
     return stats

@@ -1,0 +1,128 @@
+"""The policy-formation panel: the paths of some greedy episodes side by side, each over a
+small copy of the map, numbered, so that one picture shows the policy forming.
+
+Greedy episode k is the policy frozen after k learning episodes; the panel shows up to
+PANELS of them, spread evenly over the run, always with the first one and the last one
+and the first that does every task (a run without greedy episodes: its learning episodes
+instead). Each small map has the fields (finished ones dark: the episode's tasks done),
+the path in order (light to dark) and a title: the episode, its tasks and its steps.
+Static entities (`policy/fields`, `policy/paths`, `policy/labels`), logged again whenever
+the choice changes (a live view, now and then).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from asmq.services.tools.replay.layout import (
+    DONE_COLOR,
+    FIELD_COLOR,
+    GREEDY_PATH_COLOR,
+    PATH_COLOR,
+)
+from asmq.services.tools.replay.maps import map_xy, ordered_strips
+
+PANELS = 12  # small maps at most
+COLUMNS = 6
+KEPT = 512  # paths kept in memory at most (beyond, every other one is dropped)
+GAP = 2.0  # between two small maps, in cells
+
+
+class PolicyPanel:
+    def __init__(self, rr_rec, base: str, fields: np.ndarray, tasks: int):
+        self.rec = rr_rec
+        self.base = base
+        self.fields = fields  # (tasks, 2) map positions
+        self.tasks = tasks
+        # (episode, greedy) -> (x int8, y int8); scores: (episode, greedy) -> (tasks, steps)
+        self.paths: dict[tuple[int, bool], tuple[np.ndarray, np.ndarray]] = {}
+        self.scores: dict[tuple[int, bool], tuple[int, int]] = {}
+        self.shown: list[tuple[int, bool]] = []
+        self.width = float(max(1.0, fields[:, 0].max(initial=0.0)) + 1)
+        self.height = float(max(1.0, -fields[:, 1].min(initial=0.0)) + 1)
+
+    def add(self, episode: int, greedy: bool, x: np.ndarray, y: np.ndarray) -> None:
+        has_greedy = any(g for _, g in self.paths)
+        if not greedy and has_greedy:
+            return
+        if greedy and not has_greedy:  # greedy episodes after all: learning ones go
+            self.paths = {}
+        self.paths[(episode, greedy)] = (x.astype(np.int16), y.astype(np.int16))
+        if len(self.paths) > KEPT:  # every other one goes, the first and last stay
+            keys = sorted(self.paths)
+            keep = set(keys[::2]) | {keys[-1]} | set(self.key_episodes(keys))
+            self.paths = {k: v for k, v in self.paths.items() if k in keep}
+
+    def score(self, episode: int, greedy: bool, tasks: int, steps: int) -> None:
+        self.scores[(episode, greedy)] = (tasks, steps)
+
+    def key_episodes(self, keys) -> list[tuple[int, bool]]:
+        done = [k for k in keys if self.scores.get(k, (0, 0))[0] >= self.tasks > 0]
+        return done[:1]
+
+    def choose(self) -> list[tuple[int, bool]]:
+        keys = sorted(self.paths)
+        if len(keys) <= PANELS:
+            return keys
+        pick = {keys[0], keys[-1], *self.key_episodes(keys)}
+        for i in np.linspace(0, len(keys) - 1, PANELS).round().astype(int):
+            if len(pick) >= PANELS:
+                break
+            pick.add(keys[int(i)])
+        return sorted(pick)
+
+    def log(self, force: bool = False) -> bool:
+        """Log the panel (static) if its choice changed; True if it did."""
+        import rerun as rr
+
+        chosen = self.choose()
+        if not chosen or (chosen == self.shown and not force):
+            return False
+        self.shown = chosen
+        fields, field_colors, strips, colors, label_at, labels = [], [], [], [], [], []
+        for i, key in enumerate(chosen):
+            episode, greedy = key
+            offset = np.array([(i % COLUMNS) * (self.width + GAP),
+                               (i // COLUMNS) * (self.height + GAP + 1.0)], np.float32)
+            x, y = self.paths[key]
+            tasks, steps = self.scores.get(key, (-1, len(x)))
+            fields.append(self.fields + offset)
+            done = np.arange(len(self.fields)) < max(tasks, 0)
+            field_colors.append(np.where(done[:, None], DONE_COLOR, FIELD_COLOR))
+            part, shade = ordered_strips(x, y, GREEDY_PATH_COLOR if greedy else PATH_COLOR)
+            strips += [s + offset for s in part]
+            colors.append(shade)
+            label_at.append(map_xy(np.array([0]), np.array([self.height - 0.2]))[0] + offset)
+            what = "greedy" if greedy else "episode"
+            told = f"{tasks}/{self.tasks} · " if tasks >= 0 else ""
+            labels.append(f"{what} {episode}\n{told}{steps:,} st")
+        log = rr_rec_log(self.rec)
+        log(f"{self.base}/policy/fields", rr.Points2D(
+            np.concatenate(fields), colors=np.concatenate(field_colors),
+            radii=rr.Radius.ui_points(2.5)), static=True)
+        log(f"{self.base}/policy/paths", rr.LineStrips2D(
+            strips, colors=np.concatenate(colors), radii=rr.Radius.ui_points(1.0)),
+            static=True)
+        log(f"{self.base}/policy/labels", rr.Points2D(
+            np.array(label_at, np.float32), labels=labels, radii=0.0, colors=(40, 40, 40)),
+            static=True)
+        return True
+
+def rr_rec_log(rec):
+    import functools
+
+    return functools.partial(rec.log, strict=True)
+
+
+def panel_bounds(dataset: dict | None, count: int = PANELS):
+    """The policy panel's extent for `count` small maps: (x_range, y_range)."""
+    from asmq.services.tools.replay.styles import dataset_fields
+
+    fields = dataset_fields(dataset)
+    width = float(max(1.0, fields[:, 0].max(initial=0.0)) + 1)
+    height = float(max(1.0, -fields[:, 1].min(initial=0.0)) + 1)
+    count = max(1, min(count, PANELS))
+    rows = -(-count // COLUMNS)
+    cols = min(count, COLUMNS)
+    return ([-1.0, cols * (width + GAP) - GAP + 0.5],
+            [-height - 1.0, (rows - 1) * (height + GAP + 1.0) + 1.0])
