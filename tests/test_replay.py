@@ -415,6 +415,8 @@ def test_spawn_and_serve_web_bind_loopback_only(runs, tmp_path, monkeypatch, cap
             started.append(cmd)
 
         def wait(self, timeout=None):
+            if timeout is not None:  # a viewer that is up: still running after the check
+                raise subprocess.TimeoutExpired(started[-1], timeout)
             return 0
 
     monkeypatch.setattr(serve.subprocess, "Popen", FakeProcess)
@@ -431,33 +433,49 @@ def test_spawn_and_serve_web_bind_loopback_only(runs, tmp_path, monkeypatch, cap
     assert "http://127.0.0.1:19555/?url=" in capsys.readouterr().out
 
 
-# -- rerun-loader-asmq --------------------------------------------------------------------
+def test_spawn_with_no_display_says_the_viewer_died_and_exits_1(runs, tmp_path):
+    """A real native viewer with no display to open: it exits at once (with status 0), and
+    `asmq replay --spawn` says so in one line and exits 1; the .rrd is written."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY",
+                                                             "WAYLAND_SOCKET")}
+    out = tmp_path / "s.rrd"
+    result = subprocess.run([*ASMQ, "replay", str(runs[0]), "-o", str(out), "--steps", "none",
+                             "--spawn", "--quiet"], capture_output=True, text=True, env=env,
+                            timeout=120)
+    assert result.returncode == 1, result.stdout + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "viewer exited at once" in lines[0] and "--serve-web" in lines[0]
+    assert out.is_file()
 
 
-def test_external_loader_streams_the_replay_view_and_refuses_other_files(runs, tmp_path,
-                                                                         alpha_rrd):
-    """Rerun's external data-loader protocol: the path, --recording-id and the viewer's
-    other settings (unknown ones ignored), an .rrd stream on stdout, exit 66 otherwise."""
-    loader = Path(sys.executable).parent / "rerun-loader-asmq"
-    out = tmp_path / "loaded.rrd"
-    with open(out, "wb") as fh:
-        result = subprocess.run(
-            [str(loader), str(runs[0]), "--recording-id", "X", "--application-id", "viewer",
-             "--opened-recording-id", "Y", "--static", "--some-future-flag", "1"],
-            stdout=fh, stderr=subprocess.PIPE, timeout=300)
-    assert result.returncode == 0, result.stderr
-    rrd_verify(out)
-    entities, _, report = rrd_stats(out)
-    assert 'StoreId(Recording, "viewer", "X")' in report
-    assert 'StoreId(Blueprint' in report
-    replayed, _, _ = rrd_stats(alpha_rrd)
-    assert {e for e in entities if e.startswith("/runs/")} == {
-        e for e in replayed if e.startswith("/runs/")}
-    (tmp_path / "notes.txt").write_text("not a recording\n")
-    for other in (tmp_path / "notes.txt", tmp_path / "missing.mcap"):
-        result = subprocess.run([str(loader), str(other), "--recording-id", "X"],
-                                capture_output=True, timeout=60)
-        assert result.returncode == 66 and result.stdout == b"", other
+# -- rerun FILE.mcap ---------------------------------------------------------------------
+
+
+def rerun_save(path: Path, out: Path) -> None:
+    """`rerun FILE --save OUT`: what Rerun's own CLI makes of a file (its gRPC server on
+    127.0.0.1)."""
+    result = subprocess.run([str(RERUN), "--bind", "127.0.0.1", "--port", str(free_port_pair()),
+                             str(path), "--save", str(out)], capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0 and out.is_file(), result.stderr
+
+
+def test_rerun_opens_an_mcap_with_its_own_importer_and_a_replay_with_the_asmq_view(
+        runs, tmp_path, alpha_rrd):
+    """What docs/rerun.md says of Rerun 0.41's CLI: `rerun FILE.mcap` imports the raw
+    messages (its built-in MCAP importer; for a file type it imports itself it runs no
+    external `rerun-importer-*`), and `rerun RUN.rrd` of a replay is the asmq view."""
+    raw = tmp_path / "raw.rrd"
+    rerun_save(runs[0], raw)
+    entities, _, _ = rrd_stats(raw)
+    assert "/steps" in entities and "/eval/episodes" in entities
+    assert not any(e.startswith("/runs/") for e in entities)
+    view = tmp_path / "view.rrd"
+    rerun_save(alpha_rrd, view)
+    entities, _, report = rrd_stats(view)
+    assert "/runs/alpha/steps/state" in entities and "StoreId(Blueprint" in report
 
 
 # -- the live view ----------------------------------------------------------------------------

@@ -2,7 +2,9 @@
 
 Left, the per-episode curves of every run on the `episode` timeline (episode numbers on
 the x axis; each run's series in the same views, learning episodes as lines, greedy ones
-as dark diamonds; every plot has its legend). Then one column per run (tabs beyond three
+as dark diamonds; every plot has its legend), in two tabs of four: the scores (total
+score, tasks, steps and T*, average score), the learner (crashes, history tree, guided and
+random steps, the exploration schedule). Then one column per run (tabs beyond three
 runs): the field map and the action-value panel (Q, T1, T2 over f b l r p e on one log
 scale, the action taken and Π*), the policy-formation panel (greedy episodes' paths side by
 side), and per step the lanes of flags with E(s, a) and the similar sets' sizes in a window
@@ -31,13 +33,13 @@ from asmq.services.tools.replay.layout import (
 
 # (title, [(subtree, entity)], legend corner: where the curve usually leaves room)
 EPISODE_VIEWS = (
-    ("total score E", [("episodes", "total_score"), ("greedy", "total_score")], "LeftTop"),
-    ("average score", [("episodes", "average_score"), ("greedy", "average_score")],
-     "RightBottom"),
+    ("total score E", [("episodes", "total_score"), ("greedy", "total_score")], "RightBottom"),
     ("tasks done", [("episodes", "tasks_completed"), ("greedy", "tasks_completed")],
      "RightBottom"),
     ("steps and T*", [("episodes", "total_steps"), ("episodes", "optimal_steps"),
                       ("greedy", "total_steps")], "RightTop"),
+    ("average score", [("episodes", "average_score"), ("greedy", "average_score")],
+     "RightBottom"),
     ("crashes", [("episodes", "crashes"), ("greedy", "crashes")], "RightTop"),
     ("history tree nodes", [("episodes", "history_nodes")], "LeftTop"),
     ("guided and random steps", [("episodes", "guided_steps"), ("episodes", "random_steps")],
@@ -106,7 +108,12 @@ def _curves(runs: list[RunView]):
             contents=[f"+ /{r.base}/{sub}/{name}" for r in runs for sub, name in pairs],
             time_ranges=everything, axis_y=axis,
             plot_legend=rrb.PlotLegend(corner=corner, visible=True)))
-    return rrb.Grid(*views, grid_columns=2, name="per episode")
+    # two tabs of four plots, each plot the column's whole width: a plot narrower than about
+    # 600 px labels no episode on its axis (the viewer labels multiples of 10^k only)
+    half = len(views) // 2
+    return rrb.Tabs(rrb.Vertical(*views[:half], name="scores per episode"),
+                    rrb.Vertical(*views[half:], name="learner per episode"),
+                    name="per episode")
 
 
 def _run_column(run: RunView, max_steps: int, policy_bounds):
@@ -120,10 +127,10 @@ def _run_column(run: RunView, max_steps: int, policy_bounds):
 
     lanes = len(FLAG_LANES)
 
-    def series(visible: list[bool]):
+    def series(visible: list[bool], legend: bool = True):
         """A plot of some of the state's scalars (the others hidden)."""
         return dict(time_ranges=window, axis_x=rrb.TimeAxis(link="Independent"),
-                    plot_legend=rrb.PlotLegend(corner="RightTop", visible=True),
+                    plot_legend=rrb.PlotLegend(corner="RightTop", visible=legend),
                     contents=[f"+ {state}"],
                     overrides={state: [rr.SeriesLines.from_fields(
                         visible_series=visible).visualizer()]})
@@ -140,7 +147,7 @@ def _run_column(run: RunView, max_steps: int, policy_bounds):
         name=f"Q · T1 · T2 (log scale) · {run.label}", origin=f"/{base}",
         contents=[f"+ {state}", f"+ /{base}/steps/q", f"+ /{base}/values/**"],
         visual_bounds=rrb.VisualBounds2D(
-            x_range=[-2.0, 6.6], y_range=[MARK_ROW - 1.0, len(TABLES) * BAND]),
+            x_range=[-2.0, 6.6], y_range=[MARK_ROW - 1.0, len(TABLES) * BAND + 0.5]),
         overrides={state: [rr.Arrows2D.from_fields().visualizer(),
                            rr.Boxes2D.from_fields().visualizer()]})
     policy = rrb.Spatial2DView(
@@ -149,10 +156,11 @@ def _run_column(run: RunView, max_steps: int, policy_bounds):
     flags = rrb.TimeSeriesView(
         name=f"flags, E (lanes: {', '.join(n for n, _ in FLAG_LANES)}) · {run.label}",
         **series([True] * lanes + [False] * len(SET_SERIES)))
-    sets = rrb.TimeSeriesView(name=f"|S| · {run.label}",
-                              **series([False] * lanes + [True] * len(SET_SERIES)))
+    # (no legend: it would list the hidden lanes too)
+    sets = rrb.TimeSeriesView(name=f"|S_ene| (teal), |S_pos| (pink) · {run.label}",
+                              **series([False] * lanes + [True] * len(SET_SERIES), False))
     return rrb.Vertical(
-        rrb.Horizontal(the_map, values, column_shares=[1, 1]),
+        rrb.Horizontal(the_map, values, column_shares=[3, 2]),
         policy,
         rrb.Horizontal(flags, sets, column_shares=[3, 2]),
         row_shares=[4, 4, 2], name=run.label)

@@ -13,6 +13,7 @@ from asmq.services.recording.segments import format_size, recording_groups
 from asmq.services.tools.replay.choice import AUTO_GREEDY, AUTO_LEARNING, STEP_MODES
 from asmq.services.tools.replay.serve import (
     DEFAULT_WEB_PORT,
+    ViewerDied,
     check_ports_free,
     serve_web,
     spawn_viewer,
@@ -139,7 +140,11 @@ def cmd_replay(args) -> int:
             f"{stats.steps / max(stats.seconds, 1e-9):,.0f} steps/s"
         )
     if args.spawn:
-        spawn_viewer(out, quiet=args.quiet)
+        try:
+            spawn_viewer(out, quiet=args.quiet)
+        except ViewerDied as exc:
+            print(f"asmq replay: wrote {out}, but {exc}", file=sys.stderr)
+            return 1
         return 0
     if args.serve_web:
         return serve_web(out, args.port or DEFAULT_WEB_PORT, quiet=args.quiet)

@@ -1,7 +1,7 @@
 """The Rerun recording's shape: timelines, entity names, series, colours, run labels.
 
-Replay (`asmq replay`), the live view (`asmq watch --viewer / --rrd`) and the external
-loader (`rerun-loader-asmq`) write the same shape, so one blueprint fits all three.
+Replay (`asmq replay`) and the live view (`asmq watch --viewer / --rrd`) write the same
+shape, so one blueprint fits both.
 
 Timelines (int64 sequences; every scalar is float64, as `rerun rrd verify` wants):
   `episode`       the episode number (a greedy episode k is the frozen policy after k

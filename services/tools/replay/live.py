@@ -315,8 +315,9 @@ def run_live(session, args, run_id: str, stop: threading.Event,
     served (`WaitingPage`)."""
     import sys
 
-    from asmq.services.tools.replay.serve import DEFAULT_WEB_PORT
+    from asmq.services.tools.replay.serve import DEFAULT_WEB_PORT, ViewerDied, spawn_viewer
     from asmq.services.tools.replay.write import new_stream
+    from asmq.services.transport import free_port
 
     out = Path(args.rrd) if args.rrd else None
     tmp = out.with_name(f".{out.name}.{os.getpid()}.partial") if out else None
@@ -326,6 +327,7 @@ def run_live(session, args, run_id: str, stop: threading.Event,
     rr_rec = waiting.rec if waiting is not None else new_stream()
     server = waiting.server if waiting is not None else None
     port = waiting.port if waiting is not None else (args.port or DEFAULT_WEB_PORT)
+    spawned: list = []  # the native viewer, once started
 
     def connect_sink(blueprint) -> None:
         import rerun as rr
@@ -333,9 +335,10 @@ def run_live(session, args, run_id: str, stop: threading.Event,
         sinks = []
         if tmp is not None:
             sinks.append(rr.FileSink(str(tmp)))
-        if viewer == "spawn":
-            rr_rec.spawn(connect=False, hide_welcome_screen=True)
-            sinks.append(rr.GrpcSink())
+        if viewer == "spawn":  # (the SDK's spawn would bind every interface)
+            viewer_port = free_port()
+            spawned.append(spawn_viewer(port=viewer_port, quiet=True))
+            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{viewer_port}/proxy"))
         elif viewer == "web":
             sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port + 1}/proxy"))
         elif viewer:
@@ -354,7 +357,11 @@ def run_live(session, args, run_id: str, stop: threading.Event,
     print(f"asmq watch: logging run {run_id}" + (f" to {out}" if out else "")
           + (f", viewer: {viewer}" if viewer else ""), file=sys.stderr, flush=True)
     try:
-        code = live.loop(stop)
+        try:
+            code = live.loop(stop)
+        except ViewerDied as exc:
+            print(f"asmq watch: {exc}", file=sys.stderr, flush=True)
+            return 1
         rr_rec.flush()
         rr_rec.disconnect()
         if tmp is not None:

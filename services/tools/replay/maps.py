@@ -84,6 +84,12 @@ def distinct_moves(x: np.ndarray, y: np.ndarray, color):
     return ends, np.tile(shades(color, 3)[1], (len(ends), 1))
 
 
+def visit_radii(counts: np.ndarray) -> np.ndarray:
+    """A visited cell's dot grows with its count: 2 UI points for one visit, +3 a decade
+    (negative radii are UI points in Rerun)."""
+    return -(2.0 + 3.0 * np.log10(np.maximum(counts, 1))).astype(np.float32)
+
+
 def cell_counts(x: np.ndarray, y: np.ndarray):
     """(cells as map positions, how many steps were spent on each)."""
     x, y = x.astype(np.int64), y.astype(np.int64)
@@ -185,7 +191,8 @@ class EpisodePaths:
         sprays, _ = cell_counts(x[sprayed], y[sprayed]) if sprayed.any() else (
             np.zeros((0, 2), np.float32), None)
         self.done[greedy].append((episode, self.first, strips, colors, cells,
-                                  [str(c) for c in counts.tolist()], sprays))
+                                  [str(c) for c in counts.tolist()], sprays,
+                                  visit_radii(counts)))
         self.points += sum(len(s) for s in strips) + len(cells)
         if sum(len(v) for v in self.done.values()) >= MAP_EPISODES or self.points >= MAP_POINTS:
             self.flush()
@@ -216,9 +223,10 @@ class EpisodePaths:
                     path.partition([len(rows[i][2]) for i in keep]), strict=True)
             self.rec.send_columns(
                 f"{self.base}/map/visits", times,
-                col.points(np.concatenate([r[4] for r in rows]),
-                           np.array([len(r[4]) for r in rows], dtype=np.int64),
-                           labels=[label for r in rows for label in r[5]]), strict=True)
+                rr.Points2D.columns(positions=np.concatenate([r[4] for r in rows]),
+                                    labels=[label for r in rows for label in r[5]],
+                                    radii=np.concatenate([r[7] for r in rows])).partition(
+                    [len(r[4]) for r in rows]), strict=True)
             self.rec.send_columns(
                 f"{self.base}/map/sprays", times,
                 col.points(np.concatenate([r[6] for r in rows]),

@@ -2,10 +2,12 @@
 small copy of the map, numbered, so that one picture shows the policy forming.
 
 Greedy episode k is the policy frozen after k learning episodes; the panel shows up to
-PANELS of them, spread evenly over the run, always with the first one and the last one
-and the first that does every task (a run without greedy episodes: its learning episodes
-instead). Each small map has the fields (finished ones dark: the episode's tasks done),
-the path in order (light to dark) and a title: the episode, its tasks and its steps.
+PANELS of them, titled `g60: 1,420` (greedy episode 60 did every task in 1,420 steps) or
+`g10: 0/80 tasks` (it did not; `e...`: a learning episode), spread evenly over the run,
+always with the first one and the last one and the first that does every task (a run
+without greedy episodes: its learning episodes instead). Each small map has the fields
+(finished ones dark: the episode's tasks done), the path in order (light to dark) and its
+title.
 Static entities (`policy/fields`, `policy/paths`, `policy/labels`), logged again whenever
 the choice changes (a live view, now and then).
 """
@@ -25,7 +27,7 @@ from asmq.services.tools.replay.maps import map_xy, ordered_strips
 PANELS = 12  # small maps at most
 COLUMNS = 6
 KEPT = 512  # paths kept in memory at most (beyond, every other one is dropped)
-GAP = 2.0  # between two small maps, in cells
+GAP = 3.0  # between two small maps, in cells
 
 
 class PolicyPanel:
@@ -93,9 +95,9 @@ class PolicyPanel:
             strips += [s + offset for s in part]
             colors.append(shade)
             label_at.append(map_xy(np.array([0]), np.array([self.height - 0.2]))[0] + offset)
-            what = "greedy" if greedy else "episode"
-            told = f"{tasks}/{self.tasks} · " if tasks >= 0 else ""
-            labels.append(f"{what} {episode}\n{told}{steps:,} st")
+            what = "g" if greedy else "e"
+            told = f"{tasks}/{self.tasks} tasks" if 0 <= tasks < self.tasks else f"{steps:,}"
+            labels.append(f"{what}{episode}: {told}")
         log = rr_rec_log(self.rec)
         log(f"{self.base}/policy/fields", rr.Points2D(
             np.concatenate(fields), colors=np.concatenate(field_colors),

@@ -21,13 +21,37 @@ def rerun_command() -> list[str]:
     return [sys.executable, "-m", "rerun_cli"]
 
 
-def spawn_viewer(path: Path | None = None, quiet: bool = False) -> subprocess.Popen:
-    """The native viewer (its own gRPC server listens on 127.0.0.1 only)."""
-    cmd = [*rerun_command(), "--bind", "127.0.0.1"] + ([str(path)] if path else [])
-    viewer = subprocess.Popen(cmd, start_new_session=True, stdin=subprocess.DEVNULL)
-    if not quiet:
-        print(f"viewer started (pid {viewer.pid})")
-    return viewer
+SPAWN_CHECK_S = 5.0  # a native viewer that cannot open a window exits within this
+
+
+class ViewerDied(Exception):
+    """The native viewer exited right after it was started (no display, no GPU driver)."""
+
+
+def spawn_viewer(path: Path | None = None, quiet: bool = False,
+                 port: int | None = None) -> subprocess.Popen:
+    """The native viewer (its own gRPC server listens on 127.0.0.1 only, on `port` or
+    Rerun's default), showing `path` if given. Raises ViewerDied, with the viewer's own
+    reason, if it exits within SPAWN_CHECK_S (its exit status says nothing: 0 either way)."""
+    import tempfile
+
+    cmd = [*rerun_command(), "--bind", "127.0.0.1"] + (["--port", str(port)] if port else []) \
+        + ([str(path)] if path else [])
+    log = tempfile.TemporaryFile()
+    viewer = subprocess.Popen(cmd, start_new_session=True, stdin=subprocess.DEVNULL,
+                              stdout=subprocess.DEVNULL, stderr=log)
+    try:
+        viewer.wait(SPAWN_CHECK_S)
+    except subprocess.TimeoutExpired:
+        if not quiet:
+            print(f"viewer started (pid {viewer.pid})")
+        return viewer
+    log.seek(0)
+    lines = [line.strip() for line in log.read().decode(errors="replace").splitlines()]
+    errors = [line for line in lines if line.startswith("Error")] or lines[-1:] or [
+        f"exit status {viewer.returncode}"]
+    raise ViewerDied(f"the viewer exited at once ({errors[-1][:300]}); with no display, "
+                     "serve the web viewer instead: --serve-web")
 
 
 def viewer_url(port: int) -> str:

@@ -19,7 +19,6 @@ import asmq.services.tools.replay.kernels as kernels
 from asmq.services.tools.replay.layout import (
     BAR,
     E_LEVELS,
-    EMPTY_CLASS,
     FLAG_HEIGHT,
     FLAG_LANES,
     LOG_MAX,
@@ -37,6 +36,7 @@ E_KEYS = np.array(list(E_LEVELS), dtype=np.float64)
 E_Y = np.array(list(E_LEVELS.values()), dtype=np.float64)
 SCALE = (float(LOG_MIN), float(LOG_MAX), float(LOG_STEPS), float(BAR))
 CLASSES = np.array(MARK_CLASSES, dtype=np.uint16)
+MARK_SIZE = np.array([0.2, 0.12], dtype=np.float32)  # half the size of a mark
 Q_ROWS = 4096  # rows of steps/q gathered before they are sent (a chunk)
 
 
@@ -67,14 +67,13 @@ class StepPanels:
             times = col.timelines(episode_step=at)
             if name == "q":
                 columns = col.arrows(values.reshape(-1, 2), lengths)
-            else:  # empty rows: no UAV, no lanes, no bars, every mark empty
-                n = len(lengths)
+            else:  # empty rows: no UAV, no lanes, no bars, no marks
                 columns = [
                     *rr.Points2D.columns(positions=np.zeros((0, 2), np.float32)).partition(lengths),
                     *rr.Scalars.columns(scalars=np.zeros(0)).partition(lengths),
                     *rr.Arrows2D.columns(vectors=np.zeros((0, 2), np.float32)).partition(lengths),
-                    *rr.Boxes2D.columns(class_ids=np.full(6 * n, EMPTY_CLASS, np.uint16)
-                                        ).partition(np.full(n, 6))]
+                    *rr.Boxes2D.columns(half_sizes=np.zeros((0, 2), np.float32)
+                                        ).partition(lengths)]
             self._send(f"steps/{name}", times, columns)
             parts.clear()
         self.pending_rows = 0
@@ -118,6 +117,9 @@ class StepPanels:
             *rr.Points2D.columns(positions=positions),
             *col.scalars(scalars, scalars.shape[1]),
             *rr.Arrows2D.columns(vectors=vectors).partition(arrow_lengths),
-            *rr.Boxes2D.columns(class_ids=boxes).partition(np.full(rows.n, 6)),
+            # the marks' sizes on every row (the same values: they compress to nothing), so
+            # that where the state has no row (the `episode` timeline) no mark is drawn
+            *rr.Boxes2D.columns(class_ids=boxes, half_sizes=np.broadcast_to(
+                MARK_SIZE, (rows.n * 6, 2))).partition(np.full(rows.n, 6)),
         ]
         self._send("steps/state", rows.times(), columns)

@@ -39,13 +39,14 @@ from asmq.services.tools.replay.layout import (
     baseline,
 )
 
+UAV_COLOR = (216, 27, 96)
 LANE_COLORS = [(90, 90, 90), (52, 168, 83), (251, 140, 0), (66, 133, 244), (31, 119, 180),
                (0, 121, 107), (194, 24, 91)]
 
 
 # the decade lines that are labelled (positive, then negative values): the others are
 # 1e-5 apart
-LABELLED_DECADES = ((0, 1), (-10, 1), (0, -1))
+LABELLED_DECADES = ((0, 1), (-10, 1))
 
 
 def dataset_fields(dataset: dict | None) -> np.ndarray:
@@ -117,8 +118,9 @@ def _log_map(rr_rec, base: str, dataset: dict | None) -> None:
         colors=DONE_COLOR, radii=rr.Radius.ui_points(8.0), draw_order=1.5), static=True)
     log(f"{base}/map/path", rr.LineStrips2D.from_fields(
         radii=rr.Radius.ui_points(1.5), draw_order=2.0), static=True)
+    # each visited cell: a dot that grows with its count (hover it for the count)
     log(f"{base}/map/visits", rr.Points2D.from_fields(
-        colors=(120, 120, 120, 0), radii=0.0, show_labels=True, draw_order=2.5), static=True)
+        colors=(96, 125, 139, 150), show_labels=False, draw_order=2.5), static=True)
     log(f"{base}/map/sprays", rr.Points2D.from_fields(
         colors=SPRAY_COLOR, radii=rr.Radius.ui_points(3.5), draw_order=4.0), static=True)
     # the base's label sits below-left of it
@@ -146,13 +148,12 @@ def _log_step_styles(rr_rec, base: str) -> None:
                               for t in ("t1", "t2")])
     centers = np.stack([x, np.full(6, MARK_ROW, np.float32)], axis=1)
     log(f"{base}/steps/state", [
-        *rr.Points2D.from_fields(radii=rr.Radius.ui_points(7.0), show_labels=False,
-                                 draw_order=10.0).as_component_batches(),
+        *rr.Points2D.from_fields(radii=rr.Radius.ui_points(8.0), colors=UAV_COLOR,
+                                 show_labels=False, draw_order=10.0).as_component_batches(),
         *rr.Arrows2D.from_fields(origins=origins,
                                  colors=[TABLE_COLORS[t] for t in ("t1", "t2") for _ in x],
                                  radii=0.12).as_component_batches(),
-        *rr.Boxes2D.from_fields(centers=centers, half_sizes=[[0.2, 0.12]] * 6,
-                                radii=0.12,
+        *rr.Boxes2D.from_fields(centers=centers, radii=0.12,
                                 show_labels=False).as_component_batches(),
         *rr.SeriesLines.from_fields(
             colors=LANE_COLORS, names=[name for name, _ in FLAG_LANES] + list(SET_SERIES)
@@ -193,6 +194,7 @@ def _log_value_axes(rr_rec, base: str) -> None:
             np.stack([x - 0.25, np.full(6, y0 + 0.3, np.float32)], axis=1), labels=list(ACTIONS),
             radii=0.0, colors=(90, 90, 90)), static=True)
     log(f"{base}/values/marks", rr.Points2D(
-        [[-1.3, MARK_ROW], [2.5, MARK_ROW - 0.55]],
-        labels=["a, Π*", "green: a ∈ Π*   red: a ∉ Π*   amber: Π*"],
+        [[-1.3, MARK_ROW], [2.5, len(TABLES) * BAND - 0.15]],
+        labels=["a, Π*", "marks: green a ∈ Π*, red a ∉ Π*, amber Π*; bars down: < 0"],
         radii=0.0, colors=(60, 60, 60)), static=True)
+
