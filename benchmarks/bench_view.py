@@ -8,7 +8,8 @@ rerun-sdk), opens the viewer in headless Chromium (software WebGL, as
 docs/take_screenshot.py does), and takes a screenshot every second until the page is
 steady: the top bar no longer says "... s latency" (the viewer has every chunk) and
 STEADY screenshots in a row are the same. Prints the file's size, the seconds from opening
-the page to the first of those screenshots, the peak resident memory of the page's
+the page to the first screenshot without the latency note and to the first of the
+steady ones, the peak resident memory of the page's
 renderer process (the viewer's WebAssembly heap lives there) and of all of Chromium, and
 the load average (other work on the machine slows the viewer: compare files measured in
 one run). Targets (issue 25): steady in <= 20 s, the renderer <= 1 GB.
@@ -117,12 +118,19 @@ def measure(pw, chromium: str, rrd: Path, limit: float) -> dict:
         grpc = quote(f"rerun+http://127.0.0.1:{port + 1}/proxy", safe="")
         started = time.monotonic()
         page.goto(f"http://127.0.0.1:{port}/?url={grpc}")
-        same, last, steady_at = 0, None, None
+        same, last, steady_at, loaded_at = 0, None, None, None
         while time.monotonic() - started < limit:
             shot_at = time.monotonic() - started
-            image = Image.open(BytesIO(page.screenshot())).convert("RGB")
+            try:
+                image = Image.open(BytesIO(page.screenshot(timeout=60_000))).convert("RGB")
+            except Exception:  # the page too busy to be captured: not steady
+                same, last = 0, None
+                continue
             data = image.tobytes()
-            if latency_shown(image) or data != last:
+            behind = latency_shown(image)
+            if not behind and loaded_at is None:
+                loaded_at = shot_at
+            if behind or data != last:
                 same, steady_at = 0, shot_at
             else:
                 same += 1
@@ -135,6 +143,7 @@ def measure(pw, chromium: str, rrd: Path, limit: float) -> dict:
         peak.stop.set()
         peak.join()
         return {"file": str(rrd), "mb": rrd.stat().st_size / 1e6, "steady_s": steady_at,
+                "loaded_s": loaded_at,
                 "renderer_mb": peak.renderer / 1e6, "chromium_mb": peak.total / 1e6,
                 "load": os.getloadavg()[0]}
     finally:
@@ -156,7 +165,9 @@ def main() -> None:
         for rrd in args.files:
             r = measure(pw, args.chromium, rrd, args.limit)
             steady = f"{r['steady_s']:.0f} s" if r["steady_s"] is not None else "not steady"
-            print(f"{r['file']}: {r['mb']:.1f} MB, steady after {steady}, renderer peak "
+            loaded = f"{r['loaded_s']:.0f} s" if r["loaded_s"] is not None else "never"
+            print(f"{r['file']}: {r['mb']:.1f} MB, no latency shown after {loaded}, steady "
+                  f"after {steady}, renderer peak "
                   f"{r['renderer_mb']:,.0f} MB, all of Chromium {r['chromium_mb']:,.0f} MB "
                   f"(load average {r['load']:.2f})", flush=True)
 

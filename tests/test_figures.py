@@ -205,3 +205,30 @@ def test_robust_limits_clip_only_real_outliers():
     assert robust_limits(steady) is None
     lo, hi = robust_limits(np.concatenate([steady, [-19_000]]))
     assert -2 < lo < 0 and 10 < hi < 12
+
+
+def test_mixed_worlds_and_duplicate_runs_are_said_and_seeds_make_one_band(recordings, tmp_path):
+    """A run with another run's config and seed (the same results) is drawn once, with a
+    warning; runs of another world (the shipped sample: another farm) are named in a
+    warning; two seeds of one learner are one setting (one band in the figures)."""
+    from asmq.services.recording.reader import read_recording
+    from asmq.services.tools.figures import group_label, load_run, seed_groups
+
+    for run, seed in (("asm500b", 0), ("asm500s1", 1)):
+        asmq("run", *SMALL, "--algo", "asm", "--set", "env.max_steps=500", "--seed", str(seed),
+             "--run", run, "--out", str(tmp_path))
+    sample = Path(__file__).resolve().parents[1] / "asmq" / "data" / "sample.mcap"
+    files = [recordings["asm500"], tmp_path / "asm500b.mcap", tmp_path / "asm500s1.mcap", sample]
+    out = tmp_path / "figs"
+    proc = asmq("figures", *map(str, files), "--out", str(out))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    warnings = [line for line in proc.stderr.splitlines() if "warning" in line]
+    assert len(warnings) == 2, proc.stderr
+    assert "asm500b has the config and seed of asm500" in warnings[0]
+    assert "2 different worlds" in warnings[1] and "sample" in warnings[1]
+    assert sorted(table_rows((out / "figures.md").read_text())) == ["asm500", "asm500s1",
+                                                                     "sample"]
+    runs = [load_run(read_recording([p])) for p in files[:3:2]]  # asm500 and asm500s1
+    (group,) = seed_groups(runs)
+    assert {r.run_id for r in group} == {"asm500", "asm500s1"}
+    assert group_label(group, False) == "asm: mean of 2 seeds (0, 1), band min-max"

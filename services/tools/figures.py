@@ -84,6 +84,8 @@ class Run:
     greedy_tasks: np.ndarray
     label: str = ""
     color: str = ""
+    world: str = ""  # the farm, the UAV and the dataset seed, as JSON: runs in one world
+    config: str = ""  # the whole run config, as JSON: two runs with it are the same run
 
     @property
     def episodes(self) -> int:
@@ -126,7 +128,11 @@ def load_run(rec: Recording) -> Run:
     def column(rows, name, dtype):
         return np.array([getattr(s, name) for s in rows], dtype=dtype)
 
+    world = json.dumps({k: config.get(k) for k in ("farm", "uav", "dataset_seed")},
+                       sort_keys=True)
     return Run(
+        world=world,
+        config=json.dumps(config, sort_keys=True),
         run_id=rec.run_id,
         path=path,
         algo=str(config.get("learner", {}).get("algo", "?")),
@@ -160,12 +166,14 @@ def _label_runs(runs: list[Run]) -> None:
     from matplotlib.colors import to_hex, to_rgb
 
     algos = _algo_order(runs)
-    for algo in algos:  # a colour per learner, lighter for each further seed (or run)
+    for algo in algos:  # a colour per learner; the seeds of one setting share it (a band),
+        # and each further setting (step cap, world) of the learner is lighter
         base = np.array(to_rgb(f"C{_learner_index(algo) % 10}"))
-        group = sorted((r for r in runs if r.algo == algo), key=lambda r: (r.seed, r.run_id))
-        for rank, r in enumerate(group):
-            mix = 0.6 * rank / max(1, len(group))
-            r.color = to_hex(base + (1 - base) * mix)
+        groups = seed_groups([r for r in runs if r.algo == algo])
+        for rank, group in enumerate(groups):
+            mix = 0.6 * rank / max(1, len(groups))
+            for r in group:
+                r.color = to_hex(base + (1 - base) * mix)
 
 
 def moving_average(values, window: int) -> np.ndarray:
@@ -259,6 +267,47 @@ def _curve(ax, x, y, run: Run, label: str | None = None, hollow=None) -> int:
     return w
 
 
+def seed_groups(runs: list[Run]) -> list[list[Run]]:
+    """The runs by learner, step cap and world: the seeds of one setting, drawn as one band."""
+    groups: dict[tuple, list[Run]] = {}
+    for r in runs:
+        groups.setdefault((_learner_index(r.algo), r.algo, r.cap, r.world), []).append(r)
+    return [groups[k] for k in sorted(groups)]
+
+
+def _band(ax, group: list[Run], metric: str, label: str) -> int:
+    """Several seeds of one setting: each episode faint, the mean of their moving averages
+    as a line, and the band from the lowest to the highest of them."""
+    if len(group) == 1:
+        r = group[0]
+        return _curve(ax, r.episode, getattr(r, metric), r, label=label,
+                      hollow=r.total_score <= 0 if metric == "average_score" else None)
+    n = min(r.episodes for r in group)
+    if n == 0:
+        return 1
+    w = window_for(n)
+    x = group[0].episode[:n]
+    color = group[0].color
+    curves = np.array([moving_average(getattr(r, metric)[:n], w) for r in group])
+    values = np.concatenate([getattr(r, metric)[:n] for r in group]).astype(np.float64)
+    ax._asmq_values = np.concatenate([getattr(ax, "_asmq_values", np.empty(0)), values])
+    for r in group:
+        ax.plot(x, getattr(r, metric)[:n], ".", color=color, alpha=0.15, markersize=3)
+    ax.fill_between(x, curves.min(axis=0), curves.max(axis=0), color=color, alpha=0.25,
+                    linewidth=0)
+    ax.plot(x, curves.mean(axis=0), "-", color=color, linewidth=1.6, label=label)
+    return w
+
+
+def group_label(group: list[Run], with_cap: bool) -> str:
+    r = group[0]
+    cap = f", cap {r.cap}" if with_cap else ""
+    if len(group) == 1:
+        return r.label
+    seeds = ", ".join(str(g.seed) for g in sorted(group, key=lambda g: g.seed))
+    return f"{r.algo}{cap}: mean of {len(group)} seeds ({seeds}), band min-max"
+
+
 def _finish(ax, title: str, xlabel: str, ylabel: str, window: int | None) -> None:
     """Title, labels, outliers clipped (and said so), the legend beside the axes."""
     values = getattr(ax, "_asmq_values", np.empty(0))
@@ -266,7 +315,8 @@ def _finish(ax, title: str, xlabel: str, ylabel: str, window: int | None) -> Non
     if limits is not None:
         outside = int(((values < limits[0]) | (values > limits[1])).sum())
         ax.set_ylim(*limits)
-        title += f"\n(y clipped to the 1st-99th percentile: {outside:,} points outside)"
+        title += (f"\n(y clipped to the 1st-99th percentile: {outside:,} "
+                  f"point{'s' if outside != 1 else ''} outside)")
     ax.set_title(title, fontsize=10)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
@@ -292,12 +342,13 @@ def _save(fig, path: Path) -> None:
 def plot_per_algo(runs: list[Run], path: Path, metric: str, ylabel: str, title: str,
                   figure: str) -> None:
     algos = _algo_order(runs)
+    with_cap = len({r.cap for r in runs}) > 1
     fig, axes = _figure(len(algos))
     for ax, algo in zip(axes[:, 0], algos):
         window = 1
         group = [r for r in runs if r.algo == algo]
-        for r in group:
-            window = max(window, _curve(ax, r.episode, getattr(r, metric), r))
+        for seeds in seed_groups(group):
+            window = max(window, _band(ax, seeds, metric, group_label(seeds, with_cap)))
         if metric == "total_steps":
             for cap in sorted({r.cap for r in group if r.cap}):
                 ax.axhline(cap, color="0.4", linestyle=":", linewidth=1)
@@ -315,8 +366,9 @@ def plot_average(runs: list[Run], path: Path) -> None:
     fig, axes = _figure(1, height=4.2)
     ax = axes[0, 0]
     window = 1
-    for r in runs:
-        window = max(window, _curve(ax, r.episode, r.average_score, r, hollow=r.total_score <= 0))
+    with_cap = len({r.cap for r in runs}) > 1
+    for seeds in seed_groups(runs):
+        window = max(window, _band(ax, seeds, "average_score", group_label(seeds, with_cap)))
     ax.axhline(1.0, color="0.4", linestyle="--", linewidth=1)
     _finish(
         ax, "Fig. 7: average score per episode (dashed: the optimum, 1)", "episode",
@@ -532,6 +584,40 @@ def make_figures(runs: list[Run], out: Path) -> tuple[dict[str, str], dict[str, 
     return made, skipped
 
 
+def drop_duplicates(runs: list[Run]) -> list[Run]:
+    """Runs with the same config (seed included) give the same results: each is drawn once,
+    and a warning names the others."""
+    import sys
+
+    first: dict[str, Run] = {}
+    kept = []
+    for r in runs:
+        if r.config in first:
+            print(f"asmq figures: warning: {r.run_id} has the config and seed of "
+                  f"{first[r.config].run_id} (the same results): drawn once, as "
+                  f"{first[r.config].run_id}", file=sys.stderr)
+            continue
+        first[r.config] = r
+        kept.append(r)
+    return kept
+
+
+def warn_mixed_worlds(runs: list[Run]) -> None:
+    """Runs of different worlds (farm, UAV or dataset seed: another preset) in one panel
+    compare nothing: say which are which."""
+    import sys
+
+    worlds: dict[str, list[Run]] = {}
+    for r in runs:
+        worlds.setdefault(r.world, []).append(r)
+    if len(worlds) > 1:
+        parts = "; ".join(f"{', '.join(r.run_id for r in group)} ({group[0].tasks} tasks)"
+                          for group in worlds.values())
+        print(f"asmq figures: warning: these runs come from {len(worlds)} different worlds "
+              f"(farm, UAV or dataset seed differ: another preset?), drawn in the same "
+              f"panels: {parts}", file=sys.stderr)
+
+
 def cmd_figures(args) -> int:
     from asmq.services.cli.common import UsageError
 
@@ -548,6 +634,8 @@ def cmd_figures(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"--out {out}: cannot create it ({exc.strerror})") from None
+    runs = drop_duplicates(runs)
+    warn_mixed_worlds(runs)
     made, skipped = make_figures(runs, out)
     print(
         f"{len(runs)} run{'s' if len(runs) != 1 else ''}: wrote "

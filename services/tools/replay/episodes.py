@@ -20,7 +20,7 @@ from asmq.services.tools.replay.layout import (
     episode_origin,
 )
 
-CHUNK_ROWS = 4096  # rows per chunk of the per-episode series
+CHUNK_ROWS = 4096  # rows per chunk of each per-episode series
 
 
 class EpisodeSeries:
@@ -38,8 +38,9 @@ class EpisodeSeries:
     def _add(self, subtree: str, name: str, episode: int, greedy: bool, first: int,
              value: float) -> None:
         at = episode_origin(episode, greedy, self.stride)
-        self.pending.setdefault((subtree, name), []).append((episode, first, at, float(value)))
-        self.rows += 1
+        rows = self.pending.setdefault((subtree, name), [])
+        rows.append((episode, first, at, float(value)))
+        self.rows = max(self.rows, len(rows))
 
     def score(self, msg, first_step: int) -> None:
         """A pb.EpisodeScore."""

@@ -367,7 +367,9 @@ def run_live(session, args, run_id: str, stop: threading.Event,
         if tmp is not None:
             if tmp.exists():
                 os.replace(tmp, out)
-                print(f"wrote {out}: {live.next_step:,} steps", file=sys.stderr, flush=True)
+                left = (f" ({live.skipped_rows:,} steps' per-step rows left out while the view "
+                        "was behind)") if live.skipped_rows else ""
+                print(f"wrote {out}: {live.next_step:,} steps{left}", file=sys.stderr, flush=True)
             else:
                 print(f"asmq watch: no data from run {run_id}; nothing written", file=sys.stderr)
                 code = 1

@@ -24,8 +24,8 @@ from asmq.services.tools.replay.layout import (
 )
 from asmq.services.tools.replay.source import Block
 
-MAP_EPISODES = 256  # episodes per chunk of the per-episode rows
-MAP_POINTS = 1 << 18  # ... or path points
+MAP_EPISODES = 2048  # episodes per chunk of the per-episode rows
+MAP_POINTS = 1 << 20  # ... or path points
 TASK_ROWS = 4096  # rows per chunk of the task marks
 
 
