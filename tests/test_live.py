@@ -271,3 +271,59 @@ def test_the_key_table_of_docs_services_is_the_topic_table():
     for topic in TOPICS:
         assert documented.get(topic.key) == (topic.sender, topic.message.DESCRIPTOR.name), \
             topic.key
+
+
+def _listening(port: int) -> bool:
+    import socket
+
+    with socket.socket() as sock:
+        return sock.connect_ex(("127.0.0.1", port)) == 0
+
+
+def test_watch_serve_web_serves_its_page_before_the_run_exists(tmp_path):
+    """`asmq watch --run ID --serve-web` with no run yet: the web viewer and its gRPC server
+    listen on 127.0.0.1 at once (showing "waiting for run ID"), while the watcher waits for
+    the run file; SIGTERM frees both ports."""
+    import signal
+
+    from asmq.services.transport import free_port
+
+    port = free_port()
+    while _listening(port + 1):
+        port = free_port()
+    watch = spawn("watch", "--run", "later", "--serve-web", "--port", port, "--out", tmp_path,
+                  "--timeout", "300", cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 120
+        while not (_listening(port) and _listening(port + 1)):
+            assert time.monotonic() < deadline and watch.poll() is None, watch.stderr.read()
+            time.sleep(0.3)
+        assert not (tmp_path / "later.json").exists()  # no run: the page is up all the same
+        watch.send_signal(signal.SIGTERM)
+        out, err = watch.communicate(timeout=60)
+        assert f"web viewer: http://127.0.0.1:{port}/" in out
+        deadline = time.monotonic() + 10
+        while _listening(port) or _listening(port + 1):
+            assert time.monotonic() < deadline, "the viewer's server still holds its ports"
+            time.sleep(0.2)
+    finally:
+        if watch.poll() is None:
+            watch.kill()
+
+
+def test_watch_on_a_finished_run_says_so_at_once(tmp_path):
+    """The run file says finished: the first line says so and how to see the run, before
+    any wait (the wait that follows is for a resumed run)."""
+    path = runfile.run_file_path(tmp_path, "done")
+    info = runfile.RunInfo(run_id="done", prefix="asmq", connect=["tcp/127.0.0.1:7447"],
+                           pids={}, topics=runfile.topic_encodings(),
+                           recording=str(tmp_path / "done.mcap"))
+    runfile.write_run_file(path, info)
+    runfile.update_run_file(path, state="finished")
+    result = subprocess.run([sys.executable, "-m", "asmq", "watch", "--run", "done", "--out",
+                             str(tmp_path), "--timeout", "1"], capture_output=True, text=True,
+                            timeout=60, cwd=tmp_path)
+    assert result.returncode == 1, result.stderr
+    first = result.stderr.splitlines()[0]
+    assert "run done is over (its run file says finished)" in first
+    assert f"asmq replay {tmp_path / 'done.mcap'}" in first

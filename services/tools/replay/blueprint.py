@@ -8,9 +8,8 @@ random steps, the exploration schedule). Then one column per run (tabs beyond th
 runs): the field map and the action-value panel (Q, T1, T2 over f b l r p e on one log
 scale, the action taken and Π*), the policy-formation panel (greedy episodes' paths side by
 side), and per step the lanes of flags with E(s, a) and the similar sets' sizes in a window
-around the time cursor. The time panel opens paused on `episode`; `when` (the first
-learning episode that does every task, else the last greedy one) is where a viewer URL's
-`#when=episode@N` puts the cursor (`serve.viewer_url`).
+around the time cursor. The time panel opens paused on `episode`, the episode worth a look
+(`write.key_episode`) selected: Rerun 0.41's blueprint cannot place the cursor.
 
 A replay knows its data before the blueprint is written, so the curves' y axes are set to
 the data's real range (a plot of 0s and one 1 reads 0 to 1); a live view's axes fit
@@ -166,7 +165,9 @@ def _run_column(run: RunView, max_steps: int, policy_bounds):
         row_shares=[4, 4, 2], name=run.label)
 
 
-def build_blueprint(runs: list[RunView], max_steps: int = 6000, live: bool = False):
+def build_blueprint(runs: list[RunView], max_steps: int = 6000, live: bool = False,
+                    highlight: int | None = None):
+    """`highlight`: an episode the time panel marks (a selection on `episode`)."""
     import rerun.blueprint as rrb
 
     from asmq.services.tools.replay.policy import panel_bounds
@@ -177,7 +178,9 @@ def build_blueprint(runs: list[RunView], max_steps: int = 6000, live: bool = Fal
         else rrb.Tabs(*columns, name="runs"))
     return rrb.Blueprint(
         rrb.Horizontal(_curves(runs), right, column_shares=[2, 3 if len(columns) > 1 else 2]),
-        rrb.TimePanel(timeline="episode", play_state="following" if live else "paused"),
+        rrb.TimePanel(timeline="episode", play_state="following" if live else "paused",
+                      time_selection=None if highlight is None else
+                      rrb.components.AbsoluteTimeRange(highlight, highlight + 1)),
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         collapse_panels=False,

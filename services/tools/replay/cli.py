@@ -139,6 +139,10 @@ def cmd_replay(args) -> int:
             f"{stats.episodes:,} episodes (+{stats.greedy_episodes} greedy), "
             f"{stats.steps / max(stats.seconds, 1e-9):,.0f} steps/s"
         )
+        if stats.when is not None:
+            episode, what = stats.when
+            print(f"worth a look: episode {episode}, {what} (click it in a curve, or type it "
+                  "into the time field; the viewer opens paused at episode 0)")
     if args.spawn:
         try:
             spawn_viewer(out, quiet=args.quiet)

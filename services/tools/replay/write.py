@@ -47,7 +47,7 @@ class Stats:
     seconds: float = 0.0
     bytes: int = 0
     modes: dict[str, str] = field(default_factory=dict)
-    when: int | None = None  # the episode the view opens at (`key_episode`)
+    when: tuple[int, str] | None = None  # the episode worth opening at (`key_episode`)
 
 
 def choose_steps(mode: str, reader: RunReader, tasks: int) -> StepChoice:
@@ -92,18 +92,19 @@ def data_ranges(rec: Recording) -> dict[str, tuple[float, float]]:
     return out
 
 
-def key_episode(rec: Recording) -> int | None:
-    """Where the view opens: the first learning episode that does every task, else the last
-    greedy episode, else the last episode."""
+def key_episode(rec: Recording) -> tuple[int, str] | None:
+    """The episode worth opening at, and what it is: the first learning episode that does
+    every task, else the last greedy episode, else the last episode."""
     tasks = len((rec.dataset() or {}).get("tasks") or [])
     learning = sorted(s.episode for s in rec.scores
                       if not s.greedy and s.tasks_completed >= tasks > 0)
     if learning:
-        return learning[0]
+        return learning[0], "the first learning episode that does every task"
     greedy = sorted(s.episode for s in rec.scores if s.greedy)
     if greedy:
-        return greedy[-1]
-    return max((s.episode for s in rec.scores), default=None)
+        return greedy[-1], "the last greedy episode"
+    last = max((s.episode for s in rec.scores), default=None)
+    return None if last is None else (last, "the last episode")
 
 
 def blueprint_for(recordings: list[Recording], prefix: str = ""):
@@ -115,7 +116,9 @@ def blueprint_for(recordings: list[Recording], prefix: str = ""):
         greedy = len({s.episode for s in rec.scores if s.greedy})
         views.append(RunView(label, base, dataset, data_ranges(rec),
                              panels=min(PANELS, greedy or PANELS)))
-    return build_blueprint(views, max_steps=max_steps)
+    when = key_episode(recordings[0]) if recordings else None
+    return build_blueprint(views, max_steps=max_steps,
+                           highlight=None if when is None else when[0])
 
 
 def log_runs(rr_rec, recordings: list[Recording], steps: str = "auto",
