@@ -8,13 +8,15 @@ so that E(s, a) and Π* come with it. The view ends with the run: at the evaluat
 message (or `linger` seconds after the trainer's end), when the trainer leaves, or when
 the run file goes away (`asmq run` removes it at the end).
 
-Keeping up (`--steps auto`, the default): every episode's summary and path, the greedy
-episodes' steps and a thinned few learning episodes' steps (`choice.StepChoice`), so that
+Keeping up (`--steps auto`, the default): every episode's summary, the greedy episodes'
+paths and steps, and a thinned few learning episodes' paths and steps (`choice.StepChoice`;
+the other episodes' paths are logged empty), so that
 a viewer keeps up with a fast run and its memory holds the whole run (none of the early
 episodes is dropped). What the sink has not sent yet is waited for every FLUSH_SECONDS,
 and while the messages waiting to be logged pile up beyond BEHIND, per-step rows are left
-out (the episodes' summaries and paths never are): the watcher's memory stays bounded
-whatever the viewer does.
+out; beyond BACKLOG_BYTES of waiting step blocks, new step blocks are dropped on arrival
+(an episode missing some then has a partial path; the episodes' summaries and scores are
+never dropped): the watcher's memory stays bounded whatever the run and the viewer do.
 
 Zenoh delivers what is published after the subscriber is declared; a view that joined
 late (the run started before it subscribed) fills in what it missed from the run's
@@ -46,9 +48,11 @@ from asmq.services.tools.replay.runlog import RunLog
 from asmq.services.tools.replay.source import decode_block
 
 WAIT_FOR_EVAL = 256  # step blocks held for their eval block, at most
-FLUSH_SECONDS = 0.5  # how often what was gathered goes to the viewer
+FLUSH_SECONDS = 1.0  # how often what was gathered goes to the viewer
 POLICY_SECONDS = 5.0  # how often the policy-formation panel is logged again (if it changed)
 BEHIND = 512  # messages waiting beyond this: per-step rows are left out until caught up
+BACKLOG_BYTES = 32 << 20  # step and eval blocks waiting beyond this: dropped on arrival
+SINK_WAIT_S = 1.0  # how long the loop waits for the sink each FLUSH_SECONDS, at most
 
 
 class LiveRun:
@@ -61,6 +65,9 @@ class LiveRun:
         self.steps = steps  # which episodes get per-step rows: auto, all, greedy, none
         self.choice = StepChoice(steps)
         self.skipped_rows = 0  # steps left out while behind
+        self.backlog = 0  # bytes of step and eval blocks waiting in the inbox
+        self.dropped = 0  # step and eval blocks dropped on arrival (the backlog was full)
+        self.lock = threading.Lock()
         self.run_file = run_file
         self.recording = recording
         self.logged_blocks: set[int] = set()
@@ -72,6 +79,7 @@ class LiveRun:
         self.inbox: queue.Queue = queue.Queue()
         self.log: RunLog | None = None
         self.early: list[tuple[str, bytes]] = []  # what came before the config
+        self.early_bytes = 0
         self.blocks: dict[int, object] = {}  # seq -> Block waiting for its eval block
         self.evals: dict[int, tuple] = {}
         self.next_seq = 0
@@ -85,7 +93,15 @@ class LiveRun:
 
     # -- Zenoh side ---------------------------------------------------------------------
     def on_sample(self, sample) -> None:
-        self.inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+        key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        if key.endswith("steps"):  # steps and eval/steps: the bulk
+            with self.lock:
+                if self.backlog + len(payload) > BACKLOG_BYTES:
+                    self.dropped += 1
+                    return
+                self.backlog += len(payload)
+        self.inbox.put((key, payload))
 
     def on_alive(self, sample) -> None:
         import zenoh
@@ -126,15 +142,21 @@ class LiveRun:
         self.log = RunLog(self.rec, base, label, RUN_COLORS[0], dataset, stride,
                           per_step=self.steps != "none",
                           exploit=exploit_schedule(config.config_json))
-        for item in self.early:
-            self.handle(*item)
-        self.early = []
+        early, self.early, self.early_bytes = self.early, [], 0
+        for key, payload in early:
+            if key.endswith("steps"):  # (handle takes it off the backlog again)
+                with self.lock:
+                    self.backlog += len(payload)
+            self.handle(key, payload)
 
     def handle(self, key: str, payload: bytes) -> None:
         if not key:
             self.gone = True
             return
         topic = key[len(self.base_key):]
+        if topic in ("steps", "eval/steps"):
+            with self.lock:
+                self.backlog -= len(payload)
         if topic == "config":
             if self.log is None:
                 try:
@@ -142,9 +164,13 @@ class LiveRun:
                 except Exception:
                     self.bad += 1
             return
-        if self.log is None:
-            if len(self.early) < 4096:
+        if self.log is None:  # before the config: kept, the step blocks up to BACKLOG_BYTES
+            bulky = topic in ("steps", "eval/steps")
+            if bulky and self.early_bytes + len(payload) > BACKLOG_BYTES:
+                self.dropped += 1
+            elif len(self.early) < 65536:
                 self.early.append((key, payload))
+                self.early_bytes += len(payload) if bulky else 0
             return
         try:
             if topic == "steps":
@@ -175,23 +201,37 @@ class LiveRun:
 
     def advance(self, force: bool = False) -> None:
         """Log the blocks in seq order, each once its eval block is in (or when too many
-        wait, or at the end)."""
+        wait, or at the end; a block without per-step rows waits for nothing). After a
+        drop, a missing seq is one that was dropped: the next one there is logged."""
+        if self.dropped and self.blocks and self.next_seq not in self.blocks:
+            self.next_seq = min(self.blocks)
         while self.next_seq in self.blocks:
             seq = self.next_seq
             ev = self.evals.pop(seq, None)
-            if ev is None and not (force or len(self.blocks) > WAIT_FOR_EVAL):
+            block = self.blocks[seq]
+            if ev is None and not (force or len(self.blocks) > WAIT_FOR_EVAL) and \
+                    self.choice.wants(block.episode, block.greedy):
                 return
             block = self.blocks.pop(seq)
             if ev is not None:
                 block.attach(*ev)
             block.global_first = self.next_step
             self.next_step += block.steps
-            self.log.block(block, steps=self.wants(block))
+            # every episode's summary; the paths of the greedy episodes and of the episodes
+            # chosen for per-step rows (a path for each of 20,000 episodes is most of what
+            # a long run would send)
+            self.log.block(block, steps=self.wants(block),
+                           path=self.drawn(block.episode, block.greedy))
             self.logged_blocks.add(seq)
             self.next_seq += 1
         if force and self.blocks:  # a gap: skip to what there is
             self.next_seq = min(self.blocks)
             self.advance(force=True)
+
+    def drawn(self, episode: int, greedy: bool) -> bool:
+        """Whether an episode's path is sent: a greedy one's, or a learning episode's that
+        the choice gives per-step rows."""
+        return greedy or self.choice.wants(episode, False)
 
     def wants(self, block) -> bool:
         """Per-step rows for this block: the choice's, unless the view is behind."""
@@ -222,9 +262,9 @@ class LiveRun:
                 policy = now - last_policy >= POLICY_SECONDS
                 self.log.flush(policy=policy)
                 last_policy = now if policy else last_policy
-                # what the sink has yet to send stays bounded: wait for it (meanwhile the
-                # messages pile up in the inbox, and per-step rows are left out)
-                self.rec.flush(timeout_sec=10.0)
+                # give the sink a moment (what it has to send is small: summaries, paths,
+                # the thinned per-step rows)
+                self.rec.flush(timeout_sec=SINK_WAIT_S)
                 last_flush = time.monotonic()
             if self.over() and self.inbox.empty():
                 break
@@ -238,7 +278,8 @@ class LiveRun:
         return 0 if complete else 1
 
     def backfill(self) -> bool:
-        """What the view missed (it joined late), from the finished recording."""
+        """What the view missed (it joined late, or dropped blocks while behind), from the
+        finished recording."""
         if self.recording is None or not self.recording.exists():
             return False
         from asmq.services.recording.errors import RecordingError
@@ -261,9 +302,16 @@ class LiveRun:
         if self.log is None:
             self.start(rec.configs[-1])
         reader = RunReader(rec)
+        # an episode that lost blocks (joined late, or dropped while behind) gets its whole
+        # path again: the later row at its time is the one the map shows
+        partial = {(b.episode, b.greedy) for b in rec.steps if b.seq not in self.logged_blocks
+                   and self.drawn(b.episode, b.greedy)}
         for block in reader.blocks():
             if block.header.seq not in self.logged_blocks:
-                self.log.block(block, steps=self.choice.wants(block.episode, block.greedy))
+                self.log.block(block, steps=self.choice.wants(block.episode, block.greedy),
+                               path=self.drawn(block.episode, block.greedy))
+            elif (block.episode, block.greedy) in partial:
+                self.log.paths.add(block, ordered=False)
         for msg in reader.learner_episodes():
             if ("learner", msg.episode, msg.greedy) not in self.logged_episodes:
                 self.log.learner(msg)
@@ -369,6 +417,8 @@ def run_live(session, args, run_id: str, stop: threading.Event,
                 os.replace(tmp, out)
                 left = (f" ({live.skipped_rows:,} steps' per-step rows left out while the view "
                         "was behind)") if live.skipped_rows else ""
+                if live.dropped:
+                    left += f" ({live.dropped:,} step blocks dropped: the view fell behind)"
                 print(f"wrote {out}: {live.next_step:,} steps{left}", file=sys.stderr, flush=True)
             else:
                 print(f"asmq watch: no data from run {run_id}; nothing written", file=sys.stderr)

@@ -159,16 +159,20 @@ class EpisodePaths:
         self.key: tuple[int, bool] | None = None
         self.first = 0
         self.ordered = False
+        self.drawn = True
         self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self.done: dict[bool, list[tuple]] = {False: [], True: []}
         self.points = 0
         self.on_episode = None  # called with (episode, greedy, x, y) at each episode's end
 
-    def add(self, block: Block, ordered: bool) -> None:
+    def add(self, block: Block, ordered: bool, drawn: bool = True) -> None:
+        """`ordered`: the path in order (else its distinct moves); `drawn`: False logs an
+        empty row for the episode (a live view thins what it sends)."""
         key = (block.episode, block.greedy)
         if key != self.key:
             self.end_episode()
             self.key, self.first, self.ordered = key, block.global_first, ordered
+            self.drawn = drawn
         r = block.records
         self.parts.append((r["x"].astype(np.int16), r["y"].astype(np.int16),
                            r["action"].astype(np.int8)))
@@ -184,6 +188,12 @@ class EpisodePaths:
         x, y, action = (np.concatenate([p[i] for p in parts]) for i in range(3))
         if self.on_episode is not None:
             self.on_episode(episode, greedy, x, y)
+        if not self.drawn:
+            none = np.zeros((0, 2), np.float32)
+            self.done[greedy].append((episode, self.first, np.zeros((0, 2, 2), np.float32),
+                                      np.zeros((0, 4), np.uint8), none, [], none,
+                                      np.zeros(0, np.float32)))
+            return
         color = GREEDY_PATH_COLOR if greedy else PATH_COLOR
         strips, colors = (ordered_strips if self.ordered else distinct_moves)(x, y, color)
         cells, counts = cell_counts(x, y)

@@ -94,7 +94,8 @@ class PolicyPanel:
             part, shade = ordered_strips(x, y, GREEDY_PATH_COLOR if greedy else PATH_COLOR)
             strips += [s + offset for s in part]
             colors.append(shade)
-            label_at.append(map_xy(np.array([0]), np.array([self.height - 0.2]))[0] + offset)
+            label_at.append(map_xy(np.array([self.width / 2 - 0.5]),
+                                   np.array([self.height - 0.2]))[0] + offset)
             what = "g" if greedy else "e"
             told = f"{tasks}/{self.tasks} tasks" if 0 <= tasks < self.tasks else f"{steps:,}"
             labels.append(f"{what}{episode}: {told}")

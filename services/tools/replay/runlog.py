@@ -51,15 +51,16 @@ class RunLog:
         self.cleared: tuple[int, bool] | None = None
 
     # -- per block ------------------------------------------------------------------------
-    def block(self, block: Block, steps: bool = True) -> None:
-        """One step block (with its eval columns, if any); `steps`: with per-step rows."""
+    def block(self, block: Block, steps: bool = True, path: bool = True) -> None:
+        """One step block (with its eval columns, if any); `steps`: with per-step rows;
+        `path`: its episode's path, visits and sprays drawn (else an empty row)."""
         key = (block.episode, block.greedy)
         if key not in self.first_steps:
             if len(self.first_steps) >= FIRST_STEPS:
                 self.first_steps.pop(next(iter(self.first_steps)))
             self.first_steps[key] = block.global_first
         self.steps += block.steps
-        self.paths.add(block, ordered=steps)
+        self.paths.add(block, ordered=steps, drawn=path or steps)
         if steps:
             self.tasks.add(block)
             self.pending.append(block)
