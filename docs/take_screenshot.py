@@ -6,7 +6,7 @@
 
 Records what it shows (into a temporary folder, or takes --recording): a paper-size
 `asm-bootstrap` run (the paper preset, 1,000 learning episodes, a greedy episode every 10:
-about 1.3 M steps, a minute here), and, for the live view, a run of 2,000 episodes watched
+about 1.3 M steps, a minute here), and, for the live view, a run of 20,000 episodes watched
 while it trains. For each picture it serves the view in the web viewer on 127.0.0.1
 (software WebGL), waits until the viewer has every chunk (the top bar's "... s latency"
 is gone), then, for the per-step pictures, switches the time panel to the `episode_step`
@@ -14,13 +14,13 @@ timeline and types the time of an episode and a step into its time field:
 
   rerun-policy.png        the view as it opens (paused, on the `episode` timeline): the
                           curves, the map of episode 0 and the policy-formation panel
-  rerun-mid-learning.png  greedy episode 30 (the policy after 30 learning episodes, before
-                          it does every task), step 2,000
+  rerun-mid-learning.png  greedy episode 30 (the policy after 30 learning episodes: 29 of
+                          80 tasks in 1,124 steps), step 800
   rerun-converged.png     greedy episode 1,000, step 300: every task, near T*
-  rerun-live.png          `asmq watch --run live --serve-web` while `asmq run` trains, as
-                          it follows the newest episode
+  rerun-live.png          `asmq watch --run live --serve-web` beside `asmq run` of 20,000
+                          episodes, following the newest episode (once caught up)
 
-It finds the time panel's row by its blue play button; the timeline menu and the time
+It finds the time panel's row by its play button; the timeline menu and the time
 field sit on that row (TIMELINE_X, TIME_FIELD_X), the menu's `episode_step` item
 MENU_STEP_DY below it; if a Rerun upgrade moves them, those are what to change. The typed
 time lands within some tens of steps of the one asked for (the time field is a drag
@@ -45,7 +45,8 @@ VIEWPORT = {"width": 1800, "height": 1050}
 TIME_FIELD_X = 470  # the time panel's current-time field, in page pixels (its row is found)
 TIMELINE_X = 175  # ... its timeline menu
 MENU_STEP_DY = 51  # the menu's second item (episode_step), below the row
-PLAY_X = 26  # the time panel's play button, blue: its row is the time field's
+PLAY_X = 24  # the time panel's play button's left edge: its row is the time field's
+PLAY_RUN = 8  # ... that many pixels tall
 LATENCY_BOX = (215, 6, 330, 30)  # where the top bar says "... s latency" while loading
 STRIDE = 100_000  # episode_step = episode * STRIDE (greedy: - STRIDE / 2) + step
 ASMQ = [sys.executable, "-m", "asmq"]
@@ -111,18 +112,36 @@ def wait_until_loaded(page, at_most: float) -> None:
         time.sleep(3)
 
 
+def wait_until_still(page, at_most: float = 120.0) -> None:
+    """Until two screenshots 3 s apart are the same (the software renderer has drawn)."""
+    deadline = time.monotonic() + at_most
+    last = None
+    while time.monotonic() < deadline:
+        data = shot(page).tobytes()
+        if data == last:
+            return
+        last = data
+        time.sleep(3)
+
+
 def time_row_y(page) -> int:
-    """The row of the time panel's controls: the first blue pixels of the play button."""
+    """The row of the time panel's controls: the play button's left edge (grey when
+    paused, on blue when following), the first run of PLAY_RUN such pixels in column PLAY_X
+    below the middle of the page."""
     image = shot(page)
-    rows = [y for y in range(image.height)
-            if (lambda p: p[2] > 200 and p[0] < 80 and 100 < p[1] < 170)(
-                image.getpixel((PLAY_X, y)))]
-    if not rows:
-        raise SystemExit("the time panel's play button is not where it was")
-    end = rows[0]
-    while end + 1 in rows:
-        end += 1
-    return (rows[0] + end) // 2
+
+    def button(p) -> bool:
+        return sum(p) < 450 or (p[2] > 200 and p[0] < 80 and 100 < p[1] < 170)
+
+    run = 0
+    for y in range(image.height // 2, image.height):
+        run = run + 1 if button(image.getpixel((PLAY_X, y))) else 0
+        if run >= PLAY_RUN:
+            start = y - run + 1
+            while y + 1 < image.height and button(image.getpixel((PLAY_X, y + 1))):
+                y += 1
+            return (start + y) // 2
+    raise SystemExit("the time panel's play button is not where it was")
 
 
 def go_to_step(page, when: int) -> None:
@@ -154,9 +173,9 @@ def shoot_replay(browser, rrd: Path, out: Path, when: int | None, load_s: float)
         wait_until_loaded(page, load_s)
         if when is not None:
             go_to_step(page, when)
-        else:
-            page.mouse.move(VIEWPORT["width"] // 2, 5)
-            time.sleep(5)
+        page.mouse.move(VIEWPORT["width"] // 2, 5)  # no hover tooltip on the picture
+        wait_until_loaded(page, load_s)
+        wait_until_still(page)
         page.screenshot(path=str(out))
         page.close()
     finally:
@@ -165,7 +184,7 @@ def shoot_replay(browser, rrd: Path, out: Path, when: int | None, load_s: float)
     print(f"wrote {out}")
 
 
-def shoot_live(browser, folder: Path, out: Path, run_s: float) -> None:
+def shoot_live(browser, folder: Path, out: Path) -> None:
     port = free_port()
     watcher = subprocess.Popen([*ASMQ, "watch", "--run", "live", "--serve-web", "--port",
                                 str(port), "--out", str(folder), "--timeout", "600"])
@@ -175,11 +194,15 @@ def shoot_live(browser, folder: Path, out: Path, run_s: float) -> None:
         wait_for_port(port, 120)
         page = viewer_page(browser, port)
         time.sleep(10)
-        run = subprocess.Popen([*ASMQ, "run", "--algo", "asm-bootstrap", "--episodes", "2000",
+        run = subprocess.Popen([*ASMQ, "run", "--algo", "asm-bootstrap", "--episodes", "20000",
                                 "--greedy-every", "10", "--run", "live", "--out",
                                 str(folder), "--quiet"])
-        time.sleep(run_s)  # mid-run: the view follows the newest episode
+        # on this machine the viewer falls behind a run at full speed (both cores are the
+        # run's): the picture is taken once it has caught up, following the newest episode
+        run.wait()
         page.mouse.move(VIEWPORT["width"] // 2, 5)
+        wait_until_loaded(page, 600)
+        wait_until_still(page)
         page.screenshot(path=str(out))
         page.close()
     finally:
@@ -217,13 +240,13 @@ def main() -> None:
         if "policy" in only:
             shoot_replay(browser, rrd, out / "rerun-policy.png", None, args.load)
         if "mid" in only:
-            shoot_replay(browser, rrd, out / "rerun-mid-learning.png", greedy_at(30, 2000),
+            shoot_replay(browser, rrd, out / "rerun-mid-learning.png", greedy_at(30, 800),
                          args.load)
         if "converged" in only:
             shoot_replay(browser, rrd, out / "rerun-converged.png", greedy_at(1000, 300),
                          args.load)
         if "live" in only:
-            shoot_live(browser, folder, out / "rerun-live.png", 45.0)
+            shoot_live(browser, folder, out / "rerun-live.png")
         browser.close()
 
 

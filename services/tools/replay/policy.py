@@ -2,14 +2,14 @@
 small copy of the map, numbered, so that one picture shows the policy forming.
 
 Greedy episode k is the policy frozen after k learning episodes; the panel shows up to
-PANELS of them, titled `g60: 1,420` (greedy episode 60 did every task in 1,420 steps) or
-`g10: 0/80 tasks` (it did not; `e...`: a learning episode), spread evenly over the run,
-always with the first one and the last one and the first that does every task (a run
-without greedy episodes: its learning episodes instead). Each small map has the fields
-(finished ones dark: the episode's tasks done), the path in order (light to dark) and its
-title.
-Static entities (`policy/fields`, `policy/paths`, `policy/labels`), logged again whenever
-the choice changes (a live view, now and then).
+PANELS of them: the first, the last, the first that does every task, and between them
+episodes spaced on a log scale of the episode number (a policy forms early); a run
+without greedy episodes shows its learning episodes instead. Each small map has the
+fields (finished ones dark: the episode's tasks done), the path in order (light to dark)
+and a title: `g60: 1,420` (greedy episode 60 did every task in 1,420 steps) or
+`g10: 0/80 tasks` (it did not; `e...`: a learning episode). Static entities
+(`policy/fields`, `policy/paths`, `policy/labels`), logged again whenever the choice
+changes (a live view, now and then).
 """
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ from asmq.services.tools.replay.maps import map_xy, ordered_strips
 
 PANELS = 12  # small maps at most
 COLUMNS = 6
-KEPT = 512  # paths kept in memory at most (beyond, every other one is dropped)
+KEPT = 512  # paths kept in memory at most (beyond, every other one is dropped ...)
+EARLY = 64  # ... but the first EARLY
 GAP = 3.0  # between two small maps, in cells
 
 
@@ -50,9 +51,11 @@ class PolicyPanel:
         if greedy and not has_greedy:  # greedy episodes after all: learning ones go
             self.paths = {}
         self.paths[(episode, greedy)] = (x.astype(np.int16), y.astype(np.int16))
-        if len(self.paths) > KEPT:  # every other one goes, the first and last stay
+        if len(self.paths) > KEPT:  # every other one goes; the first EARLY, the last and
+            # the first that does every task stay
             keys = sorted(self.paths)
-            keep = set(keys[::2]) | {keys[-1]} | set(self.key_episodes(keys))
+            keep = set(keys[:EARLY]) | set(keys[EARLY::2]) | {keys[-1]} | set(
+                self.key_episodes(keys))
             self.paths = {k: v for k, v in self.paths.items() if k in keep}
 
     def score(self, episode: int, greedy: bool, tasks: int, steps: int) -> None:
@@ -63,15 +66,25 @@ class PolicyPanel:
         return done[:1]
 
     def choose(self) -> list[tuple[int, bool]]:
+        """PANELS of the episodes kept: the first, the last, the first that does every
+        task, and between them the nearest to episode numbers spaced evenly on a log scale
+        (a policy forms early: a run of 1,000 episodes shows 10, 15, 23, 35, 53, ...)."""
         keys = sorted(self.paths)
         if len(keys) <= PANELS:
             return keys
         pick = {keys[0], keys[-1], *self.key_episodes(keys)}
-        for i in np.linspace(0, len(keys) - 1, PANELS).round().astype(int):
-            if len(pick) >= PANELS:
+        episodes = np.array([e for e, _ in keys], dtype=np.float64)
+        first, last = max(episodes[0], 1.0), max(episodes[-1], 2.0)
+        for count in range(PANELS, 4 * PANELS):  # more targets until PANELS distinct ones
+            targets = np.geomspace(first, last, count)
+            chosen = set(pick)
+            for t in targets:
+                chosen.add(keys[int(np.abs(episodes - t).argmin())])
+                if len(chosen) >= PANELS:
+                    break
+            if len(chosen) >= PANELS:
                 break
-            pick.add(keys[int(i)])
-        return sorted(pick)
+        return sorted(chosen)
 
     def log(self, force: bool = False) -> bool:
         """Log the panel (static) if its choice changed; True if it did."""
