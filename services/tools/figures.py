@@ -31,6 +31,13 @@ import numpy as np
 from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.reader import Recording, read_recording
 from asmq.services.recording.segments import recording_groups
+from asmq.services.tools.figure_groups import (
+    drop_duplicates,
+    group_label,
+    learner_rank,
+    seed_groups,
+    warn_mixed_worlds,
+)
 
 FIGURES = ("total_score.png", "total_steps.png", "average_score.png", "step_cap.png", "greedy.png")
 MARKDOWN = "figures.md"
@@ -168,7 +175,7 @@ def _label_runs(runs: list[Run]) -> None:
     algos = _algo_order(runs)
     for algo in algos:  # a colour per learner; the seeds of one setting share it (a band),
         # and each further setting (step cap, world) of the learner is lighter
-        base = np.array(to_rgb(f"C{_learner_index(algo) % 10}"))
+        base = np.array(to_rgb(f"C{learner_rank(algo) % 10}"))
         groups = seed_groups([r for r in runs if r.algo == algo])
         for rank, group in enumerate(groups):
             mix = 0.6 * rank / max(1, len(groups))
@@ -195,17 +202,9 @@ def window_for(n: int) -> int:
     return max(1, min(n, MAX_WINDOW, max(3, n // 20)))
 
 
-def _learner_index(algo: str) -> int:
-    """The learner's place in the registry (unknown names after the known ones)."""
-    from asmq.learners import learner_names
-
-    order = learner_names()
-    return order.index(algo) if algo in order else len(order)
-
-
 def _algo_order(runs: list[Run]) -> list[str]:
     seen = list(dict.fromkeys(r.algo for r in runs))
-    return sorted(seen, key=lambda a: (_learner_index(a), a))
+    return sorted(seen, key=lambda a: (learner_rank(a), a))
 
 
 def robust_limits(values: np.ndarray, spread: float = 3.0) -> tuple[float, float] | None:
@@ -267,14 +266,6 @@ def _curve(ax, x, y, run: Run, label: str | None = None, hollow=None) -> int:
     return w
 
 
-def seed_groups(runs: list[Run]) -> list[list[Run]]:
-    """The runs by learner, step cap and world: the seeds of one setting, drawn as one band."""
-    groups: dict[tuple, list[Run]] = {}
-    for r in runs:
-        groups.setdefault((_learner_index(r.algo), r.algo, r.cap, r.world), []).append(r)
-    return [groups[k] for k in sorted(groups)]
-
-
 def _band(ax, group: list[Run], metric: str, label: str) -> int:
     """Several seeds of one setting: each episode faint, the mean of their moving averages
     as a line, and the band from the lowest to the highest of them."""
@@ -297,15 +288,6 @@ def _band(ax, group: list[Run], metric: str, label: str) -> int:
                     linewidth=0)
     ax.plot(x, curves.mean(axis=0), "-", color=color, linewidth=1.6, label=label)
     return w
-
-
-def group_label(group: list[Run], with_cap: bool) -> str:
-    r = group[0]
-    cap = f", cap {r.cap}" if with_cap else ""
-    if len(group) == 1:
-        return r.label
-    seeds = ", ".join(str(g.seed) for g in sorted(group, key=lambda g: g.seed))
-    return f"{r.algo}{cap}: mean of {len(group)} seeds ({seeds}), band min-max"
 
 
 def _finish(ax, title: str, xlabel: str, ylabel: str, window: int | None) -> None:
@@ -582,40 +564,6 @@ def make_figures(runs: list[Run], out: Path) -> tuple[dict[str, str], dict[str, 
     tmp.write_text(text)
     tmp.replace(out / MARKDOWN)
     return made, skipped
-
-
-def drop_duplicates(runs: list[Run]) -> list[Run]:
-    """Runs with the same config (seed included) give the same results: each is drawn once,
-    and a warning names the others."""
-    import sys
-
-    first: dict[str, Run] = {}
-    kept = []
-    for r in runs:
-        if r.config in first:
-            print(f"asmq figures: warning: {r.run_id} has the config and seed of "
-                  f"{first[r.config].run_id} (the same results): drawn once, as "
-                  f"{first[r.config].run_id}", file=sys.stderr)
-            continue
-        first[r.config] = r
-        kept.append(r)
-    return kept
-
-
-def warn_mixed_worlds(runs: list[Run]) -> None:
-    """Runs of different worlds (farm, UAV or dataset seed: another preset) in one panel
-    compare nothing: say which are which."""
-    import sys
-
-    worlds: dict[str, list[Run]] = {}
-    for r in runs:
-        worlds.setdefault(r.world, []).append(r)
-    if len(worlds) > 1:
-        parts = "; ".join(f"{', '.join(r.run_id for r in group)} ({group[0].tasks} tasks)"
-                          for group in worlds.values())
-        print(f"asmq figures: warning: these runs come from {len(worlds)} different worlds "
-              f"(farm, UAV or dataset seed differ: another preset?), drawn in the same "
-              f"panels: {parts}", file=sys.stderr)
 
 
 def cmd_figures(args) -> int:

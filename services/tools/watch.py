@@ -411,5 +411,5 @@ def add_arguments(p) -> None:
                       help="which episodes get per-step rows: auto (default: the greedy "
                       "episodes, thinned after the first 50, and a few learning episodes; "
                       "a viewer keeps up with a fast run), all, greedy, none. Every "
-                      "episode's summary and path are always there")
+                      "episode's summary is always there")
     p.set_defaults(func=cmd_watch)
