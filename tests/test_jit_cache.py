@@ -71,8 +71,8 @@ def test_a_second_process_compiles_nothing():
     assert second["hits"] > 0
     for name in ("asmq.fast.run_steps", "asmq.oracle.score_block",
                  "asmq.schemas.codec._packed_fields",
-                 "asmq.services.tools.replay.kernels.table_rows",
-                 "asmq.services.tools.replay.kernels.trail_rows"):
+                 "asmq.services.tools.replay.kernels.state_rows",
+                 "asmq.services.tools.replay.kernels.q_rows"):
         assert name in second["used"], second["used"]
     assert "compiling" not in stderr
 
