@@ -232,8 +232,8 @@ def test_rows_match_the_recording(alpha_rrd, runs):
     assert {len(r) for b in q for r in b.column("Arrows2D:vectors").to_pylist()} <= {0, 6}
     # the policy-formation panel: a small map per greedy episode (this run has few)
     labels = static[f"{base}/policy/labels"][0].column("Points2D:labels").to_pylist()[0]
-    assert [int(label.split()[1]) for label in labels] == sorted(
-        {s.episode for s in greedy_scores})
+    assert [int(label.split(":")[0].removeprefix("g")) for label in labels] == sorted(
+        {s.episode for s in greedy_scores})  # titled `g2: 0/10 tasks` or `g4: 480`
 
 
 def test_the_blueprint_names_the_views(alpha_rrd):
