@@ -19,7 +19,8 @@ import numpy as np
 
 from asmq.config import ConfigError, build_config
 from asmq.metrics import Scorer
-from asmq.services.cli.common import UsageError, parse_set
+from asmq.services.errors import UsageError
+from asmq.services.flags import parse_set
 from asmq.training import make_learner
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from asmq.config import build_config
 from asmq.metrics import Scorer
-from asmq.services.cli.common import parse_set
+from asmq.services.flags import parse_set
 from asmq.training import make_learner
 
 HELD_OUT = ["101:1001", "102:1002", "103:1003", "104:1004", "105:1005"]

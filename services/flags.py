@@ -12,9 +12,17 @@ from pathlib import Path
 from asmq.services.errors import UsageError
 
 SEED_LIMIT = 2**63  # seeds travel as int64 (numpy, the recording)
-# which episodes a live view gives per-step rows (`asmq watch --steps`, `asmq run
-# --viewer-steps`; `asmq replay --steps` also has auto)
-LIVE_STEP_MODES = ("all", "greedy", "none")
+# Which episodes a Rerun view gives per-step rows (`--steps` of replay and watch, `asmq run
+# --viewer-steps`); every episode's curves are always there.
+STEP_MODES = ("auto", "all", "greedy", "none")
+DEFAULT_WEB_PORT = 9090
+STEPS_HELP = ("which episodes get per-step rows (the action values, flags, E, position): "
+              "auto (default): the greedy episodes and learning episodes spread over the run, "
+              "with the first that does every task; all; greedy (every greedy one); none. "
+              "Every episode's curves are always there")
+VIEWER_HELP = ("show it in Rerun: spawn the native viewer (default), serve the web viewer on "
+               "127.0.0.1 (web; until Ctrl-C), or send to a running viewer's rerun+http://... "
+               "URL")
 
 
 def check_counts(args, *flags: str) -> None:
@@ -193,3 +201,24 @@ def check_trainer_flags(args) -> None:
         value = getattr(args, flag, None)
         if value is not None and not value >= 0:
             raise UsageError(f"--{flag.replace('_', '-')} must be 0 or more, got {value}")
+
+
+def add_viewer_flags(parser: argparse.ArgumentParser, live: bool) -> None:
+    """A Rerun view's flags, the same on every command that makes one (as Rerun's
+    `script_add_args`): which episodes get per-step rows, and where the view goes: the web
+    viewer on 127.0.0.1 (--serve-web, --port); the native viewer (--spawn for a written
+    file; for a live view --viewer, which also sends to a running viewer)."""
+    group = parser.add_argument_group("Rerun view")
+    group.add_argument("--steps", choices=STEP_MODES, default="auto", help=STEPS_HELP)
+    where = group.add_mutually_exclusive_group()
+    if live:
+        where.add_argument("--viewer", nargs="?", const="spawn", metavar="spawn|web|URL",
+                           help=VIEWER_HELP)
+    else:
+        where.add_argument("--spawn", action="store_true",
+                           help="open the native viewer on the written file")
+    where.add_argument("--serve-web", action="store_true",
+                       help="serve the web viewer on 127.0.0.1 until Ctrl-C or SIGTERM"
+                       + (" (the same as --viewer web)" if live else ""))
+    group.add_argument("--port", type=int, metavar="N",
+                       help=f"the web viewer's port (default {DEFAULT_WEB_PORT}; gRPC on N+1)")

@@ -28,7 +28,7 @@ from asmq.schemas.codec import encode_eval_block, encode_step_block
 from asmq.schemas.topics import ACK, RECORDED, RECORDER_PROGRESS, STEPS
 from asmq.services import transport
 from asmq.services.cli import main as cli_main
-from asmq.services.recording.errors import RecordingError
+from asmq.services.errors import RecordingError
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_paths
 from asmq.training import make_learner

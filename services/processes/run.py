@@ -41,7 +41,9 @@ from asmq.services.errors import (
 )
 from asmq.services.files import open_append
 from asmq.services.flags import (
-    LIVE_STEP_MODES,
+    STEP_MODES,
+    STEPS_HELP,
+    VIEWER_HELP,
     add_config_flags,
     add_trainer_flags,
     check_folder_writable,
@@ -471,12 +473,8 @@ def add_arguments(p) -> None:
                    "for plots in Foxglove; for small runs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--viewer", nargs="?", const="spawn", metavar="spawn|web|URL",
-                   help="watch it live in Rerun (asmq watch --viewer): spawn the native "
-                   "viewer (default), serve the web viewer (web; it stays until Ctrl-C), "
-                   "or send to a running viewer's rerun+http://... URL")
-    p.add_argument("--viewer-steps", choices=LIVE_STEP_MODES, default="all",
-                   help="with --viewer: which episodes get per-step rows (asmq watch "
-                   "--steps): all (default), greedy ones only (a viewer that falls behind a "
-                   "fast run keeps up), none")
+                   help=f"watch it live (asmq watch --viewer): {VIEWER_HELP}")
+    p.add_argument("--viewer-steps", choices=STEP_MODES, default="auto",
+                   help=f"with --viewer, as asmq watch --steps: {STEPS_HELP}")
     add_config_flag(p)
     p.set_defaults(func=cmd_run)

@@ -27,7 +27,8 @@ from asmq.schemas.topics import (
     EVAL_STEPS,
     STEPS,
 )
-from asmq.services.recording.errors import DATASET_ATTACHMENT, METADATA_NAME, RecordingError
+from asmq.services.errors import RecordingError
+from asmq.services.recording.names import DATASET_ATTACHMENT, METADATA_NAME
 from asmq.services.recording.segments import SEGMENT_NAME
 
 __all__ = ["BlockInfo", "RawMessage", "Recording", "RecordingError", "SegmentFile",

@@ -18,9 +18,8 @@ from __future__ import annotations
 from collections import defaultdict
 from dataclasses import dataclass, field
 
-from asmq.services.errors import UsageError
+from asmq.services.errors import RecordingError, UsageError
 from asmq.services.lock import holder
-from asmq.services.recording.errors import RecordingError
 from asmq.services.recording.reader import BlockInfo, Recording, read_recording
 from asmq.services.recording.segments import (
     effective_blocks,

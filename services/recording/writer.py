@@ -23,14 +23,9 @@ from mcap.writer import CompressionType, Writer
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.topics import BY_MCAP_TOPIC, CONFIG, EVAL_STEPS, STEPS
+from asmq.services.errors import RecordingError, RecordingWriteError
 from asmq.services.recording import times
-from asmq.services.recording.errors import (
-    DATASET_ATTACHMENT,
-    MESSAGE_ENCODING,
-    METADATA_NAME,
-    RecordingError,
-    RecordingWriteError,
-)
+from asmq.services.recording.names import DATASET_ATTACHMENT, MESSAGE_ENCODING, METADATA_NAME
 
 FLUSH_INTERVAL_S = 0.5
 CHUNK_SIZE = 1 << 20

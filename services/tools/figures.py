@@ -28,10 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
-from asmq.services.errors import UsageError
-from asmq.services.recording.errors import RecordingError
+from asmq.services.errors import RecordingError, UsageError
 from asmq.services.recording.reader import Recording, read_recording
 from asmq.services.recording.segments import recording_groups
+from asmq.services.tools.figure_groups import (
+    drop_duplicates,
+    group_label,
+    learner_rank,
+    seed_groups,
+    warn_mixed_worlds,
+)
 
 FIGURES = ("total_score.png", "total_steps.png", "average_score.png", "step_cap.png", "greedy.png")
 MARKDOWN = "figures.md"
@@ -85,6 +91,8 @@ class Run:
     greedy_tasks: np.ndarray
     label: str = ""
     color: str = ""
+    world: str = ""  # the farm, the UAV and the dataset seed, as JSON: runs in one world
+    config: str = ""  # the whole run config, as JSON: two runs with it are the same run
 
     @property
     def episodes(self) -> int:
@@ -127,7 +135,11 @@ def load_run(rec: Recording) -> Run:
     def column(rows, name, dtype):
         return np.array([getattr(s, name) for s in rows], dtype=dtype)
 
+    world = json.dumps({k: config.get(k) for k in ("farm", "uav", "dataset_seed")},
+                       sort_keys=True)
     return Run(
+        world=world,
+        config=json.dumps(config, sort_keys=True),
         run_id=rec.run_id,
         path=path,
         algo=str(config.get("learner", {}).get("algo", "?")),
@@ -161,12 +173,14 @@ def _label_runs(runs: list[Run]) -> None:
     from matplotlib.colors import to_hex, to_rgb
 
     algos = _algo_order(runs)
-    for algo in algos:  # a colour per learner, lighter for each further seed (or run)
-        base = np.array(to_rgb(f"C{_learner_index(algo) % 10}"))
-        group = sorted((r for r in runs if r.algo == algo), key=lambda r: (r.seed, r.run_id))
-        for rank, r in enumerate(group):
-            mix = 0.6 * rank / max(1, len(group))
-            r.color = to_hex(base + (1 - base) * mix)
+    for algo in algos:  # a colour per learner; the seeds of one setting share it (a band),
+        # and each further setting (step cap, world) of the learner is lighter
+        base = np.array(to_rgb(f"C{learner_rank(algo) % 10}"))
+        groups = seed_groups([r for r in runs if r.algo == algo])
+        for rank, group in enumerate(groups):
+            mix = 0.6 * rank / max(1, len(groups))
+            for r in group:
+                r.color = to_hex(base + (1 - base) * mix)
 
 
 def moving_average(values, window: int) -> np.ndarray:
@@ -188,17 +202,9 @@ def window_for(n: int) -> int:
     return max(1, min(n, MAX_WINDOW, max(3, n // 20)))
 
 
-def _learner_index(algo: str) -> int:
-    """The learner's place in the registry (unknown names after the known ones)."""
-    from asmq.learners import learner_names
-
-    order = learner_names()
-    return order.index(algo) if algo in order else len(order)
-
-
 def _algo_order(runs: list[Run]) -> list[str]:
     seen = list(dict.fromkeys(r.algo for r in runs))
-    return sorted(seen, key=lambda a: (_learner_index(a), a))
+    return sorted(seen, key=lambda a: (learner_rank(a), a))
 
 
 def robust_limits(values: np.ndarray, spread: float = 3.0) -> tuple[float, float] | None:
@@ -260,6 +266,30 @@ def _curve(ax, x, y, run: Run, label: str | None = None, hollow=None) -> int:
     return w
 
 
+def _band(ax, group: list[Run], metric: str, label: str) -> int:
+    """Several seeds of one setting: each episode faint, the mean of their moving averages
+    as a line, and the band from the lowest to the highest of them."""
+    if len(group) == 1:
+        r = group[0]
+        return _curve(ax, r.episode, getattr(r, metric), r, label=label,
+                      hollow=r.total_score <= 0 if metric == "average_score" else None)
+    n = min(r.episodes for r in group)
+    if n == 0:
+        return 1
+    w = window_for(n)
+    x = group[0].episode[:n]
+    color = group[0].color
+    curves = np.array([moving_average(getattr(r, metric)[:n], w) for r in group])
+    values = np.concatenate([getattr(r, metric)[:n] for r in group]).astype(np.float64)
+    ax._asmq_values = np.concatenate([getattr(ax, "_asmq_values", np.empty(0)), values])
+    for r in group:
+        ax.plot(x, getattr(r, metric)[:n], ".", color=color, alpha=0.15, markersize=3)
+    ax.fill_between(x, curves.min(axis=0), curves.max(axis=0), color=color, alpha=0.25,
+                    linewidth=0)
+    ax.plot(x, curves.mean(axis=0), "-", color=color, linewidth=1.6, label=label)
+    return w
+
+
 def _finish(ax, title: str, xlabel: str, ylabel: str, window: int | None) -> None:
     """Title, labels, outliers clipped (and said so), the legend beside the axes."""
     values = getattr(ax, "_asmq_values", np.empty(0))
@@ -267,7 +297,8 @@ def _finish(ax, title: str, xlabel: str, ylabel: str, window: int | None) -> Non
     if limits is not None:
         outside = int(((values < limits[0]) | (values > limits[1])).sum())
         ax.set_ylim(*limits)
-        title += f"\n(y clipped to the 1st-99th percentile: {outside:,} points outside)"
+        title += (f"\n(y clipped to the 1st-99th percentile: {outside:,} "
+                  f"point{'s' if outside != 1 else ''} outside)")
     ax.set_title(title, fontsize=10)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
@@ -293,12 +324,13 @@ def _save(fig, path: Path) -> None:
 def plot_per_algo(runs: list[Run], path: Path, metric: str, ylabel: str, title: str,
                   figure: str) -> None:
     algos = _algo_order(runs)
+    with_cap = len({r.cap for r in runs}) > 1
     fig, axes = _figure(len(algos))
     for ax, algo in zip(axes[:, 0], algos):
         window = 1
         group = [r for r in runs if r.algo == algo]
-        for r in group:
-            window = max(window, _curve(ax, r.episode, getattr(r, metric), r))
+        for seeds in seed_groups(group):
+            window = max(window, _band(ax, seeds, metric, group_label(seeds, with_cap)))
         if metric == "total_steps":
             for cap in sorted({r.cap for r in group if r.cap}):
                 ax.axhline(cap, color="0.4", linestyle=":", linewidth=1)
@@ -316,8 +348,9 @@ def plot_average(runs: list[Run], path: Path) -> None:
     fig, axes = _figure(1, height=4.2)
     ax = axes[0, 0]
     window = 1
-    for r in runs:
-        window = max(window, _curve(ax, r.episode, r.average_score, r, hollow=r.total_score <= 0))
+    with_cap = len({r.cap for r in runs}) > 1
+    for seeds in seed_groups(runs):
+        window = max(window, _band(ax, seeds, "average_score", group_label(seeds, with_cap)))
     ax.axhline(1.0, color="0.4", linestyle="--", linewidth=1)
     _finish(
         ax, "Fig. 7: average score per episode (dashed: the optimum, 1)", "episode",
@@ -547,6 +580,8 @@ def cmd_figures(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"--out {out}: cannot create it ({exc.strerror})") from None
+    runs = drop_duplicates(runs)
+    warn_mixed_worlds(runs)
     made, skipped = make_figures(runs, out)
     print(
         f"{len(runs)} run{'s' if len(runs) != 1 else ''}: wrote "

@@ -76,6 +76,7 @@ from asmq.schemas.topics import (
 )
 from asmq.services import joining, runfile
 from asmq.services.errors import UsageError
+from asmq.services.flags import add_viewer_flags
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.tools.watch_output import EpisodeLines, end_line, unscored_line
 from asmq.services.transport import (
@@ -305,6 +306,20 @@ def _live_args(args) -> bool:
     return True
 
 
+def _say_if_finished(args) -> None:
+    """A run whose run file says it is over: say so at once (then wait, as for any run that
+    is not up: it may be resumed)."""
+    try:
+        info = runfile.read_run_file(runfile.run_file_path(args.out, args.run))
+    except runfile.RunFileError:
+        return  # no run file yet
+    if info.state != "running":
+        seen = f"; to see it: asmq replay {info.recording}" if info.recording else ""
+        print(f"asmq watch: run {args.run} is over (its run file says {info.state}){seen}; "
+              f"waiting up to {args.timeout:g} s for it to start again", file=sys.stderr,
+              flush=True)
+
+
 def cmd_watch(args) -> int:
     if args.run and args.all:
         raise UsageError("give --run RUN_ID or --all, not both")
@@ -319,18 +334,30 @@ def cmd_watch(args) -> int:
 
 def _watch(args, live: bool, caught: Signals) -> int:
     stop = caught.event
+    waiting = None
     if live:
-        import asmq.services.tools.replay.live  # noqa: F401  (imports first: subscribe in time)
-    endpoints, prefix = find_run(args, stop)
-    args.prefix = prefix
-    if live and args.run and not args.connect:  # the run file says when the run is over
-        args.run_file = runfile.run_file_path(args.out, args.run)
-    session = connect(endpoints, args.timeout, stop)
+        # imported first, so that it subscribes in time
+        from asmq.services.tools.replay.live import WaitingPage
+
+        if args.viewer == "web":  # the page at once, "waiting for run ID" until it is found
+            waiting = WaitingPage(args)
+    try:
+        if args.run and not args.connect and not args.all:
+            _say_if_finished(args)
+        endpoints, prefix = find_run(args, stop)
+        args.prefix = prefix
+        if live and args.run and not args.connect:  # the run file says when the run is over
+            args.run_file = runfile.run_file_path(args.out, args.run)
+        session = connect(endpoints, args.timeout, stop)
+    except BaseException:
+        if waiting is not None:
+            waiting.close()
+        raise
     try:
         if live:
             from asmq.services.tools.replay.live import run_live
 
-            return run_live(session, args, args.run, stop)
+            return run_live(session, args, args.run, stop, waiting)
         run_id = None if args.all else (args.run or discover_run(
             session, args.prefix, args.timeout, stop=stop.is_set))
         if run_id is None and not args.all:
@@ -355,7 +382,6 @@ def _watch(args, live: bool, caught: Signals) -> int:
 
 
 def add_arguments(p) -> None:
-    from asmq.services.flags import LIVE_STEP_MODES
 
     p.description = (
         "Subscribe to a run's episodes, eval/episodes and end and print one "
@@ -380,18 +406,7 @@ def add_arguments(p) -> None:
                    "up in one line every --summary-every seconds (0: no limit; default 10)")
     p.add_argument("--summary-every", type=float, default=2.0, metavar="S",
                    help="how often a summary line covers the episodes not shown (default 2 s)")
-    live = p.add_argument_group(
-        "Rerun", "log the run (--run) as `asmq replay` does, live, until the run ends")
-    live.add_argument("--rrd", metavar="FILE.rrd", help="write the live run to this .rrd")
-    live.add_argument("--viewer", nargs="?", const="spawn", metavar="spawn|web|URL",
-                      help="show it in a viewer: spawn the native one (default), serve the "
-                      "web viewer on 127.0.0.1 (web), or send to a running viewer's "
-                      "rerun+http://... URL")
-    live.add_argument("--serve-web", action="store_true", help="the same as --viewer web")
-    live.add_argument("--port", type=int, metavar="N",
-                      help="web viewer port with --serve-web (default 9090; gRPC on N+1)")
-    live.add_argument("--steps", choices=LIVE_STEP_MODES, default="all",
-                      help="which episodes get per-step rows, as `asmq replay --steps`: all "
-                      "(default), greedy ones only (a viewer that falls behind a fast run "
-                      "keeps up), none")
+    # log the run (--run) as `asmq replay` does, live, until the run ends
+    p.add_argument("--rrd", metavar="FILE.rrd", help="write the live run to this .rrd")
+    add_viewer_flags(p, live=True)  # --steps, --viewer | --serve-web, --port
     p.set_defaults(func=cmd_watch)

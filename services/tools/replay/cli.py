@@ -7,18 +7,19 @@ import sys
 from collections.abc import Iterable
 from pathlib import Path
 
-from asmq.services.errors import UsageError
-from asmq.services.recording.errors import RecordingError
+from asmq.services.errors import RecordingError, UsageError
+from asmq.services.flags import add_viewer_flags
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import format_size, recording_groups
 from asmq.services.tools.replay.serve import (
     DEFAULT_WEB_PORT,
+    ViewerDied,
     check_ports_free,
     serve_web,
     spawn_viewer,
 )
 from asmq.services.tools.replay.source import EpisodeRange
-from asmq.services.tools.replay.write import AUTO_ALL_STEPS, STEP_MODES, replay
+from asmq.services.tools.replay.write import replay
 
 
 def add_arguments(p) -> None:
@@ -40,19 +41,7 @@ def add_arguments(p) -> None:
     p.add_argument("--episodes", metavar="A:B",
                    help="only episodes A to B-1 (learning and greedy; A:, :B and A alone "
                    "work too)")
-    p.add_argument("--steps", choices=STEP_MODES, default="auto",
-                   help="which episodes get per-step rows (the action values, flags, E, "
-                   "position): all, greedy ones only, none; auto (default): all up to "
-                   f"{AUTO_ALL_STEPS:,} steps, else greedy. Per-step rows cost about 60 B "
-                   "a step in the file")
-    view = p.add_mutually_exclusive_group()
-    view.add_argument("--spawn", action="store_true",
-                      help="open the native viewer on the written file")
-    view.add_argument("--serve-web", action="store_true",
-                      help="serve the web viewer on 127.0.0.1 until Ctrl-C or SIGTERM")
-    p.add_argument("--port", type=int, metavar="N",
-                   help=f"web viewer port with --serve-web (default {DEFAULT_WEB_PORT}; "
-                   "the gRPC port is N+1)")
+    add_viewer_flags(p, live=False)  # --steps, --spawn | --serve-web, --port
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(func=cmd_replay)
 
@@ -132,8 +121,16 @@ def cmd_replay(args) -> int:
             f"{stats.episodes:,} episodes (+{stats.greedy_episodes} greedy), "
             f"{stats.steps / max(stats.seconds, 1e-9):,.0f} steps/s"
         )
+        if stats.when is not None:
+            episode, what = stats.when
+            print(f"worth a look: episode {episode}, {what} (click it in a curve, or type it "
+                  "into the time field; the viewer opens paused at episode 0)")
     if args.spawn:
-        spawn_viewer(out, quiet=args.quiet)
+        try:
+            spawn_viewer(out, quiet=args.quiet)
+        except ViewerDied as exc:
+            print(f"asmq replay: wrote {out}, but {exc}", file=sys.stderr)
+            return 1
         return 0
     if args.serve_web:
         return serve_web(out, args.port or DEFAULT_WEB_PORT, quiet=args.quiet)

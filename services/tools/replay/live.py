@@ -8,6 +8,16 @@ so that E(s, a) and Π* come with it. The view ends with the run: at the evaluat
 message (or `linger` seconds after the trainer's end), when the trainer leaves, or when
 the run file goes away (`asmq run` removes it at the end).
 
+Keeping up (`--steps auto`, the default): every episode's summary, the greedy episodes'
+paths and steps, and a thinned few learning episodes' paths and steps (`choice.StepChoice`;
+the other episodes' paths are logged empty), so that
+a viewer keeps up with a fast run and its memory holds the whole run (none of the early
+episodes is dropped). What the sink has not sent yet is waited for every FLUSH_SECONDS,
+and while the messages waiting to be logged pile up beyond BEHIND, per-step rows are left
+out; beyond BACKLOG_BYTES of waiting step blocks, new step blocks are dropped on arrival
+(an episode missing some then has a partial path; the episodes' summaries and scores are
+never dropped): the watcher's memory stays bounded whatever the run and the viewer do.
+
 Zenoh delivers what is published after the subscriber is declared; a view that joined
 late (the run started before it subscribed) fills in what it missed from the run's
 recording once the run is over, so its file holds the whole run.
@@ -35,7 +45,9 @@ from asmq.schemas.topics import (
     TRAINER,
     alive_key,
 )
-from asmq.services.tools.replay.blueprint import build_blueprint
+from asmq.services.tools.replay.blueprint import RunView, build_blueprint
+from asmq.services.tools.replay.choice import StepChoice
+from asmq.services.tools.replay.episodes import exploit_schedule
 from asmq.services.tools.replay.layout import (
     RUN_COLORS,
     max_steps_of,
@@ -43,11 +55,15 @@ from asmq.services.tools.replay.layout import (
     short_labels,
     stride_for,
 )
-from asmq.services.tools.replay.runlog import RunLog, with_steps
+from asmq.services.tools.replay.runlog import RunLog
 from asmq.services.tools.replay.source import decode_block
 
 WAIT_FOR_EVAL = 256  # step blocks held for their eval block, at most
-FLUSH_SECONDS = 0.5  # how often what was gathered goes to the viewer
+FLUSH_SECONDS = 1.0  # how often what was gathered goes to the viewer
+POLICY_SECONDS = 5.0  # how often the policy-formation panel is logged again (if it changed)
+BEHIND = 512  # messages waiting beyond this: per-step rows are left out until caught up
+BACKLOG_BYTES = 32 << 20  # step and eval blocks waiting beyond this: dropped on arrival
+SINK_WAIT_S = 1.0  # how long the loop waits for the sink each FLUSH_SECONDS, at most
 
 
 class LiveRun:
@@ -55,9 +71,14 @@ class LiveRun:
 
     def __init__(self, rr_rec, prefix: str, run_id: str, connect_sink, linger: float = 5.0,
                  run_file: Path | None = None, recording: Path | None = None,
-                 steps: str = "all"):
+                 steps: str = "auto"):
         self.rec = rr_rec
-        self.steps = steps  # which episodes get per-step rows: all, greedy, none
+        self.steps = steps  # which episodes get per-step rows: auto, all, greedy, none
+        self.choice = StepChoice(steps)
+        self.skipped_rows = 0  # steps left out while behind
+        self.backlog = 0  # bytes of step and eval blocks waiting in the inbox
+        self.dropped = 0  # step and eval blocks dropped on arrival (the backlog was full)
+        self.lock = threading.Lock()
         self.run_file = run_file
         self.recording = recording
         self.logged_blocks: set[int] = set()
@@ -69,6 +90,7 @@ class LiveRun:
         self.inbox: queue.Queue = queue.Queue()
         self.log: RunLog | None = None
         self.early: list[tuple[str, bytes]] = []  # what came before the config
+        self.early_bytes = 0
         self.blocks: dict[int, object] = {}  # seq -> Block waiting for its eval block
         self.evals: dict[int, tuple] = {}
         self.next_seq = 0
@@ -82,7 +104,15 @@ class LiveRun:
 
     # -- Zenoh side ---------------------------------------------------------------------
     def on_sample(self, sample) -> None:
-        self.inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+        key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        if key.endswith("steps"):  # steps and eval/steps: the bulk
+            with self.lock:
+                if self.backlog + len(payload) > BACKLOG_BYTES:
+                    self.dropped += 1
+                    return
+                self.backlog += len(payload)
+        self.inbox.put((key, payload))
 
     def on_alive(self, sample) -> None:
         import zenoh
@@ -117,19 +147,27 @@ class LiveRun:
         dataset = json.loads(config.dataset_json) if config.dataset_json else None
         max_steps = max_steps_of(config.config_json)
         stride = stride_for(max_steps)
-        self.connect_sink(build_blueprint([(label, base)], [dataset], max_steps=max_steps))
+        self.connect_sink(build_blueprint([RunView(label, base, dataset)], max_steps=max_steps,
+                                          live=True))
         self.rec.send_recording_name("asmq: " + name)
         self.log = RunLog(self.rec, base, label, RUN_COLORS[0], dataset, stride,
-                          per_step=self.steps != "none")
-        for item in self.early:
-            self.handle(*item)
-        self.early = []
+                          per_step=self.steps != "none",
+                          exploit=exploit_schedule(config.config_json))
+        early, self.early, self.early_bytes = self.early, [], 0
+        for key, payload in early:
+            if key.endswith("steps"):  # (handle takes it off the backlog again)
+                with self.lock:
+                    self.backlog += len(payload)
+            self.handle(key, payload)
 
     def handle(self, key: str, payload: bytes) -> None:
         if not key:
             self.gone = True
             return
         topic = key[len(self.base_key):]
+        if topic in (STEPS.key, EVAL_STEPS.key):
+            with self.lock:
+                self.backlog -= len(payload)
         if topic == CONFIG.key:
             if self.log is None:
                 try:
@@ -137,9 +175,13 @@ class LiveRun:
                 except Exception:
                     self.bad += 1
             return
-        if self.log is None:
-            if len(self.early) < 4096:
+        if self.log is None:  # before the config: kept, the step blocks up to BACKLOG_BYTES
+            bulky = topic in (STEPS.key, EVAL_STEPS.key)
+            if bulky and self.early_bytes + len(payload) > BACKLOG_BYTES:
+                self.dropped += 1
+            elif len(self.early) < 65536:
                 self.early.append((key, payload))
+                self.early_bytes += len(payload) if bulky else 0
             return
         try:
             if topic == STEPS.key:
@@ -170,23 +212,45 @@ class LiveRun:
 
     def advance(self, force: bool = False) -> None:
         """Log the blocks in seq order, each once its eval block is in (or when too many
-        wait, or at the end)."""
+        wait, or at the end; a block without per-step rows waits for nothing). After a
+        drop, a missing seq is one that was dropped: the next one there is logged."""
+        if self.dropped and self.blocks and self.next_seq not in self.blocks:
+            self.next_seq = min(self.blocks)
         while self.next_seq in self.blocks:
             seq = self.next_seq
             ev = self.evals.pop(seq, None)
-            if ev is None and not (force or len(self.blocks) > WAIT_FOR_EVAL):
+            block = self.blocks[seq]
+            if ev is None and not (force or len(self.blocks) > WAIT_FOR_EVAL) and \
+                    self.choice.wants(block.episode, block.greedy):
                 return
             block = self.blocks.pop(seq)
             if ev is not None:
                 block.attach(*ev)
             block.global_first = self.next_step
             self.next_step += block.steps
-            self.log.block(block, steps=with_steps(self.steps, block))
+            # every episode's summary; the paths of the greedy episodes and of the episodes
+            # chosen for per-step rows (a path for each of 20,000 episodes is most of what
+            # a long run would send)
+            self.log.block(block, steps=self.wants(block),
+                           path=self.drawn(block.episode, block.greedy))
             self.logged_blocks.add(seq)
             self.next_seq += 1
         if force and self.blocks:  # a gap: skip to what there is
             self.next_seq = min(self.blocks)
             self.advance(force=True)
+
+    def drawn(self, episode: int, greedy: bool) -> bool:
+        """Whether an episode's path is sent: a greedy one's, or a learning episode's that
+        the choice gives per-step rows."""
+        return greedy or self.choice.wants(episode, False)
+
+    def wants(self, block) -> bool:
+        """Per-step rows for this block: the choice's, unless the view is behind."""
+        wanted = self.choice.wants(block.episode, block.greedy)
+        if wanted and self.inbox.qsize() > BEHIND:
+            self.skipped_rows += block.steps
+            return False
+        return wanted
 
     def over(self) -> bool:
         if self.eval_end or self.gone:
@@ -196,7 +260,7 @@ class LiveRun:
         return self.end_at is not None and time.monotonic() - self.end_at >= self.linger
 
     def loop(self, stop: threading.Event) -> int:
-        last_flush = time.monotonic()
+        last_flush = last_policy = time.monotonic()
         while not stop.is_set():
             try:
                 self.handle(*self.inbox.get(timeout=0.1))
@@ -204,8 +268,14 @@ class LiveRun:
                 pass
             if self.log is None and time.monotonic() - self.asked >= 1.0:
                 self.ask_config()
-            if self.log is not None and time.monotonic() - last_flush >= FLUSH_SECONDS:
-                self.log.flush()
+            now = time.monotonic()
+            if self.log is not None and now - last_flush >= FLUSH_SECONDS:
+                policy = now - last_policy >= POLICY_SECONDS
+                self.log.flush(policy=policy)
+                last_policy = now if policy else last_policy
+                # give the sink a moment (what it has to send is small: summaries, paths,
+                # the thinned per-step rows)
+                self.rec.flush(timeout_sec=SINK_WAIT_S)
                 last_flush = time.monotonic()
             if self.over() and self.inbox.empty():
                 break
@@ -219,10 +289,11 @@ class LiveRun:
         return 0 if complete else 1
 
     def backfill(self) -> bool:
-        """What the view missed (it joined late), from the finished recording."""
+        """What the view missed (it joined late, or dropped blocks while behind), from the
+        finished recording."""
         if self.recording is None or not self.recording.exists():
             return False
-        from asmq.services.recording.errors import RecordingError
+        from asmq.services.errors import RecordingError
         from asmq.services.recording.reader import read_recording
         from asmq.services.recording.segments import segment_paths
         from asmq.services.tools.replay.source import RunReader
@@ -242,9 +313,16 @@ class LiveRun:
         if self.log is None:
             self.start(rec.configs[-1])
         reader = RunReader(rec)
+        # an episode that lost blocks (joined late, or dropped while behind) gets its whole
+        # path again: the later row at its time is the one the map shows
+        partial = {(b.episode, b.greedy) for b in rec.steps if b.seq not in self.logged_blocks
+                   and self.drawn(b.episode, b.greedy)}
         for block in reader.blocks():
             if block.header.seq not in self.logged_blocks:
-                self.log.block(block, steps=with_steps(self.steps, block))
+                self.log.block(block, steps=self.choice.wants(block.episode, block.greedy),
+                               path=self.drawn(block.episode, block.greedy))
+            elif (block.episode, block.greedy) in partial:
+                self.log.paths.add(block, ordered=False)
         for msg in reader.learner_episodes():
             if ("learner", msg.episode, msg.greedy) not in self.logged_episodes:
                 self.log.learner(msg)
@@ -254,28 +332,61 @@ class LiveRun:
         return rec.run_end is not None
 
 
-def run_live(session, args, run_id: str, stop: threading.Event) -> int:
+class WaitingPage:
+    """`asmq watch --serve-web`: the web viewer served at once, before the run is found,
+    showing "waiting for run ID" until the run's data and blueprint replace it."""
+
+    def __init__(self, args):
+        import rerun as rr
+        import rerun.blueprint as rrb
+
+        from asmq.services.tools.replay.serve import (
+            DEFAULT_WEB_PORT,
+            start_web_server,
+            viewer_url,
+        )
+        from asmq.services.tools.replay.write import new_stream
+
+        self.port = args.port or DEFAULT_WEB_PORT
+        self.server = start_web_server(self.port)
+        print(f"web viewer: {viewer_url(self.port)} (Ctrl-C to stop)", flush=True)
+        self.rec = new_stream()
+        self.rec.set_sinks(rr.GrpcSink(f"rerun+http://127.0.0.1:{self.port + 1}/proxy"),
+                           default_blueprint=rrb.Blueprint(
+                               rrb.TextDocumentView(origin="/waiting", name="asmq watch"),
+                               collapse_panels=True))
+        self.rec.log("waiting", rr.TextDocument(
+            f"waiting for run {args.run} (`asmq run --run {args.run}`) ..."), static=True)
+        self.rec.flush(timeout_sec=5.0)
+
+    def close(self) -> None:
+        from asmq.services.tools.replay.serve import stop_server
+
+        if self.server is not None:
+            stop_server(self.server)
+            self.server = None
+
+
+def run_live(session, args, run_id: str, stop: threading.Event,
+             waiting: WaitingPage | None = None) -> int:
     """The live view of `run_id`: an .rrd (`args.rrd`), a viewer (`args.viewer`: spawn,
-    web, or a viewer's rerun+http URL), or both."""
+    web, or a viewer's rerun+http URL), or both. `waiting`: the web viewer, already
+    served (`WaitingPage`)."""
     import sys
 
-    from asmq.services.tools.replay.serve import (
-        DEFAULT_WEB_PORT,
-        start_web_server,
-        stop_server,
-        viewer_url,
-    )
+    from asmq.services.tools.replay.serve import DEFAULT_WEB_PORT, ViewerDied, spawn_viewer
     from asmq.services.tools.replay.write import new_stream
+    from asmq.services.transport import free_port
 
-    rr_rec = new_stream()
     out = Path(args.rrd) if args.rrd else None
     tmp = out.with_name(f".{out.name}.{os.getpid()}.partial") if out else None
-    server = None
     viewer = args.viewer
-    port = args.port or DEFAULT_WEB_PORT
-    if viewer == "web":
-        server = start_web_server(port)
-        print(f"web viewer: {viewer_url(port)} (Ctrl-C to stop)", flush=True)
+    if viewer == "web" and waiting is None:
+        waiting = WaitingPage(args)
+    rr_rec = waiting.rec if waiting is not None else new_stream()
+    server = waiting.server if waiting is not None else None
+    port = waiting.port if waiting is not None else (args.port or DEFAULT_WEB_PORT)
+    spawned: list = []  # the native viewer, once started
 
     def connect_sink(blueprint) -> None:
         import rerun as rr
@@ -283,31 +394,43 @@ def run_live(session, args, run_id: str, stop: threading.Event) -> int:
         sinks = []
         if tmp is not None:
             sinks.append(rr.FileSink(str(tmp)))
-        if viewer == "spawn":
-            rr_rec.spawn(connect=False, hide_welcome_screen=True)
-            sinks.append(rr.GrpcSink())
+        if viewer == "spawn":  # (the SDK's spawn would bind every interface)
+            viewer_port = free_port()
+            spawned.append(spawn_viewer(port=viewer_port, quiet=True))
+            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{viewer_port}/proxy"))
         elif viewer == "web":
             sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port + 1}/proxy"))
         elif viewer:
             sinks.append(rr.GrpcSink(viewer))
         rr_rec.set_sinks(*sinks, default_blueprint=blueprint)
+        if waiting is not None:  # the run's view replaces "waiting for run ..."
+            rr_rec.send_blueprint(blueprint, make_active=True, make_default=True)
+            rr_rec.log("waiting", rr.Clear(recursive=True), static=True)
 
     run_file = getattr(args, "run_file", None)
     live = LiveRun(rr_rec, args.prefix, run_id, connect_sink, linger=args.linger,
-                   run_file=run_file, steps=getattr(args, "steps", "all"),
+                   run_file=run_file, steps=getattr(args, "steps", "auto"),
                    recording=getattr(args, "recording", None) or (
                        Path(args.out) / f"{run_id}.mcap" if getattr(args, "out", None) else None))
     subs = live.subscribe(session)
     print(f"asmq watch: logging run {run_id}" + (f" to {out}" if out else "")
           + (f", viewer: {viewer}" if viewer else ""), file=sys.stderr, flush=True)
     try:
-        code = live.loop(stop)
+        try:
+            code = live.loop(stop)
+        except ViewerDied as exc:
+            print(f"asmq watch: {exc}", file=sys.stderr, flush=True)
+            return 1
         rr_rec.flush()
         rr_rec.disconnect()
         if tmp is not None:
             if tmp.exists():
                 os.replace(tmp, out)
-                print(f"wrote {out}: {live.next_step:,} steps", file=sys.stderr, flush=True)
+                left = (f" ({live.skipped_rows:,} steps' per-step rows left out while the view "
+                        "was behind)") if live.skipped_rows else ""
+                if live.dropped:
+                    left += f" ({live.dropped:,} step blocks dropped: the view fell behind)"
+                print(f"wrote {out}: {live.next_step:,} steps{left}", file=sys.stderr, flush=True)
             else:
                 print(f"asmq watch: no data from run {run_id}; nothing written", file=sys.stderr)
                 code = 1
@@ -323,8 +446,8 @@ def run_live(session, args, run_id: str, stop: threading.Event) -> int:
             sub.undeclare()
         if tmp is not None:
             tmp.unlink(missing_ok=True)
-        if server is not None:
-            stop_server(server)
+        if waiting is not None:
+            waiting.close()
 
 
 def _still_running(path: Path) -> bool:

@@ -15,7 +15,7 @@ import numpy as np
 
 from asmq.schemas.codec import BlockHeader, decode_eval_columns, decode_step_block
 from asmq.schemas.topics import EVAL_STEPS, STEPS
-from asmq.services.recording.errors import RecordingError
+from asmq.services.errors import RecordingError
 from asmq.services.recording.reader import Recording
 from asmq.services.recording.segments import effective_blocks
 

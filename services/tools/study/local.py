@@ -70,7 +70,7 @@ def _checkpoint(rec_dir: Path, name: str) -> Path:
 def recording_state(rec_dir: Path, spec: RunSpec) -> tuple[str, list[str]]:
     """'complete', 'incomplete' (a recording that does not verify, or is short),
     'unreadable' (the reader gives up on it) or 'absent'; with the problems found."""
-    from asmq.services.recording.errors import RecordingError
+    from asmq.services.errors import RecordingError
     from asmq.services.recording.reader import read_recording
     from asmq.services.recording.segments import segment_paths
     from asmq.services.recording.verify import check

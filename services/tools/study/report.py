@@ -227,7 +227,7 @@ def _world_of(run_name: str) -> int:
 def report(study_dir: Path, title: str, timings: dict | None = None) -> str:
     """Figures and tables of every complete recording in the study, as Markdown; the runs
     without one listed."""
-    from asmq.services.recording.errors import RecordingError
+    from asmq.services.errors import RecordingError
     from asmq.services.recording.reader import read_recording
     from asmq.services.recording.segments import segment_paths
     from asmq.services.recording.verify import check
