@@ -21,7 +21,6 @@ import argparse
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -30,6 +29,8 @@ from io import BytesIO
 from pathlib import Path
 from urllib.parse import quote
 
+from asmq.services.tools.replay.serve import free_web_ports, wait_for_port
+
 VIEWPORT = {"width": 1800, "height": 1050}
 GL = ["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
       "--no-sandbox"]
@@ -37,24 +38,6 @@ LATENCY_BOX = (215, 6, 330, 30)  # where the top bar says "... s latency" while 
 STEADY = 3  # identical screenshots in a row
 
 
-def free_port() -> int:
-    while True:
-        with socket.socket() as sock:
-            sock.bind(("127.0.0.1", 0))
-            port = sock.getsockname()[1]
-        with socket.socket() as sock:
-            if port < 65534 and sock.connect_ex(("127.0.0.1", port + 1)) != 0:
-                return port
-
-
-def wait_for_port(port: int, timeout: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket() as sock:
-            if sock.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.2)
-    raise SystemExit(f"nothing listens on 127.0.0.1:{port}")
 
 
 class Peak(threading.Thread):
@@ -98,7 +81,7 @@ def latency_shown(image) -> bool:
 def measure(pw, chromium: str, rrd: Path, limit: float) -> dict:
     from PIL import Image
 
-    port = free_port()
+    port = free_web_ports()
     server = subprocess.Popen(
         [sys.executable, "-m", "rerun_cli", "--serve-web", "--bind", "127.0.0.1",
          "--web-viewer-port", str(port), "--port", str(port + 1), "--server-memory-limit",

@@ -33,13 +33,14 @@ import argparse
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 from urllib.parse import quote
+
+from asmq.services.tools.replay.serve import free_web_ports, wait_for_port
 
 VIEWPORT = {"width": 1800, "height": 1050}
 TIME_FIELD_X = 470  # the time panel's current-time field, in page pixels (its row is found)
@@ -58,24 +59,6 @@ def greedy_at(episode: int, step: int) -> int:
     return episode * STRIDE - STRIDE // 2 + step
 
 
-def free_port() -> int:
-    while True:
-        with socket.socket() as sock:
-            sock.bind(("127.0.0.1", 0))
-            port = sock.getsockname()[1]
-        with socket.socket() as sock:
-            if port < 65534 and sock.connect_ex(("127.0.0.1", port + 1)) != 0:
-                return port
-
-
-def wait_for_port(port: int, timeout: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket() as sock:
-            if sock.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.3)
-    raise SystemExit(f"nothing listens on 127.0.0.1:{port}")
 
 
 def record(folder: Path, run: str, episodes: int) -> Path:
@@ -162,7 +145,7 @@ def go_to_step(page, when: int) -> None:
 
 
 def shoot_replay(browser, rrd: Path, out: Path, when: int | None, load_s: float) -> None:
-    port = free_port()
+    port = free_web_ports()
     server = subprocess.Popen([sys.executable, "-m", "rerun_cli", "--serve-web", "--bind",
                                "127.0.0.1", "--web-viewer-port", str(port), "--port",
                                str(port + 1), str(rrd)], stdin=subprocess.DEVNULL,
@@ -185,7 +168,7 @@ def shoot_replay(browser, rrd: Path, out: Path, when: int | None, load_s: float)
 
 
 def shoot_live(browser, folder: Path, out: Path) -> None:
-    port = free_port()
+    port = free_web_ports()
     watcher = subprocess.Popen([*ASMQ, "watch", "--run", "live", "--serve-web", "--port",
                                 str(port), "--out", str(folder), "--timeout", "600"])
     # the watcher serves the page at once, finds the run through its run file, then logs it

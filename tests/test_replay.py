@@ -15,6 +15,7 @@ import pytest
 
 from asmq.services.recording.reader import read_recording
 from asmq.services.tools.replay import layout, serve, source
+from asmq.services.tools.replay.serve import free_web_ports
 
 RERUN = Path(sys.executable).parent / "rerun"
 ASMQ = [sys.executable, "-c", "import sys; from asmq.services.cli import main; sys.exit(main())"]
@@ -346,23 +347,10 @@ def test_truncated_recording_replays_up_to_the_truncation(runs, tmp_path):
     assert "/runs/alpha/steps/q" in entities
 
 
-def free_port_pair() -> int:
-    """A port P of 127.0.0.1 with P + 1 free too (the web viewer takes both)."""
-    import socket
-
-    from asmq.services.transport import free_port
-
-    while True:
-        port = free_port()
-        with socket.socket() as sock:
-            if port < 65534 and sock.connect_ex(("127.0.0.1", port + 1)) != 0:
-                return port
-
-
 def test_a_web_port_in_use_is_one_line_before_any_work(runs, tmp_path):
     import socket
 
-    port = free_port_pair()
+    port = free_web_ports()
     with socket.socket() as taken:  # the gRPC port, P + 1
         taken.bind(("127.0.0.1", port + 1))
         taken.listen()
@@ -410,9 +398,13 @@ def test_spawn_and_serve_web_bind_loopback_only(runs, tmp_path, monkeypatch, cap
 
     class FakeProcess:
         pid = 4242
+        returncode = 0
 
         def __init__(self, cmd, **kwargs):
             started.append(cmd)
+
+        def poll(self):  # a server that has exited by itself
+            return 0
 
         def wait(self, timeout=None):
             if timeout is not None:  # a viewer that is up: still running after the check
@@ -456,7 +448,7 @@ def test_spawn_with_no_display_says_the_viewer_died_and_exits_1(runs, tmp_path):
 def rerun_save(path: Path, out: Path) -> None:
     """`rerun FILE --save OUT`: what Rerun's own CLI makes of a file (its gRPC server on
     127.0.0.1)."""
-    result = subprocess.run([str(RERUN), "--bind", "127.0.0.1", "--port", str(free_port_pair()),
+    result = subprocess.run([str(RERUN), "--bind", "127.0.0.1", "--port", str(free_web_ports()),
                              str(path), "--save", str(out)], capture_output=True, text=True,
                             timeout=300)
     assert result.returncode == 0 and out.is_file(), result.stderr
@@ -569,7 +561,7 @@ def test_serve_web_frees_its_ports_on_sigterm(runs, tmp_path):
     import socket
     import time
 
-    port = free_port_pair()
+    port = free_web_ports()
     proc = subprocess.Popen([*ASMQ, "replay", str(runs[0]), "-o", str(tmp_path / "w.rrd"),
                              "--steps", "none", "--serve-web", "--port", str(port)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -584,7 +576,7 @@ def test_serve_web_frees_its_ports_on_sigterm(runs, tmp_path):
             assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read()
             time.sleep(0.3)
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(60) == 0
+        assert proc.wait(60) == 128 + signal.SIGTERM
         deadline = time.monotonic() + 10
         while listening(port) or listening(port + 1):
             assert time.monotonic() < deadline, "the server still holds its ports"

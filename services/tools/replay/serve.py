@@ -16,6 +16,7 @@ from urllib.parse import quote
 
 from asmq.services import flags
 from asmq.services.errors import UsageError
+from asmq.services.signals import capture_signals
 
 DEFAULT_WEB_PORT = flags.DEFAULT_WEB_PORT
 
@@ -87,10 +88,6 @@ def start_web_server(port: int, path: Path | None = None,
     return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, start_new_session=True)
 
 
-class Stopped(Exception):
-    """SIGTERM arrived."""
-
-
 def stop_server(server: subprocess.Popen) -> None:
     """Stop the server and everything it started: `python -m rerun_cli` runs the viewer
     binary as its child, which a plain terminate() leaves holding the ports."""
@@ -106,35 +103,46 @@ def stop_server(server: subprocess.Popen) -> None:
             continue
 
 
-class on_sigterm:
-    """Within the block, SIGTERM raises `Stopped` (as Ctrl-C raises KeyboardInterrupt)."""
-
-    def __enter__(self):
-        def handler(*_):
-            raise Stopped()
-
-        try:
-            self.old = signal.signal(signal.SIGTERM, handler)
-        except ValueError:  # not the main thread
-            self.old = None
-        return self
-
-    def __exit__(self, *exc):
-        if self.old is not None:
-            signal.signal(signal.SIGTERM, self.old)
-        return False
-
-
 def serve_web(path: Path, port: int, quiet: bool = False) -> int:
     """Serve `path` in the web viewer on 127.0.0.1:port (gRPC on port + 1) until Ctrl-C or
-    SIGTERM; the server is stopped either way."""
+    SIGTERM (exit 128 + the signal); the server is stopped either way."""
     limit_mib = max(1024, 4 * (path.stat().st_size >> 20))
     if not quiet:
         print(f"web viewer: {viewer_url(port)} (Ctrl-C to stop)", flush=True)
-    with on_sigterm():
+    with capture_signals("asmq replay") as stop:
         server = start_web_server(port, path, limit_mib)
         try:
-            return server.wait()
-        except (KeyboardInterrupt, Stopped):
-            stop_server(server)
-            return 0
+            while server.poll() is None and not stop:
+                stop.wait(0.2)
+        finally:
+            if server.poll() is None:
+                stop_server(server)
+        return stop.exit_code if stop else server.returncode
+
+
+def free_web_ports() -> int:
+    """A port of 127.0.0.1 free together with the next one (the web viewer and its gRPC
+    server), for scripts that serve a viewer of their own (benchmarks, screenshots)."""
+    import socket
+
+    while True:
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            port = sock.getsockname()[1]
+        with socket.socket() as sock:
+            if port < 65534 and sock.connect_ex(("127.0.0.1", port + 1)) != 0:
+                return port
+
+
+def wait_for_port(port: int, timeout: float = 60.0) -> None:
+    """Until something listens on 127.0.0.1:port; one line (SystemExit) after `timeout`."""
+    import socket
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.2)
+    raise SystemExit(f"nothing listens on 127.0.0.1:{port}")
