@@ -1,74 +1,193 @@
-"""End-to-end recording speed: trainer -> Zenoh -> evaluator + recorder -> MCAP.
+"""End-to-end recording speed and CPU: trainer -> Zenoh -> evaluator + recorder -> MCAP.
 
-    python benchmarks/bench_services.py --episodes 300
+    python benchmarks/bench_services.py --episodes 300 --pairs 3
 
-Runs, in one command: the learner alone in this process (no recording), then `asmq run`
-(three processes on loopback) on the same config, and prints both rates, their ratio and
-the bytes per recorded step on disk. The recorded rate is steady state: recorded steps
-divided by the time between the first and the last step block's log time (a block's log
-time is the trainer's time of making it, the run's clock: with BLOCK flow control the
-trainer runs at most the consumers' queues, 256 blocks, ahead of the recorder, so on long
-runs this is the recorded rate), so process start-up is left out; the wall
-time of the whole command is printed beside it. Targets: recording costs at most
-2x, at least 1 M recorded steps/s, at most 16 bytes per recorded step.
+Runs `asmq train` and `asmq run` (three processes on loopback, every step recorded and
+scored) on the same config, `--pairs` times interleaved, and prints for each pair the
+rates, their ratio, the CPU of a recorded step and the bytes per recorded step on disk,
+with the load average beside it; then the medians.
+
+- steady rate: recorded steps divided by the time between the first and the last step
+  block's log time (a block's log time is when the trainer finished it, the run's clock:
+  with BLOCK flow control the trainer runs at most the consumers' queues ahead of the
+  recorder, so on long runs this is the recorded rate); start-up is left out.
+- CPU per recorded step, steady: the CPU time of every process of the run (`asmq run`
+  itself, the trainer, the evaluator, the recorder; all their threads) over that same
+  window, read from /proc every 20 ms and interpolated at the window's ends, per step.
+- CPU per recorded step, whole command: the user + system time of `asmq run` and all its
+  children (`getrusage(RUSAGE_CHILDREN)`, start-up and imports included), per step.
+- context switches per 1,000 steps: voluntary + involuntary, from the same rusage.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import re
+import resource
+import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
-from asmq.config import build_config
-from asmq.services.recording.reader import read_recording
-from asmq.training import make_learner
+ASMQ = [sys.executable, "-m", "asmq"]
+CLOCK_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+POLL_S = 0.02
 
 
-def unrecorded_rate(algo: str, episodes: int) -> float:
-    trainer = make_learner(build_config("paper", overrides={"learner.algo": algo}))
-    trainer.run_episode(copy_records=False)
-    steps, started = 0, time.perf_counter()
-    for _ in range(episodes):
-        steps += trainer.run_episode(copy_records=False).summary.total_steps
-    return steps / (time.perf_counter() - started)
+def _children_of(pid: int) -> list[int]:
+    found = []
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry.name}/stat", "rb") as f:
+                stat = f.read()
+        except OSError:
+            continue
+        if int(stat.rsplit(b")", 1)[1].split()[1]) == pid:
+            found.append(int(entry.name))
+    return found
 
 
-def recorded_run(algo: str, episodes: int, out: Path) -> tuple[float, float, int, int]:
-    """(steady steps/s, wall seconds, steps, bytes on disk) of one `asmq run`."""
+def _cpu_ticks(pid: int) -> int | None:
+    """utime + stime of a process (all its threads), in clock ticks; None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+    except OSError:
+        return None
+    return int(fields[11]) + int(fields[12])
+
+
+class CpuSampler:
+    """Samples (wall ns, CPU seconds of the run's processes) while a run lasts."""
+
+    def __init__(self, root: int):
+        self.root = root
+        self.pids: list[int] = [root]
+        self.last: dict[int, int] = {}
+        self.samples: list[tuple[int, float]] = []
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+
+    def _loop(self) -> None:
+        next_scan = 0.0
+        while not self.done.is_set():
+            now = time.monotonic()
+            if len(self.pids) < 4 and now >= next_scan:  # run, trainer, evaluator, recorder
+                self.pids = [self.root, *_children_of(self.root)]
+                next_scan = now + 0.1
+            for pid in self.pids:
+                ticks = _cpu_ticks(pid)
+                if ticks is not None:
+                    self.last[pid] = ticks
+            self.samples.append((time.time_ns(), sum(self.last.values()) * CLOCK_TICK_S))
+            self.done.wait(POLL_S)
+
+    def stop(self) -> None:
+        self.done.set()
+        self.thread.join()
+
+    def at(self, t_ns: int) -> float:
+        """CPU seconds used by the run up to wall time `t_ns` (linear between samples)."""
+        before = [s for s in self.samples if s[0] <= t_ns]
+        after = [s for s in self.samples if s[0] >= t_ns]
+        if not before or not after:
+            raise RuntimeError("the steady window lies outside the CPU samples")
+        (t0, c0), (t1, c1) = before[-1], after[0]
+        return c0 if t1 == t0 else c0 + (c1 - c0) * (t_ns - t0) / (t1 - t0)
+
+
+def recorded_run(algo: str, episodes: int, out: Path, env: dict | None = None,
+                 extra: tuple[str, ...] = (), preset: str = "paper", keep: bool = False) -> dict:
+    """One `asmq run` of `episodes` (no greedy episodes): its steady rate, wall time,
+    steps, bytes on disk, CPU per step (steady and whole command), context switches; with
+    `keep`, its recording too (else its files are removed)."""
+    from asmq.services.recording.reader import read_recording
+
+    run = f"bench-{algo}-{time.monotonic_ns()}"
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.perf_counter()
-    subprocess.run(
-        [sys.executable, "-m", "asmq", "run", "--algo", algo, "--episodes", str(episodes),
-         "--greedy-every", "0", "--run", "bench", "--out", str(out), "--quiet"],
-        check=True, capture_output=True,
-    )
+    proc = subprocess.Popen([*ASMQ, "run", "--preset", preset, "--algo", algo,
+                             "--episodes", str(episodes), "--greedy-every", "0", "--run", run,
+                             "--out", str(out), "--quiet", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            env=None if env is None else {**os.environ, **env})
+    sampler = CpuSampler(proc.pid)
+    output = proc.communicate()[0]
     wall = time.perf_counter() - started
-    path = out / "bench.mcap"
+    sampler.stop()
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise RuntimeError(f"asmq run exited {proc.returncode}:\n{output.decode()[-2000:]}")
+    path = out / f"{run}.mcap"
     recording = read_recording([path])
     times = [raw.log_time for raw in recording.iter_raw("/steps")]
     steps = recording.total_steps
-    first_block = recording.steps[0].steps
-    steady = (steps - first_block) / ((times[-1] - times[0]) / 1e9)
-    return steady, wall, steps, path.stat().st_size
+    window_steps = steps - recording.steps[0].steps
+    window_s = (times[-1] - times[0]) / 1e9
+    cpu_steady = sampler.at(times[-1]) - sampler.at(times[0])
+    cpu_all = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    switches = (after.ru_nvcsw - before.ru_nvcsw) + (after.ru_nivcsw - before.ru_nivcsw)
+    size = path.stat().st_size
+    if not keep:
+        recording = None
+        for file in out.glob(f"{run}*"):
+            if file.is_file():
+                file.unlink()
+    return {"path": path, "steady": window_steps / window_s, "wall": wall, "steps": steps,
+            "blocks": len(times), "bytes": size, "ns_steady": cpu_steady / window_steps * 1e9,
+            "ns_all": cpu_all / steps * 1e9, "switches": switches / steps * 1000,
+            "recording": recording}
+
+
+def train_rate(algo: str, episodes: int, env: dict | None = None,
+               preset: str = "paper") -> tuple[float, float, int]:
+    """(steps/s as `asmq train` reports it, wall seconds of the command, steps)."""
+    started = time.perf_counter()
+    out = subprocess.run([*ASMQ, "train", "--preset", preset, "--algo", algo, "--episodes",
+                          str(episodes), "--quiet"], check=True, capture_output=True,
+                         text=True, env=None if env is None else {**os.environ, **env})
+    wall = time.perf_counter() - started
+    found = re.search(r"\(([\d,]+) steps, ([\d,]+) steps/s", out.stdout)
+    if not found:
+        raise RuntimeError(f"asmq train printed no rate:\n{out.stdout}{out.stderr}")
+    steps, rate = (int(g.replace(",", "")) for g in found.groups())
+    return rate, wall, steps
+
+
+def load() -> float:
+    return os.getloadavg()[0]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=300)
     parser.add_argument("--algo", default="asm")
+    parser.add_argument("--pairs", type=int, default=3,
+                        help="train/run pairs, interleaved (default 3)")
     args = parser.parse_args()
-    alone = unrecorded_rate(args.algo, args.episodes)
+    rows = []
+    print(f"paper preset, {args.algo}, {args.episodes} episodes; {os.cpu_count()} CPUs")
+    print(f"{'pair':>4} {'train steps/s':>14} {'run steady':>12} {'ratio':>6} "
+          f"{'ns/step':>8} {'(whole)':>8} {'sw/1k':>6} {'B/step':>7} {'load':>5}")
     with tempfile.TemporaryDirectory() as folder:
-        steady, wall, steps, size = recorded_run(args.algo, args.episodes, Path(folder))
-    print(f"paper preset, {args.algo}, {args.episodes} episodes, {steps:,} steps")
-    print(f"unrecorded training (one process):   {alone:>12,.0f} steps/s")
-    print(f"recorded end to end (steady state):  {steady:>12,.0f} steps/s")
-    print(f"recording costs:                     {alone / steady:>12.2f}x")
-    print(f"whole `asmq run` incl. start-up:     {wall:>12.1f} s ({steps / wall:,.0f} steps/s)")
-    print(f"on disk:                             {size / steps:>12.2f} bytes/step "
-          f"({size / 2**20:.1f} MiB)")
+        for pair in range(args.pairs):
+            train, _, _ = train_rate(args.algo, args.episodes)
+            run = recorded_run(args.algo, args.episodes, Path(folder))
+            row = (train, run["steady"], train / run["steady"], run["ns_steady"],
+                   run["ns_all"], run["switches"], run["bytes"] / run["steps"], load())
+            rows.append(row)
+            print(f"{pair:>4} {row[0]:>14,.0f} {row[1]:>12,.0f} {row[2]:>5.2f}x {row[3]:>8.0f} "
+                  f"{row[4]:>8.0f} {row[5]:>6.1f} {row[6]:>7.2f} {row[7]:>5.1f}", flush=True)
+    med = [statistics.median(column) for column in zip(*rows)]
+    print(f"{'med':>4} {med[0]:>14,.0f} {med[1]:>12,.0f} {med[2]:>5.2f}x {med[3]:>8.0f} "
+          f"{med[4]:>8.0f} {med[5]:>6.1f} {med[6]:>7.2f} {med[7]:>5.1f}")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,108 @@
+"""One lever at a time: recorded runs of several commits, interleaved in one sitting.
+
+    python benchmarks/bench_levers.py 8188cc2 HEAD --rounds 3
+    python benchmarks/bench_levers.py BASE A B --set B=--zstd-level=1   # extra run flags
+
+Each commit is exported (`git archive`) into a temporary folder laid out as the installed
+package (`asmq`, `asmq.schemas`, `asmq.services`) and put first on PYTHONPATH for its runs;
+its compiled code is warmed up once. Then, `--rounds` times, `asmq train` once and one
+`asmq run` of each commit in turn (the order rotates each round), and the medians: steady
+rate, `asmq train` / steady, CPU per recorded step (steady window and whole command, all
+processes: `bench_services.recorded_run`), context switches per 1,000 steps, bytes per
+step, the load average beside them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_services import load, recorded_run, train_rate  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def export(commit: str, folder: Path) -> Path:
+    """The commit as an importable `asmq` package under `folder`; returns the path for
+    PYTHONPATH. The working tree itself for `.`."""
+    if commit == ".":
+        src = REPO
+    else:
+        src = folder / "src"
+        src.mkdir(parents=True)
+        archive = subprocess.run(["git", "-C", str(REPO), "archive", commit],
+                                 check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(src)], input=archive, check=True)
+    pkg = folder / "pkg" / "asmq"
+    pkg.mkdir(parents=True)
+    for entry in (src / "asmq").iterdir():
+        if entry.name != "__pycache__":
+            (pkg / entry.name).symlink_to(entry)
+    (pkg / "schemas").symlink_to(src / "schemas")
+    (pkg / "services").symlink_to(src / "services")
+    return folder / "pkg"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("commits", nargs="+", help="commits to compare ('.': the work tree)")
+    parser.add_argument("--episodes", type=int, default=300)
+    parser.add_argument("--algo", default="asm")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--set", action="append", default=[], metavar="COMMIT=FLAGS",
+                        help="extra `asmq run` flags for one commit (comma-separated)")
+    args = parser.parse_args()
+    extra = {}
+    for item in args.set:
+        commit, _, flags = item.partition("=")
+        extra[commit] = tuple(f for f in flags.split(",") if f)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        envs = {}
+        for i, commit in enumerate(args.commits):
+            path = export(commit, tmp / f"c{i}")
+            env = {"PYTHONPATH": str(path)}
+            where = subprocess.run([sys.executable, "-c", "import asmq.services; "
+                                    "print(asmq.services.__file__)"], env={**os.environ, **env},
+                                   check=True, capture_output=True, text=True).stdout
+            if not where.startswith(str(path)):
+                raise SystemExit(f"{commit}: asmq comes from {where.strip()}, not the export")
+            recorded_run(args.algo, 2, tmp, env, extra.get(commit, ()))  # compile, warm up
+            envs[i] = env
+        label = {i: f"{c}{' ' + ' '.join(extra[c]) if c in extra else ''}"
+                 for i, c in enumerate(args.commits)}
+        rows: dict[int, list] = {i: [] for i in envs}
+        for r in range(args.rounds):
+            train, _, _ = train_rate(args.algo, args.episodes)
+            order = list(envs)[r % len(envs):] + list(envs)[:r % len(envs)]
+            for i in order:
+                run = recorded_run(args.algo, args.episodes, tmp, envs[i],
+                                   extra.get(args.commits[i], ()))
+                rows[i].append((run["steady"], train / run["steady"], run["ns_steady"],
+                                run["ns_all"], run["switches"], run["bytes"] / run["steps"],
+                                load()))
+                row = rows[i][-1]
+                print(f"round {r} {label[i]:<28} {row[0]:>11,.0f}/s {row[1]:>5.2f}x "
+                      f"{row[2]:>6.0f} ns/step ({row[3]:>5.0f} whole) {row[4]:>5.1f} sw/1k "
+                      f"{row[5]:>6.2f} B/step load {row[6]:.1f}", flush=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(f"medians of {args.rounds} rounds, {args.algo}, {args.episodes} episodes, "
+          f"{os.cpu_count()} CPUs:")
+    print(f"  {'commit':<28} {'steady/s':>11} {'xtrain':>6} {'ns/step':>8} {'whole':>6} "
+          f"{'sw/1k':>6} {'B/step':>7} {'load':>5}")
+    for i, commit_rows in rows.items():
+        m = [statistics.median(c) for c in zip(*commit_rows)]
+        print(f"  {label[i]:<28} {m[0]:>11,.0f} {m[1]:>5.2f}x {m[2]:>8.0f} {m[3]:>6.0f} "
+              f"{m[4]:>6.1f} {m[5]:>7.2f} {m[6]:>5.1f}")
+
+
+if __name__ == "__main__":
+    main()
