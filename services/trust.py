@@ -40,7 +40,9 @@ _SEGMENT_SUFFIX = re.compile(r".*\.part\d+")  # RUN.part1 would be RUN's segment
 # A step block further ahead than this of the last one is not a gap, it is a forgery: the
 # trainer numbers blocks one by one and each sender's samples arrive in order.
 SEQ_WINDOW = 4096
-MAX_BLOCK_STEPS = 1024
+# A block holds at most this many steps: one episode of the paper preset (6,000) and more,
+# one block per episode being what costs least per recorded step (docs/core-results.md).
+MAX_BLOCK_STEPS = 16_384
 MAX_SEGMENTS = 100_000
 LOGGED_PER_REASON = 5  # the first few rejections of each kind are logged, then every 1000th
 

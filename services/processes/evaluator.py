@@ -69,6 +69,9 @@ from asmq.services.transport import (
 
 TRAINER_GONE_S = 3.0  # no steps and no trainer token this long: the trainer died
 PUT_WAIT_S = 0.2  # the callback's wait on a full queue between looks at `closing`
+# Step blocks held before the trainer waits: with one block per episode (~600 kB on the
+# paper preset) 16 of them are ~10 MB, and more buys no speed.
+QUEUE_BLOCKS = 16
 
 
 @dataclass(frozen=True)
@@ -345,7 +348,8 @@ def add_arguments(p) -> None:
                    "its credentials are (default: recordings)")
     p.add_argument("--timeout", type=float, default=60.0, metavar="S",
                    help="how long to wait for a run / a silent trainer (default 60 s)")
-    p.add_argument("--queue", type=int, default=64, help="blocks held before the trainer waits")
+    p.add_argument("--queue", type=int, default=QUEUE_BLOCKS,
+                   help=f"blocks held before the trainer waits (default {QUEUE_BLOCKS})")
     p.add_argument("--ack-timeout", type=float, default=120.0, metavar="S",
                    help="how long to wait for the recorder after the end (default 120 s)")
     p.set_defaults(func=cmd_evaluator)

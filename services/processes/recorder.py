@@ -60,7 +60,9 @@ from asmq.services.recording.writer import RecordingWriter
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.wording import format_ranges, plural
 
-QUEUE_MESSAGES = 256  # samples waiting for the writer before Zenoh is made to wait
+# Samples waiting for the writer before Zenoh is made to wait: 16 episodes of the paper
+# preset (a step block, an eval block, a summary and a score each; ~40 MB of step blocks).
+QUEUE_MESSAGES = 64
 CONFIG_QUERY_EVERY_S = 1.0
 LINGER_AFTER_ACK_S = 0.3
 # With both end messages in, a block still missing is lost (each sender's messages arrive in

@@ -81,7 +81,7 @@ from asmq.services.transport import (
     wait_for_roles,
 )
 
-BLOCK_STEPS = 1024
+BLOCK_STEPS = trust.MAX_BLOCK_STEPS  # one block per episode up to 16,384 steps (measured)
 CONSUMER_GRACE_S = 10.0
 # A consumer whose progress reports stop for this long while the trainer waits on it is
 # taken as frozen (they come every 0.5 s; Zenoh's own lease notices a dead host later).
