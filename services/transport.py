@@ -6,6 +6,7 @@
   after 8 s, so the run notices it (its token goes) and stops, resumable, instead of the
   trainer waiting in `put` for ever. A link closed that way has lost what it held: the
   recorder's gap check and the resume rule make that a fault that costs time, not data.
+- A send queue of 16 batches for data (Zenoh's default is 2, less than one step block).
 - Multicast scouting off and every endpoint on 127.0.0.1 unless the user gives another.
 - Timestamping on: every sample carries its sender's HLC timestamp (`sample.timestamp`),
   and `publisher()` / `put()` set each sample's encoding to the protobuf message its topic
@@ -38,6 +39,8 @@ from asmq.services.errors import TransportError, UsageError
 
 DEFAULT_PREFIX = "asmq"
 WAIT_BEFORE_CLOSE_US = 8_000_000
+TX_QUEUE_KEY = "transport/link/tx/queue/size/data"
+TX_QUEUE_BATCHES = 16
 
 
 @dataclass(frozen=True)
@@ -171,6 +174,11 @@ def _make_config(endpoints: Endpoints) -> zenoh.Config:
     block = "transport/link/tx/queue/congestion_control/block/wait_before_close"
     if unset(block):
         config.insert_json5(block, str(WAIT_BEFORE_CLOSE_US))
+    # Zenoh's send queue for data holds 2 batches of 64 kB by default, less than one step
+    # block: the trainer then waits on the link's thread for every batch. 16 batches hold
+    # a whole block (measured: docs/core-results.md, "Recording at the speed of the machine").
+    if unset(TX_QUEUE_KEY):
+        config.insert_json5(TX_QUEUE_KEY, str(TX_QUEUE_BATCHES))
     # A client or peer that lost its router keeps retrying quickly instead of giving up.
     if unset("connect/retry"):
         config.insert_json5("connect/retry",
