@@ -41,6 +41,7 @@ DEFAULT_PREFIX = "asmq"
 WAIT_BEFORE_CLOSE_US = 8_000_000
 TX_QUEUE_KEY = "transport/link/tx/queue/size/data"
 TX_QUEUE_BATCHES = 16
+SHM_OPTIMIZATION_KEY = "transport/shared_memory/transport_optimization/enabled"
 
 
 @dataclass(frozen=True)
@@ -164,13 +165,16 @@ def _make_config(endpoints: Endpoints) -> zenoh.Config:
         config.insert_json5("scouting/gossip/enabled", "true")
     if unset("timestamping/enabled"):  # every sample carries its sender's clock (and
         config.insert_json5("timestamping/enabled", "true")  # zenoh.ext's history needs it)
-    # Zenoh's shared-memory transport optimization (on by default) hands a local subscriber
-    # a shared buffer, not a copy: a subscriber stalled for ~100 ms (a loaded machine) then
-    # reads a chunk the sender's watchdog has already invalidated and reused, so a sample
-    # arrives zeroed, or as another sample, or not at all (eclipse-zenoh/zenoh#2628).
-    # Shown by tests/stalled_subscriber.py. TCP on loopback costs a copy, never data.
+    # Shared memory: on (Zenoh's default; a file may turn it off), so that the step blocks,
+    # which the trainer puts in buffers of its own pool (`SharedMemory`), reach a local
+    # consumer of the same user without a copy through TCP. Zenoh's automatic optimization
+    # (copying any sample over 3 kB into a pool of its own) stays off whatever a file says:
+    # a subscriber stalled for ~100 ms (a loaded machine) then reads a chunk that Zenoh has
+    # already invalidated and reused, so a sample arrives zeroed, or as another sample, or
+    # not at all (eclipse-zenoh/zenoh#2628; tests/stalled_subscriber.py shows it).
     if unset("transport/shared_memory/enabled"):
-        config.insert_json5("transport/shared_memory/enabled", "false")
+        config.insert_json5("transport/shared_memory/enabled", "true")
+    config.insert_json5(SHM_OPTIMIZATION_KEY, "false")
     block = "transport/link/tx/queue/congestion_control/block/wait_before_close"
     if unset(block):
         config.insert_json5(block, str(WAIT_BEFORE_CLOSE_US))
@@ -250,12 +254,72 @@ def open_session(endpoints: Endpoints) -> zenoh.Session:
     return open_session_listening(endpoints)[0]
 
 
+SHM_POOL_BYTES = 16 << 20
+SHM_WAIT_S = 1.0  # a full pool this long: the sample goes as a copy over TCP
+
+
+def shared_memory_on(endpoints: Endpoints) -> bool:
+    """Whether sessions of these endpoints negotiate shared memory (a config file may say
+    no)."""
+    return json.loads(make_config(endpoints).get_json("transport/shared_memory/enabled"))
+
+
+class SharedMemory:
+    """A pool of Zenoh shared memory, and a fresh buffer from it for every sample.
+
+    Why fresh buffers and not Zenoh's automatic optimization: a buffer handed out here
+    goes back to the pool only once every receiver has dropped it (the garbage collector
+    is Zenoh's safe one), so a consumer that is descheduled, or holds samples in its
+    queue, never reads one reused under it; the automatic optimization's own cleanup
+    reuses chunks still in transit (eclipse-zenoh/zenoh#2628). The pool's segments are
+    files of mode 0600 in /dev/shm: only processes of the run's user can map them, and
+    Zenoh gives any other receiver a copy (a closed run stays closed).
+
+    When the pool stays full for `SHM_WAIT_S` (the consumers hold every buffer: slow, or
+    frozen) a sample goes as an ordinary copy instead, so a frozen consumer is cut off
+    by `wait_before_close` as over TCP; a blocking allocation would wait for ever."""
+
+    def __init__(self, size: int = SHM_POOL_BYTES):
+        from zenoh import shm
+
+        self._provider = shm.ShmProvider.default_backend(size)
+        self._policy = shm.GarbageCollect()
+        self.copies = 0  # samples that went as copies (the pool stayed full)
+
+    @classmethod
+    def open(cls, size: int = SHM_POOL_BYTES) -> SharedMemory | None:
+        """A pool, or None where Zenoh cannot make one (no /dev/shm, too small)."""
+        try:
+            return cls(size)
+        except (zenoh.ZError, OSError):
+            return None
+
+    def payload(self, data: bytes):
+        """`data` in a buffer of the pool (a `zenoh.ZBytes`), or `data` itself when the
+        pool stays full."""
+        deadline = None
+        while True:
+            try:
+                buffer = self._provider.alloc(len(data), self._policy)
+                break
+            except zenoh.ZError:  # out of memory: every buffer is still held somewhere
+                now = time.monotonic()
+                deadline = deadline or now + SHM_WAIT_S
+                if now >= deadline:
+                    self.copies += 1
+                    return data
+                time.sleep(0.0005)
+        buffer[0 : len(data)] = data
+        return zenoh.ZBytes(buffer)
+
+
 class Publisher:
     """A publisher that never drops (RELIABLE, and BLOCK when the consumer is behind), names
     its sender on every sample (`source_info`: its entity id and a counter), and names the
-    protobuf message of its samples in their encoding (`encoding_of`)."""
+    protobuf message of its samples in their encoding (`encoding_of`). With `shm` (a
+    `SharedMemory`), each sample goes in a fresh buffer of that pool."""
 
-    def __init__(self, session: zenoh.Session, key: str):
+    def __init__(self, session: zenoh.Session, key: str, shm: SharedMemory | None = None):
         self._pub = session.declare_publisher(
             key,
             encoding=encoding_of(str(key)),
@@ -264,10 +328,13 @@ class Publisher:
         )
         self.id = self._pub.id
         self.key_expr = self._pub.key_expr
+        self.shm = shm
         self._sn = 0
 
     def put(self, payload: bytes) -> None:
         self._sn += 1
+        if self.shm is not None and payload:
+            payload = self.shm.payload(payload)
         self._pub.put(payload, source_info=zenoh.SourceInfo(self.id, self._sn & 0xFFFFFFFF))
 
     @property
@@ -282,8 +349,8 @@ class Publisher:
         return getattr(self._pub, name)  # matching_status, ... as on zenoh.Publisher
 
 
-def publisher(session: zenoh.Session, key: str) -> Publisher:
-    return Publisher(session, key)
+def publisher(session: zenoh.Session, key: str, shm: SharedMemory | None = None) -> Publisher:
+    return Publisher(session, key, shm)
 
 
 def history_size(episodes: int) -> int:

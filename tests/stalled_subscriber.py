@@ -3,13 +3,18 @@ every sample arrive whole, once and in order?
 
 The publisher is this process, the subscriber a child process that is stopped (SIGSTOP) for
 0.25 s of every 0.35 s, as a loaded machine deschedules a consumer; both sessions are made by
-`asmq.services.transport` on 127.0.0.1, the publisher is the services' own (RELIABLE, BLOCK).
-Each sample carries its number and the SHA-256 of its body, checked on arrival.
+`asmq.services.transport` on 127.0.0.1, the publisher is the services' own (RELIABLE, BLOCK)
+and, as the trainer's step publisher, puts each sample in a fresh buffer of its shared
+memory pool (`transport.SharedMemory`). The subscriber takes samples as the consumers do,
+from a bounded FIFO channel on its main thread, and holds a few before it reads them (as a
+consumer's queue does). Each sample carries its number and the SHA-256 of its body, checked
+on arrival; `shm` counts the samples that arrived in shared memory.
 
-    python tests/stalled_subscriber.py            # our config, and Zenoh's SHM on, 3 runs each
+    python tests/stalled_subscriber.py     # the services' way, and Zenoh's automatic SHM, 3 runs each
 
-`tests/test_faults.py` runs our config once. With Zenoh's shared-memory transport
-optimization on (its default) samples arrive zeroed, as another sample, or not at all.
+`tests/test_faults.py` runs the services' way once. With Zenoh's automatic shared-memory
+optimization on (its default, which `transport.make_config` turns off) samples arrive
+zeroed, as another sample, or not at all (eclipse-zenoh/zenoh#2628).
 """
 
 from __future__ import annotations
@@ -24,60 +29,73 @@ import threading
 import time
 
 KEY = "asmq/test/stalled"
-BODY_BYTES = 100_000  # about a paper-preset step block
+BODY_BYTES = 100_000  # a sixth of a paper-preset step block
+HELD = 8  # samples the subscriber holds before it reads them
+CHANNEL = 16  # its FIFO channel's capacity
 
 
-def session(shm: bool | None, listen=(), connect=()):
-    """A session as the services open one (`shm` None), or with Zenoh's shared memory
-    forced on or off."""
+def session(automatic: bool, listen=(), connect=()):
+    """A session as the services open one, or with Zenoh's automatic SHM optimization on."""
     import zenoh
 
     from asmq.services import transport
 
     endpoints = transport.Endpoints(listen=tuple(listen), connect=tuple(connect))
     config = transport.make_config(endpoints)
-    if shm is not None:
-        config.insert_json5("transport/shared_memory/enabled", json.dumps(shm))
+    if automatic:
+        config.insert_json5(transport.SHM_OPTIMIZATION_KEY, "true")
     return zenoh.open(config)
 
 
-def subscribe(port: int, samples: int, shm: bool | None) -> None:
+def subscribe(port: int, samples: int, automatic: bool) -> None:
     """The child: count what arrives, print one JSON line at the end."""
+    import zenoh
+
     got: list[int] = []
-    bad = 0
-    lock = threading.Lock()
+    bad = shm = 0
 
-    def on_sample(sample) -> None:
-        nonlocal bad
+    def check(sample) -> None:
+        nonlocal bad, shm
+        shm += sample.payload.as_shm() is not None
         data = sample.payload.to_bytes()
-        number = int.from_bytes(data[:8], "little")
-        with lock:
-            got.append(number)
-            bad += hashlib.sha256(data[40:]).digest() != data[8:40]
+        got.append(int.from_bytes(data[:8], "little"))
+        bad += hashlib.sha256(data[40:]).digest() != data[8:40]
 
-    s = session(shm, connect=[f"tcp/127.0.0.1:{port}"])
-    s.declare_subscriber(KEY, on_sample)
+    s = session(automatic, connect=[f"tcp/127.0.0.1:{port}"])
+    sub = s.declare_subscriber(KEY, zenoh.handlers.FifoChannel(CHANNEL))
     print("ready", flush=True)
+    held: list = []
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(got) < samples:
-        time.sleep(0.05)
-    time.sleep(0.5)  # anything more (a duplicate) would count
-    with lock:
-        print(json.dumps({"received": len(got), "corrupt": bad,
-                          "distinct": len(set(got)), "in_order": got == sorted(got)}),
-              flush=True)
+        sample = sub.try_recv()
+        if sample is None:
+            if len(got) + len(held) >= samples:
+                for h in held:
+                    check(h)
+                held.clear()
+            time.sleep(0.001)
+            continue
+        held.append(sample)
+        if len(held) > HELD:
+            check(held.pop(0))
+    time.sleep(0.5)
+    while (sample := sub.try_recv()) is not None:  # anything more (a duplicate) counts
+        check(sample)
+    print(json.dumps({"received": len(got), "corrupt": bad, "distinct": len(set(got)),
+                      "in_order": got == sorted(got), "shm": shm}), flush=True)
     s.close()
 
 
-def publish_to_stalled(samples: int = 4000, shm: bool | None = None) -> dict:
+def publish_to_stalled(samples: int = 4000, automatic: bool = False) -> dict:
     """Send `samples` samples to a stalling child subscriber; what it received."""
     from asmq.services import transport
 
     port = transport.free_port()
-    s = session(shm, listen=[f"tcp/127.0.0.1:{port}"])
-    pub = transport.publisher(s, KEY)
+    s = session(automatic, listen=[f"tcp/127.0.0.1:{port}"])
+    pool = None if automatic else transport.SharedMemory.open()
+    pub = transport.publisher(s, KEY, pool)
     child = subprocess.Popen([sys.executable, __file__, "subscribe", str(port), str(samples),
-                              json.dumps(shm)], stdout=subprocess.PIPE, text=True)
+                              json.dumps(automatic)], stdout=subprocess.PIPE, text=True)
     done = threading.Event()
 
     def stall() -> None:
@@ -104,6 +122,7 @@ def publish_to_stalled(samples: int = 4000, shm: bool | None = None) -> dict:
         s.close()
     result = json.loads(out.strip().splitlines()[-1])
     result["sent"] = samples
+    result["copies"] = pool.copies if pool is not None else None
     return result
 
 
@@ -116,10 +135,10 @@ if __name__ == "__main__":
     if sys.argv[1:2] == ["subscribe"]:
         subscribe(int(sys.argv[2]), int(sys.argv[3]), json.loads(sys.argv[4]))
     else:
-        for label, shm in (("asmq's config (no shared memory)", None),
-                           ("Zenoh's shared memory on", True)):
+        for label, automatic in (("asmq's way (a fresh SHM buffer per sample)", False),
+                                 ("Zenoh's automatic SHM optimization", True)):
             for _ in range(3):
                 started = time.monotonic()
-                result = publish_to_stalled(shm=shm)
+                result = publish_to_stalled(automatic=automatic)
                 print(f"{label}: {'intact' if intact(result) else 'NOT intact'} {result} "
                       f"{time.monotonic() - started:.1f} s", flush=True)

@@ -186,13 +186,16 @@ def test_seq_tracker_never_materialises_a_range():
 
 def test_a_stalled_subscriber_gets_every_sample_whole_once_and_in_order():
     """A consumer descheduled for 0.25 s at a time (a loaded machine) still gets every
-    100 kB sample intact. With Zenoh's shared-memory transport optimization (its default,
-    which `transport.make_config` turns off) this fails: samples arrive zeroed or as other
-    samples (`python tests/stalled_subscriber.py` shows both)."""
+    100 kB sample intact, most of them in the trainer's shared memory (a fresh buffer per
+    sample; the rest as copies when the pool stayed full). With Zenoh's automatic
+    shared-memory optimization (its default, which `transport.make_config` turns off) this
+    fails: samples arrive zeroed or as other samples (`python tests/stalled_subscriber.py`
+    shows both)."""
     from tests.stalled_subscriber import intact, publish_to_stalled
 
     result = publish_to_stalled()
     assert intact(result), result
+    assert result["shm"] > result["sent"] // 2, result  # the shared memory was exercised
 
 
 # -- 4-7: processes that die, stop or are told to stop ---------------------------------------

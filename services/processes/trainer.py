@@ -67,6 +67,7 @@ from asmq.services.processes.startup import freeze_startup_objects
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.transport import (
     Endpoints,
+    SharedMemory,
     add_network_flags,
     check_port_free,
     effective_mode,
@@ -78,6 +79,7 @@ from asmq.services.transport import (
     publisher,
     put,
     run_key,
+    shared_memory_on,
     wait_for_roles,
 )
 
@@ -134,7 +136,8 @@ class TrainerOptions:
 class TrainerService:
     def __init__(self, session, prefix: str, trainer, progress, greedy_every: int,
                  checkpoint_file: Path | None, checkpoint_every: int,
-                 checkpoint_seconds: float, consumer_grace: float = CONSUMER_GRACE_S):
+                 checkpoint_seconds: float, consumer_grace: float = CONSUMER_GRACE_S,
+                 shm: SharedMemory | None = None):
         self.session = session
         self.prefix = prefix
         self.trainer = trainer
@@ -146,7 +149,8 @@ class TrainerService:
         self.last_checkpoint = time.monotonic()
         run = progress.run_id
         self.config_key = run_key(prefix, run, CONFIG.key)
-        self.pubs = {STEPS.key: publisher(session, run_key(prefix, run, STEPS.key)),
+        # the step blocks go in shared memory to local consumers (transport.SharedMemory)
+        self.pubs = {STEPS.key: publisher(session, run_key(prefix, run, STEPS.key), shm),
                      # late joiners get every episode summary of the segment and the end
                      EPISODES.key: history_publisher(session, run_key(prefix, run, EPISODES.key),
                                                      history_size(trainer.config.episodes)),
@@ -495,7 +499,8 @@ def serve(options: TrainerOptions, trainer, progress, stop: Signals) -> int:
                                  checkpoint.checkpoint_path(options.checkpoint_dir,
                                                             progress.run_id),
                                  options.checkpoint_every, options.checkpoint_seconds,
-                                 options.consumer_grace)
+                                 options.consumer_grace,
+                                 SharedMemory.open() if shared_memory_on(endpoints) else None)
         print(f"trainer: run {progress.run_id} segment {progress.segment}, episodes "
               f"{trainer.episode}..{trainer.config.episodes - 1}, waiting for evaluator and "
               "recorder", file=sys.stderr, flush=True)
@@ -509,6 +514,10 @@ def serve(options: TrainerOptions, trainer, progress, stop: Signals) -> int:
         ack = service.wait_for_ack(options.ack_timeout, stop, finished)
         elapsed = time.perf_counter() - started
         verb = "finished" if finished else "stopped"
+        shm = service.pubs[STEPS.key].shm
+        if shm is not None and shm.copies:
+            print(f"trainer: {shm.copies} step blocks went as copies (the shared memory "
+                  "stayed full: a consumer was behind)", file=sys.stderr, flush=True)
         print(f"trainer: {verb} run {progress.run_id} at episode {trainer.episode} "
               f"({progress.steps:,} steps in {progress.next_seq} blocks published in "
               f"{service.publish_seconds:.2f} s, {progress.steps / max(elapsed, 1e-9):,.0f} "
