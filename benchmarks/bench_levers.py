@@ -4,7 +4,8 @@
     python benchmarks/bench_levers.py BASE A B --set B=--zstd-level=1   # extra run flags
 
 Each commit is exported (`git archive`) into a temporary folder laid out as the installed
-package (`asmq`, `asmq.schemas`, `asmq.services`) and put first on PYTHONPATH for its runs;
+package (`asmq`, `asmq.schemas`, `asmq.services`) and put first on PYTHONPATH for its runs
+(run from that folder, so that no checkout in the current directory comes first);
 its compiled code is warmed up once. Then, `--rounds` times, `asmq train` once and one
 `asmq run` of each commit in turn (the order rotates each round), and the medians: steady
 rate, `asmq train` / steady, CPU per recorded step (steady window and whole command, all
@@ -72,20 +73,20 @@ def main() -> None:
             env = {"PYTHONPATH": str(path)}
             where = subprocess.run([sys.executable, "-c", "import asmq.services; "
                                     "print(asmq.services.__file__)"], env={**os.environ, **env},
-                                   check=True, capture_output=True, text=True).stdout
+                                   check=True, capture_output=True, text=True, cwd=tmp).stdout
             if not where.startswith(str(path)):
                 raise SystemExit(f"{commit}: asmq comes from {where.strip()}, not the export")
-            recorded_run(args.algo, 2, tmp, env, extra.get(commit, ()))  # compile, warm up
+            recorded_run(args.algo, 2, tmp, env, extra.get(commit, ()), cwd=tmp)  # warm up
             envs[i] = env
         label = {i: f"{c}{' ' + ' '.join(extra[c]) if c in extra else ''}"
                  for i, c in enumerate(args.commits)}
         rows: dict[int, list] = {i: [] for i in envs}
         for r in range(args.rounds):
-            train, _, _ = train_rate(args.algo, args.episodes)
+            train, _, _ = train_rate(args.algo, args.episodes, cwd=tmp)
             order = list(envs)[r % len(envs):] + list(envs)[:r % len(envs)]
             for i in order:
                 run = recorded_run(args.algo, args.episodes, tmp, envs[i],
-                                   extra.get(args.commits[i], ()))
+                                   extra.get(args.commits[i], ()), cwd=tmp)
                 rows[i].append((run["steady"], train / run["steady"], run["ns_steady"],
                                 run["ns_all"], run["switches"], run["bytes"] / run["steps"],
                                 load()))

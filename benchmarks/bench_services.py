@@ -104,7 +104,8 @@ class CpuSampler:
 
 
 def recorded_run(algo: str, episodes: int, out: Path, env: dict | None = None,
-                 extra: tuple[str, ...] = (), preset: str = "paper", keep: bool = False) -> dict:
+                 extra: tuple[str, ...] = (), preset: str = "paper", keep: bool = False,
+                 cwd: Path | None = None) -> dict:
     """One `asmq run` of `episodes` (no greedy episodes): its steady rate, wall time,
     steps, bytes on disk, CPU per step (steady and whole command), context switches; with
     `keep`, its recording too (else its files are removed)."""
@@ -116,7 +117,7 @@ def recorded_run(algo: str, episodes: int, out: Path, env: dict | None = None,
     proc = subprocess.Popen([*ASMQ, "run", "--preset", preset, "--algo", algo,
                              "--episodes", str(episodes), "--greedy-every", "0", "--run", run,
                              "--out", str(out), "--quiet", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=cwd,
                             env=None if env is None else {**os.environ, **env})
     sampler = CpuSampler(proc.pid)
     output = proc.communicate()[0]
@@ -147,12 +148,12 @@ def recorded_run(algo: str, episodes: int, out: Path, env: dict | None = None,
 
 
 def train_rate(algo: str, episodes: int, env: dict | None = None,
-               preset: str = "paper") -> tuple[float, float, int]:
+               preset: str = "paper", cwd: Path | None = None) -> tuple[float, float, int]:
     """(steps/s as `asmq train` reports it, wall seconds of the command, steps)."""
     started = time.perf_counter()
     out = subprocess.run([*ASMQ, "train", "--preset", preset, "--algo", algo, "--episodes",
                           str(episodes), "--quiet"], check=True, capture_output=True,
-                         text=True, env=None if env is None else {**os.environ, **env})
+                         text=True, cwd=cwd, env=None if env is None else {**os.environ, **env})
     wall = time.perf_counter() - started
     found = re.search(r"\(([\d,]+) steps, ([\d,]+) steps/s", out.stdout)
     if not found:
