@@ -416,8 +416,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, fake_runs, capsys):
     existing.write_bytes(b"precious")
     run = fake_runs(run_messages(block_steps=128))
     proc = run.recorder(tmp_path)
-    run.wait_for_recorder(proc)
-    run.publish(1)  # the config
+    run.publish(1)  # the config (which the recorder may also have from the queryable first)
     code, out, err = finish(proc)
     assert code == 2, out + err
     assert len(err.strip().splitlines()) == 1 and "already exists" in err, err

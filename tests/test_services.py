@@ -102,7 +102,8 @@ def test_kill_the_trainer_then_resume_gives_the_uninterrupted_run(tmp_path):
                     "--out", str(tmp_path))
     # the consumers find the run, and its credentials, through its run file
     evaluator = spawn("evaluator", *joins(tmp_path, "fault"))
-    recorder = spawn("recorder", *joins(tmp_path, "fault"))
+    # held back a little (5 ms a block: ~6 s for the run), so that the kill comes mid-run
+    recorder = spawn("recorder", *joins(tmp_path, "fault"), "--throttle-ms", "5")
     # a checkpoint promoted once the recorder had it all (the first one is the run's start)
     wait_for(lambda: (ckpt / "fault.ckpt.npz.prev").exists() or trainer.poll() is not None,
              60, "a checkpoint past the start")

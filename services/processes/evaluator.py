@@ -5,10 +5,10 @@ block it publishes an `EvalStepBlock` with the same sequence number (E(s, a), Π
 per step), and an `EpisodeScore` when an episode's last block has been scored. After the
 trainer's end message, once every block up to it is scored, it publishes `eval/end`, and
 every 0.5 s `progress/evaluator` (its heartbeat). Blocks are handled in the order they
-arrive, on one thread, from a bounded queue: when the evaluator falls behind, the queue
-fills and Zenoh's BLOCK congestion control holds the trainer back instead of dropping
-steps. The callback waits on that queue with a timeout and gives up once the evaluator is
-closing, so a stop signal ends it within seconds even when the queue is full.
+arrive, on the main thread, from Zenoh's own bounded FIFO channel (no callback thread, no
+second queue): when the evaluator falls behind, the channel fills, Zenoh stops reading
+the link and its BLOCK congestion control holds the trainer back instead of dropping
+steps.
 
 Nothing from the wire is acted on unchecked (`intake.Intake`: schema, run id, seq window,
 episode numbering, sender): a garbage or forged block or end is logged and dropped.
@@ -21,14 +21,13 @@ network error; 2 on bad input.
 from __future__ import annotations
 
 import json
-import queue
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from asmq.dataset import Dataset
 from asmq.metrics import Scorer
@@ -68,7 +67,7 @@ from asmq.services.transport import (
 )
 
 TRAINER_GONE_S = 3.0  # no steps and no trainer token this long: the trainer died
-PUT_WAIT_S = 0.2  # the callback's wait on a full queue between looks at `closing`
+POLL_S = 0.002  # empty channels: look again after this long
 # Step blocks held before the trainer waits: with one block per episode (~600 kB on the
 # paper preset) 16 of them are ~10 MB, and more buys no speed.
 QUEUE_BLOCKS = 16
@@ -205,24 +204,18 @@ def fetch_config(session, prefix: str, run_id: str, intake: Intake, timeout: flo
     raise TransportError(f"no config for run {run_id} within {timeout:g} s (is its trainer up?)")
 
 
-class Inbox:
-    """The bounded queue between Zenoh's callbacks and the scoring thread."""
-
-    def __init__(self, size: int):
-        self.queue: queue.Queue = queue.Queue(maxsize=size)
-        self.closing = threading.Event()
-
-    def callback(self, topic: str):
-        def on_sample(sample) -> None:
-            item = (topic, str(sample.key_expr), sample.payload.to_bytes(),
-                    trust.sender_of(sample))
-            while not self.closing.is_set():
-                try:
-                    self.queue.put(item, timeout=PUT_WAIT_S)
-                    return
-                except queue.Full:
-                    continue  # behind: hold Zenoh (and so the trainer) back
-        return on_sample
+def take(inboxes: list[tuple[str, object]]) -> tuple | None:
+    """(topic, key, payload, sender) of the next sample waiting in one of the FIFO
+    channels (step blocks first), or None."""
+    for topic, inbox in inboxes:
+        try:
+            sample = inbox.try_recv()
+        except zenoh.ZError:  # empty, and closed: the subscriber is undeclared
+            continue
+        if sample is not None:
+            return topic, str(sample.key_expr), sample.payload.to_bytes(), \
+                trust.sender_of(sample)
+    return None
 
 
 def cmd_evaluator(args) -> int:
@@ -234,7 +227,6 @@ def cmd_evaluator(args) -> int:
 def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
     endpoints, _ = find_run(options.endpoints, options.out, options.run_id, EVALUATOR,
                             options.timeout, stop=lambda: bool(stop))
-    inbox = Inbox(options.queue)
     session = open_session(endpoints)
     freeze_startup_objects()
     subs, reporter, token = [], None, None
@@ -248,8 +240,9 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
                                                    flush=True))
         rejections = trust.Rejections("evaluator")
         subs = [session.declare_subscriber(run_key(prefix, run_id, topic.key),
-                                           inbox.callback(topic.key))
-                for topic in (STEPS, END)]
+                                           zenoh.handlers.FifoChannel(size))
+                for topic, size in ((STEPS, options.queue), (END, 4))]
+        inboxes = [(STEPS.key, subs[0].handler), (END.key, subs[1].handler)]
         acks: list[pb.Ack] = []
         sent = [0]  # one past the last seq handed to the recorder
 
@@ -274,17 +267,20 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
         print(f"evaluator: scoring run {run_id} segment {config.segment} (the recorder was "
               f"reachable after {waited:.2f} s)", file=sys.stderr, flush=True)
         end = None
-        quiet_since = time.monotonic()
+        quiet_since = next_look = time.monotonic()
         while not stop:
-            try:
-                topic, key, payload, sender = inbox.queue.get(timeout=0.5)
-            except queue.Empty:
-                gone = TRAINER not in alive_roles(session, prefix, run_id)
-                if gone and time.monotonic() - quiet_since > TRAINER_GONE_S:
-                    print(f"evaluator: the trainer of {run_id} is gone; stopping",
-                          file=sys.stderr)
-                    break
+            item = take(inboxes)
+            if item is None:
+                now = time.monotonic()
+                if now - quiet_since > TRAINER_GONE_S and now >= next_look:
+                    next_look = now + 0.5
+                    if TRAINER not in alive_roles(session, prefix, run_id):
+                        print(f"evaluator: the trainer of {run_id} is gone; stopping",
+                              file=sys.stderr)
+                        break
+                stop.wait(POLL_S)
                 continue
+            topic, key, payload, sender = item
             quiet_since = time.monotonic()
             try:
                 msg = intake.accept(topic, payload, sender)
@@ -325,7 +321,6 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
             return EXIT_FAULT
         return EXIT_OK
     finally:
-        inbox.closing.set()  # a callback waiting on the full queue gives up
         if reporter is not None:
             reporter.close()
         for sub in subs:

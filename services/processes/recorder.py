@@ -13,8 +13,9 @@ metadata record `asmq.rejected`) and dropped. The file's name comes from `--out`
 whose `blocks` is one past the last block that is flushed with its eval block, summary and
 score), so the trainer keeps no checkpoint ahead of the file.
 
-The Zenoh callback hands samples to a bounded queue that the main thread writes out: when
-the recorder falls behind the queue fills, the callback waits, and the trainer's BLOCK
+Samples wait in Zenoh's own bounded FIFO channel, which the main thread drains (no
+callback thread, no second queue: one wake-up less per sample): when the recorder falls
+behind the channel fills, Zenoh stops reading the link, and the trainer's BLOCK
 congestion control stalls the trainer instead of dropping data.
 
 Why it stopped, and the exit status of each reason, is the table `STOPS`.
@@ -23,12 +24,12 @@ Why it stopped, and the exit status of each reason, is the table `STOPS`.
 from __future__ import annotations
 
 import enum
-import queue
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+import zenoh
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.topics import (
@@ -71,6 +72,7 @@ GRACE_AFTER_ENDS_S = 2.0
 PENDING_MAX = 1024  # samples held before the config; a flood beyond is dropped
 PENDING_MAX_BYTES = 64 << 20  # ... and their bytes
 PROGRESS_EVERY_S = 0.5
+POLL_S = 0.002  # an empty channel: look again after this long
 REJECTED_METADATA = "asmq.rejected"
 
 
@@ -135,9 +137,8 @@ class Recorder:
         self.prefix = options.prefix
         self.out = options.out
         self.stop = stop
-        self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_MESSAGES)
-        self.closing = threading.Event()  # set when the recorder stops taking samples
         self.subscriber = None
+        self.inbox = None  # the subscriber's FIFO channel (kept after it is undeclared)
         self.writer: RecordingWriter | None = None
         self.config: pb.RunConfig | None = None
         self.intake: Intake | None = None
@@ -150,21 +151,23 @@ class Recorder:
         self.reporter: ProgressReporter | None = None
         self.run_id: str | None = options.run_id
 
-    # -- Zenoh side (callback threads) --------------------------------------------------
-    def on_sample(self, sample) -> None:
-        key = str(sample.key_expr)
-        if transport.topic_of(key, self.prefix, self.run_id) not in BY_MCAP_TOPIC:
-            return  # acks, progress (its own too) and liveliness: not recorded, not news
-        item = (key, sample.payload.to_bytes(), time.time_ns(), trust.sender_of(sample),
-                transport.timestamp_ns(sample.timestamp))
-        while not self.closing.is_set():
+    def next_item(self) -> tuple | None:
+        """The next sample to record from the FIFO channel, as `handle`'s arguments (its
+        receive time: when it was taken), or None when none is waiting."""
+        while self.inbox is not None:
             try:
-                self.queue.put(item, timeout=0.2)
-                return
-            except queue.Full:
-                continue  # the writer is behind: hold Zenoh (and so the trainer) back
+                sample = self.inbox.try_recv()
+            except zenoh.ZError:  # empty, and closed: the subscriber is undeclared
+                return None
+            if sample is None:
+                return None
+            key = str(sample.key_expr)
+            if transport.topic_of(key, self.prefix, self.run_id) not in BY_MCAP_TOPIC:
+                continue  # acks, progress (its own too) and liveliness: not recorded, not news
+            return (key, sample.payload.to_bytes(), time.time_ns(), trust.sender_of(sample),
+                    transport.timestamp_ns(sample.timestamp))
+        return None
 
-    # -- main thread ------------------------------------------------------------------
     def warn(self, message: str) -> None:
         print(f"asmq recorder: {message}", file=sys.stderr, flush=True)
 
@@ -250,21 +253,20 @@ class Recorder:
         while True:
             if self.stop:
                 return Stop.SIGNAL
-            try:
-                item = self.queue.get(timeout=0.1)
-            except queue.Empty:
-                item = None
+            item = self.next_item()
+            if item is None:
+                time.sleep(POLL_S)
             now = time.monotonic()
             try:
                 if item is not None:
                     self.last_news = now
                     self.handle(*item)
                     # drain what is there without re-checking the clock every time
-                    for _ in range(64):
-                        try:
-                            self.handle(*self.queue.get_nowait())
-                        except queue.Empty:
+                    for _ in range(QUEUE_MESSAGES):
+                        more = self.next_item()
+                        if more is None:
                             break
+                        self.handle(*more)
                 if self.done():
                     return Stop.COMPLETE
                 if self.config is not None and now - self.last_progress >= PROGRESS_EVERY_S:
@@ -300,7 +302,7 @@ class Recorder:
                 self.last_news = now  # the trainer is alive, only quiet: keep waiting
 
     def stop_listening(self) -> None:
-        self.closing.set()  # a callback waiting on a full queue gives up
+        """Undeclare the subscriber; what its channel holds can still be taken."""
         if self.reporter is not None:
             self.reporter.close()
         if self.subscriber is not None:
@@ -314,10 +316,8 @@ class Recorder:
         """Write what is still queued (it was received), the rejections, the summary."""
         if reason is not Stop.DISK:
             try:
-                while True:
-                    self.handle(*self.queue.get_nowait())
-            except queue.Empty:
-                pass
+                while (item := self.next_item()) is not None:
+                    self.handle(*item)
             except RecordingError:
                 reason = Stop.DISK
         try:
@@ -398,7 +398,9 @@ class Recorder:
             self.intake = Intake(self.run_id, self.warn)
             lock = RunLock(self.out, self.run_id, RECORDER)
             self.subscriber = session.declare_subscriber(
-                transport.run_key(self.prefix, self.run_id, "**"), self.on_sample)
+                transport.run_key(self.prefix, self.run_id, "**"),
+                zenoh.handlers.FifoChannel(QUEUE_MESSAGES))
+            self.inbox = self.subscriber.handler
             token = session.liveliness().declare_token(
                 transport.run_key(self.prefix, self.run_id, alive_key(RECORDER)))
             reason = self.loop(session)
