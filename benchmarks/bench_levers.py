@@ -9,8 +9,8 @@ package (`asmq`, `asmq.schemas`, `asmq.services`) and put first on PYTHONPATH fo
 its compiled code is warmed up once. Then, `--rounds` times, `asmq train` once and one
 `asmq run` of each commit in turn (the order rotates each round), and the medians: steady
 rate, `asmq train` / steady, CPU per recorded step (steady window and whole command, all
-processes: `bench_services.recorded_run`), context switches per 1,000 steps, bytes per
-step, the load average beside them.
+processes: `bench_services.recorded_run`), context switches and minor page faults per
+1,000 steps, bytes per step, the load average beside them.
 """
 
 from __future__ import annotations
@@ -88,21 +88,21 @@ def main() -> None:
                 run = recorded_run(args.algo, args.episodes, tmp, envs[i],
                                    extra.get(args.commits[i], ()), cwd=tmp)
                 rows[i].append((run["steady"], train / run["steady"], run["ns_steady"],
-                                run["ns_all"], run["switches"], run["bytes"] / run["steps"],
-                                load()))
+                                run["ns_all"], run["switches"], run["faults"],
+                                run["bytes"] / run["steps"], load()))
                 row = rows[i][-1]
                 print(f"round {r} {label[i]:<28} {row[0]:>11,.0f}/s {row[1]:>5.2f}x "
                       f"{row[2]:>6.0f} ns/step ({row[3]:>5.0f} whole) {row[4]:>5.1f} sw/1k "
-                      f"{row[5]:>6.2f} B/step load {row[6]:.1f}", flush=True)
+                      f"{row[5]:>5.1f} pf/1k {row[6]:>6.2f} B/step load {row[7]:.1f}", flush=True)
         shutil.rmtree(tmp, ignore_errors=True)
     print(f"medians of {args.rounds} rounds, {args.algo}, {args.episodes} episodes, "
           f"{os.cpu_count()} CPUs:")
     print(f"  {'commit':<28} {'steady/s':>11} {'xtrain':>6} {'ns/step':>8} {'whole':>6} "
-          f"{'sw/1k':>6} {'B/step':>7} {'load':>5}")
+          f"{'sw/1k':>6} {'pf/1k':>6} {'B/step':>7} {'load':>5}")
     for i, commit_rows in rows.items():
         m = [statistics.median(c) for c in zip(*commit_rows)]
         print(f"  {label[i]:<28} {m[0]:>11,.0f} {m[1]:>5.2f}x {m[2]:>8.0f} {m[3]:>6.0f} "
-              f"{m[4]:>6.1f} {m[5]:>7.2f} {m[6]:>5.1f}")
+              f"{m[4]:>6.1f} {m[5]:>6.1f} {m[6]:>7.2f} {m[7]:>5.1f}")
 
 
 if __name__ == "__main__":

@@ -16,7 +16,8 @@ with the load average beside it; then the medians.
   window, read from /proc every 20 ms and interpolated at the window's ends, per step.
 - CPU per recorded step, whole command: the user + system time of `asmq run` and all its
   children (`getrusage(RUSAGE_CHILDREN)`, start-up and imports included), per step.
-- context switches per 1,000 steps: voluntary + involuntary, from the same rusage.
+- context switches per 1,000 steps: voluntary + involuntary, from the same rusage; minor
+  page faults per 1,000 steps in the steady window, from /proc.
 """
 
 from __future__ import annotations
@@ -53,24 +54,26 @@ def _children_of(pid: int) -> list[int]:
     return found
 
 
-def _cpu_ticks(pid: int) -> int | None:
-    """utime + stime of a process (all its threads), in clock ticks; None once it is gone."""
+def _cpu_ticks(pid: int) -> tuple[int, int] | None:
+    """(utime + stime in clock ticks, minor page faults) of a process (all its threads);
+    None once it is gone."""
     try:
         with open(f"/proc/{pid}/stat", "rb") as f:
             fields = f.read().rsplit(b")", 1)[1].split()
     except OSError:
         return None
-    return int(fields[11]) + int(fields[12])
+    return int(fields[11]) + int(fields[12]), int(fields[7])
 
 
 class CpuSampler:
-    """Samples (wall ns, CPU seconds of the run's processes) while a run lasts."""
+    """Samples (wall ns, CPU seconds, minor page faults of the run's processes) while a run
+    lasts."""
 
     def __init__(self, root: int):
         self.root = root
         self.pids: list[int] = [root]
-        self.last: dict[int, int] = {}
-        self.samples: list[tuple[int, float]] = []
+        self.last: dict[int, tuple[int, int]] = {}
+        self.samples: list[tuple[int, float, int]] = []
         self.done = threading.Event()
         self.thread = threading.Thread(target=self._loop, daemon=True)
         self.thread.start()
@@ -86,20 +89,23 @@ class CpuSampler:
                 ticks = _cpu_ticks(pid)
                 if ticks is not None:
                     self.last[pid] = ticks
-            self.samples.append((time.time_ns(), sum(self.last.values()) * CLOCK_TICK_S))
+            self.samples.append((time.time_ns(),
+                                 sum(t for t, _ in self.last.values()) * CLOCK_TICK_S,
+                                 sum(f for _, f in self.last.values())))
             self.done.wait(POLL_S)
 
     def stop(self) -> None:
         self.done.set()
         self.thread.join()
 
-    def at(self, t_ns: int) -> float:
-        """CPU seconds used by the run up to wall time `t_ns` (linear between samples)."""
+    def at(self, t_ns: int, column: int = 1) -> float:
+        """CPU seconds (column 1) or page faults (2) of the run up to wall time `t_ns`
+        (linear between samples)."""
         before = [s for s in self.samples if s[0] <= t_ns]
         after = [s for s in self.samples if s[0] >= t_ns]
         if not before or not after:
             raise RuntimeError("the steady window lies outside the CPU samples")
-        (t0, c0), (t1, c1) = before[-1], after[0]
+        t0, c0, t1, c1 = before[-1][0], before[-1][column], after[0][0], after[0][column]
         return c0 if t1 == t0 else c0 + (c1 - c0) * (t_ns - t0) / (t1 - t0)
 
 
@@ -133,6 +139,7 @@ def recorded_run(algo: str, episodes: int, out: Path, env: dict | None = None,
     window_steps = steps - recording.steps[0].steps
     window_s = (times[-1] - times[0]) / 1e9
     cpu_steady = sampler.at(times[-1]) - sampler.at(times[0])
+    faults = sampler.at(times[-1], 2) - sampler.at(times[0], 2)
     cpu_all = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     switches = (after.ru_nvcsw - before.ru_nvcsw) + (after.ru_nivcsw - before.ru_nivcsw)
     size = path.stat().st_size
@@ -144,6 +151,7 @@ def recorded_run(algo: str, episodes: int, out: Path, env: dict | None = None,
     return {"path": path, "steady": window_steps / window_s, "wall": wall, "steps": steps,
             "blocks": len(times), "bytes": size, "ns_steady": cpu_steady / window_steps * 1e9,
             "ns_all": cpu_all / steps * 1e9, "switches": switches / steps * 1000,
+            "faults": faults / window_steps * 1000,
             "recording": recording}
 
 

@@ -51,7 +51,7 @@ from asmq.services.errors import EXIT_FAULT, EXIT_OK, TransportError, UsageError
 from asmq.services.joining import find_run
 from asmq.services.processes.intake import Intake
 from asmq.services.processes.progress import ProgressReporter
-from asmq.services.processes.startup import freeze_startup_objects
+from asmq.services.processes.startup import freeze_startup_objects, keep_freed_memory
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.transport import (
     Endpoints,
@@ -229,6 +229,7 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
                             options.timeout, stop=lambda: bool(stop))
     session = open_session(endpoints)
     freeze_startup_objects()
+    keep_freed_memory()
     subs, reporter, token = [], None, None
     prefix = options.prefix
     try:

@@ -55,7 +55,7 @@ from asmq.services.joining import find_run
 from asmq.services.lock import RunLock
 from asmq.services.processes.intake import Intake, span_count
 from asmq.services.processes.progress import ProgressReporter
-from asmq.services.processes.startup import freeze_startup_objects
+from asmq.services.processes.startup import freeze_startup_objects, keep_freed_memory
 from asmq.services.recording.segments import format_size, segment_file_name
 from asmq.services.recording.writer import RecordingWriter
 from asmq.services.signals import Signals, capture_signals
@@ -388,6 +388,7 @@ class Recorder:
                                 self.options.timeout, stop=lambda: bool(self.stop))
         session = transport.open_session(endpoints)
         freeze_startup_objects()
+        keep_freed_memory()
         token, lock = None, None
         try:
             self.run_id = self.run_id or self.discover(session)

@@ -63,7 +63,7 @@ from asmq.services.flags import (
 )
 from asmq.services.lock import RunLock
 from asmq.services.processes import checkpoint
-from asmq.services.processes.startup import freeze_startup_objects
+from asmq.services.processes.startup import freeze_startup_objects, keep_freed_memory
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.transport import (
     Endpoints,
@@ -482,6 +482,7 @@ def serve(options: TrainerOptions, trainer, progress, stop: Signals) -> int:
     session, listening = open_session_listening(endpoints)
     print(f"trainer: {admits}", file=sys.stderr, flush=True)
     freeze_startup_objects()
+    keep_freed_memory()
     run_file, state, service = None, "failed", None
     try:
         if access is not None:
