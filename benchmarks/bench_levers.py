@@ -1,7 +1,7 @@
 """One lever at a time: recorded runs of several commits, interleaved in one sitting.
 
     python benchmarks/bench_levers.py 8188cc2 HEAD --rounds 3
-    python benchmarks/bench_levers.py BASE A B --set B=--zstd-level=1   # extra run flags
+    python benchmarks/bench_levers.py HEAD HEAD --set 1=--zstd-level=1   # extra run flags
 
 Each commit is exported (`git archive`) into a temporary folder laid out as the installed
 package (`asmq`, `asmq.schemas`, `asmq.services`) and put first on PYTHONPATH for its runs
@@ -58,13 +58,14 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=300)
     parser.add_argument("--algo", default="asm")
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--set", action="append", default=[], metavar="COMMIT=FLAGS",
-                        help="extra `asmq run` flags for one commit (comma-separated)")
+    parser.add_argument("--set", action="append", default=[], metavar="I=FLAGS",
+                        help="extra `asmq run` flags for the I-th commit given (from 0; "
+                        "comma-separated)")
     args = parser.parse_args()
-    extra = {}
+    extra: dict[int, tuple[str, ...]] = {}
     for item in args.set:
-        commit, _, flags = item.partition("=")
-        extra[commit] = tuple(f for f in flags.split(",") if f)
+        index, _, flags = item.partition("=")
+        extra[int(index)] = tuple(f for f in flags.split(",") if f)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         envs = {}
@@ -76,17 +77,17 @@ def main() -> None:
                                    check=True, capture_output=True, text=True, cwd=tmp).stdout
             if not where.startswith(str(path)):
                 raise SystemExit(f"{commit}: asmq comes from {where.strip()}, not the export")
-            recorded_run(args.algo, 2, tmp, env, extra.get(commit, ()), cwd=tmp)  # warm up
+            recorded_run(args.algo, 2, tmp, env, extra.get(i, ()), cwd=tmp)  # warm up
             envs[i] = env
-        label = {i: f"{c}{' ' + ' '.join(extra[c]) if c in extra else ''}"
+        label = {i: f"{c}{' ' + ' '.join(extra[i]) if i in extra else ''}"
                  for i, c in enumerate(args.commits)}
         rows: dict[int, list] = {i: [] for i in envs}
         for r in range(args.rounds):
             train, _, _ = train_rate(args.algo, args.episodes, cwd=tmp)
             order = list(envs)[r % len(envs):] + list(envs)[:r % len(envs)]
             for i in order:
-                run = recorded_run(args.algo, args.episodes, tmp, envs[i],
-                                   extra.get(args.commits[i], ()), cwd=tmp)
+                run = recorded_run(args.algo, args.episodes, tmp, envs[i], extra.get(i, ()),
+                                   cwd=tmp)
                 rows[i].append((run["steady"], train / run["steady"], run["ns_steady"],
                                 run["ns_all"], run["switches"], run["faults"],
                                 run["bytes"] / run["steps"], load()))

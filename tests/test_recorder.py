@@ -451,3 +451,32 @@ def test_sigterm_finishes_the_file(tmp_path, fake_runs, capsys):
     assert recorded(path) == by_topic(messages[:sent])
     code, text = verify(capsys, path)
     assert code == 1 and "no end message" in text and "cut short" not in text
+
+
+def test_the_zstd_level_is_the_writers_own(tmp_path):
+    """`--zstd-level` reaches the chunks (mcap's writer takes no level: `writer._Zstd`):
+    two writers in one process, level 1 and level 19, write the same messages; the files
+    differ in size, and each reads back every payload as written."""
+    from mcap.reader import make_reader
+
+    from asmq.services.recording.writer import RecordingWriter
+
+    messages = run_messages(block_steps=1000)
+    config = dict(messages)["config"]
+    writers = {level: RecordingWriter(tmp_path / f"{level}.mcap", config, zstd_level=level)
+               for level in (1, 19)}
+    for topic, payload in messages[1:]:  # interleaved: each writer keeps its own level
+        for writer in writers.values():
+            writer.write("/" + topic, payload)
+    for writer in writers.values():
+        writer.close()
+    sizes = {level: (tmp_path / f"{level}.mcap").stat().st_size for level in writers}
+    assert sizes[19] < sizes[1], sizes
+    sent = [payload for topic, payload in messages[1:] if topic == STEPS.key]
+    for level in writers:
+        with open(tmp_path / f"{level}.mcap", "rb") as f:
+            got = [m.data for _, channel, m in make_reader(f).iter_messages()
+                   if channel.topic == STEPS.mcap_topic]
+        assert got == sent
+    with pytest.raises(RecordingError, match="zstd level 30"):
+        RecordingWriter(tmp_path / "bad.mcap", config, zstd_level=30)

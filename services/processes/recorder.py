@@ -57,7 +57,7 @@ from asmq.services.processes.intake import Intake, span_count
 from asmq.services.processes.progress import ProgressReporter
 from asmq.services.processes.startup import freeze_startup_objects, keep_freed_memory
 from asmq.services.recording.segments import format_size, segment_file_name
-from asmq.services.recording.writer import RecordingWriter
+from asmq.services.recording.writer import ZSTD_LEVEL, ZSTD_LEVELS, RecordingWriter
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.wording import format_ranges, plural
 
@@ -115,6 +115,7 @@ class RecorderOptions:
     timeout: float
     throttle_ms: float = 0.0
     per_step: bool = False
+    zstd_level: int = ZSTD_LEVEL
 
     @classmethod
     def from_args(cls, args) -> RecorderOptions:
@@ -122,13 +123,14 @@ class RecorderOptions:
             raise UsageError(f"--timeout must be positive, got {args.timeout:g}")
         if args.throttle_ms < 0:
             raise UsageError(f"--throttle-ms must be 0 or more, got {args.throttle_ms:g}")
+        check_zstd_level(args.zstd_level)
         endpoints = transport.endpoints_from(args)  # --run and --zenoh-config, checked first
         out = Path(args.out)
         if not out.exists() and not out.parent.exists():
             raise UsageError(f"--out {out}: folder {out.parent} does not exist")
         check_folder_writable(out, "--out")
         return cls(args.run, args.prefix, endpoints, out, args.timeout, args.throttle_ms,
-                   args.per_step)
+                   args.per_step, args.zstd_level)
 
 
 class Recorder:
@@ -211,7 +213,8 @@ class Recorder:
         """Open the segment's file: its name from --out and --run, never from the wire."""
         path = self.out / segment_file_name(self.run_id, config.segment)
         try:
-            self.writer = RecordingWriter(path, config_bytes, per_step=self.options.per_step)
+            self.writer = RecordingWriter(path, config_bytes, per_step=self.options.per_step,
+                                          zstd_level=self.options.zstd_level)
         except RecordingError as exc:
             raise UsageError(str(exc)) from None
         except OSError as exc:
@@ -428,6 +431,19 @@ class Recorder:
                 lock.release()
 
 
+def check_zstd_level(level: int) -> int:
+    if level not in ZSTD_LEVELS:
+        raise UsageError(f"--zstd-level must be {ZSTD_LEVELS.start}..{ZSTD_LEVELS.stop - 1} "
+                         f"(negative: zstd's fast levels), got {level}")
+    return level
+
+
+def add_zstd_flag(p) -> None:
+    p.add_argument("--zstd-level", type=int, default=ZSTD_LEVEL, metavar="N",
+                   help=f"zstd level of the file's chunks (default {ZSTD_LEVEL}; 1 costs the "
+                   "recorder ~30%% less CPU for ~5-15%% more bytes, docs/core-results.md)")
+
+
 def run_recorder(args) -> int:
     options = RecorderOptions.from_args(args)
     with capture_signals("asmq recorder") as stop:
@@ -452,5 +468,6 @@ def add_arguments(p) -> None:
     p.add_argument("--per-step", action="store_true",
                    help="also write one message per step (/step, /eval/step) for plots in "
                    "generic tools such as Foxglove; ~10 us a step, for small runs")
+    add_zstd_flag(p)
     transport.add_network_flags(p)
     p.set_defaults(func=run_recorder)

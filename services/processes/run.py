@@ -50,6 +50,7 @@ from asmq.services.flags import (
 )
 from asmq.services.lock import RunLock, holder
 from asmq.services.processes import checkpoint
+from asmq.services.processes.recorder import add_zstd_flag, check_zstd_level
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_file_name, segment_paths
 from asmq.services.recording.verify import check
@@ -260,6 +261,7 @@ def last_words(log_path: Path) -> str:
 
 def cmd_run(args) -> int:
     check_trainer_flags(args)
+    check_zstd_level(args.zstd_level)
     if args.run is not None:
         check_run_id(args.run)
     args.argv_run = ["asmq", *getattr(args, "argv", ["run"])]
@@ -322,7 +324,8 @@ def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Sign
     children[EVALUATOR] = _child([EVALUATOR, *consumer_args(info, EVALUATOR, zenoh_config)],
                                  log, group)
     children[RECORDER] = _child([RECORDER, *consumer_args(info, RECORDER, zenoh_config), "--out",
-                                 str(out), *(["--per-step"] if args.per_step else [])],
+                                 str(out), *(["--per-step"] if args.per_step else []),
+                                 "--zstd-level", str(args.zstd_level)],
                                 log, group)
     runfile.update_run_file(runfile.run_file_path(out, run_id), pids={
         EVALUATOR: children[EVALUATOR].pid, RECORDER: children[RECORDER].pid})
@@ -468,6 +471,7 @@ def add_arguments(p) -> None:
     p.add_argument("--per-step", action="store_true",
                    help="the recording also gets one message per step (/step, /eval/step) "
                    "for plots in Foxglove; for small runs")
+    add_zstd_flag(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--viewer", nargs="?", const="spawn", metavar="spawn|web|URL",
                    help="watch it live in Rerun (asmq watch --viewer): spawn the native "

@@ -1,10 +1,11 @@
 """Writing one segment's MCAP file: bytes in, bytes out, no re-encoding.
 
-zstd chunks, protobuf schemas (each schema's data is a `FileDescriptorSet` holding
-`asmq_v1.proto` with its comments: `schemas/asmq_v1.desc`, built by protoc with
-`--include_source_info`), one channel per topic of `asmq.schemas.topics`, the payloads
-exactly as they travelled on Zenoh; log and publish times as `times.py` says, and with
-`per_step` the per-step channels `/step` and `/eval/step` besides. The run config is also
+zstd chunks (level 3, zstd's default, or the recorder's `--zstd-level`), protobuf schemas
+(each schema's data is a `FileDescriptorSet` holding `asmq_v1.proto` with its comments:
+`schemas/asmq_v1.desc`, built by protoc with `--include_source_info`), one channel per
+topic of `asmq.schemas.topics`, the payloads exactly as they travelled on Zenoh; log and
+publish times as `times.py` says, and with `per_step` the per-step channels `/step` and
+`/eval/step` besides. The run config is also
 MCAP metadata (`asmq.run`) and the dataset an attachment (`dataset.json`), so a file is
 self-contained. A background thread closes the chunk being filled at least every
 `flush_interval` seconds, so a killed writer loses at most about that much; `close()`
@@ -18,6 +19,8 @@ import time
 from importlib import resources
 from pathlib import Path
 
+import mcap.writer
+import zstandard
 from google.protobuf import descriptor_pb2
 from mcap.writer import CompressionType, Writer
 
@@ -34,6 +37,34 @@ from asmq.services.recording.errors import (
 
 FLUSH_INTERVAL_S = 0.5
 CHUNK_SIZE = 1 << 20
+ZSTD_LEVEL = 3  # zstd's default: what the file sizes in docs/core-results.md were measured at
+ZSTD_LEVELS = range(-7, 20)  # zstd's fast levels, then 1 (fastest normal) to 19
+
+
+class _Zstd:
+    """What mcap's writer calls for zstd: it compresses each chunk with
+    `zstandard.compress(data)`, at zstd's default level, and takes no level itself. This
+    stands in for that module, at the level the writer in hand asked for (set by
+    `RecordingWriter` around its calls into mcap, on the calling thread), reusing one
+    compressor per thread and level."""
+
+    def __init__(self):
+        self._local = threading.local()
+
+    def at(self, level: int) -> None:
+        self._local.level = level
+
+    def compress(self, data: bytes) -> bytes:
+        level = getattr(self._local, "level", ZSTD_LEVEL)
+        compressors = self._local.__dict__.setdefault("compressors", {})
+        compressor = compressors.get(level)
+        if compressor is None:
+            compressor = compressors[level] = zstandard.ZstdCompressor(level=level)
+        return compressor.compress(data)
+
+
+_ZSTD = _Zstd()
+mcap.writer.zstandard = _ZSTD  # mcap 1.6 looks it up at each chunk
 
 
 DESCRIPTOR_SET = "asmq_v1.desc"  # package data beside the .proto (README: Development)
@@ -62,8 +93,13 @@ class RecordingWriter:
         flush_interval: float = FLUSH_INTERVAL_S,
         chunk_size: int = CHUNK_SIZE,
         per_step: bool = False,
+        zstd_level: int = ZSTD_LEVEL,
     ):
+        if zstd_level not in ZSTD_LEVELS:
+            raise RecordingError(f"zstd level {zstd_level} is not one of "
+                                 f"{ZSTD_LEVELS.start}..{ZSTD_LEVELS.stop - 1}")
         self.per_step = per_step
+        self.zstd_level = zstd_level
         if isinstance(run_config, (bytes, bytearray, memoryview)):
             config_bytes = bytes(run_config)
             config = pb.RunConfig.FromString(config_bytes)
@@ -93,6 +129,7 @@ class RecordingWriter:
         self._closed = False
         self._interval = flush_interval
         self._last_flush = time.monotonic()
+        _ZSTD.at(zstd_level)  # before every call into mcap: it may close a chunk
         self._writer.start(profile="asmq", library=f"asmq {config.asmq_version}".strip())
         now = time.time_ns()
         self._writer.add_metadata(
@@ -151,6 +188,7 @@ class RecordingWriter:
         channel = self._channel(topic)
         seq = self._sequence[topic]
         self._sequence[topic] = seq + 1
+        _ZSTD.at(self.zstd_level)
         self._writer.add_message(channel, log_time=int(log_time), data=payload,
                                  publish_time=int(publish_time), sequence=seq & 0xFFFFFFFF)
         self._dirty = True
@@ -202,6 +240,7 @@ class RecordingWriter:
     def _flush_locked(self) -> None:
         if not self._closed and self._dirty and self.error is None:
             try:
+                _ZSTD.at(self.zstd_level)
                 self._writer.flush()
             except OSError as exc:
                 raise self._failed(exc) from None
@@ -214,6 +253,7 @@ class RecordingWriter:
         with self._lock:
             if self._closed:
                 raise RecordingError(f"{self.path} is closed")
+            _ZSTD.at(self.zstd_level)
             self._writer.add_metadata(name, data)
             self._dirty = True
 
@@ -240,6 +280,7 @@ class RecordingWriter:
             self._flusher.join()
         try:
             if self.error is None:
+                _ZSTD.at(self.zstd_level)
                 self._writer.finish()
                 self._flushed()
             self._file.close()
