@@ -36,6 +36,7 @@ from asmq.schemas.topics import (
     ACK,
     BY_MCAP_TOPIC,
     CONFIG,
+    EVAL_STEPS,
     EVALUATOR,
     RECORDER,
     STEPS,
@@ -203,7 +204,10 @@ class Recorder:
                 self.open(msg, payload)
             return
         steps = msg.header.steps if topic == STEPS.mcap_topic else 0
-        self.writer.write(topic, payload, t_ns, sent_ns, steps=steps)
+        # a block's log time, read by the check already (`times.log_time` would parse it again)
+        logged = msg.header.last_unix_ns if steps else \
+            msg.last_unix_ns if topic == EVAL_STEPS.mcap_topic else None
+        self.writer.write(topic, payload, t_ns, sent_ns, steps=steps, log_time_ns=logged)
         if steps:
             self.step_count += steps
             if self.options.throttle_ms > 0:

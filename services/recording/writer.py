@@ -194,11 +194,14 @@ class RecordingWriter:
         self._dirty = True
 
     def write(self, topic: str, payload: bytes, receive_ns: int | None = None,
-              publish_time_ns: int | None = None, steps: int = 0) -> None:
+              publish_time_ns: int | None = None, steps: int = 0,
+              log_time_ns: int | None = None) -> None:
         """Append one message to `topic` (e.g. "/steps"), the payload as it came:
         `receive_ns` when it arrived, `publish_time_ns` when its sender sent it (the
-        sample's timestamp); the log time comes from the message (`times.log_time`). A step
-        block names its `steps`, so `flushed_steps` counts what is on disk."""
+        sample's timestamp); the log time comes from the message (`times.log_time`), or is
+        `log_time_ns` when the caller has read it already (a checked block's
+        `last_unix_ns`: no second parse of a large message). A step block names its
+        `steps`, so `flushed_steps` counts what is on disk."""
         payload = bytes(payload)
         extra = ()
         if self.per_step and topic == STEPS.mcap_topic:
@@ -214,8 +217,8 @@ class RecordingWriter:
                 received = max(received, self._last_time)
                 self._last_time = received
                 sent = received if publish_time_ns is None else int(publish_time_ns)
-                self._write_locked(topic, bytes(payload), times.log_time(topic, payload, received),
-                                   sent)
+                logged = log_time_ns if log_time_ns else times.log_time(topic, payload, received)
+                self._write_locked(topic, payload, logged, sent)
                 for step_topic, t, message in extra:
                     self._write_locked(step_topic, message, t, sent)
             except OSError as exc:
