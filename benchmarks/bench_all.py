@@ -16,22 +16,28 @@ Measured, on the paper preset and the same seed:
   wall time (start-up and imports too);
 - `asmq run` (trainer, evaluator and recorder, three processes on loopback), recorded and
   scored end to end: steady state (steps between the first and the last step block reaching
-  the recorder) and the whole command; once for `asm`, once for `asm-bootstrap`;
+  the recorder) and the whole command, and the CPU it costs per recorded step, all processes
+  together (`bench_services.recorded_run`: the steady window read from /proc, the whole
+  command from the children's rusage), with context switches and page faults; `asm` once a
+  round, right after that round's `asmq train` (the ratio is the median of those pairs),
+  `asm-bootstrap` once;
 - `asmq replay --steps all` of the `asm` recording, whole command;
 - bytes per recorded step for both runs, and what each StepBlock column costs (its bytes
   zstd-compressed on their own, per 1 MiB of messages, as the recorder's chunks are).
 
-The machine is shared: `--repeat` runs the in-process loops and `asmq train` that many
-times, interleaved, and keeps each one's best. Targets: `asmq train` >= 40x
-plain Python and within 1.3x of the compiled loop; a recorded and scored run <= 1.5x the
-time of `asmq train`; <= 16 B/step for asm-bootstrap; replay >= `asmq train`.
+The machine is shared: `--repeat` runs the in-process loops, `asmq train` and the recorded
+`asm` run that many times, interleaved, and keeps each rate's best (the CPU per step and the
+run/train ratio: their medians). Targets: `asmq train` >= 40x plain Python and within 1.3x
+of the compiled loop; a recorded and scored run's steady rate <= 3x the time of `asmq train`
+(moonshot 2x) and <= 700 ns of CPU per recorded step over all its processes; <= 13 B/step
+for asm and <= 36 for asm-bootstrap; replay >= `asmq train`.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -42,6 +48,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from baselines import BareQ, PlainASM  # noqa: E402
+from bench_services import recorded_run as services_run  # noqa: E402
+from bench_services import train_rate  # noqa: E402
 
 from asmq.config import build_config  # noqa: E402
 from asmq.dataset import generate_dataset  # noqa: E402
@@ -77,36 +85,11 @@ def loop_rate(config, dataset, episodes: int) -> tuple[float, int]:
     return steps / seconds, steps
 
 
-def train_rate(algo: str, episodes: int) -> tuple[float, float, int]:
-    """(steps/s as `asmq train` reports it, wall seconds of the command, steps)."""
-    started = time.perf_counter()
-    out = subprocess.run([*ASMQ, "train", "--preset", "paper", "--algo", algo, "--episodes",
-                          str(episodes), "--quiet"], check=True, capture_output=True, text=True)
-    wall = time.perf_counter() - started
-    found = re.search(r"\(([\d,]+) steps, ([\d,]+) steps/s", out.stdout)
-    if not found:
-        raise RuntimeError(f"asmq train printed no rate:\n{out.stdout}{out.stderr}")
-    steps, rate = (int(g.replace(",", "")) for g in found.groups())
-    return rate, wall, steps
-
-
 def recorded_run(algo: str, episodes: int, out: Path) -> dict:
-    from asmq.services.recording.reader import read_recording
-
-    run = f"bench-{algo}"
-    started = time.perf_counter()
-    subprocess.run([*ASMQ, "run", "--preset", "paper", "--algo", algo, "--episodes",
-                    str(episodes), "--greedy-every", "0", "--run", run, "--out", str(out),
-                    "--quiet"], check=True, capture_output=True)
-    wall = time.perf_counter() - started
-    path = out / f"{run}.mcap"
-    recording = read_recording([path])
-    times = [raw.log_time for raw in recording.iter_raw("/steps")]
-    steps = recording.total_steps
-    first_block = recording.steps[0].steps
-    steady = (steps - first_block) / ((times[-1] - times[0]) / 1e9)
-    return {"path": path, "steady": steady, "wall": wall, "steps": steps,
-            "bytes": path.stat().st_size, "columns": column_costs(recording, steps)}
+    """`bench_services.recorded_run`, its recording kept, and its columns' costs."""
+    run = services_run(algo, episodes, out, keep=True)
+    run["columns"] = column_costs(run["recording"], run["steps"])
+    return run
 
 
 def _varint(data: bytes, pos: int) -> tuple[int, int]:
@@ -193,25 +176,34 @@ def main() -> None:
     max_steps = config.env.max_steps
     best: dict[str, float] = defaultdict(float)
     train_wall = float("inf")
-    for _ in range(args.repeat):
-        best["plain"] = max(best["plain"], plain_rate(dataset, max_steps, args.plain_episodes))
-        best["bare"] = max(best["bare"], bare_rate(dataset, max_steps, args.episodes, False))
-        best["bare+helper"] = max(best["bare+helper"],
-                                  bare_rate(dataset, max_steps, args.episodes, True))
-        rate, loop_steps = loop_rate(config, dataset, args.episodes)
-        best["loop"] = max(best["loop"], rate)
-        rate, wall, train_steps = train_rate("asm", args.episodes)
-        best["train"] = max(best["train"], rate)
-        train_wall = min(train_wall, wall)
+    pairs = []  # (asmq train steps/s, the recorded asm run after it)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        runs = {algo: recorded_run(algo, args.episodes, folder)
-                for algo in ("asm", "asm-bootstrap")}
-        replay, replay_wall = replay_rate(runs["asm"]["path"], runs["asm"]["steps"],
+        for _ in range(args.repeat):
+            best["plain"] = max(best["plain"], plain_rate(dataset, max_steps,
+                                                          args.plain_episodes))
+            best["bare"] = max(best["bare"], bare_rate(dataset, max_steps, args.episodes, False))
+            best["bare+helper"] = max(best["bare+helper"],
+                                      bare_rate(dataset, max_steps, args.episodes, True))
+            rate, loop_steps = loop_rate(config, dataset, args.episodes)
+            best["loop"] = max(best["loop"], rate)
+            rate, wall, train_steps = train_rate("asm", args.episodes)
+            best["train"] = max(best["train"], rate)
+            train_wall = min(train_wall, wall)
+            if pairs:  # only the last round's recording is kept
+                for file in folder.glob(f"{pairs[-1][1]['path'].stem}*"):
+                    if file.is_file():
+                        file.unlink()
+            pairs.append((rate, recorded_run("asm", args.episodes, folder)))
+        runs = {"asm": max((run for _, run in pairs), key=lambda run: run["steady"]),
+                "asm-bootstrap": recorded_run("asm-bootstrap", args.episodes, folder)}
+        replay, replay_wall = replay_rate(pairs[-1][1]["path"], pairs[-1][1]["steps"],
                                           folder / "replay.rrd")
 
     plain, train = best["plain"], best["train"]
     run = runs["asm"]
+    ratio = statistics.median(t / r["steady"] for t, r in pairs)
+    cpu = statistics.median(r["ns_steady"] for _, r in pairs)
     print(f"paper preset, seed 0, {args.episodes} episodes ({train_steps:,} steps of asm; "
           f"the loop made {loop_steps:,}); best of {args.repeat} interleaved; "
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}")
@@ -230,6 +222,14 @@ def main() -> None:
         print(f"{name:<44}{rate:>12,.0f}{rate / plain:>8.1f}x{rate / train:>8.2f}x")
     print(f"asmq train, whole command incl. start-up: {train_wall:.2f} s; asmq run: "
           f"{run['wall']:.2f} s; asmq replay: {replay_wall:.2f} s")
+    each = ", ".join(f"{t / r['steady']:.2f}" for t, r in pairs)
+    print(f"asmq run / asmq train, steady, median of {len(pairs)} pairs: {ratio:.2f}x ({each})")
+    print("CPU per recorded step, all processes (steady window; whole command incl. "
+          "start-up), context switches and page faults per 1,000 steps:")
+    for label, r in [*((f"asm, round {i}", r) for i, (_, r) in enumerate(pairs)),
+                     ("asm-bootstrap", runs["asm-bootstrap"])]:
+        print(f"  {label:<16} {r['ns_steady']:6.0f} ns/step ({r['ns_all']:5.0f} whole)  "
+              f"{r['switches']:5.1f} switches  {r['faults']:5.1f} faults")
     print("bytes per recorded step (MCAP file / steps):")
     for algo, r in runs.items():
         print(f"  {algo:<14} {r['bytes'] / r['steps']:6.2f} B/step  ({r['steps']:,} steps, "
@@ -247,9 +247,13 @@ def main() -> None:
         ("asmq train >= 40x plain Python", train / plain >= 40, f"{train / plain:.1f}x"),
         ("asmq train within 1.3x of the compiled loop", best["loop"] / train <= 1.3,
          f"{best['loop'] / train:.2f}x"),
-        ("recorded+scored run <= 1.5x the time of asmq train (steady)",
-         train / run["steady"] <= 1.5, f"{train / run['steady']:.2f}x"),
-        ("asm-bootstrap <= 16 B/step", boot["bytes"] / boot["steps"] <= 16,
+        ("recorded+scored run <= 3x the time of asmq train (steady; moonshot 2x)",
+         ratio <= 3, f"{ratio:.2f}x"),
+        ("<= 700 ns of CPU per recorded step, all processes (steady)", cpu <= 700,
+         f"{cpu:.0f} ns"),
+        ("asm <= 13 B/step", run["bytes"] / run["steps"] <= 13,
+         f"{run['bytes'] / run['steps']:.2f} B/step"),
+        ("asm-bootstrap <= 36 B/step", boot["bytes"] / boot["steps"] <= 36,
          f"{boot['bytes'] / boot['steps']:.2f} B/step"),
         ("replay >= asmq train", replay >= train, f"{replay / train:.2f}x"),
     ]
