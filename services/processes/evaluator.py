@@ -10,6 +10,10 @@ second queue): when the evaluator falls behind, the channel fills, Zenoh stops r
 the link and its BLOCK congestion control holds the trainer back instead of dropping
 steps.
 
+It subscribes to the step blocks, and declares its token, only once the recorder's
+subscription of `eval/steps` has reached it: until then a full channel of blocks would hold
+the link, and that subscription behind them (seen under load: the evaluator never scored).
+
 Nothing from the wire is acted on unchecked (`intake.Intake`: schema, run id, seq window,
 episode numbering, sender): a garbage or forged block or end is logged and dropped.
 
@@ -155,11 +159,11 @@ class Evaluator:
     def wait_for_recorder(self, timeout: float, stop: Signals) -> float:
         """Block until a subscriber of eval/steps is reachable from here; seconds waited.
 
-        Peers meet through the trainer's endpoint and then find each other by gossip: the
-        trainer seeing both tokens does not mean the evaluator's link to the recorder is up
-        yet, and a put with no matching subscriber is dropped without a word (the cause of
-        the blocks lost at the start of a resumed segment under heavy load). Meanwhile the
-        blocks wait in the bounded queue and hold the trainer back."""
+        The recorder's subscription reaches the evaluator through the trainer, and a put
+        with no matching subscriber is dropped without a word (the cause of the blocks lost
+        at the start of a resumed segment under heavy load). The evaluator subscribes to
+        the step blocks and declares its token only after this, so the trainer, which
+        waits for the token, has published nothing yet."""
         started = next_look = time.monotonic()
         while not self.pub_steps.matching and not stop:
             now = time.monotonic()
@@ -240,10 +244,6 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
         intake = Intake(run_id, lambda text: print(f"evaluator: {text}", file=sys.stderr,
                                                    flush=True))
         rejections = trust.Rejections("evaluator")
-        subs = [session.declare_subscriber(run_key(prefix, run_id, topic.key),
-                                           zenoh.handlers.FifoChannel(size))
-                for topic, size in ((STEPS, options.queue), (END, 4))]
-        inboxes = [(STEPS.key, subs[0].handler), (END.key, subs[1].handler)]
         acks: list[pb.Ack] = []
         sent = [0]  # one past the last seq handed to the recorder
 
@@ -255,8 +255,6 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
                 rejections.add(str(sample.key_expr), trust.sender_of(sample), str(exc))
 
         subs.append(session.declare_subscriber(run_key(prefix, run_id, ACK.key), on_ack))
-        token = session.liveliness().declare_token(run_key(prefix, run_id,
-                                                           alive_key(EVALUATOR)))
         config = fetch_config(session, prefix, run_id, intake, options.timeout, stop)
         if config is None:
             return stop.exit_code
@@ -265,6 +263,16 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
         reporter.update(config.start_seq, 0)
         sent[0] = config.start_seq
         waited = evaluator.wait_for_recorder(options.timeout, stop)
+        # Only now the step blocks, then the token (the trainer publishes once it sees it):
+        # blocks that came before the recorder was reachable would fill the channel, and a
+        # full channel holds the link, the recorder's subscription behind them included.
+        steps_sub, end_sub = (session.declare_subscriber(run_key(prefix, run_id, topic.key),
+                                                         zenoh.handlers.FifoChannel(size))
+                              for topic, size in ((STEPS, options.queue), (END, 4)))
+        subs += [steps_sub, end_sub]
+        inboxes = [(STEPS.key, steps_sub.handler), (END.key, end_sub.handler)]
+        token = session.liveliness().declare_token(run_key(prefix, run_id,
+                                                           alive_key(EVALUATOR)))
         print(f"evaluator: scoring run {run_id} segment {config.segment} (the recorder was "
               f"reachable after {waited:.2f} s)", file=sys.stderr, flush=True)
         end = None
