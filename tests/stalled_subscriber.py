@@ -86,8 +86,11 @@ def subscribe(port: int, samples: int, automatic: bool) -> None:
     s.close()
 
 
-def publish_to_stalled(samples: int = 4000, automatic: bool = False) -> dict:
-    """Send `samples` samples to a stalling child subscriber; what it received."""
+def publish_to_stalled(samples: int = 4000, automatic: bool = False,
+                       frozen_s: float = 0.0) -> dict:
+    """Send `samples` samples to a stalling child subscriber; what it received. With
+    `frozen_s`, the child is stopped once for that long instead, right at the start (its
+    channel and the pool fill: the rest go as copies until it runs again)."""
     from asmq.services import transport
 
     port = transport.free_port()
@@ -99,6 +102,11 @@ def publish_to_stalled(samples: int = 4000, automatic: bool = False) -> dict:
     done = threading.Event()
 
     def stall() -> None:
+        if frozen_s:
+            child.send_signal(signal.SIGSTOP)
+            time.sleep(frozen_s)
+            child.send_signal(signal.SIGCONT)
+            return
         while not done.wait(0.1):
             child.send_signal(signal.SIGSTOP)
             time.sleep(0.25)

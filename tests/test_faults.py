@@ -198,6 +198,19 @@ def test_a_stalled_subscriber_gets_every_sample_whole_once_and_in_order():
     assert result["shm"] > result["sent"] // 2, result  # the shared memory was exercised
 
 
+def test_a_frozen_subscriber_costs_time_then_gets_the_rest_as_copies():
+    """A consumer stopped for 3 s holds its channel and every buffer of the trainer's pool
+    (16 MB: 160 of these samples); after 1 s of a full pool the next samples go as copies
+    over TCP, which then wait on the link: when it runs again every sample arrives intact,
+    once, in order, some through the pool and some as copies."""
+    from tests.stalled_subscriber import intact, publish_to_stalled
+
+    result = publish_to_stalled(samples=600, frozen_s=3.0)
+    assert intact(result), result
+    assert result["copies"] > 0 and result["shm"] > 0, result
+    assert result["shm"] + result["copies"] == result["sent"], result
+
+
 # -- 4-7: processes that die, stop or are told to stop ---------------------------------------
 
 def children_of(pid: int) -> dict[str, int]:

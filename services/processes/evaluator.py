@@ -234,7 +234,7 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
     session = open_session(endpoints)
     freeze_startup_objects()
     keep_freed_memory()
-    subs, reporter, token = [], None, None
+    subs, inboxes, reporter, token = [], [], None, None
     prefix = options.prefix
     try:
         run_id = options.run_id or discover_run(session, prefix, options.timeout,
@@ -266,11 +266,10 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
         # Only now the step blocks, then the token (the trainer publishes once it sees it):
         # blocks that came before the recorder was reachable would fill the channel, and a
         # full channel holds the link, the recorder's subscription behind them included.
-        steps_sub, end_sub = (session.declare_subscriber(run_key(prefix, run_id, topic.key),
-                                                         zenoh.handlers.FifoChannel(size))
-                              for topic, size in ((STEPS, options.queue), (END, 4)))
-        subs += [steps_sub, end_sub]
-        inboxes = [(STEPS.key, steps_sub.handler), (END.key, end_sub.handler)]
+        for topic, size in ((STEPS, options.queue), (END, 4)):
+            subs.append(session.declare_subscriber(run_key(prefix, run_id, topic.key),
+                                                   zenoh.handlers.FifoChannel(size)))
+            inboxes.append((topic.key, subs[-1].handler))
         token = session.liveliness().declare_token(run_key(prefix, run_id,
                                                            alive_key(EVALUATOR)))
         print(f"evaluator: scoring run {run_id} segment {config.segment} (the recorder was "
@@ -337,6 +336,10 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
                 sub.undeclare()
             except Exception:
                 pass
+        # Drop the channels too: Zenoh's reader may be waiting to put a sample into a full
+        # one, and then the session would not close (measured: 10 s, then an error).
+        subs.clear()
+        inboxes.clear()
         del token
         session.close()
 

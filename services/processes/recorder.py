@@ -420,6 +420,9 @@ class Recorder:
             return self.finish(session, reason)
         finally:
             self.stop_listening()
+            # Drop the channel too: Zenoh's reader may be waiting to put a sample into it
+            # (full), and then the session would not close (measured: 10 s, then an error).
+            self.inbox = None
             if self.writer is not None and not self.writer.closed:
                 try:
                     self.writer.close()
