@@ -86,8 +86,13 @@ def main() -> None:
             train, _, _ = train_rate(args.algo, args.episodes, cwd=tmp)
             order = list(envs)[r % len(envs):] + list(envs)[:r % len(envs)]
             for i in order:
-                run = recorded_run(args.algo, args.episodes, tmp, envs[i], extra.get(i, ()),
-                                   cwd=tmp)
+                try:
+                    run = recorded_run(args.algo, args.episodes, tmp, envs[i], extra.get(i, ()),
+                                       cwd=tmp)
+                except RuntimeError as exc:  # an old commit's bug: say so, go on
+                    print(f"round {r} {label[i]}: FAILED ({str(exc).splitlines()[0]})",
+                          flush=True)
+                    continue
                 rows[i].append((run["steady"], train / run["steady"], run["ns_steady"],
                                 run["ns_all"], run["switches"], run["faults"],
                                 run["bytes"] / run["steps"], load()))
@@ -101,6 +106,8 @@ def main() -> None:
     print(f"  {'commit':<28} {'steady/s':>11} {'xtrain':>6} {'ns/step':>8} {'whole':>6} "
           f"{'sw/1k':>6} {'pf/1k':>6} {'B/step':>7} {'load':>5}")
     for i, commit_rows in rows.items():
+        if not commit_rows:
+            continue
         m = [statistics.median(c) for c in zip(*commit_rows)]
         print(f"  {label[i]:<28} {m[0]:>11,.0f} {m[1]:>5.2f}x {m[2]:>8.0f} {m[3]:>6.0f} "
               f"{m[4]:>6.1f} {m[5]:>6.1f} {m[6]:>7.2f} {m[7]:>5.1f}")
