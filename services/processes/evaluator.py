@@ -5,14 +5,15 @@ block it publishes an `EvalStepBlock` with the same sequence number (E(s, a), Π
 per step), and an `EpisodeScore` when an episode's last block has been scored. After the
 trainer's end message, once every block up to it is scored, it publishes `eval/end`, and
 every 0.5 s `progress/evaluator` (its heartbeat). Blocks are handled in the order they
-arrive, on the main thread, from Zenoh's own bounded FIFO channel (no callback thread, no
-second queue): when the evaluator falls behind, the channel fills, Zenoh stops reading
-the link and its BLOCK congestion control holds the trainer back instead of dropping
-steps.
+arrive, on one thread, from a bounded queue: when the evaluator falls behind, the queue
+fills and Zenoh's BLOCK congestion control holds the trainer back instead of dropping
+steps. The callback waits on that queue with a timeout and gives up once the evaluator is
+closing, so a stop signal ends it within seconds even when the queue is full.
 
 It subscribes to the step blocks, and declares its token, only once the recorder's
-subscription of `eval/steps` has reached it: until then a full channel of blocks would hold
-the link, and that subscription behind them (seen under load: the evaluator never scored).
+subscription of `eval/steps` has reached it: until then a full queue of blocks (its callback
+waiting) would hold the link, and that subscription behind them (seen under load: the
+evaluator never scored).
 
 Nothing from the wire is acted on unchecked (`intake.Intake`: schema, run id, seq window,
 episode numbering, sender): a garbage or forged block or end is logged and dropped.
@@ -25,13 +26,14 @@ network error; 2 on bad input.
 from __future__ import annotations
 
 import json
+import queue
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import zenoh
 
 from asmq.dataset import Dataset
 from asmq.metrics import Scorer
@@ -71,7 +73,7 @@ from asmq.services.transport import (
 )
 
 TRAINER_GONE_S = 3.0  # no steps and no trainer token this long: the trainer died
-POLL_S = 0.002  # empty channels: look again after this long
+PUT_WAIT_S = 0.2  # the callback's wait on a full queue between looks at `closing`
 # Step blocks held before the trainer waits: with one block per episode (~600 kB on the
 # paper preset) 16 of them are ~10 MB, and more buys no speed.
 QUEUE_BLOCKS = 16
@@ -208,18 +210,24 @@ def fetch_config(session, prefix: str, run_id: str, intake: Intake, timeout: flo
     raise TransportError(f"no config for run {run_id} within {timeout:g} s (is its trainer up?)")
 
 
-def take(inboxes: list[tuple[str, object]]) -> tuple | None:
-    """(topic, key, payload, sender) of the next sample waiting in one of the FIFO
-    channels (step blocks first), or None."""
-    for topic, inbox in inboxes:
-        try:
-            sample = inbox.try_recv()
-        except zenoh.ZError:  # empty, and closed: the subscriber is undeclared
-            continue
-        if sample is not None:
-            return topic, str(sample.key_expr), sample.payload.to_bytes(), \
-                trust.sender_of(sample)
-    return None
+class Inbox:
+    """The bounded queue between Zenoh's callbacks and the scoring thread."""
+
+    def __init__(self, size: int):
+        self.queue: queue.Queue = queue.Queue(maxsize=size)
+        self.closing = threading.Event()
+
+    def callback(self, topic: str):
+        def on_sample(sample) -> None:
+            item = (topic, str(sample.key_expr), sample.payload.to_bytes(),
+                    trust.sender_of(sample))
+            while not self.closing.is_set():
+                try:
+                    self.queue.put(item, timeout=PUT_WAIT_S)
+                    return
+                except queue.Full:
+                    continue  # behind: hold Zenoh (and so the trainer) back
+        return on_sample
 
 
 def cmd_evaluator(args) -> int:
@@ -231,10 +239,11 @@ def cmd_evaluator(args) -> int:
 def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
     endpoints, _ = find_run(options.endpoints, options.out, options.run_id, EVALUATOR,
                             options.timeout, stop=lambda: bool(stop))
+    inbox = Inbox(options.queue)
     session = open_session(endpoints)
     freeze_startup_objects()
     keep_freed_memory()
-    subs, inboxes, reporter, token = [], [], None, None
+    subs, reporter, token = [], None, None
     prefix = options.prefix
     try:
         run_id = options.run_id or discover_run(session, prefix, options.timeout,
@@ -264,31 +273,28 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
         sent[0] = config.start_seq
         waited = evaluator.wait_for_recorder(options.timeout, stop)
         # Only now the step blocks, then the token (the trainer publishes once it sees it):
-        # blocks that came before the recorder was reachable would fill the channel, and a
-        # full channel holds the link, the recorder's subscription behind them included.
-        for topic, size in ((STEPS, options.queue), (END, 4)):
-            subs.append(session.declare_subscriber(run_key(prefix, run_id, topic.key),
-                                                   zenoh.handlers.FifoChannel(size)))
-            inboxes.append((topic.key, subs[-1].handler))
+        # blocks that came before the recorder was reachable would fill the queue, and a
+        # callback waiting on a full queue holds the link, the recorder's subscription
+        # behind them included.
+        subs += [session.declare_subscriber(run_key(prefix, run_id, topic.key),
+                                            inbox.callback(topic.key))
+                 for topic in (STEPS, END)]
         token = session.liveliness().declare_token(run_key(prefix, run_id,
                                                            alive_key(EVALUATOR)))
         print(f"evaluator: scoring run {run_id} segment {config.segment} (the recorder was "
               f"reachable after {waited:.2f} s)", file=sys.stderr, flush=True)
         end = None
-        quiet_since = next_look = time.monotonic()
+        quiet_since = time.monotonic()
         while not stop:
-            item = take(inboxes)
-            if item is None:
-                now = time.monotonic()
-                if now - quiet_since > TRAINER_GONE_S and now >= next_look:
-                    next_look = now + 0.5
-                    if TRAINER not in alive_roles(session, prefix, run_id):
-                        print(f"evaluator: the trainer of {run_id} is gone; stopping",
-                              file=sys.stderr)
-                        break
-                stop.wait(POLL_S)
+            try:
+                topic, key, payload, sender = inbox.queue.get(timeout=0.5)
+            except queue.Empty:
+                gone = TRAINER not in alive_roles(session, prefix, run_id)
+                if gone and time.monotonic() - quiet_since > TRAINER_GONE_S:
+                    print(f"evaluator: the trainer of {run_id} is gone; stopping",
+                          file=sys.stderr)
+                    break
                 continue
-            topic, key, payload, sender = item
             quiet_since = time.monotonic()
             try:
                 msg = intake.accept(topic, payload, sender)
@@ -329,6 +335,7 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
             return EXIT_FAULT
         return EXIT_OK
     finally:
+        inbox.closing.set()  # a callback waiting on the full queue gives up
         if reporter is not None:
             reporter.close()
         for sub in subs:
@@ -336,10 +343,6 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
                 sub.undeclare()
             except Exception:
                 pass
-        # Drop the channels too: Zenoh's reader may be waiting to put a sample into a full
-        # one, and then the session would not close (measured: 10 s, then an error).
-        subs.clear()
-        inboxes.clear()
         del token
         session.close()
 

@@ -13,9 +13,8 @@ metadata record `asmq.rejected`) and dropped. The file's name comes from `--out`
 whose `blocks` is one past the last block that is flushed with its eval block, summary and
 score), so the trainer keeps no checkpoint ahead of the file.
 
-Samples wait in Zenoh's own bounded FIFO channel, which the main thread drains (no
-callback thread, no second queue: one wake-up less per sample): when the recorder falls
-behind the channel fills, Zenoh stops reading the link, and the trainer's BLOCK
+The Zenoh callback hands samples to a bounded queue that the main thread writes out: when
+the recorder falls behind the queue fills, the callback waits, and the trainer's BLOCK
 congestion control stalls the trainer instead of dropping data.
 
 Why it stopped, and the exit status of each reason, is the table `STOPS`.
@@ -24,12 +23,12 @@ Why it stopped, and the exit status of each reason, is the table `STOPS`.
 from __future__ import annotations
 
 import enum
+import queue
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-
-import zenoh
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.topics import (
@@ -73,7 +72,6 @@ GRACE_AFTER_ENDS_S = 2.0
 PENDING_MAX = 1024  # samples held before the config; a flood beyond is dropped
 PENDING_MAX_BYTES = 64 << 20  # ... and their bytes
 PROGRESS_EVERY_S = 0.5
-POLL_S = 0.002  # an empty channel: look again after this long
 REJECTED_METADATA = "asmq.rejected"
 
 
@@ -140,8 +138,9 @@ class Recorder:
         self.prefix = options.prefix
         self.out = options.out
         self.stop = stop
+        self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_MESSAGES)
+        self.closing = threading.Event()  # set when the recorder stops taking samples
         self.subscriber = None
-        self.inbox = None  # the subscriber's FIFO channel (kept after it is undeclared)
         self.writer: RecordingWriter | None = None
         self.config: pb.RunConfig | None = None
         self.intake: Intake | None = None
@@ -154,23 +153,21 @@ class Recorder:
         self.reporter: ProgressReporter | None = None
         self.run_id: str | None = options.run_id
 
-    def next_item(self) -> tuple | None:
-        """The next sample to record from the FIFO channel, as `handle`'s arguments (its
-        receive time: when it was taken), or None when none is waiting."""
-        while self.inbox is not None:
+    # -- Zenoh side (callback threads) --------------------------------------------------
+    def on_sample(self, sample) -> None:
+        key = str(sample.key_expr)
+        if transport.topic_of(key, self.prefix, self.run_id) not in BY_MCAP_TOPIC:
+            return  # acks, progress (its own too) and liveliness: not recorded, not news
+        item = (key, sample.payload.to_bytes(), time.time_ns(), trust.sender_of(sample),
+                transport.timestamp_ns(sample.timestamp))
+        while not self.closing.is_set():
             try:
-                sample = self.inbox.try_recv()
-            except zenoh.ZError:  # empty, and closed: the subscriber is undeclared
-                return None
-            if sample is None:
-                return None
-            key = str(sample.key_expr)
-            if transport.topic_of(key, self.prefix, self.run_id) not in BY_MCAP_TOPIC:
-                continue  # acks, progress (its own too) and liveliness: not recorded, not news
-            return (key, sample.payload.to_bytes(), time.time_ns(), trust.sender_of(sample),
-                    transport.timestamp_ns(sample.timestamp))
-        return None
+                self.queue.put(item, timeout=0.2)
+                return
+            except queue.Full:
+                continue  # the writer is behind: hold Zenoh (and so the trainer) back
 
+    # -- main thread ------------------------------------------------------------------
     def warn(self, message: str) -> None:
         print(f"asmq recorder: {message}", file=sys.stderr, flush=True)
 
@@ -260,20 +257,21 @@ class Recorder:
         while True:
             if self.stop:
                 return Stop.SIGNAL
-            item = self.next_item()
-            if item is None:
-                time.sleep(POLL_S)
+            try:
+                item = self.queue.get(timeout=0.1)
+            except queue.Empty:
+                item = None
             now = time.monotonic()
             try:
                 if item is not None:
                     self.last_news = now
                     self.handle(*item)
                     # drain what is there without re-checking the clock every time
-                    for _ in range(QUEUE_MESSAGES):
-                        more = self.next_item()
-                        if more is None:
+                    for _ in range(64):
+                        try:
+                            self.handle(*self.queue.get_nowait())
+                        except queue.Empty:
                             break
-                        self.handle(*more)
                 if self.done():
                     return Stop.COMPLETE
                 if self.config is not None and now - self.last_progress >= PROGRESS_EVERY_S:
@@ -309,7 +307,7 @@ class Recorder:
                 self.last_news = now  # the trainer is alive, only quiet: keep waiting
 
     def stop_listening(self) -> None:
-        """Undeclare the subscriber; what its channel holds can still be taken."""
+        self.closing.set()  # a callback waiting on a full queue gives up
         if self.reporter is not None:
             self.reporter.close()
         if self.subscriber is not None:
@@ -323,8 +321,10 @@ class Recorder:
         """Write what is still queued (it was received), the rejections, the summary."""
         if reason is not Stop.DISK:
             try:
-                while (item := self.next_item()) is not None:
-                    self.handle(*item)
+                while True:
+                    self.handle(*self.queue.get_nowait())
+            except queue.Empty:
+                pass
             except RecordingError:
                 reason = Stop.DISK
         try:
@@ -406,9 +406,7 @@ class Recorder:
             self.intake = Intake(self.run_id, self.warn)
             lock = RunLock(self.out, self.run_id, RECORDER)
             self.subscriber = session.declare_subscriber(
-                transport.run_key(self.prefix, self.run_id, "**"),
-                zenoh.handlers.FifoChannel(QUEUE_MESSAGES))
-            self.inbox = self.subscriber.handler
+                transport.run_key(self.prefix, self.run_id, "**"), self.on_sample)
             token = session.liveliness().declare_token(
                 transport.run_key(self.prefix, self.run_id, alive_key(RECORDER)))
             reason = self.loop(session)
@@ -420,9 +418,6 @@ class Recorder:
             return self.finish(session, reason)
         finally:
             self.stop_listening()
-            # Drop the channel too: Zenoh's reader may be waiting to put a sample into it
-            # (full), and then the session would not close (measured: 10 s, then an error).
-            self.inbox = None
             if self.writer is not None and not self.writer.closed:
                 try:
                     self.writer.close()
