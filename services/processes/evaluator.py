@@ -10,6 +10,11 @@ fills and Zenoh's BLOCK congestion control holds the trainer back instead of dro
 steps. The callback waits on that queue with a timeout and gives up once the evaluator is
 closing, so a stop signal ends it within seconds even when the queue is full.
 
+It subscribes to the step blocks, and declares its token, only once the recorder's
+subscription of `eval/steps` has reached it: until then a full queue of blocks (its callback
+waiting) would hold the link, and that subscription behind them (seen under load: the
+evaluator never scored).
+
 Nothing from the wire is acted on unchecked (`intake.Intake`: schema, run id, seq window,
 episode numbering, sender): a garbage or forged block or end is logged and dropped.
 
@@ -52,7 +57,7 @@ from asmq.services.errors import EXIT_FAULT, EXIT_OK, TransportError, UsageError
 from asmq.services.joining import find_run
 from asmq.services.processes.intake import Intake
 from asmq.services.processes.progress import ProgressReporter
-from asmq.services.processes.startup import freeze_startup_objects
+from asmq.services.processes.startup import freeze_startup_objects, keep_freed_memory
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.transport import (
     Endpoints,
@@ -69,6 +74,9 @@ from asmq.services.transport import (
 
 TRAINER_GONE_S = 3.0  # no steps and no trainer token this long: the trainer died
 PUT_WAIT_S = 0.2  # the callback's wait on a full queue between looks at `closing`
+# Step blocks held before the trainer waits: with one block per episode (~600 kB on the
+# paper preset) 16 of them are ~10 MB, and more buys no speed.
+QUEUE_BLOCKS = 16
 
 
 @dataclass(frozen=True)
@@ -153,11 +161,11 @@ class Evaluator:
     def wait_for_recorder(self, timeout: float, stop: Signals) -> float:
         """Block until a subscriber of eval/steps is reachable from here; seconds waited.
 
-        Peers meet through the trainer's endpoint and then find each other by gossip: the
-        trainer seeing both tokens does not mean the evaluator's link to the recorder is up
-        yet, and a put with no matching subscriber is dropped without a word (the cause of
-        the blocks lost at the start of a resumed segment under heavy load). Meanwhile the
-        blocks wait in the bounded queue and hold the trainer back."""
+        The recorder's subscription reaches the evaluator through the trainer, and a put
+        with no matching subscriber is dropped without a word (the cause of the blocks lost
+        at the start of a resumed segment under heavy load). The evaluator subscribes to
+        the step blocks and declares its token only after this, so the trainer, which
+        waits for the token, has published nothing yet."""
         started = next_look = time.monotonic()
         while not self.pub_steps.matching and not stop:
             now = time.monotonic()
@@ -234,6 +242,7 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
     inbox = Inbox(options.queue)
     session = open_session(endpoints)
     freeze_startup_objects()
+    keep_freed_memory()
     subs, reporter, token = [], None, None
     prefix = options.prefix
     try:
@@ -244,9 +253,6 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
         intake = Intake(run_id, lambda text: print(f"evaluator: {text}", file=sys.stderr,
                                                    flush=True))
         rejections = trust.Rejections("evaluator")
-        subs = [session.declare_subscriber(run_key(prefix, run_id, topic.key),
-                                           inbox.callback(topic.key))
-                for topic in (STEPS, END)]
         acks: list[pb.Ack] = []
         sent = [0]  # one past the last seq handed to the recorder
 
@@ -258,8 +264,6 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
                 rejections.add(str(sample.key_expr), trust.sender_of(sample), str(exc))
 
         subs.append(session.declare_subscriber(run_key(prefix, run_id, ACK.key), on_ack))
-        token = session.liveliness().declare_token(run_key(prefix, run_id,
-                                                           alive_key(EVALUATOR)))
         config = fetch_config(session, prefix, run_id, intake, options.timeout, stop)
         if config is None:
             return stop.exit_code
@@ -268,6 +272,15 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
         reporter.update(config.start_seq, 0)
         sent[0] = config.start_seq
         waited = evaluator.wait_for_recorder(options.timeout, stop)
+        # Only now the step blocks, then the token (the trainer publishes once it sees it):
+        # blocks that came before the recorder was reachable would fill the queue, and a
+        # callback waiting on a full queue holds the link, the recorder's subscription
+        # behind them included.
+        subs += [session.declare_subscriber(run_key(prefix, run_id, topic.key),
+                                            inbox.callback(topic.key))
+                 for topic in (STEPS, END)]
+        token = session.liveliness().declare_token(run_key(prefix, run_id,
+                                                           alive_key(EVALUATOR)))
         print(f"evaluator: scoring run {run_id} segment {config.segment} (the recorder was "
               f"reachable after {waited:.2f} s)", file=sys.stderr, flush=True)
         end = None
@@ -345,7 +358,8 @@ def add_arguments(p) -> None:
                    "its credentials are (default: recordings)")
     p.add_argument("--timeout", type=float, default=60.0, metavar="S",
                    help="how long to wait for a run / a silent trainer (default 60 s)")
-    p.add_argument("--queue", type=int, default=64, help="blocks held before the trainer waits")
+    p.add_argument("--queue", type=int, default=QUEUE_BLOCKS,
+                   help=f"blocks held before the trainer waits (default {QUEUE_BLOCKS})")
     p.add_argument("--ack-timeout", type=float, default=120.0, metavar="S",
                    help="how long to wait for the recorder after the end (default 120 s)")
     p.set_defaults(func=cmd_evaluator)
