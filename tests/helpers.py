@@ -37,6 +37,23 @@ def listening(endpoint: str) -> bool:
         return sock.connect_ex((host, int(port))) == 0
 
 
+def web_ports_listening(port: int, proc: subprocess.Popen, listen: bool = True,
+                        timeout: float = 120) -> None:
+    """Wait until a web viewer's two ports (the page at `port`, its gRPC server at
+    `port + 1`, on 127.0.0.1) both listen, or with `listen=False` both are free; fail on
+    the timeout, or when `proc` exits while they are awaited up (with its stderr)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        up = [listening(f"tcp/127.0.0.1:{p}") for p in (port, port + 1)]
+        if all(up) if listen else not any(up):
+            return
+        assert time.monotonic() < deadline, (f"the viewer's ports {port}, {port + 1} are "
+                                             f"{'not up' if listen else 'still held'}")
+        if listen:
+            assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.2)
+
+
 def run_file(out: Path, run_id: str) -> dict | None:
     """The run file's fields once the trainer has written it, else None."""
     try:

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from asmq.services import runfile
-from tests.helpers import SMALL, joins, spawn, wait_for
+from tests.helpers import SMALL, joins, spawn, wait_for, web_ports_listening
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -278,39 +278,24 @@ def test_the_key_table_of_docs_services_is_the_topic_table():
             topic.key
 
 
-def _listening(port: int) -> bool:
-    import socket
-
-    with socket.socket() as sock:
-        return sock.connect_ex(("127.0.0.1", port)) == 0
-
-
 def test_watch_serve_web_serves_its_page_before_the_run_exists(tmp_path):
     """`asmq watch --run ID --serve-web` with no run yet: the web viewer and its gRPC server
     listen on 127.0.0.1 at once (showing "waiting for run ID"), while the watcher waits for
     the run file; SIGTERM frees both ports."""
     import signal
 
-    from asmq.services.transport import free_port
+    from asmq.services.tools.replay.serve import free_web_ports
 
-    port = free_port()
-    while _listening(port + 1):
-        port = free_port()
+    port = free_web_ports()
     watch = spawn("watch", "--run", "later", "--serve-web", "--port", port, "--out", tmp_path,
                   "--timeout", "300", cwd=tmp_path)
     try:
-        deadline = time.monotonic() + 120
-        while not (_listening(port) and _listening(port + 1)):
-            assert time.monotonic() < deadline and watch.poll() is None, watch.stderr.read()
-            time.sleep(0.3)
+        web_ports_listening(port, watch)
         assert not (tmp_path / "later.json").exists()  # no run: the page is up all the same
         watch.send_signal(signal.SIGTERM)
         out, err = watch.communicate(timeout=60)
         assert f"web viewer: http://127.0.0.1:{port}/" in out
-        deadline = time.monotonic() + 10
-        while _listening(port) or _listening(port + 1):
-            assert time.monotonic() < deadline, "the viewer's server still holds its ports"
-            time.sleep(0.2)
+        web_ports_listening(port, watch, listen=False, timeout=10)
     finally:
         if watch.poll() is None:
             watch.kill()

@@ -16,6 +16,7 @@ import pytest
 from asmq.services.recording.reader import read_recording
 from asmq.services.tools.replay import layout, serve, source
 from asmq.services.tools.replay.serve import free_web_ports
+from tests.helpers import web_ports_listening
 
 RERUN = Path(sys.executable).parent / "rerun"
 ASMQ = [sys.executable, "-c", "import sys; from asmq.services.cli import main; sys.exit(main())"]
@@ -558,29 +559,16 @@ def test_watch_live_flags_are_checked_up_front(tmp_path):
 def test_serve_web_frees_its_ports_on_sigterm(runs, tmp_path):
     """SIGTERM stops the web viewer's server as Ctrl-C does: both ports are free after."""
     import signal
-    import socket
-    import time
 
     port = free_web_ports()
     proc = subprocess.Popen([*ASMQ, "replay", str(runs[0]), "-o", str(tmp_path / "w.rrd"),
                              "--steps", "none", "--serve-web", "--port", str(port)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-    def listening(p):
-        with socket.socket() as sock:
-            return sock.connect_ex(("127.0.0.1", p)) == 0
-
     try:
-        deadline = time.monotonic() + 120
-        while not (listening(port) and listening(port + 1)):
-            assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read()
-            time.sleep(0.3)
+        web_ports_listening(port, proc)
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(60) == 128 + signal.SIGTERM
-        deadline = time.monotonic() + 10
-        while listening(port) or listening(port + 1):
-            assert time.monotonic() < deadline, "the server still holds its ports"
-            time.sleep(0.2)
+        web_ports_listening(port, proc, listen=False, timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
