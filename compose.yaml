@@ -36,7 +36,7 @@ services:
     command: ["trainer", "--mode", "client", "--connect", "tcp/router:7447",
               "--zenoh-config", "deploy/zenoh/trainer.json5",
               "--run", "compose-demo", "--preset", "small",
-              "--checkpoint-dir", "/app/recordings/checkpoints"]
+              "--out", "/app/recordings", "--checkpoint-dir", "/app/recordings/checkpoints"]
     volumes:
       - recordings:/app/recordings
     depends_on:

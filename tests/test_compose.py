@@ -52,7 +52,8 @@ def test_compose_names_the_four_services_and_the_volume():
         depends = services[name]["depends_on"]
         assert "router" in depends
     assert "--preset small" in " ".join(command("trainer"))
-    assert f"--out {RECORDINGS}" in " ".join(command("recorder"))
+    for name in ("trainer", "recorder"):  # the run file and the recording: in the volume
+        assert f"--out {RECORDINGS}" in " ".join(command(name)), name
 
 
 def test_every_service_builds_from_the_repo_dockerfile():
@@ -125,6 +126,8 @@ def test_compose_commands_run_the_demo_end_to_end(tmp_path):
                 proc.wait()
     recording = recordings / f"{RUN_ID}.mcap"
     assert recording.is_file()
+    # the trainer's run file lands in the recordings volume too, not in the checkout
+    assert (recordings / f"{RUN_ID}.json").is_file()
     verify = subprocess.run([sys.executable, "-m", "asmq", "verify", str(recording)],
                             cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert verify.returncode == 0, verify.stdout + verify.stderr
