@@ -1,5 +1,7 @@
 """The DRQN baseline (`asmq.drqn`): the records keep the rules, the actor is the network,
-runs are seeded, greedy episodes are frozen, and it learns a tiny world."""
+runs are seeded, greedy episodes are frozen, several environments hand over whole episodes
+in the order they end, checkpoints carry the environments in flight, and it learns a tiny
+world."""
 
 import io
 
@@ -8,6 +10,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from asmq import drqn_lanes  # noqa: E402
 from asmq.config import ConfigError, build_config  # noqa: E402
 from asmq.env import PlantProtectionEnv  # noqa: E402
 from asmq.learners.drqn import START, DRQNLearner  # noqa: E402
@@ -76,10 +79,15 @@ def replay_through_env(trainer, records):
     return env
 
 
-def test_records_obey_the_rules_and_carry_the_history_keys():
-    trainer = DRQNLearner(drqn_config(**NEAR, **{"learner.exploit": 0.8, "seed": 1}))
+LANES = pytest.mark.parametrize("envs", [1, 4])
+
+
+@LANES
+def test_records_obey_the_rules_and_carry_the_history_keys(envs):
+    trainer = DRQNLearner(drqn_config(**NEAR, **{"learner.exploit": 0.8, "seed": 1,
+                                                 "learner.drqn.envs": envs}))
     completed = crashed = 0
-    for episode in range(3):
+    for episode in range(6):
         result = trainer.run_episode()
         records = result.records
         assert (records["episode"] == episode).all()
@@ -95,17 +103,26 @@ def test_records_obey_the_rules_and_carry_the_history_keys():
     assert trainer.history_nodes == 0
 
 
-def test_the_actor_is_the_network_read_over_the_whole_history():
+@pytest.mark.parametrize("envs", [1, 3])
+def test_the_actor_is_the_network_read_over_the_whole_history(envs):
     """Q in the records (the actor's carried LSTM state) equals the torch network run from a
     zero state over the start symbol and the history, markers and crash resets included."""
     config = drqn_config(
-        **NEAR, **{"learner.drqn.learning_starts": 10**6, "learner.exploit": 0.8, "seed": 1}
+        **NEAR, **{"learner.drqn.learning_starts": 10**6, "learner.exploit": 0.8, "seed": 1,
+                   "learner.drqn.envs": envs}
     )  # no update: one network for the whole episode
     trainer = DRQNLearner(config)
-    records = trainer.run_episode().records
-    assert records["crashed"].sum() >= 3 and records["completed"].sum() >= 3
-    env = PlantProtectionEnv(trainer.dataset.tasks, 30, 8, config.env.max_steps)
-    hidden = config.learner.drqn.hidden
+    learned = [trainer.run_episode().records for _ in range(envs)][-1]  # from the last lane
+    greedy = trainer.run_episode(greedy=True).records  # the greedy lane's own state
+    assert learned["completed"].sum() >= 3
+    for records in (learned, greedy):
+        assert_q_is_the_network(trainer, records)
+
+
+def assert_q_is_the_network(trainer, records):
+    assert records["crashed"].sum() >= 3
+    env = PlantProtectionEnv(trainer.dataset.tasks, 30, 8, trainer.config.env.max_steps)
+    hidden = trainer.config.learner.drqn.hidden
     zero = (torch.zeros(1, 1, hidden), torch.zeros(1, 1, hidden))
     checked = 0
     for i, r in enumerate(records):
@@ -119,10 +136,11 @@ def test_the_actor_is_the_network_read_over_the_whole_history():
     assert checked > 20
 
 
-def test_same_seed_same_run_other_seed_other_run():
-    config = drqn_config()
+@LANES
+def test_same_seed_same_run_other_seed_other_run(envs):
+    config = drqn_config(**{"learner.drqn.envs": envs})
     first, again = DRQNLearner(config), DRQNLearner(config)
-    for _ in range(2):
+    for _ in range(2 * envs):
         assert_same_records(first.run_episode().records, again.run_episode().records)
     assert first.updates > 0
     assert all(
@@ -135,8 +153,9 @@ def test_same_seed_same_run_other_seed_other_run():
     )
 
 
-def test_blocks_join_up_to_the_whole_episode():
-    config = drqn_config()
+@LANES
+def test_blocks_join_up_to_the_whole_episode(envs):
+    config = drqn_config(**{"learner.drqn.envs": envs})
     whole, blocks = DRQNLearner(config), DRQNLearner(config)
     whole.run_episode()
     blocks.run_episode()
@@ -156,42 +175,150 @@ def parameters(trainer):
     }
 
 
-def test_greedy_episodes_are_frozen_and_leave_the_learning_run_unchanged():
-    config = drqn_config()
+@LANES
+def test_greedy_episodes_are_frozen_and_leave_the_learning_run_unchanged(envs):
+    config = drqn_config(**{"learner.drqn.envs": envs})
     mixed, alone = DRQNLearner(config), DRQNLearner(config)
     for _ in range(3):
         assert_same_records(mixed.run_episode().records, alone.run_episode().records)
         before = parameters(mixed)
-        counters = (mixed.head, mixed.learn_steps, mixed.updates, mixed.episode)
-        replay = mixed.r_symbol.copy(), mixed.r_action.copy()
-        rng = mixed.rng.bit_generator.state
+        counters = (mixed.learn_steps, mixed.updates, mixed.episode, mixed.started)
+        lanes = mixed.lanes.lane.copy(), mixed.lanes.h.copy()
+        replay = mixed.replay.symbol.copy(), mixed.replay.action.copy()
+        rng = mixed.rng.bit_generator.state, int(mixed.act_rng[0])
         greedy = mixed.run_episode(greedy=True)
         assert greedy.summary.greedy and not greedy.records["random"].any()
         assert greedy.summary.random_steps == 0
         replay_through_env(mixed, greedy.records)
         after = parameters(mixed)
         assert all(torch.equal(before[k], after[k]) for k in before)
-        assert (mixed.head, mixed.learn_steps, mixed.updates, mixed.episode) == counters
-        assert np.array_equal(mixed.r_symbol, replay[0])
-        assert np.array_equal(mixed.r_action, replay[1])
-        assert mixed.rng.bit_generator.state == rng
+        assert (mixed.learn_steps, mixed.updates, mixed.episode, mixed.started) == counters
+        assert np.array_equal(mixed.lanes.lane, lanes[0])
+        assert np.array_equal(mixed.lanes.h, lanes[1])
+        assert np.array_equal(mixed.replay.symbol, replay[0])
+        assert np.array_equal(mixed.replay.action, replay[1])
+        assert (mixed.rng.bit_generator.state, int(mixed.act_rng[0])) == rng
     assert_same_records(mixed.run_episode().records, alone.run_episode().records)
 
 
-def test_state_dict_round_trip_continues_the_run_exactly():
-    config = drqn_config()
+@LANES
+def test_state_dict_round_trip_continues_the_run_exactly(envs):
+    """Saved between episodes with environments in flight (mid-episode, or ended and not
+    yet handed over), a resumed learner hands over exactly the episodes that follow."""
+    config = drqn_config(**{"learner.drqn.envs": envs, "farm.tasks": 1, "env.max_steps": 300,
+                            "learner.exploit": 0.2})
     straight, saved = DRQNLearner(config), DRQNLearner(config)
-    for _ in range(2):
+    for _ in range(envs + 2):
         straight.run_episode()
         saved.run_episode()
+    status = saved.lanes.lane[:, drqn_lanes.STATUS]
+    if envs > 1:
+        assert (status == drqn_lanes.RUNNING).any() and (saved.lanes.lane[:, drqn_lanes.STEPS] > 0).all()
     buffer = io.BytesIO()
     torch.save(saved.state_dict(), buffer)
     buffer.seek(0)
     resumed = DRQNLearner(config)
     resumed.load_state_dict(torch.load(buffer, weights_only=True))
-    assert resumed.episode == 2
-    for _ in range(2):
+    assert resumed.episode == envs + 2
+    for _ in range(envs + 2):
         assert_same_records(resumed.run_episode().records, straight.run_episode().records)
+        assert_same_records(resumed.run_episode(greedy=True).records,
+                            straight.run_episode(greedy=True).records)
+    other = DRQNLearner(config.model_copy(update={"learner": config.learner.model_copy(
+        update={"drqn": config.learner.drqn.model_copy(update={"envs": envs + 1})})}))
+    with pytest.raises(ValueError, match="environments"):
+        other.load_state_dict(saved.state_dict())
+
+
+def random_walk_config(envs, episodes=40, **overrides):
+    """The tiny world explored at random: episodes end after a few to a hundred steps."""
+    return tiny_world_config(0).model_copy(update={"episodes": episodes}).model_copy(
+        update={"learner": tiny_world_config(0).learner.model_copy(update={
+            "exploit": 0.0, "drqn": tiny_world_config(0).learner.drqn.model_copy(
+                update={"envs": envs, **overrides})})})
+
+
+def test_lanes_hand_over_episodes_in_the_order_they_end():
+    """Episodes are handed over in the order they end (on the lanes' common clock of ticks;
+    lanes that end on the same tick in lane order), a lane beginning its next episode on the
+    tick its last one ended; every episode keeps the rules, and every learning step is in
+    some episode's records, no episode begun past the budget."""
+    envs = 6
+    trainer = DRQNLearner(random_walk_config(envs, episodes=25))
+    clock = [0] * envs  # the tick each lane's episode began
+    ends, steps = [], 0
+    for episode in range(25):
+        trainer.start_episode()
+        records = trainer.run_block(10**6).copy()
+        lane = trainer._serving
+        summary = trainer.finish_episode()
+        assert summary.episode == episode and (records["episode"] == episode).all()
+        replay_through_env(trainer, records)
+        ends.append((clock[lane] + len(records), lane))
+        clock[lane] += len(records)
+        steps += len(records)
+    assert ends == sorted(ends) and len({lane for _, lane in ends}) == envs, ends
+    assert len({tick for tick, _ in ends[:envs]}) > 2
+    assert trainer.started == 25 == trainer.episode
+    assert (trainer.lanes.lane[:, drqn_lanes.STATUS] == drqn_lanes.IDLE).all()
+    assert trainer.learn_steps == steps and trainer.updates > 0
+
+
+def test_the_replay_holds_each_lane_history_and_its_state():
+    """Each lane's ring is its own stream of ticks (the start symbol, the actions, markers,
+    crash resets), with the action, reward and bootstrap flag on the ticks acted from, and
+    the stored state every `segment` ticks is the network's state before that tick."""
+    config = drqn_config(**NEAR, **{"learner.drqn.envs": 2, "learner.drqn.learning_starts": 10**6,
+                                    "learner.exploit": 0.8, "seed": 3})
+    trainer = DRQNLearner(config)
+    episodes = [trainer.run_episode().records for _ in range(2)]  # one per lane, no wrap
+    replay, seg = trainer.replay, config.learner.drqn.segment
+    hidden = config.learner.drqn.hidden
+    matched = set()
+    for records in episodes:
+        symbols, resets, acted = [START], [True], []
+        for r in records:
+            acted.append((len(symbols) - 1, r["action"], r["reward"], r["bootstrap"]))
+            symbols.append(int(r["action"]))
+            resets.append(False)
+            if r["completed"]:
+                symbols.append(6)
+                resets.append(False)
+            if r["crashed"]:
+                symbols += [START] + [6] * int(r["task"] + r["completed"])
+                resets += [True] + [False] * int(r["task"] + r["completed"])
+        n = len(symbols)
+        lane = next(e for e in range(2) if e not in matched
+                    and np.array_equal(replay.symbol[e, :n], symbols))
+        matched.add(lane)
+        assert trainer.lanes.lane[lane, drqn_lanes.HEAD] == n  # not begun again: not asked yet
+        np.testing.assert_array_equal(replay.reset[lane, :n], resets)
+        ticks, actions, rewards, boots = map(np.array, zip(*acted))
+        np.testing.assert_array_equal(replay.action[lane, ticks], actions)
+        np.testing.assert_array_equal(replay.reward[lane, ticks], rewards)
+        np.testing.assert_array_equal(replay.bootstrap[lane, ticks], boots)
+        assert (np.delete(replay.action[lane, :n], ticks) == -1).all()
+        for slot in range(1, n // seg):
+            tick = slot * seg
+            first = max(i for i in range(tick) if resets[i])  # the state's last reset
+            zero = (torch.zeros(1, 1, hidden), torch.zeros(1, 1, hidden))
+            with torch.no_grad():
+                _, (h, c) = trainer.online.lstm(
+                    trainer.online.embed(torch.tensor([symbols[first:tick]])), zero)
+            np.testing.assert_allclose(replay.h[lane, slot], h[0, 0], rtol=1e-4, atol=1e-5)
+            np.testing.assert_allclose(replay.c[lane, slot], c[0, 0], rtol=1e-4, atol=1e-5)
+    assert matched == {0, 1}
+
+
+def test_greedy_episodes_stop_on_the_task_budget():
+    """As the tabular learners' do: a greedy episode that spends
+    `learner.greedy_task_budget` steps on one task stops there."""
+    config = tiny_world_config(0)
+    config = config.model_copy(update={"learner": config.learner.model_copy(
+        update={"greedy_task_budget": 30})})
+    result = DRQNLearner(config).run_episode(greedy=True)  # untrained: never sprays
+    assert result.summary.stopped and result.summary.total_steps == 30
+    assert len(result.records) == 30 and not result.summary.terminated
 
 
 def tiny_world_config(seed):
