@@ -186,13 +186,29 @@ def test_seq_tracker_never_materialises_a_range():
 
 def test_a_stalled_subscriber_gets_every_sample_whole_once_and_in_order():
     """A consumer descheduled for 0.25 s at a time (a loaded machine) still gets every
-    100 kB sample intact. With Zenoh's shared-memory transport optimization (its default,
-    which `transport.make_config` turns off) this fails: samples arrive zeroed or as other
-    samples (`python tests/stalled_subscriber.py` shows both)."""
+    100 kB sample intact, most of them in the trainer's shared memory (a fresh buffer per
+    sample; the rest as copies when the pool stayed full). With Zenoh's automatic
+    shared-memory optimization (its default, which `transport.make_config` turns off) this
+    fails: samples arrive zeroed or as other samples (`python tests/stalled_subscriber.py`
+    shows both)."""
     from tests.stalled_subscriber import intact, publish_to_stalled
 
     result = publish_to_stalled()
     assert intact(result), result
+    assert result["shm"] > result["sent"] // 2, result  # the shared memory was exercised
+
+
+def test_a_frozen_subscriber_costs_time_then_gets_the_rest_as_copies():
+    """A consumer stopped for 3 s holds its channel and every buffer of the trainer's pool
+    (16 MB: 160 of these samples); after 1 s of a full pool the next samples go as copies
+    over TCP, which then wait on the link: when it runs again every sample arrives intact,
+    once, in order, some through the pool and some as copies."""
+    from tests.stalled_subscriber import intact, publish_to_stalled
+
+    result = publish_to_stalled(samples=600, frozen_s=3.0)
+    assert intact(result), result
+    assert result["copies"] > 0 and result["shm"] > 0, result
+    assert result["shm"] + result["copies"] == result["sent"], result
 
 
 # -- 4-7: processes that die, stop or are told to stop ---------------------------------------
