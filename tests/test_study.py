@@ -74,6 +74,30 @@ def test_plan_crosses_seeds_worlds_and_grid_and_names_runs_stably():
     assert len({s.name for s in long.runs}) == 2
 
 
+def test_drqn_gets_the_tabular_learners_episodes_and_a_slow_plugin_its_own():
+    """The paper compares the learners over the same episodes: drqn runs as many as q on
+    every world, in both kinds; only a learner registered as slow gets --slow-episodes."""
+    from asmq import learners as registry
+    from asmq.learners import LearnerSpec, register_learner
+    from asmq.services.tools.study.plan import plan
+
+    for kind, default in (("quick", 300), ("paper", 10_000)):
+        for episodes in (None, 7):
+            runs = plan(kind, 2, episodes, 3, ("q", "drqn"), 2).runs
+            by_algo = {algo: {(s.world, s.seed): s.episodes for s in runs if s.algo == algo
+                              and s.name.startswith(f"{kind}-{algo}-")} for algo in ("q", "drqn")}
+            assert by_algo["drqn"] == by_algo["q"] == {
+                (w, s): episodes or default for w in range(2) for s in range(2)}, kind
+    register_learner(LearnerSpec("slow-test-learner", "tests.toy_learner:ToyLearner",
+                                 "a plugin registered as slow", study_episodes="slow_episodes"))
+    try:
+        slow = plan("quick", 1, 50, 4, ("q", "slow-test-learner")).runs
+        assert {s.algo: s.episodes for s in slow} == {"q": 50, "slow-test-learner": 4}
+        assert plan("paper", 1, None, None, ("slow-test-learner",)).runs[0].episodes == 200
+    finally:  # the registry is the process's: leave it as the other tests expect
+        registry._REGISTRY.pop("slow-test-learner")
+
+
 def test_study_plan_and_local_run_import_no_ray():
     code = ("import sys\nfrom asmq.services.cli import build_parser\n"
             "from asmq.services.tools.study import local, plan, report\n"

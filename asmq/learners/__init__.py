@@ -108,6 +108,8 @@ register_learner(LearnerSpec("asm-bootstrap", "asmq.learners.tabular:TabularLear
                              options={"loop_code": 2},
                              defaults={"untried": "t2"},
                              extensions=True))
+# drqn gets the tabular learners' episodes in a study (the paper compares them over the same
+# 10,000): with its environments stepped together it is fast enough (docs/core-results.md).
 register_learner(LearnerSpec("drqn", "asmq.learners.drqn:DRQNLearner",
                              "the deep-RL baseline: an LSTM over the history, trained like DQN",
-                             extra="drqn", needs="torch", study_episodes="slow_episodes"))
+                             extra="drqn", needs="torch"))

@@ -5,12 +5,12 @@ Each run is `asmq run` (trainer, evaluator and recorder as their own processes),
 is made of ordinary recordings: everything in its report is computed from them, and
 `--report-only` redoes the report from the recordings alone.
 
-- `quick`: the small preset, 300 episodes (drqn: 30), 3 seeds: minutes on two cores.
+- `quick`: the small preset, 300 episodes, 3 seeds: minutes on two cores.
 - `paper`: the paper's world, 10,000 episodes, 3 seeds, plus the paper's side questions:
   `asm` with a 5000-step cap, and `asm` with the paper's sampled similarity (200 past
-  states; 1,000 episodes, since its random look-ups make it ~30x slower). `drqn` runs
-  `--drqn-episodes` episodes (default 200): as many as the budget allows on a CPU, stated
-  in the report.
+  states; 1,000 episodes, since its random look-ups make it ~30x slower). Every learner,
+  `drqn` included, runs the same episodes; a plugin learner registered as slow
+  (`study_episodes="slow_episodes"`) runs `--slow-episodes` (default 30 quick, 200 paper).
 
 Runs go as local subprocesses, `--jobs` at a time, or with `--ray ADDRESS` as tasks on a
 Ray cluster (`ray_runner`; docs/ray.md). A study started again with the same `--out` skips
@@ -123,10 +123,10 @@ def add_arguments(p) -> None:
     p.add_argument("--grid", action="append", metavar="KEY=V1,V2,...",
                    help="also cross with these values of a config field, e.g. "
                         "--grid learner.alpha=0.05,0.1,0.2 (repeatable)")
-    p.add_argument("--episodes", type=int, help="episodes per tabular run (default: by kind)")
-    p.add_argument("--slow-episodes", "--drqn-episodes", type=int, dest="slow_episodes",
-                   help="episodes per run of a slow (network) learner such as drqn "
-                        "(default: by kind)")
+    p.add_argument("--episodes", type=int, help="episodes per run (default: by kind)")
+    p.add_argument("--slow-episodes", type=int, dest="slow_episodes",
+                   help="episodes per run of a learner registered as slow (a plugin's "
+                        "LearnerSpec.study_episodes; default: by kind)")
     p.add_argument("--learners", nargs="+", default=list(learner_names()), metavar="ALGO",
                    help="learners to run (default: every registered one)")
     p.add_argument("--jobs", type=int, default=2, help="local runs at a time (default 2)")

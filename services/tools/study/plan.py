@@ -151,12 +151,14 @@ def run_name(kind: str, algo: str, seed: int, world: int = 0,
 def plan(kind: str, seeds: int, episodes: int | None, slow_episodes: int | None,
          learners: tuple[str, ...], worlds: int | str = 1,
          grid: list[tuple[str, list[str]]] | None = None) -> StudyPlan:
+    # Every built-in learner, drqn included, runs `episodes`; a learner registered as slow
+    # (`LearnerSpec.study_episodes = "slow_episodes"`, a plugin) runs `slow_episodes`.
     if kind == "quick":
-        preset, default_episodes, default_drqn = "small", 300, 30
+        preset, default_episodes, default_slow = "small", 300, 30
     else:
-        preset, default_episodes, default_drqn = "paper", 10_000, 200
+        preset, default_episodes, default_slow = "paper", 10_000, 200
     episodes = episodes or default_episodes
-    slow_episodes = slow_episodes or default_drqn
+    slow_episodes = slow_episodes or default_slow
     study = StudyPlan(kind, preset, greedy_every=10 if kind == "quick" else 100)
     points = grid_points(grid or [])
 
