@@ -1,19 +1,24 @@
-"""Speed of the DRQN baseline (`asmq.drqn`): learning steps/s and seconds per episode.
+"""Speed of the DRQN baseline (`asmq.learners.drqn`): learning steps/s by number of environments.
 
-    python benchmarks/bench_drqn.py                    # paper and small presets, on the CPU
-    python benchmarks/bench_drqn.py --paper-episodes 5 --set learner.drqn.train_every=8
+    python benchmarks/bench_drqn.py                       # paper preset: 1, 8, 32, 128 envs
+    python benchmarks/bench_drqn.py --envs 32 --set learner.drqn.train_every=16
+    python benchmarks/bench_drqn.py --preset small --steps 200000
 
-Per preset, after one warm-up episode (numba's compile or cache load, the replay filling up
-to `learning_starts`): learning episodes timed one by one (acting + training: steps/s and
-seconds per episode, with the updates made), then greedy episodes (acting only, no update).
-Learning episodes of the paper preset run to the 6000-step cap while the policy is poor,
-so their time is what a 10,000-episode paper run costs per episode at the start.
+For each device (the CPU, and CUDA when torch sees one: the training device is
+`learner.drqn.device`; acting is compiled code on the CPU either way) and each number of
+environments: learning steps/s over at least `--steps` steps of learning episodes from a
+fresh learner (the compiled code loaded first; whole episodes, so with many environments
+the first ones end together at the step cap), the updates made per second, and acting alone
+(the same learner with no update) for comparison. The last column is what a 10,000-episode
+paper run costs at that pace while its episodes run to the 6,000-step cap (the learner
+alone: `asmq run` adds the evaluator and recorder, on the other core). The load average
+is printed beside each line: on a shared machine it moves the figures.
 """
 
 from __future__ import annotations
 
 import argparse
-import statistics
+import os
 import time
 
 import torch
@@ -23,69 +28,55 @@ from asmq.learners.drqn import DRQNLearner
 from asmq.services.flags import parse_set
 
 
-def measure(preset: str, episodes: int, greedy: int, overrides: dict) -> dict:
+def measure(preset: str, steps: int, overrides: dict) -> dict:
     config = build_config(preset, overrides={"learner.algo": "drqn"} | overrides)
-    trainer = DRQNLearner(config)
-    trainer.run_episode(copy_records=False)  # warm-up
-    seconds, steps, updates = [], 0, trainer.updates
-    for _ in range(episodes):
-        started = time.perf_counter()
-        result = trainer.run_episode(copy_records=False)
-        seconds.append(time.perf_counter() - started)
-        steps += result.summary.total_steps
-    updates = trainer.updates - updates
-    g_steps, g_started = 0, time.perf_counter()
-    for _ in range(greedy):
-        g_steps += trainer.run_episode(copy_records=False, greedy=True).summary.total_steps
-    g_seconds = time.perf_counter() - g_started
-    return {
-        "config": config,
-        "steps_s": steps / sum(seconds),
-        "s_per_episode": statistics.mean(seconds),
-        "steps_per_episode": steps / episodes,
-        "updates_s": updates / sum(seconds),
-        "greedy_steps_s": g_steps / g_seconds if greedy else float("nan"),
-        "device": str(trainer.device),
-    }
+    learner = DRQNLearner(config)
+    learner.prepare()
+    started = time.perf_counter()
+    while learner.learn_steps < steps:
+        learner.run_episode(copy_records=False)
+    seconds = time.perf_counter() - started
+    return {"config": config, "device": str(learner.device),
+            "steps_s": learner.learn_steps / seconds, "updates_s": learner.updates / seconds}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description="DRQN speed on the paper and small presets")
-    parser.add_argument("--paper-episodes", type=int, default=3)
-    parser.add_argument("--small-episodes", type=int, default=10)
-    parser.add_argument("--greedy-episodes", type=int, default=3)
+    parser = argparse.ArgumentParser(description="DRQN learning steps/s by environments")
+    parser.add_argument("--preset", default="paper", choices=("paper", "small"))
+    parser.add_argument("--envs", type=int, nargs="+", default=[1, 8, 32, 128])
+    parser.add_argument("--steps", type=int, default=300_000,
+                        help="learning steps timed per line (at least)")
+    parser.add_argument("--acting-steps", type=int, default=300_000,
+                        help="steps timed with no update (0: skip)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="config override, e.g. learner.drqn.device=auto")  # fmt: skip
+                        help="config override, e.g. learner.drqn.batch=32")
     args = parser.parse_args()
     overrides = parse_set(args.set)
-
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads available by default")
-    header = (
-        f"{'preset':<8}{'device':>7}{'learn steps/s':>15}{'s/episode':>11}{'steps/ep':>10}"
-        f"{'updates/s':>11}{'greedy steps/s':>16}"
-    )
-    first = True
-    for preset, episodes in (("paper", args.paper_episodes), ("small", args.small_episodes)):
-        if episodes <= 0:
-            continue
-        m = measure(preset, episodes, args.greedy_episodes, overrides)
-        if first:
-            hp = m["config"].learner.drqn
-            print(
-                f"drqn: embedding {hp.embedding}, hidden {hp.hidden}, batch {hp.batch} x "
-                f"segment {hp.segment}, an update every {hp.train_every} steps, "
-                f"{hp.threads or 'default'} thread(s)"
-            )
-            print(header)
-            first = False
-        print(
-            f"{preset:<8}{m['device']:>7}{m['steps_s']:>15,.0f}{m['s_per_episode']:>11.2f}"
-            f"{m['steps_per_episode']:>10,.0f}{m['updates_s']:>11,.0f}"
-            f"{m['greedy_steps_s']:>16,.0f}"
-        )
-        if preset == "paper":
-            hours = 10_000 * m["s_per_episode"] / 3600
-            print(f"{'':<8}a 10,000-episode paper run at this pace: {hours:.1f} h")
+    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    print(f"torch {torch.__version__}, CUDA {'seen' if len(devices) > 1 else 'not seen'}")
+    shown = False
+    for device in devices:
+        for envs in args.envs:
+            over = overrides | {"learner.drqn.envs": envs, "learner.drqn.device": device}
+            m = measure(args.preset, args.steps, over)
+            load = os.getloadavg()[0]
+            if not shown:
+                hp = m["config"].learner.drqn
+                ticks = hp.batch * hp.segment / hp.train_every
+                print(f"drqn on {args.preset}: embedding {hp.embedding}, hidden {hp.hidden}; an "
+                      f"update of {hp.batch} x {hp.segment} ticks every {hp.train_every} steps "
+                      f"({ticks:g} replayed ticks per step); {hp.threads or 'default'} torch "
+                      f"thread(s)")
+                print(f"{'device':<7}{'envs':>5}{'learn steps/s':>15}{'updates/s':>11}"
+                      f"{'acting steps/s':>16}{'10k paper episodes':>20}{'load':>6}")
+                shown = True
+            acting = float("nan")
+            if args.acting_steps:
+                alone = over | {"learner.drqn.learning_starts": 10**15}
+                acting = measure(args.preset, args.acting_steps, alone)["steps_s"]
+            hours = 10_000 * 6000 / m["steps_s"] / 3600
+            print(f"{m['device']:<7}{envs:>5}{m['steps_s']:>15,.0f}{m['updates_s']:>11,.0f}"
+                  f"{acting:>16,.0f}{hours:>18.2f} h{load:>6.1f}", flush=True)
 
 
 if __name__ == "__main__":
