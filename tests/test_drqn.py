@@ -21,7 +21,7 @@ from asmq.training import (  # noqa: E402
     train,
 )
 from asmq.tree import history_keys  # noqa: E402
-from tests.conftest import short_battery_config  # noqa: E402
+from tests.conftest import cli, short_battery_config  # noqa: E402
 
 # small and quick: updates start after a few dozen ticks
 FAST = {
@@ -264,6 +264,24 @@ def test_lanes_hand_over_episodes_in_the_order_they_end():
     assert trainer.learn_steps == steps and trainer.updates > 0
 
 
+def test_lanes_that_end_on_the_same_tick_are_handed_over_in_lane_order():
+    """Every episode runs to a cap too short to finish the tasks: the lanes start together
+    and end together, and their episodes are numbered in lane order, round after round,
+    each episode the whole cap (every step taken is in the records)."""
+    envs = 4
+    config = drqn_config(**{"learner.drqn.envs": envs, "env.max_steps": 20, "episodes": 3 * envs})
+    trainer = DRQNLearner(config)
+    served = []
+    for episode in range(3 * envs):
+        trainer.start_episode()
+        records = trainer.run_block(10**6).copy()
+        served.append(trainer._serving)
+        assert trainer.finish_episode().episode == episode and len(records) == 20
+        assert (records["episode"] == episode).all() and (records["step"] == np.arange(20)).all()
+    assert served == list(range(envs)) * 3
+    assert trainer.learn_steps == 3 * envs * 20 and trainer.started == 3 * envs
+
+
 def test_the_replay_holds_each_lane_history_and_its_state():
     """Each lane's ring is its own stream of ticks (the start symbol, the actions, markers,
     crash resets), with the action, reward and bootstrap flag on the ticks acted from, and
@@ -335,6 +353,7 @@ def tiny_world_config(seed):
             "farm.area_max_m2": 450.0,
             "uav.endurance_min": 5.0,
             "env.max_steps": 100,
+            "learner.drqn.envs": 1,  # sized for one environment (60 episodes of it)
             "learner.drqn.hidden": 32,
             "learner.drqn.segment": 16,
             "learner.drqn.batch": 16,
@@ -389,6 +408,17 @@ def test_drqn_config_is_validated():
         build_config("small", overrides={"learner.drqn.device": "tpu"})
     with pytest.raises(ConfigError, match="lr"):
         build_config("small", overrides={"learner.drqn.lr": 0})
+    for envs in (0, -3):  # at least one environment, said in one line, here and on the CLI
+        with pytest.raises(ConfigError, match=r"learner\.drqn\.envs.*greater than or equal to 1"):
+            build_config("small", overrides={"learner.algo": "drqn", "learner.drqn.envs": envs})
+        proc = cli("train", "--preset", "small", "--algo", "drqn", "--set",
+                   f"learner.drqn.envs={envs}", "--episodes", "1")
+        assert proc.returncode == 2 and proc.stdout == "", proc.stdout
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and "learner.drqn.envs" in lines[0] and f"got {envs}" in lines[0]
+    with pytest.raises(ConfigError, match="each of the 64 environments"):
+        build_config("small", overrides={"learner.drqn.envs": 64,
+                                         "learner.drqn.replay_capacity": 64 * 60})
     if not torch.cuda.is_available():
         config = drqn_config(**{"learner.drqn.device": "cuda"})
         with pytest.raises(ValueError, match="CUDA"):
