@@ -123,7 +123,10 @@ def test_garbage_forged_and_replayed_messages_are_dropped_and_counted(tmp_path):
     attacker = Attacker(endpoint, "attacked")
     time.sleep(0.5)  # the attacker is a peer like the others: let it join first
     evaluator = spawn("evaluator", *common)
-    recorder = spawn("recorder", *common, "--out", out)
+    # The recorder held back 5 ms a block keeps the run going ~2.5 s after the attack (one
+    # block per episode: unthrottled, a loaded machine could end the run, and the consumers
+    # stop reading, before the last forged block is checked).
+    recorder = spawn("recorder", *common, "--out", out, "--throttle-ms", "5")
     try:
         wait_for(lambda: attacker.blocks and attacker.evals, 60, "the first blocks")
         attacker.attack()
