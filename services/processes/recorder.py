@@ -442,8 +442,8 @@ def check_zstd_level(level: int) -> int:
 
 def add_zstd_flag(p) -> None:
     p.add_argument("--zstd-level", type=int, default=ZSTD_LEVEL, metavar="N",
-                   help=f"zstd level of the file's chunks (default {ZSTD_LEVEL}; 1 costs the "
-                   "recorder ~30%% less CPU for ~5-15%% more bytes, docs/core-results.md)")
+                   help=f"zstd level of the file's chunks (default {ZSTD_LEVEL}; 1 compresses "
+                   "~20%% faster for ~4%% more bytes of asm step blocks, docs/core-results.md)")
 
 
 def run_recorder(args) -> int:
