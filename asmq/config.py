@@ -33,6 +33,12 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+class LearnerSettings(_Model):
+    """The base of a learner's own hyperparameters: the model its `LearnerSpec.settings`
+    names, validated as the run config's `learner.<name>` section (frozen, unknown keys
+    refused, as every section here)."""
+
+
 class UAVSpec(_Model):
     """The MG-1P figures of the paper's Tables 4-5 and §5.1.3."""
 
@@ -95,43 +101,6 @@ class EnvConfig(_Model):
     max_steps: int = Field(6000, ge=1, le=1_000_000, description="step cap per episode (§5.3)")
 
 
-class DRQNConfig(_Model):
-    """The deep-RL baseline's hyperparameters (`learner.algo = "drqn"`, `asmq.drqn`).
-
-    A tick is one symbol fed to the LSTM: one per step, one more for a task marker, and the
-    markers again after a crash. The replay ratio is 1 / train_every updates per environment
-    step (batch * segment / train_every replayed ticks per step). The defaults (8
-    environments, an update of 64 segments every 256 steps: 8 replayed ticks per step) were
-    chosen by measurement: ~30 k learning steps/s on the paper preset on one core, and a
-    learning curve per wall-clock second on the small preset no worse than the others tried
-    (docs/core-results.md, "DRQN at the paper's budget"). Before: 1 environment, 16 segments
-    every 16 steps (32 ticks per step, ~4 k steps/s).
-    """
-
-    envs: int = Field(8, ge=1, le=4096, description="environments stepped together")
-    embedding: int = Field(16, ge=1, le=1024, description="symbol embedding size")
-    hidden: int = Field(64, ge=1, le=4096, description="LSTM hidden size")
-    lr: float = Field(5e-4, gt=0, le=1, description="Adam learning rate")
-    batch: int = Field(64, ge=1, le=4096, description="history segments per update")
-    segment: int = Field(32, ge=2, le=4096, description="ticks per replayed segment")
-    replay_capacity: int = Field(100_000, ge=1, description="replay size in ticks (about steps)")
-    learning_starts: int = Field(1000, ge=0, description="ticks stored before the first update")
-    train_every: int = Field(256, ge=1, description="one update every N learning steps (of all "
-                             "environments together): the replay ratio")
-    target_every: int = Field(250, ge=1, description="copy to the target network every N updates")
-    device: Literal["auto", "cpu", "cuda"] = Field("cpu", description="auto: CUDA when available")
-    threads: int = Field(1, ge=0, le=1024, description="torch CPU threads (0: torch's default)")
-
-    @model_validator(mode="after")
-    def _replay_holds_segments(self) -> DRQNConfig:
-        if self.replay_capacity // self.envs < 2 * (self.segment + 1):
-            raise ValueError(
-                f"replay_capacity ({self.replay_capacity}) must hold at least two segments of "
-                f"{self.segment} ticks for each of the {self.envs} environments"
-            )
-        return self
-
-
 # The readings of Algorithm 4 (docs/spec.md §4) and asm-bootstrap's extensions. A field left unset
 # takes its learner's default (`LearnerSpec.defaults` in asmq.learners), else the paper's
 # text: `asm` follows the paper, `asm-bootstrap` the combination that learned best
@@ -182,12 +151,16 @@ class LearnerConfig(_Model):
     greedy_task_budget: int = Field(
         500, ge=0, description="a greedy episode stops after this many steps on one task (0: never)"
     )
-    drqn: DRQNConfig = DRQNConfig()
+
+    # A learner's own hyperparameters are a section named after it (`learner.drqn`), whose
+    # model its spec names (`LearnerSpec.settings`): kept as extra fields, each validated here.
+    model_config = ConfigDict(extra="allow", frozen=True)
 
     @model_validator(mode="before")
     @classmethod
     def _learner_defaults(cls, data: Any) -> Any:
-        """Unset readings take the learner's defaults (its registry entry), else the paper's."""
+        """Unset readings take the learner's defaults (its registry entry), else the paper's;
+        the learner's own section is filled in from its settings model."""
         from asmq.learners import learners
 
         if not isinstance(data, dict):
@@ -197,6 +170,10 @@ class LearnerConfig(_Model):
         data = {**data, **{k: v for k, v in defaults.items() if data.get(k) is None}}
         if data.get("exploit_start") is None:  # no schedule: the constant exploit
             data["exploit_start"] = data.get("exploit", 0.9)
+        if spec is not None and spec.settings and data.get(spec.name) is None:
+            data[spec.name] = {}
+        for name in [key for key in data if key not in cls.model_fields]:
+            data[name] = _learner_section(name, data[name])
         return data
 
     def exploit_at(self, episode: int) -> float:
@@ -230,6 +207,27 @@ class LearnerConfig(_Model):
                     f"{self.algo} keeps the paper's {PAPER_READING[name]!r}"
                 )
         return self
+
+
+def _learner_section(name: str, value: Any) -> LearnerSettings:
+    """`learner.<name>`: the settings of learner `name`, or the error pydantic gives an
+    unknown field (a section of a learner without settings, or of none)."""
+    from pydantic_core import InitErrorDetails
+
+    from asmq.learners import learner_settings
+
+    model = learner_settings(name)
+    if model is None:
+        raise ValidationError.from_exception_data("LearnerConfig", [InitErrorDetails(
+            type="extra_forbidden", loc=(name,), input=value)])
+    if isinstance(value, model):
+        return value
+    try:
+        return model.model_validate(value)
+    except ValidationError as exc:  # the same errors, located under the section
+        raise ValidationError.from_exception_data("LearnerConfig", [InitErrorDetails(
+            type=err["type"], loc=(name, *err["loc"]), input=err["input"],
+            **({"ctx": err["ctx"]} if "ctx" in err else {})) for err in exc.errors()]) from None
 
 
 class RunConfig(_Model):

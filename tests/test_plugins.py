@@ -41,6 +41,31 @@ def test_run_records_and_verifies_the_toy_learner(tmp_path):
 
     config = json.loads(read_recording(tmp_path / "toy1.mcap").configs[0].config_json)
     assert config["learner"]["algo"] == "toy"
+    assert config["learner"]["toy"] == {"explore": 0.05}  # its settings, from its own module
+
+
+def test_a_plugin_s_settings_are_its_config_section_validated_by_its_model(tmp_path):
+    """`learner.toy` is the toy learner's section, validated by the model its spec names:
+    set, it changes the run; out of range or unknown, it is one line and exit 2; and no
+    other learner's run carries it."""
+    summary = tmp_path / "s.json"
+    proc = asmq_with_toy("train", "--algo", "toy", *SMALL, "--episodes", "2", "--quiet",
+                         "--set", "learner.toy.explore=1", "--summary", summary)
+    assert proc.returncode == 0, proc.stderr
+    episodes = json.loads(summary.read_text())["episodes"]
+    # every action random: no task done in the cap (at the default 0.05 all three are)
+    assert all(e["tasks_completed"] < 3 and e["total_steps"] == 400 for e in episodes), episodes
+    for setting, said in (("learner.toy.explore=2", "learner.toy.explore: Input should be "
+                           "less than or equal to 1"),
+                          ("learner.toy.speed=1", "learner.toy.speed: Extra inputs are not "
+                           "permitted")):
+        bad = asmq_with_toy("train", "--algo", "toy", *SMALL, "--episodes", "1", "--quiet",
+                            "--set", setting)
+        assert bad.returncode == 2 and said in bad.stderr, bad.stderr
+        assert "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    from asmq.config import build_config
+
+    assert "toy" not in build_config("small").learner.model_dump()
 
 
 def test_study_takes_the_toy_learner(tmp_path):

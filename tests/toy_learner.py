@@ -3,7 +3,8 @@ learner needs no edit anywhere else.
 
 `toy` learns nothing: it flies straight to each field, sprays until the task is done and
 recharges when energy runs low, with a random action now and then, from a SplitMix64
-stream seeded by the run's seed (so a resumed run repeats itself exactly). A package would
+stream seeded by the run's seed (so a resumed run repeats itself exactly); how often is its
+one hyperparameter, `learner.toy.explore`, whose model sits here beside its spec. A package would
 name `SPEC` as an entry point of the group `asmq.learners`; `ASMQ_PLUGINS=tests.toy_learner`
 loads it as an unpackaged module (tests/test_plugins.py does both).
 """
@@ -11,7 +12,9 @@ loads it as an unpackaged module (tests/test_plugins.py does both).
 from __future__ import annotations
 
 import numpy as np
+from pydantic import Field
 
+from asmq.config import LearnerSettings
 from asmq.dataset import generate_dataset
 from asmq.env import PlantProtectionEnv
 from asmq.learners import LearnerSpec, register_learner
@@ -21,7 +24,9 @@ from asmq.rng import below, new_state, random01
 from asmq.symbols import MARKER, E, F, P, R
 from asmq.tree import child_keys
 
-EXPLORE = 0.05
+
+class ToySettings(LearnerSettings):
+    explore: float = Field(0.05, ge=0, le=1, description="probability of a random action")
 
 
 class ToyLearner(Learner):
@@ -59,7 +64,7 @@ class ToyLearner(Learner):
         out = self._records if out is None else out
         n = 0
         while n < min(limit, len(out)) and not self.env.done:
-            explore = not self.greedy and random01(self._stream) < EXPLORE
+            explore = not self.greedy and random01(self._stream) < self.config.learner.toy.explore
             action = int(below(self._stream, 6)) if explore else self._plan()
             r = out[n]
             k, y, x, sprays, used = self.env.physical
@@ -102,4 +107,5 @@ class ToyLearner(Learner):
 
 
 SPEC = register_learner(LearnerSpec("toy", f"{__name__}:ToyLearner",
-                                    "flies straight to each field (a test of the registry)"))
+                                    "flies straight to each field (a test of the registry)",
+                                    settings=f"{__name__}:ToySettings"))

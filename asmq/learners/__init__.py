@@ -38,6 +38,9 @@ class LearnerSpec:
     extra: str | None = None  # the pip extra its dependencies come with
     needs: str | None = None  # the module that extra provides (checked before import)
     study_episodes: str = "episodes"  # the study's budget: "episodes", or "slow_episodes"
+    # "module:Model": its hyperparameters, a `asmq.config.LearnerSettings` validated as the
+    # run config's `learner.<name>` section (a module that imports no heavy dependency)
+    settings: str | None = None
 
 
 _REGISTRY: dict[str, LearnerSpec] = {}
@@ -85,6 +88,16 @@ def learner_names() -> tuple[str, ...]:
     return tuple(learners())
 
 
+def learner_settings(name: str):
+    """The settings model of learner `name` (a `LearnerSettings` class), or None when it has
+    none or no learner has that name."""
+    spec = learners().get(name)
+    if spec is None or not spec.settings:
+        return None
+    module, _, attribute = spec.settings.partition(":")
+    return getattr(importlib.import_module(module), attribute)
+
+
 def get_learner(name: str) -> LearnerSpec:
     found = learners().get(name)
     if found is None:
@@ -112,4 +125,5 @@ register_learner(LearnerSpec("asm-bootstrap", "asmq.learners.tabular:TabularLear
 # 10,000): with its environments stepped together it is fast enough (docs/core-results.md).
 register_learner(LearnerSpec("drqn", "asmq.learners.drqn:DRQNLearner",
                              "the deep-RL baseline: an LSTM over the history, trained like DQN",
-                             extra="drqn", needs="torch"))
+                             extra="drqn", needs="torch",
+                             settings="asmq.learners.drqn_settings:DRQNConfig"))
