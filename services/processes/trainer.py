@@ -264,6 +264,17 @@ class TrainerService:
         deadline = time.monotonic() + 5.0
         while not set(CONSUMERS) <= self.alive and time.monotonic() < deadline and not stop:
             time.sleep(0.02)  # the liveliness subscriber catches up with the query
+        # A consumer declares its subscriptions before its token, so the step publisher
+        # should match by now. Once in CI both consumers missed block 0 (unexplained, not
+        # reproduced since): check the route itself before the first block, and say so
+        # when it lagged.
+        steps, waited_since = self.pubs[STEPS.key], time.monotonic()
+        while not steps.matching and time.monotonic() < deadline and not stop:
+            time.sleep(0.005)
+        lag = time.monotonic() - waited_since
+        if lag > 0.004:
+            print(f"trainer: the step subscribers were routable {lag:.3f} s after the "
+                  "consumers' tokens came", file=sys.stderr, flush=True)
         return not stop
 
     def run(self, stop: Signals, wait: float) -> bool:
