@@ -406,6 +406,49 @@ def alive_roles(session: zenoh.Session, prefix: str, run_id: str) -> set[str]:
     return roles
 
 
+UNSEEN_GRACE_S = 5.0
+
+
+class Presence:
+    """The roles of a run whose liveliness tokens are up, as Zenoh reports them (a liveliness
+    subscriber with history). A role seen once is gone only when its token goes: undeclared,
+    or its session's link closed or silent past Zenoh's lease (10 s). A query unanswered
+    within its timeout is not that: a live process starved of CPU answers late, and
+    reading that as its death stopped runs that were only slow."""
+
+    def __init__(self, session: zenoh.Session, prefix: str, run_id: str):
+        self._session, self._prefix, self._run_id = session, prefix, run_id
+        self.roles: set[str] = set()
+        self.seen: set[str] = set()
+        self._started = time.monotonic()
+        self._sub = session.liveliness().declare_subscriber(
+            run_key(prefix, run_id, ALIVE_ANY), self._on_sample, history=True)
+
+    def _on_sample(self, sample) -> None:
+        role = str(sample.key_expr).rsplit("/", 1)[-1]
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.roles.add(role)
+            self.seen.add(role)
+        else:
+            self.roles.discard(role)
+
+    def __contains__(self, role: str) -> bool:
+        return role in self.roles
+
+    def gone(self, role: str) -> bool:
+        """A role seen and since gone. One not seen yet is gone only when it stays unseen
+        for `UNSEEN_GRACE_S` and a query finds no token either: right after a trainer
+        answers its config query, its own token may not be up yet."""
+        if role in self.seen:
+            return role not in self.roles
+        if time.monotonic() - self._started < UNSEEN_GRACE_S:
+            return False
+        return role not in alive_roles(self._session, self._prefix, self._run_id)
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
 def wait_for_roles(session, prefix: str, run_id: str, roles: set[str], timeout: float,
                    stop=None) -> bool:
     """Block until every role has a liveliness token (True), or `stop()` is true (False);

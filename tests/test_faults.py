@@ -270,6 +270,32 @@ def test_a_fault_costs_time_never_data(tmp_path, fault):
     assert again.returncode == 2 and "is finished" in again.stderr  # no empty segment
 
 
+def test_a_trainer_starved_for_seconds_is_slow_not_gone(tmp_path):
+    """A trainer stopped (SIGSTOP) for 5 s mid-run, longer than the evaluator's 3 s of
+    silence and its 1 s query, shorter than Zenoh's 10 s lease, is a starved process, not a
+    dead one: the run goes on and ends complete in one segment. The consumers read its
+    token's state from a liveliness subscriber; when they read one unanswered query as its
+    death, the evaluator stopped and the run needed a resume."""
+    out = tmp_path / "out"
+    run = spawn("run", *SLOW, "--episodes", EPISODES, "--run", "s", "--out", out, "--quiet",
+                "--checkpoint-every", "50")
+    ckpt = out / "checkpoints" / "s.ckpt.npz.prev"  # a second checkpoint: well into the run
+    wait_for(lambda: ckpt.exists() or run.poll() is not None, 90, "a checkpoint")
+    assert run.poll() is None, run.communicate()
+    trainer = KILL_MATRIX.children_of(run.pid)["trainer"]
+    os.kill(trainer, signal.SIGSTOP)
+    try:
+        time.sleep(5.0)
+    finally:
+        os.kill(trainer, signal.SIGCONT)
+    out_text, err_text = run.communicate(timeout=180)
+    log = (out / "s.log").read_text()
+    assert run.returncode == 0, out_text + err_text + log
+    assert "is gone" not in log and "gone; pausing" not in log, log
+    assert f"{int(EPISODES):,} episodes" in verify_ok(out / "s.mcap")
+    assert not list(out.glob("s.part*.mcap"))
+
+
 def _kill_matrix():
     """benchmarks/kill_matrix.py, the script anyone can run, as a module."""
     import importlib.util

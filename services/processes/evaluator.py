@@ -61,8 +61,8 @@ from asmq.services.processes.startup import freeze_startup_objects, keep_freed_m
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.transport import (
     Endpoints,
+    Presence,
     add_network_flags,
-    alive_roles,
     discover_run,
     endpoints_from,
     history_publisher,
@@ -158,7 +158,7 @@ class Evaluator:
                 task_optimal_steps=task_optimal.tolist(), frontier_task=frontier,
             ).SerializeToString())
 
-    def wait_for_recorder(self, timeout: float, stop: Signals) -> float:
+    def wait_for_recorder(self, timeout: float, stop: Signals, presence: Presence) -> float:
         """Block until a subscriber of eval/steps is reachable from here; seconds waited.
 
         The recorder's subscription reaches the evaluator through the trainer, and a put
@@ -174,7 +174,7 @@ class Evaluator:
                                      f"{self.run_id} within {timeout:g} s")
             if now >= next_look:  # a trainer that has gone will not bring one
                 next_look = now + 1.0
-                if TRAINER not in alive_roles(self.session, self.prefix, self.run_id):
+                if presence.gone(TRAINER):
                     raise TransportError(f"the trainer of run {self.run_id} left before a "
                                          "recorder was reachable")
             time.sleep(0.02)
@@ -268,10 +268,12 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
         if config is None:
             return stop.exit_code
         evaluator = Evaluator(session, prefix, run_id, config)
+        presence = Presence(session, prefix, run_id)
+        subs.append(presence)
         reporter = ProgressReporter(session, prefix, run_id, EVALUATOR, config.segment)
         reporter.update(config.start_seq, 0)
         sent[0] = config.start_seq
-        waited = evaluator.wait_for_recorder(options.timeout, stop)
+        waited = evaluator.wait_for_recorder(options.timeout, stop, presence)
         # Only now the step blocks, then the token (the trainer publishes once it sees it):
         # blocks that came before the recorder was reachable would fill the queue, and a
         # callback waiting on a full queue holds the link, the recorder's subscription
@@ -289,7 +291,7 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
             try:
                 topic, key, payload, sender = inbox.queue.get(timeout=0.5)
             except queue.Empty:
-                gone = TRAINER not in alive_roles(session, prefix, run_id)
+                gone = presence.gone(TRAINER)
                 if gone and time.monotonic() - quiet_since > TRAINER_GONE_S:
                     print(f"evaluator: the trainer of {run_id} is gone; stopping",
                           file=sys.stderr)
@@ -326,7 +328,7 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
             stop.wait(0.05)
             if time.monotonic() >= next_look:  # a recorder that died will not answer
                 next_look += 1.0
-                if RECORDER not in alive_roles(session, prefix, run_id):
+                if presence.gone(RECORDER):
                     break
         if stop:
             return stop.exit_code

@@ -141,6 +141,7 @@ class Recorder:
         self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_MESSAGES)
         self.closing = threading.Event()  # set when the recorder stops taking samples
         self.subscriber = None
+        self.presence: transport.Presence | None = None  # the run's roles, once listening
         self.writer: RecordingWriter | None = None
         self.config: pb.RunConfig | None = None
         self.intake: Intake | None = None
@@ -292,12 +293,12 @@ class Recorder:
             if (item is None and ends and self.eval_end is None
                     and idle >= GRACE_AFTER_ENDS_S and now - last_query >= 1.0):
                 last_query = now
-                if EVALUATOR not in transport.alive_roles(session, self.prefix, self.run_id):
+                if self.presence.gone(EVALUATOR):
                     return Stop.EVALUATOR_GONE  # no eval end will come: finish with the gaps
             if item is None and idle >= timeout:
                 if ends:
                     return Stop.TIMEOUT
-                if TRAINER not in transport.alive_roles(session, self.prefix, self.run_id):
+                if self.presence.gone(TRAINER):
                     if self.config is None:
                         raise TransportError(
                             f"no run config for {self.run_id} within {timeout:g} s and no "
@@ -407,6 +408,7 @@ class Recorder:
             lock = RunLock(self.out, self.run_id, RECORDER)
             self.subscriber = session.declare_subscriber(
                 transport.run_key(self.prefix, self.run_id, "**"), self.on_sample)
+            self.presence = transport.Presence(session, self.prefix, self.run_id)
             token = session.liveliness().declare_token(
                 transport.run_key(self.prefix, self.run_id, alive_key(RECORDER)))
             reason = self.loop(session)

@@ -30,8 +30,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import zenoh
-
 from asmq import __version__
 from asmq.config import ConfigError
 from asmq.schemas import asmq_v1_pb2 as pb
@@ -67,6 +65,7 @@ from asmq.services.processes.startup import freeze_startup_objects, keep_freed_m
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.transport import (
     Endpoints,
+    Presence,
     SharedMemory,
     add_network_flags,
     check_port_free,
@@ -184,20 +183,12 @@ class TrainerService:
         self.lost: str | None = None
         self.rejections = trust.Rejections("trainer")
         self.pins = trust.SenderPins()
-        self.alive: set[str] = set()
         self.ack_subs = [session.declare_subscriber(run_key(prefix, run, topic.key),
                                                     lambda sample, t=topic: self._on_ack(t, sample))
                          for topic in (ACK, RECORDER_PROGRESS, EVALUATOR_PROGRESS)]
-        self.alive_sub = session.liveliness().declare_subscriber(
-            run_key(prefix, run, alive_key("*")), self._on_alive, history=True)
+        self.presence = Presence(session, prefix, run)  # the consumers' tokens
+        self.alive = self.presence.roles
         self.token = session.liveliness().declare_token(run_key(prefix, run, alive_key(TRAINER)))
-
-    def _on_alive(self, sample) -> None:
-        role = str(sample.key_expr).rsplit("/", 1)[-1]
-        if sample.kind == zenoh.SampleKind.PUT:
-            self.alive.add(role)
-        else:
-            self.alive.discard(role)
 
     def _on_ack(self, topic, sample) -> None:
         """An acknowledgement (final) or a progress report, believed only when it is the
