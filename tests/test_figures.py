@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import re
 import subprocess
 import sys
@@ -232,3 +234,8 @@ def test_mixed_worlds_and_duplicate_runs_are_said_and_seeds_make_one_band(record
     (group,) = seed_groups(runs)
     assert {r.run_id for r in group} == {"asm500", "asm500s1"}
     assert group_label(group, False) == "asm: mean of 2 seeds (0, 1), band min-max"
+    # another setting of the same learner, cap and world is not a seed of it
+    other = dataclasses.replace(runs[1], run_id="asm500-perstep", config=json.dumps(
+        json.loads(runs[1].config) | {"learner": {"exploration": "per-step"}}))
+    assert [{r.run_id for r in g} for g in seed_groups([*runs, other])] in (
+        [{"asm500", "asm500s1"}, {"asm500-perstep"}], [{"asm500-perstep"}, {"asm500", "asm500s1"}])

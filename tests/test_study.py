@@ -38,6 +38,9 @@ def test_quick_study_records_every_run_and_reports_from_the_recordings(tmp_path)
     assert text.startswith("intro\n") and text.endswith("outro\n") and "old" not in text
     assert "](figures/quick/total_score.png)" in text
     assert (tmp_path / "figures" / "quick" / "total_score.png").exists()
+    # the recordings are named as in the study's folder, not by where it ran (tmp_path)
+    listed = (tmp_path / "figures" / "quick" / "figures.md").read_text()
+    assert "`recordings/quick-q-s0.mcap`" in listed and str(tmp_path) not in listed
 
 
 def test_study_bad_input(tmp_path):

@@ -9,6 +9,7 @@ are `figures.Run`s (not imported here: figures imports this module).
 
 from __future__ import annotations
 
+import json
 import sys
 
 
@@ -19,11 +20,19 @@ def learner_rank(algo: str) -> int:
     order = learner_names()
     return order.index(algo) if algo in order else len(order)
 
+def setting_of(run) -> str:
+    """A run's config without its seed: what its seeds have in common."""
+    config = json.loads(run.config) if run.config else {}
+    return json.dumps({k: v for k, v in config.items() if k != "seed"}, sort_keys=True)
+
+
 def seed_groups(runs: list) -> list[list]:
-    """The runs by learner, step cap and world: the seeds of one setting, drawn as one band."""
+    """The seeds of one setting (learner, step cap, world and every other field but the
+    seed), drawn as one band; runs of other readings or schedules are settings of their own."""
     groups: dict[tuple, list] = {}
     for r in runs:
-        groups.setdefault((learner_rank(r.algo), r.algo, r.cap, r.world), []).append(r)
+        key = (learner_rank(r.algo), r.algo, r.cap, r.world, setting_of(r))
+        groups.setdefault(key, []).append(r)
     return [groups[k] for k in sorted(groups)]
 
 

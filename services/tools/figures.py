@@ -234,18 +234,24 @@ def _figure(rows: int, cols: int = 1, height: float = 3.2, width: float = 10.0):
     return fig, axes
 
 
+POINTS_Z, LINES_Z = 1, 3  # matplotlib draws lines and markers at 2 by default
+
+
 def _curve(ax, x, y, run: Run, label: str | None = None, hollow=None) -> int:
-    """Faint points for each episode and the moving average as a solid line; the window."""
+    """Faint points for each episode and the moving average as a solid line; the window.
+    Points lie under every line (`POINTS_Z` < `LINES_Z`): a run's cloud never hides another
+    run's average."""
     w = window_for(len(y))
     if len(y) == 0:
         return w
     ax._asmq_values = np.concatenate([getattr(ax, "_asmq_values", np.empty(0)),
                                       np.asarray(y, dtype=np.float64)])
     if hollow is None:
-        ax.plot(x, y, ".", color=run.color, alpha=0.35, markersize=4)
+        ax.plot(x, y, ".", color=run.color, alpha=0.35, markersize=4, zorder=POINTS_Z)
     else:
         filled = ~hollow
-        ax.plot(x[filled], y[filled], ".", color=run.color, alpha=0.45, markersize=5)
+        ax.plot(x[filled], y[filled], ".", color=run.color, alpha=0.45, markersize=5,
+                zorder=POINTS_Z)
         ax.plot(
             x[hollow],
             y[hollow],
@@ -254,6 +260,7 @@ def _curve(ax, x, y, run: Run, label: str | None = None, hollow=None) -> int:
             alpha=0.35,
             markersize=3.5,
             markerfacecolor="none",
+            zorder=POINTS_Z,
         )
     ax.plot(
         x,
@@ -262,6 +269,7 @@ def _curve(ax, x, y, run: Run, label: str | None = None, hollow=None) -> int:
         color=run.color,
         linewidth=1.6,
         label=label if label is not None else run.label,
+        zorder=LINES_Z,
     )
     return w
 
@@ -283,10 +291,12 @@ def _band(ax, group: list[Run], metric: str, label: str) -> int:
     values = np.concatenate([getattr(r, metric)[:n] for r in group]).astype(np.float64)
     ax._asmq_values = np.concatenate([getattr(ax, "_asmq_values", np.empty(0)), values])
     for r in group:
-        ax.plot(x, getattr(r, metric)[:n], ".", color=color, alpha=0.15, markersize=3)
+        ax.plot(x, getattr(r, metric)[:n], ".", color=color, alpha=0.15, markersize=3,
+                zorder=POINTS_Z)
     ax.fill_between(x, curves.min(axis=0), curves.max(axis=0), color=color, alpha=0.25,
-                    linewidth=0)
-    ax.plot(x, curves.mean(axis=0), "-", color=color, linewidth=1.6, label=label)
+                    linewidth=0, zorder=POINTS_Z)
+    ax.plot(x, curves.mean(axis=0), "-", color=color, linewidth=1.6, label=label,
+            zorder=LINES_Z)
     return w
 
 

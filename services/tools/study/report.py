@@ -265,7 +265,10 @@ def report(study_dir: Path, title: str, timings: dict | None = None) -> str:
         raise FileNotFoundError(f"no recordings in {rec_dir}")
     fig_dir = study_dir / "figures"
     fig_dir.mkdir(exist_ok=True)
-    made, skipped = figures.make_figures([figures.load_run(r) for r in recs], fig_dir) \
+    runs = [figures.load_run(r) for r in recs]
+    for run in runs:  # figures.md names them as the study's folder does, wherever it is
+        run.path = Path(run.path).relative_to(study_dir)
+    made, skipped = figures.make_figures(runs, fig_dir) \
         if recs else ({}, {"all": "no complete recording"})
     rows = [summarize(r) for r in recs]
     rel = fig_dir.relative_to(study_dir)
