@@ -238,9 +238,8 @@ POINTS_Z, LINES_Z = 1, 3  # matplotlib draws lines and markers at 2 by default
 
 
 def _curve(ax, x, y, run: Run, label: str | None = None, hollow=None) -> int:
-    """Faint points for each episode and the moving average as a solid line; the window.
-    Points lie under every line (`POINTS_Z` < `LINES_Z`): a run's cloud never hides another
-    run's average."""
+    """Faint points for each episode (under every line: no run's cloud hides another's
+    average) and the moving average as a solid line; the window."""
     w = window_for(len(y))
     if len(y) == 0:
         return w
@@ -250,8 +249,7 @@ def _curve(ax, x, y, run: Run, label: str | None = None, hollow=None) -> int:
         ax.plot(x, y, ".", color=run.color, alpha=0.35, markersize=4, zorder=POINTS_Z)
     else:
         filled = ~hollow
-        ax.plot(x[filled], y[filled], ".", color=run.color, alpha=0.45, markersize=5,
-                zorder=POINTS_Z)
+        ax.plot(x[filled], y[filled], ".", color=run.color, alpha=0.45, ms=5, zorder=POINTS_Z)
         ax.plot(
             x[hollow],
             y[hollow],
@@ -291,8 +289,7 @@ def _band(ax, group: list[Run], metric: str, label: str) -> int:
     values = np.concatenate([getattr(r, metric)[:n] for r in group]).astype(np.float64)
     ax._asmq_values = np.concatenate([getattr(ax, "_asmq_values", np.empty(0)), values])
     for r in group:
-        ax.plot(x, getattr(r, metric)[:n], ".", color=color, alpha=0.15, markersize=3,
-                zorder=POINTS_Z)
+        ax.plot(x, getattr(r, metric)[:n], ".", color=color, alpha=0.15, ms=3, zorder=POINTS_Z)
     ax.fill_between(x, curves.min(axis=0), curves.max(axis=0), color=color, alpha=0.25,
                     linewidth=0, zorder=POINTS_Z)
     ax.plot(x, curves.mean(axis=0), "-", color=color, linewidth=1.6, label=label,
