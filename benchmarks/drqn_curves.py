@@ -33,6 +33,8 @@ LAST_LEARNING, LAST_GREEDY = 32, 3  # episodes averaged at a mark, per run
 CONFIGS = {  # the replay ratio in replayed ticks per step: batch * segment / train_every
     "today": "envs=1,batch=16,train_every=16",  # 32 ticks/step, the old defaults
     "same-ratio": "envs=32,batch=256,train_every=256",  # 32 ticks/step, 32 envs
+    # ... with lr and the target network scaled for 16x fewer, larger updates
+    "same-ratio-lr": "envs=32,batch=256,train_every=256,lr=0.002,target_every=16",
     "ratio8": "envs=32,batch=64,train_every=256",  # 8 ticks/step
     "ratio4": "envs=32,batch=64,train_every=512",  # 4 ticks/step
     "envs1-ratio8": "envs=1,batch=64,train_every=256",
