@@ -187,7 +187,6 @@ class TrainerService:
                                                     lambda sample, t=topic: self._on_ack(t, sample))
                          for topic in (ACK, RECORDER_PROGRESS, EVALUATOR_PROGRESS)]
         self.presence = Presence(session, prefix, run)  # the consumers' tokens
-        self.alive = self.presence.roles
         self.token = session.liveliness().declare_token(run_key(prefix, run, alive_key(TRAINER)))
 
     def _on_ack(self, topic, sample) -> None:
@@ -233,7 +232,7 @@ class TrainerService:
             first_step += len(block)
             if stop.now and not done:
                 return False
-            if not set(CONSUMERS) <= self.alive and not self.consumers_back(stop):
+            if not set(CONSUMERS) <= self.presence.roles and not self.consumers_back(stop):
                 return False
         summary = trainer.finish_episode()
         progress.greedy_episodes += greedy
@@ -253,7 +252,7 @@ class TrainerService:
                               wait, stop=lambda: bool(stop)):
             return False
         deadline = time.monotonic() + 5.0
-        while not set(CONSUMERS) <= self.alive and time.monotonic() < deadline and not stop:
+        while not set(CONSUMERS) <= self.presence.roles and time.monotonic() < deadline and not stop:
             time.sleep(0.02)  # the liveliness subscriber catches up with the query
         # A consumer declares its subscriptions before its token, so the step publisher
         # should match by now. Once in CI both consumers missed block 0 (unexplained, not
@@ -314,12 +313,12 @@ class TrainerService:
     def consumers_back(self, stop: Signals) -> bool:
         """A consumer's token went: publish nothing for the grace period; True if it came
         back (a flapping link), else note the loss for a clean stop."""
-        gone = sorted(set(CONSUMERS) - self.alive)
+        gone = sorted(set(CONSUMERS) - self.presence.roles)
         print(f"trainer: {' and '.join(gone)} gone; pausing up to {self.consumer_grace:g} s",
               file=sys.stderr, flush=True)
         deadline = time.monotonic() + self.consumer_grace
         while time.monotonic() < deadline and not stop:
-            if set(CONSUMERS) <= self.alive:
+            if set(CONSUMERS) <= self.presence.roles:
                 print("trainer: consumers back; continuing", file=sys.stderr, flush=True)
                 return True
             time.sleep(0.05)
@@ -362,7 +361,7 @@ class TrainerService:
             now = time.monotonic()
             if now >= deadline or (stop and stop.since() > ACK_AFTER_SIGNAL_S):
                 break
-            if RECORDER not in self.alive and now > self.ended_at + 1.0:
+            if RECORDER not in self.presence and now > self.ended_at + 1.0:
                 break
             heard = max(self.heard.get(RECORDER, 0.0), self.ended_at)
             if now - heard > FROZEN_AFTER_S:
