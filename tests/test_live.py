@@ -102,14 +102,18 @@ def test_the_example_subscriber_joins_mid_run_and_gets_every_episode(tmp_path):
     """Standalone trainer, evaluator and a slowed recorder (so the run lasts a few
     seconds); the example, started after some episodes with only the run file, gets every
     episode summary and score of the run, from history and live, each decoded by the
-    message its encoding names."""
+    message its encoding names.
+
+    A step block is one episode, and the trainer runs ahead of a slow recorder by what its
+    consumers hold (10-40 episodes here): 40 episodes at 6 ms each once ended before the
+    example joined. 150 at 10 ms keep the run going ~1.5 s past the join."""
     from asmq.schemas import asmq_v1_pb2 as pb
     from asmq.schemas.topics import EVAL_EPISODES
     from asmq.services.recording.reader import read_recording
     from asmq.services.transport import Endpoints, open_session, run_key
 
     world = ["--preset", "small", "--set", "env.max_steps=6000", "--set", "farm.tasks=6"]
-    trainer = spawn("trainer", *world, "--episodes", "40", "--greedy-every", "5", "--run", "mid",
+    trainer = spawn("trainer", *world, "--episodes", "150", "--greedy-every", "5", "--run", "mid",
                     "--out", tmp_path, "--checkpoint-dir", tmp_path / "ckpt", cwd=tmp_path)
     procs = [trainer]
     try:
@@ -119,7 +123,7 @@ def test_the_example_subscriber_joins_mid_run_and_gets_every_episode(tmp_path):
         scored = []
         sub = session.declare_subscriber(run_key("asmq", "mid", EVAL_EPISODES.key),
                                          lambda s: scored.append(1))
-        procs.append(spawn("recorder", *joins(tmp_path, "mid"), "--throttle-ms", "6",
+        procs.append(spawn("recorder", *joins(tmp_path, "mid"), "--throttle-ms", "10",
                            cwd=tmp_path))
         wait_for(lambda: len(scored) >= 5 or trainer.poll() is not None, 120, "five scores")
         assert trainer.poll() is None, trainer.communicate()
@@ -144,7 +148,7 @@ def test_the_example_subscriber_joins_mid_run_and_gets_every_episode(tmp_path):
         by_type.setdefault(row["encoding"].rpartition(".")[2], []).append(row)
     recording = read_recording([tmp_path / "mid.mcap"])
     want = {(s.episode, s.greedy) for s in recording.scores}
-    assert len(want) == 40 + 8
+    assert len(want) == 150 + 30
 
     def idents(rows):
         return {(r["message"].get("episode", 0), r["message"].get("greedy", False))

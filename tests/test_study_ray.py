@@ -22,6 +22,8 @@ from pathlib import Path
 import pytest
 
 pytest.importorskip("ray", reason="needs the ray extra: pip install -e '.[ray]'")
+# One Ray head for the module: with the suite spread over workers, keep its tests on one.
+pytestmark = pytest.mark.xdist_group("ray")
 
 from tests.conftest import run_asmq as asmq  # noqa: E402
 
@@ -95,7 +97,10 @@ def asmq_ray(*args, env, timeout=600):
 
 
 def find_run(name: str) -> int | None:
-    """The pid of the `asmq run` of run `name`, if one is running."""
+    """The pid of the `asmq run` of run `name` that records into the Ray workers' scratch
+    folder, if one is running: a run of that name elsewhere on the machine, such as another
+    test's quick study, is not this test's to kill (this module's tests run one at a time)."""
+    scratch = str(Path(tempfile.gettempdir(), "asmq-study")).encode()
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             try:
@@ -103,7 +108,7 @@ def find_run(name: str) -> int | None:
             except OSError:
                 continue
             if b"run" in argv and b"--run" in argv and name.encode() in argv \
-                    and b"asmq" in argv:
+                    and b"asmq" in argv and any(a.startswith(scratch) for a in argv):
                 return int(entry.name)
     return None
 
