@@ -14,7 +14,7 @@ are the same): that wait is how far behind the run the viewer was. Prints the ru
 seconds (and, with --baseline, the same run's without a watcher first, so the two compare
 on one machine), the peaks, the catch-up and the size of what the watcher sent (live.rrd:
 the viewer's server keeps it all while it is under its memory limit, 1 GiB: nothing of
-the early episodes is dropped). Targets (issue 25): watcher <= 500 MB, the viewer within
+the early episodes is dropped). Targets (the live view at paper scale): watcher <= 500 MB, the viewer within
 5 s of the run.
 """
 

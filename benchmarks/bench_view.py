@@ -12,7 +12,7 @@ the page to the first screenshot without the latency note and to the first of th
 steady ones, the peak resident memory of the page's
 renderer process (the viewer's WebAssembly heap lives there) and of all of Chromium, and
 the load average (other work on the machine slows the viewer: compare files measured in
-one run). Targets (issue 25): steady in <= 20 s, the renderer <= 1 GB.
+one run). Targets (a paper-size run's view): steady in <= 20 s, the renderer <= 1 GB.
 """
 
 from __future__ import annotations

@@ -35,10 +35,14 @@ CONFIGS = {  # the replay ratio in replayed ticks per step: batch * segment / tr
     "same-ratio": "envs=32,batch=256,train_every=256",  # 32 ticks/step, 32 envs
     # ... with lr and the target network scaled for 16x fewer, larger updates
     "same-ratio-lr": "envs=32,batch=256,train_every=256,lr=0.002,target_every=16",
+    # 8 environments (the default) at 32 ticks/step: 8x fewer, larger updates than today's;
+    # lr by sqrt(8) and the target network every 250 / 8 updates
+    "envs8-same-ratio": "envs=8,batch=128,train_every=128",
+    "envs8-same-ratio-lr": "envs=8,batch=128,train_every=128,lr=0.0014,target_every=31",
     "ratio8": "envs=32,batch=64,train_every=256",  # 8 ticks/step
     "ratio4": "envs=32,batch=64,train_every=512",  # 4 ticks/step
     "envs1-ratio8": "envs=1,batch=64,train_every=256",
-    "envs8-ratio8": "envs=8,batch=64,train_every=256",  # the defaults since issue 28
+    "envs8-ratio8": "envs=8,batch=64,train_every=256",  # the defaults since DRQN ran in parallel lanes
 }
 
 

@@ -61,6 +61,23 @@ def test_edge_values_and_empty_blocks():
             assert back[name].tobytes() == block[name].tobytes(), name
 
 
+def test_the_tabled_flag_is_t1_first_value_not_nan_whatever_its_bits():
+    """The compiled pass reads t1[0]'s bits: infinities, zeros of both signs and
+    subnormals are tabled; a NaN of either sign or any payload is not."""
+    values = np.array([np.inf, -np.inf, 0.0, -0.0, 1e-45, -1e-45, 3.5], dtype=np.float32)
+    nans = np.array([0x7FC00000, 0xFFC00000, 0x7F800001, 0xFFFFFFFF, 0x7F840000],
+                    dtype=np.uint32).view(np.float32)
+    records = empty_records(len(values) + len(nans))
+    records["t1"] = np.nan
+    records["t2"] = np.nan
+    records["t1"][: len(values), 0] = values
+    records["t1"][len(values):, 0] = nans
+    payload = encode_step_block(records, 1, 0, False, 0, False)
+    assert payload == encode_step_block_reference(records, 1, 0, False, 0, False)
+    assert list(pb.StepBlock.FromString(payload).tabled) == [True] * len(values) + \
+        [False] * len(nans)
+
+
 def test_only_step_records_are_taken():
     with pytest.raises((TypeError, ValueError, KeyError)):
         encode_step_block(np.zeros(3, dtype=[("node", np.int32)]), 0, 0, False, 0, False)

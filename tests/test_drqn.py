@@ -21,7 +21,7 @@ from asmq.training import (  # noqa: E402
     train,
 )
 from asmq.tree import history_keys  # noqa: E402
-from tests.conftest import cli, short_battery_config  # noqa: E402
+from tests.conftest import cli, run_asmq, short_battery_config  # noqa: E402
 
 # small and quick: updates start after a few dozen ticks
 FAST = {
@@ -421,6 +421,21 @@ def test_drqn_config_is_validated():
                                          "learner.drqn.replay_capacity": 64 * 60})
     if not torch.cuda.is_available():
         config = drqn_config(**{"learner.drqn.device": "cuda"})
-        with pytest.raises(ValueError, match="CUDA"):
+        with pytest.raises(ConfigError, match="CUDA"):
             DRQNLearner(config)
         assert DRQNLearner(drqn_config(**{"learner.drqn.device": "auto"})).device.type == "cpu"
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA device")
+def test_cuda_asked_for_where_there_is_none_is_one_line_and_exit_2(tmp_path):
+    """As bad input, not a fault: `asmq train` and `asmq run` say it in one line and exit 2,
+    and `asmq run` does not offer to start the same command again."""
+    cuda = ("--preset", "small", "--algo", "drqn", "--episodes", "1",
+            "--set", "learner.drqn.device=cuda")
+    proc = cli("train", *cuda)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert "torch sees no CUDA device" in proc.stderr and "Traceback" not in proc.stderr
+    proc = run_asmq("run", *cuda, "--out", tmp_path, "--run", "cu", "--quiet", cwd=tmp_path)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "torch sees no CUDA device" in proc.stdout and "start it again" not in proc.stdout
+    assert "Traceback" not in proc.stdout + proc.stderr

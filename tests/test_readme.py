@@ -43,3 +43,26 @@ def test_readme_python_example_runs(capsys):
     exec(compile(block, "README.md", "exec"), namespace)
     assert namespace["optimal_actions"](namespace["env"].tasks, (0, 0, 0, 0, 0)) == {0, 3}
     assert len(capsys.readouterr().out.splitlines()) == 20
+
+
+def test_nothing_in_the_repository_cites_an_issue_by_number():
+    """A clone has no issue tracker: code, benchmarks and docs say what a change is for,
+    not the word and a number (an upstream project's issue is cited as owner/repo#N, with its link)."""
+    import re
+    import subprocess
+
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True,
+                           check=True).stdout.split()
+    cited = re.compile(r"\bissues?\s+#?\d+", re.IGNORECASE)
+    found = []
+    for name in files:
+        path = ROOT / name
+        if path.suffix not in (".py", ".md", ".toml", ".yaml", ".yml", ".txt", ".proto", ""):
+            continue
+        try:
+            text = path.read_text()
+        except (UnicodeDecodeError, OSError):
+            continue
+        found += [f"{name}:{text.count(chr(10), 0, m.start()) + 1}: {m.group()}"
+                  for m in cited.finditer(text)]
+    assert not found, found

@@ -5,6 +5,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from asmq.config import build_config
 from asmq.schemas import asmq_v1_pb2 as pb
@@ -229,6 +231,45 @@ def test_a_value_that_does_not_fit_its_field_is_refused_not_wrapped():
     huge.steps = 2**32 - 1
     with pytest.raises(ValueError):
         decode_step_block(huge.SerializeToString())
+
+
+def _varints_by_the_book(data: bytes, n: int, zigzag: bool, low: int, high: int):
+    """`unpack_varints` of one column, written from the protobuf encoding guide: the
+    values, or None where it must refuse the column."""
+    from asmq.schemas.wire import read_varint
+
+    values, pos = [], 0
+    while pos < len(data):
+        try:
+            u, pos = read_varint(data, pos, len(data))
+        except ValueError:
+            return None
+        values.append((u >> 1) ^ -(u & 1) if zigzag else u - (1 << 64) * (u >> 63))
+    if len(values) != n or any(not low <= v <= high for v in values):
+        return None
+    return values
+
+
+@settings(max_examples=300, deadline=None)  # its first call may compile the decoder
+@given(st.lists(st.one_of(st.integers(0, 0x7F), st.integers(0, 0xFF)), max_size=24),
+       st.booleans(), st.integers(-70, 1), st.integers(0, 130), st.integers(-1, 1))
+def test_the_wire_decoder_checks_short_varints_by_the_rules(
+        data, zigzag, low, high, extra):
+    """The consumers' check of a column of short varints (a StepBlock's usual column): its
+    values and its refusals are the varint rules' own, a byte with a continuation bit, a
+    count that is off by one and a value out of range included."""
+    from asmq.schemas.wire import unpack_varints
+
+    raw = bytes(data)
+    n = max(0, len(raw) + extra)
+    rows = np.zeros((n, 8), dtype=np.uint8)
+    bad = unpack_varints(np.frombuffer(raw, dtype=np.uint8), np.array([0]),
+                         np.array([len(raw)]), np.array([zigzag]), np.array([low]),
+                         np.array([high]), rows, np.array([0]), np.array([8]))
+    want = _varints_by_the_book(raw, n, zigzag, low, high)
+    assert (bad == -1) == (want is not None)
+    if want is not None:
+        assert rows.view(np.int64)[:, 0].tolist() == want
 
 
 def _spelled_keys(path: Path) -> list[str]:

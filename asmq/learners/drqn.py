@@ -66,6 +66,7 @@ from asmq.dataset import Dataset, generate_dataset
 from asmq.drqn_lanes import START, Lanes
 from asmq.drqn_replay import Replay
 from asmq.env import PlantProtectionEnv
+from asmq.errors import ConfigError
 from asmq.learners.base import Learner, LearnerSummary, greedy_seed
 from asmq.records import STEP_DTYPE, empty_records
 from asmq.rng import new_state
@@ -84,7 +85,8 @@ def resolve_device(name: str) -> torch.device:
     if name == "auto":
         name = "cuda" if torch.cuda.is_available() else "cpu"
     if name == "cuda" and not torch.cuda.is_available():
-        raise ValueError("learner.drqn.device is cuda, but torch sees no CUDA device")
+        raise ConfigError("learner.drqn.device is cuda, but torch sees no CUDA device "
+                          "(device=auto takes CUDA only when there is one)")
     return torch.device(name)
 
 

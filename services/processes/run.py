@@ -34,6 +34,7 @@ from asmq.services import joining, runfile, security
 from asmq.services.errors import (
     EXIT_FAULT,
     EXIT_OK,
+    EXIT_USAGE,
     RecordingError,
     RunFileError,
     TransportError,
@@ -314,6 +315,8 @@ def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Sign
             return stop.exit_code
         print(f"run {run_id}: the trainer exited ({code}) before it listened: "
               f"{last_words(log_path)}")
+        if code == EXIT_USAGE:  # it refused the input: the same command would fail again
+            return EXIT_USAGE
         print(next_step(args, run_id, ckpt_dir))
         return EXIT_FAULT
     why_open = "--insecure" if args.insecure else (
