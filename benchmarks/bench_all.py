@@ -230,6 +230,8 @@ def main() -> None:
                      ("asm-bootstrap", runs["asm-bootstrap"])]:
         print(f"  {label:<16} {r['ns_steady']:6.0f} ns/step ({r['ns_all']:5.0f} whole)  "
               f"{r['switches']:5.1f} switches  {r['faults']:5.1f} faults")
+        print(f"  {'':<16} by process, steady: " + ", ".join(
+            f"{role} {ns:.0f}" for role, ns in r["ns_by_role"].items()))
     print("bytes per recorded step (MCAP file / steps):")
     for algo, r in runs.items():
         print(f"  {algo:<14} {r['bytes'] / r['steps']:6.2f} B/step  ({r['steps']:,} steps, "

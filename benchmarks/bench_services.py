@@ -13,7 +13,8 @@ with the load average beside it; then the medians.
   recorder, so on long runs this is the recorded rate); start-up is left out.
 - CPU per recorded step, steady: the CPU time of every process of the run (`asmq run`
   itself, the trainer, the evaluator, the recorder; all their threads) over that same
-  window, read from /proc every 20 ms and interpolated at the window's ends, per step.
+  window, read from /proc every 20 ms and interpolated at the window's ends, per step;
+  and the same for each of those four processes.
 - CPU per recorded step, whole command: the user + system time of `asmq run` and all its
   children (`getrusage(RUSAGE_CHILDREN)`, start-up and imports included), per step.
 - context switches per 1,000 steps: voluntary + involuntary, from the same rusage; minor
@@ -65,15 +66,31 @@ def _cpu_ticks(pid: int) -> tuple[int, int] | None:
     return int(fields[11]) + int(fields[12]), int(fields[7])
 
 
+ROLES = ("run", "trainer", "evaluator", "recorder")  # `asmq run` and its three children
+
+
+def _role(pid: int, root: int) -> str:
+    """Which process of the run `pid` is: `run` (the root) or the child's command word."""
+    if pid == root:
+        return "run"
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            argv = f.read().split(b"\0")
+    except OSError:
+        return "run"
+    return next((role for role in ROLES[1:] if role.encode() in argv), "run")
+
+
 class CpuSampler:
-    """Samples (wall ns, CPU seconds, minor page faults of the run's processes) while a run
-    lasts."""
+    """Samples (wall ns, CPU seconds, minor page faults of the run's processes, then the
+    CPU seconds of each of `ROLES`) while a run lasts."""
 
     def __init__(self, root: int):
         self.root = root
         self.pids: list[int] = [root]
+        self.roles: dict[int, str] = {root: "run"}
         self.last: dict[int, tuple[int, int]] = {}
-        self.samples: list[tuple[int, float, int]] = []
+        self.samples: list[tuple] = []
         self.done = threading.Event()
         self.thread = threading.Thread(target=self._loop, daemon=True)
         self.thread.start()
@@ -84,14 +101,20 @@ class CpuSampler:
             now = time.monotonic()
             if len(self.pids) < 4 and now >= next_scan:  # run, trainer, evaluator, recorder
                 self.pids = [self.root, *_children_of(self.root)]
+                for pid in self.pids:
+                    self.roles.setdefault(pid, _role(pid, self.root))
                 next_scan = now + 0.1
             for pid in self.pids:
                 ticks = _cpu_ticks(pid)
                 if ticks is not None:
                     self.last[pid] = ticks
+            by_role = dict.fromkeys(ROLES, 0)
+            for pid, (t, _) in self.last.items():
+                by_role[self.roles[pid]] += t
             self.samples.append((time.time_ns(),
                                  sum(t for t, _ in self.last.values()) * CLOCK_TICK_S,
-                                 sum(f for _, f in self.last.values())))
+                                 sum(f for _, f in self.last.values()),
+                                 *(by_role[role] * CLOCK_TICK_S for role in ROLES)))
             self.done.wait(POLL_S)
 
     def stop(self) -> None:
@@ -99,8 +122,8 @@ class CpuSampler:
         self.thread.join()
 
     def at(self, t_ns: int, column: int = 1) -> float:
-        """CPU seconds (column 1) or page faults (2) of the run up to wall time `t_ns`
-        (linear between samples)."""
+        """CPU seconds (column 1), page faults (2) or the CPU seconds of ROLES[column - 3]
+        of the run up to wall time `t_ns` (linear between samples)."""
         before = [s for s in self.samples if s[0] <= t_ns]
         after = [s for s in self.samples if s[0] >= t_ns]
         if not before or not after:
@@ -152,6 +175,8 @@ def recorded_run(algo: str, episodes: int, out: Path, env: dict | None = None,
             "blocks": len(times), "bytes": size, "ns_steady": cpu_steady / window_steps * 1e9,
             "ns_all": cpu_all / steps * 1e9, "switches": switches / steps * 1000,
             "faults": faults / window_steps * 1000,
+            "ns_by_role": {role: (sampler.at(times[-1], 3 + i) - sampler.at(times[0], 3 + i))
+                           / window_steps * 1e9 for i, role in enumerate(ROLES)},
             "recording": recording}
 
 
@@ -194,6 +219,8 @@ def main() -> None:
             rows.append(row)
             print(f"{pair:>4} {row[0]:>14,.0f} {row[1]:>12,.0f} {row[2]:>5.2f}x {row[3]:>8.0f} "
                   f"{row[4]:>8.0f} {row[5]:>6.1f} {row[6]:>7.2f} {row[7]:>5.1f}", flush=True)
+            print("     ns/step by process, steady: " + ", ".join(
+                f"{role} {ns:.0f}" for role, ns in run["ns_by_role"].items()), flush=True)
     med = [statistics.median(column) for column in zip(*rows)]
     print(f"{'med':>4} {med[0]:>14,.0f} {med[1]:>12,.0f} {med[2]:>5.2f}x {med[3]:>8.0f} "
           f"{med[4]:>8.0f} {med[5]:>6.1f} {med[6]:>7.2f} {med[7]:>5.1f}")
