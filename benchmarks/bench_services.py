@@ -111,8 +111,7 @@ class CpuSampler:
             by_role = dict.fromkeys(ROLES, 0)
             for pid, (t, _) in self.last.items():
                 by_role[self.roles[pid]] += t
-            self.samples.append((time.time_ns(),
-                                 sum(t for t, _ in self.last.values()) * CLOCK_TICK_S,
+            self.samples.append((time.time_ns(), sum(by_role.values()) * CLOCK_TICK_S,
                                  sum(f for _, f in self.last.values()),
                                  *(by_role[role] * CLOCK_TICK_S for role in ROLES)))
             self.done.wait(POLL_S)

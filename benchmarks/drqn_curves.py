@@ -42,7 +42,8 @@ CONFIGS = {  # the replay ratio in replayed ticks per step: batch * segment / tr
     "ratio8": "envs=32,batch=64,train_every=256",  # 8 ticks/step
     "ratio4": "envs=32,batch=64,train_every=512",  # 4 ticks/step
     "envs1-ratio8": "envs=1,batch=64,train_every=256",
-    "envs8-ratio8": "envs=8,batch=64,train_every=256",  # the defaults since DRQN ran in parallel lanes
+    # the defaults since DRQN ran in parallel lanes
+    "envs8-ratio8": "envs=8,batch=64,train_every=256",
 }
 
 

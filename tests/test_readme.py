@@ -47,7 +47,8 @@ def test_readme_python_example_runs(capsys):
 
 def test_nothing_in_the_repository_cites_an_issue_by_number():
     """A clone has no issue tracker: code, benchmarks and docs say what a change is for,
-    not the word and a number (an upstream project's issue is cited as owner/repo#N, with its link)."""
+    not the word and a number (an upstream project's issue is cited as owner/repo#N, with
+    its link)."""
     import re
     import subprocess
 

@@ -252,7 +252,8 @@ class TrainerService:
                               wait, stop=lambda: bool(stop)):
             return False
         deadline = time.monotonic() + 5.0
-        while not set(CONSUMERS) <= self.presence.roles and time.monotonic() < deadline and not stop:
+        while (not set(CONSUMERS) <= self.presence.roles and time.monotonic() < deadline
+               and not stop):
             time.sleep(0.02)  # the liveliness subscriber catches up with the query
         # A consumer declares its subscriptions before its token, so the step publisher
         # should match by now. Once in CI both consumers missed block 0 (unexplained, not
