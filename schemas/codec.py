@@ -29,7 +29,7 @@ import numpy as np
 import asmq.jit  # noqa: F401  (a note on stderr when something compiles)
 from asmq.records import STEP_DTYPE, STEP_FIELDS, VARINT_FIELDS
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.schemas.wire import BlockHeader, Wire, put_uvarint, unpack_varints
+from asmq.schemas.wire import U7, U128, BlockHeader, Wire, put_uvarint, unpack_varints
 
 # The integer and bool columns, as packed varints (a packed bool is one byte 0/1, the same
 # as a varint), from the one field table of the step record.
@@ -113,9 +113,10 @@ def encode_step_block(records: np.ndarray, seq: int, episode: int, greedy: bool,
         columns[row] = records[name]
     out = _scratch(len(header) + n * _MAX_STEP_BYTES + 16 * (len(STEP_COLUMNS) + 4))
     out[: len(header)] = np.frombuffer(header, dtype=np.uint8)
-    size = _columns(columns, _STEP_NUMBERS, _STEP_ZIGZAG, _table_bits(records, "q"),
-                    _table_bits(records, "t1"), _table_bits(records, "t2"), _FLOAT_NUMBERS,
-                    out, len(header))
+    t1 = _table_bits(records, "t1")
+    size = _columns(columns, _STEP_NUMBERS, _STEP_ZIGZAG, _table_bytes(records, "q"), t1,
+                    t1.view(np.uint8).reshape(-1), _table_bytes(records, "t2"),
+                    _FLOAT_NUMBERS, out, len(header))
     return out[:size].tobytes()
 
 
@@ -163,83 +164,95 @@ def _table_bits(records: np.ndarray, name: str) -> np.ndarray:
     return np.ascontiguousarray(records[name]).view(np.uint32)
 
 
-@numba.njit(cache=True, inline="always")
-def _length_prefix(out, start, end, reserved):
-    """Turn out[start + reserved : end] (a field's body, written after `reserved` spare
-    bytes) into length + body at out[start:], returning the new end."""
-    size = end - start - reserved
-    n_len = 1
-    while size >> (7 * n_len):
-        n_len += 1
-    if n_len != reserved:  # move the body down (forward: the ranges overlap)
-        for j in range(size):
-            out[start + n_len + j] = out[start + reserved + j]
-    put_uvarint(out, start, np.uint64(size))
-    return start + n_len + size
+def _table_bytes(records: np.ndarray, name: str) -> np.ndarray:
+    """A 6-per-step float column's bytes, step after step: its wire form (little-endian)."""
+    return np.ascontiguousarray(records[name]).view(np.uint8).reshape(-1)
 
 
 @numba.njit(cache=True, inline="always")
-def _put_floats(out, pos, bits, i):
-    """Row i of uint32[n, 6] as six little-endian floats at out[pos:]."""
-    for j in range(6):
-        b = bits[i, j]
-        out[pos] = np.uint8(b & 0xFF)
-        out[pos + 1] = np.uint8((b >> 8) & 0xFF)
-        out[pos + 2] = np.uint8((b >> 16) & 0xFF)
-        out[pos + 3] = np.uint8(b >> 24)
-        pos += 4
+def _put_column(out, pos, number, column, zz):
+    """One packed varint field (tag, length, values) of an int64 column at out[pos:]. Most
+    columns hold only one-byte values, which a vectorised min and max find: their length
+    is the count and their body one pass of byte stores. Any other column is sized by a
+    first pass, so its body too is written where it stays."""
+    n = len(column)
+    pos = put_uvarint(out, pos, np.uint64(number << 3 | 2))
+    low = high = column[0]
+    for i in range(1, n):
+        low, high = min(low, column[i]), max(high, column[i])
+    if (-64 <= low and high < 64) if zz else (0 <= low and high < 0x80):
+        pos = put_uvarint(out, pos, np.uint64(n))
+        body = out[pos : pos + n]  # indexed from 0: no wraparound checks, so vectorised
+        if zz:
+            for i in range(n):
+                body[i] = np.uint8((column[i] << 1) ^ (column[i] >> 63))
+        else:
+            for i in range(n):
+                body[i] = np.uint8(column[i])
+        return pos + n
+    size = 0
+    for i in range(n):
+        v = column[i]
+        u = np.uint64((v << 1) ^ (v >> 63) if zz else v)
+        size += 1
+        while u >= U128:
+            u >>= U7
+            size += 1
+    pos = put_uvarint(out, pos, np.uint64(size))
+    for i in range(n):
+        v = column[i]
+        pos = put_uvarint(out, pos, np.uint64((v << 1) ^ (v >> 63) if zz else v))
     return pos
 
 
+@numba.njit(cache=True, inline="always")
+def _put_tables(out, pos, number, table, rows, flags):
+    """The float field `number` of `rows` steps, from a table's bytes (uint8[n * 24]), at
+    out[pos:]: every step's if `rows` is n, else those flagged at out[flags:]."""
+    n = len(table) // 24
+    pos = put_uvarint(out, pos, np.uint64(number << 3 | 2))
+    pos = put_uvarint(out, pos, np.uint64(24 * rows))
+    body = out[pos : pos + 24 * rows]  # indexed from 0: no wraparound checks, so vectorised
+    if rows == n:
+        for k in range(24 * n):
+            body[k] = table[k]
+        return pos + 24 * n
+    k = 0
+    for i in range(n):
+        if out[flags + i]:
+            row = table[24 * i : 24 * i + 24]
+            for j in range(24):
+                body[k + j] = row[j]
+            k += 24
+    return pos + k
+
+
 @numba.njit(cache=True, _nrt=False)
-def _columns(columns, numbers, zigzag, q, t1, t2, float_numbers, out, pos):
+def _columns(columns, numbers, zigzag, q, t1_bits, t1, t2, float_numbers, out, pos):
     """The StepBlock fields of a block from out[pos]: the varint columns (int64[c, n]),
-    then q, tabled, t1 and t2 (only tabled steps; uint32[n, 6] float bits). A field with
-    no values is left out, as protobuf leaves out an empty packed field."""
+    then q, tabled, t1 and t2 (only tabled steps), from the tables' bytes (uint8[n * 24];
+    t1 also as uint32[n, 6] bits, for its NaNs). A field with no values is left out, as
+    protobuf leaves out an empty packed field."""
     n_cols, n = columns.shape
     if n == 0:
         return pos
-    reserved = 1
-    while (n * 10) >> (7 * reserved):
-        reserved += 1
     for c in range(n_cols):
-        pos = put_uvarint(out, pos, np.uint64(numbers[c] << 3 | 2))
-        start = pos
-        pos += reserved
-        zz = zigzag[c]
-        for i in range(n):
-            v = columns[c, i]
-            if zz:
-                v = (v << 1) ^ (v >> 63)
-            if 0 <= v < 0x80:  # most values: one byte
-                out[pos] = np.uint8(v)
-                pos += 1
-            else:
-                pos = put_uvarint(out, pos, np.uint64(v))
-        pos = _length_prefix(out, start, pos, reserved)
-    pos = put_uvarint(out, pos, np.uint64(float_numbers[0] << 3 | 2))
-    pos = put_uvarint(out, pos, np.uint64(24 * n))
-    for i in range(n):
-        pos = _put_floats(out, pos, q, i)
+        pos = _put_column(out, pos, numbers[c], columns[c], zigzag[c])
+    pos = _put_tables(out, pos, float_numbers[0], q, n, 0)
     # tabled: t1[0] is not NaN (not: an exponent of all ones and a mantissa that is not 0)
     pos = put_uvarint(out, pos, np.uint64(float_numbers[1] << 3 | 2))
     pos = put_uvarint(out, pos, np.uint64(n))
     flags = pos
     n_tabled = 0
     for i in range(n):
-        bits = t1[i, 0]
+        bits = t1_bits[i, 0]
         tabled = not ((bits & 0x7F800000) == 0x7F800000 and (bits & 0x7FFFFF) != 0)
         out[flags + i] = np.uint8(tabled)
         n_tabled += tabled
     pos += n
     if n_tabled:
-        for f in range(2):
-            table = t1 if f == 0 else t2
-            pos = put_uvarint(out, pos, np.uint64(float_numbers[2 + f] << 3 | 2))
-            pos = put_uvarint(out, pos, np.uint64(24 * n_tabled))
-            for i in range(n):
-                if out[flags + i]:
-                    pos = _put_floats(out, pos, table, i)
+        pos = _put_tables(out, pos, float_numbers[2], t1, n_tabled, flags)
+        pos = _put_tables(out, pos, float_numbers[3], t2, n_tabled, flags)
     return pos
 
 

@@ -72,6 +72,31 @@ _ZERO, _EIGHT = np.zeros(1, dtype=np.int64), np.array([8])
 _INT64_LOW, _INT64_HIGH = np.array([np.iinfo(np.int64).min]), np.array([np.iinfo(np.int64).max])
 
 
+@numba.njit(cache=True, inline="always")
+def _one_byte_column(buf, pos, n, hi, zz, rows, off, width):
+    """A column of n values in n bytes (the usual case): well formed only if no byte has a
+    continuation bit, so the largest byte (a vectorised max) checks the varints and, where
+    the values are the bytes themselves (not zigzag), their range too; then the values are
+    copied, byte by byte."""
+    column = buf[pos : pos + n]
+    largest = column.max()
+    if largest >= 0x80 or (not zz and largest > hi):
+        return False
+    if zz:
+        for i in range(n):
+            u = np.int64(column[i])
+            v = (u >> 1) ^ -(u & 1)
+            for j in range(width):
+                rows[i, off + j] = np.uint8((v >> (8 * j)) & 0xFF)
+    elif width:
+        for i in range(n):
+            rows[i, off] = column[i]
+        for j in range(1, width):
+            for i in range(n):
+                rows[i, off + j] = 0
+    return True
+
+
 @numba.njit(cache=True)
 def unpack_varints(buf, starts, sizes, zigzag, low, high, rows, offsets, widths):
     """Packed varint field c (buf[starts[c]:][:sizes[c]]) into bytes offsets[c] to
@@ -84,6 +109,10 @@ def unpack_varints(buf, starts, sizes, zigzag, low, high, rows, offsets, widths)
     for c in range(len(starts)):
         pos, end = starts[c], starts[c] + sizes[c]
         off, width, lo, hi, zz = offsets[c], widths[c], low[c], high[c], zigzag[c]
+        if end - pos == n and n and (lo <= -64 and hi >= 63 if zz else lo <= 0):
+            if not _one_byte_column(buf, pos, n, hi, zz, rows, off, width):
+                return c
+            continue
         i = 0
         while pos < end:
             if i == n:

@@ -250,26 +250,35 @@ def _varints_by_the_book(data: bytes, n: int, zigzag: bool, low: int, high: int)
     return values
 
 
-@settings(max_examples=300, deadline=None)  # its first call may compile the decoder
+@settings(max_examples=400, deadline=None)  # its first call may compile the decoder
 @given(st.lists(st.one_of(st.integers(0, 0x7F), st.integers(0, 0xFF)), max_size=24),
-       st.booleans(), st.integers(-70, 1), st.integers(0, 130), st.integers(-1, 1))
+       st.booleans(), st.integers(-70, 1), st.integers(0, 130), st.integers(-1, 1),
+       st.sampled_from([0, 1, 2, 4, 8]))
 def test_the_wire_decoder_checks_short_varints_by_the_rules(
-        data, zigzag, low, high, extra):
-    """The consumers' check of a column of short varints (a StepBlock's usual column): its
-    values and its refusals are the varint rules' own, a byte with a continuation bit, a
+        data, zigzag, low, high, extra, width):
+    """The consumers' check of a column of short varints (a StepBlock's usual column, often
+    one byte a value): its values, written `width` bytes wide into a record and nowhere
+    else, and its refusals are the varint rules' own, a byte with a continuation bit, a
     count that is off by one and a value out of range included."""
     from asmq.schemas.wire import unpack_varints
 
     raw = bytes(data)
     n = max(0, len(raw) + extra)
-    rows = np.zeros((n, 8), dtype=np.uint8)
+    rows = np.full((n, 10), 0xAA, dtype=np.uint8)  # a record of 10 bytes, the field at 1
     bad = unpack_varints(np.frombuffer(raw, dtype=np.uint8), np.array([0]),
                          np.array([len(raw)]), np.array([zigzag]), np.array([low]),
-                         np.array([high]), rows, np.array([0]), np.array([8]))
+                         np.array([high]), rows, np.array([1]), np.array([width]))
     want = _varints_by_the_book(raw, n, zigzag, low, high)
     assert (bad == -1) == (want is not None)
     if want is not None:
-        assert rows.view(np.int64)[:, 0].tolist() == want
+        written = np.zeros((n, 8), dtype=np.uint8)
+        written[:, :width] = rows[:, 1 : 1 + width]
+        if width:
+            # the value's low `width` bytes, sign-extended back for the comparison
+            shift = 64 - 8 * width
+            got = (written.view(np.int64)[:, 0] << shift) >> shift
+            assert got.tolist() == ((np.array(want, dtype=np.int64) << shift) >> shift).tolist()
+        assert (rows[:, 0] == 0xAA).all() and (rows[:, 1 + width:] == 0xAA).all()
 
 
 def _spelled_keys(path: Path) -> list[str]:
