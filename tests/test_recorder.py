@@ -480,3 +480,39 @@ def test_the_zstd_level_is_the_writers_own(tmp_path):
         assert got == sent
     with pytest.raises(RecordingError, match="zstd level 30"):
         RecordingWriter(tmp_path / "bad.mcap", config, zstd_level=30)
+
+
+def test_the_chunks_crcs_are_zlibs_crc32(tmp_path):
+    """The writer's CRCs come from ISA-L (`writer._Crc32`), not zlib: each chunk's
+    `uncompressed_crc` is zlib's CRC-32 of its decompressed records, and mcap's own reader,
+    checking every CRC, reads the file back whole."""
+    import zlib
+
+    import zstandard
+    from mcap.reader import make_reader
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    import mcap.writer
+    from isal import isal_zlib
+
+    from asmq.services.recording.writer import RecordingWriter
+
+    assert mcap.writer.zlib.crc32 is isal_zlib.crc32
+    messages = run_messages(block_steps=1000)
+    writer = RecordingWriter(tmp_path / "crc.mcap", dict(messages)["config"], chunk_size=4096)
+    for topic, payload in messages[1:]:
+        writer.write("/" + topic, payload)
+    writer.close()
+    with open(tmp_path / "crc.mcap", "rb") as f:
+        chunks = [r for r in StreamReader(f, skip_magic=False, emit_chunks=True).records
+                  if isinstance(r, Chunk)]
+    assert len(chunks) > 3
+    for chunk in chunks:
+        data = zstandard.ZstdDecompressor().decompress(
+            chunk.data, max_output_size=chunk.uncompressed_size)
+        assert chunk.uncompressed_crc == zlib.crc32(data) != 0
+    with open(tmp_path / "crc.mcap", "rb") as f:
+        got = [m.data for _, channel, m in make_reader(f, validate_crcs=True).iter_messages()
+               if channel.topic == STEPS.mcap_topic]
+    assert got == [payload for topic, payload in messages[1:] if topic == STEPS.key]
