@@ -31,8 +31,9 @@ class StepField:
         return self.wire != "block"
 
 
-# wire kinds: "int32" / "uint32" / "enum" (varints), "sint32" (zigzag varints), "bool", "float"
-# (6 per step), "tabled-float" (6 per step, only where a temporary table was built).
+# wire kinds: "int32" / "uint32" / "enum" (varints), "sint32" (zigzag varints), "bool",
+# "guided-float" (6 per guided step: an unguided state's Q is 0 for every action) and
+# "tabled-float" (6 per step where a temporary table was built).
 STEP_FIELDS: tuple[StepField, ...] = (
     StepField("episode", np.int32, "block", "episode number (learning episodes from 0)"),
     StepField("step", np.int32, "block", "step within the episode, from 0"),
@@ -54,7 +55,7 @@ STEP_FIELDS: tuple[StepField, ...] = (
     StepField("bootstrap", np.bool_, "bool", "the update bootstraps from s'"),
     StepField("completed", np.bool_, "bool", "the action completed a task"),
     StepField("crashed", np.bool_, "bool", "the UAV ran out of energy"),
-    StepField("q", np.float32, "float", "Q(s, .) before the update", 6),
+    StepField("q", np.float32, "guided-float", "Q(s, .) before the update", 6),
     StepField("t1", np.float32, "tabled-float", "T1 from S_ene; NaN when s is guided", 6),
     StepField("t2", np.float32, "tabled-float", "T2 from S_pos; NaN when s is guided", 6),
     StepField("ene_size", np.int32, "uint32", "|S_ene|, 0 when s is guided"),
@@ -64,6 +65,7 @@ STEP_FIELDS: tuple[StepField, ...] = (
 STEP_DTYPE = np.dtype(
     [(f.name, f.dtype, (f.width,)) if f.width > 1 else (f.name, f.dtype) for f in STEP_FIELDS]
 )
+FLOAT_WIRES = ("guided-float", "tabled-float")  # 6 floats a step, for some steps
 # The integer and bool columns, which travel as packed varints.
 VARINT_FIELDS = tuple(f for f in STEP_FIELDS
                       if f.wire in ("int32", "uint32", "enum", "sint32", "bool"))

@@ -27,7 +27,7 @@ import numba
 import numpy as np
 
 import asmq.jit  # noqa: F401  (a note on stderr when something compiles)
-from asmq.records import STEP_DTYPE, STEP_FIELDS, VARINT_FIELDS
+from asmq.records import FLOAT_WIRES, STEP_DTYPE, STEP_FIELDS, VARINT_FIELDS
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.wire import U7, U128, BlockHeader, Wire, put_uvarint, unpack_varints
 
@@ -113,10 +113,10 @@ def encode_step_block(records: np.ndarray, seq: int, episode: int, greedy: bool,
         columns[row] = records[name]
     out = _scratch(len(header) + n * _MAX_STEP_BYTES + 16 * (len(STEP_COLUMNS) + 4))
     out[: len(header)] = np.frombuffer(header, dtype=np.uint8)
-    t1 = _table_bits(records, "t1")
-    size = _columns(columns, _STEP_NUMBERS, _STEP_ZIGZAG, _table_bytes(records, "q"), t1,
-                    t1.view(np.uint8).reshape(-1), _table_bytes(records, "t2"),
-                    _FLOAT_NUMBERS, out, len(header))
+    q, t1 = _table_bits(records, "q"), _table_bits(records, "t1")
+    size = _columns(columns, _STEP_NUMBERS, _STEP_ZIGZAG, _GUIDED_ROW, q, _bytes(q), t1,
+                    _bytes(t1), _bytes(_table_bits(records, "t2")), _FLOAT_NUMBERS, out,
+                    len(header))
     return out[:size].tobytes()
 
 
@@ -133,10 +133,13 @@ def encode_step_block_reference(records: np.ndarray, seq: int, episode: int, gre
     for row, (name, _, _) in enumerate(STEP_COLUMNS):
         columns[row] = records[name]
     tabled = ~np.isnan(records["t1"][:, 0])
+    q = records["q"]
+    if not q.view(np.uint32)[~records["guided"]].any():  # every unguided step's Q is 0
+        q = q[records["guided"]]
     return b"".join((
         header,
         _packed_fields(columns, _STEP_NUMBERS, _STEP_ZIGZAG).tobytes(),
-        _field("q", _floats(records["q"])),
+        _field("q", _floats(q)),
         _field("tabled", tabled.astype(np.uint8).tobytes()),
         _field("t1", _floats(records["t1"][tabled])),
         _field("t2", _floats(records["t2"][tabled])),
@@ -144,6 +147,7 @@ def encode_step_block_reference(records: np.ndarray, seq: int, episode: int, gre
 
 
 _FLOAT_NUMBERS = np.array([_FIELD_NUMBER[name] for name in ("q", "tabled", "t1", "t2")])
+_GUIDED_ROW = [name for name, _, _ in STEP_COLUMNS].index("guided")
 # At most: 10 bytes per varint (a negative int32), 6 floats each of q, t1, t2, one flag.
 _MAX_STEP_BYTES = 10 * len(STEP_COLUMNS) + 3 * 24 + 1
 _local = threading.local()
@@ -164,9 +168,9 @@ def _table_bits(records: np.ndarray, name: str) -> np.ndarray:
     return np.ascontiguousarray(records[name]).view(np.uint32)
 
 
-def _table_bytes(records: np.ndarray, name: str) -> np.ndarray:
-    """A 6-per-step float column's bytes, step after step: its wire form (little-endian)."""
-    return np.ascontiguousarray(records[name]).view(np.uint8).reshape(-1)
+def _bytes(bits: np.ndarray) -> np.ndarray:
+    """A table's bits as bytes, step after step: its wire form (little-endian)."""
+    return bits.view(np.uint8).reshape(-1)
 
 
 @numba.njit(cache=True, inline="always")
@@ -208,7 +212,7 @@ def _put_column(out, pos, number, column, zz):
 @numba.njit(cache=True, inline="always")
 def _put_tables(out, pos, number, table, rows, flags):
     """The float field `number` of `rows` steps, from a table's bytes (uint8[n * 24]), at
-    out[pos:]: every step's if `rows` is n, else those flagged at out[flags:]."""
+    out[pos:]: every step's if `rows` is n, else those whose flag (flags[i]) is set."""
     n = len(table) // 24
     pos = put_uvarint(out, pos, np.uint64(number << 3 | 2))
     pos = put_uvarint(out, pos, np.uint64(24 * rows))
@@ -219,7 +223,7 @@ def _put_tables(out, pos, number, table, rows, flags):
         return pos + 24 * n
     k = 0
     for i in range(n):
-        if out[flags + i]:
+        if flags[i]:
             row = table[24 * i : 24 * i + 24]
             for j in range(24):
                 body[k + j] = row[j]
@@ -228,26 +232,39 @@ def _put_tables(out, pos, number, table, rows, flags):
 
 
 @numba.njit(cache=True, _nrt=False)
-def _columns(columns, numbers, zigzag, q, t1_bits, t1, t2, float_numbers, out, pos):
+def _columns(columns, numbers, zigzag, guided_row, q_bits, q, t1_bits, t1, t2, float_numbers,
+             out, pos):
     """The StepBlock fields of a block from out[pos]: the varint columns (int64[c, n]),
-    then q, tabled, t1 and t2 (only tabled steps), from the tables' bytes (uint8[n * 24];
-    t1 also as uint32[n, 6] bits, for its NaNs). A field with no values is left out, as
-    protobuf leaves out an empty packed field."""
+    then q (only the guided steps, the others' Q being 0; every step's if one of the others
+    has a value that is not +0), tabled, t1 and t2 (only the tabled steps), from the tables'
+    bytes (uint8[n * 24]; q and t1 also as uint32[n, 6] bits). A field with no values is
+    left out, as protobuf leaves out an empty packed field."""
     n_cols, n = columns.shape
     if n == 0:
         return pos
     for c in range(n_cols):
         pos = _put_column(out, pos, numbers[c], columns[c], zigzag[c])
-    pos = _put_tables(out, pos, float_numbers[0], q, n, 0)
+    guided = columns[guided_row]
+    n_guided = 0
+    zero = True  # every unguided step's Q is +0
+    for i in range(n):
+        n_guided += guided[i] != 0
+        if not guided[i]:
+            for j in range(6):
+                zero &= q_bits[i, j] == 0
+    if not zero:
+        n_guided = n
+    if n_guided:
+        pos = _put_tables(out, pos, float_numbers[0], q, n_guided, guided)
     # tabled: t1[0] is not NaN (not: an exponent of all ones and a mantissa that is not 0)
     pos = put_uvarint(out, pos, np.uint64(float_numbers[1] << 3 | 2))
     pos = put_uvarint(out, pos, np.uint64(n))
-    flags = pos
+    flags = out[pos : pos + n]
     n_tabled = 0
     for i in range(n):
         bits = t1_bits[i, 0]
         tabled = not ((bits & 0x7F800000) == 0x7F800000 and (bits & 0x7FFFFF) != 0)
-        out[flags + i] = np.uint8(tabled)
+        flags[i] = np.uint8(tabled)
         n_tabled += tabled
     pos += n
     if n_tabled:
@@ -262,7 +279,6 @@ _STEP_WIRE = tuple((f.name, _FIELD_NUMBER[f.name], f.wire, f.width)
 _HEADER = {name: _FIELD_NUMBER[name]
            for name in ("seq", "episode", "greedy", "first_step", "steps", "episode_done",
                         "first_unix_ns", "last_unix_ns")}
-_TABLED = _FIELD_NUMBER["tabled"]
 
 
 def _header(scalars: dict[int, int], numbers: dict[str, int]) -> BlockHeader:
@@ -290,10 +306,9 @@ def _decode_fast(payload: bytes, fields=None,
     w = Wire(payload)
     header = _header(w.scalars, _HEADER)
     n = header.steps
-    w.raw(_FIELD_NUMBER["q"], 24 * n, n)  # steps that are there, before room is made
+    flags = {wire: _flags(w, name, n)  # n flags: steps that are there, before room is made
+             for name, wire in (("tabled", "tabled-float"), ("guided", "guided-float"))}
     records = _fill_records(header, dtype)
-    tabled = w.bools(_TABLED, n)
-    k = int(tabled.sum())
     kept = None if fields is None else frozenset(fields)
     names, numbers, zigzag, low, high, offsets, widths = _varint_columns(kept, dtype)
     where = [w.fields.get(number, (0, 0)) for number in numbers]
@@ -305,19 +320,42 @@ def _decode_fast(payload: bytes, fields=None,
                          widths)
     if bad >= 0:
         raise ValueError(f"column {names[bad]} does not hold {n} values in range")
-    for name, number, width in _FLOAT_WIRE:
-        rows = n if name == "q" else k  # t1, t2: only the tabled steps
+    for name, number, width, wire in _FLOAT_WIRE:
+        present = _float_rows(flags[wire], wire, w.fields.get(number, (0, 0))[1] // 4, width)
+        rows = n if present is None else int(present.sum())
         values = w.floats(number, width * rows).reshape(rows, width)
         if (kept is not None and name not in kept) or name not in dtype.names:
             continue
-        if rows == n:
-            records[name] = values
-        else:
-            column = records[name]
-            column[:] = np.nan
-            if rows:
-                column[tabled] = values
+        _fill_table(records[name], values, present, wire)
     return header, records
+
+
+def _flags(w: Wire, name: str, n: int) -> np.ndarray:
+    try:
+        return w.bools(_FIELD_NUMBER[name], n)
+    except ValueError:
+        raise ValueError(f"column {name} does not hold {n} packed bools") from None
+
+
+def _float_rows(flags: np.ndarray, wire: str, values: int, width: int) -> np.ndarray | None:
+    """Which steps a float column holds values for (None: every step): t1 and t2 the tabled
+    steps; q the guided ones (an unguided step's Q is 0), or every step's, as a block holds
+    when an unguided step has some other value (-0, say) and as blocks were written before."""
+    if wire == "guided-float" and values == width * len(flags):
+        return None
+    return flags
+
+
+def _fill_table(column: np.ndarray, values: np.ndarray, present: np.ndarray | None,
+                wire: str) -> None:
+    """A float column of the records from its values: NaN for the steps with no table, 0
+    for the unguided steps' Q."""
+    if present is None:
+        column[:] = values
+        return
+    column[:] = np.nan if wire == "tabled-float" else 0
+    if len(values):
+        column[present] = values
 
 
 @functools.cache
@@ -348,8 +386,8 @@ def _value_range(field) -> tuple[int, int]:
 
 _RANGES = {f.name: _value_range(f) for f in VARINT_FIELDS}
 # (name, field number, width) of the float columns
-_FLOAT_WIRE = tuple((f.name, _FIELD_NUMBER[f.name], f.width)
-                    for f in STEP_FIELDS if f.wire in ("float", "tabled-float"))
+_FLOAT_WIRE = tuple((f.name, _FIELD_NUMBER[f.name], f.width, f.wire)
+                    for f in STEP_FIELDS if f.wire in FLOAT_WIRES)
 
 
 def _decode_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
@@ -357,18 +395,18 @@ def _decode_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
     header = BlockHeader(msg.seq, msg.episode, msg.greedy, msg.first_step, msg.steps,
                          msg.episode_done, msg.first_unix_ns, msg.last_unix_ns)
     n = msg.steps
-    if len(msg.q) != 6 * n:  # steps that are there, before room is made
-        raise ValueError(f"step block {msg.seq}: column q has {len(msg.q)} values, "
-                         f"expected {6 * n}")
+    flags = {}
+    for name, wire in (("tabled", "tabled-float"), ("guided", "guided-float")):
+        flags[wire] = np.array(getattr(msg, name), dtype=bool)
+        if len(flags[wire]) != n:  # steps that are there, before room is made
+            raise ValueError(f"step block {msg.seq}: column {name} has "
+                             f"{len(flags[wire])} values, expected {n}")
     records = _fill_records(header)
-    tabled = np.array(msg.tabled, dtype=bool)
-    if len(tabled) != n:
-        raise ValueError(f"step block {msg.seq}: column tabled has {len(tabled)} values, "
-                         f"expected {n}")
-    k = int(tabled.sum())
     for name, _, wire, width in _STEP_WIRE:
         values = np.array(getattr(msg, name))
-        rows = k if wire == "tabled-float" else n
+        present = _float_rows(flags[wire], wire, len(values), width) \
+            if wire in FLOAT_WIRES else None
+        rows = n if present is None else int(present.sum())
         if len(values) != rows * width:
             raise ValueError(f"step block {msg.seq}: column {name} has {len(values)} values, "
                              f"expected {rows * width}")
@@ -379,9 +417,8 @@ def _decode_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
             if values.min() < low or values.max() > high:
                 raise ValueError(f"step block {msg.seq}: column {name} holds values out of "
                                  f"range {low}..{high}")
-        if wire == "tabled-float":
-            records[name] = np.nan
-            records[name][tabled] = values
+        if wire in FLOAT_WIRES:
+            _fill_table(records[name], values, present, wire)
         else:
             records[name] = values
     return header, records

@@ -81,3 +81,22 @@ def test_the_tabled_flag_is_t1_first_value_not_nan_whatever_its_bits():
 def test_only_step_records_are_taken():
     with pytest.raises((TypeError, ValueError, KeyError)):
         encode_step_block(np.zeros(3, dtype=[("node", np.int32)]), 0, 0, False, 0, False)
+
+
+def test_q_travels_for_the_guided_steps_only_unless_another_step_has_a_value():
+    """An unguided state's Q is 0 for every action, so a block carries Q(s, .) for its
+    guided steps only; should an unguided step hold anything else (a -0, say), the block
+    carries every step's, as blocks did before. Either way it reads back bit for bit."""
+    records = empty_records(6)
+    records["t1"] = np.nan
+    records["t2"] = np.nan
+    records["guided"] = [True, False, True, False, False, False]
+    records["q"][[0, 2]] = np.random.default_rng(0).normal(size=(2, 6))
+    negative_zero = records.copy()
+    negative_zero["q"][3, 1] = -0.0
+    for block, q_values in ((records, 2 * 6), (negative_zero, 6 * 6)):
+        payload = encode_step_block(block, 3, 2, False, 9, True)
+        assert payload == encode_step_block_reference(block, 3, 2, False, 9, True)
+        assert len(pb.StepBlock.FromString(payload).q) == q_values
+        _, back = decode_step_block(payload)
+        assert back["q"].tobytes() == block["q"].tobytes()

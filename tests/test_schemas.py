@@ -52,12 +52,18 @@ def test_step_blocks_round_trip_every_field():
 
 
 def test_encoded_block_is_an_ordinary_protobuf_message():
+    """What any protobuf reader gets of a block: each column's values, Q(s, .) for the
+    guided steps only (an unguided state's Q is 0), T1 and T2 for the tabled steps."""
     trainer = make_learner(build_config("small", overrides={"learner.algo": "asm"}))
-    block = trainer.run_episode().records[:50]
+    block = trainer.run_episode().records[:50].copy()
+    block["guided"] = np.arange(50) % 3 == 0  # as a later episode's states are
+    block["q"][block["guided"]] = np.random.default_rng(0).normal(size=(17, 6))
     msg = pb.StepBlock.FromString(encode_step_block(block, 1, 0, True, 0, False))
     assert list(msg.action) == block["action"].tolist()
     assert list(msg.node) == block["node"].tolist()
-    assert len(msg.q) == 6 * 50 and msg.greedy
+    assert np.array_equal(np.array(msg.q, dtype=np.float32).reshape(-1, 6),
+                          block["q"][block["guided"]]) and msg.greedy
+    assert not block["q"][~block["guided"]].any()
     # what the library writes, the fast decoder reads
     again = pb.StepBlock()
     again.CopyFrom(msg)
@@ -87,7 +93,7 @@ def test_eval_blocks_round_trip():
 
 
 PROTO_KIND = {"int32": "int32", "uint32": "uint32", "enum": "enum", "sint32": "sint32", "bool": "bool",
-              "float": "float", "tabled-float": "float"}
+              "guided-float": "float", "tabled-float": "float"}
 
 
 def test_the_step_field_table_is_the_step_block_message():
@@ -151,7 +157,7 @@ def test_the_wire_decoder_matches_protobuf():
     reference, multi-byte varints, negative numbers and zigzag included."""
     import pytest
 
-    from asmq.records import STEP_FIELDS
+    from asmq.records import FLOAT_WIRES, STEP_FIELDS
     from asmq.schemas.codec import Wire, decode_eval_columns
 
     rng = np.random.default_rng(1)
@@ -179,7 +185,7 @@ def test_the_wire_decoder_matches_protobuf():
     assert tuple(header)[:6] == (300, 129, True, 4096, n, True)
     assert np.array_equal(records["step"], 4096 + np.arange(n))
     for f in STEP_FIELDS:
-        if f.column and f.wire not in ("float", "tabled-float"):
+        if f.column and f.wire not in FLOAT_WIRES:
             assert np.array_equal(records[f.name], np.array(getattr(m, f.name))), f.name
     assert np.array_equal(records["q"], np.array(m.q, dtype=np.float32).reshape(n, 6))
     assert np.array_equal(records["t1"][tabled], np.array(m.t1, dtype=np.float32).reshape(-1, 6))
