@@ -27,7 +27,7 @@ import numba
 import numpy as np
 
 import asmq.jit  # noqa: F401  (a note on stderr when something compiles)
-from asmq.records import FLOAT_WIRES, STEP_DTYPE, STEP_FIELDS, VARINT_FIELDS
+from asmq.records import FLOAT_WIRES, STEP_DTYPE, STEP_FIELDS, VARINT_FIELDS, StepField
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.wire import U7, U128, BlockHeader, Wire, put_uvarint, unpack_varints
 
@@ -306,7 +306,9 @@ def _decode_fast(payload: bytes, fields=None,
     w = Wire(payload)
     header = _header(w.scalars, _HEADER)
     n = header.steps
-    flags = {wire: _flags(w, name, n)  # n flags: steps that are there, before room is made
+    # the flags, one byte a step (as written; else protobuf decodes the block): the steps
+    # are there, before room is made for them
+    flags = {wire: _flags(w, name, n)
              for name, wire in (("tabled", "tabled-float"), ("guided", "guided-float"))}
     records = _fill_records(header, dtype)
     kept = None if fields is None else frozenset(fields)
@@ -320,9 +322,10 @@ def _decode_fast(payload: bytes, fields=None,
                          widths)
     if bad >= 0:
         raise ValueError(f"column {names[bad]} does not hold {n} values in range")
+    # (the flags were checked with the varint columns: n values, each 0 or 1)
     for name, number, width, wire in _FLOAT_WIRE:
         present = _float_rows(flags[wire], wire, w.fields.get(number, (0, 0))[1] // 4, width)
-        rows = n if present is None else int(present.sum())
+        rows = n if present is None else np.count_nonzero(present)
         values = w.floats(number, width * rows).reshape(rows, width)
         if (kept is not None and name not in kept) or name not in dtype.names:
             continue
@@ -331,8 +334,9 @@ def _decode_fast(payload: bytes, fields=None,
 
 
 def _flags(w: Wire, name: str, n: int) -> np.ndarray:
+    """A bool column's n bytes as bools, unchecked (`unpack_varints` checks them)."""
     try:
-        return w.bools(_FIELD_NUMBER[name], n)
+        return w.raw(_FIELD_NUMBER[name], n, n).view(bool)
     except ValueError:
         raise ValueError(f"column {name} does not hold {n} packed bools") from None
 
@@ -363,17 +367,22 @@ def _varint_columns(fields: frozenset | None, dtype: np.dtype) -> tuple:
     """What `unpack_varints` needs to know of every varint and bool column: names, field
     numbers, zigzag, the values allowed, and where it goes in a record of `dtype` (width
     0: checked, not kept, for the columns outside `fields` or `dtype`)."""
-    kept = [fields is None or f.name in fields for f in VARINT_FIELDS]
-    kept = [keep and f.name in dtype.names for keep, f in zip(kept, VARINT_FIELDS)]
-    ranges = [_RANGES[f.name] for f in VARINT_FIELDS]
-    return ([f.name for f in VARINT_FIELDS], [_FIELD_NUMBER[f.name] for f in VARINT_FIELDS],
-            np.array([f.wire == "sint32" for f in VARINT_FIELDS]),
+    columns = (*VARINT_FIELDS, _TABLED_FLAG)
+    kept = [f is not _TABLED_FLAG and (fields is None or f.name in fields)
+            and f.name in dtype.names for f in columns]
+    ranges = [_RANGES[f.name] for f in columns]
+    return ([f.name for f in columns], [_FIELD_NUMBER[f.name] for f in columns],
+            np.array([f.wire == "sint32" for f in columns]),
             np.array([low for low, _ in ranges], dtype=np.int64),
             np.array([high for _, high in ranges], dtype=np.int64),
             np.array([dtype.fields[f.name][1] if keep else 0
-                      for keep, f in zip(kept, VARINT_FIELDS)], dtype=np.int64),
+                      for keep, f in zip(kept, columns)], dtype=np.int64),
             np.array([dtype[f.name].itemsize if keep else 0
-                      for keep, f in zip(kept, VARINT_FIELDS)], dtype=np.int64))
+                      for keep, f in zip(kept, columns)], dtype=np.int64))
+
+
+# The codec's own column: checked with the others, kept in no record (t1 says it).
+_TABLED_FLAG = StepField("tabled", np.bool_, "bool", "a temporary table was built")
 
 
 def _value_range(field) -> tuple[int, int]:
@@ -384,7 +393,7 @@ def _value_range(field) -> tuple[int, int]:
     return int(info.min), int(info.max)
 
 
-_RANGES = {f.name: _value_range(f) for f in VARINT_FIELDS}
+_RANGES = {f.name: _value_range(f) for f in (*VARINT_FIELDS, _TABLED_FLAG)}
 # (name, field number, width) of the float columns
 _FLOAT_WIRE = tuple((f.name, _FIELD_NUMBER[f.name], f.width, f.wire)
                     for f in STEP_FIELDS if f.wire in FLOAT_WIRES)

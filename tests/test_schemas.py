@@ -227,12 +227,14 @@ def test_a_value_that_does_not_fit_its_field_is_refused_not_wrapped():
     for decode in (_decode_fast, decode_step_block):
         with pytest.raises(ValueError, match="task"):
             decode(block(task=[70_000, 0]))
-    guided = pb.StepBlock.DESCRIPTOR.fields_by_name["guided"].number
-    field = bytes([guided << 3 | 2, 2])  # tag, length: a packed bool column of two steps
-    two = block(guided=[True, True]).replace(field + b"\x01\x01", field + b"\x02\x01")
-    assert two != block(guided=[True, True])
-    with pytest.raises(ValueError, match="guided"):
-        _decode_fast(two)
+    for flag in ("guided", "tabled"):
+        number = pb.StepBlock.DESCRIPTOR.fields_by_name[flag].number
+        tag = number << 3 | 2  # the tag (a varint), then the length: two steps' bools
+        field = (bytes([tag]) if tag < 0x80 else bytes([tag & 0x7F | 0x80, tag >> 7])) + b"\x02"
+        two = block(**{flag: [True, True]}).replace(field + b"\x01\x01", field + b"\x02\x01")
+        assert two != block(**{flag: [True, True]})
+        with pytest.raises(ValueError, match=flag):
+            _decode_fast(two)
     huge = pb.StepBlock.FromString(block())
     huge.steps = 2**32 - 1
     with pytest.raises(ValueError):
