@@ -32,8 +32,9 @@ class StepField:
 
 
 # wire kinds: "int32" / "uint32" / "enum" (varints), "sint32" (zigzag varints), "bool",
-# "guided-float" (6 per guided step: an unguided state's Q is 0 for every action) and
-# "tabled-float" (6 per step where a temporary table was built).
+# "guided-float" (6 per guided step: an unguided state's Q is 0 for every action),
+# "tabled-float" (6 per step where a temporary table was built) and "nonzero-tabled-float"
+# (the same, less the tables that are +0 for every action, which the `t2_zero` flags mark).
 STEP_FIELDS: tuple[StepField, ...] = (
     StepField("episode", np.int32, "block", "episode number (learning episodes from 0)"),
     StepField("step", np.int32, "block", "step within the episode, from 0"),
@@ -57,7 +58,8 @@ STEP_FIELDS: tuple[StepField, ...] = (
     StepField("crashed", np.bool_, "bool", "the UAV ran out of energy"),
     StepField("q", np.float32, "guided-float", "Q(s, .) before the update", 6),
     StepField("t1", np.float32, "tabled-float", "T1 from S_ene; NaN when s is guided", 6),
-    StepField("t2", np.float32, "tabled-float", "T2 from S_pos; NaN when s is guided", 6),
+    StepField("t2", np.float32, "nonzero-tabled-float", "T2 from S_pos; NaN when s is guided",
+              6),
     StepField("ene_size", np.int32, "uint32", "|S_ene|, 0 when s is guided"),
     StepField("pos_size", np.int32, "uint32", "|S_pos|, 0 when s is guided"),
 )
@@ -65,7 +67,7 @@ STEP_FIELDS: tuple[StepField, ...] = (
 STEP_DTYPE = np.dtype(
     [(f.name, f.dtype, (f.width,)) if f.width > 1 else (f.name, f.dtype) for f in STEP_FIELDS]
 )
-FLOAT_WIRES = ("guided-float", "tabled-float")  # 6 floats a step, for some steps
+FLOAT_WIRES = ("guided-float", "tabled-float", "nonzero-tabled-float")  # 6 a step, some steps
 # The integer and bool columns, which travel as packed varints.
 VARINT_FIELDS = tuple(f for f in STEP_FIELDS
                       if f.wire in ("int32", "uint32", "enum", "sint32", "bool"))

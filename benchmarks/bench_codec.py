@@ -47,7 +47,9 @@ def protobuf_check(payload: bytes) -> dict:
     for f in VARINT_FIELDS:
         if len(getattr(msg, f.name)) != n:
             raise ValueError(f.name)
-    if len(msg.q) != 6 * n or len(msg.t1) != 6 * sum(msg.tabled):
+    tabled = sum(msg.tabled)
+    if len(msg.q) not in (6 * n, 6 * sum(msg.guided)) or len(msg.t1) != 6 * tabled or \
+            len(msg.t2) != 6 * (tabled - sum(msg.t2_zero)):
         raise ValueError("floats")
     return {name: np.asarray(getattr(msg, name)) for name in trust.CHECKED_COLUMNS}
 

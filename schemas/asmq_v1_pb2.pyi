@@ -62,7 +62,7 @@ class RunConfig(_message.Message):
     def __init__(self, run_id: _Optional[str] = ..., config_json: _Optional[str] = ..., dataset_json: _Optional[str] = ..., asmq_version: _Optional[str] = ..., created_unix_ns: _Optional[int] = ..., segment: _Optional[int] = ..., start_episode: _Optional[int] = ..., start_seq: _Optional[int] = ..., greedy_every: _Optional[int] = ...) -> None: ...
 
 class StepBlock(_message.Message):
-    __slots__ = ("seq", "episode", "greedy", "first_step", "episode_done", "steps", "first_unix_ns", "last_unix_ns", "node", "history_length", "action", "random", "guided", "energy_key", "vertical_key", "horizontal_key", "task_key", "task", "y", "x", "sprays", "used", "reward", "bootstrap", "completed", "crashed", "q", "tabled", "t1", "t2", "ene_size", "pos_size")
+    __slots__ = ("seq", "episode", "greedy", "first_step", "episode_done", "steps", "first_unix_ns", "last_unix_ns", "node", "history_length", "action", "random", "guided", "energy_key", "vertical_key", "horizontal_key", "task_key", "task", "y", "x", "sprays", "used", "reward", "bootstrap", "completed", "crashed", "q", "tabled", "t1", "t2", "ene_size", "pos_size", "t2_zero")
     SEQ_FIELD_NUMBER: _ClassVar[int]
     EPISODE_FIELD_NUMBER: _ClassVar[int]
     GREEDY_FIELD_NUMBER: _ClassVar[int]
@@ -95,6 +95,7 @@ class StepBlock(_message.Message):
     T2_FIELD_NUMBER: _ClassVar[int]
     ENE_SIZE_FIELD_NUMBER: _ClassVar[int]
     POS_SIZE_FIELD_NUMBER: _ClassVar[int]
+    T2_ZERO_FIELD_NUMBER: _ClassVar[int]
     seq: int
     episode: int
     greedy: bool
@@ -127,7 +128,8 @@ class StepBlock(_message.Message):
     t2: _containers.RepeatedScalarFieldContainer[float]
     ene_size: _containers.RepeatedScalarFieldContainer[int]
     pos_size: _containers.RepeatedScalarFieldContainer[int]
-    def __init__(self, seq: _Optional[int] = ..., episode: _Optional[int] = ..., greedy: _Optional[bool] = ..., first_step: _Optional[int] = ..., episode_done: _Optional[bool] = ..., steps: _Optional[int] = ..., first_unix_ns: _Optional[int] = ..., last_unix_ns: _Optional[int] = ..., node: _Optional[_Iterable[int]] = ..., history_length: _Optional[_Iterable[int]] = ..., action: _Optional[_Iterable[_Union[Action, str]]] = ..., random: _Optional[_Iterable[bool]] = ..., guided: _Optional[_Iterable[bool]] = ..., energy_key: _Optional[_Iterable[int]] = ..., vertical_key: _Optional[_Iterable[int]] = ..., horizontal_key: _Optional[_Iterable[int]] = ..., task_key: _Optional[_Iterable[int]] = ..., task: _Optional[_Iterable[int]] = ..., y: _Optional[_Iterable[int]] = ..., x: _Optional[_Iterable[int]] = ..., sprays: _Optional[_Iterable[int]] = ..., used: _Optional[_Iterable[int]] = ..., reward: _Optional[_Iterable[int]] = ..., bootstrap: _Optional[_Iterable[bool]] = ..., completed: _Optional[_Iterable[bool]] = ..., crashed: _Optional[_Iterable[bool]] = ..., q: _Optional[_Iterable[float]] = ..., tabled: _Optional[_Iterable[bool]] = ..., t1: _Optional[_Iterable[float]] = ..., t2: _Optional[_Iterable[float]] = ..., ene_size: _Optional[_Iterable[int]] = ..., pos_size: _Optional[_Iterable[int]] = ...) -> None: ...
+    t2_zero: _containers.RepeatedScalarFieldContainer[bool]
+    def __init__(self, seq: _Optional[int] = ..., episode: _Optional[int] = ..., greedy: _Optional[bool] = ..., first_step: _Optional[int] = ..., episode_done: _Optional[bool] = ..., steps: _Optional[int] = ..., first_unix_ns: _Optional[int] = ..., last_unix_ns: _Optional[int] = ..., node: _Optional[_Iterable[int]] = ..., history_length: _Optional[_Iterable[int]] = ..., action: _Optional[_Iterable[_Union[Action, str]]] = ..., random: _Optional[_Iterable[bool]] = ..., guided: _Optional[_Iterable[bool]] = ..., energy_key: _Optional[_Iterable[int]] = ..., vertical_key: _Optional[_Iterable[int]] = ..., horizontal_key: _Optional[_Iterable[int]] = ..., task_key: _Optional[_Iterable[int]] = ..., task: _Optional[_Iterable[int]] = ..., y: _Optional[_Iterable[int]] = ..., x: _Optional[_Iterable[int]] = ..., sprays: _Optional[_Iterable[int]] = ..., used: _Optional[_Iterable[int]] = ..., reward: _Optional[_Iterable[int]] = ..., bootstrap: _Optional[_Iterable[bool]] = ..., completed: _Optional[_Iterable[bool]] = ..., crashed: _Optional[_Iterable[bool]] = ..., q: _Optional[_Iterable[float]] = ..., tabled: _Optional[_Iterable[bool]] = ..., t1: _Optional[_Iterable[float]] = ..., t2: _Optional[_Iterable[float]] = ..., ene_size: _Optional[_Iterable[int]] = ..., pos_size: _Optional[_Iterable[int]] = ..., t2_zero: _Optional[_Iterable[bool]] = ...) -> None: ...
 
 class EvalStepBlock(_message.Message):
     __slots__ = ("seq", "episode", "greedy", "first_step", "steps", "first_unix_ns", "last_unix_ns", "score", "optimal_mask", "remaining")

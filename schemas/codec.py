@@ -113,10 +113,10 @@ def encode_step_block(records: np.ndarray, seq: int, episode: int, greedy: bool,
         columns[row] = records[name]
     out = _scratch(len(header) + n * _MAX_STEP_BYTES + 16 * (len(STEP_COLUMNS) + 4))
     out[: len(header)] = np.frombuffer(header, dtype=np.uint8)
-    q, t1 = _table_bits(records, "q"), _table_bits(records, "t1")
+    q, t1, t2 = (_table_bits(records, name) for name in ("q", "t1", "t2"))
     size = _columns(columns, _STEP_NUMBERS, _STEP_ZIGZAG, _GUIDED_ROW, q, _bytes(q), t1,
-                    _bytes(t1), _bytes(_table_bits(records, "t2")), _FLOAT_NUMBERS, out,
-                    len(header))
+                    _bytes(t1), t2, _bytes(t2), np.empty(n, dtype=np.uint8), _FLOAT_NUMBERS,
+                    out, len(header))
     return out[:size].tobytes()
 
 
@@ -136,20 +136,23 @@ def encode_step_block_reference(records: np.ndarray, seq: int, episode: int, gre
     q = records["q"]
     if not q.view(np.uint32)[~records["guided"]].any():  # every unguided step's Q is 0
         q = q[records["guided"]]
+    t2_zero = tabled & ~records["t2"].view(np.uint32).any(axis=1)  # +0 for every action
     return b"".join((
         header,
         _packed_fields(columns, _STEP_NUMBERS, _STEP_ZIGZAG).tobytes(),
         _field("q", _floats(q)),
         _field("tabled", tabled.astype(np.uint8).tobytes()),
         _field("t1", _floats(records["t1"][tabled])),
-        _field("t2", _floats(records["t2"][tabled])),
+        _field("t2_zero", t2_zero.astype(np.uint8).tobytes() if t2_zero.any() else b""),
+        _field("t2", _floats(records["t2"][tabled & ~t2_zero])),
     ))
 
 
-_FLOAT_NUMBERS = np.array([_FIELD_NUMBER[name] for name in ("q", "tabled", "t1", "t2")])
+_FLOAT_NUMBERS = np.array([_FIELD_NUMBER[name]
+                           for name in ("q", "tabled", "t1", "t2", "t2_zero")])
 _GUIDED_ROW = [name for name, _, _ in STEP_COLUMNS].index("guided")
-# At most: 10 bytes per varint (a negative int32), 6 floats each of q, t1, t2, one flag.
-_MAX_STEP_BYTES = 10 * len(STEP_COLUMNS) + 3 * 24 + 1
+# At most: 10 bytes per varint (a negative int32), 6 floats each of q, t1, t2, two flags.
+_MAX_STEP_BYTES = 10 * len(STEP_COLUMNS) + 3 * 24 + 2
 _local = threading.local()
 if sys.byteorder != "little":  # the wire's floats are little-endian, as memory is here
     raise ImportError("asmq.schemas.codec writes floats as they lie in memory: little-endian only")
@@ -232,13 +235,14 @@ def _put_tables(out, pos, number, table, rows, flags):
 
 
 @numba.njit(cache=True, _nrt=False)
-def _columns(columns, numbers, zigzag, guided_row, q_bits, q, t1_bits, t1, t2, float_numbers,
-             out, pos):
+def _columns(columns, numbers, zigzag, guided_row, q_bits, q, t1_bits, t1, t2_bits, t2,
+             t2_rows, float_numbers, out, pos):
     """The StepBlock fields of a block from out[pos]: the varint columns (int64[c, n]),
     then q (only the guided steps, the others' Q being 0; every step's if one of the others
-    has a value that is not +0), tabled, t1 and t2 (only the tabled steps), from the tables'
-    bytes (uint8[n * 24]; q and t1 also as uint32[n, 6] bits). A field with no values is
-    left out, as protobuf leaves out an empty packed field."""
+    has a value that is not +0), tabled, t1 (only the tabled steps), t2_zero (the tabled
+    steps whose T2 is +0 for every action) and t2 (the other tabled steps), from the
+    tables' bits (uint32[n, 6]) and bytes (uint8[n * 24]); t2_rows: n bytes of scratch. A
+    field with no values is left out, as protobuf leaves out an empty packed field."""
     n_cols, n = columns.shape
     if n == 0:
         return pos
@@ -267,9 +271,26 @@ def _columns(columns, numbers, zigzag, guided_row, q_bits, q, t1_bits, t1, t2, f
         flags[i] = np.uint8(tabled)
         n_tabled += tabled
     pos += n
-    if n_tabled:
-        pos = _put_tables(out, pos, float_numbers[2], t1, n_tabled, flags)
-        pos = _put_tables(out, pos, float_numbers[3], t2, n_tabled, flags)
+    if not n_tabled:
+        return pos
+    pos = _put_tables(out, pos, float_numbers[2], t1, n_tabled, flags)
+    n_t2 = 0
+    for i in range(n):
+        t2_rows[i] = flags[i]
+        if flags[i]:
+            nonzero = 0
+            for j in range(6):
+                nonzero |= t2_bits[i, j]
+            t2_rows[i] = nonzero != 0
+        n_t2 += t2_rows[i]
+    if n_t2 < n_tabled:  # t2_zero: tabled, not in t2
+        pos = put_uvarint(out, pos, np.uint64(float_numbers[4] << 3 | 2))
+        pos = put_uvarint(out, pos, np.uint64(n))
+        for i in range(n):
+            out[pos + i] = flags[i] & (t2_rows[i] ^ 1)
+        pos += n
+    if n_t2:
+        pos = _put_tables(out, pos, float_numbers[3], t2, n_t2, t2_rows)
     return pos
 
 
@@ -310,6 +331,8 @@ def _decode_fast(payload: bytes, fields=None,
     # are there, before room is made for them
     flags = {wire: _flags(w, name, n)
              for name, wire in (("tabled", "tabled-float"), ("guided", "guided-float"))}
+    flags["nonzero-tabled-float"] = _nonzero_tabled(
+        flags["tabled-float"], w.raw(_FIELD_NUMBER["t2_zero"], n, 0) if n else None)
     records = _fill_records(header, dtype)
     kept = None if fields is None else frozenset(fields)
     names, numbers, zigzag, low, high, offsets, widths = _varint_columns(kept, dtype)
@@ -329,7 +352,7 @@ def _decode_fast(payload: bytes, fields=None,
         values = w.floats(number, width * rows).reshape(rows, width)
         if (kept is not None and name not in kept) or name not in dtype.names:
             continue
-        _fill_table(records[name], values, present, wire)
+        _fill_table(records[name], values, present, wire, flags["tabled-float"])
     return header, records
 
 
@@ -341,9 +364,22 @@ def _flags(w: Wire, name: str, n: int) -> np.ndarray:
         raise ValueError(f"column {name} does not hold {n} packed bools") from None
 
 
+def _nonzero_tabled(tabled: np.ndarray, t2_zero: np.ndarray | None) -> np.ndarray:
+    """The steps that t2 holds values for: the tabled ones, less those that `t2_zero` (n
+    bytes, or none in a block with no such step, as in blocks written before) marks."""
+    if t2_zero is None or not len(t2_zero):
+        return tabled
+    if (t2_zero > 1).any():
+        raise ValueError(f"column t2_zero does not hold {len(tabled)} packed bools")
+    zero = t2_zero.view(bool)
+    if (zero & ~tabled).any():
+        raise ValueError("column t2_zero marks a step with no table")
+    return tabled & ~zero
+
+
 def _float_rows(flags: np.ndarray, wire: str, values: int, width: int) -> np.ndarray | None:
-    """Which steps a float column holds values for (None: every step): t1 and t2 the tabled
-    steps; q the guided ones (an unguided step's Q is 0), or every step's, as a block holds
+    """Which steps a float column holds values for (None: every step): t1 the tabled steps,
+    t2 those of them not t2_zero; q the guided ones (an unguided step's Q is 0), or every step's, as a block holds
     when an unguided step has some other value (-0, say) and as blocks were written before."""
     if wire == "guided-float" and values == width * len(flags):
         return None
@@ -351,13 +387,15 @@ def _float_rows(flags: np.ndarray, wire: str, values: int, width: int) -> np.nda
 
 
 def _fill_table(column: np.ndarray, values: np.ndarray, present: np.ndarray | None,
-                wire: str) -> None:
-    """A float column of the records from its values: NaN for the steps with no table, 0
-    for the unguided steps' Q."""
+                wire: str, tabled: np.ndarray) -> None:
+    """A float column of the records from its values (for the steps `present`, None: all):
+    NaN for the steps with no table, 0 for the unguided steps' Q and for T2 where t2_zero."""
     if present is None:
         column[:] = values
         return
-    column[:] = np.nan if wire == "tabled-float" else 0
+    column[:] = 0 if wire == "guided-float" else np.nan
+    if wire == "nonzero-tabled-float":
+        column[tabled] = 0
     if len(values):
         column[present] = values
 
@@ -410,6 +448,11 @@ def _decode_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
         if len(flags[wire]) != n:  # steps that are there, before room is made
             raise ValueError(f"step block {msg.seq}: column {name} has "
                              f"{len(flags[wire])} values, expected {n}")
+    if len(msg.t2_zero) not in (0, n):
+        raise ValueError(f"step block {msg.seq}: column t2_zero has {len(msg.t2_zero)} "
+                         f"values, expected {n} or none")
+    flags["nonzero-tabled-float"] = _nonzero_tabled(
+        flags["tabled-float"], np.array(msg.t2_zero, dtype=np.uint8))
     records = _fill_records(header)
     for name, _, wire, width in _STEP_WIRE:
         values = np.array(getattr(msg, name))
@@ -427,7 +470,7 @@ def _decode_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
                 raise ValueError(f"step block {msg.seq}: column {name} holds values out of "
                                  f"range {low}..{high}")
         if wire in FLOAT_WIRES:
-            _fill_table(records[name], values, present, wire)
+            _fill_table(records[name], values, present, wire, flags["tabled-float"])
         else:
             records[name] = values
     return header, records

@@ -100,3 +100,30 @@ def test_q_travels_for_the_guided_steps_only_unless_another_step_has_a_value():
         assert len(pb.StepBlock.FromString(payload).q) == q_values
         _, back = decode_step_block(payload)
         assert back["q"].tobytes() == block["q"].tobytes()
+
+
+def test_t2_travels_for_the_tabled_steps_whose_table_is_not_all_zero():
+    """Most T2 tables are +0 for every action: `t2_zero` marks those tabled steps and t2
+    leaves them out (a -0 is a value, and travels); a block with none of them has no
+    `t2_zero` at all, as blocks had before. Each reads back bit for bit, and a `t2_zero`
+    on a step with no table is refused."""
+    records = empty_records(5)
+    records["t1"] = np.nan
+    records["t2"] = np.nan
+    records["t1"][:4] = 1.0  # steps 0-3 tabled
+    records["t2"][:4] = 0.0
+    records["t2"][1] = [0.5, 0, 0, 0, 0, 0]
+    records["t2"][3, 2] = -0.0
+    for block, zero in ((records, [True, False, True, False, False]),
+                        (records[[1, 3, 4]], None)):
+        payload = encode_step_block(block, 3, 2, False, 9, True)
+        assert payload == encode_step_block_reference(block, 3, 2, False, 9, True)
+        msg = pb.StepBlock.FromString(payload)
+        assert (list(msg.t2_zero) or None) == zero
+        assert len(msg.t2) == 6 * 2
+        _, back = decode_step_block(payload)
+        assert back["t2"].tobytes() == block["t2"].tobytes()
+    msg = pb.StepBlock.FromString(encode_step_block(records, 3, 2, False, 9, True))
+    msg.t2_zero[4] = True
+    with pytest.raises(ValueError, match="t2_zero"):
+        decode_step_block(msg.SerializeToString())

@@ -93,12 +93,13 @@ def test_eval_blocks_round_trip():
 
 
 PROTO_KIND = {"int32": "int32", "uint32": "uint32", "enum": "enum", "sint32": "sint32", "bool": "bool",
-              "guided-float": "float", "tabled-float": "float"}
+              "guided-float": "float", "tabled-float": "float", "nonzero-tabled-float": "float"}
 
 
 def test_the_step_field_table_is_the_step_block_message():
     """Each column of asmq.records.STEP_FIELDS is a repeated StepBlock field of the same
-    name and kind, and StepBlock has no column the table lacks (`tabled` is the codec's)."""
+    name and kind, and StepBlock has no column the table lacks (`tabled` and `t2_zero` are
+    the codec's)."""
     from google.protobuf.descriptor import FieldDescriptor
 
     from asmq.records import STEP_DTYPE, STEP_FIELDS
@@ -114,7 +115,7 @@ def test_the_step_field_table_is_the_step_block_message():
         assert fields[f.name].is_repeated, f.name
         assert kinds[fields[f.name].type] == PROTO_KIND[f.wire], f.name
     repeated = {n for n, d in fields.items() if d.is_repeated}
-    assert repeated - {f.name for f in STEP_FIELDS if f.column} == {"tabled"}
+    assert repeated - {f.name for f in STEP_FIELDS if f.column} == {"tabled", "t2_zero"}
 
 
 def test_partial_views_use_the_full_messages_field_numbers():
