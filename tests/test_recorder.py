@@ -488,13 +488,12 @@ def test_the_chunks_crcs_are_zlibs_crc32(tmp_path):
     checking every CRC, reads the file back whole."""
     import zlib
 
+    import mcap.writer
     import zstandard
+    from isal import isal_zlib
     from mcap.reader import make_reader
     from mcap.records import Chunk
     from mcap.stream_reader import StreamReader
-
-    import mcap.writer
-    from isal import isal_zlib
 
     from asmq.services.recording.writer import RecordingWriter
 
