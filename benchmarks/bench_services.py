@@ -99,10 +99,13 @@ class CpuSampler:
         next_scan = 0.0
         while not self.done.is_set():
             now = time.monotonic()
-            if len(self.pids) < 4 and now >= next_scan:  # run, trainer, evaluator, recorder
+            # run, trainer, evaluator, recorder; a child read as "run" had not exec'd yet
+            unknown = [pid for pid in self.pids[1:] if self.roles[pid] == "run"]
+            if (len(self.pids) < 4 or unknown) and now >= next_scan:
                 self.pids = [self.root, *_children_of(self.root)]
                 for pid in self.pids:
-                    self.roles.setdefault(pid, _role(pid, self.root))
+                    if self.roles.get(pid, "run") == "run":
+                        self.roles[pid] = _role(pid, self.root)
                 next_scan = now + 0.1
             for pid in self.pids:
                 ticks = _cpu_ticks(pid)

@@ -539,6 +539,40 @@ def decode_eval_block(payload: bytes) -> pb.EvalStepBlock:
     return pb.EvalStepBlock.FromString(payload)
 
 
+def check_eval_columns(payload: bytes) -> BlockHeader:
+    """The header of one EvalStepBlock whose columns each hold `steps` well-formed values
+    that fit their fields, read off the wire by one compiled pass (what the recorder needs
+    to write it as it came). ValueError if it does not decode or its columns do not."""
+    try:
+        w = Wire(payload)
+        header = _header(w.scalars, _EVAL_FIELDS)
+        where = [w.fields.get(number, (0, 0)) for number in _EVAL_NUMBERS]
+        if header.steps and not any(size == 0 for _, size in where) and unpack_varints(
+                w.buf, np.array([p for p, _ in where], dtype=np.int64),
+                np.array([size for _, size in where], dtype=np.int64), _EVAL_ZIGZAG,
+                _EVAL_LOW, _EVAL_HIGH, np.empty((header.steps, 0), dtype=np.uint8),
+                _EVAL_NONE, _EVAL_NONE) < 0:
+            return header
+    except ValueError:
+        pass
+    try:
+        e = pb.EvalStepBlock.FromString(payload)
+    except Exception as exc:
+        raise ValueError(f"an eval block does not decode ({exc})") from None
+    for name in ("score", "optimal_mask", "remaining"):
+        if len(getattr(e, name)) != e.steps:
+            raise ValueError(f"column {name} has {len(getattr(e, name))} values for "
+                             f"{e.steps} steps")
+    return BlockHeader(e.seq, e.episode, e.greedy, e.first_step, e.steps,
+                       first_unix_ns=e.first_unix_ns, last_unix_ns=e.last_unix_ns)
+
+
+# the eval columns' values: sint32, uint32, uint32; checked, not kept
+_EVAL_LOW = np.array([-2**31, 0, 0], dtype=np.int64)
+_EVAL_HIGH = np.array([2**31 - 1, 2**32 - 1, 2**32 - 1], dtype=np.int64)
+_EVAL_NONE = np.zeros(3, dtype=np.int64)
+
+
 def decode_eval_columns(payload: bytes) -> tuple[BlockHeader, np.ndarray, np.ndarray]:
     """(header, E(s, a), optimal mask) of one EvalStepBlock, both int64, read off the
     wire. ValueError if it does not decode or its columns do not hold `steps` values."""

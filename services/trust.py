@@ -30,7 +30,7 @@ import numpy as np
 
 from asmq.metrics import SCORED_COLUMNS, describe_step
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.schemas.codec import BlockHeader, decode_step_columns
+from asmq.schemas.codec import BlockHeader, check_eval_columns, decode_step_columns
 from asmq.services.errors import UsageError
 
 RUN_ID_RULE = ("letters, digits, '-', '_' and '.', 1 to 64 characters, starting with a "
@@ -165,15 +165,19 @@ def check_step_block(payload: bytes, limits: StepLimits | None = None) -> Checke
     return CheckedBlock(header, records)
 
 
-def check_eval_block(payload: bytes) -> pb.EvalStepBlock:
-    msg = decode(pb.EvalStepBlock, payload)
-    n = msg.steps
+def check_eval_block(payload: bytes) -> BlockHeader:
+    """The header of an EvalStepBlock whose columns each hold its steps' values (the wire
+    decoder, `asmq.schemas.codec`)."""
+    if not payload:
+        raise Rejected("an empty payload, not a EvalStepBlock")
+    try:
+        header = check_eval_columns(payload)
+    except ValueError as exc:
+        raise Rejected(f"does not decode as EvalStepBlock ({exc})") from None
+    n = header.steps
     if not 0 < n <= MAX_BLOCK_STEPS:
         raise Rejected(f"an eval block of {n} steps (1 to {MAX_BLOCK_STEPS})")
-    for name in ("score", "optimal_mask", "remaining"):
-        if len(getattr(msg, name)) != n:
-            raise Rejected(f"column {name} has {len(getattr(msg, name))} values for {n} steps")
-    return msg
+    return header
 
 
 def check_config(payload: bytes, run_id: str) -> tuple[pb.RunConfig, int]:

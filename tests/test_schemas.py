@@ -339,3 +339,41 @@ def test_the_key_check_sees_a_spelled_key(tmp_path):
                       'x = "/eval/end"\ny = run_key(p, r, "steps")\n')
     assert [line.split(": ", 1)[1] for line in _spelled_keys(module)] == [
         "'/eval/end'", "run_key(..., 'steps')"]
+
+
+def test_the_recorders_eval_block_check_reads_the_wire_as_protobuf_does():
+    """`check_eval_columns`: the header of a well-formed EvalStepBlock, by the compiled
+    pass or by protobuf itself (a block written unpacked); a column one value short, a
+    varint cut short or a payload that is no message is a ValueError."""
+    import pytest
+
+    from asmq.schemas.codec import check_eval_columns
+
+    header = pb.EvalStepBlock(seq=4, episode=2, greedy=True, first_step=100, steps=3,
+                              first_unix_ns=5, last_unix_ns=6).SerializeToString()
+
+    def block(remaining=(9, 300, 0), packed=True) -> bytes:
+        columns = ((10, [2, 1, 99]), (11, [3, 0, 32]), (12, list(remaining)))  # zigzag E
+        if packed:
+            return header + b"".join(bytes([number << 3 | 2]) + _uvarint(len(body)) + body
+                                     for number, values in columns
+                                     for body in [b"".join(map(_uvarint, values))])
+        return header + b"".join(bytes([number << 3]) + _uvarint(v)
+                                 for number, values in columns for v in values)
+
+    assert block() == encode_eval_block(4, 2, True, 100, np.array([1, -1, -50]),
+                                        np.array([3, 0, 32]), np.array([9, 300, 0]), 5, 6)
+    assert tuple(check_eval_columns(block())) == (4, 2, True, 100, 3, False, 5, 6)
+    assert tuple(check_eval_columns(block(packed=False))) == (4, 2, True, 100, 3, False, 5, 6)
+    for bad in (block(remaining=(9, 300)), block()[:-1] + b"\x80", b"\xff\xff"):
+        with pytest.raises(ValueError):
+            check_eval_columns(bad)
+
+
+def _uvarint(u: int) -> bytes:
+    out = bytearray()
+    while u >= 0x80:
+        out.append(u & 0x7F | 0x80)
+        u >>= 7
+    out.append(u)
+    return bytes(out)

@@ -145,7 +145,7 @@ class Intake:
             self.last_block = msg
         return block
 
-    def _eval_steps(self, payload: bytes) -> pb.EvalStepBlock:
+    def _eval_steps(self, payload: bytes) -> BlockHeader:
         msg = trust.check_eval_block(payload)
         self.evals.admissible(msg.seq)
         self._episode(msg.episode)
