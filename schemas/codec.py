@@ -526,8 +526,23 @@ def encode_eval_block(seq: int, episode: int, greedy: bool, first_step: int,
     header = pb.EvalStepBlock(seq=seq, episode=episode, greedy=greedy, first_step=first_step,
                               steps=len(scores), first_unix_ns=first_unix_ns,
                               last_unix_ns=last_unix_ns).SerializeToString()
-    columns = np.stack([scores, optimal, remaining]).astype(np.int64)
-    return header + _packed_fields(columns, _EVAL_NUMBERS, _EVAL_ZIGZAG).tobytes()
+    n = len(scores)
+    out = _scratch(len(header) + 30 * n + 32)
+    out[: len(header)] = np.frombuffer(header, dtype=np.uint8)
+    size = _eval_fields(np.asarray(scores, dtype=np.int64), np.asarray(optimal, dtype=np.int64),
+                        np.asarray(remaining, dtype=np.int64), _EVAL_NUMBERS, out, len(header))
+    return out[:size].tobytes()
+
+
+@numba.njit(cache=True, _nrt=False)
+def _eval_fields(scores, optimal, remaining, numbers, out, pos):
+    """The three EvalStepBlock columns (score zigzag) at out[pos:], as `_columns` writes a
+    StepBlock's; none for an empty block."""
+    if len(scores) == 0:
+        return pos
+    pos = _put_column(out, pos, numbers[0], scores, True)
+    pos = _put_column(out, pos, numbers[1], optimal, False)
+    return _put_column(out, pos, numbers[2], remaining, False)
 
 
 _EVAL_FIELDS = {f.name: f.number for f in pb.EvalStepBlock.DESCRIPTOR.fields}

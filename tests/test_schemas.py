@@ -83,13 +83,21 @@ def test_greedy_nodes_and_negative_values_survive():
 
 
 def test_eval_blocks_round_trip():
-    scores = np.array([1, -1, -50, 1])
-    masks = np.array([3, 0, 32, 16])
-    remaining = np.array([10, 9, 9, 8])
-    msg = decode_eval_block(encode_eval_block(4, 2, False, 100, scores, masks, remaining))
+    """The compiled encoder writes protobuf's own bytes, multi-byte values included."""
+    scores = np.array([1, -1, -50, 1, -2**31])
+    masks = np.array([3, 0, 32, 16, 63], dtype=np.uint8)
+    remaining = np.array([10, 9, 9, 8, 2**32 - 1])
+    payload = encode_eval_block(4, 2, False, 100, scores, masks, remaining, 7, 8)
+    msg = decode_eval_block(payload)
+    assert payload == pb.EvalStepBlock(
+        seq=4, episode=2, first_step=100, steps=5, first_unix_ns=7, last_unix_ns=8,
+        score=scores.tolist(), optimal_mask=masks.tolist(),
+        remaining=remaining.tolist()).SerializeToString()
     assert (msg.seq, msg.episode, msg.first_step) == (4, 2, 100)
     assert list(msg.score) == scores.tolist() and list(msg.optimal_mask) == masks.tolist()
     assert list(msg.remaining) == remaining.tolist()
+    assert encode_eval_block(4, 2, False, 100, scores[:0], masks[:0], remaining[:0]) == \
+        pb.EvalStepBlock(seq=4, episode=2, first_step=100).SerializeToString()
 
 
 PROTO_KIND = {"int32": "int32", "uint32": "uint32", "enum": "enum", "sint32": "sint32", "bool": "bool",
