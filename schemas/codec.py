@@ -108,7 +108,7 @@ def encode_step_block(records: np.ndarray, seq: int, episode: int, greedy: bool,
                           first_unix_ns=first_unix_ns,
                           last_unix_ns=last_unix_ns).SerializeToString()
     n = len(records)
-    columns = np.empty((len(STEP_COLUMNS), n), dtype=np.int64)
+    columns = np.empty((len(STEP_COLUMNS), n), dtype=np.int32)  # every record field fits
     for row, (name, _, _) in enumerate(STEP_COLUMNS):
         columns[row] = records[name]
     out = _scratch(len(header) + n * _MAX_STEP_BYTES + 16 * (len(STEP_COLUMNS) + 4))
@@ -178,7 +178,7 @@ def _bytes(bits: np.ndarray) -> np.ndarray:
 
 @numba.njit(cache=True, inline="always")
 def _put_column(out, pos, number, column, zz):
-    """One packed varint field (tag, length, values) of an int64 column at out[pos:]. Most
+    """One packed varint field (tag, length, values) of an integer column at out[pos:]. Most
     columns hold only one-byte values, which a vectorised min and max find: their length
     is the count and their body one pass of byte stores. Any other column is sized by a
     first pass, so its body too is written where it stays."""
@@ -192,14 +192,15 @@ def _put_column(out, pos, number, column, zz):
         body = out[pos : pos + n]  # indexed from 0: no wraparound checks, so vectorised
         if zz:
             for i in range(n):
-                body[i] = np.uint8((column[i] << 1) ^ (column[i] >> 63))
+                v = np.int64(column[i])
+                body[i] = np.uint8((v << 1) ^ (v >> 63))
         else:
             for i in range(n):
                 body[i] = np.uint8(column[i])
         return pos + n
     size = 0
     for i in range(n):
-        v = column[i]
+        v = np.int64(column[i])
         u = np.uint64((v << 1) ^ (v >> 63) if zz else v)
         size += 1
         while u >= U128:
@@ -207,7 +208,7 @@ def _put_column(out, pos, number, column, zz):
             size += 1
     pos = put_uvarint(out, pos, np.uint64(size))
     for i in range(n):
-        v = column[i]
+        v = np.int64(column[i])
         pos = put_uvarint(out, pos, np.uint64((v << 1) ^ (v >> 63) if zz else v))
     return pos
 
@@ -237,7 +238,7 @@ def _put_tables(out, pos, number, table, rows, flags):
 @numba.njit(cache=True, _nrt=False)
 def _columns(columns, numbers, zigzag, guided_row, q_bits, q, t1_bits, t1, t2_bits, t2,
              t2_rows, float_numbers, out, pos):
-    """The StepBlock fields of a block from out[pos]: the varint columns (int64[c, n]),
+    """The StepBlock fields of a block from out[pos]: the varint columns (int32[c, n]),
     then q (only the guided steps, the others' Q being 0; every step's if one of the others
     has a value that is not +0), tabled, t1 (only the tabled steps), t2_zero (the tabled
     steps whose T2 is +0 for every action) and t2 (the other tabled steps), from the
