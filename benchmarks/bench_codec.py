@@ -26,7 +26,8 @@ from asmq.config import build_config
 from asmq.metrics import Scorer
 from asmq.records import VARINT_FIELDS
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.schemas.codec import decode_step_block, encode_eval_block, encode_step_block
+from asmq.schemas.codec import decode_step_block, encode_step_block
+from asmq.schemas.eval_codec import encode_eval_block
 from asmq.services import trust
 from asmq.training import make_learner
 

@@ -29,7 +29,14 @@ import numpy as np
 import asmq.jit  # noqa: F401  (a note on stderr when something compiles)
 from asmq.records import FLOAT_WIRES, STEP_DTYPE, STEP_FIELDS, VARINT_FIELDS, StepField
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.schemas.wire import U7, U128, BlockHeader, Wire, put_uvarint, unpack_varints
+from asmq.schemas.wire import (
+    BlockHeader,
+    Wire,
+    block_header,
+    put_column,
+    put_uvarint,
+    unpack_varints,
+)
 
 # The integer and bool columns, as packed varints (a packed bool is one byte 0/1, the same
 # as a varint), from the one field table of the step record.
@@ -177,43 +184,6 @@ def _bytes(bits: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True, inline="always")
-def _put_column(out, pos, number, column, zz):
-    """One packed varint field (tag, length, values) of an integer column at out[pos:]. Most
-    columns hold only one-byte values, which a vectorised min and max find: their length
-    is the count and their body one pass of byte stores. Any other column is sized by a
-    first pass, so its body too is written where it stays."""
-    n = len(column)
-    pos = put_uvarint(out, pos, np.uint64(number << 3 | 2))
-    low = high = column[0]
-    for i in range(1, n):
-        low, high = min(low, column[i]), max(high, column[i])
-    if (-64 <= low and high < 64) if zz else (0 <= low and high < 0x80):
-        pos = put_uvarint(out, pos, np.uint64(n))
-        body = out[pos : pos + n]  # indexed from 0: no wraparound checks, so vectorised
-        if zz:
-            for i in range(n):
-                v = np.int64(column[i])
-                body[i] = np.uint8((v << 1) ^ (v >> 63))
-        else:
-            for i in range(n):
-                body[i] = np.uint8(column[i])
-        return pos + n
-    size = 0
-    for i in range(n):
-        v = np.int64(column[i])
-        u = np.uint64((v << 1) ^ (v >> 63) if zz else v)
-        size += 1
-        while u >= U128:
-            u >>= U7
-            size += 1
-    pos = put_uvarint(out, pos, np.uint64(size))
-    for i in range(n):
-        v = np.int64(column[i])
-        pos = put_uvarint(out, pos, np.uint64((v << 1) ^ (v >> 63) if zz else v))
-    return pos
-
-
-@numba.njit(cache=True, inline="always")
 def _put_tables(out, pos, number, table, rows, flags):
     """The float field `number` of `rows` steps, from a table's bytes (uint8[n * 24]), at
     out[pos:]: every step's if `rows` is n, else those whose flag (flags[i]) is set."""
@@ -248,7 +218,7 @@ def _columns(columns, numbers, zigzag, guided_row, q_bits, q, t1_bits, t1, t2_bi
     if n == 0:
         return pos
     for c in range(n_cols):
-        pos = _put_column(out, pos, numbers[c], columns[c], zigzag[c])
+        pos = put_column(out, pos, numbers[c], columns[c], zigzag[c])
     guided = columns[guided_row]
     n_guided = 0
     zero = True  # every unguided step's Q is +0
@@ -303,15 +273,6 @@ _HEADER = {name: _FIELD_NUMBER[name]
                         "first_unix_ns", "last_unix_ns")}
 
 
-def _header(scalars: dict[int, int], numbers: dict[str, int]) -> BlockHeader:
-    get = scalars.get
-    return BlockHeader(get(numbers["seq"], 0), get(numbers["episode"], 0),
-                       bool(get(numbers["greedy"], 0)), get(numbers["first_step"], 0),
-                       get(numbers["steps"], 0), bool(get(numbers.get("episode_done", -1), 0)),
-                       get(numbers.get("first_unix_ns", -1), 0),
-                       get(numbers.get("last_unix_ns", -1), 0))
-
-
 def _fill_records(header: BlockHeader, dtype: np.dtype = STEP_DTYPE) -> np.ndarray:
     n = header.steps
     records = np.zeros(n, dtype=dtype)
@@ -326,7 +287,7 @@ def _decode_fast(payload: bytes, fields=None,
     """Every column checked (its count, its varints, its values' range); the ones in
     `fields` (all: None) and in `dtype` written into records of `dtype`."""
     w = Wire(payload)
-    header = _header(w.scalars, _HEADER)
+    header = block_header(w.scalars, _HEADER)
     n = header.steps
     # the flags, one byte a step (as written; else protobuf decodes the block): the steps
     # are there, before room is made for them
@@ -519,93 +480,3 @@ def _decode_checked_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
         raise
     except Exception as exc:  # google.protobuf.message.DecodeError
         raise ValueError(f"a step block does not decode ({exc})") from None
-
-
-def encode_eval_block(seq: int, episode: int, greedy: bool, first_step: int,
-                      scores: np.ndarray, optimal: np.ndarray, remaining: np.ndarray,
-                      first_unix_ns: int = 0, last_unix_ns: int = 0) -> bytes:
-    header = pb.EvalStepBlock(seq=seq, episode=episode, greedy=greedy, first_step=first_step,
-                              steps=len(scores), first_unix_ns=first_unix_ns,
-                              last_unix_ns=last_unix_ns).SerializeToString()
-    n = len(scores)
-    out = _scratch(len(header) + 30 * n + 32)
-    out[: len(header)] = np.frombuffer(header, dtype=np.uint8)
-    size = _eval_fields(np.asarray(scores, dtype=np.int64), np.asarray(optimal, dtype=np.int64),
-                        np.asarray(remaining, dtype=np.int64), _EVAL_NUMBERS, out, len(header))
-    return out[:size].tobytes()
-
-
-@numba.njit(cache=True, _nrt=False)
-def _eval_fields(scores, optimal, remaining, numbers, out, pos):
-    """The three EvalStepBlock columns (score zigzag) at out[pos:], as `_columns` writes a
-    StepBlock's; none for an empty block."""
-    if len(scores) == 0:
-        return pos
-    pos = _put_column(out, pos, numbers[0], scores, True)
-    pos = _put_column(out, pos, numbers[1], optimal, False)
-    return _put_column(out, pos, numbers[2], remaining, False)
-
-
-_EVAL_FIELDS = {f.name: f.number for f in pb.EvalStepBlock.DESCRIPTOR.fields}
-_EVAL_NUMBERS = np.array([_EVAL_FIELDS[n] for n in ("score", "optimal_mask", "remaining")])
-_EVAL_ZIGZAG = np.array([True, False, False])
-
-
-def decode_eval_block(payload: bytes) -> pb.EvalStepBlock:
-    return pb.EvalStepBlock.FromString(payload)
-
-
-def check_eval_columns(payload: bytes) -> BlockHeader:
-    """The header of one EvalStepBlock whose columns each hold `steps` well-formed values
-    that fit their fields, read off the wire by one compiled pass (what the recorder needs
-    to write it as it came). ValueError if it does not decode or its columns do not."""
-    try:
-        w = Wire(payload)
-        header = _header(w.scalars, _EVAL_FIELDS)
-        where = [w.fields.get(number, (0, 0)) for number in _EVAL_NUMBERS]
-        if header.steps and not any(size == 0 for _, size in where) and unpack_varints(
-                w.buf, np.array([p for p, _ in where], dtype=np.int64),
-                np.array([size for _, size in where], dtype=np.int64), _EVAL_ZIGZAG,
-                _EVAL_LOW, _EVAL_HIGH, np.empty((header.steps, 0), dtype=np.uint8),
-                _EVAL_NONE, _EVAL_NONE) < 0:
-            return header
-    except ValueError:
-        pass
-    try:
-        e = pb.EvalStepBlock.FromString(payload)
-    except Exception as exc:
-        raise ValueError(f"an eval block does not decode ({exc})") from None
-    for name in ("score", "optimal_mask", "remaining"):
-        if len(getattr(e, name)) != e.steps:
-            raise ValueError(f"column {name} has {len(getattr(e, name))} values for "
-                             f"{e.steps} steps")
-    return BlockHeader(e.seq, e.episode, e.greedy, e.first_step, e.steps,
-                       first_unix_ns=e.first_unix_ns, last_unix_ns=e.last_unix_ns)
-
-
-# the eval columns' values: sint32, uint32, uint32; checked, not kept
-_EVAL_LOW = np.array([-2**31, 0, 0], dtype=np.int64)
-_EVAL_HIGH = np.array([2**31 - 1, 2**32 - 1, 2**32 - 1], dtype=np.int64)
-_EVAL_NONE = np.zeros(3, dtype=np.int64)
-
-
-def decode_eval_columns(payload: bytes) -> tuple[BlockHeader, np.ndarray, np.ndarray]:
-    """(header, E(s, a), optimal mask) of one EvalStepBlock, both int64, read off the
-    wire. ValueError if it does not decode or its columns do not hold `steps` values."""
-    try:
-        w = Wire(payload)
-        header = _header(w.scalars, _EVAL_FIELDS)
-        n = header.steps
-        return (header, w.ints(_EVAL_FIELDS["score"], n, zigzag=True),
-                w.ints(_EVAL_FIELDS["optimal_mask"], n))
-    except ValueError:
-        pass
-    try:
-        e = pb.EvalStepBlock.FromString(payload)
-    except Exception as exc:
-        raise ValueError(f"an eval block does not decode ({exc})") from None
-    if len(e.score) != e.steps or len(e.optimal_mask) != e.steps:
-        raise ValueError(f"eval block {e.seq}: its columns do not hold {e.steps} steps")
-    header = BlockHeader(e.seq, e.episode, e.greedy, e.first_step, e.steps)
-    return (header, np.array(e.score, dtype=np.int64),
-            np.array(e.optimal_mask, dtype=np.int64))

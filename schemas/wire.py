@@ -45,6 +45,54 @@ class BlockHeader(NamedTuple):
     last_unix_ns: int = 0  # ... and finished the block
 
 
+def block_header(scalars: dict[int, int], numbers: dict[str, int]) -> BlockHeader:
+    """A block's header from its varint scalars (`Wire.scalars`) and its message's field
+    numbers by name."""
+    get = scalars.get
+    return BlockHeader(get(numbers["seq"], 0), get(numbers["episode"], 0),
+                       bool(get(numbers["greedy"], 0)), get(numbers["first_step"], 0),
+                       get(numbers["steps"], 0), bool(get(numbers.get("episode_done", -1), 0)),
+                       get(numbers.get("first_unix_ns", -1), 0),
+                       get(numbers.get("last_unix_ns", -1), 0))
+
+
+@numba.njit(cache=True, inline="always")
+def put_column(out, pos, number, column, zz):
+    """One packed varint field (tag, length, values) of an integer column at out[pos:]. Most
+    columns hold only one-byte values, which a vectorised min and max find: their length
+    is the count and their body one pass of byte stores. Any other column is sized by a
+    first pass, so its body too is written where it stays."""
+    n = len(column)
+    pos = put_uvarint(out, pos, np.uint64(number << 3 | 2))
+    low = high = column[0]
+    for i in range(1, n):
+        low, high = min(low, column[i]), max(high, column[i])
+    if (-64 <= low and high < 64) if zz else (0 <= low and high < 0x80):
+        pos = put_uvarint(out, pos, np.uint64(n))
+        body = out[pos : pos + n]  # indexed from 0: no wraparound checks, so vectorised
+        if zz:
+            for i in range(n):
+                v = np.int64(column[i])
+                body[i] = np.uint8((v << 1) ^ (v >> 63))
+        else:
+            for i in range(n):
+                body[i] = np.uint8(column[i])
+        return pos + n
+    size = 0
+    for i in range(n):
+        v = np.int64(column[i])
+        u = np.uint64((v << 1) ^ (v >> 63) if zz else v)
+        size += 1
+        while u >= U128:
+            u >>= U7
+            size += 1
+    pos = put_uvarint(out, pos, np.uint64(size))
+    for i in range(n):
+        v = np.int64(column[i])
+        pos = put_uvarint(out, pos, np.uint64((v << 1) ^ (v >> 63) if zz else v))
+    return pos
+
+
 def read_varint(data: bytes, pos: int, end: int) -> tuple[int, int]:
     value = shift = 0
     while True:

@@ -30,7 +30,8 @@ import numpy as np
 
 from asmq.metrics import SCORED_COLUMNS, describe_step
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.schemas.codec import BlockHeader, check_eval_columns, decode_step_columns
+from asmq.schemas.codec import BlockHeader, decode_step_columns
+from asmq.schemas.eval_codec import check_eval_columns
 from asmq.services.errors import UsageError
 
 RUN_ID_RULE = ("letters, digits, '-', '_' and '.', 1 to 64 characters, starting with a "

@@ -18,7 +18,8 @@ import numpy as np
 from asmq.config import build_config
 from asmq.metrics import SCORED_COLUMNS, Scorer
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.schemas.codec import decode_step_block, encode_eval_block, encode_step_block
+from asmq.schemas.codec import decode_step_block, encode_step_block
+from asmq.schemas.eval_codec import encode_eval_block
 from asmq.training import make_learner
 from tests.conftest import short_battery_config
 
@@ -70,7 +71,7 @@ def test_a_second_process_compiles_nothing():
     assert second["misses"] == 0
     assert second["hits"] > 0
     for name in ("asmq.fast.run_steps", "asmq.oracle.score_block",
-                 "asmq.schemas.codec._packed_fields",
+                 "asmq.schemas.eval_codec._eval_fields",
                  "asmq.services.tools.replay.kernels.state_rows",
                  "asmq.services.tools.replay.kernels.q_rows"):
         assert name in second["used"], second["used"]

@@ -106,7 +106,8 @@ def test_the_example_subscriber_joins_mid_run_and_gets_every_episode(tmp_path):
 
     A step block is one episode, and the trainer runs ahead of a slow recorder by what its
     consumers hold (10-40 episodes here): 40 episodes at 6 ms each once ended before the
-    example joined. 150 at 10 ms keep the run going ~1.5 s past the join."""
+    example joined, and 150 at 10 ms once did too, under the parallel suite's load. 150 at
+    20 ms keep the run going ~3 s past the join."""
     from asmq.schemas import asmq_v1_pb2 as pb
     from asmq.schemas.topics import EVAL_EPISODES
     from asmq.services.recording.reader import read_recording
@@ -123,7 +124,7 @@ def test_the_example_subscriber_joins_mid_run_and_gets_every_episode(tmp_path):
         scored = []
         sub = session.declare_subscriber(run_key("asmq", "mid", EVAL_EPISODES.key),
                                          lambda s: scored.append(1))
-        procs.append(spawn("recorder", *joins(tmp_path, "mid"), "--throttle-ms", "10",
+        procs.append(spawn("recorder", *joins(tmp_path, "mid"), "--throttle-ms", "20",
                            cwd=tmp_path))
         wait_for(lambda: len(scored) >= 5 or trainer.poll() is not None, 120, "five scores")
         assert trainer.poll() is None, trainer.communicate()

@@ -24,7 +24,8 @@ from asmq.config import build_config
 from asmq.dataset import generate_dataset
 from asmq.metrics import Scorer
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.schemas.codec import encode_eval_block, encode_step_block
+from asmq.schemas.codec import encode_step_block
+from asmq.schemas.eval_codec import encode_eval_block
 from asmq.schemas.topics import ACK, RECORDED, RECORDER_PROGRESS, STEPS
 from asmq.services import transport
 from asmq.services.cli import main as cli_main

@@ -10,13 +10,8 @@ from hypothesis import strategies as st
 
 from asmq.config import build_config
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.schemas.codec import (
-    _decode_fast,
-    decode_eval_block,
-    decode_step_block,
-    encode_eval_block,
-    encode_step_block,
-)
+from asmq.schemas.codec import _decode_fast, decode_step_block, encode_step_block
+from asmq.schemas.eval_codec import decode_eval_block, encode_eval_block
 from asmq.training import make_learner
 from tests.conftest import short_battery_config
 
@@ -167,7 +162,8 @@ def test_the_wire_decoder_matches_protobuf():
     import pytest
 
     from asmq.records import FLOAT_WIRES, STEP_FIELDS
-    from asmq.schemas.codec import Wire, decode_eval_columns
+    from asmq.schemas.codec import Wire
+    from asmq.schemas.eval_codec import decode_eval_columns
 
     rng = np.random.default_rng(1)
     n = 257
@@ -355,7 +351,7 @@ def test_the_recorders_eval_block_check_reads_the_wire_as_protobuf_does():
     varint cut short or a payload that is no message is a ValueError."""
     import pytest
 
-    from asmq.schemas.codec import check_eval_columns
+    from asmq.schemas.eval_codec import check_eval_columns
 
     header = pb.EvalStepBlock(seq=4, episode=2, greedy=True, first_step=100, steps=3,
                               first_unix_ns=5, last_unix_ns=6).SerializeToString()

@@ -38,7 +38,7 @@ import numpy as np
 from asmq.dataset import Dataset
 from asmq.metrics import Scorer
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.schemas.codec import encode_eval_block
+from asmq.schemas.eval_codec import encode_eval_block
 from asmq.schemas.topics import (
     ACK,
     CONFIG,

@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.schemas.codec import decode_eval_columns
+from asmq.schemas.eval_codec import decode_eval_columns
 from asmq.schemas.topics import (
     CONFIG,
     END,

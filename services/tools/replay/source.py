@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from asmq.schemas.codec import BlockHeader, decode_eval_columns, decode_step_block
+from asmq.schemas.codec import BlockHeader, decode_step_block
+from asmq.schemas.eval_codec import decode_eval_columns
 from asmq.schemas.topics import EVAL_STEPS, STEPS
 from asmq.services.errors import RecordingError
 from asmq.services.recording.reader import Recording
