@@ -331,18 +331,32 @@ def _nonzero_tabled(tabled: np.ndarray, t2_zero: np.ndarray | None) -> np.ndarra
     bytes, or none in a block with no such step, as in blocks written before) marks."""
     if t2_zero is None or not len(t2_zero):
         return tabled
-    if (t2_zero > 1).any():
-        raise ValueError(f"column t2_zero does not hold {len(tabled)} packed bools")
-    zero = t2_zero.view(bool)
-    if (zero & ~tabled).any():
-        raise ValueError("column t2_zero marks a step with no table")
-    return tabled & ~zero
+    rows = np.empty(len(tabled), dtype=np.uint8)
+    bad = _t2_rows(tabled.view(np.uint8), t2_zero, rows)
+    if bad:
+        raise ValueError(f"column t2_zero does not hold {len(tabled)} packed bools"
+                         if bad == 1 else "column t2_zero marks a step with no table")
+    return rows.view(bool)
+
+
+@numba.njit(cache=True)
+def _t2_rows(tabled, zero, rows):
+    """rows = tabled and not zero (uint8 each); 1 if a zero byte is over 1, 2 if it marks
+    a step with no table, else 0."""
+    for i in range(len(rows)):
+        if zero[i] > 1:
+            return 1
+        if zero[i] > tabled[i]:
+            return 2
+        rows[i] = tabled[i] & (zero[i] ^ 1)
+    return 0
 
 
 def _float_rows(flags: np.ndarray, wire: str, values: int, width: int) -> np.ndarray | None:
     """Which steps a float column holds values for (None: every step): t1 the tabled steps,
-    t2 those of them not t2_zero; q the guided ones (an unguided step's Q is 0), or every step's, as a block holds
-    when an unguided step has some other value (-0, say) and as blocks were written before."""
+    t2 those of them not t2_zero; q the guided ones (an unguided step's Q is 0), or every
+    step's, as a block holds when an unguided step has some other value (-0, say) and as
+    blocks were written before."""
     if wire == "guided-float" and values == width * len(flags):
         return None
     return flags
