@@ -62,10 +62,7 @@ def check_eval_columns(payload: bytes) -> BlockHeader:
             return header
     except ValueError:
         pass
-    try:
-        e = pb.EvalStepBlock.FromString(payload)
-    except Exception as exc:
-        raise ValueError(f"an eval block does not decode ({exc})") from None
+    e = _by_protobuf(payload)
     for name in ("score", "optimal_mask", "remaining"):
         if len(getattr(e, name)) != e.steps:
             raise ValueError(f"column {name} has {len(getattr(e, name))} values for "
@@ -91,12 +88,18 @@ def decode_eval_columns(payload: bytes) -> tuple[BlockHeader, np.ndarray, np.nda
                 w.ints(_EVAL_FIELDS["optimal_mask"], n))
     except ValueError:
         pass
-    try:
-        e = pb.EvalStepBlock.FromString(payload)
-    except Exception as exc:
-        raise ValueError(f"an eval block does not decode ({exc})") from None
+    e = _by_protobuf(payload)
     if len(e.score) != e.steps or len(e.optimal_mask) != e.steps:
         raise ValueError(f"eval block {e.seq}: its columns do not hold {e.steps} steps")
     header = BlockHeader(e.seq, e.episode, e.greedy, e.first_step, e.steps)
     return (header, np.array(e.score, dtype=np.int64),
             np.array(e.optimal_mask, dtype=np.int64))
+
+
+def _by_protobuf(payload: bytes) -> pb.EvalStepBlock:
+    """The fallback for what the wire reader does not expect; ValueError if it does not
+    decode."""
+    try:
+        return pb.EvalStepBlock.FromString(payload)
+    except Exception as exc:
+        raise ValueError(f"an eval block does not decode ({exc})") from None

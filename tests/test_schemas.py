@@ -351,6 +351,7 @@ def test_the_recorders_eval_block_check_reads_the_wire_as_protobuf_does():
     varint cut short or a payload that is no message is a ValueError."""
     import pytest
 
+    from asmq.schemas.codec import _varint as _uvarint
     from asmq.schemas.eval_codec import check_eval_columns
 
     header = pb.EvalStepBlock(seq=4, episode=2, greedy=True, first_step=100, steps=3,
@@ -372,12 +373,3 @@ def test_the_recorders_eval_block_check_reads_the_wire_as_protobuf_does():
     for bad in (block(remaining=(9, 300)), block()[:-1] + b"\x80", b"\xff\xff"):
         with pytest.raises(ValueError):
             check_eval_columns(bad)
-
-
-def _uvarint(u: int) -> bytes:
-    out = bytearray()
-    while u >= 0x80:
-        out.append(u & 0x7F | 0x80)
-        u >>= 7
-    out.append(u)
-    return bytes(out)
