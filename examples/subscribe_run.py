@@ -17,7 +17,8 @@ What it does, as any third party can:
    (`application/protobuf;asmq.v1.EpisodeScore` -> class `asmq.v1.EpisodeScore`) and prints
    one JSON line per sample: key, encoding, sender timestamp (UNIX ns), message.
 It exits 0 once the run's end and the evaluator's end are in and every learner summary has
-its score, 1 if `--timeout` passes first. The step topics are left alone by default (a
+its score (asking the caches once more if one is still missing then), 1 if `--timeout`
+passes first. The step topics are left alone by default (a
 subscriber that cannot keep up with a RELIABLE + BLOCK publisher holds the run back);
 `--steps` adds them.
 """
@@ -134,10 +135,12 @@ def main() -> int:
             counts["eval_end"] = True
 
     with zenoh.open(config) as session:
-        history = zenoh.ext.HistoryConfig(detect_late_publishers=True)
-        subs = [zenoh.ext.declare_advanced_subscriber(session, f"{key}/{topic}", show,
-                                                      history=history)
-                for topic in EPISODE_TOPICS]
+        def with_history(topic: str):
+            return zenoh.ext.declare_advanced_subscriber(
+                session, f"{key}/{topic}", show,
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
+
+        subs = [with_history(topic) for topic in EPISODE_TOPICS]
         if args.steps:
             subs += [session.declare_subscriber(f"{key}/{t}", show)
                      for t in ("steps", "eval/steps")]
@@ -147,14 +150,24 @@ def main() -> int:
             if replies:
                 show(replies[0])
                 break
+        asked_again = False
         while time.monotonic() < deadline:
             try:
                 print(inbox.get(timeout=0.2), flush=True)
                 continue
             except queue.Empty:
                 pass
-            if counts["end"] and counts["eval_end"] and counts["episodes"] == counts["scores"]:
+            ended = counts["end"] and counts["eval_end"]
+            if ended and counts["episodes"] == counts["scores"]:
                 break
+            if ended and not asked_again:
+                # Both ends are in and an episode lacks its summary or score. Seen under
+                # load: a joiner got a publisher's live samples but not the older ones its
+                # cache held (the history reply and the live samples race in zenoh.ext).
+                # The run is over, so nothing races now: ask the caches again (a sample
+                # that comes twice is counted once).
+                subs += [with_history(topic) for topic in ("episodes", "eval/episodes")]
+                asked_again = True
         while not inbox.empty():
             print(inbox.get(), flush=True)
         for sub in subs:
