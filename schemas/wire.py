@@ -58,10 +58,10 @@ def block_header(scalars: dict[int, int], numbers: dict[str, int]) -> BlockHeade
 
 @numba.njit(cache=True, inline="always")
 def put_column(out, pos, number, column, zz):
-    """One packed varint field (tag, length, values) of an integer column at out[pos:]. Most
-    columns hold only one-byte values, which a vectorised min and max find: their length
-    is the count and their body one pass of byte stores. Any other column is sized by a
-    first pass, so its body too is written where it stays."""
+    """One packed varint field (tag, length, values) of an integer column of one value or
+    more at out[pos:]. Most columns hold only one-byte values, which a vectorised min and
+    max find: their length is the count and their body one pass of byte stores. Any other
+    column is sized by a first pass, so its body too is written where it stays."""
     n = len(column)
     pos = put_uvarint(out, pos, np.uint64(number << 3 | 2))
     low = high = column[0]

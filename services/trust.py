@@ -167,8 +167,8 @@ def check_step_block(payload: bytes, limits: StepLimits | None = None) -> Checke
 
 
 def check_eval_block(payload: bytes) -> BlockHeader:
-    """The header of an EvalStepBlock whose columns each hold its steps' values (the wire
-    decoder, `asmq.schemas.codec`)."""
+    """The header of an EvalStepBlock whose columns each hold its steps' values (read off
+    the wire by `asmq.schemas.eval_codec`)."""
     if not payload:
         raise Rejected("an empty payload, not a EvalStepBlock")
     try:
