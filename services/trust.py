@@ -81,12 +81,16 @@ def sender_of(sample) -> str | None:
 def decode(message_type, payload: bytes):
     """The message, or Rejected. An empty payload is no message of the run's: protobuf reads
     it as every field at its default, which is how a forgery of nothing looks."""
-    if not payload:
-        raise Rejected(f"an empty payload, not a {message_type.DESCRIPTOR.name}")
+    _refuse_empty(payload, message_type)
     try:
         return message_type.FromString(payload)
     except Exception:  # google.protobuf.message.DecodeError and friends
         raise Rejected(f"does not decode as {message_type.DESCRIPTOR.name}") from None
+
+
+def _refuse_empty(payload: bytes, message_type) -> None:
+    if not payload:
+        raise Rejected(f"an empty payload, not a {message_type.DESCRIPTOR.name}")
 
 
 def check_ack(payload: bytes, role: str, run_id: str, segment: int | None,
@@ -169,8 +173,7 @@ def check_step_block(payload: bytes, limits: StepLimits | None = None) -> Checke
 def check_eval_block(payload: bytes) -> BlockHeader:
     """The header of an EvalStepBlock whose columns each hold its steps' values (read off
     the wire by `asmq.schemas.eval_codec`)."""
-    if not payload:
-        raise Rejected("an empty payload, not a EvalStepBlock")
+    _refuse_empty(payload, pb.EvalStepBlock)
     try:
         header = check_eval_columns(payload)
     except ValueError as exc:
