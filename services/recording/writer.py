@@ -35,6 +35,10 @@ FLUSH_INTERVAL_S = 0.5
 CHUNK_SIZE = 1 << 20
 ZSTD_LEVEL = 3  # zstd's default: what the file sizes in docs/core-results.md were measured at
 ZSTD_LEVELS = range(-7, 20)  # zstd's fast levels, then 1 (fastest normal) to 19
+# At the default level, zstd's match tables (hash log 17, chain log 16: 768 kB) outgrow a
+# core's L2 cache here (512 kB); at 14 and 14 (128 kB) the chunks compress ~15 % faster
+# to within 0.1 % of the size (docs/core-results.md).
+TABLE_LOG = 14
 
 
 class _Zstd:
@@ -42,7 +46,7 @@ class _Zstd:
     `zstandard.compress(data)`, at zstd's default level, and takes no level itself. This
     stands in for that module, at the level the writer in hand asked for (set by
     `RecordingWriter` around its calls into mcap, on the calling thread), reusing one
-    compressor per thread and level."""
+    compressor per thread and level; at the default level, with `TABLE_LOG` tables."""
 
     def __init__(self):
         self._local = threading.local()
@@ -55,8 +59,16 @@ class _Zstd:
         compressors = self._local.__dict__.setdefault("compressors", {})
         compressor = compressors.get(level)
         if compressor is None:
-            compressor = compressors[level] = zstandard.ZstdCompressor(level=level)
+            compressor = compressors[level] = _compressor(level)
         return compressor.compress(data)
+
+
+def _compressor(level: int) -> zstandard.ZstdCompressor:
+    if level != ZSTD_LEVEL:
+        return zstandard.ZstdCompressor(level=level)
+    params = zstandard.ZstdCompressionParameters.from_level(level, hash_log=TABLE_LOG,
+                                                            chain_log=TABLE_LOG)
+    return zstandard.ZstdCompressor(compression_params=params)
 
 
 _ZSTD = _Zstd()
