@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import mmap
 import resource
+import sys
 import threading
 
 import numpy as np
@@ -186,7 +187,7 @@ class LearnerState:
                         stop = min(target, len(reserved), start + WRITE_AHEAD_ROWS)
                         if reserved is not self._reserved[name] or start >= stop:
                             break
-                        reserved[start:stop] = _fresh_value(name)
+                        _write_fresh(name, reserved, start, stop)
                         self._written[name] = stop
 
     def _sizes(self, new_nodes: int, new_groups: int):
@@ -204,7 +205,7 @@ class LearnerState:
             reserved = _reserve(dtype, width, max(rows, 2 * len(reserved)), least=rows)
             reserved[: len(old)] = old
             written = len(old)
-        reserved[max(len(old), written) : rows] = _fresh_value(name)
+        _write_fresh(name, reserved, max(len(old), written), rows)
         self._reserved[name], self._written[name] = reserved, max(rows, written)
         setattr(self, name, reserved[:rows])
 
@@ -228,6 +229,40 @@ WRITE_AHEAD_ROWS = 1 << 14  # rows written at a time by `write_ahead`, between t
 
 def _fresh_value(name: str) -> int:
     return -1 if name in LINK_ARRAYS else 0
+
+
+# madvise(2)'s MADV_POPULATE_WRITE (Linux 5.14; Python's mmap module names it from 3.13)
+MADV_POPULATE_WRITE = getattr(mmap, "MADV_POPULATE_WRITE",
+                              23 if sys.platform.startswith("linux") else None)
+
+
+def _write_fresh(name: str, reserved: np.ndarray, start: int, stop: int) -> None:
+    """Rows start..stop of a reservation, never written before, as in a fresh tree.
+
+    Their pages become memory in one madvise call rather than one page fault each (a
+    fault costs ~1 µs in this VM: 0.63 against 0.40 ns a byte here), and the rows whose
+    fresh value is 0 are left as the kernel gives them, zeroed."""
+    if start >= stop:
+        return
+    _populate(reserved, start, stop)
+    value = _fresh_value(name)
+    if value:
+        reserved[start:stop] = value
+
+
+def _populate(reserved: np.ndarray, start: int, stop: int) -> None:
+    pages = reserved  # the mapping `_reserve` made, under the array's views
+    while pages is not None and not isinstance(pages, mmap.mmap):
+        pages = pages.obj if isinstance(pages, memoryview) else getattr(pages, "base", None)
+    if pages is None or MADV_POPULATE_WRITE is None:
+        return
+    row = reserved.strides[0]
+    low = start * row // mmap.PAGESIZE * mmap.PAGESIZE
+    high = min(len(pages), -(-stop * row // mmap.PAGESIZE) * mmap.PAGESIZE)
+    try:
+        pages.madvise(MADV_POPULATE_WRITE, low, high - low)
+    except OSError:  # an older kernel (EINVAL), or no memory left: the writes fault instead
+        pass
 
 
 def _grown(need: int) -> int:

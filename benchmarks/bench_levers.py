@@ -9,8 +9,9 @@ package (`asmq`, `asmq.schemas`, `asmq.services`) and put first on PYTHONPATH fo
 its compiled code is warmed up once. Then, `--rounds` times, `asmq train` once and one
 `asmq run` of each commit in turn (the order rotates each round), and the medians: steady
 rate, `asmq train` / steady, CPU per recorded step (steady window and whole command, all
-processes: `bench_services.recorded_run`), context switches and minor page faults per
-1,000 steps, bytes per step, the load average beside them.
+processes: `bench_services.recorded_run`; and each process's in the steady window),
+context switches and minor page faults per 1,000 steps, bytes per step, the load average
+beside them.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_services import load, recorded_run, train_rate  # noqa: E402
+from bench_services import ROLES, load, recorded_run, train_rate  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -95,7 +96,8 @@ def main() -> None:
                     continue
                 rows[i].append((run["steady"], train / run["steady"], run["ns_steady"],
                                 run["ns_all"], run["switches"], run["faults"],
-                                run["bytes"] / run["steps"], load()))
+                                run["bytes"] / run["steps"], load(),
+                                *(run["ns_by_role"][role] for role in ROLES)))
                 row = rows[i][-1]
                 print(f"round {r} {label[i]:<28} {row[0]:>11,.0f}/s {row[1]:>5.2f}x "
                       f"{row[2]:>6.0f} ns/step ({row[3]:>5.0f} whole) {row[4]:>5.1f} sw/1k "
@@ -104,13 +106,15 @@ def main() -> None:
     print(f"medians of {args.rounds} rounds, {args.algo}, {args.episodes} episodes, "
           f"{os.cpu_count()} CPUs:")
     print(f"  {'commit':<28} {'steady/s':>11} {'xtrain':>6} {'ns/step':>8} {'whole':>6} "
-          f"{'sw/1k':>6} {'pf/1k':>6} {'B/step':>7} {'load':>5}")
+          f"{'sw/1k':>6} {'pf/1k':>6} {'B/step':>7} {'load':>5}   ns/step of "
+          + ", ".join(ROLES))
     for i, commit_rows in rows.items():
         if not commit_rows:
             continue
         m = [statistics.median(c) for c in zip(*commit_rows)]
         print(f"  {label[i]:<28} {m[0]:>11,.0f} {m[1]:>5.2f}x {m[2]:>8.0f} {m[3]:>6.0f} "
-              f"{m[4]:>6.1f} {m[5]:>6.1f} {m[6]:>7.2f} {m[7]:>5.1f}")
+              f"{m[4]:>6.1f} {m[5]:>6.1f} {m[6]:>7.2f} {m[7]:>5.1f}   "
+              + " ".join(f"{v:.0f}" for v in m[8:]))
 
 
 if __name__ == "__main__":

@@ -1,5 +1,8 @@
 """The compiled loop against the plain-Python learners, and the tree's invariants."""
 
+import os
+import sys
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -216,6 +219,24 @@ def test_the_tree_grows_in_place_and_keeps_what_others_hold():
     assert state.q.ctypes.data == address  # widened where it was: nothing copied
     state.q[:4] = 7  # and the view reads the same memory
     np.testing.assert_array_equal(view, 7)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="madvise(MADV_POPULATE_WRITE)")
+def test_growth_makes_the_new_rows_memory_in_one_go():
+    """The rows a growth adds are memory when it returns, those left zeroed included (one
+    madvise, not a page fault per page later in the compiled loop)."""
+    from asmq.tree import NODE_ARRAYS, LearnerState
+
+    def resident_bytes() -> int:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+    state = LearnerState(n_tasks=3, battery_actions=20, capacity=8)
+    before = resident_bytes()
+    state.ensure_room(1_000_000, 0)
+    added = sum(getattr(state, name)[8:].nbytes for name in NODE_ARRAYS)
+    assert resident_bytes() - before >= 0.9 * added
+    assert (state.q[8:] == 0).all() and (state.parent[8:] == -1).all()
 
 
 def test_growth_past_the_reservation_copies_into_a_larger_one(monkeypatch):
