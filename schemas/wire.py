@@ -106,6 +106,62 @@ def read_varint(data: bytes, pos: int, end: int) -> tuple[int, int]:
         shift += 7
 
 
+MAX_FIELDS = 64  # top-level fields a message of ours holds at most (a StepBlock: 34)
+TOO_MANY = -2
+
+
+@numba.njit(cache=True, inline="always")
+def _uvarint(buf, pos, end):
+    """(value, position after it) of the varint at buf[pos:], position -1 where it is
+    truncated or does not fit 64 bits."""
+    value = np.uint64(0)
+    for k in range(10):
+        if pos >= end:
+            return value, -1
+        b = np.uint64(buf[pos])
+        pos += 1
+        if k == 9 and b > 1:
+            return value, -1
+        value |= (b & U127) << np.uint64(7 * k)
+        if b < U128:
+            return value, pos
+    return value, -1
+
+
+@numba.njit(cache=True)
+def _scan_fields(buf, table):
+    """A message's top-level fields in order: table[k] = (field number, wire type 0 or 2,
+    the value or where the bytes start, their length). Returns how many, -1 for a
+    truncated varint or field or another wire type, TOO_MANY past the table's rows. One
+    compiled pass: in Python it took a fifth of a step block's check."""
+    pos, end, k = 0, len(buf), 0
+    while pos < end:
+        tag, pos = _uvarint(buf, pos, end)
+        if pos < 0:
+            return -1
+        if k == len(table):
+            return TOO_MANY
+        wire = tag & np.uint64(7)
+        table[k, 0] = tag >> np.uint64(3)
+        table[k, 1] = wire
+        if wire == 0:
+            table[k, 2], pos = _uvarint(buf, pos, end)
+            table[k, 3] = 0
+            if pos < 0:
+                return -1
+        elif wire == 2:
+            length, pos = _uvarint(buf, pos, end)
+            if pos < 0 or length > np.uint64(end - pos):
+                return -1
+            table[k, 2] = pos
+            table[k, 3] = length
+            pos += np.int64(length)
+        else:  # an unpacked float column, or something this reader does not know
+            return -1
+        k += 1
+    return k
+
+
 def packed_varints(raw: np.ndarray, n: int, zigzag: bool = False) -> np.ndarray:
     """The n packed varints in `raw` (uint8) as int64 (one compiled pass, `unpack_varints`)."""
     out = np.empty(n, dtype=np.int64)
@@ -201,26 +257,18 @@ class Wire:
         self.buf = np.frombuffer(data, dtype=np.uint8)
         self.scalars: dict[int, int] = {}
         self.fields: dict[int, tuple[int, int]] = {}
-        pos, end = 0, len(data)
-        while pos < end:
-            tag = data[pos]  # one byte for the fields up to 15, the usual case
-            if tag < 0x80:
-                pos += 1
-            else:
-                tag, pos = read_varint(data, pos, end)
-            number, wire = tag >> 3, tag & 7
+        table = np.empty((MAX_FIELDS, 4), dtype=np.uint64)
+        k = _scan_fields(self.buf, table)
+        if k < 0:
+            raise ValueError("more fields than a message of ours has" if k == TOO_MANY
+                             else "a truncated field or varint, or an unexpected wire type")
+        for number, wire, value, length in table[:k].tolist():
             if number in self.scalars or number in self.fields:
                 raise ValueError("a field occurs twice")
             if wire == 0:
-                self.scalars[number], pos = read_varint(data, pos, end)
-            elif wire == 2:
-                length, pos = read_varint(data, pos, end)
-                if pos + length > end:
-                    raise ValueError("truncated field")
-                self.fields[number] = (pos, length)
-                pos += length
-            else:  # an unpacked float column, or something this reader does not know
-                raise ValueError("unexpected wire type")
+                self.scalars[number] = value
+            else:
+                self.fields[number] = (value, length)
 
     def ints(self, number: int, n: int, zigzag: bool = False) -> np.ndarray:
         return packed_varints(self.raw(number, None, n), n, zigzag)

@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from asmq.config import build_config
@@ -261,6 +261,84 @@ def _varints_by_the_book(data: bytes, n: int, zigzag: bool, low: int, high: int)
     if len(values) != n or any(not low <= v <= high for v in values):
         return None
     return values
+
+
+def _fields_by_the_book(data: bytes):
+    """A message's top-level fields from the protobuf encoding guide, as `Wire` keeps
+    them ({number: value}, {number: (start, length)}), or None where `Wire` must refuse
+    it: a truncated varint or field, a varint past 64 bits, a wire type but 0 and 2, a
+    field twice, more than 64 fields."""
+    scalars, fields, pos, count = {}, {}, 0, 0
+
+    def varint(pos):
+        value = 0
+        for k in range(10):
+            if pos >= len(data) or (k == 9 and data[pos] > 1):
+                return None, pos
+            value |= (data[pos] & 0x7F) << 7 * k
+            pos += 1
+            if data[pos - 1] < 0x80:
+                return value, pos
+        return None, pos
+
+    while pos < len(data):
+        tag, pos = varint(pos)
+        count += 1
+        if tag is None or tag & 7 not in (0, 2) or count > 64:
+            return None
+        value, pos = varint(pos)
+        if value is None or tag >> 3 in scalars or tag >> 3 in fields:
+            return None
+        if tag & 7 == 0:
+            scalars[tag >> 3] = value
+        elif pos + value > len(data):
+            return None
+        else:
+            fields[tag >> 3] = (pos, value)
+            pos += value
+    return scalars, fields
+
+
+@settings(max_examples=600, deadline=None)  # its first call may compile the scan
+@given(st.one_of(
+    st.binary(max_size=40),
+    st.lists(st.tuples(st.integers(1, 40), st.sampled_from([0, 2, 5]),
+                       st.integers(0, 2**64 - 1), st.binary(max_size=6)), max_size=70)))
+@example(b"\x08" + b"\xff" * 9 + b"\x01")  # 2**64 - 1: the largest varint
+@example(b"\x08" + b"\xff" * 9 + b"\x02")  # 2**64 - 1 + 2**63: past 64 bits
+@example(b"\x08" + b"\x80" * 10 + b"\x00")  # eleven bytes
+@example(b"\x12\x03ab")  # a field longer than what is left
+def test_the_wire_reader_finds_the_fields_protobuf_would(parts):
+    """`Wire` (a compiled scan) against the encoding guide, on random bytes and on
+    messages of random fields (a scalar, a length-delimited field, an unknown wire type)."""
+    import pytest
+
+    from asmq.schemas.wire import Wire
+
+    if isinstance(parts, bytes):
+        data = parts
+    else:
+        out = bytearray()
+        for number, wire, value, body in parts:
+            out += _varint(number << 3 | wire)
+            out += _varint(value) if wire == 0 else _varint(len(body)) + body
+        data = bytes(out)
+    expected = _fields_by_the_book(data)
+    if expected is None:
+        with pytest.raises(ValueError):
+            Wire(data)
+    else:
+        w = Wire(data)
+        assert (w.scalars, w.fields) == expected
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while value >= 0x80:
+        out.append(value & 0x7F | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
 
 
 @settings(max_examples=400, deadline=None)  # its first call may compile the decoder
