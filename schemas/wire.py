@@ -173,6 +173,7 @@ def packed_varints(raw: np.ndarray, n: int, zigzag: bool = False) -> np.ndarray:
 
 
 _ZERO, _EIGHT = np.zeros(1, dtype=np.int64), np.array([8])
+SHORT_VARINTS_BELOW = 1 << 28  # every varint of four bytes or fewer
 _INT64_LOW, _INT64_HIGH = np.array([np.iinfo(np.int64).min]), np.array([np.iinfo(np.int64).max])
 
 
@@ -201,6 +202,27 @@ def _one_byte_column(buf, pos, n, hi, zz, rows, off, width):
     return True
 
 
+@numba.njit(cache=True, inline="always")
+def _short_varints(buf, pos, end, n):
+    """Whether buf[pos:end] holds exactly n varints of at most four bytes each (values
+    below 2**28): n bytes without a continuation bit, the last byte among them, and no
+    four continuation bits in a row. Two vectorised passes; for a column that is checked
+    and not kept, it needs no value decoded."""
+    column = buf[pos:end]
+    size = end - pos
+    if size == 0 or column[size - 1] >= 0x80:
+        return False
+    ends = 0
+    for k in range(size):
+        ends += np.int64(column[k] < 0x80)
+    if ends != n:
+        return False
+    run = np.uint8(0)
+    for k in range(size - 3):
+        run |= column[k] & column[k + 1] & column[k + 2] & column[k + 3]
+    return run < 0x80
+
+
 @numba.njit(cache=True)
 def unpack_varints(buf, starts, sizes, zigzag, low, high, rows, offsets, widths):
     """Packed varint field c (buf[starts[c]:][:sizes[c]]) into bytes offsets[c] to
@@ -217,6 +239,9 @@ def unpack_varints(buf, starts, sizes, zigzag, low, high, rows, offsets, widths)
             if not _one_byte_column(buf, pos, n, hi, zz, rows, off, width):
                 return c
             continue
+        if not width and not zz and lo <= 0 and hi >= SHORT_VARINTS_BELOW - 1 \
+                and _short_varints(buf, pos, end, n):
+            continue  # checked: n values, each in 0..2**28 - 1
         i = 0
         while pos < end:
             if i == n:

@@ -343,14 +343,19 @@ def _varint(value: int) -> bytes:
 
 @settings(max_examples=400, deadline=None)  # its first call may compile the decoder
 @given(st.lists(st.one_of(st.integers(0, 0x7F), st.integers(0, 0xFF)), max_size=24),
-       st.booleans(), st.integers(-70, 1), st.integers(0, 130), st.integers(-1, 1),
-       st.sampled_from([0, 1, 2, 4, 8]))
+       st.booleans(), st.integers(-70, 1),
+       st.one_of(st.integers(0, 130), st.sampled_from([2**28 - 2, 2**28 - 1, 2**32 - 1])),
+       st.integers(-1, 1), st.sampled_from([0, 1, 2, 4, 8]))
+@example([0x81, 0x80, 0x01], False, 0, 2**32 - 1, -1, 0)  # one value, not two
+@example([0xFF, 0xFF, 0xFF, 0xFF, 0x01], False, 0, 2**28 - 1, -4, 0)  # 2**28 + ..: too large
+@example([0xFF, 0xFF, 0xFF, 0x7F, 0x05], False, 0, 2**28 - 1, -3, 0)  # 2**28 - 1, then 5
 def test_the_wire_decoder_checks_short_varints_by_the_rules(
         data, zigzag, low, high, extra, width):
     """The consumers' check of a column of short varints (a StepBlock's usual column, often
     one byte a value): its values, written `width` bytes wide into a record and nowhere
     else, and its refusals are the varint rules' own, a byte with a continuation bit, a
-    count that is off by one and a value out of range included."""
+    count that is off by one and a value out of range included; with a range as wide as a
+    uint32's and no width, by the shortcut that decodes no value."""
     from asmq.schemas.wire import unpack_varints
 
     raw = bytes(data)
