@@ -11,7 +11,9 @@ step records (replay, readers), the consumers' check (`trust.check_step_block`: 
 column checked, the state columns kept and held to the world; beside it, the check as
 protobuf did it before, without the world's limits), the evaluator's scoring
 (Π* masks, as the evaluator sends them) and the encoding of its eval block, and the
-recorder's zstd of about one MCAP chunk (1 MiB) of such blocks, at levels 1 and 3.
+recorder's zstd of about one MCAP chunk (1 MiB) of such blocks, at levels 1 and 3. The
+process keeps its freed memory as the services do (`startup.keep_freed_memory`): without
+it, each block's buffers are fresh pages, and their faults outweigh the work here.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import decode_step_block, encode_step_block
 from asmq.schemas.eval_codec import encode_eval_block
 from asmq.services import trust
+from asmq.services.processes.startup import keep_freed_memory
 from asmq.training import make_learner
 
 
@@ -61,6 +64,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=300)
     parser.add_argument("--block", type=int, default=6000, help="steps per block (6000)")
     args = parser.parse_args()
+    keep_freed_memory()  # as each service does at start: freed buffers are not faulted in again
     BLOCK = args.block
     config = build_config("paper", overrides={"learner.algo": args.algo})
     learner = make_learner(config)

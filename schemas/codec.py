@@ -25,6 +25,7 @@ import threading
 
 import numba
 import numpy as np
+from numba import literal_unroll
 
 import asmq.jit  # noqa: F401  (a note on stderr when something compiles)
 from asmq.records import FLOAT_WIRES, STEP_DTYPE, STEP_FIELDS, VARINT_FIELDS, StepField
@@ -114,13 +115,17 @@ def encode_step_block(records: np.ndarray, seq: int, episode: int, greedy: bool,
                           episode_done=episode_done, steps=len(records),
                           first_unix_ns=first_unix_ns,
                           last_unix_ns=last_unix_ns).SerializeToString()
+    if records.dtype != STEP_DTYPE:
+        raise TypeError(f"step records ({STEP_DTYPE.itemsize}-byte STEP_DTYPE) only, "
+                        f"not {records.dtype}")
     n = len(records)
     columns = np.empty((len(STEP_COLUMNS), n), dtype=np.int32)  # every record field fits
-    for row, (name, _, _) in enumerate(STEP_COLUMNS):
-        columns[row] = records[name]
+    q, t1, t2 = (np.empty((n, 6), dtype=np.float32) for _ in range(3))
+    if n:
+        _gather(records, columns, q, t1, t2)
+    q, t1, t2 = q.view(np.uint32), t1.view(np.uint32), t2.view(np.uint32)  # the floats' bits
     out = _scratch(len(header) + n * _MAX_STEP_BYTES + 16 * (len(STEP_COLUMNS) + 4))
     out[: len(header)] = np.frombuffer(header, dtype=np.uint8)
-    q, t1, t2 = (_table_bits(records, name) for name in ("q", "t1", "t2"))
     size = _columns(columns, _STEP_NUMBERS, _STEP_ZIGZAG, _GUIDED_ROW, q, _bytes(q), t1,
                     _bytes(t1), t2, _bytes(t2), np.empty(n, dtype=np.uint8), _FLOAT_NUMBERS,
                     out, len(header))
@@ -173,9 +178,25 @@ def _scratch(size: int) -> np.ndarray:
     return buf
 
 
-def _table_bits(records: np.ndarray, name: str) -> np.ndarray:
-    """A 6-per-step float column as contiguous uint32[n, 6] (the floats' bits)."""
-    return np.ascontiguousarray(records[name]).view(np.uint32)
+_COLUMN_NAMES = tuple(name for name, _, _ in STEP_COLUMNS)
+
+
+@numba.njit(cache=True, _nrt=False)
+def _gather(records, columns, q, t1, t2):
+    """The records' varint fields into int32 columns (STEP_COLUMNS order) and their
+    three tables into float32[n, 6] each, in one pass over the records: each ~120-byte
+    record is read once (20 numpy casts, one per field, read every record 20 times and
+    cost ~2.5x as much). The floats are moved, not computed on: their bits stay."""
+    for i in range(len(records)):
+        record = records[i]
+        c = 0
+        for name in literal_unroll(_COLUMN_NAMES):
+            columns[c, i] = record[name]
+            c += 1
+        for j in range(6):
+            q[i, j] = record["q"][j]
+            t1[i, j] = record["t1"][j]
+            t2[i, j] = record["t2"][j]
 
 
 def _bytes(bits: np.ndarray) -> np.ndarray:
