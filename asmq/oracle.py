@@ -257,8 +257,9 @@ def first_impossible(need, battery, reach, last_task, k, y, x, sprays, used, act
 def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x, sp, used,
                 act, scores, optimal, remaining):
     """`score_steps` into preallocated outputs (int16 E, uint8 Π* mask, int64 C*), at
-    the learner's speed: the seven C* lookups of a step (the state and its six successors)
-    are one loop over candidate states (`c_star` each). Returns -1, or the first step
+    the learner's speed: the seven C* lookups of a step, the state's and its six
+    successors' (`c_star` each, the four moves' from one row of the tables when they do
+    not end the charge: `_move_mask`). Returns -1, or the first step
     whose state or action no step of this world can have (nothing is scored from it on:
     the lookups would leave the tables)."""
     n = len(act)
@@ -275,24 +276,48 @@ def score_block(at_field, fresh, forward, right, need, battery, reserve, k, y, x
             f0 = np.int64(forward[k0])
             r0 = np.int64(right[k0])
             n0 = np.int64(need[k0])
-            # candidate 0 is the state itself, candidate 1 + a the state after action a
-            for c in range(7):
-                a = c - 1
-                if c == 0:
-                    ck, cy, cx, cs, cu = k0, y0, x0, s0, u0
-                elif insufficient and a != 5:
-                    continue
-                else:
-                    ck, cy, cx, cs, cu = _after(f0, r0, n0, battery, k0, y0, x0, s0, u0, a)
+            here = c_star(at_field, fresh, forward, right, need, top, k0, y0, x0, s0, u0)
+            first = 0  # the actions whose successor `_after` makes, from this one on
+            if insufficient:
+                first = 5  # only e is allowed
+            elif u0 + 1 < battery:  # the four moves stay on task k0's row of the tables
+                mask = _move_mask(at_field[k0, n0 - s0], fresh[k0, n0 - s0], top, y0, x0,
+                                  f0, r0, u0 + 1, here)
+                first = 4
+            for a in range(first, 6):
+                ck, cy, cx, cs, cu = _after(f0, r0, n0, battery, k0, y0, x0, s0, u0, a)
                 value = c_star(at_field, fresh, forward, right, need, top, ck, cy, cx, cs, cu)
-                if c == 0:
-                    here = value
-                elif 1 + value == here:
-                    mask |= 1 << a
+                mask |= np.int64(1 + value == here) << a
         remaining[i] = here
         optimal[i] = mask
         scores[i] = step_score(mask & (1 << taken) != 0, insufficient, taken)
     return -1
+
+
+@numba.njit(cache=True, inline="always")
+def _move_mask(row, fresh_here, top, y, x, forward_k, right_k, used, here):
+    """Π*'s bits among the moves f, b, l, r (0 to 3) from (y, x) when none of them ends
+    the charge (`used`: the energy used after the move): each successor's C* is
+    `c_star` on the same task and sprays, so one table row (`row`: at_field[k, s]) and
+    one fresh-start value serve the four, and each distance follows from this one's.
+    A third less time per step than four `c_star` calls."""
+    base = min(1 + fresh_here, INF)
+    dy, dx = abs(y - forward_k), abs(x - right_k)
+    mask = 0
+    for a in range(4):
+        if a == 0:
+            d = abs(y + 1 - forward_k) + dx
+        elif a == 1:
+            d = (abs(y - 1 - forward_k) if y > 0 else dy) + dx
+        elif a == 2:
+            d = dy + (abs(x - 1 - right_k) if x > 0 else dx)
+        else:
+            d = dy + abs(x + 1 - right_k)
+        value = base
+        if used + d <= top:
+            value = min(value, d + row[used + d])
+        mask |= np.int64(1 + value == here) << a
+    return mask
 
 
 @numba.njit(cache=True, inline="always")
