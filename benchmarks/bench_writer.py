@@ -14,7 +14,6 @@ bytes per step on disk. One process, warm caches: the stage alone, not a whole r
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import subprocess
 import sys
@@ -88,7 +87,7 @@ def main() -> None:
                 ns, size = rows[log][-1]
                 print(f"round {r} table log {log:>2}: {ns:6.1f} ns/step CPU, {size:.3f} B/step",
                       flush=True)
-    print(f"medians of {args.rounds} rounds, {steps:,} steps (pid {os.getpid()}):")
+    print(f"medians of {args.rounds} rounds, {steps:,} steps:")
     for log, got in rows.items():
         print(f"  table log {log:>2}: {statistics.median(n for n, _ in got):6.1f} ns/step CPU, "
               f"{statistics.median(s for _, s in got):.3f} B/step")

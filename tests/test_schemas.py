@@ -313,6 +313,7 @@ def test_the_wire_reader_finds_the_fields_protobuf_would(parts):
     messages of random fields (a scalar, a length-delimited field, an unknown wire type)."""
     import pytest
 
+    from asmq.schemas.codec import _varint
     from asmq.schemas.wire import Wire
 
     if isinstance(parts, bytes):
@@ -330,15 +331,6 @@ def test_the_wire_reader_finds_the_fields_protobuf_would(parts):
     else:
         w = Wire(data)
         assert (w.scalars, w.fields) == expected
-
-
-def _varint(value: int) -> bytes:
-    out = bytearray()
-    while value >= 0x80:
-        out.append(value & 0x7F | 0x80)
-        value >>= 7
-    out.append(value)
-    return bytes(out)
 
 
 @settings(max_examples=400, deadline=None)  # its first call may compile the decoder
