@@ -37,7 +37,7 @@ ZSTD_LEVEL = 3  # zstd's default: what the file sizes in docs/core-results.md we
 ZSTD_LEVELS = range(-7, 20)  # zstd's fast levels, then 1 (fastest normal) to 19
 # At the default level, zstd's match tables (hash log 17, chain log 16: 768 kB) outgrow a
 # core's L2 cache here (512 kB); at 14 and 14 (128 kB) the chunks compress ~15 % faster
-# to within 0.1 % of the size (docs/core-results.md).
+# for <1 % more bytes of asm and ~2 % of asm-bootstrap (docs/core-results.md).
 TABLE_LOG = 14
 
 
