@@ -93,19 +93,6 @@ def put_column(out, pos, number, column, zz):
     return pos
 
 
-def read_varint(data: bytes, pos: int, end: int) -> tuple[int, int]:
-    value = shift = 0
-    while True:
-        if pos >= end or shift > 63:
-            raise ValueError("truncated varint")
-        b = data[pos]
-        pos += 1
-        value |= (b & 0x7F) << shift
-        if b < 0x80:
-            return value, pos
-        shift += 7
-
-
 MAX_FIELDS = 64  # top-level fields a message of ours holds at most (a StepBlock: 34)
 TOO_MANY = -2
 

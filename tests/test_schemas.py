@@ -246,15 +246,27 @@ def test_a_value_that_does_not_fit_its_field_is_refused_not_wrapped():
         decode_step_block(huge.SerializeToString())
 
 
+def _read_varint(data: bytes, pos: int, end: int) -> tuple[int, int]:
+    """One varint of at most ten bytes, as the encoding guide reads it."""
+    value = shift = 0
+    while True:
+        if pos >= end or shift > 63:
+            raise ValueError("truncated varint")
+        b = data[pos]
+        pos += 1
+        value |= (b & 0x7F) << shift
+        if b < 0x80:
+            return value, pos
+        shift += 7
+
+
 def _varints_by_the_book(data: bytes, n: int, zigzag: bool, low: int, high: int):
     """`unpack_varints` of one column, written from the protobuf encoding guide: the
     values, or None where it must refuse the column."""
-    from asmq.schemas.wire import read_varint
-
     values, pos = [], 0
     while pos < len(data):
         try:
-            u, pos = read_varint(data, pos, len(data))
+            u, pos = _read_varint(data, pos, len(data))
         except ValueError:
             return None
         values.append((u >> 1) ^ -(u & 1) if zigzag else u - (1 << 64) * (u >> 63))
