@@ -2,6 +2,7 @@
 
     python benchmarks/bench_levers.py 8188cc2 HEAD --rounds 3
     python benchmarks/bench_levers.py HEAD HEAD --set 1=--zstd-level=1   # extra run flags
+    python benchmarks/bench_levers.py . . --env '1=ZENOH_RUNTIME=(rx: (worker_threads: 1))'
 
 Each commit is exported (`git archive`) into a temporary folder laid out as the installed
 package (`asmq`, `asmq.schemas`, `asmq.services`) and put first on PYTHONPATH for its runs
@@ -62,17 +63,24 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="I=FLAGS",
                         help="extra `asmq run` flags for the I-th commit given (from 0; "
                         "comma-separated)")
+    parser.add_argument("--env", action="append", default=[], metavar="I=NAME=VALUE",
+                        help="an environment variable for the I-th commit's runs (repeatable)")
     args = parser.parse_args()
     extra: dict[int, tuple[str, ...]] = {}
     for item in args.set:
         index, _, flags = item.partition("=")
         extra[int(index)] = tuple(f for f in flags.split(",") if f)
+    extra_env: dict[int, dict[str, str]] = {}
+    for item in args.env:
+        index, _, assignment = item.partition("=")
+        name, _, value = assignment.partition("=")
+        extra_env.setdefault(int(index), {})[name] = value
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         envs = {}
         for i, commit in enumerate(args.commits):
             path = export(commit, tmp / f"c{i}")
-            env = {"PYTHONPATH": str(path)}
+            env = {"PYTHONPATH": str(path), **extra_env.get(i, {})}
             where = subprocess.run([sys.executable, "-c", "import asmq.services; "
                                     "print(asmq.services.__file__)"], env={**os.environ, **env},
                                    check=True, capture_output=True, text=True, cwd=tmp).stdout
@@ -80,7 +88,8 @@ def main() -> None:
                 raise SystemExit(f"{commit}: asmq comes from {where.strip()}, not the export")
             recorded_run(args.algo, 2, tmp, env, extra.get(i, ()), cwd=tmp)  # warm up
             envs[i] = env
-        label = {i: f"{c}{' ' + ' '.join(extra[i]) if i in extra else ''}"
+        label = {i: " ".join([c, *extra.get(i, ()),
+                              *(f"{k}={v}" for k, v in extra_env.get(i, {}).items())])
                  for i, c in enumerate(args.commits)}
         rows: dict[int, list] = {i: [] for i in envs}
         for r in range(args.rounds):
