@@ -197,6 +197,25 @@ def train_rate(algo: str, episodes: int, env: dict | None = None,
     return rate, wall, steps
 
 
+def recording_file(text: str) -> Path:
+    """An argparse type: an existing file (argparse then says so in one line)."""
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"no such recording: {text}")
+    return path
+
+
+def paper_recording(algo: str, episodes: int, folder: str | Path, run: str) -> Path:
+    """A recording to read back: `asmq run` of `episodes` paper-preset episodes of `algo`,
+    no greedy episodes, in `folder` as `run`.mcap."""
+    done = subprocess.run([*ASMQ, "run", "--preset", "paper", "--algo", algo, "--episodes",
+                           str(episodes), "--greedy-every", "0", "--run", run, "--out",
+                           str(folder), "--quiet"], capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"asmq run failed: {(done.stderr.strip() or 'no output')[-400:]}")
+    return Path(folder) / f"{run}.mcap"
+
+
 def load() -> float:
     return os.getloadavg()[0]
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -26,6 +25,9 @@ from mcap.reader import make_reader
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services.recording import writer
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_services import paper_recording, recording_file  # noqa: E402
 
 TOPICS = ("/steps", "/eval/steps", "/episodes", "/eval/episodes")
 TABLED = writer._compressor
@@ -63,7 +65,7 @@ def write_once(config: bytes, messages: list, steps: int, table_log: int,
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--recording", type=Path)
+    parser.add_argument("--recording", type=recording_file)
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--algo", default="asm")
     parser.add_argument("--table-logs", type=int, nargs="+", default=[0, writer.TABLE_LOG],
@@ -72,12 +74,7 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        path = args.recording
-        if path is None:
-            subprocess.run([sys.executable, "-m", "asmq", "run", "--preset", "paper", "--algo",
-                            args.algo, "--episodes", str(args.episodes), "--greedy-every", "0",
-                            "--run", "bench-writer", "--out", str(tmp), "--quiet"], check=True)
-            path = tmp / "bench-writer.mcap"
+        path = args.recording or paper_recording(args.algo, args.episodes, tmp, "bench-writer")
         config, messages, steps = read(path)
         rows: dict[int, list] = {log: [] for log in args.table_logs}
         for r in range(args.rounds):

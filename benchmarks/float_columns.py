@@ -16,13 +16,15 @@ carry real information.
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import zstandard
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_services import paper_recording, recording_file  # noqa: E402
 
 CHUNK = 1 << 15
 
@@ -56,19 +58,13 @@ def xor_same_key(rows: np.ndarray, keys: np.ndarray) -> np.ndarray:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--recording", type=Path, help="an asm-bootstrap recording")
+    parser.add_argument("--recording", type=recording_file, help="an asm-bootstrap recording")
     parser.add_argument("--episodes", type=int, default=300)
     args = parser.parse_args()
     from asmq.services.recording.reader import read_recording
 
     with tempfile.TemporaryDirectory() as tmp:
-        path = args.recording
-        if path is None:
-            subprocess.run([sys.executable, "-m", "asmq", "run", "--preset", "paper", "--algo",
-                            "asm-bootstrap", "--episodes", str(args.episodes),
-                            "--greedy-every", "0", "--run", "floats", "--out", tmp,
-                            "--quiet"], check=True, capture_output=True)
-            path = Path(tmp) / "floats.mcap"
+        path = args.recording or paper_recording("asm-bootstrap", args.episodes, tmp, "floats")
         records = read_recording([path]).step_records()
         n = len(records)
         tabled = ~np.isnan(records["t1"][:, 0])

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,6 +29,9 @@ from mcap.reader import make_reader
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.wire import Wire
 from asmq.services.recording import writer
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_services import paper_recording, recording_file  # noqa: E402
 
 CHUNK_BYTES = 1 << 20
 T1 = pb.StepBlock.DESCRIPTOR.fields_by_name["t1"].number
@@ -52,8 +54,14 @@ def parameters() -> dict[str, zstandard.ZstdCompressionParameters]:
 
 
 def step_blocks(path: Path) -> list[bytes]:
-    with open(path, "rb") as f:
-        return [m.data for _, _, m in make_reader(f).iter_messages(topics=["/steps"])]
+    try:
+        with open(path, "rb") as f:
+            blocks = [m.data for _, _, m in make_reader(f).iter_messages(topics=["/steps"])]
+    except Exception as exc:  # mcap's own errors: not a (whole) recording
+        raise SystemExit(f"{path}: not a readable recording ({exc})") from None
+    if not blocks:
+        raise SystemExit(f"{path}: no step blocks")
+    return blocks
 
 
 def without_zero_t1_rows(block: bytes) -> bytes:
@@ -86,18 +94,13 @@ def chunks(blocks: list[bytes]) -> list[bytes]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--recording", type=Path)
+    parser.add_argument("--recording", type=recording_file)
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--algo", default="asm")
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        path = args.recording
-        if path is None:
-            subprocess.run([sys.executable, "-m", "asmq", "run", "--preset", "paper", "--algo",
-                            args.algo, "--episodes", str(args.episodes), "--greedy-every", "0",
-                            "--run", "zstd-options", "--out", tmp, "--quiet"], check=True)
-            path = Path(tmp) / "zstd-options.mcap"
+        path = args.recording or paper_recording(args.algo, args.episodes, tmp, "zstd-options")
         blocks = step_blocks(path)
     steps = sum(pb.StepBlockHeader.FromString(b).steps for b in blocks)
     recorder = next(iter(parameters().values()))
