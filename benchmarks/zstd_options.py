@@ -10,7 +10,9 @@ takes the step blocks of one recording, joins them into chunks of about the reco
 Two more rows change the bytes instead of the compressor, as a different StepBlock layout
 would (a simulation: the blocks are cut, not re-encoded, and no reader could read them):
 T1 without its all-zero rows (a `t2_zero`-like flag), and T1 as its non-zero cells only
-plus a six-bit mask a step (87 % of asm's T1 cells are +0).
+plus a six-bit mask a step (87 % of asm's T1 cells are +0). This is zstd alone, in one
+process: a whole run decides (`bench_levers.py`). The T1-cells layout, built after these
+figures, cost CPU in whole runs and 4 % more bytes (docs/core-results.md).
 """
 
 from __future__ import annotations
