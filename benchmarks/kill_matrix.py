@@ -184,7 +184,7 @@ def _hit(case: Case, pid: int) -> float | None:
         if sig == signal.SIGTERM:
             started = time.monotonic()
         if sig == signal.SIGSTOP:
-            time.sleep(FROZEN_S)  # frozen for longer than the run waits on a consumer
+            time.sleep(FROZEN_S)  # frozen past Zenoh's lease: its link closes
     if started is None:
         return None
     while _alive(pid):
@@ -217,7 +217,7 @@ def run_case(case: Case, folder: Path) -> Outcome:
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     original = ["run", *WORLD, "--episodes", str(EPISODES), "--run", "k", "--out", str(out),
-                "--checkpoint-every", "10", "--consumer-grace", "2"]
+                "--checkpoint-every", "10"]
     run = subprocess.Popen([sys.executable, "-m", "asmq", *original, "--quiet"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     watcher_box: list = []
@@ -324,6 +324,10 @@ def main() -> int:
     complete = sum(o.complete for o in outcomes)
     print(f"\n{complete} of {len(outcomes)} cases complete after at most one command; "
           f"{sum(o.hit for o in outcomes)} faults landed at their moment")
+    consumers = [o for o in outcomes if o.case.role in ("evaluator", "recorder")]
+    if consumers:  # a consumer's fault should cost no command: `asmq run` starts it again
+        print(f"consumer cases complete with no command: "
+              f"{sum(o.complete and not o.resumed for o in consumers)} of {len(consumers)}")
     stops = [o.stop_seconds for o in outcomes if o.stop_seconds is not None]
     if stops:
         print(f"SIGTERM to exit: at most {max(stops):.1f} s over {len(stops)} processes")

@@ -83,7 +83,7 @@ def main() -> int:
     router = start("router", "router", "--listen", endpoint)
     time.sleep(2)
     trainer_args = [*client, "--checkpoint-dir", str(out / "checkpoints"),
-                    "--checkpoint-seconds", "5", "--consumer-grace", "3", "--wait", "120"]
+                    "--checkpoint-seconds", "5", "--wait", "120"]
     segments = [("recorder", signal.SIGKILL), ("evaluator", signal.SIGKILL), (None, None)]
     for n, (victim, sig) in enumerate(segments):
         first = ["--preset", "paper", "--episodes", str(args.episodes)] if n == 0 else ["--resume"]

@@ -29,6 +29,9 @@ class Topic:
     about: str
     recorded: bool = True  # written to the recording (an MCAP channel)
     history: bool = False  # kept by its publisher for late joiners (zenoh.ext)
+    # kept by its sender until the recorder holds it, and sent again to a consumer that
+    # asks (`?from=SEQ` on the key itself: `asmq.services.processes.retention`)
+    recovered: bool = False
 
     @property
     def mcap_topic(self) -> str:
@@ -43,11 +46,12 @@ class Topic:
 
 CONFIG = Topic("config", pb.RunConfig, TRAINER,
                "run config and dataset (once; a queryable answers late joiners)")
-STEPS = Topic("steps", pb.StepBlock, TRAINER, "consecutive steps of one episode, columnar")
+STEPS = Topic("steps", pb.StepBlock, TRAINER, "consecutive steps of one episode, columnar",
+              recovered=True)
 EPISODES = Topic("episodes", pb.LearnerEpisode, TRAINER, "the learner's own episode summary",
                  history=True)
 EVAL_STEPS = Topic("eval/steps", pb.EvalStepBlock, EVALUATOR,
-                   "per-step scores, same seq as the block")
+                   "per-step scores, same seq as the block", recovered=True)
 EVAL_EPISODES = Topic("eval/episodes", pb.EpisodeScore, EVALUATOR,
                       "per-episode scores against the oracle", history=True)
 END = Topic("end", pb.RunEnd, TRAINER, "end of run: the trainer's totals", history=True)

@@ -185,9 +185,13 @@ def add_trainer_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wait", type=float, default=60.0, metavar="S",
                         help="how long the trainer waits for an evaluator and a recorder "
                         "(default 60 s)")
-    parser.add_argument("--consumer-grace", type=float, default=None, metavar="S",
-                        help="pause this long when the evaluator or the recorder goes, then "
-                        "stop cleanly, resumable (default 10 s)")
+    parser.add_argument("--consumer-timeout", type=float, default=None, metavar="S",
+                        help="an evaluator or recorder silent this long (no progress report) "
+                        "ends the run, resumable; a shorter pause, a restart or a closed link "
+                        "costs only time (default 60 s)")
+    parser.add_argument("--window-mb", type=float, default=None, metavar="MB",
+                        help="step blocks the trainer keeps until both consumers hold them, "
+                        "in MiB; when full it waits (default 256)")
     parser.add_argument("--insecure", action="store_true",
                         help="an open run: no credentials, any local process can read it and "
                         "publish on its keys (the default run admits only its own processes "
@@ -197,10 +201,14 @@ def add_trainer_flags(parser: argparse.ArgumentParser) -> None:
 def check_trainer_flags(args) -> None:
     """One line for a bad value of `add_trainer_flags`' flags."""
     check_counts(args, "--greedy-every", "--checkpoint-every")
-    for flag in ("checkpoint_seconds", "wait", "consumer_grace"):
+    for flag in ("checkpoint_seconds", "wait"):
         value = getattr(args, flag, None)
         if value is not None and not value >= 0:
             raise UsageError(f"--{flag.replace('_', '-')} must be 0 or more, got {value}")
+    for flag in ("consumer_timeout", "window_mb"):
+        value = getattr(args, flag, None)
+        if value is not None and not value > 0:
+            raise UsageError(f"--{flag.replace('_', '-')} must be more than 0, got {value}")
 
 
 def add_viewer_flags(parser: argparse.ArgumentParser, live: bool) -> None:

@@ -72,7 +72,8 @@ def run_acl(prefix: str = "asmq", run_id: str = "*", users: dict[str, str] | Non
     """Zenoh access control for one run (`run_id`), or every run (`*`, for a router): deny by
     default; each role (matched by its user name in `users`) may publish only the topics
     the table says it sends and hold only its own liveliness token; only the trainer may
-    answer config queries; the watcher may subscribe and query, nothing more. Everyone
+    answer config queries, and only a topic's sender answers queries for what it keeps; the
+    watcher may subscribe and query, nothing more. Everyone
     admitted may be sent what the run publishes. With `local_trainer` the trainer is the
     listening session itself (the rules are its own; it needs no user)."""
     users = users or {role: role for role in (*ROLES, WATCHER)}
@@ -103,8 +104,8 @@ def run_acl(prefix: str = "asmq", run_id: str = "*", users: dict[str, str] | Non
                       "messages": ["liveliness_token"],
                       "key_exprs": [f"{run}/{alive_key(role)}", *caches]})
         extra = []
-        if caches:  # a cache replies with its samples' own keys
-            answers = caches + [f"{run}/{t.key}" for t in topics if t.history]
+        if caches:  # a cache replies with its samples' own keys, and so does a retention
+            answers = caches + [f"{run}/{t.key}" for t in topics if t.history or t.recovered]
             rules.append({"id": f"answer-{role}", "permission": "allow", "flows": ["ingress"],
                           "messages": ["declare_queryable", "reply"], "key_exprs": answers})
             extra = [f"answer-{role}"]

@@ -255,7 +255,11 @@ def open_session(endpoints: Endpoints) -> zenoh.Session:
 
 
 SHM_POOL_BYTES = 16 << 20
-SHM_WAIT_S = 1.0  # a full pool this long: the sample goes as a copy over TCP
+# A pool full this long, whatever is in flight, is taken as leaked (buffers held by a link
+# that closed under a paused consumer never came back, seen with Zenoh 1.10): a fresh pool
+# replaces it, at most `SHM_RENEWALS` times, then every block goes as a copy.
+SHM_FULL_RENEW_S = 2.0
+SHM_RENEWALS = 8
 
 
 def shared_memory_on(endpoints: Endpoints) -> bool:
@@ -275,16 +279,21 @@ class SharedMemory:
     files of mode 0600 in /dev/shm: only processes of the run's user can map them, and
     Zenoh gives any other receiver a copy (a closed run stays closed).
 
-    When the pool stays full for `SHM_WAIT_S` (the consumers hold every buffer: slow, or
-    frozen) a sample goes as an ordinary copy instead, so a frozen consumer is cut off
-    by `wait_before_close` as over TCP; a blocking allocation would wait for ever."""
+    When the pool is full (the consumers hold every buffer) a sample goes at once as an
+    ordinary copy: the trainer's own window (`retention`) is what holds it back, so
+    nothing here waits. A pool that stays full for `SHM_FULL_RENEW_S` is replaced by a
+    fresh one, so a pause that stranded its buffers costs seconds of copies, not the rest
+    of the run."""
 
     def __init__(self, size: int = SHM_POOL_BYTES):
         from zenoh import shm
 
+        self._size = size
         self._provider = shm.ShmProvider.default_backend(size)
         self._policy = shm.GarbageCollect()
-        self.copies = 0  # samples that went as copies (the pool stayed full)
+        self.copies = 0  # samples that went as copies (the pool was full)
+        self.renewals = 0  # fresh pools made for one that stayed full
+        self._full_since: float | None = None
 
     @classmethod
     def open(cls, size: int = SHM_POOL_BYTES) -> SharedMemory | None:
@@ -296,21 +305,29 @@ class SharedMemory:
 
     def payload(self, data: bytes):
         """`data` in a buffer of the pool (a `zenoh.ZBytes`), or `data` itself when the
-        pool stays full."""
-        deadline = None
-        while True:
-            try:
-                buffer = self._provider.alloc(len(data), self._policy)
-                break
-            except zenoh.ZError:  # out of memory: every buffer is still held somewhere
-                now = time.monotonic()
-                deadline = deadline or now + SHM_WAIT_S
-                if now >= deadline:
-                    self.copies += 1
-                    return data
-                time.sleep(0.0005)
+        pool is full."""
+        try:
+            buffer = self._provider.alloc(len(data), self._policy)
+        except zenoh.ZError:  # out of memory: every buffer is still held somewhere
+            self.copies += 1
+            now = time.monotonic()
+            self._full_since = self._full_since or now
+            if now - self._full_since >= SHM_FULL_RENEW_S and self.renewals < SHM_RENEWALS:
+                self._renew()
+            return data
+        self._full_since = None
         buffer[0 : len(data)] = data
         return zenoh.ZBytes(buffer)
+
+    def _renew(self) -> None:
+        from zenoh import shm
+
+        try:
+            self._provider = shm.ShmProvider.default_backend(self._size)
+            self.renewals += 1
+        except (zenoh.ZError, OSError):
+            self.renewals = SHM_RENEWALS  # no more room for pools: copies from now on
+        self._full_since = None
 
 
 class Publisher:
@@ -420,6 +437,7 @@ class Presence:
         self._session, self._prefix, self._run_id = session, prefix, run_id
         self.roles: set[str] = set()
         self.seen: set[str] = set()
+        self.generations: dict[str, int] = {}  # how many times each role's token came up
         self._started = time.monotonic()
         self._sub = session.liveliness().declare_subscriber(
             run_key(prefix, run_id, ALIVE_ANY), self._on_sample, history=True)
@@ -427,6 +445,8 @@ class Presence:
     def _on_sample(self, sample) -> None:
         role = str(sample.key_expr).rsplit("/", 1)[-1]
         if sample.kind == zenoh.SampleKind.PUT:
+            if role not in self.roles:
+                self.generations[role] = self.generations.get(role, 0) + 1
             self.roles.add(role)
             self.seen.add(role)
         else:
@@ -434,6 +454,11 @@ class Presence:
 
     def __contains__(self, role: str) -> bool:
         return role in self.roles
+
+    def generation(self, role: str) -> int:
+        """How many times `role`'s token has come up: a restart, or a link that closed and
+        came back, makes it one more."""
+        return self.generations.get(role, 0)
 
     def gone(self, role: str) -> bool:
         """A role seen and since gone. One not seen yet is gone only when it stays unseen

@@ -70,6 +70,11 @@ class Rejected(Exception):
     """A received message that must not be written or acted on; `str()` says why."""
 
 
+class Duplicate(Rejected):
+    """A message already taken, come again: a recovery answer, a history that a link coming
+    back asked for, a consumer started again. Dropped, and not counted as a rejection."""
+
+
 def sender_of(sample) -> str | None:
     """The Zenoh id the sample claims to come from (its source_info), or None."""
     info = sample.source_info
@@ -240,10 +245,17 @@ class Rejections:
 
 
 class SenderPins:
-    """Which Zenoh id speaks for each role of the run: the first one accepted."""
+    """Which Zenoh id speaks for each role of the run: the first one accepted. A role in
+    `handover` (the consumers, which `asmq run` starts again when they die) passes to a
+    new id once its liveliness token has gone and come back since the pin (`generation`:
+    how many times the role's token has come up, `transport.Presence.generation`); the
+    trainer's never does (a new trainer is a new segment)."""
 
-    def __init__(self):
+    def __init__(self, handover: tuple[str, ...] = (), generation=None):
         self.ids: dict[str, str] = {}
+        self.handover = handover
+        self.generation = generation or (lambda role: 0)
+        self.pinned_at: dict[str, int] = {}  # the role's token generation at its pin
 
     def check(self, role: str, sender: str | None) -> None:
         if sender is None:
@@ -252,7 +264,14 @@ class SenderPins:
         if pinned is None and role == "trainer":
             raise Rejected("a trainer message before a run config named the trainer")
         if pinned is not None and sender != pinned:
+            generation = self.generation(role)
+            if role in self.handover and generation != self.pinned_at.get(role):
+                self.ids[role] = sender  # the old one's token went: a restart took over
+                self.pinned_at[role] = generation
+                return
             raise Rejected(f"sent by {sender}, but the run's {role} is {pinned}")
 
     def pin(self, role: str, sender: str) -> None:
-        self.ids.setdefault(role, sender)
+        if role not in self.ids:
+            self.ids[role] = sender
+            self.pinned_at[role] = self.generation(role)

@@ -231,7 +231,7 @@ def test_a_fault_costs_time_never_data(tmp_path, fault):
     role, signals = FAULTS[fault]
     out = tmp_path / "out"
     run = spawn("run", *SLOW, "--episodes", EPISODES, "--run", "f", "--out", out, "--quiet",
-                "--checkpoint-every", "50", "--consumer-grace", "1")
+                "--checkpoint-every", "50")
     ckpt = out / "checkpoints" / "f.ckpt.npz.prev"  # a second checkpoint: well into the run
     wait_for(lambda: ckpt.exists() or run.poll() is not None, 90, "a checkpoint")
     assert run.poll() is None, run.communicate()
@@ -258,12 +258,18 @@ def test_a_fault_costs_time_never_data(tmp_path, fault):
         assert not any(Path(f"/proc/{pid}").exists() and
                        "Z" not in Path(f"/proc/{pid}/stat").read_text().split()[2]
                        for pid in kids.values()), "children outlived asmq run"
+    elif role in ("evaluator", "recorder"):  # a consumer's fault costs no command at all
+        assert run.returncode == 0, out_text + err_text + (out / "f.log").read_text()
+        assert f"the {role} exited" in out_text and "starting it again (1 of 3)" in out_text
+        assert f"{int(EPISODES):,} episodes" in verify_ok(out / "f.mcap")
+        assert not list(out.glob("f.part*.mcap")), "one segment"
     else:  # the fault took hold (the run was a fifth of the way in): it says how to go on
         assert run.returncode != 0, out_text
         assert out_text.strip().splitlines()[-1] == \
             f"resume with: asmq run --resume --run f --out {out}", out_text
-    resumed = asmq("run", "--resume", "--run", "f", "--out", out, "--quiet")
-    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    if role not in ("evaluator", "recorder"):
+        resumed = asmq("run", "--resume", "--run", "f", "--out", out, "--quiet")
+        assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert f"{int(EPISODES):,} episodes" in verify_ok(out / "f.mcap")
     assert {p.name for p in tmp_path.iterdir()} == {"out"}
     again = asmq("run", "--resume", "--run", "f", "--out", out, "--quiet")

@@ -4,11 +4,14 @@ It is the only process that holds the oracle (the learners never see it). For ea
 block it publishes an `EvalStepBlock` with the same sequence number (E(s, a), Π* and C*
 per step), and an `EpisodeScore` when an episode's last block has been scored. After the
 trainer's end message, once every block up to it is scored, it publishes `eval/end`, and
-every 0.5 s `progress/evaluator` (its heartbeat). Blocks are handled in the order they
-arrive, on one thread, from a bounded queue: when the evaluator falls behind, the queue
-fills and Zenoh's BLOCK congestion control holds the trainer back instead of dropping
-steps. The callback waits on that queue with a timeout and gives up once the evaluator is
-closing, so a stop signal ends it within seconds even when the queue is full.
+every 0.5 s `progress/evaluator` (its heartbeat). Blocks are scored in seq order, each
+once (`reorder.InOrder`), on one thread; Zenoh's callbacks only queue them, and never wait,
+so a slow evaluator never holds a link: the trainer's window (`retention`) is what holds
+the trainer back. Blocks it missed (a link closed while it was paused, a restart) it asks
+the trainer for again; its own eval blocks it keeps until the recorder's progress says they
+are on disk, and answers the recorder's queries for them. Started again mid-run, it scores
+from the first block the trainer still keeps (the start of an episode the recorder does not
+hold whole), and the recorder drops what it already has.
 
 It subscribes to the step blocks, and declares its token, only once the recorder's
 subscription of `eval/steps` has reached it: until then a full queue of blocks (its callback
@@ -19,8 +22,8 @@ Nothing from the wire is acted on unchecked (`intake.Intake`: schema, run id, se
 episode numbering, sender): a garbage or forged block or end is logged and dropped.
 
 Exit status: 0 once everything up to the end is scored and the recorder has it; 128 + N
-when stopped by signal N; 1 when the run ended without its end (the trainer left) or on a
-network error; 2 on bad input.
+when stopped by signal N; 1 when the run ended without its end (the trainer gone for
+`--timeout`), the recorder never acknowledged, or on a network error; 2 on bad input.
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ from asmq.schemas.topics import (
     EVAL_STEPS,
     EVALUATOR,
     RECORDER,
+    RECORDER_PROGRESS,
     STEPS,
     TRAINER,
     alive_key,
@@ -57,6 +61,8 @@ from asmq.services.errors import EXIT_FAULT, EXIT_OK, TransportError, UsageError
 from asmq.services.joining import find_run
 from asmq.services.processes.intake import Intake
 from asmq.services.processes.progress import ProgressReporter
+from asmq.services.processes.reorder import InOrder, fetch, seq_of
+from asmq.services.processes.retention import Retention, answer_recovery
 from asmq.services.processes.startup import freeze_startup_objects, keep_freed_memory
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.transport import (
@@ -67,16 +73,11 @@ from asmq.services.transport import (
     endpoints_from,
     history_publisher,
     history_size,
+    history_subscriber,
     open_session,
     publisher,
     run_key,
 )
-
-TRAINER_GONE_S = 3.0  # no steps and no trainer token this long: the trainer died
-PUT_WAIT_S = 0.2  # the callback's wait on a full queue between looks at `closing`
-# Step blocks held before the trainer waits: with one block per episode (~600 kB on the
-# paper preset) 16 of them are ~10 MB, and more buys no speed.
-QUEUE_BLOCKS = 16
 
 
 @dataclass(frozen=True)
@@ -88,15 +89,14 @@ class EvaluatorOptions:
     endpoints: Endpoints
     out: Path  # where the run file is, to find the run without --connect
     timeout: float
-    queue: int
     ack_timeout: float
 
     @classmethod
     def from_args(cls, args) -> EvaluatorOptions:
-        if args.timeout <= 0 or args.ack_timeout < 0 or args.queue < 1:
-            raise UsageError("--timeout must be > 0, --ack-timeout >= 0 and --queue >= 1")
+        if args.timeout <= 0 or args.ack_timeout < 0:
+            raise UsageError("--timeout must be > 0 and --ack-timeout >= 0")
         return cls(args.run, args.prefix, endpoints_from(args), Path(args.out), args.timeout,
-                   args.queue, args.ack_timeout)
+                   args.ack_timeout)
 
 
 class EpisodeTally:
@@ -117,11 +117,17 @@ class Evaluator:
         dataset = Dataset.from_dict(json.loads(config.dataset_json))
         self.scorer = Scorer.for_dataset(dataset)
         self.pub_steps = publisher(session, run_key(prefix, run_id, EVAL_STEPS.key))
+        # every eval block until the recorder has it on disk; a recorder asks for what it missed
+        self.retention = Retention()
+        self.recovery = answer_recovery(session, run_key(prefix, run_id, EVAL_STEPS.key),
+                                        self.retention)
         episodes = json.loads(config.config_json).get("episodes", 0)
         self.pub_episodes = history_publisher(session, run_key(prefix, run_id, EVAL_EPISODES.key),
                                               history_size(episodes))
         self.pub_end = history_publisher(session, run_key(prefix, run_id, EVAL_END.key), 1)
         self.tallies: dict[tuple[int, bool], EpisodeTally] = {}
+        self.end_blocks = config.start_seq
+        self.last_seq: int | None = None  # the last block scored
         self.blocks = 0
         self.steps = 0
         self.episodes = 0
@@ -130,9 +136,10 @@ class Evaluator:
         """Score one checked block (see `intake.Intake`)."""
         msg, columns = block.header, block.records
         scores, optimal, remaining = self.scorer.score_columns(columns)
-        self.pub_steps.put(encode_eval_block(msg.seq, msg.episode, msg.greedy, msg.first_step,
-                                             scores, optimal, remaining, msg.first_unix_ns,
-                                             msg.last_unix_ns))
+        payload = encode_eval_block(msg.seq, msg.episode, msg.greedy, msg.first_step, scores,
+                                    optimal, remaining, msg.first_unix_ns, msg.last_unix_ns)
+        self.retention.add(msg.seq, payload, msg.seq)
+        self.pub_steps.put(payload)
         tally = self.tallies.get((msg.episode, msg.greedy))
         if tally is None:
             tally = self.tallies[(msg.episode, msg.greedy)] = EpisodeTally(
@@ -143,6 +150,7 @@ class Evaluator:
         tally.tasks += done
         tally.crashes += crashes
         self.blocks += 1
+        self.last_seq = msg.seq
         self.steps += len(scores)
         if msg.episode_done:
             del self.tallies[(msg.episode, msg.greedy)]
@@ -157,6 +165,10 @@ class Evaluator:
                 tasks_total=len(self.scorer.task_optimal), task_steps=task_steps.tolist(),
                 task_optimal_steps=task_optimal.tolist(), frontier_task=frontier,
             ).SerializeToString())
+
+    def next_seq(self, start: int) -> int:
+        """One past the last block scored (`start` before the first)."""
+        return start if self.last_seq is None else self.last_seq + 1
 
     def wait_for_recorder(self, timeout: float, stop: Signals, presence: Presence) -> float:
         """Block until a subscriber of eval/steps is reachable from here; seconds waited.
@@ -181,7 +193,10 @@ class Evaluator:
         return time.monotonic() - started
 
     def finish(self) -> None:
-        self.pub_end.put(pb.EvalEnd(blocks=self.blocks, steps=self.steps,
+        """`eval/end`: every block of the segment is scored (`blocks` counts the segment's,
+        some perhaps by an evaluator before this one; `steps` and `episodes` this one's)."""
+        blocks = self.end_blocks - self.config.start_seq
+        self.pub_end.put(pb.EvalEnd(blocks=blocks, steps=self.steps,
                                     episodes=self.episodes, run_id=self.run_id,
                                     segment=self.config.segment).SerializeToString())
 
@@ -211,22 +226,19 @@ def fetch_config(session, prefix: str, run_id: str, intake: Intake, timeout: flo
 
 
 class Inbox:
-    """The bounded queue between Zenoh's callbacks and the scoring thread."""
+    """The queue between Zenoh's callbacks and the scoring thread. Unbounded, so that a
+    callback never waits and never holds a link: what it can hold is bounded by the
+    trainer's window, which does not publish past what the consumers hold."""
 
-    def __init__(self, size: int):
-        self.queue: queue.Queue = queue.Queue(maxsize=size)
+    def __init__(self):
+        self.queue: queue.SimpleQueue = queue.SimpleQueue()
         self.closing = threading.Event()
 
     def callback(self, topic: str):
         def on_sample(sample) -> None:
-            item = (topic, str(sample.key_expr), sample.payload.to_bytes(),
-                    trust.sender_of(sample))
-            while not self.closing.is_set():
-                try:
-                    self.queue.put(item, timeout=PUT_WAIT_S)
-                    return
-                except queue.Full:
-                    continue  # behind: hold Zenoh (and so the trainer) back
+            if not self.closing.is_set():
+                self.queue.put((topic, str(sample.key_expr), sample.payload.to_bytes(),
+                                trust.sender_of(sample)))
         return on_sample
 
 
@@ -239,7 +251,7 @@ def cmd_evaluator(args) -> int:
 def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
     endpoints, _ = find_run(options.endpoints, options.out, options.run_id, EVALUATOR,
                             options.timeout, stop=lambda: bool(stop))
-    inbox = Inbox(options.queue)
+    inbox = Inbox()
     session = open_session(endpoints)
     freeze_startup_objects()
     keep_freed_memory()
@@ -252,92 +264,40 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
             return stop.exit_code
         intake = Intake(run_id, lambda text: print(f"evaluator: {text}", file=sys.stderr,
                                                    flush=True))
-        rejections = trust.Rejections("evaluator")
-        acks: list[pb.Ack] = []
-        sent = [0]  # one past the last seq handed to the recorder
-
-        def on_ack(sample) -> None:
-            try:
-                acks.append(trust.check_ack(sample.payload.to_bytes(), RECORDER, run_id,
-                                            None, sent[0]))
-            except trust.Rejected as exc:
-                rejections.add(str(sample.key_expr), trust.sender_of(sample), str(exc))
-
-        subs.append(session.declare_subscriber(run_key(prefix, run_id, ACK.key), on_ack))
         config = fetch_config(session, prefix, run_id, intake, options.timeout, stop)
         if config is None:
             return stop.exit_code
         evaluator = Evaluator(session, prefix, run_id, config)
+        run = Scoring(session, prefix, run_id, config, intake, evaluator, inbox, stop,
+                      options)
         presence = Presence(session, prefix, run_id)
         subs.append(presence)
+        subs += [session.declare_subscriber(run_key(prefix, run_id, topic.key), run.on_recorder)
+                 for topic in (ACK, RECORDER_PROGRESS)]
         reporter = ProgressReporter(session, prefix, run_id, EVALUATOR, config.segment)
         reporter.update(config.start_seq, 0)
-        sent[0] = config.start_seq
         waited = evaluator.wait_for_recorder(options.timeout, stop, presence)
         # Only now the step blocks, then the token (the trainer publishes once it sees it):
-        # blocks that came before the recorder was reachable would fill the queue, and a
-        # callback waiting on a full queue holds the link, the recorder's subscription
-        # behind them included.
-        subs += [session.declare_subscriber(run_key(prefix, run_id, topic.key),
-                                            inbox.callback(topic.key))
-                 for topic in (STEPS, END)]
+        # a put with no matching subscriber is dropped, so nothing is scored before the
+        # recorder can hear it.
+        subs.append(session.declare_subscriber(run_key(prefix, run_id, STEPS.key),
+                                               inbox.callback(STEPS.key)))
+        subs.append(history_subscriber(session, run_key(prefix, run_id, END.key),
+                                       inbox.callback(END.key)))
         token = session.liveliness().declare_token(run_key(prefix, run_id,
                                                            alive_key(EVALUATOR)))
         print(f"evaluator: scoring run {run_id} segment {config.segment} (the recorder was "
               f"reachable after {waited:.2f} s)", file=sys.stderr, flush=True)
-        end = None
-        quiet_since = time.monotonic()
-        while not stop:
-            try:
-                topic, key, payload, sender = inbox.queue.get(timeout=0.5)
-            except queue.Empty:
-                gone = presence.gone(TRAINER)
-                if gone and time.monotonic() - quiet_since > TRAINER_GONE_S:
-                    print(f"evaluator: the trainer of {run_id} is gone; stopping",
-                          file=sys.stderr)
-                    break
-                continue
-            quiet_since = time.monotonic()
-            try:
-                msg = intake.accept(topic, payload, sender)
-            except trust.Rejected as exc:
-                rejections.add(key, sender, str(exc))
-                continue
-            if topic == STEPS.key:
-                evaluator.score_block(msg)
-                sent[0] = config.start_seq + evaluator.blocks
-                reporter.update(sent[0], evaluator.steps)
-            else:
-                end = msg
-            if end is not None and evaluator.blocks >= end.blocks - config.start_seq:
-                break
-        if stop:
-            print(f"evaluator: stopped by {stop.name}", file=sys.stderr, flush=True)
-            return stop.exit_code
-        if end is None:
-            return EXIT_FAULT
+        run.catch_up(config.start_seq)  # a restart: what the trainer kept, from its start
+        outcome = run.score_to_end(presence, reporter)
+        if outcome is not None:
+            return outcome
         evaluator.finish()
         print(f"evaluator: scored {evaluator.steps:,} steps in {evaluator.blocks} blocks, "
               f"{evaluator.episodes} episodes", file=sys.stderr, flush=True)
-        # What this session has put may still sit in its queues (a slow recorder holds
-        # them back): closing now would drop it. Stay until the recorder has it all.
-        deadline = time.monotonic() + options.ack_timeout
-        next_look = time.monotonic() + 1.0
-        while not any(a.blocks >= end.blocks for a in acks) and not stop \
-                and time.monotonic() < deadline:
-            stop.wait(0.05)
-            if time.monotonic() >= next_look:  # a recorder that died will not answer
-                next_look += 1.0
-                if presence.gone(RECORDER):
-                    break
-        if stop:
-            return stop.exit_code
-        if not acks:
-            print("evaluator: no acknowledgement from a recorder", file=sys.stderr)
-            return EXIT_FAULT
-        return EXIT_OK
+        return run.wait_for_recorder_ack()
     finally:
-        inbox.closing.set()  # a callback waiting on the full queue gives up
+        inbox.closing.set()
         if reporter is not None:
             reporter.close()
         for sub in subs:
@@ -347,6 +307,134 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
                 pass
         del token
         session.close()
+
+
+class Scoring:
+    """The evaluator's main loop: blocks in seq order from the inbox and from the
+    trainer's kept blocks, scored, until the end; then the wait for the recorder."""
+
+    def __init__(self, session, prefix, run_id, config, intake, evaluator, inbox, stop,
+                 options):
+        self.session, self.run_id, self.config = session, run_id, config
+        self.steps_key = run_key(prefix, run_id, STEPS.key)
+        self.intake, self.evaluator, self.inbox = intake, evaluator, inbox
+        self.stop, self.options = stop, options
+        self.rejections = trust.Rejections("evaluator")
+        self.order = InOrder(None)  # from the first block the trainer has (a restart)
+        self.end: pb.RunEnd | None = None
+        self.acked = -1  # the recorder's acknowledgement: blocks of the finished file
+        self.recorded = config.start_seq  # its progress: blocks on disk
+
+    def on_recorder(self, sample) -> None:
+        """The recorder's progress (blocks on disk: those eval blocks may go) or its
+        final acknowledgement."""
+        key = str(sample.key_expr)
+        try:
+            # no bound on its blocks: after a restart of this evaluator the recorder holds
+            # blocks scored by the one before
+            ack = trust.check_ack(sample.payload.to_bytes(), RECORDER, self.run_id,
+                                  self.config.segment, 1 << 62)
+        except trust.Rejected as exc:
+            self.rejections.add(key, trust.sender_of(sample), str(exc))
+            return
+        self.recorded = max(self.recorded, ack.blocks)
+        if key.endswith(ACK.key):
+            self.acked = max(self.acked, ack.blocks)
+
+    def take(self, topic: str, key: str, payload: bytes, sender: str | None) -> None:
+        """One sample: a step block through the in-order gate, or the end."""
+        if topic == STEPS.key:
+            seq = seq_of(payload)
+            if seq is not None and self.order.next is not None and seq > self.order.next:
+                try:  # early: checked now, kept only if it may be used later
+                    self.intake.check_early(topic, payload, sender)
+                except trust.Duplicate:
+                    return
+                except trust.Rejected as exc:
+                    self.rejections.add(key, sender, str(exc))
+                    return
+            due = [(key, payload, sender)] if seq is None else \
+                self.order.offer(seq, (key, payload, sender), len(payload))
+            for item in due:
+                if not self.score(*item):  # refused: ask for it again rather than skip it
+                    self.order.rewind(seq_of(item[1]))
+                    break
+            return
+        try:
+            self.end = self.intake.accept(topic, payload, sender) or self.end
+        except trust.Duplicate:
+            pass  # the end again: history answers a link that came back
+        except trust.Rejected as exc:
+            self.rejections.add(key, sender, str(exc))
+
+    def score(self, key: str, payload: bytes, sender: str | None) -> bool:
+        """Score one block; False if the intake refused it."""
+        if self.evaluator.blocks == 0 and self.intake.last_block is None:
+            self.intake.start_steps_at(seq_of(payload) or self.config.start_seq)
+        try:
+            block = self.intake.accept(STEPS.key, payload, sender)
+        except trust.Duplicate:
+            return True
+        except trust.Rejected as exc:
+            self.rejections.add(key, sender, str(exc))
+            return False
+        self.evaluator.score_block(block)
+        return True
+
+    def catch_up(self, first: int) -> None:
+        """Ask the trainer for the blocks it kept from `first` on, and take them."""
+        fetch(self.session, self.steps_key, first,
+              lambda payload, sender: self.take(STEPS.key, self.steps_key, payload, sender))
+
+    def finished(self) -> bool:
+        return (self.end is not None and self.order.next is not None
+                and self.order.next >= self.end.blocks)
+
+    def score_to_end(self, presence: Presence, reporter: ProgressReporter) -> int | None:
+        """Score until every block up to the end is scored (None), or the exit status
+        when it cannot be: a stop signal, or the trainer gone for `--timeout`."""
+        heard = gone_since = time.monotonic()
+        while not self.stop and not self.finished():
+            try:
+                item = self.inbox.queue.get(timeout=0.2)
+            except queue.Empty:
+                item = None
+            now = time.monotonic()
+            if item is not None:
+                heard = now
+                self.take(*item)
+            self.evaluator.retention.release(self.recorded)
+            reporter.update(self.evaluator.next_seq(self.config.start_seq), self.evaluator.steps)
+            if self.order.should_ask(now - heard):
+                self.catch_up(self.order.next if self.order.next is not None
+                              else self.config.start_seq)
+            if TRAINER in presence:
+                gone_since = now
+            elif now - max(gone_since, heard) > self.options.timeout:
+                print(f"evaluator: no trainer for run {self.run_id} for "
+                      f"{self.options.timeout:g} s; stopping", file=sys.stderr, flush=True)
+                return EXIT_FAULT
+        if self.stop:
+            print(f"evaluator: stopped by {self.stop.name}", file=sys.stderr, flush=True)
+            return self.stop.exit_code
+        self.evaluator.end_blocks = self.end.blocks
+        return None
+
+    def wait_for_recorder_ack(self) -> int:
+        """Stay (answering the recorder's queries for eval blocks) until the recorder has
+        acknowledged the whole segment: a recorder started again after the end still needs
+        them. Exit status 0 with the ack, 1 without one after `--ack-timeout`."""
+        deadline = time.monotonic() + self.options.ack_timeout
+        while self.acked < self.end.blocks and not self.stop \
+                and time.monotonic() < deadline:
+            self.evaluator.retention.release(self.recorded)
+            self.stop.wait(0.05)
+        if self.stop:
+            return self.stop.exit_code
+        if self.acked < self.end.blocks:
+            print("evaluator: no acknowledgement from a recorder", file=sys.stderr, flush=True)
+            return EXIT_FAULT
+        return EXIT_OK
 
 
 def add_arguments(p) -> None:
@@ -360,8 +448,6 @@ def add_arguments(p) -> None:
                    "its credentials are (default: recordings)")
     p.add_argument("--timeout", type=float, default=60.0, metavar="S",
                    help="how long to wait for a run / a silent trainer (default 60 s)")
-    p.add_argument("--queue", type=int, default=QUEUE_BLOCKS,
-                   help=f"blocks held before the trainer waits (default {QUEUE_BLOCKS})")
     p.add_argument("--ack-timeout", type=float, default=120.0, metavar="S",
                    help="how long to wait for the recorder after the end (default 120 s)")
     p.set_defaults(func=cmd_evaluator)

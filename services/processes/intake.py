@@ -12,9 +12,9 @@ from __future__ import annotations
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import BlockHeader
-from asmq.schemas.topics import BY_KEY
+from asmq.schemas.topics import BY_KEY, CONSUMERS
 from asmq.services import trust
-from asmq.services.trust import Rejected
+from asmq.services.trust import Duplicate, Rejected
 from asmq.services.wording import format_ranges, plural
 
 
@@ -31,7 +31,7 @@ class SeqTracker:
     def admissible(self, seq: int) -> None:
         """Raise Rejected unless `seq` is new and inside the window."""
         if seq in self.seen:
-            raise Rejected(f"{self.name} block {seq} again (a duplicate or a replay)")
+            raise Duplicate(f"{self.name} block {seq} again (a duplicate or a replay)")
         if not self.start <= seq < self.expected + trust.SEQ_WINDOW:
             raise Rejected(f"{self.name} block {seq} outside {self.start}.."
                            f"{self.expected + trust.SEQ_WINDOW - 1}")
@@ -55,6 +55,13 @@ class SeqTracker:
             spans.append((at, stop - 1))
         return spans
 
+    def first_missing(self) -> int:
+        """The first seq from `start` that has not arrived."""
+        seq = self.start
+        while seq in self.seen:
+            seq += 1
+        return seq
+
     def complete(self, end: int) -> bool:
         return sum(1 for s in self.seen if self.start <= s < end) == end - self.start
 
@@ -66,10 +73,10 @@ def span_count(spans: list[tuple[int, int]]) -> int:
 class Intake:
     """The checks of one consumer for one run; holds what they need of the run's past."""
 
-    def __init__(self, run_id: str, warn):
+    def __init__(self, run_id: str, warn, generation=None):
         self.run_id = run_id
         self.warn = warn
-        self.pins = trust.SenderPins()
+        self.pins = trust.SenderPins(handover=CONSUMERS, generation=generation)
         self.config: pb.RunConfig | None = None
         self.config_bytes: bytes | None = None
         self.budget = 0
@@ -101,24 +108,43 @@ class Intake:
         self.evals = SeqTracker("eval step", config.start_seq, self.warn)
         return config
 
+    def start_steps_at(self, seq: int) -> None:
+        """Take the step blocks from `seq` on (a consumer started again mid-run: what came
+        before is on disk already)."""
+        if seq != self.steps.start:
+            self.steps = SeqTracker("step", seq, self.warn)
+
     def _episode(self, episode: int) -> None:
         if not self.config.start_episode <= episode <= self.budget:
             raise Rejected(f"episode {episode} outside {self.config.start_episode}.."
                            f"{self.budget}")
 
-    def accept(self, topic: str, payload: bytes, sender: str | None):
-        """The decoded message if `topic`'s payload from `sender` may be used."""
+    def accept(self, topic: str, payload: bytes, sender: str | None, own: bool = False):
+        """The decoded message if `topic`'s payload from `sender` may be used; `own`: read
+        back from this recorder's own file (a recorder started again), so no sender to
+        check."""
         if topic not in BY_KEY:
             raise Rejected(f"{topic!r} is not a topic of the run")
         if topic == "config":
             return self.accept_config(payload, sender)
         if self.config is None:
             raise Rejected("before the run config")
-        self.pins.check(BY_KEY[topic].sender, sender)
+        if not own:
+            self.pins.check(BY_KEY[topic].sender, sender)
         handler = getattr(self, "_" + topic.replace("/", "_"))
         msg = handler(payload)
-        self.pins.pin(BY_KEY[topic].sender, sender)
+        if not own:
+            self.pins.pin(BY_KEY[topic].sender, sender)
         return msg
+
+    def check_early(self, topic: str, payload: bytes, sender: str | None) -> None:
+        """What can be checked of a block that came ahead of the one expected, before it is
+        kept for later: its sender, its seq window, its content (Rejected, or Duplicate)."""
+        self.pins.check(BY_KEY[topic].sender, sender)
+        if topic == "steps":
+            self.steps.admissible(trust.check_step_block(payload, self.limits).header.seq)
+        else:
+            self.evals.admissible(trust.check_eval_block(payload).seq)
 
     def _steps(self, payload: bytes) -> trust.CheckedBlock:
         block = trust.check_step_block(payload, self.limits)
@@ -163,7 +189,7 @@ class Intake:
             raise Rejected(f"episode {msg.episode} summary of {msg.total_steps} steps in "
                            f"blocks {msg.first_seq}..{msg.last_seq}")
         if (msg.episode, msg.greedy) in self.episodes:
-            raise Rejected(f"episode {msg.episode} summary again")
+            raise Duplicate(f"episode {msg.episode} summary again")
         self.episodes.add((msg.episode, msg.greedy))
         return msg
 
@@ -177,13 +203,15 @@ class Intake:
             raise Rejected(f"episode {msg.episode} score: {len(msg.task_steps)} task step "
                            f"counts, {len(msg.task_optimal_steps)} C*, {msg.tasks_total} tasks")
         if (msg.episode, msg.greedy) in self.scores:
-            raise Rejected(f"episode {msg.episode} score again")
+            raise Duplicate(f"episode {msg.episode} score again")
         self.scores.add((msg.episode, msg.greedy))
         return msg
 
     def _end(self, payload: bytes) -> pb.RunEnd:
         msg = trust.decode(pb.RunEnd, payload)
         if self.end is not None:
+            if msg == self.end:
+                raise Duplicate("the end message again")
             raise Rejected("a second end message")
         if msg.run_id != self.run_id or msg.segment != self.config.segment:
             raise Rejected(f"an end for run {msg.run_id[:80]!r} segment {msg.segment}")
@@ -204,6 +232,8 @@ class Intake:
     def _eval_end(self, payload: bytes) -> pb.EvalEnd:
         msg = trust.decode(pb.EvalEnd, payload)
         if self.eval_end is not None:
+            if msg == self.eval_end:
+                raise Duplicate("the eval end message again")
             raise Rejected("a second eval end message")
         if msg.run_id != self.run_id or msg.segment != self.config.segment:
             raise Rejected(f"an eval end for run {msg.run_id[:80]!r} segment {msg.segment}")

@@ -13,9 +13,14 @@ metadata record `asmq.rejected`) and dropped. The file's name comes from `--out`
 whose `blocks` is one past the last block that is flushed with its eval block, summary and
 score), so the trainer keeps no checkpoint ahead of the file.
 
-The Zenoh callback hands samples to a bounded queue that the main thread writes out: when
-the recorder falls behind the queue fills, the callback waits, and the trainer's BLOCK
-congestion control stalls the trainer instead of dropping data.
+The Zenoh callbacks hand samples to a queue that the main thread writes out; they never
+wait, so a slow recorder holds no link (the trainer's window, `retention`, holds the
+trainer back instead). Step blocks and eval blocks are written in seq order, each once
+(`reorder.InOrder`); one missed (a link closed while the recorder was paused, a restart) it
+asks its producer for again, and the summaries, scores and ends come through their
+publishers' history. A recorder started again on a segment whose file exists (killed
+mid-run: `asmq run` starts it again) takes over that file: it copies what the one before
+flushed into a new file, renames it over the old one and goes on from there.
 
 Why it stopped, and the exit status of each reason, is the table `STOPS`.
 """
@@ -23,6 +28,7 @@ Why it stopped, and the exit status of each reason, is the table `STOPS`.
 from __future__ import annotations
 
 import enum
+import os
 import queue
 import sys
 import threading
@@ -35,6 +41,10 @@ from asmq.schemas.topics import (
     ACK,
     BY_MCAP_TOPIC,
     CONFIG,
+    END,
+    EPISODES,
+    EVAL_END,
+    EVAL_EPISODES,
     EVAL_STEPS,
     EVALUATOR,
     RECORDER,
@@ -55,23 +65,23 @@ from asmq.services.joining import find_run
 from asmq.services.lock import RunLock
 from asmq.services.processes.intake import Intake, span_count
 from asmq.services.processes.progress import ProgressReporter
+from asmq.services.processes.reorder import InOrder, fetch, seq_of
 from asmq.services.processes.startup import freeze_startup_objects, keep_freed_memory
+from asmq.services.recording.reader import iter_file_messages
 from asmq.services.recording.segments import format_size, segment_file_name
 from asmq.services.recording.writer import ZSTD_LEVEL, ZSTD_LEVELS, RecordingWriter
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.wording import format_ranges, plural
 
-# Samples waiting for the writer before Zenoh is made to wait: 16 episodes of the paper
-# preset (a step block, an eval block, a summary and a score each; ~40 MB of step blocks).
-QUEUE_MESSAGES = 64
 CONFIG_QUERY_EVERY_S = 1.0
 LINGER_AFTER_ACK_S = 0.3
-# With both end messages in, a block still missing is lost (each sender's messages arrive in
-# order); wait this long for news before finishing with the gaps reported.
-GRACE_AFTER_ENDS_S = 2.0
 PENDING_MAX = 1024  # samples held before the config; a flood beyond is dropped
 PENDING_MAX_BYTES = 64 << 20  # ... and their bytes
 PROGRESS_EVERY_S = 0.5
+# The topics whose publishers keep their history: the recorder takes them from there (a
+# link that closed and came back, or a recorder started again, gets them all again).
+HISTORY = (EPISODES, EVAL_EPISODES, END, EVAL_END)
+HISTORY_TOPICS = frozenset(topic.mcap_topic for topic in HISTORY)
 REJECTED_METADATA = "asmq.rejected"
 
 
@@ -94,12 +104,14 @@ STOPS: dict[Stop, tuple[int | None, str]] = {
                         "finished and readable)"),
     Stop.DISK: (EXIT_FAULT, "the disk refused a write; the file keeps what was flushed before "
                             "(free space, then resume the run)"),
-    Stop.INCOMPLETE: (EXIT_FAULT, "both end messages arrived but blocks are missing: they "
-                                  "were lost (resume the run)"),
+    Stop.INCOMPLETE: (EXIT_FAULT, "both end messages arrived but blocks are missing, and "
+                                  "their producers did not send them again within "
+                                  "{timeout:g} s (resume the run)"),
     Stop.TIMEOUT: (EXIT_FAULT, "gave up after {timeout:g} s without news after the end "
                                "message"),
     Stop.TRAINER_GONE: (EXIT_FAULT, "the trainer left without finishing run {run}"),
-    Stop.EVALUATOR_GONE: (EXIT_FAULT, "the evaluator left without finishing run {run}"),
+    Stop.EVALUATOR_GONE: (EXIT_FAULT, "the evaluator was gone for {timeout:g} s without "
+                                      "finishing run {run}"),
 }
 
 
@@ -138,7 +150,7 @@ class Recorder:
         self.prefix = options.prefix
         self.out = options.out
         self.stop = stop
-        self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_MESSAGES)
+        self.queue: queue.SimpleQueue = queue.SimpleQueue()  # unbounded: see the module doc
         self.closing = threading.Event()  # set when the recorder stops taking samples
         self.subscriber = None
         self.presence: transport.Presence | None = None  # the run's roles, once listening
@@ -151,22 +163,24 @@ class Recorder:
         self.step_count = 0
         self.last_news = time.monotonic()
         self.last_progress = 0.0
+        self.evaluator_gone_since: float | None = None
         self.reporter: ProgressReporter | None = None
         self.run_id: str | None = options.run_id
+        self.orders: dict[str, InOrder] = {}  # /steps and /eval/steps, once the config came
+        self.taken_over = 0  # blocks read back from the file of the recorder before
+        self.history_subs: list = []
 
     # -- Zenoh side (callback threads) --------------------------------------------------
     def on_sample(self, sample) -> None:
-        key = str(sample.key_expr)
-        if transport.topic_of(key, self.prefix, self.run_id) not in BY_MCAP_TOPIC:
-            return  # acks, progress (its own too) and liveliness: not recorded, not news
-        item = (key, sample.payload.to_bytes(), time.time_ns(), trust.sender_of(sample),
-                transport.timestamp_ns(sample.timestamp))
-        while not self.closing.is_set():
-            try:
-                self.queue.put(item, timeout=0.2)
-                return
-            except queue.Full:
-                continue  # the writer is behind: hold Zenoh (and so the trainer) back
+        """The run's live samples, but those that come with their publishers' history."""
+        topic = transport.topic_of(str(sample.key_expr), self.prefix, self.run_id)
+        if topic in BY_MCAP_TOPIC and topic not in HISTORY_TOPICS:
+            self.on_history_sample(sample)  # acks, progress, liveliness: not recorded
+
+    def on_history_sample(self, sample) -> None:
+        if not self.closing.is_set():
+            self.queue.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns(),
+                            trust.sender_of(sample), transport.timestamp_ns(sample.timestamp)))
 
     # -- main thread ------------------------------------------------------------------
     def warn(self, message: str) -> None:
@@ -180,8 +194,30 @@ class Recorder:
     def eval_end(self) -> pb.EvalEnd | None:
         return self.intake.eval_end
 
+    def take(self, key: str, payload: bytes, t_ns: int, sender: str | None,
+             sent_ns: int | None = None) -> None:
+        """One sample: a block through its stream's in-order gate, anything else as is."""
+        topic = transport.topic_of(key, self.prefix, self.run_id)
+        order = self.orders.get(topic)
+        seq = None if order is None else seq_of(payload)
+        if seq is None:
+            self.handle(key, payload, t_ns, sender, sent_ns)
+            return
+        if seq > order.next:  # early: checked now, kept only if it may be used later
+            try:
+                self.intake.check_early(topic[1:], payload, sender)
+            except trust.Duplicate:
+                return
+            except trust.Rejected as exc:
+                self.rejections.add(key, sender, str(exc))
+                return
+        for item in order.offer(seq, (key, payload, t_ns, sender, sent_ns), len(payload)):
+            if not self.handle(*item):  # refused: ask for it again rather than skip it
+                order.rewind(seq_of(item[1]))
+                break
+
     def handle(self, key: str, payload: bytes, t_ns: int, sender: str | None,
-               sent_ns: int | None = None) -> None:
+               sent_ns: int | None = None, own: bool = False) -> bool:
         """One received sample (`sent_ns`: its sender's timestamp, the MCAP publish time)."""
         topic = transport.topic_of(key, self.prefix, self.run_id)
         if self.config is None and topic != CONFIG.mcap_topic:
@@ -191,40 +227,88 @@ class Recorder:
                 self.pending_bytes += len(payload)
             else:
                 self.rejections.add(key, sender, "too many messages before the run config")
-            return
+            return True
         try:
-            msg = self.intake.accept(topic[1:], payload, sender)
+            msg = self.intake.accept(topic[1:], payload, sender, own=own)
+        except trust.Duplicate:
+            return True  # it came again (a recovery answer, a history): it is written once
         except trust.Rejected as exc:
             self.rejections.add(key, sender, str(exc))
-            return
+            return False
         if topic == CONFIG.mcap_topic:
             if msg is not None:
                 self.open(msg, payload)
-            return
+            return True
         steps = msg.header.steps if topic == STEPS.mcap_topic else 0
         # a block's log time, read by the check already (`times.log_time` would parse it again)
         logged = msg.header.last_unix_ns if steps else \
             msg.last_unix_ns if topic == EVAL_STEPS.mcap_topic else None
+        if own:
+            logged = t_ns  # its log time as the recorder before wrote it
         self.writer.write(topic, payload, t_ns, sent_ns, steps=steps, log_time_ns=logged)
         if steps:
             self.step_count += steps
             if self.options.throttle_ms > 0:
                 time.sleep(self.options.throttle_ms / 1000.0)
+        return True
 
     def open(self, config: pb.RunConfig, config_bytes: bytes) -> None:
         """Open the segment's file: its name from --out and --run, never from the wire."""
         path = self.out / segment_file_name(self.run_id, config.segment)
+        target = path.with_name(path.name + ".taking-over") if path.exists() else path
         try:
-            self.writer = RecordingWriter(path, config_bytes, per_step=self.options.per_step,
+            if target != path:
+                target.unlink(missing_ok=True)  # a takeover killed before it renamed
+            self.writer = RecordingWriter(target, config_bytes, per_step=self.options.per_step,
                                           zstd_level=self.options.zstd_level)
         except RecordingError as exc:
             raise UsageError(str(exc)) from None
         except OSError as exc:
             raise UsageError(f"cannot write {path}: {exc.strerror or exc}") from None
         self.config = config
+        if target != path:
+            self.take_over(path)
+        start = config.start_seq
+        self.orders = {STEPS.mcap_topic: InOrder(self.intake.steps.first_missing()),
+                       EVAL_STEPS.mcap_topic: InOrder(self.intake.evals.first_missing())}
+        assert start <= min(order.next for order in self.orders.values())
         pending, self.pending, self.pending_bytes = self.pending, [], 0
         for item in pending:
-            self.handle(*item)
+            self.take(*item)
+
+    def take_over(self, path) -> None:
+        """The segment's file exists: a recorder before this one was killed. Copy what it
+        flushed into this writer's new file (through the same checks, without senders),
+        then put the new file in its place, so the segment stays one file."""
+        try:
+            for topic, message in iter_file_messages(path):
+                if topic in BY_MCAP_TOPIC and topic != CONFIG.mcap_topic:
+                    self.handle(self.key_of(topic), message.data, message.log_time, None,
+                                message.publish_time, own=True)
+        except (RecordingError, OSError) as exc:
+            self.warn(f"could not read all of {path} ({exc}); the rest comes from the "
+                      "producers")
+        self.writer.flush()
+        self.taken_over = self.writer.flushed_blocks
+        os.replace(self.writer.path, path)
+        self.writer.path = path
+        self.warn(f"took over {path}: {plural(self.taken_over, 'step block')} from the "
+                  "recorder before; the rest comes from the producers")
+
+    def key_of(self, topic: str) -> str:
+        return transport.run_key(self.prefix, self.run_id, topic[1:])
+
+    def ask_again(self, session, idle: float) -> None:
+        """Ask the producers for blocks missing from the file (see the module doc)."""
+        for topic, order in self.orders.items():
+            if not self.stream_complete(topic) and order.should_ask(idle):
+                key = self.key_of(topic)
+                fetch(session, key, order.next, lambda payload, sender, key=key:
+                      self.take(key, payload, time.time_ns(), sender))
+
+    def stream_complete(self, topic: str) -> bool:
+        tracker = self.intake.steps if topic == STEPS.mcap_topic else self.intake.evals
+        return self.end is not None and tracker.complete(self.end.blocks)
 
     def done(self) -> bool:
         if self.config is None or self.end is None or self.eval_end is None:
@@ -266,11 +350,11 @@ class Recorder:
             try:
                 if item is not None:
                     self.last_news = now
-                    self.handle(*item)
+                    self.take(*item)
                     # drain what is there without re-checking the clock every time
                     for _ in range(64):
                         try:
-                            self.handle(*self.queue.get_nowait())
+                            self.take(*self.queue.get_nowait())
                         except queue.Empty:
                             break
                 if self.done():
@@ -278,6 +362,8 @@ class Recorder:
                 if self.config is not None and now - self.last_progress >= PROGRESS_EVERY_S:
                     self.last_progress = now
                     self.report_progress(session)
+                if self.config is not None:
+                    self.ask_again(session, 0.0 if item is not None else now - self.last_news)
             except RecordingError:
                 return Stop.DISK  # ENOSPC and the like: stop taking samples, keep the file
             if self.config is None and now - last_query >= CONFIG_QUERY_EVERY_S:
@@ -287,14 +373,15 @@ class Recorder:
                     return Stop.COMPLETE
             idle = now - self.last_news
             ends = self.config is not None and self.end is not None
-            if item is None and ends and self.eval_end is not None \
-                    and idle >= min(timeout, GRACE_AFTER_ENDS_S):
+            if item is None and ends and self.eval_end is not None and idle >= timeout:
                 return Stop.INCOMPLETE
-            if (item is None and ends and self.eval_end is None
-                    and idle >= GRACE_AFTER_ENDS_S and now - last_query >= 1.0):
-                last_query = now
-                if self.presence.gone(EVALUATOR):
-                    return Stop.EVALUATOR_GONE  # no eval end will come: finish with the gaps
+            if EVALUATOR not in self.presence.roles:
+                self.evaluator_gone_since = self.evaluator_gone_since or now
+            else:
+                self.evaluator_gone_since = None
+            if (item is None and ends and self.eval_end is None and self.evaluator_gone_since
+                    and now - self.evaluator_gone_since >= timeout):
+                return Stop.EVALUATOR_GONE  # no eval end will come: finish with the gaps
             if item is None and idle >= timeout:
                 if ends:
                     return Stop.TIMEOUT
@@ -311,19 +398,20 @@ class Recorder:
         self.closing.set()  # a callback waiting on a full queue gives up
         if self.reporter is not None:
             self.reporter.close()
-        if self.subscriber is not None:
+        for sub in [self.subscriber, *self.history_subs]:
             try:
-                self.subscriber.undeclare()
+                if sub is not None:
+                    sub.undeclare()
             except Exception:
                 pass
-            self.subscriber = None
+        self.subscriber, self.history_subs = None, []
 
     def close_file(self, reason: Stop) -> Stop:
         """Write what is still queued (it was received), the rejections, the summary."""
         if reason is not Stop.DISK:
             try:
                 while True:
-                    self.handle(*self.queue.get_nowait())
+                    self.take(*self.queue.get_nowait())
             except queue.Empty:
                 pass
             except RecordingError:
@@ -404,10 +492,14 @@ class Recorder:
                 print("asmq recorder: stopped before a run was found; nothing was written")
                 return self.stop.exit_code
             trust.check_run_id(self.run_id)
-            self.intake = Intake(self.run_id, self.warn)
+            self.intake = Intake(self.run_id, self.warn, generation=lambda role: (
+                0 if self.presence is None else self.presence.generation(role)))
             lock = RunLock(self.out, self.run_id, RECORDER)
             self.subscriber = session.declare_subscriber(
                 transport.run_key(self.prefix, self.run_id, "**"), self.on_sample)
+            self.history_subs = [transport.history_subscriber(
+                session, transport.run_key(self.prefix, self.run_id, topic.key),
+                self.on_history_sample) for topic in HISTORY]
             self.presence = transport.Presence(session, self.prefix, self.run_id)
             token = session.liveliness().declare_token(
                 transport.run_key(self.prefix, self.run_id, alive_key(RECORDER)))

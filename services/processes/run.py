@@ -72,9 +72,11 @@ CHILD_EXIT_WAIT_S = 120.0  # after a trainer that finished: the consumers end on
 # After a trainer that did not finish: consumers still at it by then are stopped (one that
 # waits for a recorder that never came, say, would otherwise wait out its own timeout).
 CHILD_AFTER_FAULT_S = 10.0
-# A consumer that exits while the trainer runs is a fault; the trainer sees its token go and
-# stops by itself, or is told to after this long (a short run's end may have gone out
-# before this process's own session joined, and the consumer left as it should).
+# A consumer that dies while the trainer runs is started again, at most this many times
+# each; it catches up from what the trainer (and the evaluator) kept. One that cannot be
+# started again is a fault: the trainer is told to stop after this long (a short run's
+# end may have gone out before this process's own session joined).
+CONSUMER_RESTARTS = 3
 CONSUMER_LEFT_GRACE_S = 2.0
 RUN_DEADLINE_S = STOP_DEADLINE_S + 1.0  # its children stop within theirs; then this one
 
@@ -235,8 +237,9 @@ def trainer_args(args, run_id: str, out: Path, ckpt_dir: Path) -> list[str]:
               if args.resume else _config_args(args))
     if args.greedy_every is not None:  # else the trainer's default, or the resumed run's
         words += ["--greedy-every", str(args.greedy_every)]
-    if args.consumer_grace is not None:
-        words += ["--consumer-grace", str(args.consumer_grace)]
+    for flag in ("consumer_timeout", "window_mb"):
+        if getattr(args, flag) is not None:
+            words += [f"--{flag.replace('_', '-')}", str(getattr(args, flag))]
     if args.insecure:
         words.append("--insecure")
     return words
@@ -250,6 +253,16 @@ def consumer_args(info: runfile.RunInfo, role: str, zenoh_config: str | None) ->
         return ["--zenoh-config", str(config), "--run", info.run_id]
     extra = ["--zenoh-config", zenoh_config] if zenoh_config else ["--mode", "client"]
     return [*(f"--connect={locator}" for locator in info.connect), "--run", info.run_id, *extra]
+
+
+def describe_exit(code: int) -> str:
+    """`status 1`, or `killed by SIGKILL` for a child that a signal ended."""
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"status {code}"
 
 
 def last_words(log_path: Path) -> str:
@@ -327,14 +340,17 @@ def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Sign
               "read it and publish on its keys", flush=True)
     print(f"run {run_id}: listening on {', '.join(info.connect)}; run file "
           f"{runfile.run_file_path(out, run_id)}", flush=True)
-    children[EVALUATOR] = _child([EVALUATOR, *consumer_args(info, EVALUATOR, zenoh_config)],
-                                 log, group)
-    children[RECORDER] = _child([RECORDER, *consumer_args(info, RECORDER, zenoh_config), "--out",
-                                 str(out), *(["--per-step"] if args.per_step else []),
-                                 "--zstd-level", str(args.zstd_level)],
-                                log, group)
+    commands = {
+        EVALUATOR: [EVALUATOR, *consumer_args(info, EVALUATOR, zenoh_config)],
+        RECORDER: [RECORDER, *consumer_args(info, RECORDER, zenoh_config), "--out", str(out),
+                   *(["--per-step"] if args.per_step else []),
+                   "--zstd-level", str(args.zstd_level)],
+    }
+    for name, words in commands.items():
+        children[name] = _child(words, log, group)
     runfile.update_run_file(runfile.run_file_path(out, run_id), pids={
         EVALUATOR: children[EVALUATOR].pid, RECORDER: children[RECORDER].pid})
+    restarts = dict.fromkeys(commands, 0)
     viewer = (subprocess.Popen(viewer_command(args.viewer, args.viewer_steps, run_id, out),
                                start_new_session=True) if args.viewer else None)
     session = None
@@ -351,11 +367,20 @@ def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Sign
             if stop.count > forwarded:  # one Ctrl-C: end after this episode; two: now
                 children["trainer"].send_signal(signal.SIGINT)
                 forwarded = stop.count
-            for name, proc in children.items():
-                if (name != "trainer" and proc.poll() is not None and name not in early
-                        and not progress.ended):
-                    early.append(name)
-                    left_at = time.monotonic()
+            for name in commands:
+                code = children[name].poll()
+                if code is None or name in early or (code == EXIT_OK and progress.ended):
+                    continue
+                if code != EXIT_OK and restarts[name] < CONSUMER_RESTARTS and not stop:
+                    restarts[name] += 1  # it died: start it again; it catches up
+                    print(f"run {run_id}: the {name} exited ({describe_exit(code)}); starting "
+                          f"it again ({restarts[name]} of {CONSUMER_RESTARTS})", flush=True)
+                    children[name] = _child(commands[name], log, group)
+                    runfile.update_run_file(runfile.run_file_path(out, run_id),
+                                            pids={name: children[name].pid})
+                    continue
+                early.append(name)
+                left_at = time.monotonic()
             if early and not forwarded and time.monotonic() - left_at > CONSUMER_LEFT_GRACE_S:
                 children["trainer"].send_signal(signal.SIGTERM)
                 forwarded = 1

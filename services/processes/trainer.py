@@ -12,9 +12,13 @@ is never lost in a closing socket.
 Closed by default: a trainer that listens makes fresh credentials for its run and admits
 only them (`asmq.services.security`); `--insecure` opens it, and says so first.
 
-The consumers are part of the run: the trainer watches their liveliness tokens and their
-progress reports (a heartbeat every 0.5 s); when one goes it pauses (publishes nothing) for
-`--consumer-grace` seconds, then stops cleanly. Checkpoints follow the run's state machine
+The stream is whole above the transport (`retention`): the trainer keeps every step block
+until both consumers' progress reports (every 0.5 s) say they hold it, answers a consumer's
+query for what it missed (a closed link, a restart), and waits before publishing more when
+`--window-mb` is full. A consumer's token going (its link closed by a pause, or a restart)
+is no fault: only a consumer whose progress reports stop for `--consumer-timeout` seconds
+(60) ends the run, resumable; a process starved of CPU still reports within that.
+Checkpoints follow the run's state machine
 (docs/services.md, "A run's life"): a fresh run's first one is written before anything is
 published; later ones are saved as pending and become the checkpoint only once the
 recorder's progress covers them; the last one of a finished run only once the recorder has
@@ -40,6 +44,7 @@ from asmq.schemas.topics import (
     CONSUMERS,
     END,
     EPISODES,
+    EVALUATOR,
     EVALUATOR_PROGRESS,
     RECORDER,
     RECORDER_PROGRESS,
@@ -61,6 +66,11 @@ from asmq.services.flags import (
 )
 from asmq.services.lock import RunLock
 from asmq.services.processes import checkpoint
+from asmq.services.processes.retention import (
+    DEFAULT_WINDOW_BYTES,
+    Retention,
+    answer_recovery,
+)
 from asmq.services.processes.startup import freeze_startup_objects, keep_freed_memory
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.transport import (
@@ -83,10 +93,9 @@ from asmq.services.transport import (
 )
 
 BLOCK_STEPS = trust.MAX_BLOCK_STEPS  # one block per episode up to 16,384 steps (measured)
-CONSUMER_GRACE_S = 10.0
-# A consumer whose progress reports stop for this long while the trainer waits on it is
-# taken as frozen (they come every 0.5 s; Zenoh's own lease notices a dead host later).
-FROZEN_AFTER_S = 5.0
+# A consumer whose progress reports (every 0.5 s) stop for this long ends the run: long
+# enough for a first compile on a loaded machine, a debugger's pause or a swap storm.
+CONSUMER_TIMEOUT_S = 60.0
 ACK_AFTER_SIGNAL_S = 2.0  # after a stop signal, how long the end still waits for the ack
 
 
@@ -113,7 +122,8 @@ class TrainerOptions:
     checkpoint_seconds: float
     wait: float
     ack_timeout: float
-    consumer_grace: float
+    consumer_timeout: float
+    window_bytes: int
     resume: bool
     episodes: int | None  # a resume's new budget
     insecure: bool
@@ -125,18 +135,19 @@ class TrainerOptions:
             raise UsageError(f"--ack-timeout must be 0 or more, got {args.ack_timeout}")
         if args.resume and not args.run:
             raise UsageError("--resume needs --run RUN_ID (the run to continue)")
-        grace = CONSUMER_GRACE_S if args.consumer_grace is None else args.consumer_grace
+        timeout = CONSUMER_TIMEOUT_S if args.consumer_timeout is None else args.consumer_timeout
+        window = DEFAULT_WINDOW_BYTES if args.window_mb is None else int(args.window_mb * 2**20)
         return cls(args.run, args.prefix, Path(args.out), Path(args.checkpoint_dir),
                    endpoints_from(args), args.greedy_every, args.checkpoint_every,
-                   args.checkpoint_seconds, args.wait, args.ack_timeout, grace, args.resume,
-                   args.episodes, args.insecure)
+                   args.checkpoint_seconds, args.wait, args.ack_timeout, timeout, window,
+                   args.resume, args.episodes, args.insecure)
 
 
 class TrainerService:
     def __init__(self, session, prefix: str, trainer, progress, greedy_every: int,
                  checkpoint_file: Path | None, checkpoint_every: int,
-                 checkpoint_seconds: float, consumer_grace: float = CONSUMER_GRACE_S,
-                 shm: SharedMemory | None = None):
+                 checkpoint_seconds: float, consumer_timeout: float = CONSUMER_TIMEOUT_S,
+                 shm: SharedMemory | None = None, window_bytes: int = DEFAULT_WINDOW_BYTES):
         self.session = session
         self.prefix = prefix
         self.trainer = trainer
@@ -155,6 +166,10 @@ class TrainerService:
                                                      history_size(trainer.config.episodes)),
                      END.key: history_publisher(session, run_key(prefix, run, END.key), 1)}
         self.start_episode = trainer.episode
+        # every step block until both consumers hold it; a consumer that missed some asks
+        self.retention = Retention(window_bytes)
+        self.recovery = answer_recovery(session, run_key(prefix, run, STEPS.key),
+                                        self.retention)
         self.config_msg = pb.RunConfig(
             run_id=run,
             config_json=trainer.config.model_dump_json(),
@@ -172,21 +187,28 @@ class TrainerService:
                 timestamp=session.new_timestamp())
         )
         self.end_msg: pb.RunEnd | None = None
+        self.started_at = time.monotonic()
+        self.waits = 0  # times the trainer waited for room in the retention
         self.ended_at = 0.0
         self.publish_seconds = 0.0
         self.acks: dict[str, pb.Ack] = {}
         self.heard: dict[str, float] = {}  # role -> when its last progress report came
+        self.held: dict[str, int] = {}  # role -> the blocks its last report counted
+        self.advanced: dict[str, float] = {}  # role -> when that count last changed
         self.recorded = progress.next_seq  # the recorder's progress: blocks safely on disk
+        self.scored = progress.next_seq  # the evaluator's: blocks scored
         self.pending_seq: int | None = None  # blocks covered by the pending checkpoint
         self.save_failed = False
-        self.consumer_grace = consumer_grace
+        self.consumer_timeout = consumer_timeout
         self.lost: str | None = None
+        self.linked = set(CONSUMERS)  # whose tokens were up when last looked at
         self.rejections = trust.Rejections("trainer")
-        self.pins = trust.SenderPins()
+        self.pins = trust.SenderPins(handover=CONSUMERS,
+                                     generation=lambda role: self.presence.generation(role))
+        self.presence = Presence(session, prefix, run)  # the consumers' tokens
         self.ack_subs = [session.declare_subscriber(run_key(prefix, run, topic.key),
                                                     lambda sample, t=topic: self._on_ack(t, sample))
                          for topic in (ACK, RECORDER_PROGRESS, EVALUATOR_PROGRESS)]
-        self.presence = Presence(session, prefix, run)  # the consumers' tokens
         self.token = session.liveliness().declare_token(run_key(prefix, run, alive_key(TRAINER)))
 
     def _on_ack(self, topic, sample) -> None:
@@ -203,8 +225,12 @@ class TrainerService:
             return
         self.pins.pin(role, sender)
         self.heard[role] = time.monotonic()
+        if ack.blocks != self.held.get(role):
+            self.held[role], self.advanced[role] = ack.blocks, time.monotonic()
         if role == RECORDER:
             self.recorded = max(self.recorded, ack.blocks)
+        else:
+            self.scored = ack.blocks  # a restarted evaluator may start again further back
         if topic is ACK:
             self.acks[role] = ack
 
@@ -225,14 +251,16 @@ class TrainerService:
                                    f"episode {trainer.episode} (done: {done})")
             ended_ns = time.time_ns()  # an episode ends with its last block (its log time)
             seq = progress.next_seq
+            payload = encode_step_block(block, seq, trainer.episode, greedy, first_step, done,
+                                        block_ns, ended_ns)
+            if not self.wait_for_room(len(payload), stop):
+                return False
+            self.retention.add(seq, payload, first_seq)
             progress.next_seq += 1  # before the put: a report of it may come back at once
-            steps.put(encode_step_block(block, seq, trainer.episode, greedy, first_step, done,
-                                        block_ns, ended_ns))
+            steps.put(payload)
             progress.steps += len(block)
             first_step += len(block)
             if stop.now and not done:
-                return False
-            if not set(CONSUMERS) <= self.presence.roles and not self.consumers_back(stop):
                 return False
         summary = trainer.finish_episode()
         progress.greedy_episodes += greedy
@@ -259,6 +287,7 @@ class TrainerService:
         # should match by now. Once in CI both consumers missed block 0 (unexplained, not
         # reproduced since): check the route itself before the first block, and say so
         # when it lagged.
+        self.started_at = time.monotonic()  # consumers' silence counts from here
         steps, waited_since = self.pubs[STEPS.key], time.monotonic()
         while not steps.matching and time.monotonic() < deadline and not stop:
             time.sleep(0.005)
@@ -299,6 +328,8 @@ class TrainerService:
         )
         self.pubs[END.key].put(self.end_msg.SerializeToString())
         self.ended_at = time.monotonic()
+        print(f"trainer: sent the end of run {self.progress.run_id} ({self.progress.next_seq} "
+              "blocks); waiting for the recorder", file=sys.stderr, flush=True)
         self.publish_seconds = time.perf_counter() - started
         return finished
 
@@ -311,20 +342,62 @@ class TrainerService:
         by_time = time.monotonic() - self.last_checkpoint >= self.checkpoint_seconds
         return by_episode or by_time
 
-    def consumers_back(self, stop: Signals) -> bool:
-        """A consumer's token went: publish nothing for the grace period; True if it came
-        back (a flapping link), else note the loss for a clean stop."""
-        gone = sorted(set(CONSUMERS) - self.presence.roles)
-        print(f"trainer: {' and '.join(gone)} gone; pausing up to {self.consumer_grace:g} s",
-              file=sys.stderr, flush=True)
-        deadline = time.monotonic() + self.consumer_grace
-        while time.monotonic() < deadline and not stop:
-            if set(CONSUMERS) <= self.presence.roles:
-                print("trainer: consumers back; continuing", file=sys.stderr, flush=True)
-                return True
-            time.sleep(0.05)
-        self.lost = " and ".join(gone)
-        return False
+    def wait_for_room(self, size: int, stop: Signals) -> bool:
+        """Release what both consumers hold; while the retention has no room for `size`
+        more bytes, wait (the application's own back pressure, so that no put waits long
+        enough for Zenoh to close a link). False on a stop signal or a silent consumer."""
+        waited = False
+        while True:
+            self.retention.release(min(self.recorded, self.scored))
+            self.watch_links()
+            silent = self.silent_consumers()
+            if silent:
+                self.lost = " and ".join(silent)
+                return False
+            if self.retention.has_room(size):
+                break
+            if stop:
+                return False
+            stuck = self.stuck_consumer()
+            if stuck:
+                print(f"trainer: the {stuck} reports no progress for "
+                      f"{self.consumer_timeout:g} s while the trainer waits on it",
+                      file=sys.stderr, flush=True)
+                self.lost = stuck
+                return False
+            if not waited:
+                waited = True
+                self.waits += 1
+            time.sleep(0.002)
+        return True
+
+    def stuck_consumer(self) -> str | None:
+        """The consumer holding the retention full that has not moved on for
+        `consumer_timeout` seconds, if any (alive, but not progressing)."""
+        role = RECORDER if self.recorded <= self.scored else EVALUATOR
+        since = self.advanced.get(role, self.started_at)
+        return role if time.monotonic() - since > self.consumer_timeout else None
+
+    def silent_consumers(self) -> list[str]:
+        """The consumers not heard from for `consumer_timeout` seconds."""
+        now = time.monotonic()
+        return [role for role in CONSUMERS
+                if now - self.heard.get(role, self.started_at) > self.consumer_timeout]
+
+    def watch_links(self) -> None:
+        """Say when a consumer's token goes or comes back: no fault, but worth a line in
+        the log (a pause past Zenoh's lease, a restart)."""
+        roles = set(self.presence.roles) & set(CONSUMERS)
+        if roles == self.linked:
+            return
+        for role in sorted(self.linked - roles):
+            print(f"trainer: the {role}'s link went (paused, restarted or starved); keeping "
+                  f"its blocks for up to {self.consumer_timeout:g} s of silence",
+                  file=sys.stderr, flush=True)
+        for role in sorted(roles - self.linked):
+            print(f"trainer: the {role} is back; it catches up from the kept blocks",
+                  file=sys.stderr, flush=True)
+        self.linked = roles
 
     def save_checkpoint(self, final: bool = False) -> None:
         """A pending checkpoint: it becomes the checkpoint once the recorder has it all.
@@ -352,23 +425,24 @@ class TrainerService:
             self.pending_seq = None
 
     def wait_for_ack(self, timeout: float, stop: Signals, finished: bool) -> pb.Ack | None:
-        """The recorder's acknowledgement of the end; None after `timeout`, soon after the
-        recorder's token goes (it died) or its reports stop (frozen), or shortly after a
-        stop signal. Then the end's checkpoint: a finished run's becomes the checkpoint only
-        with the acknowledgement (the recording is complete); a stopped run's once the
-        recorder's progress covers it; otherwise it is dropped and the one before stands."""
+        """The recorder's acknowledgement of the end; None after `timeout`, after its
+        reports stop for `consumer_timeout` (meanwhile a recorder started again catches
+        up from the kept blocks), or shortly after a stop signal. Then the end's
+        checkpoint: a finished run's becomes the checkpoint only with the acknowledgement
+        (the recording is complete); a stopped run's once the recorder's progress covers
+        it; otherwise it is dropped and the one before stands."""
         deadline = time.monotonic() + timeout
         while RECORDER not in self.acks:
             now = time.monotonic()
             if now >= deadline or (stop and stop.since() > ACK_AFTER_SIGNAL_S):
                 break
-            if RECORDER not in self.presence and now > self.ended_at + 1.0:
-                break
             heard = max(self.heard.get(RECORDER, 0.0), self.ended_at)
-            if now - heard > FROZEN_AFTER_S:
-                print(f"trainer: no word from the recorder for {FROZEN_AFTER_S:g} s after the "
-                      "end; not waiting for its acknowledgement", file=sys.stderr, flush=True)
+            if now - heard > self.consumer_timeout:
+                print(f"trainer: no word from the recorder for {self.consumer_timeout:g} s "
+                      "after the end; not waiting for its acknowledgement",
+                      file=sys.stderr, flush=True)
                 break
+            self.retention.release(min(self.recorded, self.scored))
             time.sleep(0.05)
         ack = self.acks.get(RECORDER)
         if self.checkpoint_file and self.pending_seq is not None:
@@ -502,8 +576,9 @@ def serve(options: TrainerOptions, trainer, progress, stop: Signals) -> int:
                                  checkpoint.checkpoint_path(options.checkpoint_dir,
                                                             progress.run_id),
                                  options.checkpoint_every, options.checkpoint_seconds,
-                                 options.consumer_grace,
-                                 SharedMemory.open() if shared_memory_on(endpoints) else None)
+                                 options.consumer_timeout,
+                                 SharedMemory.open() if shared_memory_on(endpoints) else None,
+                                 options.window_bytes)
         print(f"trainer: run {progress.run_id} segment {progress.segment}, episodes "
               f"{trainer.episode}..{trainer.config.episodes - 1}, waiting for evaluator and "
               "recorder", file=sys.stderr, flush=True)
@@ -520,7 +595,13 @@ def serve(options: TrainerOptions, trainer, progress, stop: Signals) -> int:
         shm = service.pubs[STEPS.key].shm
         if shm is not None and shm.copies:
             print(f"trainer: {shm.copies} step blocks went as copies (the shared memory "
-                  "stayed full: a consumer was behind)", file=sys.stderr, flush=True)
+                  f"was full: a consumer was behind; {shm.renewals} fresh pools)",
+                  file=sys.stderr, flush=True)
+        kept = service.retention
+        if service.waits or kept.answered:
+            print(f"trainer: waited {service.waits} times for the consumers (at most "
+                  f"{kept.peak_bytes / 2**20:.1f} MiB kept), sent {kept.answered} blocks "
+                  "again to a consumer that had missed them", file=sys.stderr, flush=True)
         print(f"trainer: {verb} run {progress.run_id} at episode {trainer.episode} "
               f"({progress.steps:,} steps in {progress.next_seq} blocks published in "
               f"{service.publish_seconds:.2f} s, {progress.steps / max(elapsed, 1e-9):,.0f} "
@@ -531,8 +612,9 @@ def serve(options: TrainerOptions, trainer, progress, stop: Signals) -> int:
             state = "stopped"
             return stop.exit_code
         if service.lost:
-            print(f"trainer: stopped because the {service.lost} left the run; resume it "
-                  f"with --resume --run {progress.run_id}", file=sys.stderr, flush=True)
+            print(f"trainer: stopped because the {service.lost} said nothing for "
+                  f"{options.consumer_timeout:g} s; resume it with --resume --run "
+                  f"{progress.run_id}", file=sys.stderr, flush=True)
             return EXIT_FAULT
         if not ack:
             return EXIT_FAULT

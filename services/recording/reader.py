@@ -353,3 +353,9 @@ def _peek_segment(path: Path) -> int:
                 return 0
     m = SEGMENT_NAME.match(path.name)
     return int(m.group("n") or 0) if m else 0
+
+
+def iter_file_messages(path: str | Path) -> Iterator[tuple[str, Message]]:
+    """(topic, mcap Message) of one segment file in file order, as far as it reads: a
+    recorder started again takes over what the one before it flushed."""
+    yield from _iter_messages(Path(path), SegmentFile(path=Path(path), size_bytes=0))
