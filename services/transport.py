@@ -26,6 +26,7 @@ Keys: `{prefix}/run/{run_id}/{topic}`; `topic_of(key)` gives the MCAP topic (`/s
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import socket
 import time
@@ -113,20 +114,84 @@ def timestamp_ns(timestamp) -> int | None:
     return (ntp >> 32) * 1_000_000_000 + (((ntp & 0xFFFFFFFF) * 1_000_000_000) >> 32)
 
 
+# Zenoh's links: those whose address is HOST:PORT, then the others.
+HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+PROTOCOLS = (*HOST_PORT_PROTOCOLS, "unixsock-stream", "unixpipe", "serial", "vsock")
+
+
+def _parts(locator: str) -> tuple[str, str, str, str]:
+    """(protocol, host, port, tail) of `PROTO/HOST:PORT` and Zenoh's `?metadata#config`
+    after it (`tail`); an IPv6 host keeps its brackets; host is "" with no colon."""
+    proto, _, rest = locator.partition("/")
+    cut = min((i for i in (rest.find("?"), rest.find("#")) if i >= 0), default=len(rest))
+    host, _, port = rest[:cut].rpartition(":")
+    return proto, host, port, rest[cut:]
+
+
+def check_locators(locators, flag: str = "--listen", listen: bool = True) -> None:
+    """One line (UsageError, exit 2) for a locator of the flags that cannot work, before
+    anything starts: PROTO/ADDRESS with one of Zenoh's protocols; for tcp, udp, tls, quic
+    and ws, HOST:PORT with PORT in 1..65535 (0 too where it listens: a free one) and an IPv6
+    HOST in brackets; where it listens, a HOST that resolves to an address of this machine
+    (a port in use is `check_port_free`'s to say). Other addresses are Zenoh's to judge."""
+    for locator in map(str, locators or ()):
+        proto, sep, address = locator.partition("/")
+        say = f"{flag} {locator[:80]}"
+        if not sep or not proto or not address:
+            raise UsageError(f"{flag} expects a Zenoh locator such as tcp/127.0.0.1:7447, "
+                             f"got {locator[:80]!r}")
+        if proto not in PROTOCOLS:
+            raise UsageError(f"{say}: {proto[:20]!r} is not a Zenoh protocol "
+                             f"({', '.join(PROTOCOLS)})")
+        if proto not in HOST_PORT_PROTOCOLS:
+            continue
+        _, host, port, _ = _parts(locator)
+        lowest = 0 if listen else 1
+        if not host:
+            raise UsageError(f"{say}: expected {proto}/HOST:PORT, such as tcp/127.0.0.1:7447")
+        if not (port.isascii() and port.isdigit() and lowest <= int(port) <= 65535):
+            raise UsageError(f"{say}: the port must be a number in {lowest}..65535"
+                             f"{' (0: a free one)' if listen else ''}, got {port[:20]!r}")
+        bare = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+        if not bare or (":" in bare and bare == host):
+            raise UsageError(f"{say}: {host[:60]!r} is not a host (an IPv6 address goes in "
+                             "brackets: tcp/[::1]:7447)")
+        if listen:
+            _check_local_host(say, bare)
+
+
+def _check_local_host(say: str, host: str) -> None:
+    """A host to listen on resolves, to an address of this machine (bound here to port 0)."""
+    try:
+        family, kind, proto, _, address = socket.getaddrinfo(host, 0,
+                                                             type=socket.SOCK_STREAM)[0]
+    except (OSError, ValueError) as exc:  # ValueError: a name IDNA refuses (too long)
+        raise UsageError(f"{say}: host {host[:60]!r} does not resolve "
+                         f"({getattr(exc, 'strerror', None) or exc})") from None
+    try:
+        with socket.socket(family, kind, proto) as sock:
+            sock.bind(address)
+    except OSError as exc:  # anything else (no IPv6 here, ...): Zenoh says it as it binds
+        if exc.errno == errno.EADDRNOTAVAIL:
+            raise UsageError(f"{say}: {host[:60]} is not an address of this machine") from None
+
+
 def check_port_free(locator: str) -> None:
-    """Fail early, with a clear line, when a tcp/HOST:PORT locator is already taken."""
-    if not locator.startswith(("tcp/", "tls/")):
+    """Fail early, with a clear line, when a tcp/HOST:PORT locator is already taken (or
+    cannot be bound). A port not in 1..65535 is `check_locators`' to refuse."""
+    proto, host, port, _ = _parts(locator)
+    if proto not in ("tcp", "tls") or not (port.isascii() and port.isdigit()) \
+            or not 0 < int(port) <= 65535:
         return
-    host, _, port = locator[4:].split("#", 1)[0].rpartition(":")
     host = host.strip("[]")
-    if not port.isdigit() or int(port) == 0:
-        return
-    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as sock:
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
+    try:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             sock.bind((host, int(port)))
-        except OSError:
-            raise TransportError(f"cannot listen on {locator}: the port is in use") from None
+    except (OSError, ValueError) as exc:  # ValueError: a host name IDNA refuses
+        why = "the port is in use" if getattr(exc, "errno", None) == errno.EADDRINUSE else \
+            getattr(exc, "strerror", None) or exc
+        raise TransportError(f"cannot listen on {locator}: {why}") from None
 
 
 def make_config(endpoints: Endpoints) -> zenoh.Config:
@@ -197,14 +262,10 @@ BIND_ATTEMPTS = 8
 
 def _with_port(locator: str) -> tuple[str, bool]:
     """`tcp/HOST:0` with a free port of HOST in place of 0 (and True); others unchanged."""
-    if not locator.startswith("tcp/"):
+    proto, host, port, tail = _parts(locator)
+    if proto != "tcp" or port != "0":
         return locator, False
-    address, _, options = locator[4:].partition("#")
-    host, _, port = address.rpartition(":")
-    if port != "0":
-        return locator, False
-    port = str(free_port(host.strip("[]")))
-    return f"tcp/{host}:{port}" + (f"#{options}" if options else ""), True
+    return f"tcp/{host}:{free_port(host.strip('[]'))}{tail}", True
 
 
 def open_session_listening(endpoints: Endpoints) -> tuple[zenoh.Session, tuple[str, ...]]:
@@ -522,9 +583,12 @@ def config_file_from(args) -> str | None:
 
 
 def endpoints_from(args) -> Endpoints:
-    """The endpoints of the flags; also checks --run against the run id rule."""
+    """The endpoints of the flags; also checks --run against the run id rule and the
+    locators of --listen and --connect (`check_locators`)."""
     from asmq.services.trust import check_run_id
 
     if getattr(args, "run", None) is not None:
         check_run_id(args.run)
+    check_locators(args.listen, "--listen", listen=True)
+    check_locators(args.connect, "--connect", listen=False)
     return Endpoints.parse(args.listen, args.connect, args.mode, config_file_from(args))

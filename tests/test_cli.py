@@ -6,6 +6,7 @@ import pytest
 
 from tests.conftest import cli
 from tests.conftest import run_asmq as asmq
+from tests.helpers import SMALL
 
 
 def test_train_writes_the_summary(tmp_path):
@@ -170,6 +171,33 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, needle):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr
     assert not (tmp_path / "out").exists()  # refused before anything was made
+
+
+@pytest.mark.parametrize(
+    "command, locator, needle",
+    [
+        # was an OverflowError from the trainer's bind; `asmq run` exited 1 and offered the
+        # same command again
+        ("trainer", "tcp/127.0.0.1:99999", "the port must be a number in 0..65535"),
+        ("run", "tcp/127.0.0.1:99999", "the port must be a number in 0..65535"),
+        ("trainer", "tcp/127.0.0.1:http", "the port must be a number"),
+        ("run", "tcp/[::1]:65536", "the port must be a number"),
+        ("run", "tcp/192.0.2.1:7447", "not an address of this machine"),  # TEST-NET-1
+        ("trainer", "tcp/::1:7447", "in brackets"),
+        ("run", "pigeon/coop:7447", "not a Zenoh protocol"),
+    ],
+)
+def test_a_bad_listen_locator_is_one_line_and_exit_2_before_anything_starts(
+        tmp_path, command, locator, needle):
+    where = ["--checkpoint-dir", tmp_path / "ck"] if command == "trainer" else ["--quiet"]
+    proc = asmq(command, "--listen", locator, *SMALL, "--run", "bad", "--out", tmp_path / "out",
+                *where, cwd=tmp_path, timeout=120)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert lines[0].startswith(f"asmq {command}: error: --listen {locator}: "), lines[0]
+    assert needle in lines[0] and proc.stdout == ""
+    assert list(tmp_path.iterdir()) == []  # no folder, no checkpoint: no trainer started
 
 
 def test_unknown_names_are_rejected_by_the_parser():

@@ -13,25 +13,22 @@ from __future__ import annotations
 
 import sys
 
-from asmq.services.errors import UsageError
 from asmq.services.signals import capture_signals
-from asmq.services.transport import Endpoints, add_config_flag, config_file_from, open_session
+from asmq.services.transport import (
+    Endpoints,
+    add_config_flag,
+    check_locators,
+    config_file_from,
+    open_session,
+)
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 
-def _check_locator(locator: str) -> None:
-    proto, sep, address = locator.partition("/")
-    if not sep or not proto or not address:
-        raise UsageError(f"--listen expects a Zenoh locator such as {DEFAULT_LISTEN}, "
-                         f"got {locator!r}")
-
-
 def cmd_router(args) -> int:
+    check_locators(args.listen, "--listen")
     config_file = config_file_from(args)
     listen = tuple(args.listen or (() if config_file else (DEFAULT_LISTEN,)))
-    for locator in listen:
-        _check_locator(locator)
     with capture_signals("asmq router") as stop:
         return _serve(listen, config_file, stop)
 

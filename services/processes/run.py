@@ -61,6 +61,7 @@ from asmq.services.signals import STOP_DEADLINE_S, Signals, capture_signals
 from asmq.services.transport import (
     Endpoints,
     add_config_flag,
+    check_locators,
     config_file_from,
     open_session,
     run_key,
@@ -263,6 +264,7 @@ def last_words(log_path: Path) -> str:
 
 
 def cmd_run(args) -> int:
+    check_locators(args.listen, "--listen")  # before a trainer is started with them
     check_trainer_flags(args)
     check_zstd_level(args.zstd_level)
     if args.run is not None:
