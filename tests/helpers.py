@@ -4,7 +4,9 @@ longer, a fast one does not pass by luck)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -66,3 +68,27 @@ def joins(out: Path, run_id: str) -> list[str]:
     """The flags a hand-started evaluator or recorder of a run needs: the run and the folder
     of its run file, through which it finds the run and its credentials."""
     return ["--run", run_id, "--out", str(out)]
+
+
+@contextlib.contextmanager
+def read_only_folder(folder: Path):
+    """`folder`, made, that takes no file: a read-only tmpfs mounted on it (as root, whom no
+    mode bits stop), else mode 0500; skips the test where neither holds."""
+    import pytest
+
+    folder.mkdir()
+    if os.geteuid() != 0:
+        folder.chmod(0o500)
+        try:
+            yield folder
+        finally:
+            folder.chmod(0o700)
+        return
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(folder)],
+                             capture_output=True, text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a read-only tmpfs here: {mounted.stderr.strip()}")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", "-l", str(folder)], capture_output=True)

@@ -16,7 +16,7 @@ import pytest
 from asmq.services.recording.reader import read_recording
 from asmq.services.tools.replay import layout, serve, source
 from asmq.services.tools.replay.serve import free_web_ports
-from tests.helpers import web_ports_listening
+from tests.helpers import read_only_folder, web_ports_listening
 
 RERUN = Path(sys.executable).parent / "rerun"
 ASMQ = [sys.executable, "-c", "import sys; from asmq.services.cli import main; sys.exit(main())"]
@@ -370,6 +370,7 @@ def test_a_web_port_in_use_is_one_line_before_any_work(runs, tmp_path):
         (["missing.mcap"], "no such file"),
         (["notes.txt"], "not an MCAP file"),
         (["ok", "-o", "nowhere/out.rrd"], "does not exist"),
+        (["ok", "-o", "notes.txt/out.rrd"], "is a file, not a folder"),
         (["ok", "-o", "out.txt"], "must end in .rrd"),
         (["ok", "--port", "9999"], "--port goes with --serve-web"),
     ],
@@ -383,6 +384,20 @@ def test_bad_input_is_one_line_and_exit_2(runs, tmp_path, args, needle):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], result.stderr
     assert not list(tmp_path.glob("*.rrd"))
+
+
+def test_a_folder_that_takes_no_file_is_one_line_and_exit_2_before_any_work(tmp_path):
+    """Was a 17-line traceback from Rerun, once the recordings were read. A real probe of
+    the folder comes first: no progress bar either, the one line is all of stderr."""
+    with read_only_folder(tmp_path / "ro") as ro:
+        result = asmq("replay", "--sample", "-o", ro / "out.rrd", check=False)
+        assert list(ro.iterdir()) == []
+    assert result.returncode == 2, result.stdout + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
+    assert lines[0].startswith(f"asmq replay: error: cannot write {ro / 'out.rrd'}: folder "
+                               f"{ro} is not writable: "), lines[0]
+    assert result.stdout == ""
 
 
 def test_spawn_and_serve_web_are_exclusive(runs):

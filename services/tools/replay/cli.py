@@ -8,7 +8,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from asmq.services.errors import RecordingError, UsageError
-from asmq.services.flags import add_viewer_flags
+from asmq.services.flags import add_viewer_flags, check_writable
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import format_size, recording_groups
 from asmq.services.tools.replay.serve import (
@@ -68,14 +68,14 @@ def default_output(first: str | Path) -> Path:
 
 
 def check_output(out: Path, inputs: list[Path]) -> None:
+    """One line before the replay's work when `out` cannot be written: not a .rrd, one of
+    the inputs, a folder, or in a folder that is missing, is a file or takes no file (no
+    permission, read-only, full: a real probe, `check_writable`)."""
     if out.suffix != ".rrd":
         raise UsageError(f"output {out} must end in .rrd")
-    if not out.parent.is_dir():
-        raise UsageError(f"cannot write {out}: folder {out.parent} does not exist")
-    if out.is_dir():
-        raise UsageError(f"cannot write {out}: it is a folder")
     if any(out.resolve() == p.resolve() for p in inputs if p.exists()):
         raise UsageError(f"output {out} is one of the inputs")
+    check_writable(out)
 
 
 def cmd_replay(args) -> int:
