@@ -14,6 +14,8 @@ One table of exit statuses for every `asmq` command (docs/services.md, "Exit sta
 
 from __future__ import annotations
 
+import contextlib
+
 EXIT_OK = 0
 EXIT_FAULT = 1
 EXIT_USAGE = 2
@@ -60,3 +62,19 @@ class RecordingWriteError(RecordingError):
     """A recording that cannot be written (a full disk, a vanished folder): an I/O fault."""
 
     exit_code = EXIT_FAULT
+
+
+class DiskWriteError(AsmqError):
+    """A file the run needs (its credentials, its segment counter) that the disk refused to
+    write: full, read-only, gone. An I/O fault (1)."""
+
+
+@contextlib.contextmanager
+def disk_write(path):
+    """Writing `path`: an OSError (ENOSPC, EROFS, EIO, ...) is one line, a DiskWriteError
+    that says so and what to do, not a traceback."""
+    try:
+        yield
+    except OSError as exc:
+        raise DiskWriteError(f"the disk refused to write {path}: {exc.strerror or exc} (free "
+                             "space, then resume the run)") from None

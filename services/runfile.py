@@ -148,7 +148,11 @@ def config_hash(config_json: str) -> str:
 
 @contextlib.contextmanager
 def _locked(folder: Path):
-    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError as exc:
+        raise RunFileError(f"cannot lock the run files' folder {folder}: "
+                           f"{exc.strerror or exc}") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         yield
@@ -210,7 +214,10 @@ def _write(path: Path, info: RunInfo, last: bool = False) -> None:
 def write_run_file(path: str | Path, info: RunInfo) -> Path:
     """Write (or replace) the run file, atomically."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a full disk, a file in the folder's place: one line
+        raise RunFileError(f"cannot write the run file {path}: {exc.strerror or exc}") from None
     with _locked(path.parent):
         _write(path, info)
     return path

@@ -38,7 +38,7 @@ from asmq.schemas.topics import (
     alive_key,
     sent_by,
 )
-from asmq.services.errors import UsageError
+from asmq.services.errors import UsageError, disk_write
 from asmq.services.files import make_private_folder, write_private
 
 # zenoh.ext's AdvancedPublisher (the topics with history) keeps its cache and its liveliness
@@ -158,17 +158,22 @@ class RunAccess:
                 "scouting": {"multicast": {"enabled": False}},
                 "transport": {"auth": {"usrpwd": {"user": role, "password": password}}},
             }
-            write_private(self.client_config(role), json.dumps(config, indent=2) + "\n")
+            path = self.client_config(role)
+            with disk_write(path):  # a full disk, ...: one line, not a traceback
+                write_private(path, json.dumps(config, indent=2) + "\n")
 
 
 def new_run_access(out_dir: str | Path, run_id: str) -> RunAccess:
     """Fresh passwords for the consumers and the watcher of a run, and the listener's
     user file, all readable by this user only (a trainer start replaces the last ones)."""
-    folder = make_private_folder(access_folder(out_dir, run_id))
+    folder = access_folder(out_dir, run_id)
     passwords = {role: secrets.token_urlsafe(24) for role in (*CONSUMERS, WATCHER)}
     access = RunAccess(folder, passwords)
-    write_private(access.dictionary,
-                  "".join(f"{role}:{password}\n" for role, password in passwords.items()))
+    with disk_write(folder):  # a full disk, ...: one line, not a traceback
+        make_private_folder(folder)
+    with disk_write(access.dictionary):
+        write_private(access.dictionary,
+                      "".join(f"{role}:{password}\n" for role, password in passwords.items()))
     return access
 
 

@@ -405,6 +405,49 @@ def test_the_run_files_last_write_lands_on_a_full_disk(tmp_path):
         subprocess.run(["umount", "-l", str(disk)], capture_output=True)
 
 
+def fill_leaving_a_page(disk: Path) -> None:
+    """Fill a tmpfs up to its last free page: a probe of the folder still passes (it takes
+    the page and gives it back), a second new file does not fit."""
+    page = os.sysconf("SC_PAGE_SIZE")
+    fd = os.open(disk / "filler", os.O_WRONLY | os.O_CREAT)
+    try:
+        with pytest.raises(OSError):  # ENOSPC
+            while True:
+                os.write(fd, b"x" * page)
+        os.ftruncate(fd, (-(-os.fstat(fd).st_size // page) - 1) * page)
+    finally:
+        os.close(fd)
+
+
+def test_a_resume_on_a_still_full_disk_is_one_line_not_a_traceback(tmp_path):
+    """The run's fresh credentials (`<out>/<run>.access/`) written on a full disk: an
+    OSError from deep in the trainer was a traceback. One line, a fault (1), that says the
+    disk refused the write and to free space; the checkpoint stands."""
+    from asmq.config import build_config
+    from asmq.dataset import generate_dataset
+    from asmq.services.processes import checkpoint
+    from asmq.training import make_learner
+
+    config = build_config("small", overrides={"episodes": 20})
+    ckpt = checkpoint.checkpoint_path(tmp_path / "checkpoints", "full")
+    checkpoint.save_first(ckpt, make_learner(config, generate_dataset(config)),
+                          checkpoint.RunProgress(run_id="full"))
+    disk = mounted_tmpfs(tmp_path / "disk", "1m")
+    try:
+        fill_leaving_a_page(disk)
+        result = asmq("trainer", "--resume", "--run", "full", "--checkpoint-dir",
+                      ckpt.parent, "--out", disk, "--wait", "1", timeout=120)
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 1, result.stderr
+    assert "Traceback" not in result.stdout + result.stderr, result.stderr
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("asmq trainer: error: the disk refused to write "), lines[0]
+    assert "No space left on device" in lines[0] and "free space" in lines[0], lines[0]
+    assert ckpt.exists()
+
+
 def test_disk_full_costs_time_never_data(tmp_path):
     # 3 MB: the checkpoint is refused first (free-space check), then the recorder's and the
     # trainer's run-file writes fail; each must end cleanly, and the resume recover all.

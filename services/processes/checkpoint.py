@@ -19,6 +19,7 @@ from pydantic import ValidationError
 
 from asmq.config import RunConfig, describe_validation_error
 from asmq.dataset import Dataset
+from asmq.services.errors import disk_write
 from asmq.services.files import open_fd, replace_atomically
 from asmq.training import make_learner
 
@@ -54,7 +55,9 @@ def next_segment(path: Path, progress: RunProgress) -> int:
     consecutive, only the blocks)."""
     last = segment_counter(path)
     segment = max(progress.segment if last is None else last, progress.segment) + 1
-    replace_atomically(path.with_name(path.name + ".segments"), str(segment).encode())
+    counter = path.with_name(path.name + ".segments")
+    with disk_write(counter):  # a full disk: one line, a fault (not bad input)
+        replace_atomically(counter, str(segment).encode())
     return segment
 
 

@@ -482,13 +482,13 @@ def serve(options: TrainerOptions, trainer, progress, stop: Signals) -> int:
         endpoints = Endpoints(endpoints.listen, endpoints.connect, endpoints.mode,
                               endpoints.config_file, tuple(settings.items()))
     session, listening = open_session_listening(endpoints)
-    print(f"trainer: {admits}", file=sys.stderr, flush=True)
     freeze_startup_objects()
     keep_freed_memory()
     run_file, state, service = None, "failed", None
     try:
         if access is not None:
             access.write_client_configs(list(listening))
+        print(f"trainer: {admits}", file=sys.stderr, flush=True)  # its files are there now
         run_file = runfile.start_run(
             options.out, progress.run_id, options.prefix, listening, endpoints.connect,
             effective_mode(endpoints), trainer.config.model_dump_json(), progress.segment,
