@@ -33,6 +33,17 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 STOP_DEADLINE_S = 4.0
 
 
+_EARLY: list[int] = []  # stop signals that came before a command captured them
+
+
+def hold_early_signals() -> None:
+    """Keep a stop signal that comes while a command is still starting (importing, say),
+    for its `capture_signals` to take: `asmq run` stopped as it starts then says so and
+    what to type, instead of dying without a word."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, lambda signum, _frame: _EARLY.append(signum))
+
+
 class Signals:
     """What arrived so far: how many stop signals, and the first one."""
 
@@ -126,6 +137,9 @@ def capture_signals(who: str, deadline: float | None = STOP_DEADLINE_S,
     caught = Signals()
     previous = {sig: signal.signal(sig, lambda signum, _frame: caught._add(signum))
                 for sig in STOP_SIGNALS}
+    for signum in _EARLY:  # came while the command was starting
+        caught._add(signum)
+    _EARLY.clear()
     watchdog = _Watchdog(who, deadline, on_deadline) if deadline is not None else None
     try:
         yield caught

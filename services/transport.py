@@ -1,11 +1,9 @@
 """Zenoh sessions and key expressions, with the defaults measured in docs/architecture.md.
 
 - RELIABLE + BLOCK on every publisher: the Zenoh default (DROP) loses data.
-- `wait_before_close` at 8 s (Zenoh's default is 5 s): a slow consumer stalls the trainer
-  instead of having its link closed, and a frozen one (SIGSTOP, a hung host) is cut off
-  after 8 s, so the run notices it (its token goes) and stops, resumable, instead of the
-  trainer waiting in `put` for ever. A link closed that way has lost what it held: the
-  recorder's gap check and the resume rule make that a fault that costs time, not data.
+- `wait_before_close` at 8 s (Zenoh's default is 5 s). A link closed by it, or by Zenoh's
+  lease under a paused consumer, has lost what it held: the producers' retention and the
+  consumers' catching up (`services/processes/retention.py`, `reorder.py`) make that up.
 - A send queue of 16 batches for data (Zenoh's default is 2, less than one step block).
 - Multicast scouting off and every endpoint on 127.0.0.1 unless the user gives another.
 - Timestamping on: every sample carries its sender's HLC timestamp (`sample.timestamp`),
@@ -315,89 +313,13 @@ def open_session(endpoints: Endpoints) -> zenoh.Session:
     return open_session_listening(endpoints)[0]
 
 
-SHM_POOL_BYTES = 16 << 20
-# A pool full this long, whatever is in flight, is taken as leaked (buffers held by a link
-# that closed under a paused consumer never came back, seen with Zenoh 1.10): a fresh pool
-# replaces it, at most `SHM_RENEWALS` times, then every block goes as a copy.
-SHM_FULL_RENEW_S = 2.0
-SHM_RENEWALS = 8
-
-
-def shared_memory_on(endpoints: Endpoints) -> bool:
-    """Whether sessions of these endpoints negotiate shared memory (a config file may say
-    no)."""
-    return json.loads(make_config(endpoints).get_json("transport/shared_memory/enabled"))
-
-
-class SharedMemory:
-    """A pool of Zenoh shared memory, and a fresh buffer from it for every sample.
-
-    Why fresh buffers and not Zenoh's automatic optimization: a buffer handed out here
-    goes back to the pool only once every receiver has dropped it (the garbage collector
-    is Zenoh's safe one), so a consumer that is descheduled, or holds samples in its
-    queue, never reads one reused under it; the automatic optimization's own cleanup
-    reuses chunks still in transit (eclipse-zenoh/zenoh#2628). The pool's segments are
-    files of mode 0600 in /dev/shm: only processes of the run's user can map them, and
-    Zenoh gives any other receiver a copy (a closed run stays closed).
-
-    When the pool is full (the consumers hold every buffer) a sample goes at once as an
-    ordinary copy: the trainer's own window (`retention`) is what holds it back, so
-    nothing here waits. A pool that stays full for `SHM_FULL_RENEW_S` is replaced by a
-    fresh one, so a pause that stranded its buffers costs seconds of copies, not the rest
-    of the run."""
-
-    def __init__(self, size: int = SHM_POOL_BYTES):
-        from zenoh import shm
-
-        self._size = size
-        self._provider = shm.ShmProvider.default_backend(size)
-        self._policy = shm.GarbageCollect()
-        self.copies = 0  # samples that went as copies (the pool was full)
-        self.renewals = 0  # fresh pools made for one that stayed full
-        self._full_since: float | None = None
-
-    @classmethod
-    def open(cls, size: int = SHM_POOL_BYTES) -> SharedMemory | None:
-        """A pool, or None where Zenoh cannot make one (no /dev/shm, too small)."""
-        try:
-            return cls(size)
-        except (zenoh.ZError, OSError):
-            return None
-
-    def payload(self, data: bytes):
-        """`data` in a buffer of the pool (a `zenoh.ZBytes`), or `data` itself when the
-        pool is full."""
-        try:
-            buffer = self._provider.alloc(len(data), self._policy)
-        except zenoh.ZError:  # out of memory: every buffer is still held somewhere
-            self.copies += 1
-            now = time.monotonic()
-            self._full_since = self._full_since or now
-            if now - self._full_since >= SHM_FULL_RENEW_S and self.renewals < SHM_RENEWALS:
-                self._renew()
-            return data
-        self._full_since = None
-        buffer[0 : len(data)] = data
-        return zenoh.ZBytes(buffer)
-
-    def _renew(self) -> None:
-        from zenoh import shm
-
-        try:
-            self._provider = shm.ShmProvider.default_backend(self._size)
-            self.renewals += 1
-        except (zenoh.ZError, OSError):
-            self.renewals = SHM_RENEWALS  # no more room for pools: copies from now on
-        self._full_since = None
-
-
 class Publisher:
     """A publisher that never drops (RELIABLE, and BLOCK when the consumer is behind), names
     its sender on every sample (`source_info`: its entity id and a counter), and names the
     protobuf message of its samples in their encoding (`encoding_of`). With `shm` (a
-    `SharedMemory`), each sample goes in a fresh buffer of that pool."""
+    `shared_memory.SharedMemory`), each sample goes in a fresh buffer of that pool."""
 
-    def __init__(self, session: zenoh.Session, key: str, shm: SharedMemory | None = None):
+    def __init__(self, session: zenoh.Session, key: str, shm=None):
         self._pub = session.declare_publisher(
             key,
             encoding=encoding_of(str(key)),
@@ -427,7 +349,7 @@ class Publisher:
         return getattr(self._pub, name)  # matching_status, ... as on zenoh.Publisher
 
 
-def publisher(session: zenoh.Session, key: str, shm: SharedMemory | None = None) -> Publisher:
+def publisher(session: zenoh.Session, key: str, shm=None) -> Publisher:
     return Publisher(session, key, shm)
 
 
@@ -435,6 +357,9 @@ def history_size(episodes: int) -> int:
     """How many episode summaries a segment can send: every learning episode and a greedy
     one after each (the most `--greedy-every 1` gives), and some room."""
     return 2 * int(episodes) + 16
+
+
+HEARTBEAT_S = 1  # a history publisher's heartbeat: how a subscriber notices a lost tail
 
 
 def history_publisher(session: zenoh.Session, key: str, max_samples: int):
@@ -455,17 +380,22 @@ def history_publisher(session: zenoh.Session, key: str, max_samples: int):
         publisher_detection=True,
         # Sequenced, so every sample (history included) carries source_info: the sender
         # check of asmq.services.trust needs it (AdvancedPublisher.put takes none itself).
-        sample_miss_detection=zx.MissDetectionConfig(),
+        # and heartbeats every second, so that a subscriber whose link closed and came back
+        # (a paused consumer) learns what it missed, even the last sample, and asks the
+        # cache for it (`history_subscriber`'s recovery)
+        sample_miss_detection=zx.MissDetectionConfig(heartbeat=HEARTBEAT_S),
     )
 
 
 def history_subscriber(session: zenoh.Session, key: str, handler):
     """A subscriber that first gets what `history_publisher`s on `key` keep, then lives on;
-    publishers that appear later are asked for theirs too."""
+    publishers that appear later are asked for theirs too, and a sample missed (a link that
+    closed and came back) is asked for again from the publisher's cache."""
     import zenoh.ext as zx
 
     return zx.declare_advanced_subscriber(
-        session, key, handler, history=zx.HistoryConfig(detect_late_publishers=True))
+        session, key, handler, history=zx.HistoryConfig(detect_late_publishers=True),
+        recovery=zx.RecoveryConfig(heartbeat=True))
 
 
 def put(session: zenoh.Session, key: str, payload: bytes) -> None:

@@ -5,7 +5,7 @@ The publisher is this process, the subscriber a child process that is stopped (S
 0.25 s of every 0.35 s, as a loaded machine deschedules a consumer; both sessions are made by
 `asmq.services.transport` on 127.0.0.1, the publisher is the services' own (RELIABLE, BLOCK)
 and, as the trainer's step publisher, puts each sample in a fresh buffer of its shared
-memory pool (`transport.SharedMemory`). The subscriber takes samples as the consumers do,
+memory pool (`shared_memory.SharedMemory`). The subscriber takes samples as the consumers do,
 from a bounded FIFO channel on its main thread, and holds a few before it reads them (as a
 consumer's queue does). Each sample carries its number and the SHA-256 of its body, checked
 on arrival; `shm` counts the samples that arrived in shared memory.
@@ -91,11 +91,11 @@ def publish_to_stalled(samples: int = 4000, automatic: bool = False,
     """Send `samples` samples to a stalling child subscriber; what it received. With
     `frozen_s`, the child is stopped once for that long instead, right at the start (its
     channel and the pool fill: the rest go as copies until it runs again)."""
-    from asmq.services import transport
+    from asmq.services import shared_memory, transport
 
     port = transport.free_port()
     s = session(automatic, listen=[f"tcp/127.0.0.1:{port}"])
-    pool = None if automatic else transport.SharedMemory.open()
+    pool = None if automatic else shared_memory.SharedMemory.open()
     pub = transport.publisher(s, KEY, pool)
     child = subprocess.Popen([sys.executable, __file__, "subscribe", str(port), str(samples),
                               json.dumps(automatic)], stdout=subprocess.PIPE, text=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import threading
 from typing import NamedTuple
 
 from asmq.errors import ConfigError
@@ -88,6 +89,10 @@ def _command_in(argv: list[str]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if _command_in(argv) == "run" and threading.current_thread() is threading.main_thread():
+        from asmq.services.signals import hold_early_signals
+
+        hold_early_signals()  # a stop while it imports is said, not silent
     args = build_parser(_command_in(argv)).parse_args(argv)
     args.argv = argv  # what was typed, for the commands that print a command to run again
     try:

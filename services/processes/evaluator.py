@@ -320,7 +320,7 @@ class Scoring:
         self.intake, self.evaluator, self.inbox = intake, evaluator, inbox
         self.stop, self.options = stop, options
         self.rejections = trust.Rejections("evaluator")
-        self.order = InOrder(None)  # from the first block the trainer has (a restart)
+        self.order = InOrder(config.start_seq)
         self.end: pb.RunEnd | None = None
         self.acked = -1  # the recorder's acknowledgement: blocks of the finished file
         self.recorded = config.start_seq  # its progress: blocks on disk
@@ -345,7 +345,7 @@ class Scoring:
         """One sample: a step block through the in-order gate, or the end."""
         if topic == STEPS.key:
             seq = seq_of(payload)
-            if seq is not None and self.order.next is not None and seq > self.order.next:
+            if seq is not None and seq > self.order.next:
                 try:  # early: checked now, kept only if it may be used later
                     self.intake.check_early(topic, payload, sender)
                 except trust.Duplicate:
@@ -369,8 +369,6 @@ class Scoring:
 
     def score(self, key: str, payload: bytes, sender: str | None) -> bool:
         """Score one block; False if the intake refused it."""
-        if self.evaluator.blocks == 0 and self.intake.last_block is None:
-            self.intake.start_steps_at(seq_of(payload) or self.config.start_seq)
         try:
             block = self.intake.accept(STEPS.key, payload, sender)
         except trust.Duplicate:
@@ -382,13 +380,24 @@ class Scoring:
         return True
 
     def catch_up(self, first: int) -> None:
-        """Ask the trainer for the blocks it kept from `first` on, and take them."""
+        """Ask the trainer for the blocks it kept from `first` on, and take them. An answer
+        that starts after the block expected means the trainer let the blocks before it
+        go: both consumers held them (an evaluator before this one scored them, and the
+        recorder has them on disk), so this one starts there, at an episode's first block."""
+        answer: list[tuple[bytes, str | None]] = []
         fetch(self.session, self.steps_key, first,
-              lambda payload, sender: self.take(STEPS.key, self.steps_key, payload, sender))
+              lambda payload, sender: answer.append((payload, sender)))
+        start = seq_of(answer[0][0]) if answer else None
+        if start is not None and start > self.order.next and self.evaluator.blocks == 0:
+            print(f"evaluator: starting at block {start}: the run's blocks before it are "
+                  "scored and on the recorder's disk", file=sys.stderr, flush=True)
+            self.order.next = start
+            self.intake.start_steps_at(start)
+        for payload, sender in answer:
+            self.take(STEPS.key, self.steps_key, payload, sender)
 
     def finished(self) -> bool:
-        return (self.end is not None and self.order.next is not None
-                and self.order.next >= self.end.blocks)
+        return self.end is not None and self.order.next >= self.end.blocks
 
     def score_to_end(self, presence: Presence, reporter: ProgressReporter) -> int | None:
         """Score until every block up to the end is scored (None), or the exit status
@@ -406,8 +415,7 @@ class Scoring:
             self.evaluator.retention.release(self.recorded)
             reporter.update(self.evaluator.next_seq(self.config.start_seq), self.evaluator.steps)
             if self.order.should_ask(now - heard):
-                self.catch_up(self.order.next if self.order.next is not None
-                              else self.config.start_seq)
+                self.catch_up(self.order.next)
             if TRAINER in presence:
                 gone_since = now
             elif now - max(gone_since, heard) > self.options.timeout:

@@ -82,6 +82,7 @@ PROGRESS_EVERY_S = 0.5
 # link that closed and came back, or a recorder started again, gets them all again).
 HISTORY = (EPISODES, EVAL_EPISODES, END, EVAL_END)
 HISTORY_TOPICS = frozenset(topic.mcap_topic for topic in HISTORY)
+HISTORY_AGAIN_S = 3.0  # the file stalled this long on a summary or score: ask again
 REJECTED_METADATA = "asmq.rejected"
 
 
@@ -169,6 +170,7 @@ class Recorder:
         self.orders: dict[str, InOrder] = {}  # /steps and /eval/steps, once the config came
         self.taken_over = 0  # blocks read back from the file of the recorder before
         self.history_subs: list = []
+        self.settled_at = (-1, 0.0)  # the file's progress, and since when
 
     # -- Zenoh side (callback threads) --------------------------------------------------
     def on_sample(self, sample) -> None:
@@ -325,7 +327,33 @@ class Recorder:
         if self.reporter is None:
             self.reporter = ProgressReporter(session, self.prefix, self.run_id, RECORDER,
                                              self.config.segment)
-        self.reporter.update(self.settled(), self.step_count)
+        settled = self.settled()
+        self.reporter.update(settled, self.step_count)
+        self.ask_for_history(session, settled)
+
+    def ask_for_history(self, session, settled: int) -> None:
+        """The file stalls on a summary, score or end that blocks after it do not wait
+        for: subscribe to the history again, which brings every one its publisher kept
+        (what came already is dropped as a duplicate). Zenoh's own recovery normally
+        gets there first; this is for when it does not."""
+        now = time.monotonic()
+        if settled != self.settled_at[0]:
+            self.settled_at = (settled, now)
+            return
+        stalled = now - self.settled_at[1] >= HISTORY_AGAIN_S
+        blocks_past = settled in self.intake.steps.seen and settled in self.intake.evals.seen
+        ended = self.end is not None and self.intake.steps.complete(self.end.blocks) and \
+            self.intake.evals.complete(self.end.blocks)
+        if stalled and (blocks_past or ended):
+            self.settled_at = (settled, now)
+            old, self.history_subs = self.history_subs, self.subscribe_history(session)
+            for sub in old:
+                sub.undeclare()
+
+    def subscribe_history(self, session) -> list:
+        return [transport.history_subscriber(
+            session, transport.run_key(self.prefix, self.run_id, topic.key),
+            self.on_history_sample) for topic in HISTORY]
 
     def query_config(self, session) -> None:
         key = transport.run_key(self.prefix, self.run_id, CONFIG.key)
@@ -497,9 +525,7 @@ class Recorder:
             lock = RunLock(self.out, self.run_id, RECORDER)
             self.subscriber = session.declare_subscriber(
                 transport.run_key(self.prefix, self.run_id, "**"), self.on_sample)
-            self.history_subs = [transport.history_subscriber(
-                session, transport.run_key(self.prefix, self.run_id, topic.key),
-                self.on_history_sample) for topic in HISTORY]
+            self.history_subs = self.subscribe_history(session)
             self.presence = transport.Presence(session, self.prefix, self.run_id)
             token = session.liveliness().declare_token(
                 transport.run_key(self.prefix, self.run_id, alive_key(RECORDER)))

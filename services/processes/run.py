@@ -217,7 +217,7 @@ def check_new_run(args, out: Path, ckpt_dir: Path) -> tuple[str, int, int, objec
                              "and its recording was acknowledged complete; give --episodes N "
                              "(more) to extend it")
         return args.run, total, start, config
-    from asmq.services.processes.trainer import default_run_id
+    from asmq.services.processes.trainer_start import default_run_id
 
     config = run_config(args)
     run_id = args.run or default_run_id(config)
@@ -300,6 +300,10 @@ def cmd_run(args) -> int:
 
     with RunLock(out, run_id, "run", wait=0.0), \
             capture_signals("asmq run", RUN_DEADLINE_S, on_deadline=kill_children) as stop:
+        if stop:  # it came while the command was starting: nothing was started
+            print(f"run {run_id}: stopped by {stop.name} as it started; nothing was started; "
+                  f"start it again with: {shlex.join(args.argv_run)}", flush=True)
+            return stop.exit_code
         return _run(args, run_id, (total, start, config.learner), out, ckpt_dir, zenoh_config,
                     children, stop)
 

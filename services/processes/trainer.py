@@ -35,7 +35,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from asmq import __version__
-from asmq.config import ConfigError
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.codec import encode_step_block
 from asmq.schemas.topics import (
@@ -54,9 +53,8 @@ from asmq.schemas.topics import (
     alive_key,
 )
 from asmq.services import runfile, security, trust
-from asmq.services.errors import EXIT_FAULT, EXIT_OK, AsmqError, UsageError
+from asmq.services.errors import EXIT_FAULT, EXIT_OK, UsageError
 from asmq.services.flags import (
-    DEFAULT_GREEDY_EVERY,
     add_config_flags,
     add_trainer_flags,
     check_folder_writable,
@@ -72,11 +70,16 @@ from asmq.services.processes.retention import (
     answer_recovery,
 )
 from asmq.services.processes.startup import freeze_startup_objects, keep_freed_memory
+from asmq.services.processes.trainer_start import (
+    fresh_trainer,
+    greedy_every,
+    resumed_trainer,
+)
+from asmq.services.shared_memory import SharedMemory, shared_memory_on
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.transport import (
     Endpoints,
     Presence,
-    SharedMemory,
     add_network_flags,
     check_port_free,
     effective_mode,
@@ -88,7 +91,6 @@ from asmq.services.transport import (
     publisher,
     put,
     run_key,
-    shared_memory_on,
     wait_for_roles,
 )
 
@@ -97,15 +99,6 @@ BLOCK_STEPS = trust.MAX_BLOCK_STEPS  # one block per episode up to 16,384 steps 
 # enough for a first compile on a loaded machine, a debugger's pause or a swap storm.
 CONSUMER_TIMEOUT_S = 60.0
 ACK_AFTER_SIGNAL_S = 2.0  # after a stop signal, how long the end still waits for the ack
-
-
-def default_run_id(config) -> str:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    return f"{config.learner.algo}-s{config.seed}-{stamp}"
-
-
-class FirstCheckpointFailed(AsmqError):
-    """A fresh run could not save its first checkpoint (an I/O fault: exit 1)."""
 
 
 @dataclass(frozen=True)
@@ -452,54 +445,6 @@ class TrainerService:
                 checkpoint.discard_pending(self.checkpoint_file)
             self.pending_seq = None
         return ack
-
-
-def greedy_every(flag: int | None, progress) -> int:
-    """The flag if given, else the run's own (kept in its checkpoints), else the default."""
-    if flag is not None:
-        return flag
-    return DEFAULT_GREEDY_EVERY if progress.greedy_every is None else progress.greedy_every
-
-
-def resumed_trainer(options: TrainerOptions):
-    """(Trainer, RunProgress) continuing a run from its checkpoint, as a new segment."""
-    path = checkpoint.checkpoint_path(options.checkpoint_dir, options.run_id)
-    try:
-        trainer, progress, note = checkpoint.load_intact(path, options.episodes)
-        if note:
-            print(f"trainer: {note}", file=sys.stderr, flush=True)
-        if trainer.episode >= trainer.config.episodes:
-            raise UsageError(f"run {options.run_id} is finished ({trainer.episode:,} of "
-                             f"{trainer.config.episodes:,} episodes) and its recording was "
-                             "acknowledged complete; give --episodes N (more) to extend it")
-        progress.segment = checkpoint.next_segment(path, progress)
-    except checkpoint.CheckpointError as exc:
-        raise UsageError(str(exc)) from None
-    except (ConfigError, ValueError, KeyError) as exc:
-        raise UsageError(f"checkpoint {path} cannot be used: {exc}") from None
-    return trainer, progress
-
-
-def fresh_trainer(options: TrainerOptions, config, dataset):
-    """(Trainer, RunProgress) of a new run, its first checkpoint saved (see the module doc)."""
-    from asmq.training import make_learner
-
-    run_id = options.run_id or default_run_id(config)
-    path = checkpoint.checkpoint_path(options.checkpoint_dir, run_id)
-    if path.exists() or checkpoint.previous_path(path).exists():
-        raise UsageError(f"run {run_id} already has a checkpoint in {options.checkpoint_dir}; "
-                         "use --resume to continue it or another --run")
-    try:
-        trainer = make_learner(config, dataset)
-    except (ConfigError, ValueError) as exc:
-        raise UsageError(str(exc)) from None
-    progress = checkpoint.RunProgress(run_id=run_id)
-    try:
-        checkpoint.save_first(path, trainer, progress)
-    except checkpoint.CheckpointError as exc:
-        raise FirstCheckpointFailed(f"{exc}; nothing was published or recorded: free space "
-                                    "and start the run again") from None
-    return trainer, progress
 
 
 def cmd_trainer(args) -> int:
