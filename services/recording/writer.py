@@ -9,7 +9,9 @@ publish times as `times.py` says, and with `per_step` the per-step channels `/st
 MCAP metadata (`asmq.run`) and the dataset an attachment (`dataset.json`), so a file is
 self-contained. A background thread closes the chunk being filled at least every
 `flush_interval` seconds, so a killed writer loses at most about that much; `close()`
-writes the summary.
+writes the summary. CRC-32s: each chunk's records (mcap's default), each attachment, the
+summary, and the whole data section (`DataEnd`, which mcap leaves 0 unless asked), so
+that a reader (`stream.py`) finds any byte that changed in a finished file.
 """
 
 from __future__ import annotations
@@ -78,7 +80,8 @@ mcap.writer.zstandard = _ZSTD  # mcap 1.6 looks it up at each chunk
 class _Crc32:
     """What mcap's writer calls for its CRCs (`zlib.crc32`): the same CRC-32 from ISA-L,
     which runs at ~80 GB/s here against zlib's ~4 (zlib's took ~8 % of the recorder's CPU,
-    over each chunk's uncompressed bytes)."""
+    over each chunk's uncompressed bytes). The data section's CRC runs over the bytes as
+    written (compressed): fewer bytes than the chunks' own."""
 
     crc32 = staticmethod(isal_zlib.crc32)
 
@@ -135,7 +138,8 @@ class RecordingWriter:
             raise RecordingError(f"cannot write {self.path}: {exc.strerror}") from None
         self._lock = threading.Lock()
         self.error: RecordingError | None = None
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                              enable_data_crcs=True)
         self._schema_data = file_descriptor_set()
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
