@@ -5,8 +5,9 @@ One table of exit statuses for every `asmq` command (docs/services.md, "Exit sta
 | status | meaning |
 | --- | --- |
 | 0 | done: the run finished and its recording is complete, the file verifies, ... |
-| 1 | a fault: a run that did not finish, a recording with gaps, the network, the disk |
-| 2 | bad input: flags, configs, files; one line on stderr, nothing done |
+| 1 | a fault: a run that did not finish, a recording with gaps or damaged, the network, the disk |
+| 2 | bad input: flags, configs, files (a damaged recording given to a reader); one line on stderr, nothing done |
+| 3 | `asmq verify`: incomplete, resumable: a stopped run's recording, whole up to the stop |
 | 128 + N | stopped by signal N (130 for Ctrl-C, 143 for SIGTERM), after a clean stop |
 
 `asmq.services.cli.main` turns an `AsmqError` that reaches it into its line and its status.
@@ -17,6 +18,7 @@ from __future__ import annotations
 EXIT_OK = 0
 EXIT_FAULT = 1
 EXIT_USAGE = 2
+EXIT_INCOMPLETE = 3  # `asmq verify` of a run stopped cleanly: nothing wrong, not finished
 
 
 def exit_for_signal(signum: int) -> int:
@@ -60,3 +62,10 @@ class RecordingWriteError(RecordingError):
     """A recording that cannot be written (a full disk, a vanished folder): an I/O fault."""
 
     exit_code = EXIT_FAULT
+
+
+class DamagedRecording(RecordingError):
+    """A recording whose bytes changed after they were written: a CRC that fails, a record
+    that does not parse or does not match the summary's index of it. One line naming the
+    file and what is damaged; a reader refuses it (bad input: 2), `asmq verify` says
+    "not ok" (1)."""

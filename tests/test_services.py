@@ -15,6 +15,7 @@ import pytest
 from asmq.config import build_config
 from asmq.dataset import Dataset
 from asmq.metrics import Scorer
+from asmq.services.errors import EXIT_INCOMPLETE
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_paths
 from asmq.training import make_learner
@@ -203,7 +204,8 @@ def test_ctrl_c_stops_asmq_run_cleanly_with_a_usable_file(tmp_path):
     assert proc.returncode == 130, out + err
     assert "resume with: asmq run --resume --run stopped" in out
     verify = asmq("verify", str(path))
-    assert verify.returncode == 0 and "interrupted" in verify.stdout, verify.stdout
+    assert verify.returncode == EXIT_INCOMPLETE, verify.stdout
+    assert verify.stdout.startswith("incomplete, resumable: stopped,"), verify.stdout
     recording = read_recording([path])
     assert recording.run_end.interrupted and recording.run_end.episodes < 5000
     assert (tmp_path / "checkpoints" / "stopped.ckpt.npz").exists()

@@ -401,7 +401,7 @@ def _final_word(args, run_id, out, ckpt_dir, children, early, progress, stop,
     print(f"run {run_id}: trainer exit {codes['trainer']}, evaluator {codes[EVALUATOR]}, "
           f"recorder {codes[RECORDER]}")
     if report is not None:
-        state = "complete" if report.ok else "; ".join(report.problems)
+        state = report.state  # complete, incomplete, resumable, or the problems
         print(f"recording: {recording}: {report.summary()}: {state}")
     if report is not None and report.ok and codes["trainer"] == EXIT_OK:
         early = [n for n in early if codes[n] != 0]  # it left after the end went out

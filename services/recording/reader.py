@@ -1,9 +1,11 @@
 """Reading recordings: every segment of a run as one `Recording`.
 
-The stream (non-seeking) reader, so a file whose writer was killed (no summary, a truncated
-last chunk) reads up to the truncation, which is remembered. One pass collects the small
-messages and an index of the step blocks; the blocks themselves are read again, lazily, by
-`Recording.iter_step_blocks()`.
+Record by record from the start (`stream.RecordStream`), so a file whose writer was killed
+(no summary, a truncated last chunk) or is still writing reads up to where it ends, which
+is remembered; every CRC the writer wrote is checked on the way, and a file whose bytes
+changed is refused, whatever reads it: one `DamagedRecording` naming the file and what is
+damaged. One pass collects the small messages and an index of the step blocks; the blocks
+themselves are read again, lazily (and checked again), by `Recording.iter_step_blocks()`.
 """
 
 from __future__ import annotations
@@ -14,8 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
-from mcap.records import Attachment, Channel, Footer, Message, Metadata
-from mcap.stream_reader import StreamReader
+from mcap.records import Attachment, Channel, Message, Metadata
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.topics import (
@@ -27,12 +28,13 @@ from asmq.schemas.topics import (
     EVAL_STEPS,
     STEPS,
 )
-from asmq.services.errors import RecordingError
+from asmq.services.errors import DamagedRecording, RecordingError
 from asmq.services.recording.names import DATASET_ATTACHMENT, METADATA_NAME
 from asmq.services.recording.segments import SEGMENT_NAME
+from asmq.services.recording.stream import MAGIC, RecordStream
 
-__all__ = ["BlockInfo", "RawMessage", "Recording", "RecordingError", "SegmentFile",
-           "read_recording"]
+__all__ = ["BlockInfo", "DamagedRecording", "RawMessage", "Recording", "RecordingError",
+           "SegmentFile", "read_recording"]
 
 
 
@@ -63,9 +65,8 @@ class SegmentFile:
     dataset_json: str | None = None
     messages: int = 0
     size_bytes: int = 0
-    truncated: bool = False
-    damaged: bool = False  # reading stopped at a bad record with bytes after it
-    problem: str | None = None  # why reading stopped early
+    truncated: bool = False  # the file ends before its footer (its writer killed, or writing)
+    problem: str | None = None  # where it ends
     run_end: pb.RunEnd | None = None  # this file's end messages (the last one, if several)
     eval_end: pb.EvalEnd | None = None
 
@@ -178,34 +179,25 @@ def _check_file(path: Path) -> int:
     if size == 0:
         raise RecordingError(f"{path}: empty file, not an MCAP recording")
     with open(path, "rb") as fh:
-        magic = fh.read(8)
-    if magic != b"\x89MCAP0\r\n":
+        magic = fh.read(len(MAGIC))
+        header = fh.read(1)
+    if magic != MAGIC:
+        # one byte off, and a header record after it: an MCAP file whose magic changed
+        if len(magic) == len(MAGIC) and header == b"\x01" and \
+                sum(a != b for a, b in zip(magic, MAGIC)) == 1:
+            raise DamagedRecording(f"{path} is damaged: its leading magic is not MCAP's")
         raise RecordingError(f"{path}: not an MCAP file")
     return size
 
 
 def _iter_records(path: Path, state: SegmentFile | None = None):
-    """The file's records in order, stopping cleanly at a truncation (noted in `state`)."""
+    """The file's records in order, checked (`stream.RecordStream`: DamagedRecording at
+    damage), stopping cleanly where it is cut short (noted in `state`)."""
     with open(path, "rb") as fh:
-        it = StreamReader(fh, record_size_limit=1 << 31).records
-        while True:
-            try:
-                record = next(it)
-            except StopIteration:
-                break
-            except Exception as exc:  # EndOfFile, a short chunk zstd cannot finish, ...
-                if state is not None:
-                    state.problem = type(exc).__name__ + (f": {exc}" if str(exc) else "")
-                    # A writer that was killed leaves a short last record; a bad record
-                    # with more of the file after it is damage, not truncation.
-                    left = path.stat().st_size - fh.tell()
-                    state.damaged = type(exc).__name__ != "EndOfFile" and left > 0
-                break
-            yield record
-            if isinstance(record, Footer):
-                return
-    if state is not None:  # the stream ended before the footer: the writer did not finish
-        state.truncated = True
+        stream = RecordStream(path, fh)
+        yield from stream.records()
+    if state is not None and stream.truncated:  # the writer did not finish
+        state.truncated, state.problem = True, stream.problem
 
 
 def _iter_messages(path: Path, state: SegmentFile | None = None):
@@ -256,6 +248,7 @@ def _read_file(path: Path, index: int, rec: Recording) -> SegmentFile:
                 rec.unknown_topics[topic] = rec.unknown_topics.get(topic, 0) + 1
         except Exception as exc:  # google.protobuf.message.DecodeError
             raise RecordingError(f"{path}: a {topic} message does not decode ({exc})") from None
+    _match_metadata(state)
     if state.config is None and state.metadata:
         # No /config message survived: rebuild what the metadata holds.
         m = state.metadata
@@ -276,6 +269,22 @@ def _read_file(path: Path, index: int, rec: Recording) -> SegmentFile:
                                   "was killed, or its disk was full)")
         raise RecordingError(f"{path}: no run config in this file, not an asmq recording")
     return state
+
+
+# The run config's fields that the writer also writes as the file's metadata (writer.py).
+_METADATA_FIELDS = ("run_id", "segment", "start_episode", "start_seq", "greedy_every",
+                    "asmq_version", "created_unix_ns", "config_json")
+
+
+def _match_metadata(state: SegmentFile) -> None:
+    """The metadata copy of the run config says what the /config message says (the file's
+    CRCs do not cover the metadata record of a recording written before data CRCs)."""
+    if state.config is None or not state.metadata:
+        return
+    for name in _METADATA_FIELDS:
+        if name in state.metadata and state.metadata[name] != str(getattr(state.config, name)):
+            raise DamagedRecording(f"{state.path} is damaged: its {METADATA_NAME} metadata "
+                                   f"says another {name} than its run config")
 
 
 class NothingReadable(RecordingError):

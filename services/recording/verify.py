@@ -9,8 +9,12 @@ eval block with the same seq and the same number of steps for each; the step tot
 RunEnd.steps; the learning (and greedy) episodes counted equal RunEnd's; each episode's
 blocks continue one another (first_step) and end with its last block; each finished
 episode has its learner summary and its score; no file truncated; the end messages present.
+Before any of that, reading each file checks every CRC its writer wrote and the file against
+its own index (`stream.py`): a file whose bytes changed is damaged, "not ok".
 
-Exit status: 0 complete (`ok: ...`), 1 something missing (one line per problem), 2 bad input.
+Exit status: 0 complete (`ok: ...`); 3 a run stopped cleanly (`incomplete, resumable: ...`:
+nothing missing up to the stop, and a resume continues it); 1 something missing or a file
+damaged (one line per problem, then `not ok: ...`); 2 bad input. Of several runs, the worst.
 """
 
 from __future__ import annotations
@@ -18,7 +22,14 @@ from __future__ import annotations
 from collections import defaultdict
 from dataclasses import dataclass, field
 
-from asmq.services.errors import RecordingError, UsageError
+from asmq.services.errors import (
+    EXIT_FAULT,
+    EXIT_INCOMPLETE,
+    EXIT_OK,
+    DamagedRecording,
+    RecordingError,
+    UsageError,
+)
 from asmq.services.lock import holder
 from asmq.services.recording.reader import BlockInfo, Recording, read_recording
 from asmq.services.recording.segments import (
@@ -31,8 +42,10 @@ from asmq.services.wording import MAX_LISTED, plural, ranges
 
 def add_arguments(p) -> None:
     p.description = (
-        "Check a run's recording (all its segments). Exits 0 when complete, "
-        "1 when something is missing (each problem on its own line), 2 on bad input."
+        "Check a run's recording (all its segments), and every CRC its files hold. "
+        "Exits 0 when complete (ok), 3 when a stopped run's recording is whole up to the "
+        "stop (incomplete, resumable), 1 when something is missing or a file is damaged "
+        "(each problem on its own line, then not ok), 2 on bad input."
     )
     p.add_argument(
         "files",
@@ -62,7 +75,20 @@ class Report:
 
     @property
     def ok(self) -> bool:
-        return not self.problems
+        """Complete: nothing missing, and the run finished."""
+        return not self.problems and not self.interrupted
+
+    @property
+    def resumable(self) -> bool:
+        """Nothing missing up to where the run was stopped (cleanly): a resume continues it."""
+        return not self.problems and self.interrupted
+
+    @property
+    def state(self) -> str:
+        """'complete', 'incomplete, resumable', or the problems."""
+        if self.ok:
+            return "complete"
+        return "incomplete, resumable" if self.resumable else "; ".join(self.problems)
 
     def summary(self) -> str:
         text = (
@@ -84,10 +110,7 @@ def check(rec: Recording) -> Report:
         writer = None
         if f.truncated and is_run_id(rec.run_id):
             writer = holder(f.path.parent, rec.run_id, "recorder")
-        if f.damaged:
-            problems.append(f"file damaged: {f.path} has a bad record with data after it "
-                            f"({f.problem}); it was changed after it was written")
-        elif writer is not None and i == len(files) - 1:
+        if writer is not None and i == len(files) - 1:
             problems.append(f"file still being written: {f.path} (recorder pid {writer})")
         elif f.truncated and i == len(files) - 1:
             problems.append(f"file cut short: {f.path} ends before its summary (its recorder "
@@ -277,25 +300,38 @@ def _episodes(keys) -> str:
 
 
 def cmd_verify(args) -> int:
-    recordings = []
+    recordings: list[Recording | tuple[list, DamagedRecording]] = []
     try:
         for paths in recording_groups(args.files):
-            recordings.append(read_recording(paths))
+            try:
+                recordings.append(read_recording(paths))
+            except DamagedRecording as exc:
+                recordings.append((paths, exc))
     except RecordingError as exc:
         raise UsageError(str(exc)) from None
-    status = 0
+    statuses = []
     for rec in recordings:
+        if isinstance(rec, tuple):
+            paths, exc = rec
+            print(exc)
+            print(f"not ok: {paths[0]}: damaged")
+            statuses.append(EXIT_FAULT)
+            continue
         report = check(rec)
-        if report.ok:
-            note = ""
-            if report.interrupted:
-                note = " (interrupted: resume the trainer to continue)"
-            print(f"ok: {report.summary()}{note}")
+        if report.ok or report.resumable:
+            if report.ok:
+                print(f"ok: {report.summary()}")
+            else:
+                print(f"incomplete, resumable: {report.summary()} (interrupted: resume it "
+                      f"with --resume --run {report.run_id})")
             for line in report.notes:
                 print(f"note: {line}")
+            statuses.append(EXIT_OK if report.ok else EXIT_INCOMPLETE)
         else:
             for line in report.problems:
                 print(line)
             print(f"not ok: {report.summary()}: {plural(len(report.problems), 'problem')}")
-            status = 1
-    return status
+            statuses.append(EXIT_FAULT)
+    if EXIT_FAULT in statuses:
+        return EXIT_FAULT
+    return EXIT_INCOMPLETE if EXIT_INCOMPLETE in statuses else EXIT_OK
