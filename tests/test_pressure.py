@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import time
 
@@ -45,7 +46,44 @@ def test_a_consumer_paused_past_zenohs_lease_costs_time_only(tmp_path, role):
     out_text, err_text = run.communicate(timeout=240)
     log = (out / "p.log").read_text()
     assert run.returncode == 0, out_text + err_text + log
-    assert f"the {role}'s link went" in log, log  # the pause did close its link
+    again = re.search(r"sent (\d+) blocks again to a consumer", log)
+    assert again and int(again.group(1)) > 0, log  # its link closed: it asked again
     assert "starting it again" not in out_text  # paused, not dead: nothing was restarted
     assert f"{EPISODES:,} episodes" in verify_ok(out / "p.mcap")
     assert not list(out.glob("p.part*.mcap")), "one segment"
+
+
+def test_the_retention_keeps_the_episode_a_consumer_is_in_and_answers_from_a_seq():
+    from asmq.services.processes.retention import Retention, parse_from
+
+    kept = Retention(window_bytes=100)
+    for seq, first in ((0, 0), (1, 1), (2, 1), (3, 1), (4, 4)):  # episodes 0, 1-3, 4
+        kept.add(seq, bytes([seq]) * 10, first)
+    assert not kept.has_room(51) and kept.has_room(50)
+    kept.release(2)  # both consumers hold 0 and 1: episode 1 (from block 1) stays whole
+    assert kept.first() == 1 and kept.bytes == 40
+    assert kept.since(3) == [b"\x03" * 10, b"\x04" * 10]
+    assert kept.since(0, limit=15) == [b"\x01" * 10]  # from the oldest kept; at least one
+    kept.release(4)
+    assert kept.first() == 4
+    assert parse_from("from=12") == 12 and parse_from("x=1;from=3") == 3
+    assert parse_from("") is None and parse_from("from=-1") is None
+
+
+def test_blocks_are_handed_on_in_order_once_and_a_refused_one_is_asked_for_again():
+    from asmq.services.processes.reorder import InOrder
+
+    order = InOrder(5)
+    assert order.offer(4, "old", 1) == [] and order.duplicates == 1
+    assert order.offer(7, "c", 1) == [] and order.behind  # 5 and 6 were lost on the way
+    assert order.offer(6, "b", 1) == []
+    assert order.offer(7, "c again", 1) == [] and order.duplicates == 2
+    assert order.offer(5, "a", 1) == ["a", "b", "c"] and not order.behind
+    assert order.next == 8
+    order.rewind(6)  # 6 was refused: expect it again, and ask
+    assert order.next == 6 and order.behind and order.should_ask(idle=0.0)
+    assert not order.should_ask(idle=10.0)  # at most every ASK_EVERY_S
+    small = InOrder(0, early_bytes=2)
+    small.offer(1, "x", 2)
+    small.offer(2, "y", 2)  # past the bound: dropped (its producer still has it)
+    assert small.offer(0, "w", 1) == ["w", "x"] and small.next == 2

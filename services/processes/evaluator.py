@@ -99,6 +99,11 @@ class EvaluatorOptions:
                    args.ack_timeout)
 
 
+# After the end: the trainer's token gone this long means it has left (with the recorder's
+# acknowledgement, or it gave up and says so itself).
+TRAINER_LEFT_S = 3.0
+
+
 class EpisodeTally:
     """Running totals of one episode's scores."""
 
@@ -295,7 +300,7 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
         evaluator.finish()
         print(f"evaluator: scored {evaluator.steps:,} steps in {evaluator.blocks} blocks, "
               f"{evaluator.episodes} episodes", file=sys.stderr, flush=True)
-        return run.wait_for_recorder_ack()
+        return run.wait_for_recorder_ack(presence)
     finally:
         inbox.closing.set()
         if reporter is not None:
@@ -428,14 +433,23 @@ class Scoring:
         self.evaluator.end_blocks = self.end.blocks
         return None
 
-    def wait_for_recorder_ack(self) -> int:
+    def wait_for_recorder_ack(self, presence: Presence) -> int:
         """Stay (answering the recorder's queries for eval blocks) until the recorder has
         acknowledged the whole segment: a recorder started again after the end still needs
-        them. Exit status 0 with the ack, 1 without one after `--ack-timeout`."""
+        them. The trainer leaving counts as the acknowledgement (it waits for the same one
+        before it leaves, and an evaluator paused as it came missed it). Exit status 0 with
+        either, 1 with neither after `--ack-timeout`."""
         deadline = time.monotonic() + self.options.ack_timeout
+        trainer_seen = time.monotonic()
         while self.acked < self.end.blocks and not self.stop \
                 and time.monotonic() < deadline:
             self.evaluator.retention.release(self.recorded)
+            if TRAINER in presence:
+                trainer_seen = time.monotonic()
+            elif time.monotonic() - trainer_seen > TRAINER_LEFT_S:
+                print("evaluator: the trainer has left the run after its end; done",
+                      file=sys.stderr, flush=True)
+                return EXIT_OK
             self.stop.wait(0.05)
         if self.stop:
             return self.stop.exit_code

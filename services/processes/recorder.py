@@ -74,7 +74,11 @@ from asmq.services.signals import Signals, capture_signals
 from asmq.services.wording import format_ranges, plural
 
 CONFIG_QUERY_EVERY_S = 1.0
-LINGER_AFTER_ACK_S = 0.3
+# The acknowledgement is put again every ACK_EVERY_S until the trainer has left (it leaves
+# once it has it), for at most ACK_FOR_S; a trainer unseen for TRAINER_AWAY_S is not coming.
+ACK_EVERY_S = 0.5
+ACK_FOR_S = 10.0
+TRAINER_AWAY_S = 2.0
 PENDING_MAX = 1024  # samples held before the config; a flood beyond is dropped
 PENDING_MAX_BYTES = 64 << 20  # ... and their bytes
 PROGRESS_EVERY_S = 0.5
@@ -491,15 +495,28 @@ class Recorder:
             ack = pb.Ack(role=RECORDER, blocks=self.settled(), steps=self.step_count,
                          path=str(self.writer.path), run_id=self.run_id,
                          segment=self.config.segment)
-            transport.put(session, transport.run_key(self.prefix, self.run_id, ACK.key),
-                          ack.SerializeToString())
+            self.deliver_ack(session, ack.SerializeToString())
         self.report(reason)
         status, line = STOPS[reason]
         if line:
             self.warn(line.format(run=self.run_id, timeout=self.options.timeout))
-        if reason is Stop.COMPLETE:
-            time.sleep(LINGER_AFTER_ACK_S)  # let the ack leave before the session closes
         return self.stop.exit_code if reason is Stop.SIGNAL else status
+
+    def deliver_ack(self, session, payload: bytes) -> None:
+        """Put the acknowledgement until the trainer has it, which it shows by leaving (its
+        token goes): a put made while a link is down (just after a pause) goes nowhere, so
+        one is not enough."""
+        key = transport.run_key(self.prefix, self.run_id, ACK.key)
+        started = seen = time.monotonic()
+        was_there = False
+        while time.monotonic() - started < ACK_FOR_S:
+            there = TRAINER in self.presence.roles
+            if there:
+                transport.put(session, key, payload)
+                seen, was_there = time.monotonic(), True
+            elif was_there or time.monotonic() - seen > TRAINER_AWAY_S:
+                return  # it left with the ack, or it is not there to be told
+            time.sleep(ACK_EVERY_S if there else 0.05)
 
     def discover(self, session) -> str | None:
         """The first run with a live trainer (None if a signal came first)."""

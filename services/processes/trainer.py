@@ -436,6 +436,7 @@ class TrainerService:
                       file=sys.stderr, flush=True)
                 break
             self.retention.release(min(self.recorded, self.scored))
+            self.watch_links()
             time.sleep(0.05)
         ack = self.acks.get(RECORDER)
         if self.checkpoint_file and self.pending_seq is not None:
