@@ -13,7 +13,7 @@ user types it:
 
     python benchmarks/whole_under_pressure.py                  # every case once
     python benchmarks/whole_under_pressure.py --repeat 3 --only pause
-    python benchmarks/whole_under_pressure.py --episodes 3000 --preset paper
+    python benchmarks/whole_under_pressure.py --episodes 1000 --preset small
 
 Each line: the case, whole or not (and why), the run's wall time; then per group
 "whole: K of N". Only processes this script started are signalled, by pid.
@@ -80,7 +80,12 @@ def one_run(args, out: Path, run: str, fault=None, env=None, prefix=()) -> tuple
     if problems:
         tail = [line for line in output.splitlines() if line.strip()][-3:]
         return False, "; ".join(problems) + " | " + " / ".join(tail), wall
-    return True, "", wall
+    note = ""
+    if run in PAUSES:
+        rates = rates_around(out / f"{run}.mcap", *PAUSES[run])
+        note = ("" if rates is None else
+                f"steps/s 3 s before the pause {rates[0]:,.0f}, 2-5 s after {rates[1]:,.0f}")
+    return True, note, wall
 
 
 def signal_consumer(role: str, moment: str, action, at_s: float):
@@ -96,16 +101,46 @@ def signal_consumer(role: str, moment: str, action, at_s: float):
                        600)
         pid = run_file_pids(out, run).get(role)
         if pid:
-            action(pid)
+            if action is kill:
+                kill(pid)
+            else:
+                action(pid, run)
     return fault
 
 
+PAUSES: dict[str, tuple[int, int]] = {}  # run -> (SIGSTOP, SIGCONT) in UNIX ns
+
+
 def pause(seconds: float):
-    def action(pid: int) -> None:
+    def action(pid: int, run: str = "") -> None:
+        stopped = time.time_ns()
         os.kill(pid, signal.SIGSTOP)
         time.sleep(seconds)
         os.kill(pid, signal.SIGCONT)
+        PAUSES[run] = (stopped, time.time_ns())
     return action
+
+
+def rates_around(path: Path, stopped: int, resumed: int, window_s: float = 3.0):
+    """The trainer's steps/s (from the step blocks' times on its clock) in the `window_s`
+    before the pause and from 2 s after it: whether the run is back to speed within
+    seconds. None where the run ended before that window."""
+    from asmq.schemas import asmq_v1_pb2 as pb
+    from asmq.services.recording.reader import read_recording
+
+    window = int(window_s * 1e9)
+    before = after = 0
+    last = 0
+    for message in read_recording(path).iter_raw("/steps"):
+        steps = pb.StepBlockHeader.FromString(message.data).steps
+        last = max(last, message.log_time)
+        if stopped - window <= message.log_time < stopped:
+            before += steps
+        if resumed + 2e9 <= message.log_time < resumed + 2e9 + window:
+            after += steps
+    if last < resumed + 2e9 + window or not before:
+        return None
+    return before / window_s, after / window_s
 
 
 def kill(pid: int) -> None:
@@ -135,7 +170,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="paper")
     p.add_argument("--algo", default="asm")
-    p.add_argument("--episodes", type=int, default=2000)
+    p.add_argument("--episodes", type=int, default=4000)
     p.add_argument("--repeat", type=int, default=1)
     p.add_argument("--only", choices=("unfaulted", "starved", "pause", "kill"))
     p.add_argument("--mid-s", type=float, default=3.0, help="mid-run: seconds after start")

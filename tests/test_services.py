@@ -100,10 +100,11 @@ def test_kill_the_trainer_then_resume_gives_the_uninterrupted_run(tmp_path):
     ckpt = tmp_path / "checkpoints"
     trainer = spawn("trainer", *SMALL, "--episodes", "1000", "--greedy-every", "4",
                     "--checkpoint-every", "4", "--checkpoint-dir", str(ckpt), "--run", "fault",
-                    "--out", str(tmp_path))
+                    "--out", str(tmp_path), "--window-mb", "1")
     # the consumers find the run, and its credentials, through its run file
     evaluator = spawn("evaluator", *joins(tmp_path, "fault"))
-    # held back a little (5 ms a block: ~6 s for the run), so that the kill comes mid-run
+    # held back a little (5 ms a block: ~6 s for the run; the trainer's 1 MiB window keeps it
+    # at the recorder's pace), so that the kill comes mid-run
     recorder = spawn("recorder", *joins(tmp_path, "fault"), "--throttle-ms", "5")
     # a checkpoint promoted once the recorder had it all (the first one is the run's start)
     wait_for(lambda: (ckpt / "fault.ckpt.npz.prev").exists() or trainer.poll() is not None,
@@ -167,8 +168,10 @@ def test_trainer_waits_for_its_consumers_with_a_clear_message(tmp_path):
 
 def test_a_slow_recorder_makes_the_trainer_wait_and_loses_nothing(tmp_path):
     throttle_s, episodes = 0.01, 1000  # one 1024-step block (~100 kB) per episode
+    # a window of 4 MiB (~40 blocks) past what both consumers hold: the trainer's own back
+    # pressure, which holds it to the recorder's pace once the window is full
     trainer = spawn("trainer", "--preset", "small", "--set", "env.max_steps=1024", "--episodes",
-                    str(episodes), "--greedy-every", "0", "--run", "slow",
+                    str(episodes), "--greedy-every", "0", "--run", "slow", "--window-mb", "4",
                     "--checkpoint-dir", str(tmp_path), "--out", str(tmp_path))
     evaluator = spawn("evaluator", *joins(tmp_path, "slow"))
     recorder = spawn("recorder", *joins(tmp_path, "slow"), "--throttle-ms",
@@ -177,10 +180,9 @@ def test_a_slow_recorder_makes_the_trainer_wait_and_loses_nothing(tmp_path):
     assert recorder.wait(60) == 0 and evaluator.wait(60) == 0
     report = trainer.stderr.read()
     published = float(report.split("published in ")[1].split(" s")[0])
-    # Unthrottled, these episodes publish in a second or two. The recorder's queue and
-    # Zenoh's buffers take a few hundred blocks (tens of MB); after that a recorder needing
-    # 10 ms a block holds the trainer back, for most of the 10 s it needs in all. (With
-    # 300 blocks the buffers alone could absorb the run, and the test was flaky.)
+    # Unthrottled, these episodes publish in a second or two. The window takes ~40 blocks;
+    # after that a recorder needing 10 ms a block holds the trainer back, for most of the
+    # 10 s it needs in all.
     assert published >= 0.3 * episodes * throttle_s, report
     recording = read_recording([tmp_path / "slow.mcap"])
     assert [b.seq for b in recording.steps] == list(range(episodes))

@@ -91,6 +91,7 @@ class Intake:
         self.block_steps: dict[int, int] = {}
         self.end: pb.RunEnd | None = None
         self.eval_end: pb.EvalEnd | None = None
+        self._settled = 0
 
     def accept_config(self, payload: bytes, sender: str | None) -> pb.RunConfig | None:
         """The config if it is the first good one (None for a repeat of it)."""
@@ -251,10 +252,11 @@ class Intake:
     def settled(self, start: int) -> int:
         """One past the last seq from `start` on such that every block up to it has its
         eval block and every episode ending in it its summary and score."""
-        seq = start
+        seq = max(start, self._settled)  # it only grows: go on from where it was
         while seq in self.steps.seen and seq in self.evals.seen:
             key = self.done_blocks.get(seq)
             if key is not None and (key not in self.episodes or key not in self.scores):
                 break
             seq += 1
+        self._settled = seq
         return seq

@@ -28,7 +28,6 @@ Why it stopped, and the exit status of each reason, is the table `STOPS`.
 from __future__ import annotations
 
 import enum
-import os
 import queue
 import sys
 import threading
@@ -67,9 +66,14 @@ from asmq.services.processes.intake import Intake, span_count
 from asmq.services.processes.progress import ProgressReporter
 from asmq.services.processes.reorder import InOrder, fetch, seq_of
 from asmq.services.processes.startup import freeze_startup_objects, keep_freed_memory
-from asmq.services.recording.reader import iter_file_messages
+from asmq.services.processes.takeover import check_owner, take_over, takeover_path
 from asmq.services.recording.segments import format_size, segment_file_name
-from asmq.services.recording.writer import ZSTD_LEVEL, ZSTD_LEVELS, RecordingWriter
+from asmq.services.recording.writer import (
+    ZSTD_LEVEL,
+    RecordingWriter,
+    add_zstd_flag,
+    check_zstd_level,
+)
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.wording import format_ranges, plural
 
@@ -261,7 +265,10 @@ class Recorder:
     def open(self, config: pb.RunConfig, config_bytes: bytes) -> None:
         """Open the segment's file: its name from --out and --run, never from the wire."""
         path = self.out / segment_file_name(self.run_id, config.segment)
-        target = path.with_name(path.name + ".taking-over") if path.exists() else path
+        existing = takeover_path(path)  # a recorder before this one was killed: take over
+        if existing is not None:
+            check_owner(path, existing[1], self.run_id, config.segment)
+        target = path if existing is None else existing[0]
         try:
             if target != path:
                 target.unlink(missing_ok=True)  # a takeover killed before it renamed
@@ -273,7 +280,9 @@ class Recorder:
             raise UsageError(f"cannot write {path}: {exc.strerror or exc}") from None
         self.config = config
         if target != path:
-            self.take_over(path)
+            self.taken_over = take_over(self, path)
+            self.warn(f"took over {path}: {plural(self.taken_over, 'step block')} from the "
+                      "recorder before; the rest comes from the producers")
         start = config.start_seq
         self.orders = {STEPS.mcap_topic: InOrder(self.intake.steps.first_missing()),
                        EVAL_STEPS.mcap_topic: InOrder(self.intake.evals.first_missing())}
@@ -281,25 +290,6 @@ class Recorder:
         pending, self.pending, self.pending_bytes = self.pending, [], 0
         for item in pending:
             self.take(*item)
-
-    def take_over(self, path) -> None:
-        """The segment's file exists: a recorder before this one was killed. Copy what it
-        flushed into this writer's new file (through the same checks, without senders),
-        then put the new file in its place, so the segment stays one file."""
-        try:
-            for topic, message in iter_file_messages(path):
-                if topic in BY_MCAP_TOPIC and topic != CONFIG.mcap_topic:
-                    self.handle(self.key_of(topic), message.data, message.log_time, None,
-                                message.publish_time, own=True)
-        except (RecordingError, OSError) as exc:
-            self.warn(f"could not read all of {path} ({exc}); the rest comes from the "
-                      "producers")
-        self.writer.flush()
-        self.taken_over = self.writer.flushed_blocks
-        os.replace(self.writer.path, path)
-        self.writer.path = path
-        self.warn(f"took over {path}: {plural(self.taken_over, 'step block')} from the "
-                  "recorder before; the rest comes from the producers")
 
     def key_of(self, topic: str) -> str:
         return transport.run_key(self.prefix, self.run_id, topic[1:])
@@ -317,10 +307,12 @@ class Recorder:
         return self.end is not None and tracker.complete(self.end.blocks)
 
     def done(self) -> bool:
+        """Both ends, and every block up to them with its eval block, and every episode
+        with its summary and score (they come on other subscriptions than the ends, so
+        an end can come before the last score)."""
         if self.config is None or self.end is None or self.eval_end is None:
             return False
-        return (self.intake.steps.complete(self.end.blocks)
-                and self.intake.evals.complete(self.end.blocks))
+        return self.settled() >= self.end.blocks
 
     def settled(self) -> int:
         return self.intake.settled(self.config.start_seq)
@@ -439,13 +431,20 @@ class Recorder:
         self.subscriber, self.history_subs = None, []
 
     def close_file(self, reason: Stop) -> Stop:
-        """Write what is still queued (it was received), the rejections, the summary."""
+        """Write what is still queued (it was received), the blocks kept for an earlier one
+        that never came, the rejections, the summary."""
         if reason is not Stop.DISK:
             try:
                 while True:
                     self.take(*self.queue.get_nowait())
             except queue.Empty:
                 pass
+            except RecordingError:
+                reason = Stop.DISK
+            try:
+                for order in self.orders.values():  # received: written, gaps and all
+                    for seq in sorted(order.early):
+                        self.handle(*order.early.pop(seq)[0])
             except RecordingError:
                 reason = Stop.DISK
         try:
@@ -568,19 +567,6 @@ class Recorder:
             session.close()
             if lock is not None:
                 lock.release()
-
-
-def check_zstd_level(level: int) -> int:
-    if level not in ZSTD_LEVELS:
-        raise UsageError(f"--zstd-level must be {ZSTD_LEVELS.start}..{ZSTD_LEVELS.stop - 1} "
-                         f"(negative: zstd's fast levels), got {level}")
-    return level
-
-
-def add_zstd_flag(p) -> None:
-    p.add_argument("--zstd-level", type=int, default=ZSTD_LEVEL, metavar="N",
-                   help=f"zstd level of the file's chunks (default {ZSTD_LEVEL}; 1 compresses "
-                   "~20%% faster for ~4%% more bytes of asm step blocks, docs/core-results.md)")
 
 
 def run_recorder(args) -> int:

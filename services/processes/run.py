@@ -53,10 +53,10 @@ from asmq.services.flags import (
 )
 from asmq.services.lock import RunLock, holder
 from asmq.services.processes import checkpoint
-from asmq.services.processes.recorder import add_zstd_flag, check_zstd_level
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_file_name, segment_paths
 from asmq.services.recording.verify import check
+from asmq.services.recording.writer import add_zstd_flag, check_zstd_level
 from asmq.services.signals import STOP_DEADLINE_S, Signals, capture_signals
 from asmq.services.transport import (
     Endpoints,
@@ -73,8 +73,8 @@ CHILD_EXIT_WAIT_S = 120.0  # after a trainer that finished: the consumers end on
 # After a trainer that did not finish: consumers still at it by then are stopped (one that
 # waits for a recorder that never came, say, would otherwise wait out its own timeout).
 CHILD_AFTER_FAULT_S = 10.0
-# A consumer that dies while the trainer runs is started again, at most this many times
-# each; it catches up from what the trainer (and the evaluator) kept. One that cannot be
+# A consumer that dies (a signal ends it) while the trainer runs is started again, at most
+# this many times each; it catches up from what the trainer (and the evaluator) kept. One that cannot be
 # started again is a fault: the trainer is told to stop after this long (a short run's
 # end may have gone out before this process's own session joined).
 CONSUMER_RESTARTS = 3
@@ -113,6 +113,42 @@ def _config_args(args) -> list[str]:
     return out
 
 
+class FirstCompile:
+    """Says on the terminal what the services' log says only there: that they compile the
+    numba code (the first run in an environment: about a minute on a loaded machine), and,
+    once the first episode is scored, how long that took."""
+
+    NOTE = "asmq: compiling the numba code"
+
+    def __init__(self, log_path: Path, run_id: str, say):
+        self.path, self.run_id, self.say = log_path, run_id, say
+        self.offset = 0
+        self.since: float | None = None
+        self.done = False
+
+    def poll(self, scored: bool) -> None:
+        if self.done:
+            return
+        if self.since is None:
+            try:
+                with open(self.path, "rb") as log:
+                    log.seek(self.offset)
+                    text = log.read()
+            except OSError:
+                text = b""
+            self.offset += len(text)
+            if self.NOTE.encode() in text:
+                self.since = time.monotonic()
+                self.say(f"run {self.run_id}: compiling the numba code for this machine (the "
+                         "first run in this environment; about a minute on a loaded machine, "
+                         "once) ...")
+        if scored:
+            if self.since is not None:
+                self.say(f"run {self.run_id}: compiled in {time.monotonic() - self.since:.0f} "
+                         "s; later runs load it from the cache")
+            self.done = True
+
+
 class Progress:
     """One bar for the whole run, fed by the evaluator's episode scores."""
 
@@ -131,6 +167,7 @@ class Progress:
         self.run_id = run_id
         self.learner = learner  # its schedule gives each episode's exploit probability
         self.ended = False  # the trainer's end message went out: consumers may leave now
+        self.scored = False  # an episode's score came
         self.end_sub = session.declare_subscriber(run_key(prefix, run_id, END.key),
                                                   self._on_end)
 
@@ -148,6 +185,9 @@ class Progress:
         except Exception:
             return  # not ours to judge: the recorder logs and counts it
         self.steps += score.total_steps
+        if not self.scored:  # the first: what came before was start-up (and a first
+            self.scored = True  # compile), not the rate of episodes, so the ETA skips it
+            self.bar.unpause()
         if score.greedy:
             self.greedy = score
         else:
@@ -254,6 +294,13 @@ def consumer_args(info: runfile.RunInfo, role: str, zenoh_config: str | None) ->
         return ["--zenoh-config", str(config), "--run", info.run_id]
     extra = ["--zenoh-config", zenoh_config] if zenoh_config else ["--mode", "client"]
     return [*(f"--connect={locator}" for locator in info.connect), "--run", info.run_id, *extra]
+
+
+def died(code: int) -> bool:
+    """Whether a child ended by a signal (killed, or stopped from outside) rather than by
+    its own decision: a consumer that said why it stops (a full disk, 1; bad input, 2)
+    would only say it again."""
+    return code < 0 or code >= 128
 
 
 def describe_exit(code: int) -> str:
@@ -368,8 +415,11 @@ def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Sign
             config_file=zenoh_config)))
         total, start, learner = budget
         progress = Progress(session, info.prefix, run_id, total, start, args.quiet, learner)
+        compiling = FirstCompile(log_path, run_id, say=(lambda line: None) if args.quiet
+                                 else progress.bar.write)
         forwarded = 0
         while children["trainer"].poll() is None:
+            compiling.poll(progress.scored)
             if stop.count > forwarded:  # one Ctrl-C: end after this episode; two: now
                 children["trainer"].send_signal(signal.SIGINT)
                 forwarded = stop.count
@@ -377,7 +427,7 @@ def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Sign
                 code = children[name].poll()
                 if code is None or name in early or (code == EXIT_OK and progress.ended):
                     continue
-                if code != EXIT_OK and restarts[name] < CONSUMER_RESTARTS and not stop:
+                if died(code) and restarts[name] < CONSUMER_RESTARTS and not stop:
                     restarts[name] += 1  # it died: start it again; it catches up
                     print(f"run {run_id}: the {name} exited ({describe_exit(code)}); starting "
                           f"it again ({restarts[name]} of {CONSUMER_RESTARTS})", flush=True)

@@ -98,6 +98,9 @@ BLOCK_STEPS = trust.MAX_BLOCK_STEPS  # one block per episode up to 16,384 steps 
 # A consumer whose progress reports (every 0.5 s) stop for this long ends the run: long
 # enough for a first compile on a loaded machine, a debugger's pause or a swap storm.
 CONSUMER_TIMEOUT_S = 60.0
+# One that reports but holds the window full without moving on for this many times as long
+# is stuck: longer than any first compile (~1 min on a loaded machine), so a run still ends.
+STUCK_FACTOR = 5
 ACK_AFTER_SIGNAL_S = 2.0  # after a stop signal, how long the end still waits for the ack
 
 
@@ -354,8 +357,8 @@ class TrainerService:
             stuck = self.stuck_consumer()
             if stuck:
                 print(f"trainer: the {stuck} reports no progress for "
-                      f"{self.consumer_timeout:g} s while the trainer waits on it",
-                      file=sys.stderr, flush=True)
+                      f"{self.consumer_timeout * STUCK_FACTOR:g} s while the trainer waits "
+                      "on it", file=sys.stderr, flush=True)
                 self.lost = stuck
                 return False
             if not waited:
@@ -366,10 +369,11 @@ class TrainerService:
 
     def stuck_consumer(self) -> str | None:
         """The consumer holding the retention full that has not moved on for
-        `consumer_timeout` seconds, if any (alive, but not progressing)."""
+        `STUCK_FACTOR` x `consumer_timeout` seconds, if any (alive, not progressing)."""
         role = RECORDER if self.recorded <= self.scored else EVALUATOR
         since = self.advanced.get(role, self.started_at)
-        return role if time.monotonic() - since > self.consumer_timeout else None
+        limit = self.consumer_timeout * STUCK_FACTOR
+        return role if time.monotonic() - since > limit else None
 
     def silent_consumers(self) -> list[str]:
         """The consumers not heard from for `consumer_timeout` seconds."""

@@ -347,6 +347,19 @@ def read_recording(paths: str | Path | Iterable[str | Path]) -> Recording:
     return rec
 
 
+def segment_owner(path: str | Path) -> tuple[str, int]:
+    """(run id, segment) of a segment file from its run metadata (the writer puts it
+    first); NothingReadable when the file holds none yet, RecordingError when it is no
+    MCAP file or is damaged."""
+    path = Path(path)
+    _check_segment(path)
+    for record in _iter_records(path):
+        if isinstance(record, Metadata) and record.name == METADATA_NAME:
+            return (record.metadata.get("run_id", ""),
+                    int(record.metadata.get("segment", 0) or 0))
+    raise NothingReadable(f"{path}: cut short before its run config")
+
+
 def _peek_segment(path: Path) -> int:
     """The segment number of a file from its first records (metadata or /config)."""
     channels: dict[int, str] = {}

@@ -29,7 +29,7 @@ from mcap.writer import CompressionType, Writer
 
 from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.topics import BY_MCAP_TOPIC, CONFIG, EVAL_STEPS, STEPS
-from asmq.services.errors import RecordingError, RecordingWriteError
+from asmq.services.errors import RecordingError, RecordingWriteError, UsageError
 from asmq.services.recording import times
 from asmq.services.recording.names import DATASET_ATTACHMENT, MESSAGE_ENCODING, METADATA_NAME
 
@@ -326,3 +326,17 @@ class RecordingWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def check_zstd_level(level: int) -> int:
+    """`--zstd-level`, or one line saying the range."""
+    if level not in ZSTD_LEVELS:
+        raise UsageError(f"--zstd-level must be {ZSTD_LEVELS.start}..{ZSTD_LEVELS.stop - 1} "
+                         f"(negative: zstd's fast levels), got {level}")
+    return level
+
+
+def add_zstd_flag(p) -> None:
+    p.add_argument("--zstd-level", type=int, default=ZSTD_LEVEL, metavar="N",
+                   help=f"zstd level of the file's chunks (default {ZSTD_LEVEL}; 1 compresses "
+                   "~20%% faster for ~4%% more bytes of asm step blocks, docs/core-results.md)")
