@@ -182,6 +182,36 @@ def test_episode_lines_keep_to_their_rate_and_sum_up_the_rest():
     assert sum("T* 7" in line for _, line in out) == 1
 
 
+def test_the_episodes_a_reader_looks_for_are_never_folded_away():
+    """Every greedy episode (the best so far marked) and the first learning episode with
+    every task get their line, whatever the rate; the summary fits 100 columns."""
+    from asmq.schemas import asmq_v1_pb2 as pb
+    from asmq.services.tools.watch_output import EpisodeLines
+
+    now = [0.0]
+    out: list[str] = []
+    lines = EpisodeLines(out.append, max_rate=1, summary_every=1.0, clock=lambda: now[0])
+    run = "asm-bootstrap-s0-20261225-083000"
+    for i in range(200):
+        tasks = 80 if i >= 58 else i % 40
+        lines.episode(run, pb.EpisodeScore(episode=i, total_steps=900 - i, optimal_steps=700,
+                                           tasks_completed=tasks, tasks_total=80))
+        if i % 10 == 9:
+            lines.episode(run, pb.EpisodeScore(episode=i + 1, greedy=True, optimal_steps=700,
+                                               total_steps=1000 - i, tasks_completed=80,
+                                               tasks_total=80))
+        now[0] += 0.01
+    lines.flush(run)
+    first_all = [line for line in out if "first episode with every task" in line]
+    assert len(first_all) == 1 and "episode    58" in first_all[0], first_all
+    assert sum(" greedy " in line for line in out) == 20
+    assert sum("best greedy so far" in line for line in out) == 20  # each one shorter
+    summaries = [line for line in out if "... " in line]
+    assert summaries and all(len(line) <= 100 for line in summaries), summaries
+    hidden = sum(int(line.split("... ")[1].split()[0]) for line in summaries)
+    assert lines.shown + hidden == 220 and lines.summarised == hidden
+
+
 def test_watch_on_a_paper_run_prints_at_most_its_rate(tmp_path):
     """A paper-preset run scores ~100 episodes a second here; `--max-rate 4` keeps the
     episode lines to 4 a second and sums up the rest, and nothing goes missing."""
@@ -211,8 +241,13 @@ def test_watch_on_a_paper_run_prints_at_most_its_rate(tmp_path):
     shown = [t for t, line in got if line.split()[1] == "episode"]
     hidden = sum(int(line.split("... ")[1].split()[0]) for _, line in got if "... " in line)
     assert len(shown) + hidden == 120 + 12
+    greedy = [line for _, line in got if line.split()[1] == "episode" and "greedy" in line]
+    assert len(greedy) == 12, "every greedy episode is shown, never folded away"
+    paced = [t for t, line in got if line.split()[1] == "episode" and "greedy" not in line
+             and "<-" not in line]
     span = got[-1][0] - got[0][0]
-    assert hidden > 0 and len(shown) <= 4 * (span + 1), (len(shown), span)
+    assert hidden > 0 and len(paced) <= 4 * (span + 1), (len(paced), span)
+    assert all(len(line.rstrip("\n")) <= 100 for _, line in got if "... " in line), got
 
 
 def test_a_recording_decodes_with_stock_tools_and_has_the_layouts_channels(tmp_path):

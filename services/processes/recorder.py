@@ -508,7 +508,7 @@ class Recorder:
         key = transport.run_key(self.prefix, self.run_id, ACK.key)
         started = seen = time.monotonic()
         was_there = False
-        while time.monotonic() - started < ACK_FOR_S:
+        while time.monotonic() - started < ACK_FOR_S and not self.stop:
             there = TRAINER in self.presence.roles
             if there:
                 transport.put(session, key, payload)

@@ -4,8 +4,10 @@ summary line every so often for the episodes not shown.
 A paper-preset run scores dozens of episodes a second; a terminal cannot be read at that
 pace. `EpisodeLines` prints an episode's line while fewer than `max_rate` lines went out in
 the last second; the others are counted, and every `summary_every` seconds one line sums
-them up (how many, their range, the latest learning and greedy figures, the best tasks).
-Nothing is dropped silently: shown + summarised = scored. T*, the same for every episode
+them up (how many, their range, their steps, the best tasks, the latest learning figures)
+in one line of at most 100 columns. The episodes a reader looks for are never folded away:
+every greedy episode (the policy itself; the best so far is marked) and the first learning
+episode that does every task. Nothing is dropped silently: shown + summarised = scored. T*, the same for every episode
 of a run (the start state does not change), is printed once per run, not on every line.
 `--json` (one object per message, for machines) is never rate limited.
 """
@@ -65,22 +67,21 @@ class Hidden:
             self.learn = s
 
     def line(self, run: str, seconds: float) -> str:
-        parts = [f"{run}  ... {self.count} more episode{'s' if self.count != 1 else ''} "
-                 f"({self.first}-{self.last}) in {seconds:.1f} s, {self.steps:,} steps, "
-                 f"best tasks {self.best_tasks}"]
-        if self.learn is not None:
-            parts.append(f"last learn {self.learn.episode}: steps {self.learn.total_steps} "
-                         f"tasks {self.learn.tasks_completed} avg "
-                         f"{self.learn.average_score:.3f}")
-        if self.greedy is not None:
-            parts.append(f"last greedy {self.greedy.episode}: steps {self.greedy.total_steps} "
-                         f"tasks {score_verdict(self.greedy)}")
-        return "; ".join(parts)
+        """One line, at most `SUMMARY_COLUMNS` wide for a run id of up to 32 characters."""
+        text = (f"{run}  ... {self.count} more ({self.first}-{self.last}, {seconds:.1f} s): "
+                f"{self.steps:,} steps, best {self.best_tasks} tasks")
+        more = "" if self.learn is None else f", last avg {self.learn.average_score:.3f}"
+        return text + more if len(text + more) <= SUMMARY_COLUMNS else text
+
+
+SUMMARY_COLUMNS = 100
 
 
 @dataclass
 class _Run:
     optimal_steps: int | None = None
+    all_tasks_seen: bool = False  # a learning episode did every task
+    best_greedy: tuple[int, int] | None = None  # (-tasks, steps) of the best greedy so far
     hidden: Hidden = field(default_factory=Hidden)
     since: float = field(default_factory=time.monotonic)
 
@@ -114,6 +115,14 @@ class EpisodeLines:
             state.optimal_steps = s.optimal_steps
             self.emit(f"{run}  T* {s.optimal_steps} (the optimal episode length, the same for "
                       "every episode from this start)")
+        mark = self._mark(state, s)
+        if mark:  # never folded away: what was hidden before it first, to keep the order
+            self.flush(run)
+            self.shown += 1
+            self.emit(f"{score_line(run, s)}  <- {mark}" if mark != "greedy" else
+                      score_line(run, s))
+            state.since = now
+            return
         if state.hidden.count == 0 and self._allowed(now):
             self.recent.append(now)
             self.shown += 1
@@ -122,6 +131,22 @@ class EpisodeLines:
             return
         state.hidden.add(s)
         self.tick(now)
+
+    @staticmethod
+    def _mark(state: _Run, s: pb.EpisodeScore) -> str:
+        """Why this episode is always shown ("" if it is not): a greedy episode (the best
+        so far named), the first learning episode with every task."""
+        done_all = s.tasks_total > 0 and s.tasks_completed >= s.tasks_total
+        if s.greedy:
+            rank = (-s.tasks_completed, s.total_steps)
+            if state.best_greedy is None or rank < state.best_greedy:
+                state.best_greedy = rank
+                return "best greedy so far"
+            return "greedy"
+        if done_all and not state.all_tasks_seen:
+            state.all_tasks_seen = True
+            return "first episode with every task"
+        return ""
 
     def tick(self, now: float | None = None) -> None:
         """A summary line for each run whose hidden episodes have waited long enough."""
