@@ -14,9 +14,8 @@ from the first block the trainer still keeps (the start of an episode the record
 hold whole), and the recorder drops what it already has.
 
 It subscribes to the step blocks, and declares its token, only once the recorder's
-subscription of `eval/steps` has reached it: until then a full queue of blocks (its callback
-waiting) would hold the link, and that subscription behind them (seen under load: the
-evaluator never scored).
+subscription of `eval/steps` has reached it: a put with no matching subscriber is dropped
+without a word (seen under load: the blocks lost at the start of a resumed segment).
 
 Nothing from the wire is acted on unchecked (`intake.Intake`: schema, run id, seq window,
 episode numbering, sender): a garbage or forged block or end is logged and dropped.
