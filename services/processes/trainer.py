@@ -348,7 +348,8 @@ class TrainerService:
             self.watch_links()
             silent = self.silent_consumers()
             if silent:
-                self.lost = " and ".join(silent)
+                self.lost = (f"{' and '.join(silent)} said nothing for "
+                             f"{self.consumer_timeout:g} s")
                 return False
             if self.retention.has_room(size):
                 break
@@ -356,10 +357,9 @@ class TrainerService:
                 return False
             stuck = self.stuck_consumer()
             if stuck:
-                print(f"trainer: the {stuck} reports no progress for "
-                      f"{self.consumer_timeout * STUCK_FACTOR:g} s while the trainer waits "
-                      "on it", file=sys.stderr, flush=True)
-                self.lost = stuck
+                self.lost = (f"{stuck} reported no progress for "
+                             f"{self.consumer_timeout * STUCK_FACTOR:g} s while the trainer "
+                             "waited on it")
                 return False
             if not waited:
                 waited = True
@@ -562,9 +562,8 @@ def serve(options: TrainerOptions, trainer, progress, stop: Signals) -> int:
             state = "stopped"
             return stop.exit_code
         if service.lost:
-            print(f"trainer: stopped because the {service.lost} said nothing for "
-                  f"{options.consumer_timeout:g} s; resume it with --resume --run "
-                  f"{progress.run_id}", file=sys.stderr, flush=True)
+            print(f"trainer: stopped because the {service.lost}; resume it with --resume "
+                  f"--run {progress.run_id}", file=sys.stderr, flush=True)
             return EXIT_FAULT
         if not ack:
             return EXIT_FAULT
