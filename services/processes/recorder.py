@@ -297,7 +297,7 @@ class Recorder:
     def ask_again(self, session, idle: float) -> None:
         """Ask the producers for blocks missing from the file (see the module doc)."""
         for topic, order in self.orders.items():
-            if not self.stream_complete(topic) and order.should_ask(idle):
+            if order.should_ask(idle) and not self.stream_complete(topic):
                 key = self.key_of(topic)
                 fetch(session, key, order.next, lambda payload, sender, key=key:
                       self.take(key, payload, time.time_ns(), sender))
