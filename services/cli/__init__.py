@@ -42,6 +42,8 @@ COMMANDS: dict[str, Command] = {
                    "print a live run's episodes (scores, tasks, T*) and its end"),
     "verify": Command("asmq.services.recording.verify:add_arguments",
                    "check that a recording is complete (every block, eval block, episode, end)"),
+    "runs": Command("asmq.services.tools.runs:add_arguments",
+                   "the runs a folder holds (state, episodes, size, verify verdict); prune, compare"),
     "replay": Command("asmq.services.tools.replay.cli:add_arguments",
                    "turn MCAP recordings into a Rerun recording (.rrd) with a blueprint"),
     "figures": Command("asmq.services.tools.figures:add_arguments",
