@@ -555,7 +555,7 @@ def bad_inputs(folder: Path):
     ck_out, good = _checkpoints(folder)
     ck = ck_out / "checkpoints" / "ck.ckpt.npz"
     prev = ck.with_name(ck.name + ".prev")
-    good_prev = prev.read_bytes()
+    assert not prev.exists(), "a finished run keeps no checkpoint before its end"
 
     def both(data: bytes):  # newest and previous copy alike: no fallback left
         return lambda: (ck.write_bytes(data), prev.write_bytes(data))
@@ -579,7 +579,7 @@ def bad_inputs(folder: Path):
         ("random checkpoint (and its .prev)", resume, "damaged", both(os.urandom(5000))),
         ("bit-flipped checkpoint (and its .prev)", resume, "checksum", both(bytes(flipped))),
         ("resume of a finished run", ["run", "--resume", "--run", "ck", "--out", ck_out],
-         "is finished", lambda: (ck.write_bytes(good), prev.write_bytes(good_prev))),
+         "is finished", lambda: (ck.write_bytes(good), prev.unlink(missing_ok=True))),
         ("--set 'learner.alpha=[1'", [*train, "--set", "learner.alpha=[1"], "does not parse",
          None),
         ("--set uav.endurance_min=1e308", [*train, "--set", "uav.endurance_min=1e308"],
@@ -618,7 +618,7 @@ def bad_inputs(folder: Path):
         ("a log that is a symlink", ["run", *SMALL, "--run", "sym", "--out", odd["symlog"]],
          "is a symlink", None),
         ("resume with a .segments counter holding 'abc'", resume, "not a segment number",
-         lambda: (ck.write_bytes(good), prev.write_bytes(good_prev),
+         lambda: (ck.write_bytes(good), prev.unlink(missing_ok=True),
                   ck.with_name(ck.name + ".segments").write_text("abc"))),
     ]
     return cases

@@ -345,14 +345,29 @@ def cmd_run(args) -> int:
             if proc.poll() is None:
                 proc.kill()
 
-    with RunLock(out, run_id, "run", wait=0.0), \
+    with RunLock(out, run_id, "run", wait=0.0) as run_lock, \
             capture_signals("asmq run", RUN_DEADLINE_S, on_deadline=kill_children) as stop:
         if stop:  # it came while the command was starting: nothing was started
             print(f"run {run_id}: stopped by {stop.name} as it started; nothing was started; "
                   f"start it again with: {shlex.join(args.argv_run)}", flush=True)
             return stop.exit_code
-        return _run(args, run_id, (total, start, config.learner), out, ckpt_dir, zenoh_config,
+        code = _run(args, run_id, (total, start, config.learner), out, ckpt_dir, zenoh_config,
                     children, stop)
+        if code == EXIT_OK:
+            tidy_finished(out, ckpt_dir, run_id)
+            run_lock.remove()
+        return code
+
+
+def tidy_finished(out: Path, ckpt_dir: Path, run_id: str) -> None:
+    """A finished run keeps what extends or audits it (its recording, run file, log,
+    credentials and end checkpoint), not its lock files or the checkpoint before the end."""
+    from asmq.services.lock import lock_path, remove_if_free
+
+    for folder, role in ((out, "recorder"), (ckpt_dir, "trainer")):
+        remove_if_free(lock_path(folder, run_id, role))
+    checkpoint.previous_path(checkpoint.checkpoint_path(ckpt_dir, run_id)).unlink(
+        missing_ok=True)
 
 
 def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Signals):
