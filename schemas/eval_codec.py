@@ -96,6 +96,27 @@ def decode_eval_columns(payload: bytes) -> tuple[BlockHeader, np.ndarray, np.nda
             np.array(e.optimal_mask, dtype=np.int64))
 
 
+def decode_eval_steps(payload: bytes) -> tuple[BlockHeader, np.ndarray, np.ndarray,
+                                               np.ndarray]:
+    """`decode_eval_columns` and the third column: (header, E(s, a), optimal mask, C*(s)),
+    all int64. ValueError if it does not decode or its columns do not hold `steps`
+    values."""
+    try:
+        w = Wire(payload)
+        header = block_header(w.scalars, _EVAL_FIELDS)
+        n = header.steps
+        return (header, w.ints(_EVAL_FIELDS["score"], n, zigzag=True),
+                w.ints(_EVAL_FIELDS["optimal_mask"], n), w.ints(_EVAL_FIELDS["remaining"], n))
+    except ValueError:
+        pass
+    e = _by_protobuf(payload)
+    if not len(e.score) == len(e.optimal_mask) == len(e.remaining) == e.steps:
+        raise ValueError(f"eval block {e.seq}: its columns do not hold {e.steps} steps")
+    header = BlockHeader(e.seq, e.episode, e.greedy, e.first_step, e.steps)
+    return (header, np.array(e.score, dtype=np.int64),
+            np.array(e.optimal_mask, dtype=np.int64), np.array(e.remaining, dtype=np.int64))
+
+
 def _by_protobuf(payload: bytes) -> pb.EvalStepBlock:
     """The fallback for what the wire reader does not expect; ValueError if it does not
     decode."""

@@ -163,7 +163,7 @@ def test_the_wire_decoder_matches_protobuf():
 
     from asmq.records import FLOAT_WIRES, STEP_FIELDS
     from asmq.schemas.codec import Wire
-    from asmq.schemas.eval_codec import decode_eval_columns
+    from asmq.schemas.eval_codec import decode_eval_columns, decode_eval_steps
 
     rng = np.random.default_rng(1)
     n = 257
@@ -201,6 +201,22 @@ def test_the_wire_decoder_matches_protobuf():
     head, score, mask = decode_eval_columns(e.SerializeToString())
     assert (head.seq, head.steps) == (300, n)
     assert np.array_equal(score, np.array(e.score)) and np.array_equal(mask, e.optimal_mask)
+    # the three columns (asmq.open's steps): off the wire, and by protobuf where the wire
+    # reader does not expect the message (a column in two parts, which protobuf joins)
+    e.remaining.extend(rng.integers(0, 2**32, n).tolist())
+    whole = e.SerializeToString()
+    split = pb.EvalStepBlock(seq=300, steps=n, score=e.score, optimal_mask=e.optimal_mask,
+                             remaining=e.remaining[:9]).SerializeToString() + \
+        pb.EvalStepBlock(remaining=e.remaining[9:]).SerializeToString()
+    with pytest.raises(ValueError):
+        Wire(split)
+    for payload in (whole, split):
+        head, score, mask, remaining = decode_eval_steps(payload)
+        assert (head.seq, head.steps) == (300, n) and np.array_equal(score, e.score)
+        assert np.array_equal(mask, e.optimal_mask) and np.array_equal(remaining, e.remaining)
+    short = pb.EvalStepBlock(seq=1, steps=2, score=[1, 1], optimal_mask=[1, 1], remaining=[3])
+    with pytest.raises(ValueError):
+        decode_eval_steps(short.SerializeToString())
     # a block with no steps, and a malformed one
     head, empty = decode_step_block(pb.StepBlock(seq=1).SerializeToString())
     assert len(empty) == 0 and head.seq == 1

@@ -5,7 +5,9 @@ Record by record from the start (`stream.RecordStream`), so a file whose writer 
 is remembered; every CRC the writer wrote is checked on the way, and a file whose bytes
 changed is refused, whatever reads it: one `DamagedRecording` naming the file and what is
 damaged. One pass collects the small messages and an index of the step blocks; the blocks
-themselves are read again, lazily (and checked again), by `Recording.iter_step_blocks()`.
+themselves are read again, lazily (and checked again), by `Recording.iter_step_blocks()`
+(the whole run, from the start of each file) or `Recording.read_blocks()` (some blocks, each
+from its own chunk, which the index remembers).
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ class BlockInfo(NamedTuple):
     steps: int
     episode_done: bool  # always False for eval blocks
     segment: int  # position of the file in Recording.paths
+    chunk: int = -1  # byte offset in that file of the MCAP chunk holding it (-1: none)
 
 
 @dataclass
@@ -69,6 +72,7 @@ class SegmentFile:
     problem: str | None = None  # where it ends
     run_end: pb.RunEnd | None = None  # this file's end messages (the last one, if several)
     eval_end: pb.EvalEnd | None = None
+    channels: dict[int, str] = field(default_factory=dict)  # channel id -> topic
 
 
 @dataclass
@@ -158,6 +162,45 @@ class Recording:
         for raw in self.iter_raw(EVAL_STEPS.mcap_topic):
             yield pb.EvalStepBlock.FromString(raw.data)
 
+    def read_blocks(self, blocks: Iterable[BlockInfo], topic: str) -> Iterator[bytes]:
+        """The stored payloads of `blocks` (headers of this recording's `steps`, or of its
+        `eval_steps`, whose messages are on `topic`), in the order given: each read from
+        the chunk that holds it, checked again as every chunk is (`RecordStream.chunk_at`),
+        not by reading the files from their start. One chunk in memory at a time."""
+        pending: list[BlockInfo] = []
+        for b in blocks:
+            if pending and (b.segment, b.chunk) != (pending[0].segment, pending[0].chunk):
+                yield from self._from_chunk(pending, topic)
+                pending = []
+            pending.append(b)
+        if pending:
+            yield from self._from_chunk(pending, topic)
+
+    def _from_chunk(self, blocks: list[BlockInfo], topic: str) -> Iterator[bytes]:
+        """The payloads of `blocks`, all of one file and one chunk (-1: outside any chunk,
+        found by reading the file from its start)."""
+        f = self.files[blocks[0].segment]
+        found: dict[int, list[bytes]] = {}
+        wanted = {b.seq for b in blocks}
+        if blocks[0].chunk < 0:
+            messages = (m for t, m in _iter_messages(f.path) if t == topic)
+        else:
+            with open(f.path, "rb") as fh:
+                records = RecordStream(f.path, fh).chunk_at(blocks[0].chunk)
+            messages = (r for r in records if isinstance(r, Message)
+                        and f.channels.get(r.channel_id) == topic)
+        header = pb.EvalStepBlockHeader if topic == EVAL_STEPS.mcap_topic else pb.StepBlockHeader
+        for msg in messages:
+            seq = header.FromString(msg.data).seq  # (read, and checked, before: it decodes)
+            if seq in wanted:
+                found.setdefault(seq, []).append(msg.data)
+        for b in blocks:
+            if not found.get(b.seq):
+                raise DamagedRecording(f"{f.path} is damaged: block {b.seq} of {topic} is "
+                                       "not where it was when the file was read (the file "
+                                       "changed since: read it again)")
+            yield found[b.seq].pop(0)
+
     def step_records(self):
         """Every step of the run as one STEP_DTYPE array (holds them all in memory)."""
         from asmq.records import empty_records
@@ -193,20 +236,35 @@ def _check_file(path: Path) -> int:
 def _iter_records(path: Path, state: SegmentFile | None = None):
     """The file's records in order, checked (`stream.RecordStream`: DamagedRecording at
     damage), stopping cleanly where it is cut short (noted in `state`)."""
+    for record, _ in _iter_placed(path, state):
+        yield record
+
+
+def _iter_placed(path: Path, state: SegmentFile | None = None):
+    """`_iter_records`, each record with the byte offset of the chunk it came from (-1:
+    none)."""
     with open(path, "rb") as fh:
         stream = RecordStream(path, fh)
-        yield from stream.records()
+        for record in stream.records():
+            yield record, stream.chunk
     if state is not None and stream.truncated:  # the writer did not finish
         state.truncated, state.problem = True, stream.problem
 
 
 def _iter_messages(path: Path, state: SegmentFile | None = None):
-    channels: dict[int, str] = {}
-    for record in _iter_records(path, state):
+    for topic, msg, _ in _iter_located(path, state):
+        yield topic, msg
+
+
+def _iter_located(path: Path, state: SegmentFile | None = None):
+    """(topic, Message, the offset of its chunk) of the file's messages, in order; its
+    other records noted in `state`."""
+    channels: dict[int, str] = {} if state is None else state.channels
+    for record, chunk in _iter_placed(path, state):
         if isinstance(record, Channel):
             channels[record.id] = record.topic
         elif isinstance(record, Message):
-            yield channels.get(record.channel_id, f"?channel{record.channel_id}"), record
+            yield channels.get(record.channel_id, f"?channel{record.channel_id}"), record, chunk
         elif state is not None:
             if isinstance(record, Metadata) and record.name == METADATA_NAME:
                 state.metadata = dict(record.metadata)
@@ -216,7 +274,7 @@ def _iter_messages(path: Path, state: SegmentFile | None = None):
 
 def _read_file(path: Path, index: int, rec: Recording) -> SegmentFile:
     state = SegmentFile(path=path, size_bytes=_check_file(path))
-    for topic, msg in _iter_messages(path, state):
+    for topic, msg, chunk in _iter_located(path, state):
         state.messages += 1
         data = msg.data
         try:
@@ -224,12 +282,13 @@ def _read_file(path: Path, index: int, rec: Recording) -> SegmentFile:
                 b = pb.StepBlockHeader.FromString(data)
                 rec.steps.append(
                     BlockInfo(b.seq, b.episode, b.greedy, b.first_step, b.steps, b.episode_done,
-                              index)
+                              index, chunk)
                 )
             elif topic == EVAL_STEPS.mcap_topic:
                 e = pb.EvalStepBlockHeader.FromString(data)
                 rec.eval_steps.append(
-                    BlockInfo(e.seq, e.episode, e.greedy, e.first_step, e.steps, False, index)
+                    BlockInfo(e.seq, e.episode, e.greedy, e.first_step, e.steps, False, index,
+                              chunk)
                 )
             elif topic == CONFIG.mcap_topic:
                 if state.config is None:

@@ -138,6 +138,7 @@ class RecordStream:
         self._fh = fh
         self.truncated = False
         self.problem: str | None = None
+        self.chunk = -1  # byte offset of the chunk whose records are being yielded, or -1
 
     def damaged(self, what: str) -> DamagedRecording:
         return DamagedRecording(f"{self.path} is damaged: {what}")
@@ -179,7 +180,9 @@ class RecordStream:
             if opcode == Opcode.CHUNK:
                 if summary_start is not None:
                     raise self.damaged(f"a chunk in the summary, at byte {pos:,}")
+                self.chunk = pos
                 yield from self._chunk(pos, body, seen)
+                self.chunk = -1
             else:
                 record = self._parse(opcode, body, pos)
                 if record is None:  # an extension's record: skipped, as MCAP says
@@ -203,6 +206,23 @@ class RecordStream:
                     return
                 yield record
             pos += 9 + length
+
+    def chunk_at(self, offset: int) -> list[McapRecord]:
+        """The records of the chunk at byte `offset`, checked as `records()` checks every
+        chunk (its sizes, its CRC, its records): how a reader that has read the file once
+        reads a message of it again without reading the file from its start. A file that
+        holds no whole chunk there any more (replaced, or changed) is damage."""
+        fh = self._fh
+        fh.seek(offset)
+        head = fh.read(9)
+        if len(head) == 9:
+            opcode, length = struct.unpack("<BQ", head)
+            if opcode == Opcode.CHUNK and length <= RECORD_SIZE_LIMIT:
+                body = fh.read(length)
+                if len(body) == length:
+                    return list(self._chunk(offset, body, _Seen()))
+        raise self.damaged(f"no chunk at byte {offset:,}, where it was when it was read "
+                           "(the file changed since: read it again)")
 
     def _cut(self, pos: int, where: str) -> None:
         """The file ends inside a record: cut short, or damaged if it ends as a whole file."""
