@@ -7,6 +7,9 @@ environment, the oracle, the learners and the metrics. The processes are in
 Importing `asmq` is cheap: the names below are loaded on first use (so `import asmq.config`
 and `asmq --help` load no numba, torch, rerun or matplotlib), and the Gymnasium id
 `asmq/PlantProtection-v0` is registered, its class imported only by `gymnasium.make`.
+
+`asmq.open(path)` is a recorded run as tables, for notebooks (docs/notebooks.md): the one
+door from here to the services, opened only when it is called.
 """
 
 from __future__ import annotations
@@ -44,6 +47,20 @@ _LAZY = {
     "train": "asmq.training",
 }
 __all__ = sorted(_LAZY)
+
+
+def open(path):
+    """A recorded run (`recordings/RUN.mcap`, or any segment of it; every segment is read
+    as one) as tables: `.config`, `.dataset`, `.episodes` (an Arrow table, one row per
+    finished episode: the learner's summary and the evaluator's score) and
+    `.steps(episodes=...)` (one row per step, with E(s, a), read when asked for). Raises
+    ValueError, in one line, for a file that is missing, not a recording, or damaged.
+
+    The reading is the services' (`asmq.services.tools.notebook`), imported here, at the
+    call, and nowhere else in the science (tests/test_architecture.py holds both)."""
+    from asmq.services.tools.notebook import open_run
+
+    return open_run(path)
 
 
 def __getattr__(name: str):

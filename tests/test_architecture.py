@@ -136,13 +136,52 @@ def test_no_import_cycles():
     assert cycle is None, " -> ".join(cycle)
 
 
+# The one door from the science to the services: `asmq.open(path)`, a recorded run as
+# tables for a notebook, is the package's own function, and the reading is the services'
+# (asmq.services.tools.notebook). So the package `asmq` may import that one module, only
+# inside `open`, when it is called: `import asmq` loads nothing of the services (below).
+DOOR = ("asmq", "open", "asmq.services.tools.notebook")
+
+
+def is_science(name: str) -> bool:
+    """The package itself and its modules, less the CLI's `python -m asmq`."""
+    if name == "asmq":
+        return True
+    return name.startswith("asmq.") and name.split(".")[1] not in ("services", "schemas") \
+        and name != "asmq.__main__"  # `python -m asmq` is the CLI
+
+
 def test_the_science_imports_nothing_from_the_services():
     graph = import_graph()
+    assert DOOR[2] in graph["asmq"]  # the graph sees the door (and the package: "asmq")
     for name, deps in graph.items():
-        if name.startswith("asmq.") and name.split(".")[1] not in ("services", "schemas") \
-                and name != "asmq.__main__":  # `python -m asmq` is the CLI
+        if is_science(name):
             bad = {d for d in deps if d.startswith(("asmq.services", "asmq.schemas"))}
+            if name == DOOR[0]:
+                bad.discard(DOOR[2])
             assert not bad, f"{name} imports {bad}"
+
+
+def test_the_door_to_the_services_opens_only_when_called():
+    """asmq/__init__.py imports from the services in one place, inside `open`, and
+    `import asmq` loads none of them."""
+    tree = ast.parse((ROOT / "asmq" / "__init__.py").read_text())
+    found = []
+    for top in tree.body:
+        where = top.name if isinstance(top, ast.FunctionDef) else None
+        for node in ast.walk(top):
+            if isinstance(node, ast.ImportFrom) and node.level == 0:
+                found.append((where, node.module))
+            elif isinstance(node, ast.Import):
+                found += [(where, alias.name) for alias in node.names]
+    services = [(where, m) for where, m in found
+                if m.startswith(("asmq.services", "asmq.schemas"))]
+    assert services == [DOOR[1:]]
+    probe = ("import sys, asmq\nprint(*sorted(m for m in sys.modules if "
+             "m.startswith(('asmq.services', 'asmq.schemas'))))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         cwd=ROOT, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "", out.stdout + out.stderr
 
 
 def test_no_learner_imports_another_learner_or_the_services():

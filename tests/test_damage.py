@@ -2,8 +2,8 @@
 cut off with nothing else touched, given to every reader as a user gives them.
 
 A byte changed anywhere in a finished recording is damage: `asmq verify` says "not ok"
-(exit 1), `asmq replay` and `asmq figures` refuse the file in one line (exit 2), and so
-does examples/read_recording.py (exit 1); never "ok", never a traceback. A file cut short
+(exit 1), `asmq replay`, `asmq figures` and `asmq export` refuse the file in one line (exit
+2), and so does examples/read_recording.py (exit 1); never "ok", never a traceback. A file cut short
 (its recorder killed, or still writing) reads up to the cut, as it always did. A run
 stopped cleanly verifies "incomplete, resumable" with its own exit status.
 """
@@ -91,6 +91,9 @@ def readers_refuse(name: str, mask: int, path: Path, example: bool = True) -> No
     assert not path.with_suffix(".rrd").exists()
     refused_in_one_line(cli("figures", path, "--out", path.parent / "figures"), 2,
                         f"figures, {what}")
+    refused_in_one_line(cli("export", path, "--parquet", path.parent / "pq"), 2,
+                        f"export, {what}")
+    assert not list((path.parent / "pq").glob("*.parquet"))
     if example:
         done = subprocess.run([sys.executable, str(EXAMPLE), str(path), "--json"],
                               capture_output=True, text=True, timeout=120)

@@ -67,6 +67,10 @@ def test_the_installed_wheel_alone_replays_its_sample(wheel, tmp_path):
         [str(python), "-c", "import importlib.resources as r; "
                             "print(r.files('asmq') / 'data' / 'sample.mcap')"],
         cwd=tmp_path, env=env, capture_output=True, text=True, check=True).stdout.strip()
+    tables = subprocess.run([str(python), "-c", f"import asmq; run = asmq.open({sample!r}); "
+                             "print(run.episodes.num_rows, run.steps(episodes=0).num_rows)"],
+                            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert tables.stdout.split() == ["54", "2000"], tables.stdout + tables.stderr
     out = tmp_path / "sample.rrd"
     replay = subprocess.run([str(venv / "bin" / "asmq"), "replay", sample, "-o", str(out)],
                             cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)

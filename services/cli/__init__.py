@@ -44,6 +44,8 @@ COMMANDS: dict[str, Command] = {
                    "check that a recording is complete (every block, eval block, episode, end)"),
     "replay": Command("asmq.services.tools.replay.cli:add_arguments",
                    "turn MCAP recordings into a Rerun recording (.rrd) with a blueprint"),
+    "export": Command("asmq.services.tools.export:add_arguments",
+                   "a run's episodes and steps as Parquet files, for notebooks and data frames"),
     "figures": Command("asmq.services.tools.figures:add_arguments",
                    "the paper's Figures 2-7 (PNG) and a summary table (figures.md) from recordings"),
     "study": Command("asmq.services.tools.study:add_arguments",
