@@ -36,6 +36,22 @@ def test_readme_main_command_names_real_flags():
     assert parsed.command == "run" and parsed.algo == "asm-bootstrap"
 
 
+def test_a_run_from_start_to_finish_names_real_commands():
+    """Each `asmq` line of the README's walk through a run parses as the CLI has it."""
+    import shlex
+
+    from asmq.services.cli import build_parser
+
+    text = (ROOT / "README.md").read_text()
+    section = text.split("## A run, from start to finish\n", 1)[1].split("\n\n", 1)[0]
+    lines = [line.split("#", 1)[0].strip() for line in section.splitlines()]
+    commands = [shlex.split(line) for line in lines if line.startswith("asmq ")]
+    assert {args[1] for args in commands} >= {"run", "verify", "watch", "replay", "figures",
+                                              "export"}
+    for args in commands:
+        assert build_parser(args[1]).parse_args(args[1:]).command == args[1], args
+
+
 def test_readme_python_example_runs(capsys):
     text = (ROOT / "README.md").read_text()
     block = text.split("```python\n", 1)[1].split("```", 1)[0]
