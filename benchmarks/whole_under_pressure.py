@@ -50,11 +50,13 @@ def wait_until(predicate, timeout: float) -> bool:
     return False
 
 
-def one_run(args, out: Path, run: str, fault=None, env=None, prefix=()) -> tuple[bool, str, float]:
-    """One `asmq run`; `fault(out, run)` runs beside it. (whole, why not, wall seconds)."""
-    command = [*prefix, sys.executable, "-m", "asmq", "run", "--quiet", "--preset",
-               args.preset, "--algo", args.algo, "--episodes", str(args.episodes), "--run",
-               run, "--out", str(out)]
+def one_run(args, out: Path, run: str, fault=None, env=None, prefix=(),
+            world=None) -> tuple[bool, str, float]:
+    """One `asmq run` (of `world`, else the flags' preset and episodes); `fault(out, run)`
+    runs beside it. (whole, why not, wall seconds)."""
+    world = world or ("--preset", args.preset, "--episodes", str(args.episodes))
+    command = [*prefix, sys.executable, "-m", "asmq", "run", "--quiet", *world, "--algo",
+               args.algo, "--run", run, "--out", str(out)]
     started = time.monotonic()
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, env={**os.environ, **(env or {})})
@@ -155,8 +157,11 @@ def cases(args):
     """(group, name, keyword arguments of one_run) for every case."""
     yield "unfaulted", "warm", {}
     yield "unfaulted", "cold cache", {"env": {"NUMBA_CACHE_DIR": tempfile.mkdtemp()}}
-    yield "starved", "nice 19 beside 2 busy loops", {"prefix": ("nice", "-n", "19"),
-                                                     "busy": 2}
+    # a process at nice 19 beside two busy loops gets ~1.5 % of a core here: a small world,
+    # so that the run ends within the timeout; what counts is that no process is taken as gone
+    yield "starved", "nice 19 beside 2 busy loops", {
+        "prefix": ("nice", "-n", "19"), "busy": 2,
+        "world": ("--preset", "small", "--episodes", str(args.starved_episodes))}
     for role in ("evaluator", "recorder"):
         for seconds in (12, 30):
             for moment in ("start", "mid", "end"):
@@ -172,6 +177,8 @@ def main() -> int:
     p.add_argument("--algo", default="asm")
     p.add_argument("--episodes", type=int, default=4000)
     p.add_argument("--repeat", type=int, default=1)
+    p.add_argument("--starved-episodes", type=int, default=300,
+                   help="episodes of the small world for the starved case")
     p.add_argument("--only", choices=("unfaulted", "starved", "pause", "kill"))
     p.add_argument("--mid-s", type=float, default=3.0, help="mid-run: seconds after start")
     p.add_argument("--timeout", type=float, default=600.0)
