@@ -506,6 +506,7 @@ class Recorder:
         token goes): a put made while a link is down (just after a pause) goes nowhere, so
         one is not enough."""
         key = transport.run_key(self.prefix, self.run_id, ACK.key)
+        transport.put(session, key, payload)  # at least once, stop signal or not
         started = seen = time.monotonic()
         was_there = False
         while time.monotonic() - started < ACK_FOR_S and not self.stop:
