@@ -313,6 +313,18 @@ def describe_exit(code: int) -> str:
     return f"status {code}"
 
 
+def lost_line(log_path: Path) -> str:
+    """The trainer's line saying which consumer it lost and why, if it said one."""
+    from asmq.services.processes.trainer import LOST_LINE
+
+    try:
+        with open(log_path, errors="replace") as log:
+            found = next((line for line in log if line.startswith(LOST_LINE)), "")
+    except OSError:
+        return ""
+    return found.strip()[len("trainer: "):][:300]
+
+
 def last_words(log_path: Path) -> str:
     """The last line the services wrote to the log (why the trainer stopped early)."""
     try:
@@ -501,6 +513,9 @@ def _final_word(args, run_id, out, ckpt_dir, children, early, progress, stop,
         print(f"recording: {recording}: {report.summary()}: {state}")
     if report is not None and report.ok and codes["trainer"] == EXIT_OK:
         early = [n for n in early if codes[n] != 0]  # it left after the end went out
+    lost = lost_line(log_path)
+    if lost:
+        print(f"run {run_id}: {lost}")
     for name in early:
         print(f"the {name} exited (status {codes[name]}) before the trainer: a fault")
     if any(codes.values()) or early:

@@ -101,6 +101,7 @@ CONSUMER_TIMEOUT_S = 60.0
 # One that reports but holds the window full without moving on for this many times as long
 # is stuck: longer than any first compile (~1 min on a loaded machine), so a run still ends.
 STUCK_FACTOR = 5
+LOST_LINE = "trainer: a consumer is lost"  # `asmq run` repeats this line on the terminal
 ACK_AFTER_SIGNAL_S = 2.0  # after a stop signal, how long the end still waits for the ack
 
 
@@ -348,24 +349,29 @@ class TrainerService:
             self.watch_links()
             silent = self.silent_consumers()
             if silent:
-                self.lost = (f"{' and '.join(silent)} said nothing for "
-                             f"{self.consumer_timeout:g} s")
-                return False
+                return self.stop_for(f"{' and '.join(silent)} said nothing for "
+                                     f"{self.consumer_timeout:g} s")
             if self.retention.has_room(size):
                 break
             if stop:
                 return False
             stuck = self.stuck_consumer()
             if stuck:
-                self.lost = (f"{stuck} reported no progress for "
-                             f"{self.consumer_timeout * STUCK_FACTOR:g} s while the trainer "
-                             "waited on it")
-                return False
+                return self.stop_for(f"{stuck} reported no progress for "
+                                     f"{self.consumer_timeout * STUCK_FACTOR:g} s while the "
+                                     "trainer waited on it")
             if not waited:
                 waited = True
                 self.waits += 1
             time.sleep(0.002)
         return True
+
+    def stop_for(self, why: str) -> bool:
+        """A consumer is lost: say so at once (the end and its wait come after), False."""
+        self.lost = why
+        print(f"{LOST_LINE}: the {why}; the run stops here, resumable (--resume --run "
+              f"{self.progress.run_id})", file=sys.stderr, flush=True)
+        return False
 
     def stuck_consumer(self) -> str | None:
         """The consumer holding the retention full that has not moved on for
@@ -561,11 +567,7 @@ def serve(options: TrainerOptions, trainer, progress, stop: Signals) -> int:
         if stop:
             state = "stopped"
             return stop.exit_code
-        if service.lost:
-            print(f"trainer: stopped because the {service.lost}; resume it with --resume "
-                  f"--run {progress.run_id}", file=sys.stderr, flush=True)
-            return EXIT_FAULT
-        if not ack:
+        if service.lost or not ack:  # (why a consumer was lost is said as it happened)
             return EXIT_FAULT
         state = "finished" if finished else "stopped"
         return EXIT_OK
