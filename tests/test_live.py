@@ -205,7 +205,8 @@ def test_the_episodes_a_reader_looks_for_are_never_folded_away():
     first_all = [line for line in out if "first episode with every task" in line]
     assert len(first_all) == 1 and "episode    58" in first_all[0], first_all
     assert sum(" greedy " in line for line in out) == 20
-    assert sum("best greedy so far" in line for line in out) == 20  # each one shorter
+    assert sum("best greedy so far" in line for line in out) == 19  # each one shorter
+    # than the one before (the first has none to beat)
     summaries = [line for line in out if "... " in line]
     assert summaries and all(len(line) <= 100 for line in summaries), summaries
     hidden = sum(int(line.split("... ")[1].split()[0]) for line in summaries)

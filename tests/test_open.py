@@ -22,7 +22,7 @@ from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_paths
 from tests.conftest import cli, run_asmq
-from tests.helpers import read_only_folder
+from tests.helpers import joins, read_only_folder, spawn
 
 RUN = ["--preset", "small", "--quiet"]
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,8 +68,13 @@ def replayed(tmp_path_factory) -> Path:
     kept as `.prev`): the second segment starts at seq 0, so every block of the first,
     greedy episodes included, is superseded."""
     out = tmp_path_factory.mktemp("replayed")
-    asmq_ok("run", *RUN, "--episodes", 4, "--greedy-every", 2, "--checkpoint-every", 1,
-            "--run", "rep", "--out", out)
+    # the services by hand (a finished `asmq run` keeps no `.prev`): the trainer keeps it
+    trainer = spawn("trainer", "--preset", "small", "--episodes", 4, "--greedy-every", 2,
+                    "--checkpoint-every", 1, "--run", "rep", "--out", out,
+                    "--checkpoint-dir", out / "checkpoints")
+    consumers = [spawn("evaluator", *joins(out, "rep")),
+                 spawn("recorder", *joins(out, "rep"))]
+    assert all(p.wait(120) == 0 for p in (trainer, *consumers))
     ckpt = out / "checkpoints" / "rep.ckpt.npz"
     shutil.move(ckpt.with_name(ckpt.name + ".prev"), ckpt)
     asmq_ok("run", "--resume", "--run", "rep", "--episodes", 4, "--out", out, "--quiet")

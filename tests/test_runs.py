@@ -179,14 +179,14 @@ def test_prune_says_first_and_removes_with_yes(made, tmp_path):
     (folder / "gone.recorder.lock").write_text("1\n")
     ckpt = folder / "checkpoints"
     checkpoints = sorted(p.name for p in ckpt.glob("fin.ckpt.npz*"))
-    assert "fin.ckpt.npz" in checkpoints and "fin.ckpt.npz.prev" in checkpoints
+    assert checkpoints == ["fin.ckpt.npz"]  # a finished run keeps no .prev
 
     runs(folder, "--prune", code=2)  # what to remove must be said
     runs(folder, "--checkpoints", code=2)
     dry = runs(folder, "--prune", "--checkpoints", "--broken").stdout
     assert dry.startswith("would remove "), dry
     assert "--prune --checkpoints --broken --yes" in dry
-    assert "checkpoints/fin.ckpt.npz.prev" in dry and "short.mcap" in dry
+    assert "checkpoints/fin.ckpt.npz" in dry and "short.mcap" in dry
     assert "cut" not in dry.replace("cut short", "")  # stopped: its checkpoint is its resume
     assert (ckpt / "fin.ckpt.npz").exists() and (folder / "short.mcap").exists()
 

@@ -139,10 +139,9 @@ class EpisodeLines:
         done_all = s.tasks_total > 0 and s.tasks_completed >= s.tasks_total
         if s.greedy:
             rank = (-s.tasks_completed, s.total_steps)
-            if state.best_greedy is None or rank < state.best_greedy:
-                state.best_greedy = rank
-                return "best greedy so far"
-            return "greedy"
+            first, better = state.best_greedy is None, rank < (state.best_greedy or rank)
+            state.best_greedy = min(rank, state.best_greedy or rank)
+            return "best greedy so far" if better and not first else "greedy"
         if done_all and not state.all_tasks_seen:
             state.all_tasks_seen = True
             return "first episode with every task"
