@@ -5,7 +5,8 @@ complete, with no command typed after the fault. The cases, each through `asmq r
 user types it:
 
 - unfaulted, warm numba cache, and cold (a fresh `NUMBA_CACHE_DIR`: every process compiles);
-- starved: `nice -n 19` beside two busy loops at normal priority;
+- starved: `nice -n 19` beside two busy loops at normal priority, from the start (a small
+  world: ~1.5 % of a core each) and from mid-run (every process reniced, the loops started);
 - paused: the evaluator or the recorder gets SIGSTOP for 12 s or 30 s, then SIGCONT, at
   start-up (as soon as it runs), mid-run, or at the end message (when the trainer says it
   sent the end);
@@ -153,6 +154,22 @@ def busy_loops(n: int) -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
 
+LOOPS: list[subprocess.Popen] = []  # started by a fault; ended after its run
+
+
+def starve_mid_run(at_s: float):
+    """A fault: `at_s` into the run, every process of it to nice 19 and two busy loops
+    beside them (what a shared machine does to a long run)."""
+    def fault(out: Path, run: str) -> None:
+        if not wait_until(lambda: "recorder" in run_file_pids(out, run), 60):
+            return
+        time.sleep(at_s)
+        for pid in run_file_pids(out, run).values():
+            subprocess.run(["renice", "-n", "19", "-p", str(pid)], capture_output=True)
+        LOOPS.extend(busy_loops(2))
+    return fault
+
+
 def cases(args):
     """(group, name, keyword arguments of one_run) for every case."""
     yield "unfaulted", "warm", {}
@@ -161,6 +178,9 @@ def cases(args):
     # so that the run ends within the timeout; what counts is that no process is taken as gone
     yield "starved", "nice 19 beside 2 busy loops", {
         "prefix": ("nice", "-n", "19"), "busy": 2,
+        "world": ("--preset", "small", "--episodes", str(args.starved_episodes))}
+    yield "starved", "nice 19 and 2 busy loops from mid-run", {
+        "fault": starve_mid_run(args.mid_s),
         "world": ("--preset", "small", "--episodes", str(args.starved_episodes))}
     for role in ("evaluator", "recorder"):
         for seconds in (12, 30):
@@ -196,9 +216,10 @@ def main() -> int:
                 try:
                     whole, why, wall = one_run(args, out, f"w{n}", **kw)
                 finally:
-                    for loop in loops:
+                    for loop in loops + LOOPS:
                         loop.kill()
                         loop.wait()
+                    LOOPS.clear()
                 counts = tally.setdefault(group, [0, 0])
                 counts[0] += whole
                 counts[1] += 1
