@@ -46,6 +46,7 @@ from pathlib import Path
 
 from asmq.services.errors import BadRunFile, RunFileError
 from asmq.services.files import open_fd, replace_atomically, write_new
+from asmq.services.patience import RUN_PID_ENV, Patience
 
 FORMAT = "asmq.run/1"
 _PREFIX = re.compile(r"[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*")
@@ -260,15 +261,16 @@ def read_run_file(path: str | Path) -> RunInfo:
 
 
 def wait_for_run(out_dir: str | Path, run_id: str, timeout: float | None = 60.0,
-                 live_only: bool = True, stop=None, accept=None) -> RunInfo:
+                 live_only: bool = True, stop=None, accept=None, patience=None) -> RunInfo:
     """The run file of `run_id` in `out_dir` once it is there and (with `live_only`) says
     the run is running with its trainer alive: a file left by an earlier segment of the
     same run is waited past. `timeout` None waits for ever; `stop` (a callable) ends the
     wait early; `accept(info)` may refuse a file (e.g. not the trainer one started). Raises
-    RunFileError when the time is up, and at once for a file that is there but not a run
-    file (it is written atomically: no reader ever sees half of one)."""
+    RunFileError when the time is up (of `patience`, a `Patience`, if given: the starved
+    time of the trainer does not count), and at once for a file that is there but not a
+    run file (it is written atomically: no reader ever sees half of one)."""
     path = run_file_path(out_dir, run_id)
-    deadline = None if timeout is None else time.monotonic() + timeout
+    patience = patience or Patience()
     last = "no run file yet"
     while True:
         try:
@@ -283,10 +285,10 @@ def wait_for_run(out_dir: str | Path, run_id: str, timeout: float | None = 60.0,
             last = str(exc)
         if stop is not None and stop():
             raise RunFileError(f"stopped while waiting for run {run_id} ({last})")
-        if deadline is not None and time.monotonic() >= deadline:
-            raise RunFileError(f"no live run {run_id} in {out_dir} within {timeout:g} s "
-                               f"({last}); start it with `asmq run --run {run_id} --out "
-                               f"{out_dir}` or give --connect")
+        if timeout is not None and patience.elapsed() >= timeout:
+            raise RunFileError(f"no live run {run_id} in {out_dir} within {timeout:g} s"
+                               f"{patience.said()} ({last}); start it with `asmq run --run "
+                               f"{run_id} --out {out_dir}` or give --connect")
         time.sleep(POLL_S)
 
 
@@ -306,7 +308,7 @@ def start_run(out_dir: str | Path, run_id: str, prefix: str, listen, connect, mo
     path = run_file_path(out_dir, run_id)
     out_dir = Path(out_dir).resolve()  # the paths inside hold wherever the reader runs
     pids = {"trainer": os.getpid()}
-    launcher = os.environ.get("ASMQ_RUN_PID")
+    launcher = os.environ.get(RUN_PID_ENV)
     if launcher and launcher.isdigit():
         pids["run"] = int(launcher)
     info = RunInfo(run_id=run_id, prefix=prefix, connect=[*listen, *connect],

@@ -35,6 +35,7 @@ import zenoh
 
 from asmq.schemas.topics import ALIVE_ANY, TRAINER, alive_key
 from asmq.services.errors import TransportError, UsageError
+from asmq.services.patience import Patience
 
 DEFAULT_PREFIX = "asmq"
 WAIT_BEFORE_CLOSE_US = 8_000_000
@@ -466,10 +467,12 @@ class Presence:
 
 
 def wait_for_roles(session, prefix: str, run_id: str, roles: set[str], timeout: float,
-                   stop=None) -> bool:
+                   stop=None, patience=None) -> bool:
     """Block until every role has a liveliness token (True), or `stop()` is true (False);
-    raise with who is missing when the time is up."""
-    deadline = time.monotonic() + timeout
+    raise with who is missing when the time is up: `timeout` seconds of `patience` (a
+    `services.patience.Patience`: the wall clock less the time the awaited processes were
+    starved), else of the wall clock."""
+    patience = patience or Patience()
     while True:
         present = alive_roles(session, prefix, run_id)
         missing = roles - present
@@ -477,9 +480,10 @@ def wait_for_roles(session, prefix: str, run_id: str, roles: set[str], timeout: 
             return True
         if stop is not None and stop():
             return False
-        if time.monotonic() >= deadline:
+        if patience.elapsed() >= timeout:
             raise TransportError(
-                f"waited {timeout:g} s for {', '.join(sorted(missing))} on run {run_id}; "
+                f"waited {timeout:g} s{patience.said()} for {', '.join(sorted(missing))} on "
+                f"run {run_id}; "
                 f"start them (asmq {' / asmq '.join(sorted(missing))} --run {run_id}) or "
                 "check the endpoints"
             )

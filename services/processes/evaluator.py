@@ -58,6 +58,7 @@ from asmq.schemas.topics import (
 from asmq.services import trust
 from asmq.services.errors import EXIT_FAULT, EXIT_OK, TransportError, UsageError
 from asmq.services.joining import find_run
+from asmq.services.patience import Patience, supervised_pids
 from asmq.services.processes.intake import Intake
 from asmq.services.processes.progress import ProgressReporter
 from asmq.services.processes.reorder import InOrder, fetch, seq_of
@@ -183,11 +184,12 @@ class Evaluator:
         the step blocks and declares its token only after this, so the trainer, which
         waits for the token, has published nothing yet."""
         started = next_look = time.monotonic()
+        patience = Patience(supervised_pids(RECORDER))
         while not self.pub_steps.matching and not stop:
             now = time.monotonic()
-            if now - started > timeout:
+            if now - started > timeout and patience.elapsed() > timeout:
                 raise TransportError(f"no recorder reachable for eval/steps of run "
-                                     f"{self.run_id} within {timeout:g} s")
+                                     f"{self.run_id} within {timeout:g} s{patience.said()}")
             if now >= next_look:  # a trainer that has gone will not bring one
                 next_look = now + 1.0
                 if presence.gone(TRAINER):
@@ -209,9 +211,9 @@ def fetch_config(session, prefix: str, run_id: str, intake: Intake, timeout: flo
                  stop: Signals) -> pb.RunConfig | None:
     """The run's config from the trainer's queryable (it answers late joiners), checked
     by `intake`; None if a signal came first."""
-    deadline = time.monotonic() + timeout
+    patience = Patience(supervised_pids(TRAINER))
     key = run_key(prefix, run_id, CONFIG.key)
-    while time.monotonic() < deadline and not stop:
+    while patience.elapsed() < timeout and not stop:
         for reply in session.get(key, timeout=2.0):
             if reply.ok is None or intake.config is not None:
                 continue
@@ -226,7 +228,8 @@ def fetch_config(session, prefix: str, run_id: str, intake: Intake, timeout: flo
         stop.wait(0.2)
     if stop:
         return None
-    raise TransportError(f"no config for run {run_id} within {timeout:g} s (is its trainer up?)")
+    raise TransportError(f"no config for run {run_id} within {timeout:g} s{patience.said()} "
+                         "(is its trainer up?)")
 
 
 class Inbox:

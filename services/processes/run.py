@@ -52,6 +52,7 @@ from asmq.services.flags import (
     run_config,
 )
 from asmq.services.lock import RunLock, holder
+from asmq.services.patience import RUN_FILE_ENV, RUN_PID_ENV, Patience
 from asmq.services.processes import checkpoint
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_file_name, segment_paths
@@ -91,13 +92,13 @@ def _die_with_parent() -> None:
         libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
 
 
-def _child(args: list[str], log, group: int | None) -> subprocess.Popen:
+def _child(args: list[str], log, group: int | None, run_file: Path) -> subprocess.Popen:
     """A service process in the children's process group (so Ctrl-C reaches only us),
-    logging to `log`; it dies with us."""
-    return subprocess.Popen([sys.executable, "-m", "asmq", *args],
-                            process_group=group or 0, preexec_fn=_die_with_parent,
-                            stdout=log, stderr=log,
-                            env={**os.environ, "ASMQ_RUN_PID": str(os.getpid())})
+    logging to `log`; it dies with us. Its peers' pids are in `run_file` (patience.py)."""
+    return subprocess.Popen([sys.executable, "-m", "asmq", *args], process_group=group or 0,
+                            preexec_fn=_die_with_parent, stdout=log, stderr=log,
+                            env={**os.environ, RUN_PID_ENV: str(os.getpid()),
+                                 RUN_FILE_ENV: str(run_file)})
 
 
 def _config_args(args) -> list[str]:
@@ -386,13 +387,15 @@ def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Sign
     log_path = out / f"{run_id}.log"
     log = open_append(log_path)
     extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
-    children["trainer"] = _child(trainer_args(args, run_id, out, ckpt_dir) + extra, log, None)
+    run_file = runfile.run_file_path(out, run_id)
+    children["trainer"] = _child(trainer_args(args, run_id, out, ckpt_dir) + extra, log, None,
+                                 run_file)
     group = children["trainer"].pid
     try:  # the trainer says where it listens in the run file, as it does to everyone
         info = runfile.wait_for_run(
             out, run_id, timeout=args.wait + 30.0,
             stop=lambda: children["trainer"].poll() is not None or bool(stop),
-            accept=lambda i: i.pids.get("trainer") == group)
+            accept=lambda i: i.pids.get("trainer") == group, patience=Patience(lambda: [group]))
     except RunFileError:
         if children["trainer"].poll() is None:
             children["trainer"].send_signal(signal.SIGTERM)
@@ -427,8 +430,8 @@ def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Sign
                    "--zstd-level", str(args.zstd_level)],
     }
     for name, words in commands.items():
-        children[name] = _child(words, log, group)
-    runfile.update_run_file(runfile.run_file_path(out, run_id), pids={
+        children[name] = _child(words, log, group, run_file)
+    runfile.update_run_file(run_file, pids={
         EVALUATOR: children[EVALUATOR].pid, RECORDER: children[RECORDER].pid})
     restarts = dict.fromkeys(commands, 0)
     viewer = (subprocess.Popen(viewer_command(args.viewer, args.viewer_steps, run_id, out),
@@ -458,9 +461,8 @@ def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Sign
                     restarts[name] += 1  # it died: start it again; it catches up
                     print(f"run {run_id}: the {name} exited ({describe_exit(code)}); starting "
                           f"it again ({restarts[name]} of {CONSUMER_RESTARTS})", flush=True)
-                    children[name] = _child(commands[name], log, group)
-                    runfile.update_run_file(runfile.run_file_path(out, run_id),
-                                            pids={name: children[name].pid})
+                    children[name] = _child(commands[name], log, group, run_file)
+                    runfile.update_run_file(run_file, pids={name: children[name].pid})
                     continue
                 early.append(name)
                 left_at = time.monotonic()

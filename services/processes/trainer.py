@@ -31,7 +31,6 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 from asmq import __version__
@@ -53,16 +52,16 @@ from asmq.schemas.topics import (
     alive_key,
 )
 from asmq.services import runfile, security, trust
-from asmq.services.errors import EXIT_FAULT, EXIT_OK, UsageError
+from asmq.services.errors import EXIT_FAULT, EXIT_OK
 from asmq.services.flags import (
     add_config_flags,
     add_trainer_flags,
     check_folder_writable,
-    check_trainer_flags,
     load_dataset,
     run_config,
 )
 from asmq.services.lock import RunLock
+from asmq.services.patience import Patience, supervised_pids
 from asmq.services.processes import checkpoint
 from asmq.services.processes.retention import (
     DEFAULT_WINDOW_BYTES,
@@ -71,6 +70,8 @@ from asmq.services.processes.retention import (
 )
 from asmq.services.processes.startup import freeze_startup_objects, keep_freed_memory
 from asmq.services.processes.trainer_start import (
+    CONSUMER_TIMEOUT_S,
+    TrainerOptions,
     fresh_trainer,
     greedy_every,
     resumed_trainer,
@@ -84,7 +85,6 @@ from asmq.services.transport import (
     check_port_free,
     effective_mode,
     encoding_of,
-    endpoints_from,
     history_publisher,
     history_size,
     open_session_listening,
@@ -95,49 +95,11 @@ from asmq.services.transport import (
 )
 
 BLOCK_STEPS = trust.MAX_BLOCK_STEPS  # one block per episode up to 16,384 steps (measured)
-# A consumer whose progress reports (every 0.5 s) stop for this long ends the run: long
-# enough for a first compile on a loaded machine, a debugger's pause or a swap storm.
-CONSUMER_TIMEOUT_S = 60.0
 # One that reports but holds the window full without moving on for this many times as long
 # is stuck: longer than any first compile (~1 min on a loaded machine), so a run still ends.
 STUCK_FACTOR = 5
 LOST_LINE = "trainer: a consumer is lost"  # `asmq run` repeats this line on the terminal
 ACK_AFTER_SIGNAL_S = 2.0  # after a stop signal, how long the end still waits for the ack
-
-
-@dataclass(frozen=True)
-class TrainerOptions:
-    """What `asmq trainer` was asked to do (its command builds this from the flags)."""
-
-    run_id: str | None
-    prefix: str
-    out: Path
-    checkpoint_dir: Path
-    endpoints: Endpoints
-    greedy_every: int | None
-    checkpoint_every: int
-    checkpoint_seconds: float
-    wait: float
-    ack_timeout: float
-    consumer_timeout: float
-    window_bytes: int
-    resume: bool
-    episodes: int | None  # a resume's new budget
-    insecure: bool
-
-    @classmethod
-    def from_args(cls, args) -> TrainerOptions:
-        check_trainer_flags(args)
-        if args.ack_timeout < 0:
-            raise UsageError(f"--ack-timeout must be 0 or more, got {args.ack_timeout}")
-        if args.resume and not args.run:
-            raise UsageError("--resume needs --run RUN_ID (the run to continue)")
-        timeout = CONSUMER_TIMEOUT_S if args.consumer_timeout is None else args.consumer_timeout
-        window = DEFAULT_WINDOW_BYTES if args.window_mb is None else int(args.window_mb * 2**20)
-        return cls(args.run, args.prefix, Path(args.out), Path(args.checkpoint_dir),
-                   endpoints_from(args), args.greedy_every, args.checkpoint_every,
-                   args.checkpoint_seconds, args.wait, args.ack_timeout, timeout, window,
-                   args.resume, args.episodes, args.insecure)
 
 
 class TrainerService:
@@ -190,6 +152,9 @@ class TrainerService:
         self.publish_seconds = 0.0
         self.acks: dict[str, pb.Ack] = {}
         self.heard: dict[str, float] = {}  # role -> when its last progress report came
+        # ... and the time since then that it could run (starvation is not silence)
+        self.quiet = {role: Patience(supervised_pids(role, launcher=False))
+                      for role in CONSUMERS}
         self.held: dict[str, int] = {}  # role -> the blocks its last report counted
         self.advanced: dict[str, float] = {}  # role -> when that count last changed
         self.recorded = progress.next_seq  # the recorder's progress: blocks safely on disk
@@ -222,6 +187,7 @@ class TrainerService:
             return
         self.pins.pin(role, sender)
         self.heard[role] = time.monotonic()
+        self.quiet[role].restart()
         if ack.blocks != self.held.get(role):
             self.held[role], self.advanced[role] = ack.blocks, time.monotonic()
         if role == RECORDER:
@@ -274,7 +240,8 @@ class TrainerService:
     def wait_for_consumers(self, stop: Signals, wait: float) -> bool:
         """Both consumers' tokens are up (True), or a stop signal came first (False)."""
         if not wait_for_roles(self.session, self.prefix, self.progress.run_id, set(CONSUMERS),
-                              wait, stop=lambda: bool(stop)):
+                              wait, stop=lambda: bool(stop),
+                              patience=Patience(supervised_pids(*CONSUMERS))):
             return False
         deadline = time.monotonic() + 5.0
         while (not set(CONSUMERS) <= self.presence.roles and time.monotonic() < deadline
@@ -285,6 +252,8 @@ class TrainerService:
         # reproduced since): check the route itself before the first block, and say so
         # when it lagged.
         self.started_at = time.monotonic()  # consumers' silence counts from here
+        for quiet in self.quiet.values():
+            quiet.restart()
         steps, waited_since = self.pubs[STEPS.key], time.monotonic()
         while not steps.matching and time.monotonic() < deadline and not stop:
             time.sleep(0.005)
@@ -385,7 +354,8 @@ class TrainerService:
         """The consumers not heard from for `consumer_timeout` seconds."""
         now = time.monotonic()
         return [role for role in CONSUMERS
-                if now - self.heard.get(role, self.started_at) > self.consumer_timeout]
+                if now - self.heard.get(role, self.started_at) > self.consumer_timeout
+                and self.quiet[role].elapsed() > self.consumer_timeout]
 
     def watch_links(self) -> None:
         """Say when a consumer's token goes or comes back: no fault, but worth a line in
@@ -440,7 +410,8 @@ class TrainerService:
             if now >= deadline or (stop and stop.since() > ACK_AFTER_SIGNAL_S):
                 break
             heard = max(self.heard.get(RECORDER, 0.0), self.ended_at)
-            if now - heard > self.consumer_timeout:
+            if (now - heard > self.consumer_timeout
+                    and self.quiet[RECORDER].elapsed() > self.consumer_timeout):
                 print(f"trainer: no word from the recorder for {self.consumer_timeout:g} s "
                       "after the end; not waiting for its acknowledgement",
                       file=sys.stderr, flush=True)

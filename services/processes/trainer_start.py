@@ -1,15 +1,59 @@
 """Where a run's trainer starts from: a new learner with its first checkpoint saved before
-anything is published, or a resume from the last checkpoint as a new segment."""
+anything is published, or a resume from the last checkpoint as a new segment; and what it
+was asked to do (`TrainerOptions`)."""
 
 from __future__ import annotations
 
 import sys
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 from asmq.config import ConfigError
 from asmq.services.errors import AsmqError, UsageError
-from asmq.services.flags import DEFAULT_GREEDY_EVERY
+from asmq.services.flags import DEFAULT_GREEDY_EVERY, check_trainer_flags
 from asmq.services.processes import checkpoint
+from asmq.services.processes.retention import DEFAULT_WINDOW_BYTES
+from asmq.services.transport import Endpoints, endpoints_from
+
+# A consumer whose progress reports (every 0.5 s) stop for this long ends the run: long
+# enough for a first compile on a loaded machine, a debugger's pause or a swap storm.
+CONSUMER_TIMEOUT_S = 60.0
+
+
+@dataclass(frozen=True)
+class TrainerOptions:
+    """What `asmq trainer` was asked to do (its command builds this from the flags)."""
+
+    run_id: str | None
+    prefix: str
+    out: Path
+    checkpoint_dir: Path
+    endpoints: Endpoints
+    greedy_every: int | None
+    checkpoint_every: int
+    checkpoint_seconds: float
+    wait: float
+    ack_timeout: float
+    consumer_timeout: float
+    window_bytes: int
+    resume: bool
+    episodes: int | None  # a resume's new budget
+    insecure: bool
+
+    @classmethod
+    def from_args(cls, args) -> TrainerOptions:
+        check_trainer_flags(args)
+        if args.ack_timeout < 0:
+            raise UsageError(f"--ack-timeout must be 0 or more, got {args.ack_timeout}")
+        if args.resume and not args.run:
+            raise UsageError("--resume needs --run RUN_ID (the run to continue)")
+        timeout = CONSUMER_TIMEOUT_S if args.consumer_timeout is None else args.consumer_timeout
+        window = DEFAULT_WINDOW_BYTES if args.window_mb is None else int(args.window_mb * 2**20)
+        return cls(args.run, args.prefix, Path(args.out), Path(args.checkpoint_dir),
+                   endpoints_from(args), args.greedy_every, args.checkpoint_every,
+                   args.checkpoint_seconds, args.wait, args.ack_timeout, timeout, window,
+                   args.resume, args.episodes, args.insecure)
 
 
 def default_run_id(config) -> str:
