@@ -148,3 +148,19 @@ def capture_signals(who: str, deadline: float | None = STOP_DEADLINE_S,
             watchdog.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def die_with_parent(sig: int = signal.SIGKILL, unblock: bool = False) -> Callable[[], None]:
+    """A `preexec_fn` for a child process: before exec, `sig` when its parent dies (Linux's
+    PR_SET_PDEATHSIG; elsewhere nothing), so no orphan writes on beside the next attempt.
+    `unblock`: no blocked signals either (a Ray worker blocks SIGINT, which its children
+    would inherit, and then `asmq run` could never pass Ctrl-C on to its trainer)."""
+    def preexec() -> None:
+        if unblock:
+            signal.pthread_sigmask(signal.SIG_SETMASK, [])
+        if sys.platform.startswith("linux"):
+            import ctypes
+
+            with contextlib.suppress(OSError, AttributeError):
+                ctypes.CDLL(None, use_errno=True).prctl(1, int(sig), 0, 0, 0)  # PDEATHSIG
+    return preexec

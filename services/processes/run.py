@@ -5,14 +5,14 @@ The trainer listens on a free port of 127.0.0.1 (or `--listen`), closed by defau
 credentials for the run, `asmq.services.security`), and writes the run file
 `<out>/<run_id>.json` with the port it really listens on; this process reads it (as any
 other client would), prints the endpoint, starts the evaluator and the recorder with their
-credentials and adds their pids to the run file. The children run in a process group of
-their own, so Ctrl-C reaches only this process, which passes it on to the trainer: the
+credentials and adds their pids to the run file; `supervisor.Supervisor` starts, watches
+and ends them. Ctrl-C reaches only this process, which passes it on to the trainer: the
 trainer sends its end message, the evaluator scores up to it, the recorder finishes the
-file. Any child that exits before the trainer, with status 0 or not, is a fault: the trainer
-is stopped the same way and the recording still closes cleanly. The children go with this
-process: on Linux each has a parent-death signal (SIGKILL), and the group is killed on the
-way out, so a kill -9 of `asmq run` leaves nothing running and an immediate `--resume` finds
-the run free. One `asmq run` per run id (a lock beside the recording).
+file. A consumer that a signal ended is started again and catches up; one that exits
+before the trainer otherwise is a fault: the trainer is stopped the same way and the
+recording still closes cleanly. The children go with this process, so a kill -9 of `asmq
+run` leaves nothing running and an immediate `--resume` finds the run free. One `asmq run`
+per run id (a lock beside the recording).
 
 What `--resume` does from each state of a run, and what the last line says, is the state
 machine in docs/services.md ("A run's life"): the command it prints is one that works.
@@ -20,7 +20,6 @@ machine in docs/services.md ("A run's life"): the command it prints is one that 
 
 from __future__ import annotations
 
-import os
 import shlex
 import signal
 import subprocess
@@ -36,11 +35,9 @@ from asmq.services.errors import (
     EXIT_OK,
     EXIT_USAGE,
     RecordingError,
-    RunFileError,
     TransportError,
     UsageError,
 )
-from asmq.services.files import open_append
 from asmq.services.flags import (
     STEP_MODES,
     STEPS_HELP,
@@ -52,8 +49,8 @@ from asmq.services.flags import (
     run_config,
 )
 from asmq.services.lock import RunLock, holder
-from asmq.services.patience import RUN_FILE_ENV, RUN_PID_ENV, Patience
 from asmq.services.processes import checkpoint
+from asmq.services.processes.supervisor import RunPlan, Supervisor, TrainerNeverListened
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_file_name, segment_paths
 from asmq.services.recording.verify import check
@@ -70,35 +67,7 @@ from asmq.services.transport import (
 from asmq.services.trust import check_run_id
 from asmq.services.wording import score_verdict
 
-CHILD_EXIT_WAIT_S = 120.0  # after a trainer that finished: the consumers end on its end
-# After a trainer that did not finish: consumers still at it by then are stopped (one that
-# waits for a recorder that never came, say, would otherwise wait out its own timeout).
-CHILD_AFTER_FAULT_S = 10.0
-# A consumer that dies (a signal ends it) while the trainer runs is started again, at most
-# this many times each; it catches up from what the trainer (and the evaluator) kept. One that cannot be
-# started again is a fault: the trainer is told to stop after this long (a short run's
-# end may have gone out before this process's own session joined).
-CONSUMER_RESTARTS = 3
-CONSUMER_LEFT_GRACE_S = 2.0
 RUN_DEADLINE_S = STOP_DEADLINE_S + 1.0  # its children stop within theirs; then this one
-
-
-def _die_with_parent() -> None:
-    """In the child, before exec: SIGKILL when the parent dies (Linux PR_SET_PDEATHSIG)."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
-
-
-def _child(args: list[str], log, group: int | None, run_file: Path) -> subprocess.Popen:
-    """A service process in the children's process group (so Ctrl-C reaches only us),
-    logging to `log`; it dies with us. Its peers' pids are in `run_file` (patience.py)."""
-    return subprocess.Popen([sys.executable, "-m", "asmq", *args], process_group=group or 0,
-                            preexec_fn=_die_with_parent, stdout=log, stderr=log,
-                            env={**os.environ, RUN_PID_ENV: str(os.getpid()),
-                                 RUN_FILE_ENV: str(run_file)})
 
 
 def _config_args(args) -> list[str]:
@@ -297,23 +266,6 @@ def consumer_args(info: runfile.RunInfo, role: str, zenoh_config: str | None) ->
     return [*(f"--connect={locator}" for locator in info.connect), "--run", info.run_id, *extra]
 
 
-def died(code: int) -> bool:
-    """Whether a child ended by a signal (killed, or stopped from outside) rather than by
-    its own decision: a consumer that said why it stops (a full disk, 1; bad input, 2)
-    would only say it again."""
-    return code < 0 or code >= 128
-
-
-def describe_exit(code: int) -> str:
-    """`status 1`, or `killed by SIGKILL` for a child that a signal ended."""
-    if code < 0:
-        try:
-            return f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"killed by signal {-code}"
-    return f"status {code}"
-
-
 def lost_line(log_path: Path) -> str:
     """The trainer's line saying which consumer it lost and why, if it said one."""
     from asmq.services.processes.trainer import LOST_LINE
@@ -351,21 +303,21 @@ def cmd_run(args) -> int:
         pid = holder(folder, run_id, role)
         if pid is not None:
             raise UsageError(f"run {run_id} is in use: its {role} (pid {pid}) is still running")
-    children: dict[str, subprocess.Popen] = {}
-
-    def kill_children() -> None:
-        for proc in children.values():
-            if proc.poll() is None:
-                proc.kill()
-
+    plan = RunPlan(run_id, out, trainer_args(args, run_id, out, ckpt_dir) + (
+        ["--zenoh-config", zenoh_config] if zenoh_config else []), args.wait, {
+        RECORDER: ["--out", str(out), *(["--per-step"] if args.per_step else []),
+                   "--zstd-level", str(args.zstd_level)]})
+    supervisors: list[Supervisor] = []  # the one this command makes, once signals are caught
     with RunLock(out, run_id, "run", wait=0.0) as run_lock, \
-            capture_signals("asmq run", RUN_DEADLINE_S, on_deadline=kill_children) as stop:
+            capture_signals("asmq run", RUN_DEADLINE_S,
+                            on_deadline=lambda: [sup.kill_all() for sup in supervisors]) as stop:
         if stop:  # it came while the command was starting: nothing was started
             print(f"run {run_id}: stopped by {stop.name} as it started; nothing was started; "
                   f"start it again with: {shlex.join(args.argv_run)}", flush=True)
             return stop.exit_code
-        code = _run(args, run_id, (total, start, config.learner), out, ckpt_dir, zenoh_config,
-                    children, stop)
+        supervisors.append(Supervisor(plan, stop))
+        code = _run(args, supervisors[0], (total, start, config.learner), ckpt_dir,
+                    zenoh_config)
         if code == EXIT_OK:
             tidy_finished(out, ckpt_dir, run_id)
             run_lock.remove()
@@ -383,35 +335,17 @@ def tidy_finished(out: Path, ckpt_dir: Path, run_id: str) -> None:
         missing_ok=True)
 
 
-def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Signals):
-    log_path = out / f"{run_id}.log"
-    log = open_append(log_path)
-    extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
-    run_file = runfile.run_file_path(out, run_id)
-    children["trainer"] = _child(trainer_args(args, run_id, out, ckpt_dir) + extra, log, None,
-                                 run_file)
-    group = children["trainer"].pid
+def _run(args, sup: Supervisor, budget, ckpt_dir: Path, zenoh_config: str | None) -> int:
+    run_id, stop = sup.plan.run_id, sup.stop
     try:  # the trainer says where it listens in the run file, as it does to everyone
-        info = runfile.wait_for_run(
-            out, run_id, timeout=args.wait + 30.0,
-            stop=lambda: children["trainer"].poll() is not None or bool(stop),
-            accept=lambda i: i.pids.get("trainer") == group, patience=Patience(lambda: [group]))
-    except RunFileError:
-        if children["trainer"].poll() is None:
-            children["trainer"].send_signal(signal.SIGTERM)
-        try:
-            code = children["trainer"].wait(STOP_DEADLINE_S)
-        except subprocess.TimeoutExpired:
-            children["trainer"].kill()
-            code = children["trainer"].wait()
-        log.close()
+        info = sup.start_trainer()
+    except TrainerNeverListened as exc:
         if stop:
             print(f"run {run_id}: stopped by {stop.name} before the trainer listened; "
                   f"{next_step(args, run_id, ckpt_dir)}")
             return stop.exit_code
-        print(f"run {run_id}: the trainer exited ({code}) before it listened: "
-              f"{last_words(log_path)}")
-        if code == EXIT_USAGE:  # it refused the input: the same command would fail again
+        print(f"run {run_id}: {exc}: {last_words(sup.plan.log_path)}")
+        if exc.code == EXIT_USAGE:  # it refused the input: the same command would fail again
             return EXIT_USAGE
         print(next_step(args, run_id, ckpt_dir))
         return EXIT_FAULT
@@ -422,84 +356,43 @@ def _run(args, run_id, budget, out, ckpt_dir, zenoh_config, children, stop: Sign
         print(f"run {run_id}: OPEN to every process that reaches it ({why_open}); anyone can "
               "read it and publish on its keys", flush=True)
     print(f"run {run_id}: listening on {', '.join(info.connect)}; run file "
-          f"{runfile.run_file_path(out, run_id)}", flush=True)
-    commands = {
-        EVALUATOR: [EVALUATOR, *consumer_args(info, EVALUATOR, zenoh_config)],
-        RECORDER: [RECORDER, *consumer_args(info, RECORDER, zenoh_config), "--out", str(out),
-                   *(["--per-step"] if args.per_step else []),
-                   "--zstd-level", str(args.zstd_level)],
-    }
-    for name, words in commands.items():
-        children[name] = _child(words, log, group, run_file)
-    runfile.update_run_file(run_file, pids={
-        EVALUATOR: children[EVALUATOR].pid, RECORDER: children[RECORDER].pid})
-    restarts = dict.fromkeys(commands, 0)
-    viewer = (subprocess.Popen(viewer_command(args.viewer, args.viewer_steps, run_id, out),
-                               start_new_session=True) if args.viewer else None)
-    session = None
-    progress = None
-    early: list[str] = []  # consumers that exited while the trainer ran: a fault
-    left_at = 0.0
+          f"{sup.plan.run_file}", flush=True)
+    sup.start_consumers({role: consumer_args(info, role, zenoh_config)
+                         for role in (EVALUATOR, RECORDER)})
+    viewer = (subprocess.Popen(viewer_command(args.viewer, args.viewer_steps, run_id,
+                                              sup.plan.out), start_new_session=True)
+              if args.viewer else None)
+    session = progress = None
     try:
         session = open_session(joining.endpoints_for(info, WATCHER, Endpoints(
             config_file=zenoh_config)))
         total, start, learner = budget
         progress = Progress(session, info.prefix, run_id, total, start, args.quiet, learner)
-        compiling = FirstCompile(log_path, run_id, say=(lambda line: None) if args.quiet
-                                 else progress.bar.write)
-        forwarded = 0
-        while children["trainer"].poll() is None:
+        compiling = FirstCompile(sup.plan.log_path, run_id, say=(lambda line: None)
+                                 if args.quiet else progress.bar.write)
+        while sup.trainer.poll() is None:
             compiling.poll(progress.scored)
-            if stop.count > forwarded:  # one Ctrl-C: end after this episode; two: now
-                children["trainer"].send_signal(signal.SIGINT)
-                forwarded = stop.count
-            for name in commands:
-                code = children[name].poll()
-                if code is None or name in early or (code == EXIT_OK and progress.ended):
-                    continue
-                if died(code) and restarts[name] < CONSUMER_RESTARTS and not stop:
-                    restarts[name] += 1  # it died: start it again; it catches up
-                    print(f"run {run_id}: the {name} exited ({describe_exit(code)}); starting "
-                          f"it again ({restarts[name]} of {CONSUMER_RESTARTS})", flush=True)
-                    children[name] = _child(commands[name], log, group, run_file)
-                    runfile.update_run_file(run_file, pids={name: children[name].pid})
-                    continue
-                early.append(name)
-                left_at = time.monotonic()
-            if early and not forwarded and time.monotonic() - left_at > CONSUMER_LEFT_GRACE_S:
-                children["trainer"].send_signal(signal.SIGTERM)
-                forwarded = 1
+            sup.tend(progress.ended)
             stop.wait(0.1)
-        code = children["trainer"].returncode
-        _wait_or_stop(children, STOP_DEADLINE_S if stop else
-                      CHILD_EXIT_WAIT_S if code == EXIT_OK else CHILD_AFTER_FAULT_S)
+        sup.wind_down()
     except TransportError as exc:
         print(f"run {run_id}: {exc}")
-        children["trainer"].send_signal(signal.SIGTERM)
-        _wait_or_stop(children, STOP_DEADLINE_S)
+        sup.trainer.send_signal(signal.SIGTERM)
+        sup.wind_down(STOP_DEADLINE_S)
     finally:
         if session is not None:
             session.close()
-        for proc in children.values():
-            if proc.poll() is None:
-                proc.kill()
-        try:
-            os.killpg(group, signal.SIGKILL)  # anything the children left behind
-        except (ProcessLookupError, PermissionError):
-            pass
-        for proc in children.values():
-            proc.wait()
-        log.close()
+        sup.close()
         if viewer is not None:
             _end_viewer(viewer, args.viewer, stop)
-    return _final_word(args, run_id, out, ckpt_dir, children, early, progress, stop, log_path)
+    return report_end(args, sup, progress, ckpt_dir)
 
 
-def _final_word(args, run_id, out, ckpt_dir, children, early, progress, stop,
-                log_path) -> int:
+def report_end(args, sup: Supervisor, progress, ckpt_dir: Path) -> int:
     """What happened, in a few lines, the last of which says what to do next."""
-    codes = {name: proc.returncode for name, proc in children.items()}
-    recording = out / f"{run_id}.mcap"
+    run_id, stop, log_path = sup.plan.run_id, sup.stop, sup.plan.log_path
+    codes, early = sup.codes, list(sup.early)
+    recording = sup.plan.out / f"{run_id}.mcap"
     report = None
     if not stop and any(p.exists() for p in segment_paths(recording)):
         try:
@@ -553,28 +446,6 @@ def _end_viewer(viewer: subprocess.Popen, mode: str, stop: Signals) -> None:
             viewer.wait(STOP_DEADLINE_S)
         except subprocess.TimeoutExpired:
             viewer.kill()
-
-
-def _wait_or_stop(children: dict, timeout: float) -> None:
-    """Let the consumers finish (they end on the end message); stop them if they do not."""
-    deadline = time.monotonic() + timeout
-    code = children["trainer"].returncode
-    # killed (no end message went out) or failed before it could send one
-    trainer_failed = code is not None and (code < 0 or code == 2)
-    for name, proc in children.items():
-        if name == "trainer":
-            continue
-        if trainer_failed and proc.poll() is None:
-            time.sleep(1.0)  # a killed trainer sends no end: give the consumers a moment
-            proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(STOP_DEADLINE_S)
-            except subprocess.TimeoutExpired:
-                proc.kill()
 
 
 def add_arguments(p) -> None:

@@ -29,6 +29,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from asmq.services.signals import die_with_parent
 from asmq.services.tools.study.plan import RunSpec, StudyPlan
 
 ATTEMPTS = 2
@@ -117,19 +118,6 @@ def _clean_checkpoint(rec_dir: Path, name: str) -> None:
     """A finished run needs no checkpoint; they are large."""
     for path in (rec_dir / "checkpoints").glob(f"{name}.ckpt.npz*"):
         path.unlink(missing_ok=True)
-
-
-def _die_with_parent() -> None:
-    """In the child, before exec: SIGTERM when the process that started it dies (a killed
-    study, or a killed Ray worker), so no orphaned run writes on beside the next attempt.
-    `asmq run` takes SIGTERM as Ctrl-C: it ends the episode, checkpoints and closes.
-    And no blocked signals: a Ray worker blocks SIGINT, which its children would inherit,
-    so `asmq run` could never pass Ctrl-C on to its trainer."""
-    import ctypes
-
-    signal.pthread_sigmask(signal.SIG_SETMASK, [])
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def _argv(pid: int) -> list[str]:
@@ -248,7 +236,10 @@ def attempt(spec: RunSpec, rec_dir: Path, greedy_every: int,
             # Its own session: a Ctrl-C reaches the study only, which passes it on once.
             proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
                                     stdin=subprocess.DEVNULL, pass_fds=(fd,),
-                                    start_new_session=True, preexec_fn=_die_with_parent)
+                                    start_new_session=True,
+                                    # SIGTERM, which `asmq run` takes as Ctrl-C: it ends the
+                                    # episode, checkpoints and closes
+                                    preexec_fn=die_with_parent(signal.SIGTERM, unblock=True))
             code = _wait(proc)
         if code == 0:
             state, problems = recording_state(rec_dir, spec)
