@@ -3,8 +3,12 @@
 SIGINT (Ctrl-C) and SIGTERM (a scheduler's time limit, `docker stop`, `kill`) ask for a clean
 stop: the first at the next safe point (the trainer finishes its episode, sends its end
 message and saves a checkpoint; the recorder finishes its file), a second one now. The
-process then exits with 128 + the first signal's number (130 for Ctrl-C, 143 for SIGTERM),
-whatever it was doing. The old handlers come back when the block ends.
+command then ends as the shell expects of a process a signal stopped (uvicorn's way): once
+it has finished, it dies of that first signal (`end_as_signalled`), so the shell says 130
+for Ctrl-C and 143 for SIGTERM, and a shell loop around the command stops too. The
+children of `asmq run` exit with those statuses instead (128 + the signal's number), which
+is how their supervisor tells a clean stop from a kill. The old handlers come back when
+the block ends.
 
 A clean stop can hang where Python cannot see the signal: a put that Zenoh blocks because a
 consumer is frozen never returns to the interpreter, so no handler runs. So the signal is
@@ -34,6 +38,7 @@ STOP_DEADLINE_S = 4.0
 
 
 _EARLY: list[int] = []  # stop signals that came before a command captured them
+_STOPPED_BY: list[int] = []  # the first stop signal any capture took, for end_as_signalled
 
 
 def hold_early_signals() -> None:
@@ -55,6 +60,7 @@ class Signals:
 
     def _add(self, signum: int) -> None:
         self.count += 1
+        note_stop(signum)
         if self.first is None:
             self.first, self.at = signum, time.monotonic()
         self.event.set()
@@ -118,7 +124,7 @@ class _Watchdog:
                 self.on_deadline()
             except Exception:
                 pass
-        os._exit(exit_for_signal(signum))
+        _die_of(signum)
 
     def close(self) -> None:
         self.done.set()
@@ -164,3 +170,40 @@ def die_with_parent(sig: int = signal.SIGKILL, unblock: bool = False) -> Callabl
             with contextlib.suppress(OSError, AttributeError):
                 ctypes.CDLL(None, use_errno=True).prctl(1, int(sig), 0, 0, 0)  # PDEATHSIG
     return preexec
+
+
+def _supervised() -> bool:
+    """A child of `asmq run`: its supervisor reads its exit status."""
+    from asmq.services.patience import RUN_PID_ENV
+
+    return os.environ.get(RUN_PID_ENV) == str(os.getppid())
+
+
+def _die_of(signum: int) -> None:
+    """End the process now as `signum` would have, flushed (a child of `asmq run`: with
+    the status 128 + signum)."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    if not _supervised():
+        signal.signal(signum, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, [signum])
+        os.kill(os.getpid(), signum)
+        time.sleep(1.0)  # delivered at once: this line is never passed
+    os._exit(exit_for_signal(signum))
+
+
+def note_stop(signum: int) -> None:
+    """A stop signal came (to a handler of this module's or of another's, as the study's):
+    the first one is what the command dies of at its end."""
+    if not _STOPPED_BY:
+        _STOPPED_BY.append(signum)
+
+
+def end_as_signalled(code: int) -> int:
+    """A command's exit status; when it is a stop signal's (128 + N) and that signal did
+    stop it, the process dies of the signal instead, so that the shell knows it was
+    interrupted (a loop around `asmq run` stops at Ctrl-C)."""
+    if _STOPPED_BY and code == exit_for_signal(_STOPPED_BY[0]):
+        _die_of(_STOPPED_BY[0])
+    return code

@@ -114,11 +114,50 @@ def test_sigterm_stops_train_as_ctrl_c_does_and_the_summary_is_written(tmp_path)
         time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)
     stdout = proc.communicate(timeout=60)[0].decode()
-    assert proc.returncode == 128 + signal.SIGTERM, stdout
+    assert proc.returncode == -signal.SIGTERM, stdout
     rows = json.loads(out.read_text())["episodes"]
     assert rows and [r["episode"] for r in rows] == list(range(len(rows)))
     assert f"stopped asm after {len(rows)} episodes (" in stdout
 
+
+def test_ctrl_c_in_a_shell_loop_stops_the_loop_and_the_shell_says_130(tmp_path):
+    """Ctrl-C reaches the terminal's whole process group: the command stops cleanly, then
+    dies of SIGINT, so the shell stops its loop (an exit status of 130 alone would not)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    progress = tmp_path / "progress.txt"
+    train = (f"{sys.executable} -m asmq train --preset paper --episodes 1000000 "
+             f"--summary {tmp_path / 'summary.json'} 2>>{progress}")
+    loop = f"for i in 1 2; do {train}; echo \"status $? after run $i\"; done"
+    shell = subprocess.Popen(["bash", "-c", loop], stdout=subprocess.PIPE, text=True,
+                             start_new_session=True)  # its own group, as a terminal's job
+    deadline = time.monotonic() + 180
+    while not progress.exists() or b"steps_s=" not in progress.read_bytes():
+        assert time.monotonic() < deadline and shell.poll() is None
+        time.sleep(0.05)
+    os.killpg(shell.pid, signal.SIGINT)  # what the terminal does at Ctrl-C
+    try:
+        stdout = shell.communicate(timeout=60)[0]
+    finally:  # a loop that went on (the old behaviour) is ended with its group
+        if shell.poll() is None:
+            os.killpg(shell.pid, signal.SIGKILL)
+    assert shell.returncode == -signal.SIGINT, stdout  # bash ended its loop: Ctrl-C
+    assert "after run 2" not in stdout and progress.read_text().count("steps_s=") >= 1
+    # a SIGTERM to the command alone: the shell sees the status it always saw, 143
+    progress.write_bytes(b"")
+    shell = subprocess.Popen(["bash", "-c", f"{train}; echo \"status $?\""],
+                             stdout=subprocess.PIPE, text=True)
+    while b"steps_s=" not in progress.read_bytes():
+        assert time.monotonic() < deadline + 180 and shell.poll() is None
+        time.sleep(0.05)
+    with open(f"/proc/{shell.pid}/task/{shell.pid}/children") as children:
+        (train_pid,) = map(int, children.read().split())
+    os.kill(train_pid, signal.SIGTERM)
+    assert shell.communicate(timeout=60)[0].splitlines()[-1] == "status 143"
 
 def test_greedy_episodes_go_into_the_summary(tmp_path):
     out = tmp_path / "summary.json"

@@ -118,7 +118,7 @@ def test_compose_commands_run_the_demo_end_to_end(tmp_path):
         logs = {name: (tmp_path / f"{name}.log").read_text() for name in CLIENTS}
         assert codes == dict.fromkeys(CLIENTS, 0), logs
         procs["router"].send_signal(signal.SIGTERM)
-        assert procs["router"].wait(20) == 128 + signal.SIGTERM
+        assert procs["router"].wait(20) == -signal.SIGTERM
     finally:
         for proc in procs.values():
             if proc.poll() is None:

@@ -24,7 +24,7 @@ pytestmark = pytest.mark.skipif(not os.path.exists("/proc/self/schedstat"),
                                 reason="the kernel keeps no schedstat")
 
 ONE_CPU = sorted(os.sched_getaffinity(0))[:1]
-BUSY = "import os; os.sched_setaffinity(0, %r); exec('while True: pass')" % (ONE_CPU,)
+BUSY = f"import os; os.sched_setaffinity(0, {ONE_CPU!r}); exec('while True: pass')"
 
 
 @pytest.fixture
@@ -87,6 +87,6 @@ def test_only_a_child_of_asmq_run_reads_its_peers_pids_from_the_run_file(tmp_pat
         return subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True,
                               text=True, check=True).stdout.strip()
 
-    assert pids_seen(str(os.getpid())) == "[%d, 12] [11]" % os.getpid()  # we are its parent
+    assert pids_seen(str(os.getpid())) == f"[{os.getpid()}, 12] [11]"  # we are its parent
     assert pids_seen("1") == "[] []"  # an environment inherited from elsewhere: no pids
     assert supervised_pids("recorder")() == []  # this process: not a child of asmq run

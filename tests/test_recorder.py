@@ -444,7 +444,7 @@ def test_sigterm_finishes_the_file(tmp_path, fake_runs, capsys):
     run.wait_until_on_disk(proc)
     proc.send_signal(signal.SIGTERM)
     code, out, err = finish(proc)
-    assert code == 128 + signal.SIGTERM, out + err
+    assert code == -signal.SIGTERM, out + err
     assert "was not complete" in err
     path = tmp_path / f"{RUN_ID}.mcap"
     rec = read_recording(path)

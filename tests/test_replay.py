@@ -582,7 +582,7 @@ def test_serve_web_frees_its_ports_on_sigterm(runs, tmp_path):
     try:
         web_ports_listening(port, proc)
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(60) == 128 + signal.SIGTERM
+        assert proc.wait(60) == -signal.SIGTERM
         web_ports_listening(port, proc, listen=False, timeout=10)
     finally:
         if proc.poll() is None:

@@ -81,7 +81,7 @@ def test_router_relays_between_two_clients(router):
         a.close()
         b.close()
     proc.send_signal(signal.SIGINT)
-    assert proc.wait(20) == 128 + signal.SIGINT
+    assert proc.wait(20) == -signal.SIGINT
 
 
 def test_router_port_in_use_is_one_line_and_exit_1():

@@ -65,7 +65,7 @@ def made(tmp_path_factory):
     finally:
         run.send_signal(signal.SIGINT)
         out, err = run.communicate(timeout=120)
-    assert run.returncode == 128 + signal.SIGINT, out + err
+    assert run.returncode == -signal.SIGINT, out + err
     record(folder, "fin", "--episodes", "20")
     record(folder, "other", "--episodes", "10", "--algo", "asm-bootstrap")
     return folder, live

@@ -128,7 +128,7 @@ def test_mutual_tls_admits_only_clients_with_a_certificate(tmp_path, certs):
         recorder.close()
     finally:
         proc.terminate()
-        assert proc.wait(20) == 128 + signal.SIGTERM
+        assert proc.wait(20) == -signal.SIGTERM
 
 
 def usrpwd_router(tmp_path: Path, listen: str) -> dict:
@@ -164,7 +164,7 @@ def test_user_password_and_acl_let_only_the_run_roles_publish(tmp_path):
             s.close()
     finally:
         proc.terminate()
-        assert proc.wait(20) == 128 + signal.SIGTERM
+        assert proc.wait(20) == -signal.SIGTERM
 
 
 def test_the_compose_router_config_is_the_run_acl():

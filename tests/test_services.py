@@ -203,7 +203,7 @@ def test_ctrl_c_stops_asmq_run_cleanly_with_a_usable_file(tmp_path):
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, out + err
+    assert proc.returncode == -signal.SIGINT, out + err
     assert "resume with: asmq run --resume --run stopped" in out
     verify = asmq("verify", str(path))
     assert verify.returncode == EXIT_INCOMPLETE, verify.stdout

@@ -189,7 +189,7 @@ def test_an_interrupted_study_resumes_where_it_stopped(tmp_path):
             break
         time.sleep(0.1)
     output, _ = proc.communicate(timeout=180)
-    assert proc.returncode == 130, output
+    assert proc.returncode == -signal.SIGINT, output
     assert "interrupted" in output and (out / "recordings/checkpoints/quick-q-s0.ckpt.npz").exists()
     assert "did not complete" in (out / "report.md").read_text()
 

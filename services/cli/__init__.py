@@ -92,6 +92,15 @@ def _command_in(argv: list[str]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The `asmq` command: its exit status. As the process's own command (no `argv`
+    given), one that a signal stopped dies of that signal once it has finished."""
+    from asmq.services.signals import end_as_signalled
+
+    code = run_command(argv)
+    return end_as_signalled(code) if argv is None else code
+
+
+def run_command(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if _command_in(argv) == "run" and threading.current_thread() is threading.main_thread():
         from asmq.services.signals import hold_early_signals

@@ -29,7 +29,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from asmq.services.signals import die_with_parent
+from asmq.services.signals import die_with_parent, note_stop
 from asmq.services.tools.study.plan import RunSpec, StudyPlan
 
 ATTEMPTS = 2
@@ -368,6 +368,7 @@ def stopping_on_signals(interrupt_main: bool = False):
         first = not STOP.is_set()
         STOP.set()
         STOPPED_BY.append(signum)
+        note_stop(signum)  # the study dies of it at its end, as every asmq command does
         print(f"study: {signal.Signals(signum).name}: stopping the runs in hand (they "
               "checkpoint); the same command resumes them", file=sys.stderr, flush=True)
         if first and interrupt_main:
