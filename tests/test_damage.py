@@ -199,7 +199,7 @@ def test_a_stopped_run_is_incomplete_resumable(tmp_path):
     assert run.poll() is None, run.communicate()
     run.send_signal(signal.SIGINT)
     out, err = run.communicate(timeout=120)
-    assert run.returncode == 128 + signal.SIGINT, out + err
+    assert run.returncode == -signal.SIGINT, out + err
     report = check(read_recording(path))
     assert report.interrupted and report.resumable and not report.ok, report.problems
     assert report.state == "incomplete, resumable"

@@ -100,12 +100,23 @@ class Report:
 
 
 def check(rec: Recording) -> Report:
-    files = rec.files
-    configs = [f.config for f in files]
-    report = Report(run_id=rec.run_id, segments=len(files))
-    problems = report.problems
+    """Everything a complete recording holds, checked: its segments, its end messages, its
+    step and eval blocks, its episodes and their summaries and scores; the problems are
+    in the report, in that order."""
+    report = Report(run_id=rec.run_id, segments=len(rec.files))
+    starts = _check_segments(rec, report)
+    end = _check_ends(rec, report)
+    steps, counts = _check_step_blocks(rec, starts, end, report)
+    _check_eval_blocks(rec, starts, steps, counts, report)
+    finished = _check_episodes(steps, end, report)
+    _check_summaries(rec, finished, report)
+    return report
 
-    # -- files and segments -------------------------------------------------------------
+
+def _check_segments(rec: Recording, report: Report) -> list[int]:
+    """Files cut short or still written, segments out of order; each segment's start_seq."""
+    files, problems = rec.files, report.problems
+    configs = [f.config for f in files]
     for i, f in enumerate(files):
         writer = None
         if f.truncated and is_run_id(rec.run_id):
@@ -133,6 +144,13 @@ def check(rec: Recording) -> Report:
                 f"{numbers[k - 1]} (seq {starts[k - 1]})"
             )
 
+    return starts
+
+
+def _check_ends(rec: Recording, report: Report):
+    """The trainer's and the evaluator's end messages of the last segment; the run's end."""
+    files, problems = rec.files, report.problems
+    configs = [f.config for f in files]
     last = files[-1]
     end = last.run_end
     if end is None:
@@ -150,8 +168,14 @@ def check(rec: Recording) -> Report:
     if last.eval_end is None:
         problems.append("no eval end message: the evaluator did not finish")
     report.interrupted = bool(end is not None and end.interrupted)
+    return end
 
-    # -- step blocks --------------------------------------------------------------------
+
+def _check_step_blocks(rec: Recording, starts: list[int], end, report: Report):
+    """Every block up to the end's count once and in order, with the end's steps; the
+    blocks that count (a later segment's replace an earlier one's) and how often each
+    seq came."""
+    problems = report.problems
     steps, stray, report.superseded = effective_blocks(rec.steps, starts)
     if stray:
         problems.append(
@@ -182,8 +206,12 @@ def check(rec: Recording) -> Report:
     report.steps = sum(b.steps for b in steps)
     if end is not None and report.steps != end.steps:
         problems.append(f"{report.steps:,} steps recorded, the end message says {end.steps:,}")
+    return steps, counts
 
-    # -- eval blocks --------------------------------------------------------------------
+
+def _check_eval_blocks(rec: Recording, starts: list[int], steps, counts, report: Report):
+    """One eval block per step block, matching it, and none without one."""
+    problems = report.problems
     evals, stray_evals, _ = effective_blocks(rec.eval_steps, starts)
     if stray_evals:
         problems.append(
@@ -225,7 +253,11 @@ def check(rec: Recording) -> Report:
     if orphans:
         problems.append(f"eval blocks without a step block: {_listed(orphans, 'block')}")
 
-    # -- episodes -----------------------------------------------------------------------
+
+def _check_episodes(steps, end, report: Report) -> dict[tuple[int, bool], int]:
+    """Each episode's blocks follow on, and end with its last (a stopped run's last episode
+    may be cut); the episode counts against the end's. The finished episodes' steps."""
+    problems = report.problems
     episodes: dict[tuple[int, bool], list[BlockInfo]] = defaultdict(list)
     for b in sorted(steps, key=lambda x: x.seq):
         episodes[(b.episode, b.greedy)].append(b)
@@ -264,8 +296,13 @@ def check(rec: Recording) -> Report:
             problems.append(
                 f"{greedy} greedy episodes recorded, the end message says {end.greedy_episodes}"
             )
+    return finished
 
-    # Summaries and scores: a later segment's replaces an earlier one's (a replayed episode).
+
+def _check_summaries(rec: Recording, finished, report: Report) -> None:
+    """Summaries and scores: a later segment's replaces an earlier one's (a replayed
+    episode); each finished episode has both, counting its blocks' steps."""
+    problems = report.problems
     summaries = {(m.episode, m.greedy): m for m in rec.episodes}
     scores = {(m.episode, m.greedy): m for m in rec.scores}
     no_summary = [k for k in finished if k not in summaries]
@@ -285,7 +322,6 @@ def check(rec: Recording) -> Report:
             f"episodes whose summary or score counts other steps than their "
             f"blocks: {_episodes(wrong)}"
         )
-    return report
 
 
 def _episodes(keys) -> str:
