@@ -116,6 +116,57 @@ PAPER_READING: dict[str, Any] = {
 EXTENSIONS = ("untried", "gamma", "step_cost", "step_one")  # only learners whose spec has `extensions`
 
 
+Segment = Literal["linear", "step"]
+
+
+class ExploitPoint(_Model):
+    """A point of `learner.exploit_schedule` (docs/spec.md §4, "exploration over time"): at
+    learning episode `episode` the greedy-choice probability is `exploit`; from the point
+    before, it got there by `segment`: `linear`, a straight line; `step`, the earlier value
+    up to episode - 1, then this one. Written `[episode, exploit]` (linear) or `[episode,
+    exploit, "step"]`, or as a table with these three keys."""
+
+    episode: int = Field(ge=0, le=10**9, description="learning episode, from 0")
+    exploit: float = Field(ge=0, le=1, description="greedy-choice probability there")
+    segment: Segment = Field("linear", description="how the line from the point before is drawn")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_list(cls, data: Any) -> Any:
+        if isinstance(data, (list, tuple)):
+            if not 2 <= len(data) <= 3:
+                raise ValueError('a point is [episode, exploit] or [episode, exploit, "step"]')
+            return dict(zip(("episode", "exploit", "segment"), data, strict=False))
+        return data
+
+
+def schedule_value(points: tuple[tuple[int, float, str], ...], episode: int) -> float:
+    """The greedy-choice probability of learning episode `episode` on a schedule of
+    (episode, exploit, segment) points, the first at episode 0: linear or step between
+    points, the last point's exploit after it (and the first's before 0)."""
+    e = max(episode, 0)
+    start, value = points[0][0], points[0][1]
+    for end, target, segment in points[1:]:
+        if e < end:
+            if segment == "step":
+                return value
+            return value + (target - value) * ((e - start) / (end - start))
+        start, value = end, target
+    return value
+
+
+def describe_schedule(points: tuple[tuple[int, float, str], ...]) -> str:
+    """A schedule in a few words: "exploit 0 -> 0.9 over 5,300 episodes" (a ramp from 0),
+    "exploit 0.1, 0.9 from 2,750" (a step), "exploit 0.9" (constant)."""
+    if len(points) == 2 and points[1][2] == "linear":
+        return f"exploit {points[0][1]:g} -> {points[1][1]:g} over {points[1][0]:,} episodes"
+    text = f"exploit {points[0][1]:g}"
+    for episode, exploit, segment in points[1:]:
+        text += (f" -> {exploit:g} by {episode:,}" if segment == "linear"
+                 else f", {exploit:g} from {episode:,}")
+    return text
+
+
 class LearnerConfig(_Model):
     algo: str = Field("asm", description="a learner of the registry (asmq.learners)")
     alpha: float = Field(0.1, gt=0, le=1, description="learning rate (the paper gives none)")
@@ -127,6 +178,12 @@ class LearnerConfig(_Model):
     exploit_ramp: int = Field(
         0, ge=0, le=10**9, description="learning episodes over which the greedy-choice "
         "probability rises from exploit_start to exploit (0: no ramp)"
+    )
+    exploit_schedule: tuple[ExploitPoint, ...] | None = Field(
+        None, description="the greedy-choice probability over the learning episodes, "
+        "point by point: [[0, 0.1], [2750, 0.9, \"step\"]] (linear between points unless "
+        "\"step\"; the last value after the last point); in place of exploit_start and "
+        "exploit_ramp, and exploit is its last value (docs/spec.md §4)"
     )
     similarity: Literal["exact", "sampled"] = "exact"
     match_limit: int = Field(200, ge=1, description="past states examined in sampled mode")
@@ -168,6 +225,11 @@ class LearnerConfig(_Model):
         spec = learners().get(data.get("algo", "asm"))
         defaults = PAPER_READING | (spec.defaults if spec else {})
         data = {**data, **{k: v for k, v in defaults.items() if data.get(k) is None}}
+        ends = _schedule_ends(data.get("exploit_schedule"))
+        if ends is not None:  # a schedule: exploit_start and exploit are its ends
+            data = {"exploit": ends[1], **data}
+            if data.get("exploit_start") is None:
+                data["exploit_start"] = ends[0]
         if data.get("exploit_start") is None:  # no schedule: the constant exploit
             data["exploit_start"] = data.get("exploit", 0.9)
         if spec is not None and spec.settings and data.get(spec.name) is None:
@@ -176,14 +238,52 @@ class LearnerConfig(_Model):
             data[name] = _learner_section(name, data[name])
         return data
 
+    def exploit_points(self) -> tuple[tuple[int, float, str], ...]:
+        """The exploration schedule as (episode, exploit, segment) points: exploit_schedule,
+        or the one exploit_start and exploit_ramp make (a line from exploit_start at episode 0
+        to exploit at exploit_ramp), or the constant exploit."""
+        if self.exploit_schedule is not None:
+            return tuple((p.episode, p.exploit, p.segment) for p in self.exploit_schedule)
+        if self.exploit_ramp <= 0:
+            return ((0, self.exploit, "linear"),)
+        return ((0, self.exploit_start, "linear"), (self.exploit_ramp, self.exploit, "linear"))
+
     def exploit_at(self, episode: int) -> float:
-        """The greedy-choice probability of learning episode `episode` (0-based): exploit_start,
-        rising linearly to exploit over the first exploit_ramp episodes, then exploit (docs/spec.md §4,
-        "exploration over time")."""
-        if self.exploit_ramp <= 0 or episode >= self.exploit_ramp:
-            return self.exploit
-        return self.exploit_start + (self.exploit - self.exploit_start) * (
-            max(episode, 0) / self.exploit_ramp)
+        """The greedy-choice probability of learning episode `episode` (0-based) on the
+        schedule of `exploit_points` (docs/spec.md §4, "exploration over time"): with a ramp,
+        exploit_start rising linearly to exploit over the first exploit_ramp episodes, then
+        exploit."""
+        return schedule_value(self.exploit_points(), episode)
+
+    @field_validator("exploit_schedule")
+    @classmethod
+    def _schedule_is_ordered(cls, points: tuple[ExploitPoint, ...] | None):
+        if points is None:
+            return points
+        if not points:
+            raise ValueError("a schedule needs at least one point, [0, exploit]")
+        if points[0].episode != 0:
+            raise ValueError(f"the first point must be at episode 0, not {points[0].episode}")
+        for before, after in zip(points, points[1:], strict=False):
+            if after.episode <= before.episode:
+                raise ValueError(f"the episodes must rise strictly: {after.episode} comes "
+                                 f"after {before.episode}")
+        return points
+
+    @model_validator(mode="after")
+    def _schedule_replaces_the_ramp(self) -> LearnerConfig:
+        if self.exploit_schedule is None:
+            return self
+        first, last = self.exploit_schedule[0].exploit, self.exploit_schedule[-1].exploit
+        if self.exploit_ramp:
+            raise ValueError("exploit_schedule replaces exploit_ramp: give one of them")
+        if self.exploit_start != first:
+            raise ValueError(f"exploit_start ({self.exploit_start:g}) is not the schedule's "
+                             f"first exploit ({first:g}): give one of them")
+        if self.exploit != last:
+            raise ValueError(f"exploit ({self.exploit:g}) is not the schedule's last exploit "
+                             f"({last:g}): leave it out, the schedule sets it")
+        return self
 
     @field_validator("algo")
     @classmethod
@@ -207,6 +307,27 @@ class LearnerConfig(_Model):
                     f"{self.algo} keeps the paper's {PAPER_READING[name]!r}"
                 )
         return self
+
+
+def _schedule_ends(points: Any) -> tuple[Any, Any] | None:
+    """The first and last exploit of a schedule as given (a list of points, each a list or a
+    table), or None when there is none or it is malformed (its validation says why)."""
+    if not isinstance(points, (list, tuple)) or not points:
+        return None
+    ends = []
+    for point in (points[0], points[-1]):
+        if isinstance(point, (list, tuple)) and len(point) >= 2:
+            ends.append(point[1])
+        elif isinstance(point, dict) and "exploit" in point:
+            ends.append(point["exploit"])
+        elif isinstance(point, ExploitPoint):
+            ends.append(point.exploit)
+        else:
+            return None
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= 1
+               for v in ends):
+        return None
+    return ends[0], ends[1]
 
 
 def _learner_section(name: str, value: Any) -> LearnerSettings:

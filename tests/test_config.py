@@ -1,7 +1,7 @@
 import pytest
 from pydantic import ValidationError
 
-from asmq.config import ConfigError, RunConfig, UAVSpec, build_config
+from asmq.config import ConfigError, RunConfig, UAVSpec, build_config, describe_schedule
 
 
 def test_paper_defaults_are_derived_from_the_uav_figures():
@@ -101,14 +101,67 @@ def test_exploit_schedule_rises_linearly_over_the_ramp_then_stays():
     assert plain.exploit_start == 0.7 and plain.exploit_ramp == 0 and plain.exploit_at(0) == 0.7
 
 
+def test_a_piecewise_schedule_steps_and_interpolates_and_sets_its_ends():
+    """The literal reading (ε = 0.9 random, then 0.1) as a schedule: exploit 0.1 up to
+    episode 2,749, 0.9 from 2,750; a linear segment after a step; exploit_start and exploit
+    are the schedule's ends, and the config survives its own JSON (a checkpoint's)."""
+    literal = build_config("paper", overrides={
+        "learner.exploit_schedule": [[0, 0.1], [2750, 0.9, "step"]]}).learner
+    assert [literal.exploit_at(e) for e in (-1, 0, 2749, 2750, 10**6)] == [0.1, 0.1, 0.1, 0.9, 0.9]
+    assert (literal.exploit_start, literal.exploit, literal.exploit_ramp) == (0.1, 0.9, 0)
+    mixed = build_config("paper", overrides={"learner.exploit_schedule": [
+        [0, 0.0], [100, 0.5], [200, 0.5, "step"], [300, 1.0, "step"], [400, 0.8]]}).learner
+    assert [mixed.exploit_at(e) for e in (0, 50, 100, 250, 299, 300, 350, 400, 500)] == [
+        0.0, 0.25, 0.5, 0.5, 0.5, 1.0, 0.9, 0.8, 0.8]
+    assert mixed.exploit == 0.8 and mixed.exploit_start == 0.0
+    one = build_config("paper", overrides={"learner.exploit_schedule": [[0, 0.7]]}).learner
+    assert one.exploit_at(0) == one.exploit_at(10**6) == one.exploit == 0.7
+    for learner in (literal, mixed, one):
+        again = RunConfig.model_validate_json(RunConfig(learner=learner).model_dump_json())
+        assert again.learner == learner and again.learner.exploit_points() == \
+            learner.exploit_points()
+    # the ends may be written out, if they agree
+    assert build_config("paper", overrides={
+        "learner.exploit_schedule": [[0, 0.1], [2750, 0.9, "step"]], "learner.exploit": 0.9,
+        "learner.exploit_start": 0.1}).learner == literal
+
+
+def test_a_schedule_reads_from_toml_tables_and_lists(tmp_path):
+    path = tmp_path / "literal.toml"
+    path.write_text('[learner]\nalgo = "asm-bootstrap"\nexploit_schedule = [\n'
+                    '  [0, 0.1],\n  { episode = 2750, exploit = 0.9, segment = "step" },\n]\n')
+    learner = build_config("paper", file=path).learner
+    assert learner.exploit_points() == ((0, 0.1, "linear"), (2750, 0.9, "step"))
+    assert describe_schedule(learner.exploit_points()) == "exploit 0.1, 0.9 from 2,750"
+    ramp = build_config("paper", overrides={"learner.exploit_start": 0,
+                                            "learner.exploit_ramp": 5300}).learner
+    assert describe_schedule(ramp.exploit_points()) == "exploit 0 -> 0.9 over 5,300 episodes"
+
+
 @pytest.mark.parametrize("pair, needle", [
     ("learner.exploit_ramp=-1", "learner.exploit_ramp"),
     ("learner.exploit_start=1.5", "learner.exploit_start"),
     ("learner.exploit_ramp=many", "learner.exploit_ramp"),
+    ("learner.exploit_schedule=[[1, 0.1]]", "the first point must be at episode 0"),
+    ("learner.exploit_schedule=[[0, 0.1], [50, 0.5], [50, 0.9]]", "must rise strictly"),
+    ("learner.exploit_schedule=[[0, 0.1], [40, 0.5], [20, 0.9]]", "must rise strictly"),
+    ("learner.exploit_schedule=[[0, 0.1], [50, 1.5, step]]",
+     "learner.exploit_schedule.1.exploit: Input should be less than or equal to 1"),
+    ("learner.exploit_schedule=[[0, -0.1]]", "learner.exploit_schedule.0.exploit"),
+    ("learner.exploit_schedule=[[0, 0.1], [50, 0.9, curve]]", "'linear' or 'step'"),
+    ("learner.exploit_schedule=[[0]]", "a point is [episode, exploit]"),
+    ("learner.exploit_schedule=[]", "at least one point"),
+    ("learner.exploit_schedule=[[0, 0.1], [50, 0.9, step]]&learner.exploit_ramp=10",
+     "exploit_schedule replaces exploit_ramp"),
+    ("learner.exploit_schedule=[[0, 0.1], [50, 0.9, step]]&learner.exploit_start=0",
+     "not the schedule's first exploit"),
+    ("learner.exploit_schedule=[[0, 0.1], [50, 0.9, step]]&learner.exploit=0.5",
+     "not the schedule's last exploit"),
 ])
 def test_a_bad_schedule_is_one_line_and_exit_2(tmp_path, pair, needle):
     from tests.conftest import cli
 
-    proc = cli("train", "--preset", "small", "--set", pair, cwd=tmp_path)
+    sets = [a for one in pair.split("&") for a in ("--set", one)]
+    proc = cli("train", "--preset", "small", *sets, cwd=tmp_path)
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and needle in lines[0], proc.stderr
