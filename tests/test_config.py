@@ -165,3 +165,12 @@ def test_a_bad_schedule_is_one_line_and_exit_2(tmp_path, pair, needle):
     proc = cli("train", "--preset", "small", *sets, cwd=tmp_path)
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and needle in lines[0], proc.stderr
+
+
+def test_the_literal_epsilon_example_is_a_step_at_2750():
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "paper_literal_epsilon.toml"
+    learner = build_config("paper", file=path, overrides={"learner.algo": "asm-bootstrap"}).learner
+    assert [learner.exploit_at(e) for e in (0, 2749, 2750, 9999)] == [0.1, 0.1, 0.9, 0.9]
+    assert 1 - learner.exploit_at(0) == pytest.approx(0.9)  # ε, the random share, of §5.3

@@ -204,3 +204,19 @@ def test_drqn_reads_a_step_schedule():
     learner = make_learner(config)
     shares = [learner.run_episode().records["random"].mean() for _ in range(4)]
     assert shares[:2] == [1.0, 1.0] and shares[2:] == [0.0, 0.0], shares
+
+
+def test_the_view_plots_the_run_configs_schedule():
+    """The Rerun view's exploit series comes from the recording's run config: a step where the
+    schedule has one; an older config (no schedule fields) its constant exploit."""
+    import json
+
+    from asmq.services.tools.replay.episodes import exploit_schedule
+
+    config = short_battery_config(**{"learner.algo": "asm-bootstrap", **STEP})
+    at = exploit_schedule(config.model_dump_json())
+    assert [at(e) for e in range(6)] == [0.1] * 4 + [0.9] * 2
+    old = json.loads(config.model_dump_json())
+    for name in ("exploit_schedule", "exploit_start", "exploit_ramp"):
+        del old["learner"][name]
+    assert {exploit_schedule(json.dumps(old))(e) for e in range(6)} == {0.9}

@@ -42,3 +42,25 @@ def test_an_exploration_ramp_is_one_setting_in_the_label():
     lines = results_table([plain, ramped]).splitlines()[2:]
     assert len(lines) == 2 and "exploit" not in lines[0]
     assert "exploit 0 -> 0.9 over 5,300 episodes" in lines[1] and "exploit_start" not in lines[1]
+
+
+def test_a_ramp_written_as_points_is_the_same_variant_and_a_step_is_labelled():
+    """exploit_start/exploit_ramp and the same ramp as a schedule make one line; the literal
+    reading (a step) its own, in words, with neither field name in it."""
+    ramped = row("p-asm-bootstrap-ramp-s0", "t1")
+    ramped["config"] = ramped["config"] | {"learner.exploit_start": 0.0,
+                                           "learner.exploit": 0.9, "learner.exploit_ramp": 5300}
+    points = row("p-asm-bootstrap-ramp-s1", "t1")
+    points["config"] = points["config"] | {
+        "learner.exploit_start": 0.0, "learner.exploit": 0.9, "learner.exploit_ramp": 0,
+        "learner.exploit_schedule": [{"episode": 0, "exploit": 0.0, "segment": "linear"},
+                                     {"episode": 5300, "exploit": 0.9, "segment": "linear"}]}
+    step = row("p-asm-bootstrap-step-s0", "t1")
+    step["config"] = step["config"] | {
+        "learner.exploit_start": 0.1, "learner.exploit": 0.9, "learner.exploit_ramp": 0,
+        "learner.exploit_schedule": [{"episode": 0, "exploit": 0.1, "segment": "linear"},
+                                     {"episode": 2750, "exploit": 0.9, "segment": "step"}]}
+    lines = results_table([ramped, points, step]).splitlines()[2:]
+    assert len(lines) == 2, lines
+    assert "exploit 0 -> 0.9 over 5,300 episodes" in lines[0] and "| 2 |" in lines[0]
+    assert "exploit 0.1, 0.9 from 2,750" in lines[1] and "exploit_" not in lines[1]

@@ -83,8 +83,9 @@ class EpisodeSeries:
 
 def exploit_schedule(config_json: str | None):
     """episode -> the probability of the greedy choice in that learning episode, from the
-    run config's learner section (`LearnerConfig.exploit_at`); a recording from before the
-    schedule (no exploit_start / exploit_ramp) has a constant exploit."""
+    run config's learner section (`LearnerConfig.exploit_at`: its exploit_schedule, or the
+    ramp of exploit_start / exploit_ramp); a recording from before the schedule (none of
+    these) has a constant exploit."""
     import json
 
     try:

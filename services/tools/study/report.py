@@ -95,18 +95,31 @@ def variant_keys(rows: list[dict]) -> dict[str, list[str]]:
 PLANNING = {"learner.step_one": "task-cost"}
 
 
-# The exploration schedule (docs/spec.md §4) is one setting in a label, not two.
-SCHEDULE = ("learner.exploit_start", "learner.exploit_ramp")
+# The exploration schedule (docs/spec.md §4) is one setting in a label, not three: a ramp
+# (exploit_start, exploit_ramp) and the same schedule written as points are one variant.
+SCHEDULE = ("learner.exploit_start", "learner.exploit_ramp", "learner.exploit_schedule")
+
+
+def _schedule(config: dict) -> tuple:
+    """The run's exploration schedule as (episode, exploit, segment) points, () when the
+    exploit is constant (`LearnerConfig.exploit_points`)."""
+    points = config.get("learner.exploit_schedule")
+    if points:
+        points = tuple((p["episode"], p["exploit"], p.get("segment", "linear")) for p in points)
+    elif config.get("learner.exploit_ramp"):
+        points = ((0, config.get("learner.exploit_start"), "linear"),
+                  (config["learner.exploit_ramp"], config.get("learner.exploit"), "linear"))
+    return points if points and len(points) > 1 else ()
 
 
 def _variant(row: dict, keys: dict[str, list[str]]) -> tuple:
     config = row["config"]
     planning = tuple((k, v) for k, v in PLANNING.items() if config.get(k) == v)
-    ramp = config.get("learner.exploit_ramp") or 0
-    schedule = (config.get("learner.exploit_start"), config.get("learner.exploit"), ramp) \
-        if ramp else ()
+    schedule = _schedule(config)
+    exploit = ("learner.exploit",) if schedule else ()  # the schedule's own end
     return (row["algo"], row["cap"], row["similarity"],
-            tuple((k, config.get(k)) for k in keys.get(row["algo"], []) if k not in SCHEDULE),
+            tuple((k, config.get(k)) for k in keys.get(row["algo"], [])
+                  if k not in SCHEDULE + exploit),
             planning, schedule)
 
 
@@ -116,8 +129,9 @@ def _label(variant: tuple) -> str:
              + [f"{k.rsplit('.', 1)[-1]}={v}" for k, v in planning if (k, v) not in settings]
              + (["sampled"] if similarity == "sampled" else []))
     if schedule:
-        start, end, ramp = schedule
-        extra.append(f"exploit {start:g} -> {end:g} over {ramp:,} episodes")
+        from asmq.config import describe_schedule
+
+        extra.append(describe_schedule(schedule))
     label = algo + (f" ({', '.join(extra)})" if extra else "")
     return label + (" **planning extension**" if planning else "")
 
