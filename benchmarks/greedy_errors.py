@@ -81,7 +81,10 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
     overrides = parse_set(args.set)
-    print(f"asm-bootstrap defaults {overrides or ''}, paper preset, greedy episode after "
+    changed = "".join(f", {key.removeprefix('learner.')}={value}"
+                      for key, value in overrides.items())
+    planning = " (a planning extension)" if overrides.get("learner.step_one") == "task-cost" else ""
+    print(f"asm-bootstrap defaults{changed}{planning}, paper preset, greedy episode after "
           f"{args.episodes} learning episodes")
     print(f"{'pair':>9} {'steps/T*':>9} {'steps':>6} {'T*':>4} {'wrong':>6} "
           f"{'late e, unguided':>17} {'late e, guided':>15} {'overshoot':>10} {'other':>6} "

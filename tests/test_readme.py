@@ -83,3 +83,22 @@ def test_nothing_in_the_repository_cites_an_issue_by_number():
         found += [f"{name}:{text.count(chr(10), 0, m.start()) + 1}: {m.group()}"
                   for m in cited.finditer(text)]
     assert not found, found
+
+
+def test_the_readme_promise_is_the_one_its_benchmark_checks():
+    """benchmarks/readme_promise.py runs the README's main command on every world the
+    promise names and checks the bound the README states: change one, change the other."""
+    import importlib.util
+
+    path = ROOT / "benchmarks" / "readme_promise.py"
+    spec = importlib.util.spec_from_file_location("readme_promise", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    run_command, _ = setup_commands()
+    assert " ".join(bench.COMMAND) == run_command.split("&&", 1)[1].strip()
+    promise = " ".join((ROOT / "README.md").read_text().split("\n\n")[3].split())
+    assert promise.startswith("It ends with every task done in each episode")
+    assert f"within {bench.WITHIN * 100:g} % of T*" in promise
+    worlds = {5: "five", 6: "six", 7: "seven"}[1 + len(bench.FRESH)]  # the default and the fresh
+    assert f"on the {worlds} worlds `benchmarks/readme_promise.py` tries" in promise
+    assert bench.DEFAULT == "0:0"
