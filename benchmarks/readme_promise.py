@@ -26,7 +26,7 @@ from pathlib import Path
 
 DEFAULT = "0:0"
 WITHIN = 0.05  # the README's bound on the last greedy episode: steps <= (1 + WITHIN) x T*
-FRESH = ["5:5", "7:11", "13:3", "21:8", "42:17"]  # never used for tuning (issue 39)
+FRESH = ["5:5", "7:11", "13:3", "21:8", "42:17"]  # not the tuning pairs s:s, s = 0-4
 COMMAND = ["asmq", "run", "--algo", "asm-bootstrap", "--episodes", "300"]
 
 
