@@ -307,11 +307,11 @@ def test_a_checkpoint_from_before_step_one_resumes_as_it_ran(tmp_path):
     for _ in range(2):
         trainer.run_episode()
     new = checkpoint.save(tmp_path / "new.ckpt.npz", trainer, checkpoint.RunProgress("r"))
-    with np.load(new) as data:
-        arrays = {name: data[name] for name in data.files
-                  if name != checkpoint.LEARNER_PREFIX + "task_cost"}
-    meta = json.loads(arrays.pop("meta").tobytes())
+    arrays = {checkpoint.LEARNER_PREFIX + name: value
+              for name, value in checkpoint._arrays(new).items() if name != "task_cost"}
+    meta = checkpoint.read_meta(new)
     del meta["config"]["learner"]["step_one"]
+    meta["format"] = "asmq-checkpoint-2"  # a plain .npz then: it still loads
     old = tmp_path / "old.ckpt.npz"
     np.savez(old, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
 

@@ -4,10 +4,18 @@ Saved between episodes: the learner's state (`Learner.state_arrays()`: for the t
 learners the used part of the tree and index and the random stream), the run's counters,
 and the config and dataset it ran with; one format for every learner. A
 resumed trainer continues so that its steps are identical to an uninterrupted run's.
+
+The file is a zip (as numpy's `.npz`): the description as `meta.npy`, and each array as
+its `.npy` bytes compressed by zstd at level 1 (`NAME.npy.zst`, stored: zip's CRC covers
+them, and each zstd frame has its own checksum). The tree compresses to about a fifth
+(a 2,000-episode paper run: 101 MB as `.npz`, 18 MB so), at ~450 MB/s on one core here,
+so the checkpoint of a long run costs less disk and less time to write. Checkpoints of
+format 2 (plain `.npz`) still load.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import zipfile
@@ -15,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import zstandard
 from pydantic import ValidationError
 
 from asmq.config import RunConfig, describe_validation_error
@@ -24,8 +33,12 @@ from asmq.services.files import open_fd, replace_atomically
 from asmq.training import make_learner
 
 # 2: one npz file for every learner, its state as the arrays the learner names.
-FORMAT = "asmq-checkpoint-2"
+# 3: the same arrays, each compressed (zstd).
+FORMAT = "asmq-checkpoint-3"
+READABLE = ("asmq-checkpoint-2", FORMAT)
 LEARNER_PREFIX = "learner/"
+COMPRESSED = ".npy.zst"
+ZSTD_LEVEL = 1  # level 3 is 1.4x slower here and 2 % smaller
 
 
 class CheckpointError(ValueError):
@@ -91,11 +104,53 @@ def save(path: Path, trainer, progress: RunProgress) -> Path:
     if tmp.is_symlink() or tmp.exists():
         tmp.unlink()  # a stale one (or a symlink): never written through
     with os.fdopen(open_fd(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL), "wb") as fh:
-        np.savez(fh, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
+        with zipfile.ZipFile(fh, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
+            zf.writestr("meta.npy", _npy(np.frombuffer(json.dumps(meta).encode(), np.uint8)))
+            compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL, write_checksum=True)
+            for name, value in arrays.items():
+                with zf.open(name + COMPRESSED, "w", force_zip64=True) as member:
+                    _write_compressed(member, np.asarray(value), compressor)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
     return path
+
+
+def _npy(array: np.ndarray) -> bytes:
+    out = io.BytesIO()
+    np.lib.format.write_array(out, array, allow_pickle=False)
+    return out.getvalue()
+
+
+def _write_compressed(out, array: np.ndarray, compressor) -> None:
+    """`array` as `.npy` bytes through `compressor` into `out`, read from the array's own
+    memory (no copy of a tree of hundreds of MB)."""
+    if not array.flags.c_contiguous:
+        array = array.copy(order="C")  # (np.ascontiguousarray would make a 0-d array 1-d)
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, np.lib.format.header_data_from_array_1_0(
+        array))
+    stream = compressor.compressobj()
+    out.write(stream.compress(header.getvalue()))
+    if array.size:
+        out.write(stream.compress(memoryview(array).cast("B")))
+    out.write(stream.flush())
+
+
+def _arrays(path: Path) -> dict[str, np.ndarray]:
+    """The learner's arrays by their names, from either format."""
+    arrays = {}
+    with zipfile.ZipFile(path) as zf:
+        for member in zf.namelist():
+            if not member.startswith(LEARNER_PREFIX):
+                continue
+            name = member.removesuffix(COMPRESSED).removesuffix(".npy")
+            with zf.open(member) as stored:  # read in chunks: no second copy of the tree
+                source = (zstandard.ZstdDecompressor().stream_reader(stored)
+                          if member.endswith(COMPRESSED) else stored)
+                arrays[name.removeprefix(LEARNER_PREFIX)] = np.lib.format.read_array(
+                    source, allow_pickle=False)
+    return arrays
 
 
 def read_meta(path: Path) -> dict:
@@ -118,8 +173,8 @@ def load(path: Path, episodes: int | None = None):
 
 def _load(path: Path, episodes: int | None):
     meta = read_meta(path)
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path} is not an asmq checkpoint ({FORMAT})")
+    if meta.get("format") not in READABLE:
+        raise CheckpointError(f"{path} is not an asmq checkpoint ({', '.join(READABLE)})")
     # a checkpoint from before `learner.step_one` ran with T1 (its default since is
     # asm-bootstrap's task-cost): it resumes as it ran
     meta["config"].get("learner", {}).setdefault("step_one", "t1")
@@ -130,9 +185,10 @@ def _load(path: Path, episodes: int | None):
     except ValidationError as exc:
         raise CheckpointError(describe_validation_error(exc)) from None
     learner = make_learner(config, Dataset.from_dict(meta["dataset"]))
-    with np.load(path) as data:
-        learner.load_state_arrays({name.removeprefix(LEARNER_PREFIX): data[name]
-                                   for name in data.files if name.startswith(LEARNER_PREFIX)})
+    try:
+        learner.load_state_arrays(_arrays(path))
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zstandard.ZstdError) as exc:
+        raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from None
     return learner, RunProgress(**meta["progress"])
 
 

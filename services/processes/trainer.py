@@ -389,7 +389,12 @@ class TrainerService:
             self.save_failed = True
             return
         self.save_failed = False
-        if not final:
+        if final:  # the one a user waits for at the end: what it cost, said
+            size = checkpoint.pending_path(self.checkpoint_file).stat().st_size
+            print(f"trainer: saved the end checkpoint ({size / 2**20:,.1f} MiB in "
+                  f"{time.monotonic() - self.last_checkpoint:.2f} s)", file=sys.stderr,
+                  flush=True)
+        else:
             self.promote_checkpoint()
 
     def promote_checkpoint(self) -> None:
