@@ -159,6 +159,7 @@ def test_ctrl_c_in_a_shell_loop_stops_the_loop_and_the_shell_says_130(tmp_path):
     os.kill(train_pid, signal.SIGTERM)
     assert shell.communicate(timeout=60)[0].splitlines()[-1] == "status 143"
 
+
 def test_greedy_episodes_go_into_the_summary(tmp_path):
     out = tmp_path / "summary.json"
     proc = asmq("train", "--preset", "small", "--episodes", "4", "--greedy-every", "2",
@@ -167,7 +168,8 @@ def test_greedy_episodes_go_into_the_summary(tmp_path):
     rows = json.loads(out.read_text())["episodes"]
     assert [r["greedy"] for r in rows] == [False, False, True, False, False, True]
     for greedy in rows[2::3]:
-        assert greedy["optimal_steps"] > 0 and greedy["tasks_completed"] >= 0
+        assert greedy["optimal_steps"] > 0
+        assert 0 <= greedy["tasks_completed"] <= len(greedy["task_optimal"])
         assert len(greedy["task_steps"]) == len(greedy["task_optimal"]) >= 1
         assert sum(greedy["task_steps"]) == greedy["total_steps"]
         if greedy["tasks_completed"] < 10:

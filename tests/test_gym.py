@@ -54,9 +54,11 @@ def test_make_after_import():
 
 
 def test_importing_twice_does_not_register_twice():
-    # A second, unguarded register() only warns, so run the reload with warnings as errors,
-    # in a fresh interpreter so the reloaded class does not leak into the other tests.
-    code = "import importlib, asmq.gym; importlib.reload(asmq.gym)"
+    # `import asmq` registers the environment. A second, unguarded register() only warns,
+    # so reload the package with warnings as errors, in a fresh interpreter so that the
+    # reloaded modules do not leak into the other tests.
+    code = ("import importlib, gymnasium, asmq; importlib.reload(asmq); "
+            f"assert list(gymnasium.registry).count({ENV_ID!r}) == 1")
     subprocess.run([sys.executable, "-W", "error", "-c", code], check=True)
 
 
