@@ -9,9 +9,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import matplotlib.colors
 import numpy as np
 import pytest
 
+from asmq.services.tools import figure_groups
 from asmq.services.tools.figures import (
     FIGURES,
     Run,
@@ -239,3 +241,29 @@ def test_mixed_worlds_and_duplicate_runs_are_said_and_seeds_make_one_band(record
         json.loads(runs[1].config) | {"learner": {"exploration": "per-step"}}))
     assert [{r.run_id for r in g} for g in seed_groups([*runs, other])] in (
         [{"asm500", "asm500s1"}, {"asm500-perstep"}], [{"asm500-perstep"}, {"asm500", "asm500s1"}])
+
+
+def test_each_setting_has_a_colour_of_its_own_and_seeds_share_theirs(recordings):
+    """Four step caps of one learner were four near-identical shades; now each setting
+    (another cap here) gets a distinct colour, the learner's own first, and a second seed
+    of a setting stays in its colour (one band)."""
+    from asmq.services.recording.reader import read_recording
+    from asmq.services.tools.figure_groups import colour_groups
+    from asmq.services.tools.figures import load_run
+
+    asm500, asm400, q500 = (load_run(read_recording([recordings[r]]))
+                            for r in ("asm500", "asm400", "q500"))
+    capped = [dataclasses.replace(asm500, run_id=f"asm{cap}", cap=cap, config=json.dumps(
+        json.loads(asm500.config) | {"env": {"max_steps": cap}})) for cap in (600, 700)]
+    seed1 = dataclasses.replace(asm500, run_id="asm500s1", seed=1, config=json.dumps(
+        json.loads(asm500.config) | {"seed": 1}))
+    runs = [asm500, asm400, q500, *capped, seed1]
+    colour_groups(["q", "asm"], runs)
+    asm_colours = [r.color for r in (asm400, asm500, *capped)]
+    rgb = np.array([matplotlib.colors.to_rgb(c) for c in asm_colours])
+    apart = min(np.linalg.norm(a - b) for i, a in enumerate(rgb) for b in rgb[i + 1:])
+    assert apart > 0.3, asm_colours  # told apart at a glance, not shades of one hue
+    assert seed1.color == asm500.color  # seeds of one setting: one band, one colour
+    assert q500.color not in asm_colours
+    assert asm400.color == matplotlib.colors.to_hex(
+        f"C{figure_groups.learner_rank('asm') % 10}")  # the learner's own, first setting

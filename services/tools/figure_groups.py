@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 import sys
 
+import numpy as np
+
 
 def learner_rank(algo: str) -> int:
     """The learner's place in the registry (unknown names after the known ones)."""
@@ -19,6 +21,31 @@ def learner_rank(algo: str) -> int:
 
     order = learner_names()
     return order.index(algo) if algo in order else len(order)
+
+
+def colour_groups(algos: list[str], runs: list) -> None:
+    """One distinct colour per setting: a learner's first setting gets the learner's own
+    (`C{rank}`, the same in every figure), each further one (another step cap, world or
+    reading) the next colour of the palette that no learner here owns; beyond the palette,
+    lighter shades. The seeds of one setting share theirs (one band)."""
+    from matplotlib import colormaps
+    from matplotlib.colors import to_hex, to_rgb
+
+    own = {algo: to_hex(f"C{learner_rank(algo) % 10}") for algo in algos}
+    spare = [to_hex(c) for c in colormaps["tab10"].colors + colormaps["tab20"].colors[1::2]]
+    spare = [c for c in dict.fromkeys(spare) if c not in own.values()]
+    for algo in algos:
+        for rank, group in enumerate(seed_groups([r for r in runs if r.algo == algo])):
+            if rank == 0:
+                colour = own[algo]
+            elif spare:
+                colour = spare.pop(0)
+            else:  # more settings than colours: lighter shades of the learner's own
+                base = np.array(to_rgb(own[algo]))
+                colour = to_hex(base + (1 - base) * min(0.8, 0.15 * rank))
+            for r in group:
+                r.color = colour
+
 
 def setting_of(run) -> str:
     """A run's config without its seed: what its seeds have in common."""

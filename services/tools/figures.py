@@ -32,6 +32,7 @@ from asmq.services.errors import RecordingError, UsageError
 from asmq.services.recording.reader import Recording, read_recording
 from asmq.services.recording.segments import recording_groups
 from asmq.services.tools.figure_groups import (
+    colour_groups,
     drop_duplicates,
     group_label,
     learner_rank,
@@ -170,17 +171,7 @@ def _label_runs(runs: list[Run]) -> None:
     for r in runs:
         if counts[r.label] > 1:
             r.label += f" ({r.run_id})"
-    from matplotlib.colors import to_hex, to_rgb
-
-    algos = _algo_order(runs)
-    for algo in algos:  # a colour per learner; the seeds of one setting share it (a band),
-        # and each further setting (step cap, world) of the learner is lighter
-        base = np.array(to_rgb(f"C{learner_rank(algo) % 10}"))
-        groups = seed_groups([r for r in runs if r.algo == algo])
-        for rank, group in enumerate(groups):
-            mix = 0.6 * rank / max(1, len(groups))
-            for r in group:
-                r.color = to_hex(base + (1 - base) * mix)
+    colour_groups(_algo_order(runs), runs)
 
 
 def moving_average(values, window: int) -> np.ndarray:
@@ -379,6 +370,8 @@ def cap_groups(runs: list[Run]) -> dict[str, list[Run]]:
 
 
 def plot_step_cap(groups: dict[str, list[Run]], path: Path) -> None:
+    from matplotlib.ticker import EngFormatter
+
     fig, axes = _figure(len(groups), 2, width=12.0)
     for (algo, group), (left, right) in zip(groups.items(), axes):
         wl = wr = 1
@@ -388,17 +381,11 @@ def plot_step_cap(groups: dict[str, list[Run]], path: Path) -> None:
             steps = np.cumsum(r.total_steps)
             wr = max(wr, _curve(right, steps, r.total_score, r, label=label))
         caps = ", ".join(str(c) for c in sorted({r.cap for r in group}, reverse=True))
-        _finish(
-            left, f"Figs. 4-5, {algo}: total score per episode, step caps {caps}", "episode",
-            "total score", wl
-        )
-        _finish(
-            right,
-            f"{algo}: the same against the learning steps taken",
-            "learning steps",
-            "total score",
-            wr,
-        )
+        _finish(left, f"Figs. 4-5, {algo}: total score per episode\n(step caps {caps})",
+                "episode", "total score", wl)
+        right.xaxis.set_major_formatter(EngFormatter(sep=""))  # 300k, not 300000 run on
+        _finish(right, f"{algo}: the same against\nthe learning steps taken",
+                "learning steps", "total score", wr)
     _save(fig, path)
 
 
@@ -418,9 +405,20 @@ def plot_greedy(runs: list[Run], path: Path) -> None:
                           markersize=3, linewidth=1, label=r.label)
             ratio_ax._asmq_values = np.concatenate(
                 [getattr(ratio_ax, "_asmq_values", np.empty(0)), ratio])
+    from matplotlib.ticker import MaxNLocator
+
     ratio_ax.axhline(1.0, color="0.4", linestyle="--", linewidth=1)
-    _finish(tasks_ax, "Greedy episodes (no exploration, no updates): tasks completed",
-            "learning episodes before it", "tasks", None)
+    tasks = max(r.tasks for r in runs)
+    if tasks:  # the axis ends at every task, drawn, in whole tasks
+        tasks_ax.axhline(tasks, color="0.4", linestyle="--", linewidth=1)
+        tasks_ax.set_ylim(-0.02 * tasks, tasks * 1.05)
+    tasks_ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    if not ratio_ax.lines[1:]:  # only the dashed line: no greedy episode finished them all
+        ratio_ax.set_ylim(0.9, 1.5), ratio_ax.set_xlim(tasks_ax.get_xlim())
+        ratio_ax.text(0.5, 0.5, "no greedy episode has finished every task yet",
+                      transform=ratio_ax.transAxes, ha="center", va="center", color="0.35")
+    _finish(tasks_ax, f"Greedy episodes (no exploration, no updates): tasks completed "
+            f"(dashed: all {tasks})", "learning episodes before it", "tasks", None)
     _finish(ratio_ax, "Greedy episodes that finish every task: steps / T* (dashed: optimal)",
             "learning episodes before it", "steps / T*", None)
     _save(fig, path)
