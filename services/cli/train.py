@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from asmq.services.errors import UsageError
+from asmq.services.files import replace_atomically
 from asmq.services.flags import (
     add_config_flags,
     check_counts,
@@ -93,9 +94,7 @@ def cmd_train(args) -> int:
     elapsed = time.perf_counter() - started
     if summary_path is not None:
         payload = {"config": config.model_dump(mode="json"), "episodes": episodes}
-        tmp = summary_path.with_name(summary_path.name + ".tmp")
-        tmp.write_text(json.dumps(payload, indent=1))
-        tmp.replace(summary_path)
+        replace_atomically(summary_path, json.dumps(payload, indent=1).encode())
     _print_train_report(config, dataset, episodes, total_steps, elapsed, summary_path, interrupted)
     return stop.exit_code if interrupted else 0
 

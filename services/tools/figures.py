@@ -21,6 +21,7 @@ says why.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from dataclasses import dataclass
@@ -29,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from asmq.services.errors import RecordingError, UsageError
+from asmq.services.files import replace_atomically
 from asmq.services.recording.reader import Recording, read_recording
 from asmq.services.recording.segments import recording_groups
 from asmq.services.tools.figure_groups import (
@@ -314,9 +316,9 @@ def _finish(ax, title: str, xlabel: str, ylabel: str, window: int | None) -> Non
 
 
 def _save(fig, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    fig.savefig(tmp, format="png", metadata={"Software": None})
-    tmp.replace(path)
+    png = io.BytesIO()
+    fig.savefig(png, format="png", metadata={"Software": None})
+    replace_atomically(path, png.getvalue())
 
 
 def plot_per_algo(runs: list[Run], path: Path, metric: str, ylabel: str, title: str,
@@ -565,9 +567,7 @@ def make_figures(runs: list[Run], out: Path) -> tuple[dict[str, str], dict[str, 
     for name in skipped:  # an old figure would not match this table
         (out / name).unlink(missing_ok=True)
     text = markdown(runs, made, skipped)
-    tmp = out / (MARKDOWN + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(out / MARKDOWN)
+    replace_atomically(out / MARKDOWN, text.encode())
     return made, skipped
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 
 from asmq.learners import get_learner, learner_names
 from asmq.services.errors import UsageError, exit_for_signal
+from asmq.services.files import replace_atomically
 
 __all__ = ["add_arguments", "cmd_study"]
 
@@ -91,7 +92,7 @@ def cmd_study(args) -> int:
         text = report.report(out, f"{args.kind} study", timings)
     except FileNotFoundError as exc:
         raise UsageError(str(exc)) from None
-    (out / "report.md").write_text(text)
+    replace_atomically(out / "report.md", text.encode())
     print(f"study: report in {out / 'report.md'}, figures in {out / 'figures'}")
     if args.doc:
         # The recordings stay in the study folder; the figures travel with the document.

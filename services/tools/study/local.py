@@ -29,6 +29,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from asmq.services.files import replace_atomically
 from asmq.services.signals import die_with_parent, note_stop
 from asmq.services.tools.study.plan import RunSpec, StudyPlan
 
@@ -313,9 +314,7 @@ class Status:
         for name, described in self.data["runs"].items():
             described |= asdict(self.outcomes[name])
             described.pop("name", None)
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text(json.dumps(self.data, indent=1))
-        tmp.replace(self.path)
+        replace_atomically(self.path, json.dumps(self.data, indent=1).encode())
 
 
 def read_status(out: Path) -> dict:

@@ -28,6 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from asmq.services.files import replace_atomically
 from asmq.services.tools.study.local import (
     ATTEMPTS,
     CHILD_STOP_S,
@@ -189,6 +190,4 @@ def _deliver(rec_dir: Path, name: str, files: dict[str, bytes]) -> None:
         path.unlink()
     for file_name, data in files.items():
         target = rec_dir / Path(file_name).name  # names only: nothing lands outside --out
-        tmp = target.with_name(target.name + ".tmp")
-        tmp.write_bytes(data)
-        tmp.replace(target)
+        replace_atomically(target, data)

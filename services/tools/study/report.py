@@ -15,6 +15,8 @@ import re
 import statistics
 from pathlib import Path
 
+from asmq.services.files import replace_atomically
+
 # Config fields that are the study's axes or have a column of their own, not a variant.
 NOT_VARIANT = {"seed", "dataset_seed", "episodes", "learner.algo", "env.max_steps",
                "learner.similarity"}
@@ -330,4 +332,4 @@ def write_into(doc: Path, kind: str, generated: str) -> None:
         text = f"{text.rstrip()}\n\n{begin}\n{end}\n"
     head, rest = text.split(begin, 1)
     _, tail = rest.split(end, 1)
-    doc.write_text(f"{head}{begin}\n{generated}\n{end}{tail}")
+    replace_atomically(doc, f"{head}{begin}\n{generated}\n{end}{tail}".encode())
