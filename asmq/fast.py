@@ -5,7 +5,8 @@ Rules: docs/spec.md §2 (through `asmq.kernels.step_physical`) and §4. The plai
 the same actions, rewards and Q values, step for step, on identical seeds.
 
 The loop runs in blocks: `run_steps` advances the episode held in `ep` by at most `limit`
-steps and returns, so the trainer can publish a block of at most 1024 steps at a time.
+steps and returns, so the trainer can publish a block at a time (at most `BLOCK_STEPS`,
+16,384, in `services/processes/trainer.py`).
 
 The learner's flags (`LearnerConfig`, docs/spec.md §4): `step_two_all` (step two chooses among all
 six actions, Algorithm 4's line 16 read literally; otherwise among f, b, l, r, p),
@@ -54,7 +55,7 @@ import numpy as np
 
 from asmq.kernels import step_physical
 from asmq.rng import below, random01
-from asmq.symbols import MARKER
+from asmq.symbols import MARKER, E
 
 # `algo`, the learner's code from the registry (asmq.learners, LearnerSpec.options):
 # 0 q (no temporary tables), 1 asm, 2 asm-bootstrap (T2 bootstrap targets).
@@ -65,7 +66,6 @@ EP_FIELDS = ("task", "y", "x", "sprays", "used", "node", "history_length", "tota
              "task_steps", "stopped", "task_start", "guided_steps", "random_steps")
 (K, Y, X, SPRAYS, USED, NODE, HLEN, REWARD, CRASHES, STEPS, KE, KV, KH, KT, TASK_STEPS,
  STOPPED, TASK_START, GUIDED_STEPS, RANDOM_STEPS) = range(len(EP_FIELDS))
-E = 5
 # step one's answer under `task_cost` (asm-bootstrap's `step_one`): ask T1, recharge now,
 # or go on (step two picks the action)
 ASK_T1, RECHARGE, GO_ON = -1, 1, 0
