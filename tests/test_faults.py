@@ -22,6 +22,7 @@ from asmq.schemas import asmq_v1_pb2 as pb
 from asmq.schemas.topics import TOPICS
 from asmq.services import transport
 from asmq.services.recording.reader import _iter_records
+from tests.conftest import cli
 from tests.conftest import run_asmq as asmq
 from tests.helpers import SMALL, listening, spawn, wait_for
 
@@ -529,7 +530,7 @@ def test_a_recorder_waiting_for_its_config_holds_a_bounded_backlog():
 
 def _datasets(folder: Path) -> dict[str, Path]:
     base = folder / "ds.json"
-    assert asmq("dataset", *SMALL, "-o", base).returncode == 0
+    assert cli("dataset", *SMALL, "-o", base).returncode == 0
     data = json.loads(base.read_text())
     task = data["tasks"][0]
     made = {}
@@ -650,17 +651,44 @@ def _odd_files(folder: Path, good_checkpoint: bytes) -> dict[str, Path]:
     return made
 
 
+def in_process(*args):
+    """`asmq ARGS...` in this process (tests.conftest.cli), its stop-signal handlers put back
+    after (`asmq run` holds early signals as it starts)."""
+    from asmq.services.signals import STOP_SIGNALS
+
+    handlers = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    try:
+        return cli(*args)
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+
+
+def _kind(args) -> str:
+    return "run --resume" if args[:2] == ["run", "--resume"] else str(args[0])
+
+
 def test_bad_input_is_one_line_and_exit_2(tmp_path):
+    """Every case through the command's own main, in this process (the message and the exit
+    status are the point); the first case of each command also as a real process, as a user
+    runs it (nothing else, such as a warning, may reach its stderr)."""
     table = []
+    as_process: set[str] = set()
     for name, args, needle, prepare in bad_inputs(tmp_path):
         if prepare:
             prepare()
-        result = asmq(*args, timeout=120)
-        lines = result.stderr.strip().splitlines()
+        results = [in_process(*args)]
+        if _kind(args) not in as_process:
+            as_process.add(_kind(args))
+            results.append(asmq(*args, timeout=120))
+        for result in results:
+            lines = result.stderr.strip().splitlines()
+            assert result.returncode == 2, (name, result.stdout, result.stderr)
+            assert len(lines) == 1 and needle in lines[0], (name, result.stderr)
+            assert "Traceback" not in result.stdout + result.stderr, name
         table.append(f"| {name} | `{lines[-1] if lines else ''}` | {result.returncode} |")
-        assert result.returncode == 2, (name, result.stdout, result.stderr)
-        assert len(lines) == 1 and needle in lines[0], (name, result.stderr)
-        assert "Traceback" not in result.stdout + result.stderr, name
+    assert as_process == {"train", "run", "run --resume", "recorder", "evaluator", "trainer",
+                          "watch", "lemmas"}, as_process
     assert (tmp_path / "precious").read_text() == "precious"  # no symlink was followed
     ro = tmp_path / "ro"
     ro.mkdir()
@@ -671,7 +699,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
             for name, args in (("read-only --out", ["run", *SMALL, "--out", ro / "x"]),
                                ("train --summary to a read-only path",
                                 ["train", *SMALL, "--summary", ro / "s.json"])):
-                result = asmq(*args)
+                result = in_process(*args)
                 lines = result.stderr.strip().splitlines()
                 table.append(f"| {name} | `{lines[-1] if lines else ''}` | "
                              f"{result.returncode} |")
