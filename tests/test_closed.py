@@ -35,6 +35,10 @@ from asmq.services import runfile
 from tests.conftest import run_asmq as asmq
 from tests.helpers import SMALL, spawn, wait_for
 
+# One worker builds the module's `attacked_run` fixture once (with -n, tests spread over
+# workers would each build it: a module scope is per process).
+pytestmark = pytest.mark.xdist_group("closed")
+
 SLOW = [*SMALL, "--set", "learner.similarity=sampled"]  # a few seconds of run to attack
 
 

@@ -27,6 +27,10 @@ from asmq.services.recording.verify import check
 from tests.conftest import cli, run_asmq
 from tests.helpers import SMALL, spawn, wait_for
 
+# One worker builds the module's `fresh` fixture once (with -n, tests spread over
+# workers would each build it: a module scope is per process).
+pytestmark = pytest.mark.xdist_group("damage")
+
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "recordings" / "sample.mcap"
 EXAMPLE = ROOT / "examples" / "read_recording.py"

@@ -23,6 +23,10 @@ from asmq.services.tools.figures import (
 from tests.conftest import cli
 from tests.conftest import run_asmq as asmq
 
+# One worker builds the module's `recordings` fixture once (with -n, tests spread over
+# workers would each build it: a module scope is per process).
+pytestmark = pytest.mark.xdist_group("figures")
+
 SMALL = ["--preset", "small", "--episodes", "6", "--greedy-every", "3", "--quiet"]
 RUNS = {  # run id -> (algo, step cap)
     "asm500": ("asm", 500),

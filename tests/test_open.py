@@ -24,6 +24,10 @@ from asmq.services.recording.segments import segment_paths
 from tests.conftest import cli, run_asmq
 from tests.helpers import joins, read_only_folder, spawn
 
+# One worker builds the module's `small` fixture once (with -n, tests spread over
+# workers would each build it: a module scope is per process).
+pytestmark = pytest.mark.xdist_group("open")
+
 RUN = ["--preset", "small", "--quiet"]
 ROOT = Path(__file__).resolve().parents[1]
 

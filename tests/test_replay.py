@@ -18,6 +18,10 @@ from asmq.services.tools.replay import layout, serve, source
 from asmq.services.tools.replay.serve import free_web_ports
 from tests.helpers import read_only_folder, web_ports_listening
 
+# One worker builds the module's `runs` fixture once (with -n, tests spread over
+# workers would each build it: a module scope is per process).
+pytestmark = pytest.mark.xdist_group("replay")
+
 RERUN = Path(sys.executable).parent / "rerun"
 ASMQ = [sys.executable, "-c", "import sys; from asmq.services.cli import main; sys.exit(main())"]
 SMALL = ["--preset", "small", "--set", "env.max_steps=500", "--greedy-every", "2", "--quiet"]

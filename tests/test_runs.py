@@ -16,6 +16,10 @@ from asmq.services.lock import RunLock
 from tests.conftest import run_asmq
 from tests.helpers import SMALL, spawn, wait_for
 
+# One worker builds the module's `made` fixture once (with -n, tests spread over
+# workers would each build it: a module scope is per process).
+pytestmark = pytest.mark.xdist_group("runs")
+
 CACHE = ".asmq-runs-cache.json"
 
 
