@@ -132,10 +132,10 @@ def test_quick_study_on_ray_records_every_run(ray_head, tmp_path):
     pytest.importorskip("torch", reason="the quick study runs drqn: pip install -e '.[drqn]'")
     out = tmp_path / "study"
     env = ray_head["env"]
-    # 60 episodes: what is tested is the runs as Ray tasks, not what they learn (drqn's
-    # 300 of the quick study take ~60 s here)
+    # 20 episodes (2 of them followed by a greedy one): what is tested is the runs as Ray
+    # tasks, not what they learn (drqn's 300 of the quick study take ~60 s here)
     proc = asmq_ray("study", "quick", "--ray", ray_head["address"], "--seeds", "1",
-                    "--episodes", "60", "--out", out, env=env)
+                    "--episodes", "20", "--out", out, env=env)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     firsts = sorted((out / "recordings").glob("*.mcap"))
     assert [p.name for p in firsts] == [
@@ -153,7 +153,7 @@ def test_quick_study_on_ray_records_every_run(ray_head, tmp_path):
 
     # Started again with the same --out: every run is complete, nothing is submitted.
     again = asmq_ray("study", "quick", "--ray", ray_head["address"], "--seeds", "1",
-                     "--episodes", "60", "--out", out, env=env)
+                     "--episodes", "20", "--out", out, env=env)
     assert again.returncode == 0, again.stdout + again.stderr
     assert again.stdout.count("already complete") == 4, again.stdout
 
