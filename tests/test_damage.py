@@ -10,7 +10,9 @@ stopped cleanly verifies "incomplete, resumable" with its own exit status.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
+import io
 import shutil
 import signal
 import subprocess
@@ -82,7 +84,7 @@ def refused_in_one_line(result, code: int, what: str) -> None:
     assert len(lines) == 1 and "Traceback" not in result.stderr, f"{what}: {result.stderr}"
 
 
-def readers_refuse(name: str, mask: int, path: Path, example: bool = True) -> None:
+def readers_refuse(name: str, mask: int, path: Path, example: bool | str = True) -> None:
     what = f"{name} ^ {mask:#04x}"
     verify = cli("verify", path)
     assert verify.returncode == EXIT_FAULT, f"{what}: {verify.stdout}{verify.stderr}"
@@ -99,9 +101,35 @@ def readers_refuse(name: str, mask: int, path: Path, example: bool = True) -> No
                         f"export, {what}")
     assert not list((path.parent / "pq").glob("*.parquet"))
     if example:
+        refused_in_one_line(example_in_process(path, "--json"), 1, f"read_recording.py, {what}")
+    if example == "as a process":
         done = subprocess.run([sys.executable, str(EXAMPLE), str(path), "--json"],
                               capture_output=True, text=True, timeout=120)
-        refused_in_one_line(done, 1, f"read_recording.py, {what}")
+        refused_in_one_line(done, 1, f"read_recording.py as a process, {what}")
+
+
+def example_in_process(*args) -> subprocess.CompletedProcess:
+    """examples/read_recording.py's main in this process (its stderr and exit status)."""
+    spec = importlib.util.spec_from_file_location("read_recording_example", EXAMPLE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out, err = io.StringIO(), io.StringIO()
+    argv = [str(EXAMPLE), *map(str, args)]
+    with mock_argv(argv), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = module.main()
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+    return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
+
+
+@contextlib.contextmanager
+def mock_argv(argv: list[str]):
+    saved, sys.argv = sys.argv, argv
+    try:
+        yield
+    finally:
+        sys.argv = saved
 
 
 def test_every_reader_refuses_a_byte_changed_anywhere(fresh, tmp_path):
@@ -113,8 +141,10 @@ def test_every_reader_refuses_a_byte_changed_anywhere(fresh, tmp_path):
     places = {name for name, _, _ in found}
     assert {"chunk: CRC", "chunk: compressed bytes", "summary: schema", "leading magic",
             "footer: summary CRC", "message index: a time"} <= places, places
-    for name, mask, path in found:
-        readers_refuse(name, mask, path)
+    for i, (name, mask, path) in enumerate(found):
+        # the example's main in this process for every change, and as a real process (as a
+        # user runs it) for every fifth
+        readers_refuse(name, mask, path, example="as a process" if i % 5 == 0 else True)
 
 
 def test_the_sample_written_before_data_crcs_is_checked_against_its_index(tmp_path):
