@@ -8,6 +8,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -674,3 +675,65 @@ def test_default_steps_are_the_greedy_episodes_and_the_learning_episodes_that_ma
     assert chosen[:50] == list(range(10, 501, 10)) and len(chosen) == 50 + 195
     assert [e for e in range(1000) if live.wants(e, False)] == [
         0, 1, 2, 4, 8, 16, 32, 64, 128, 200, 256, 400, 512, 600, 800]
+
+
+def test_live_view_sends_the_first_episodes_while_the_run_is_still_running(tmp_path):
+    """The live view is live: `asmq watch --run ID --rrd live.rrd` beside a run has written
+    the run's episode curves into its file (copied while the run file says running, read
+    with `rerun rrd stats`, which reads a file cut short) before the run is over, not all
+    at the end."""
+    import shutil
+
+    from asmq.services import runfile
+
+    watcher = subprocess.Popen([*ASMQ, "watch", "--run", "early", "--rrd",
+                                str(tmp_path / "live.rrd"), "--out", str(tmp_path),
+                                "--timeout", "120"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    run = subprocess.Popen([*ASMQ, "run", *SMALL, "--episodes", "40", "--run", "early",
+                            "--out", str(tmp_path)], stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+    snapshots: list[Path] = []
+    try:
+        while run.poll() is None:
+            for partial in tmp_path.glob(".live.rrd.*.partial"):
+                copy = tmp_path / f"during-{len(snapshots)}.rrd"
+                shutil.copyfile(partial, copy)
+                try:
+                    running = runfile.read_run_file(runfile.run_file_path(
+                        tmp_path, "early")).state == "running"
+                except runfile.RunFileError:
+                    running = False
+                if running:  # (copied before the run file was read)
+                    snapshots.append(copy)
+            time.sleep(0.1)
+        assert run.wait(300) == 0
+        _, err = watcher.communicate(timeout=120)
+    finally:
+        for p in (run, watcher):
+            if p.poll() is None:
+                p.kill()
+    assert watcher.returncode == 0, err
+    assert snapshots, "no live file while the run was running"
+    assert any("/runs/early/episodes/total_score" in rrd_stats(s)[0] for s in snapshots[-3:]), \
+        "no episode reached the view while the run was running"
+
+
+def test_the_live_pace_sends_what_a_viewer_takes_in():
+    """A send of many chunks makes the next wait (at most FLUSH_MAX_S), a small one waits
+    FLUSH_SECONDS; the curves of the tab not on show go in every OTHER_CURVES_EVERY-th."""
+    from asmq.services.tools.replay import live
+
+    pace = live.Pace()
+    assert pace.ready(0.0) and pace.all_curves()
+    pace.sent(10.0, 1000)
+    assert not pace.ready(10.0 + live.FLUSH_MAX_S - 0.01) and pace.ready(10.0 + live.FLUSH_MAX_S)
+    pace.sent(20.0, 1)
+    assert pace.ready(20.0 + live.FLUSH_SECONDS)
+    pace.sent(30.0, int(3 * live.VIEWER_CHUNKS_PER_S))
+    assert pace.due == 30.0 + 3
+    sends = [pace.all_curves() for _ in range(8) if not pace.sent(0.0, 0)]
+    assert sum(sends) == 8 // live.OTHER_CURVES_EVERY
+    assert ("episodes", "total_score") in live.SHOWN_CURVES
+    assert ("episodes", "history_nodes") not in live.SHOWN_CURVES
+    assert "every episode's curves" in live.thinned_note("auto")

@@ -115,7 +115,7 @@ def _curves(runs: list[RunView]):
                     name="per episode")
 
 
-def _run_column(run: RunView, max_steps: int, policy_bounds):
+def _run_column(run: RunView, max_steps: int, policy_bounds, note: str | None = None):
     import rerun as rr
     import rerun.blueprint as rrb
 
@@ -150,7 +150,8 @@ def _run_column(run: RunView, max_steps: int, policy_bounds):
         overrides={state: [rr.Arrows2D.from_fields().visualizer(),
                            rr.Boxes2D.from_fields().visualizer()]})
     policy = rrb.Spatial2DView(
-        name=f"policy forming: greedy episodes · {run.label}", origin=f"/{base}/policy",
+        name=f"policy forming: greedy episodes · {run.label}" + (f" · {note}" if note else ""),
+        origin=f"/{base}/policy",
         visual_bounds=rrb.VisualBounds2D(x_range=policy_bounds[0], y_range=policy_bounds[1]))
     flags = rrb.TimeSeriesView(
         name=f"flags, E (lanes: {', '.join(n for n, _ in FLAG_LANES)}) · {run.label}",
@@ -166,13 +167,14 @@ def _run_column(run: RunView, max_steps: int, policy_bounds):
 
 
 def build_blueprint(runs: list[RunView], max_steps: int = 6000, live: bool = False,
-                    highlight: int | None = None):
-    """`highlight`: an episode the time panel marks (a selection on `episode`)."""
+                    highlight: int | None = None, note: str | None = None):
+    """`highlight`: an episode the time panel marks (a selection on `episode`); `note`:
+    a line in the policy panel's title (a live view says there what it thinned)."""
     import rerun.blueprint as rrb
 
     from asmq.services.tools.replay.policy import panel_bounds
 
-    columns = [_run_column(r, max_steps, panel_bounds(r.dataset, r.panels)) for r in runs]
+    columns = [_run_column(r, max_steps, panel_bounds(r.dataset, r.panels), note) for r in runs]
     right = columns[0] if len(columns) == 1 else (
         rrb.Horizontal(*columns, name="runs") if len(columns) <= 3
         else rrb.Tabs(*columns, name="runs"))

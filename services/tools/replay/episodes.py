@@ -68,17 +68,22 @@ class EpisodeSeries:
         if self.rows >= CHUNK_ROWS:
             self.flush()
 
-    def flush(self) -> None:
+    def flush(self, only: set[tuple[str, str]] | None = None) -> None:
+        """Send the rows gathered; with `only`, those of these (subtree, entity) alone (a
+        live view sends the curves on show often, the others now and then)."""
         for (subtree, name), rows in self.pending.items():
-            if not rows:
+            if not rows or (only is not None and (subtree, name) not in only):
                 continue
             a = np.array(rows, dtype=np.float64)
             self.rec.send_columns(
                 f"{self.base}/{subtree}/{name}",
                 col.timelines(episode=a[:, 0], step=a[:, 1], episode_step=a[:, 2]),
                 col.scalars(a[:, 3]), strict=True)
-        self.pending = {}
-        self.rows = 0
+        if only is None:
+            self.pending = {}
+        else:
+            self.pending = {k: v for k, v in self.pending.items() if k not in only}
+        self.rows = max((len(v) for v in self.pending.values()), default=0)
 
 
 def exploit_schedule(config_json: str | None):

@@ -12,11 +12,23 @@ Keeping up (`--steps auto`, the default): every episode's summary, the greedy ep
 paths and steps, and a thinned few learning episodes' paths and steps (`choice.StepChoice`;
 the other episodes' paths are logged empty), so that
 a viewer keeps up with a fast run and its memory holds the whole run (none of the early
-episodes is dropped). What the sink has not sent yet is waited for every FLUSH_SECONDS,
-and while the messages waiting to be logged pile up beyond BEHIND, per-step rows are left
-out; beyond BACKLOG_BYTES of waiting step blocks, new step blocks are dropped on arrival
-(an episode missing some then has a partial path; the episodes' summaries and scores are
-never dropped): the watcher's memory stays bounded whatever the run and the viewer do.
+episodes is dropped). While the messages waiting to be logged pile up beyond BEHIND,
+per-step rows are left out; beyond BACKLOG_BYTES of waiting step blocks, new step blocks
+are dropped on arrival (an episode missing some then has a partial path; the episodes'
+summaries and scores are never dropped): the watcher's memory stays bounded whatever the
+run and the viewer do.
+
+What it gathers goes to the viewer in sends (`Pace`): the first as soon as the run's
+first episodes are in, then one every FLUSH_SECONDS to FLUSH_MAX_S, paced to what the
+viewer takes in. Measured (docs/rerun.md): Rerun's web viewer takes in a few chunks per
+frame, and in headless Chromium on this 2-core machine beside a paper run it draws a
+frame every 2-5 s, so a view sent a chunk per entity every second fell minutes behind
+(everything arrived, late). Each send is one chunk per entity that has news (every
+episode curve is one `send_columns`), so the pace is chunks: after a send of n chunks the
+next waits n / VIEWER_CHUNKS_PER_S seconds (within the bounds); the curves on show at
+first (the "scores per episode" tab) go in every send, the other tab's every
+OTHER_CURVES_EVERY-th, the policy panel every POLICY_SECONDS. The view's policy panel
+title says what was thinned.
 
 Zenoh delivers what is published after the subscriber is declared; a view that joined
 late (the run started before it subscribed) fills in what it missed from the run's
@@ -45,7 +57,7 @@ from asmq.schemas.topics import (
     TRAINER,
     alive_key,
 )
-from asmq.services.tools.replay.blueprint import RunView, build_blueprint
+from asmq.services.tools.replay.blueprint import EPISODE_VIEWS, RunView, build_blueprint
 from asmq.services.tools.replay.choice import StepChoice
 from asmq.services.tools.replay.episodes import exploit_schedule
 from asmq.services.tools.replay.layout import (
@@ -59,11 +71,70 @@ from asmq.services.tools.replay.runlog import RunLog
 from asmq.services.tools.replay.source import decode_block
 
 WAIT_FOR_EVAL = 256  # step blocks held for their eval block, at most
-FLUSH_SECONDS = 1.0  # how often what was gathered goes to the viewer
-POLICY_SECONDS = 5.0  # how often the policy-formation panel is logged again (if it changed)
+FLUSH_SECONDS = 1.0  # the shortest time between two sends to the viewer
+FLUSH_MAX_S = 5.0  # ... the longest (a send's worth of news is never held longer)
+VIEWER_CHUNKS_PER_S = 4.0  # what the pace allows the viewer (a send of n: n / this s)
+OTHER_CURVES_EVERY = 4  # the curves of the tab not on show: in every 4th send
+POLICY_SECONDS = 15.0  # how often the policy-formation panel is logged again (if it changed)
 BEHIND = 512  # messages waiting beyond this: per-step rows are left out until caught up
 BACKLOG_BYTES = 32 << 20  # step and eval blocks waiting beyond this: dropped on arrival
 SINK_WAIT_S = 1.0  # how long the loop waits for the sink each FLUSH_SECONDS, at most
+
+
+SHOWN_CURVES = {pair for _, pairs, _ in EPISODE_VIEWS[:len(EPISODE_VIEWS) // 2]
+                for pair in pairs}  # the curves of the tab the view opens on
+
+
+class Counted:
+    """A recording stream that counts what is sent through it: one chunk for each
+    `send_columns`, one at most for each `log` (the SDK's batcher may join them)."""
+
+    def __init__(self, rec):
+        self.rec = rec
+        self.chunks = 0
+
+    def send_columns(self, *args, **kwargs):
+        self.chunks += 1
+        return self.rec.send_columns(*args, **kwargs)
+
+    def log(self, *args, **kwargs):
+        self.chunks += 1
+        return self.rec.log(*args, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self.rec, name)
+
+
+class Pace:
+    """When the next send to the viewer is due: at once when the first episodes are in
+    (`first`), then FLUSH_SECONDS to FLUSH_MAX_S after the last, by its chunks."""
+
+    def __init__(self):
+        self.sends = 0
+        self.due = 0.0
+
+    def ready(self, now: float) -> bool:
+        return now >= self.due
+
+    def sent(self, now: float, chunks: int) -> None:
+        self.sends += 1
+        wait = min(FLUSH_MAX_S, max(FLUSH_SECONDS, chunks / VIEWER_CHUNKS_PER_S))
+        self.due = now + wait
+
+    def all_curves(self) -> bool:
+        """Whether this send takes every curve (else only those on show at first)."""
+        return self.sends % OTHER_CURVES_EVERY == 0
+
+
+def thinned_note(steps: str) -> str:
+    """What a live view leaves out, said in the view."""
+    from asmq.services.tools.replay.choice import LIVE_EVERY, LIVE_GREEDY
+
+    if steps == "auto":
+        return (f"live: every episode's curves; steps and paths of greedy episodes (first "
+                f"{LIVE_GREEDY}, then every 10th) and learning 0, 1, 2, 4, ... and every "
+                f"{LIVE_EVERY}th (asmq replay: the rest)")
+    return f"live: every episode's curves; steps: {steps}"
 
 
 class LiveRun:
@@ -72,7 +143,8 @@ class LiveRun:
     def __init__(self, rr_rec, prefix: str, run_id: str, connect_sink, linger: float = 5.0,
                  run_file: Path | None = None, recording: Path | None = None,
                  steps: str = "auto"):
-        self.rec = rr_rec
+        self.rec = Counted(rr_rec)
+        self.pace = Pace()
         self.steps = steps  # which episodes get per-step rows: auto, all, greedy, none
         self.choice = StepChoice(steps)
         self.skipped_rows = 0  # steps left out while behind
@@ -148,7 +220,7 @@ class LiveRun:
         max_steps = max_steps_of(config.config_json)
         stride = stride_for(max_steps)
         self.connect_sink(build_blueprint([RunView(label, base, dataset)], max_steps=max_steps,
-                                          live=True))
+                                          live=True, note=thinned_note(self.steps)))
         self.rec.send_recording_name("asmq: " + name)
         self.log = RunLog(self.rec, base, label, RUN_COLORS[0], dataset, stride,
                           per_step=self.steps != "none",
@@ -260,7 +332,7 @@ class LiveRun:
         return self.end_at is not None and time.monotonic() - self.end_at >= self.linger
 
     def loop(self, stop: threading.Event) -> int:
-        last_flush = last_policy = time.monotonic()
+        last_policy = time.monotonic()
         while not stop.is_set():
             try:
                 self.handle(*self.inbox.get(timeout=0.1))
@@ -269,14 +341,16 @@ class LiveRun:
             if self.log is None and time.monotonic() - self.asked >= 1.0:
                 self.ask_config()
             now = time.monotonic()
-            if self.log is not None and now - last_flush >= FLUSH_SECONDS:
+            if self.log is not None and self.pace.ready(now) and self.log.episodes:
                 policy = now - last_policy >= POLICY_SECONDS
-                self.log.flush(policy=policy)
+                before = self.rec.chunks
+                self.log.flush(policy=policy,
+                               curves=None if self.pace.all_curves() else SHOWN_CURVES)
                 last_policy = now if policy else last_policy
                 # give the sink a moment (what it has to send is small: summaries, paths,
                 # the thinned per-step rows)
                 self.rec.flush(timeout_sec=SINK_WAIT_S)
-                last_flush = time.monotonic()
+                self.pace.sent(time.monotonic(), self.rec.chunks - before)
             if self.over() and self.inbox.empty():
                 break
         if self.log is not None:
@@ -402,8 +476,10 @@ def run_live(session, args, run_id: str, stop: threading.Event,
             sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port + 1}/proxy"))
         elif viewer:
             sinks.append(rr.GrpcSink(viewer))
-        rr_rec.set_sinks(*sinks, default_blueprint=blueprint)
-        if waiting is not None:  # the run's view replaces "waiting for run ..."
+        if waiting is None:
+            rr_rec.set_sinks(*sinks, default_blueprint=blueprint)
+        else:  # the run's view replaces "waiting for run ..." (its blueprint sent once)
+            rr_rec.set_sinks(*sinks)
             rr_rec.send_blueprint(blueprint, make_active=True, make_default=True)
             rr_rec.log("waiting", rr.Clear(recursive=True), static=True)
 

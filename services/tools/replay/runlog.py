@@ -91,14 +91,15 @@ class RunLog:
         self.series.learner(msg, self.first_steps.get((msg.episode, msg.greedy), 0))
 
     # -- the end --------------------------------------------------------------------------
-    def flush(self, policy: bool = False) -> None:
+    def flush(self, policy: bool = False, curves: set[tuple[str, str]] | None = None) -> None:
         """Send everything gathered so far (a live view does this now and then; with
-        `policy`, the policy-formation panel too, if its choice changed)."""
+        `policy`, the policy-formation panel too, if its choice changed; with `curves`,
+        of the per-episode curves only these (subtree, entity): the others wait)."""
         self.flush_steps()
         self.panels.flush()
         self.tasks.flush()
         self.paths.flush()
-        self.series.flush()
+        self.series.flush(curves)
         if policy:
             self.policy.log()
 
