@@ -10,9 +10,11 @@ import json
 import os
 import shlex
 import signal
+import struct
 import subprocess
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -550,6 +552,18 @@ def _checkpoints(folder: Path) -> tuple[Path, bytes]:
     return out, path.read_bytes()
 
 
+def _middle_of_largest_member(path: Path) -> int:
+    """The offset of the middle byte of the checkpoint's largest member's stored data (a flip
+    in a local header's size field, which zip readers take from the central directory,
+    damages nothing)."""
+    with zipfile.ZipFile(path) as zf:
+        info = max(zf.infolist(), key=lambda i: i.compress_size)
+    with path.open("rb") as fh:
+        fh.seek(info.header_offset + 26)
+        name_len, extra_len = struct.unpack("<HH", fh.read(4))
+    return info.header_offset + 30 + name_len + extra_len + info.compress_size // 2
+
+
 def bad_inputs(folder: Path):
     """(input, the asmq arguments, a word the one line must hold, how to break things)."""
     sets = _datasets(folder)
@@ -562,7 +576,7 @@ def bad_inputs(folder: Path):
         return lambda: (ck.write_bytes(data), prev.write_bytes(data))
 
     flipped = bytearray(good)
-    flipped[len(flipped) // 2] ^= 0x10
+    flipped[_middle_of_largest_member(ck)] ^= 0x10  # in stored data, not in a header zip skips
     resume = ["run", "--resume", "--run", "ck", "--episodes", "4", "--out", ck_out, "--quiet"]
     train = ["train", *SMALL, "--episodes", "1", "--quiet"]
     odd = _odd_files(folder, good)
