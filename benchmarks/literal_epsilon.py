@@ -1,4 +1,4 @@
-"""The paper's ε read literally (docs/spec.md §4; issue 39): "ε is set to 0.9", then "randomly
+"""The paper's ε read literally (docs/spec.md §4): "ε is set to 0.9", then "randomly
 selects actions with a probability of 0.1". So 90 % random choices, then a switch to 10 %:
 `learner.exploit_schedule = [[0, 0.1], [S, 0.9, "step"]]`. Does the switch itself make
 Figure 6's "rapid drop between 2,750 and 2,800", and what do Figures 4 and 7 look like?
@@ -25,8 +25,15 @@ import sys
 import time
 from pathlib import Path
 
-from exploration_schedule import (FIGURE_WINDOW, READINGS, _curves, _paper_landmarks, _save,
-                                  analyse, fmt)
+from exploration_schedule import (
+    FIGURE_WINDOW,
+    READINGS,
+    _curves,
+    _paper_landmarks,
+    _save,
+    analyse,
+    fmt,
+)
 
 LEARNERS = {"asm-bootstrap": "boot t1 untried=t2", "asm": "asm"}  # our name -> the study's
 SWITCHES = (1500, 2750, 5000)
@@ -120,7 +127,7 @@ def figures(runs: dict, folder: Path) -> None:
     import matplotlib.pyplot as plt
 
     folder.mkdir(parents=True, exist_ok=True)
-    for learner in LEARNERS:
+    for learner in [name for name in LEARNERS if any(k[0] == name for k in runs)]:
         fig, grid = plt.subplots(2, 2, figsize=(13, 8.5))
         axes = grid.ravel()
         for (name, schedule, world), r in runs.items():

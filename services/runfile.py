@@ -39,14 +39,16 @@ import json
 import os
 import re
 import socket
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from asmq.services.errors import BadRunFile, RunFileError
 from asmq.services.files import open_fd, replace_atomically, write_new
+from asmq.services.logs import process_logger
 from asmq.services.patience import RUN_PID_ENV, Patience
+
+log = process_logger("asmq")
 
 FORMAT = "asmq.run/1"
 _PREFIX = re.compile(r"[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*")
@@ -332,5 +334,5 @@ def finish_run(path: str | Path, state: str, end: dict | None) -> RunInfo | None
         return update_run_file(path, last=True, state=state, end=end,
                                ended_unix_ns=time.time_ns())
     except RunFileError as exc:
-        print(f"asmq: {exc}; its state stays as it was", file=sys.stderr, flush=True)
+        log.warning(f"asmq: {exc}; its state stays as it was")
         return None

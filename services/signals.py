@@ -30,6 +30,9 @@ import time
 from collections.abc import Callable, Iterator
 
 from asmq.services.errors import exit_for_signal
+from asmq.services.logs import process_logger
+
+log = process_logger("asmq")
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 # How long a clean stop may take before the watchdog ends the process (the bound for
@@ -115,10 +118,9 @@ class _Watchdog:
             signum = data[0]
         if self.done.wait(self.deadline):
             return
-        print(f"{self.who}: still stopping {self.deadline:g} s after "
-              f"{signal.Signals(signum).name}; exiting now "
-              "(what was saved stays; a resume continues from the last checkpoint)",
-              file=sys.stderr, flush=True)
+        log.warning(f"{self.who}: still stopping {self.deadline:g} s after "
+                 f"{signal.Signals(signum).name}; exiting now "
+                 "(what was saved stays; a resume continues from the last checkpoint)")
         if self.on_deadline is not None:
             try:
                 self.on_deadline()

@@ -20,6 +20,7 @@ from tests.test_faults import verify_ok
 SLOW = [*SMALL, "--set", "learner.similarity=sampled"]  # faults land mid-run
 EPISODES = 500
 PAUSE_S = 12.0
+DATED = r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d\.\d{3}"  # a run log line's time
 
 
 def pid_of(out, run: str, role: str) -> int | None:
@@ -48,6 +49,10 @@ def test_a_consumer_paused_past_zenohs_lease_costs_time_only(tmp_path, role):
     assert run.returncode == 0, out_text + err_text + log
     again = re.search(r"sent (\d+) blocks again to a consumer", log)
     assert again and int(again.group(1)) > 0, log  # its link closed: it asked again
+    # one log, three writers: each line says when and which process (services/logs.py)
+    trainer = pid_of(out, "p", "trainer")
+    assert re.search(rf"^{DATED} pid {trainer} trainer: finished run p ", log, re.M), log
+    assert re.search(rf"^{DATED} pid {pid} trainer: ", log, re.M) is None, log
     assert "starting it again" not in out_text  # paused, not dead: nothing was restarted
     assert f"{EPISODES:,} episodes" in verify_ok(out / "p.mcap")
     assert not list(out.glob("p.part*.mcap")), "one segment"

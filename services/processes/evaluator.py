@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import json
 import queue
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -58,6 +57,7 @@ from asmq.schemas.topics import (
 from asmq.services import trust
 from asmq.services.errors import EXIT_FAULT, EXIT_OK, TransportError, UsageError
 from asmq.services.joining import find_run
+from asmq.services.logs import process_logger
 from asmq.services.patience import Patience, supervised_pids
 from asmq.services.processes.intake import Intake
 from asmq.services.processes.progress import ProgressReporter
@@ -78,6 +78,8 @@ from asmq.services.transport import (
     publisher,
     run_key,
 )
+
+log = process_logger("evaluator")
 
 
 @dataclass(frozen=True)
@@ -221,8 +223,7 @@ def fetch_config(session, prefix: str, run_id: str, intake: Intake, timeout: flo
             try:
                 intake.accept_config(reply.ok.payload.to_bytes(), sender)
             except trust.Rejected as exc:
-                print(f"evaluator: rejected a config on {key} from {sender}: {exc}",
-                      file=sys.stderr, flush=True)
+                log.warning(f"evaluator: rejected a config on {key} from {sender}: {exc}")
         if intake.config is not None:
             return intake.config
         stop.wait(0.2)
@@ -269,8 +270,7 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
                                                 stop=lambda: bool(stop))
         if run_id is None:
             return stop.exit_code
-        intake = Intake(run_id, lambda text: print(f"evaluator: {text}", file=sys.stderr,
-                                                   flush=True))
+        intake = Intake(run_id, lambda text: log.warning(f"evaluator: {text}"))
         config = fetch_config(session, prefix, run_id, intake, options.timeout, stop)
         if config is None:
             return stop.exit_code
@@ -293,15 +293,15 @@ def evaluate(options: EvaluatorOptions, stop: Signals) -> int:
                                        inbox.callback(END.key)))
         token = session.liveliness().declare_token(run_key(prefix, run_id,
                                                            alive_key(EVALUATOR)))
-        print(f"evaluator: scoring run {run_id} segment {config.segment} (the recorder was "
-              f"reachable after {waited:.2f} s)", file=sys.stderr, flush=True)
+        log.info(f"evaluator: scoring run {run_id} segment {config.segment} (the recorder was "
+                 f"reachable after {waited:.2f} s)")
         run.catch_up(config.start_seq)  # a restart: what the trainer kept, from its start
         outcome = run.score_to_end(presence, reporter)
         if outcome is not None:
             return outcome
         evaluator.finish()
-        print(f"evaluator: scored {evaluator.steps:,} steps in {evaluator.blocks} blocks, "
-              f"{evaluator.episodes} episodes", file=sys.stderr, flush=True)
+        log.info(f"evaluator: scored {evaluator.steps:,} steps in {evaluator.blocks} blocks, "
+                 f"{evaluator.episodes} episodes")
         return run.wait_for_recorder_ack(presence)
     finally:
         inbox.closing.set()
@@ -396,8 +396,8 @@ class Scoring:
               lambda payload, sender: answer.append((payload, sender)))
         start = seq_of(answer[0][0]) if answer else None
         if start is not None and start > self.order.next and self.evaluator.blocks == 0:
-            print(f"evaluator: starting at block {start}: the run's blocks before it are "
-                  "scored and on the recorder's disk", file=sys.stderr, flush=True)
+            log.info(f"evaluator: starting at block {start}: the run's blocks before it are "
+                     "scored and on the recorder's disk")
             self.order.next = start
             self.intake.start_steps_at(start)
         for payload, sender in answer:
@@ -426,11 +426,11 @@ class Scoring:
             if TRAINER in presence:
                 gone_since = now
             elif now - max(gone_since, heard) > self.options.timeout:
-                print(f"evaluator: no trainer for run {self.run_id} for "
-                      f"{self.options.timeout:g} s; stopping", file=sys.stderr, flush=True)
+                log.warning(f"evaluator: no trainer for run {self.run_id} for "
+                         f"{self.options.timeout:g} s; stopping")
                 return EXIT_FAULT
         if self.stop:
-            print(f"evaluator: stopped by {self.stop.name}", file=sys.stderr, flush=True)
+            log.info(f"evaluator: stopped by {self.stop.name}")
             return self.stop.exit_code
         self.evaluator.end_blocks = self.end.blocks
         return None
@@ -449,14 +449,13 @@ class Scoring:
             if TRAINER in presence:
                 trainer_seen = time.monotonic()
             elif time.monotonic() - trainer_seen > TRAINER_LEFT_S:
-                print("evaluator: the trainer has left the run after its end; done",
-                      file=sys.stderr, flush=True)
+                log.info("evaluator: the trainer has left the run after its end; done")
                 return EXIT_OK
             self.stop.wait(0.05)
         if self.stop:
             return self.stop.exit_code
         if self.acked < self.end.blocks:
-            print("evaluator: no acknowledgement from a recorder", file=sys.stderr, flush=True)
+            log.warning("evaluator: no acknowledgement from a recorder")
             return EXIT_FAULT
         return EXIT_OK
 

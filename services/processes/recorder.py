@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import enum
 import queue
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -52,16 +51,11 @@ from asmq.schemas.topics import (
     alive_key,
 )
 from asmq.services import transport, trust
-from asmq.services.errors import (
-    EXIT_FAULT,
-    EXIT_OK,
-    RecordingError,
-    TransportError,
-    UsageError,
-)
+from asmq.services.errors import EXIT_FAULT, EXIT_OK, RecordingError, TransportError, UsageError
 from asmq.services.flags import check_folder_writable
 from asmq.services.joining import find_run
 from asmq.services.lock import RunLock
+from asmq.services.logs import process_logger
 from asmq.services.processes.intake import Intake, span_count
 from asmq.services.processes.progress import ProgressReporter
 from asmq.services.processes.reorder import InOrder, fetch, seq_of
@@ -76,6 +70,8 @@ from asmq.services.recording.writer import (
 )
 from asmq.services.signals import Signals, capture_signals
 from asmq.services.wording import format_ranges, plural
+
+log = process_logger("recorder")
 
 CONFIG_QUERY_EVERY_S = 1.0
 # The acknowledgement is put again every ACK_EVERY_S until the trainer has left (it leaves
@@ -194,7 +190,7 @@ class Recorder:
 
     # -- main thread ------------------------------------------------------------------
     def warn(self, message: str) -> None:
-        print(f"asmq recorder: {message}", file=sys.stderr, flush=True)
+        log.warning(f"recorder: {message}")
 
     @property
     def end(self) -> pb.RunEnd | None:
@@ -534,7 +530,7 @@ class Recorder:
         try:
             self.run_id = self.run_id or self.discover(session)
             if self.run_id is None:
-                print("asmq recorder: stopped before a run was found; nothing was written")
+                print("recorder: stopped before a run was found; nothing was written")
                 return self.stop.exit_code
             trust.check_run_id(self.run_id)
             self.intake = Intake(self.run_id, self.warn, generation=lambda role: (
@@ -549,7 +545,7 @@ class Recorder:
             reason = self.loop(session)
             if self.config is None:
                 self.stop_listening()
-                print(f"asmq recorder: stopped before run {self.run_id} sent its config; "
+                print(f"recorder: stopped before run {self.run_id} sent its config; "
                       "nothing was written")
                 return self.stop.exit_code if reason is Stop.SIGNAL else EXIT_FAULT
             return self.finish(session, reason)

@@ -11,8 +11,7 @@ It prints one line with the locators it listens on and runs until SIGINT or SIGT
 
 from __future__ import annotations
 
-import sys
-
+from asmq.services.logs import process_logger
 from asmq.services.signals import capture_signals
 from asmq.services.transport import (
     Endpoints,
@@ -21,6 +20,8 @@ from asmq.services.transport import (
     config_file_from,
     open_session,
 )
+
+log = process_logger("router")
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -51,7 +52,7 @@ def _serve(listen, config_file, stop) -> int:
             pass
     finally:
         session.close()
-    print(f"asmq router: stopped by {stop.name}", file=sys.stderr, flush=True)
+    log.info(f"router: stopped by {stop.name}")
     return stop.exit_code
 
 

@@ -49,6 +49,7 @@ from asmq.services.flags import (
     run_config,
 )
 from asmq.services.lock import RunLock, holder
+from asmq.services.logs import message_of
 from asmq.services.processes import checkpoint
 from asmq.services.processes.supervisor import RunPlan, Supervisor, TrainerNeverListened
 from asmq.services.recording.reader import read_recording
@@ -272,7 +273,8 @@ def lost_line(log_path: Path) -> str:
 
     try:
         with open(log_path, errors="replace") as log:
-            found = next((line for line in log if line.startswith(LOST_LINE)), "")
+            found = next((message_of(line) for line in log
+                          if message_of(line).startswith(LOST_LINE)), "")
     except OSError:
         return ""
     return found.strip()[len("trainer: "):][:300]
@@ -285,7 +287,7 @@ def last_words(log_path: Path) -> str:
                  if line.strip()]
     except OSError:
         return ""
-    return lines[-1][:300] if lines else ""
+    return message_of(lines[-1])[:300] if lines else ""
 
 
 def cmd_run(args) -> int:

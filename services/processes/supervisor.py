@@ -25,6 +25,7 @@ from asmq.schemas.topics import EVALUATOR, RECORDER
 from asmq.services import runfile
 from asmq.services.errors import EXIT_OK, EXIT_USAGE, RunFileError
 from asmq.services.files import open_append
+from asmq.services.logs import RUN_LOG_ENV
 from asmq.services.patience import RUN_FILE_ENV, RUN_PID_ENV, Patience
 from asmq.services.signals import STOP_DEADLINE_S, Signals, die_with_parent
 
@@ -103,7 +104,7 @@ class Supervisor:
             [sys.executable, "-m", "asmq", *words], process_group=group or 0,
             preexec_fn=die_with_parent(), stdout=self.log, stderr=self.log,
             env={**os.environ, RUN_PID_ENV: str(os.getpid()),
-                 RUN_FILE_ENV: str(self.plan.run_file)})
+                 RUN_FILE_ENV: str(self.plan.run_file), RUN_LOG_ENV: "1"})
         return self.children[role]
 
     @property

@@ -29,7 +29,6 @@ trainer per run: a lock in the checkpoint folder.
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -61,6 +60,7 @@ from asmq.services.flags import (
     run_config,
 )
 from asmq.services.lock import RunLock
+from asmq.services.logs import process_logger
 from asmq.services.patience import Patience, supervised_pids
 from asmq.services.processes import checkpoint
 from asmq.services.processes.retention import (
@@ -93,6 +93,8 @@ from asmq.services.transport import (
     run_key,
     wait_for_roles,
 )
+
+log = process_logger("trainer")
 
 BLOCK_STEPS = trust.MAX_BLOCK_STEPS  # one block per episode up to 16,384 steps (measured)
 # One that reports but holds the window full without moving on for this many times as long
@@ -259,8 +261,8 @@ class TrainerService:
             time.sleep(0.005)
         lag = time.monotonic() - waited_since
         if lag > 0.004:
-            print(f"trainer: the step subscribers were routable {lag:.3f} s after the "
-                  "consumers' tokens came", file=sys.stderr, flush=True)
+            log.info(f"trainer: the step subscribers were routable {lag:.3f} s after the "
+                     "consumers' tokens came")
         return not stop
 
     def run(self, stop: Signals, wait: float) -> bool:
@@ -294,8 +296,8 @@ class TrainerService:
         )
         self.pubs[END.key].put(self.end_msg.SerializeToString())
         self.ended_at = time.monotonic()
-        print(f"trainer: sent the end of run {self.progress.run_id} ({self.progress.next_seq} "
-              "blocks); waiting for the recorder", file=sys.stderr, flush=True)
+        log.info(f"trainer: sent the end of run {self.progress.run_id} ({self.progress.next_seq} "
+                 "blocks); waiting for the recorder")
         self.publish_seconds = time.perf_counter() - started
         return finished
 
@@ -338,8 +340,8 @@ class TrainerService:
     def stop_for(self, why: str) -> bool:
         """A consumer is lost: say so at once (the end and its wait come after), False."""
         self.lost = why
-        print(f"{LOST_LINE}: the {why}; the run stops here, resumable (--resume --run "
-              f"{self.progress.run_id})", file=sys.stderr, flush=True)
+        log.warning(f"{LOST_LINE}: the {why}; the run stops here, resumable (--resume --run "
+                 f"{self.progress.run_id})")
         return False
 
     def stuck_consumer(self) -> str | None:
@@ -364,12 +366,10 @@ class TrainerService:
         if roles == self.linked:
             return
         for role in sorted(self.linked - roles):
-            print(f"trainer: the {role}'s link went (paused, restarted or starved); keeping "
-                  f"its blocks for up to {self.consumer_timeout:g} s of silence",
-                  file=sys.stderr, flush=True)
+            log.warning(f"trainer: the {role}'s link went (paused, restarted or starved); keeping "
+                     f"its blocks for up to {self.consumer_timeout:g} s of silence")
         for role in sorted(roles - self.linked):
-            print(f"trainer: the {role} is back; it catches up from the kept blocks",
-                  file=sys.stderr, flush=True)
+            log.info(f"trainer: the {role} is back; it catches up from the kept blocks")
         self.linked = roles
 
     def save_checkpoint(self, final: bool = False) -> None:
@@ -384,16 +384,15 @@ class TrainerService:
                                                        self.progress)
         except checkpoint.CheckpointError as exc:
             if not self.save_failed:  # once, not at every episode
-                print(f"trainer: {exc}; training on (a resume starts from the last "
-                      "checkpoint)", file=sys.stderr, flush=True)
+                log.warning(f"trainer: {exc}; training on (a resume starts from the last "
+                         "checkpoint)")
             self.save_failed = True
             return
         self.save_failed = False
         if final:  # the one a user waits for at the end: what it cost, said
             size = checkpoint.pending_path(self.checkpoint_file).stat().st_size
-            print(f"trainer: saved the end checkpoint ({size / 2**20:,.1f} MiB in "
-                  f"{time.monotonic() - self.last_checkpoint:.2f} s)", file=sys.stderr,
-                  flush=True)
+            log.info(f"trainer: saved the end checkpoint ({size / 2**20:,.1f} MiB in "
+                     f"{time.monotonic() - self.last_checkpoint:.2f} s)")
         else:
             self.promote_checkpoint()
 
@@ -417,9 +416,8 @@ class TrainerService:
             heard = max(self.heard.get(RECORDER, 0.0), self.ended_at)
             if (now - heard > self.consumer_timeout
                     and self.quiet[RECORDER].elapsed() > self.consumer_timeout):
-                print(f"trainer: no word from the recorder for {self.consumer_timeout:g} s "
-                      "after the end; not waiting for its acknowledgement",
-                      file=sys.stderr, flush=True)
+                log.warning(f"trainer: no word from the recorder for {self.consumer_timeout:g} s "
+                         "after the end; not waiting for its acknowledgement")
                 break
             self.retention.release(min(self.recorded, self.scored))
             self.watch_links()
@@ -494,14 +492,14 @@ def serve(options: TrainerOptions, trainer, progress, stop: Signals) -> int:
     try:
         if access is not None:
             access.write_client_configs(list(listening))
-        print(f"trainer: {admits}", file=sys.stderr, flush=True)  # its files are there now
+        log.info(f"trainer: {admits}")  # its files are there now
         run_file = runfile.start_run(
             options.out, progress.run_id, options.prefix, listening, endpoints.connect,
             effective_mode(endpoints), trainer.config.model_dump_json(), progress.segment,
             trainer.config.episodes,
             client_config=access.client_config(WATCHER) if access is not None else None)
-        print(f"trainer: listening on {', '.join(listening) or '(nothing: client mode)'}; "
-              f"run file {run_file}", file=sys.stderr, flush=True)
+        log.info(f"trainer: listening on {', '.join(listening) or '(nothing: client mode)'}; "
+                 f"run file {run_file}")
         progress.greedy_every = greedy_every(options.greedy_every, progress)
         service = TrainerService(session, options.prefix, trainer, progress,
                                  progress.greedy_every,
@@ -511,14 +509,14 @@ def serve(options: TrainerOptions, trainer, progress, stop: Signals) -> int:
                                  options.consumer_timeout,
                                  SharedMemory.open() if shared_memory_on(endpoints) else None,
                                  options.window_bytes)
-        print(f"trainer: run {progress.run_id} segment {progress.segment}, episodes "
-              f"{trainer.episode}..{trainer.config.episodes - 1}, waiting for evaluator and "
-              "recorder", file=sys.stderr, flush=True)
+        log.info(f"trainer: run {progress.run_id} segment {progress.segment}, episodes "
+                 f"{trainer.episode}..{trainer.config.episodes - 1}, waiting for evaluator and "
+                 "recorder")
         started = time.perf_counter()
         finished = service.run(stop, options.wait)
         if service.end_msg is None:  # stopped while waiting for the consumers
-            print(f"trainer: stopped by {stop.name} before run {progress.run_id} published "
-                  "anything; its checkpoint stands", file=sys.stderr, flush=True)
+            log.info(f"trainer: stopped by {stop.name} before run {progress.run_id} published "
+                     "anything; its checkpoint stands")
             state = "stopped"
             return stop.exit_code
         ack = service.wait_for_ack(options.ack_timeout, stop, finished)
@@ -526,20 +524,19 @@ def serve(options: TrainerOptions, trainer, progress, stop: Signals) -> int:
         verb = "finished" if finished else "stopped"
         shm = service.pubs[STEPS.key].shm
         if shm is not None and shm.copies:
-            print(f"trainer: {shm.copies} step blocks went as copies (the shared memory "
-                  f"was full: a consumer was behind; {shm.renewals} fresh pools)",
-                  file=sys.stderr, flush=True)
+            log.info(f"trainer: {shm.copies} step blocks went as copies (the shared memory "
+                     f"was full: a consumer was behind; {shm.renewals} fresh pools)")
         kept = service.retention
         if service.waits or kept.answered:
-            print(f"trainer: waited {service.waits} times for the consumers (at most "
-                  f"{kept.peak_bytes / 2**20:.1f} MiB kept), sent {kept.answered} blocks "
-                  "again to a consumer that had missed them", file=sys.stderr, flush=True)
-        print(f"trainer: {verb} run {progress.run_id} at episode {trainer.episode} "
-              f"({progress.steps:,} steps in {progress.next_seq} blocks published in "
-              f"{service.publish_seconds:.2f} s, {progress.steps / max(elapsed, 1e-9):,.0f} "
-              "steps/s overall); "
-              + (f"recorder has {ack.steps:,} steps in {ack.path}" if ack else
-                 "no acknowledgement from a recorder"), file=sys.stderr, flush=True)
+            log.info(f"trainer: waited {service.waits} times for the consumers (at most "
+                     f"{kept.peak_bytes / 2**20:.1f} MiB kept), sent {kept.answered} blocks "
+                     "again to a consumer that had missed them")
+        log.info(f"trainer: {verb} run {progress.run_id} at episode {trainer.episode} "
+                 f"({progress.steps:,} steps in {progress.next_seq} blocks published in "
+                 f"{service.publish_seconds:.2f} s, {progress.steps / max(elapsed, 1e-9):,.0f} "
+                 "steps/s overall); "
+                 + (f"recorder has {ack.steps:,} steps in {ack.path}" if ack else
+                    "no acknowledgement from a recorder"))
         if stop:
             state = "stopped"
             return stop.exit_code

@@ -4,7 +4,6 @@ was asked to do (`TrainerOptions`)."""
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -12,9 +11,12 @@ from pathlib import Path
 from asmq.config import ConfigError
 from asmq.services.errors import AsmqError, UsageError
 from asmq.services.flags import DEFAULT_GREEDY_EVERY, check_trainer_flags
+from asmq.services.logs import process_logger
 from asmq.services.processes import checkpoint
 from asmq.services.processes.retention import DEFAULT_WINDOW_BYTES
 from asmq.services.transport import Endpoints, endpoints_from
+
+log = process_logger("trainer")
 
 # A consumer whose progress reports (every 0.5 s) stop for this long ends the run: long
 # enough for a first compile on a loaded machine, a debugger's pause or a swap storm.
@@ -78,7 +80,7 @@ def resumed_trainer(options):
     try:
         trainer, progress, note = checkpoint.load_intact(path, options.episodes)
         if note:
-            print(f"trainer: {note}", file=sys.stderr, flush=True)
+            log.info(f"trainer: {note}")
         if trainer.episode >= trainer.config.episodes:
             raise UsageError(f"run {options.run_id} is finished ({trainer.episode:,} of "
                              f"{trainer.config.episodes:,} episodes) and its recording was "
