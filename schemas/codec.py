@@ -45,62 +45,6 @@ STEP_COLUMNS = tuple((f.name, f.name, f.wire) for f in VARINT_FIELDS)
 _FIELD_NUMBER = {f.name: f.number for f in pb.StepBlock.DESCRIPTOR.fields}
 
 
-@numba.njit(cache=True)
-def _put_varint(out, n, u):
-    while u >= 0x80:
-        out[n] = np.uint8((u & np.uint64(0x7F)) | np.uint64(0x80))
-        u >>= np.uint64(7)
-        n += 1
-    out[n] = np.uint8(u)
-    return n + 1
-
-
-@numba.njit(cache=True)
-def _packed_fields(columns, numbers, zigzag):
-    """Every row of `columns` (int64, one column per row) as a packed varint field: tag,
-    length, values. Signed values are written as protobuf writes int32 (64-bit two's
-    complement) unless the field is zigzag (sint32)."""
-    n_cols, n = columns.shape
-    out = np.empty(n_cols * (n * 10 + 20), dtype=np.uint8)
-    body = np.empty(n * 10, dtype=np.uint8)
-    pos = 0
-    for c in range(n_cols):
-        size = 0
-        for i in range(n):
-            v = columns[c, i]
-            u = np.uint64((v << 1) ^ (v >> 63)) if zigzag[c] else np.uint64(v)
-            size = _put_varint(body, size, u)
-        if size == 0:
-            continue
-        pos = _put_varint(out, pos, np.uint64(numbers[c] << 3 | 2))
-        pos = _put_varint(out, pos, np.uint64(size))
-        out[pos : pos + size] = body[:size]
-        pos += size
-    return out[:pos]
-
-
-def _varint(value: int) -> bytes:
-    """One non-negative varint (a tag or a length)."""
-    out = bytearray()
-    while value >= 0x80:
-        out.append(value & 0x7F | 0x80)
-        value >>= 7
-    out.append(value)
-    return bytes(out)
-
-
-def _field(name: str, payload: bytes) -> bytes:
-    """A length-delimited field: what a packed repeated field looks like on the wire."""
-    if not payload:
-        return b""
-    tag = _varint(_FIELD_NUMBER[name] << 3 | 2)
-    return tag + _varint(len(payload)) + payload
-
-
-def _floats(values: np.ndarray) -> bytes:
-    return np.ascontiguousarray(values, dtype="<f4").tobytes()
-
-
 _STEP_NUMBERS = np.array([_FIELD_NUMBER[proto] for _, proto, _ in STEP_COLUMNS])
 _STEP_ZIGZAG = np.array([kind == "sint32" for _, _, kind in STEP_COLUMNS])
 
@@ -130,34 +74,6 @@ def encode_step_block(records: np.ndarray, seq: int, episode: int, greedy: bool,
                     _bytes(t1), t2, _bytes(t2), np.empty(n, dtype=np.uint8), _FLOAT_NUMBERS,
                     out, len(header))
     return out[:size].tobytes()
-
-
-def encode_step_block_reference(records: np.ndarray, seq: int, episode: int, greedy: bool,
-                                first_step: int, episode_done: bool, first_unix_ns: int = 0,
-                                last_unix_ns: int = 0) -> bytes:
-    """The same bytes as `encode_step_block`, from numpy and protobuf pieces (slower:
-    kept as the readable definition the tests hold the compiled pass to)."""
-    header = pb.StepBlock(seq=seq, episode=episode, greedy=greedy, first_step=first_step,
-                          episode_done=episode_done, steps=len(records),
-                          first_unix_ns=first_unix_ns,
-                          last_unix_ns=last_unix_ns).SerializeToString()
-    columns = np.empty((len(STEP_COLUMNS), len(records)), dtype=np.int64)
-    for row, (name, _, _) in enumerate(STEP_COLUMNS):
-        columns[row] = records[name]
-    tabled = ~np.isnan(records["t1"][:, 0])
-    q = records["q"]
-    if not q.view(np.uint32)[~records["guided"]].any():  # every unguided step's Q is 0
-        q = q[records["guided"]]
-    t2_zero = tabled & ~records["t2"].view(np.uint32).any(axis=1)  # +0 for every action
-    return b"".join((
-        header,
-        _packed_fields(columns, _STEP_NUMBERS, _STEP_ZIGZAG).tobytes(),
-        _field("q", _floats(q)),
-        _field("tabled", tabled.astype(np.uint8).tobytes()),
-        _field("t1", _floats(records["t1"][tabled])),
-        _field("t2_zero", t2_zero.astype(np.uint8).tobytes() if t2_zero.any() else b""),
-        _field("t2", _floats(records["t2"][tabled & ~t2_zero])),
-    ))
 
 
 _FLOAT_NUMBERS = np.array([_FIELD_NUMBER[name]

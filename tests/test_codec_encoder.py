@@ -6,13 +6,10 @@ import pytest
 
 from asmq.records import empty_records
 from asmq.schemas import asmq_v1_pb2 as pb
-from asmq.schemas.codec import (
-    decode_step_block,
-    encode_step_block,
-    encode_step_block_reference,
-)
+from asmq.schemas.codec import decode_step_block, encode_step_block
 from asmq.training import make_learner
 from tests.conftest import short_battery_config
+from tests.reference_codec import encode_step_block_reference
 
 
 def blocks_of(algo: str, sizes=(1024, 333, 1)):

@@ -341,8 +341,8 @@ def test_the_wire_reader_finds_the_fields_protobuf_would(parts):
     messages of random fields (a scalar, a length-delimited field, an unknown wire type)."""
     import pytest
 
-    from asmq.schemas.codec import _varint
     from asmq.schemas.wire import Wire
+    from tests.reference_codec import varint as _varint
 
     if isinstance(parts, bytes):
         data = parts
@@ -454,8 +454,8 @@ def test_the_recorders_eval_block_check_reads_the_wire_as_protobuf_does():
     varint cut short or a payload that is no message is a ValueError."""
     import pytest
 
-    from asmq.schemas.codec import _varint as _uvarint
     from asmq.schemas.eval_codec import check_eval_columns
+    from tests.reference_codec import varint as _uvarint
 
     header = pb.EvalStepBlock(seq=4, episode=2, greedy=True, first_step=100, steps=3,
                               first_unix_ns=5, last_unix_ns=6).SerializeToString()
