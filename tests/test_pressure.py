@@ -92,3 +92,36 @@ def test_blocks_are_handed_on_in_order_once_and_a_refused_one_is_asked_for_again
     small.offer(1, "x", 2)
     small.offer(2, "y", 2)  # past the bound: dropped (its producer still has it)
     assert small.offer(0, "w", 1) == ["w", "x"] and small.next == 2
+
+
+def test_the_gate_checks_an_early_block_and_asks_again_for_a_refused_one():
+    """`InOrder.take`, the one path of both consumers: an early block is checked before it
+    is kept (a duplicate dropped, a rejection to the caller); a refused one is asked for
+    again and what was after it waits."""
+    from asmq.schemas import asmq_v1_pb2 as pb
+    from asmq.services import trust
+    from asmq.services.processes.reorder import InOrder
+
+    def item(seq):
+        return (f"k{seq}", pb.StepBlockHeader(seq=seq).SerializeToString())
+
+    handled, checked = [], []
+    order = InOrder(0)
+
+    def early(seq, outcome=None):
+        def check():
+            checked.append(seq)
+            if outcome is not None:
+                raise outcome
+        return check
+
+    order.take(1, item(1), 1, early(1), lambda k, p: handled.append(k) or True)
+    order.take(2, item(2), 1, early(2, trust.Duplicate()), lambda k, p: True)
+    with pytest.raises(trust.Rejected):
+        order.take(3, item(3), 1, early(3, trust.Rejected("forged")), lambda k, p: True)
+    assert checked == [1, 2, 3] and order.early.keys() == {1}  # only the good one kept
+    refuse_first = iter([False, True, True])
+    order.take(0, item(0), 1, early(0), lambda k, p: handled.append(k) or next(refuse_first))
+    assert handled == ["k0"] and order.next == 0 and order.behind  # refused: asked again
+    order.take(0, item(0), 1, early(0), lambda k, p: handled.append(k) or True)
+    assert handled == ["k0", "k0"] and checked == [1, 2, 3]  # on time: no early check

@@ -352,20 +352,15 @@ class Scoring:
         """One sample: a step block through the in-order gate, or the end."""
         if topic == STEPS.key:
             seq = seq_of(payload)
-            if seq is not None and seq > self.order.next:
-                try:  # early: checked now, kept only if it may be used later
-                    self.intake.check_early(topic, payload, sender)
-                except trust.Duplicate:
-                    return
-                except trust.Rejected as exc:
-                    self.rejections.add(key, sender, str(exc))
-                    return
-            due = [(key, payload, sender)] if seq is None else \
-                self.order.offer(seq, (key, payload, sender), len(payload))
-            for item in due:
-                if not self.score(*item):  # refused: ask for it again rather than skip it
-                    self.order.rewind(seq_of(item[1]))
-                    break
+            if seq is None:  # no block: the intake says why
+                self.score(key, payload, sender)
+                return
+            try:
+                self.order.take(seq, (key, payload, sender), len(payload),
+                                lambda: self.intake.check_early(topic, payload, sender),
+                                self.score)
+            except trust.Rejected as exc:
+                self.rejections.add(key, sender, str(exc))
             return
         try:
             self.end = self.intake.accept(topic, payload, sender) or self.end

@@ -209,18 +209,11 @@ class Recorder:
         if seq is None:
             self.handle(key, payload, t_ns, sender, sent_ns)
             return
-        if seq > order.next:  # early: checked now, kept only if it may be used later
-            try:
-                self.intake.check_early(topic[1:], payload, sender)
-            except trust.Duplicate:
-                return
-            except trust.Rejected as exc:
-                self.rejections.add(key, sender, str(exc))
-                return
-        for item in order.offer(seq, (key, payload, t_ns, sender, sent_ns), len(payload)):
-            if not self.handle(*item):  # refused: ask for it again rather than skip it
-                order.rewind(seq_of(item[1]))
-                break
+        try:
+            order.take(seq, (key, payload, t_ns, sender, sent_ns), len(payload),
+                       lambda: self.intake.check_early(topic[1:], payload, sender), self.handle)
+        except trust.Rejected as exc:
+            self.rejections.add(key, sender, str(exc))
 
     def handle(self, key: str, payload: bytes, t_ns: int, sender: str | None,
                sent_ns: int | None = None, own: bool = False) -> bool:

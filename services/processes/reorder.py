@@ -17,6 +17,7 @@ import time
 import zenoh
 
 from asmq.schemas import asmq_v1_pb2 as pb
+from asmq.services import trust
 
 EARLY_BYTES = 64 << 20  # blocks kept while an earlier one is asked for again
 IDLE_ASK_S = 1.0  # nothing heard this long: ask the producer what it kept
@@ -67,6 +68,22 @@ class InOrder:
             due.append(kept)
             self.next += 1
         return due
+
+    def take(self, seq: int, item: tuple, size: int, check_early, handle) -> None:
+        """`item` (block `seq` of `size` bytes; its payload at item[1]) through the gate:
+        one that came early is checked at once (`check_early()`, the intake's check: a
+        `trust.Duplicate` is dropped here, a `trust.Rejected` goes to the caller) so that
+        only a block that may be used is kept; then each due item goes to `handle(*item)`,
+        and one it refuses is expected and asked for again rather than skipped."""
+        if self.next is not None and seq > self.next:
+            try:
+                check_early()
+            except trust.Duplicate:
+                return
+        for due in self.offer(seq, item, size):
+            if not handle(*due):
+                self.rewind(seq_of(due[1]))
+                break
 
     def rewind(self, seq: int | None) -> None:
         """`seq` was handed on but refused (a sender not yet known, say): expect it again,
