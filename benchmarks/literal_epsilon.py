@@ -142,8 +142,8 @@ def figures(runs: dict, folder: Path) -> None:
                 for ax in axes:
                     ax.axvline(int(schedule.split()[-1]), color=colour, ls=":", lw=0.8)
         _paper_landmarks(axes)
-        axes[1].legend(fontsize=7, loc="upper right")
-        axes[3].legend(fontsize=7, loc="lower right")
+        axes[1].legend(fontsize=7, loc="center right")
+        axes[3].legend(fontsize=7, loc="best")
         fig.suptitle(f"{learner}: the paper's ε read literally (a switch, dotted) against a linear "
                      f"ramp; world 0 solid, 1, 2, 5, 11 faint; mean of {FIGURE_WINDOW} episodes",
                      fontsize=11)
