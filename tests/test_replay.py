@@ -214,6 +214,11 @@ def test_rows_match_the_recording(alpha_rrd, runs):
     # the exploration schedule from the run config (this one: constant exploit)
     exploit = json.loads(rec.configs[0].config_json)["learner"]["exploit"]
     assert set(scalars(rows[f"{base}/episodes/exploit"])) == {float(exploit)}
+    # tasks done's line at the task count, from the first learning episode to the last
+    line = rows[f"{base}/episodes/all_tasks"]
+    assert set(scalars(line)) == {float(len(rec.dataset()["tasks"]))}
+    reached = sorted(column(line, "episode"))
+    assert (reached[0], reached[-1]) == (learning[0].episode, learning[-1].episode)
 
     # the map: each cell of the fields labelled with its tasks; per episode its path in
     # order (strips of moves, light to dark) and its visits, counted

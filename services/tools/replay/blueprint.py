@@ -12,8 +12,8 @@ around the time cursor. The time panel opens paused on `episode`, the episode wo
 (`write.key_episode`) selected: Rerun 0.41's blueprint cannot place the cursor.
 
 A replay knows its data before the blueprint is written, so the curves' y axes are set to
-the data's real range (a plot of 0s and one 1 reads 0 to 1); a live view's axes fit
-themselves.
+the data's real range (a plot of 0s and one 1 reads 0 to 1; tasks done 0 to the task
+count); a live view's axes fit themselves, but tasks done's.
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ from asmq.services.tools.replay.layout import (
 # (title, [(subtree, entity)], legend corner: where the curve usually leaves room)
 EPISODE_VIEWS = (
     ("total score E", [("episodes", "total_score"), ("greedy", "total_score")], "RightBottom"),
-    ("tasks done", [("episodes", "tasks_completed"), ("greedy", "tasks_completed")],
-     "RightBottom"),
+    ("tasks done", [("episodes", "tasks_completed"), ("greedy", "tasks_completed"),
+                    ("episodes", "all_tasks")], "RightBottom"),
     ("steps and T*", [("episodes", "total_steps"), ("episodes", "optimal_steps"),
                       ("greedy", "total_steps")], "RightTop"),
     ("average score", [("episodes", "average_score"), ("greedy", "average_score")],

@@ -4,7 +4,10 @@ One row per episode on every timeline: `episode`, `step` (its first step) and
 `episode_step` (`layout.episode_origin`), learning episodes under
 `episodes/`, greedy ones under `greedy/`; with each learning episode's summary, the
 greedy-choice probability that the run config's exploration schedule gives it
-(`exploit_schedule`). Rows are gathered and sent in chunks.
+(`exploit_schedule`); and `episodes/all_tasks`, the task count as a line from the first
+learning episode to the latest (the viewer labels only some multiples of 10 on a short
+plot's axis: the line and its legend say where "every task" is). Rows are gathered and
+sent in chunks.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import numpy as np
 
 import asmq.services.tools.replay.columns as col
 from asmq.services.tools.replay.layout import (
+    ALL_TASKS_SERIES,
     EXPLOIT_SERIES,
     GREEDY_SERIES,
     LEARNER_SERIES,
@@ -24,9 +28,12 @@ CHUNK_ROWS = 4096  # rows per chunk of each per-episode series
 
 
 class EpisodeSeries:
-    def __init__(self, rr_rec, base: str, stride: int, exploit=None):
+    def __init__(self, rr_rec, base: str, stride: int, exploit=None, tasks: int = 0):
         self.rec = rr_rec
         self.exploit = exploit  # episode -> the greedy-choice probability (run config)
+        self.tasks = tasks  # the `all_tasks` line's height (none when 0)
+        self.latest: tuple[int, int] | None = None  # (learning episode, its first step)
+        self.drawn_to = -1  # the latest episode the `all_tasks` line reaches
         self.base = base
         self.stride = stride
         # (subtree, entity) -> rows of (episode, first step, episode_step, value)
@@ -50,6 +57,12 @@ class EpisodeSeries:
                 self._add("greedy", attr, msg.episode, True, first_step, getattr(msg, attr))
         else:
             self.episodes.add(msg.episode)
+            if self.latest is None or msg.episode > self.latest[0]:
+                if self.latest is None and self.tasks:  # the line's start
+                    self._add("episodes", ALL_TASKS_SERIES[0], msg.episode, False,
+                              first_step, self.tasks)
+                    self.drawn_to = msg.episode
+                self.latest = (msg.episode, first_step)
             for attr, name, _ in SCORE_SERIES:
                 self._add("episodes", name, msg.episode, False, first_step, getattr(msg, attr))
         if self.rows >= CHUNK_ROWS:
@@ -71,6 +84,11 @@ class EpisodeSeries:
     def flush(self, only: set[tuple[str, str]] | None = None) -> None:
         """Send the rows gathered; with `only`, those of these (subtree, entity) alone (a
         live view sends the curves on show often, the others now and then)."""
+        line = ("episodes", ALL_TASKS_SERIES[0])
+        if (self.tasks and self.latest is not None and self.latest[0] > self.drawn_to
+                and (only is None or line in only)):  # the line reaches the latest episode
+            self._add(*line, self.latest[0], False, self.latest[1], self.tasks)
+            self.drawn_to = self.latest[0]
         for (subtree, name), rows in self.pending.items():
             if not rows or (only is not None and (subtree, name) not in only):
                 continue

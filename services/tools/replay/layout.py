@@ -18,10 +18,13 @@ Timelines (int64 sequences; every scalar is float64, as `rerun rrd verify` wants
 
 Entity tree, per run (`runs/{run}`; see `run_names`):
   episodes/{...}   Scalars per learning episode (SCORE_SERIES, LEARNER_SERIES, and
-                   `exploit`, the greedy-choice probability of the run config's schedule)
+                   `exploit`, the greedy-choice probability of the run config's schedule;
+                   `all_tasks`, the task count, a line from the first to the latest)
   greedy/{...}     Scalars per greedy episode (GREEDY_SERIES)
   map/base, map/fields   Points2D, static: the base at the origin, the fields at (right,
-                         -forward), each cell labelled with the numbers of its tasks
+                         -forward), each cell's label (on hover) the numbers of its tasks
+  map/field_labels Points2D, static: each cell's task numbers shown, as many as fit
+                   beside the next cell's (`1,16,+3`, `10+`; maps.fitted_labels)
   map/path         LineStrips2D per episode (on every timeline, at the episode's origin on
                    episode_step): its path in order, coloured from light (first step) to
                    dark (last); an episode without per-step rows gets its distinct moves
@@ -88,6 +91,7 @@ LEARNER_SERIES = (
     ("random_steps", "random_steps", "random"),
 )
 EXPLOIT_SERIES = ("exploit", "P(greedy choice)")  # from the run config, per learning episode
+ALL_TASKS_SERIES = ("all_tasks", "all {} tasks")  # the task count, beside `tasks_completed`
 GREEDY_SERIES = ("total_score", "average_score", "total_steps", "tasks_completed", "crashes")
 
 # the per-step lanes, top to bottom: (name, lane); a flag that is set draws FLAG_HEIGHT
@@ -114,9 +118,10 @@ DECADE_LINES = (0, -5, -10, -15)  # the decades drawn (and labelled) across each
 MARK_ROW = -0.7  # y of the row of marks above the bands
 
 PER_EPISODE = [f"episodes/{name}" for _, name, _ in SCORE_SERIES + LEARNER_SERIES] + [
-    f"episodes/{EXPLOIT_SERIES[0]}"]
+    f"episodes/{EXPLOIT_SERIES[0]}", f"episodes/{ALL_TASKS_SERIES[0]}"]
 PER_GREEDY = [f"greedy/{name}" for name in GREEDY_SERIES]
-MAP_ENTITIES = ["map/base", "map/fields", "map/path", "map/visits", "map/sprays"]
+MAP_ENTITIES = ["map/base", "map/fields", "map/field_labels", "map/path", "map/visits",
+                "map/sprays"]
 STEP_MAP_ENTITIES = ["map/task", "map/done"]  # only with per-step rows
 STEP_ENTITIES = ["steps/state", "steps/q"]
 POLICY_ENTITIES = ["policy/fields", "policy/paths", "policy/labels"]

@@ -219,8 +219,11 @@ class LiveRun:
         dataset = json.loads(config.dataset_json) if config.dataset_json else None
         max_steps = max_steps_of(config.config_json)
         stride = stride_for(max_steps)
-        self.connect_sink(build_blueprint([RunView(label, base, dataset)], max_steps=max_steps,
-                                          live=True, note=thinned_note(self.steps)))
+        tasks = len((dataset or {}).get("tasks") or [])
+        known = {"tasks done": (0.0, float(tasks))} if tasks else {}  # the others fit
+        self.connect_sink(build_blueprint([RunView(label, base, dataset, known)],
+                                          max_steps=max_steps, live=True,
+                                          note=thinned_note(self.steps)))
         self.rec.send_recording_name("asmq: " + name)
         self.log = RunLog(self.rec, base, label, RUN_COLORS[0], dataset, stride,
                           per_step=self.steps != "none",

@@ -1,5 +1,5 @@
 """The field map: each episode's path, visits and sprays; the current field and the fields
-finished so far.
+finished so far; the fields' task numbers, as many as fit (`fitted_labels`).
 
 Per episode (`map/path`, `map/visits`, `map/sprays`): one row, at the episode (learning
 episodes on `episode` too, so that the map on that timeline shows them) and at its
@@ -27,6 +27,14 @@ from asmq.services.tools.replay.source import Block
 MAP_EPISODES = 2048  # episodes per chunk of the per-episode rows
 MAP_POINTS = 1 << 20  # ... or path points
 TASK_ROWS = 4096  # rows per chunk of the task marks
+
+# What a label takes on screen, for `fitted_labels`: the viewer draws a point's label
+# centred below it in its body font (about 7 px a digit) on a background 6 px wider each
+# side; the map of a paper-size farm (9 x 9 cells) opens at about 30 px a cell.
+CELL_PX = 30.0
+CHAR_PX = {",": 3.5}  # ... other characters: DIGIT_PX
+DIGIT_PX = 7.0
+LABEL_GAP_PX = 4.0  # between two labels' texts
 
 
 def map_xy(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -96,6 +104,54 @@ def cell_counts(x: np.ndarray, y: np.ndarray):
     span = int(max(x.max(initial=0), y.max(initial=0))) + 1
     keys, counts = np.unique(x * span + y, return_counts=True)
     return map_xy(keys // span, keys % span), counts
+
+
+def label_px(text: str) -> float:
+    return sum(CHAR_PX.get(c, DIGIT_PX) for c in text)
+
+
+def label_forms(tasks: list[int]) -> list[str]:
+    """A cell's labels, each narrower than the one before: every task number (`1,16,21,
+    30,44`), the first ones and how many more (`1,16,+3`, `1,+4`), the first and a `+`."""
+    forms = [",".join(map(str, tasks))]
+    candidates = [",".join(map(str, tasks[:m])) + f",+{len(tasks) - m}"
+                  for m in range(len(tasks) - 1, 0, -1)]
+    for form in candidates + ([f"{tasks[0]}+"] if len(tasks) > 1 else []):
+        if label_px(form) < label_px(forms[-1]):
+            forms.append(form)
+    return forms
+
+
+def fitted_labels(cells: np.ndarray, tasks: list[list[int]],
+                  cell_px: float = CELL_PX) -> list[str]:
+    """Each cell's label: its task numbers, shortened (`1,16,+3`, then `1+`) until no two
+    labels of a row overlap at `cell_px` a cell (a label hangs below its cell, less than a
+    cell tall: only labels of one row can meet). The full lists go on the cells' hover."""
+    forms = [label_forms(t) for t in tasks]
+    at = [0] * len(tasks)  # each cell's form
+
+    def width(i: int) -> float:
+        return label_px(forms[i][at[i]])
+
+    rows: dict[float, list[int]] = {}
+    for i, (_, y) in enumerate(cells.tolist()):
+        rows.setdefault(y, []).append(i)
+    for members in rows.values():
+        members.sort(key=lambda i: cells[i, 0])
+        changed = True
+        while changed:
+            changed = False
+            for a, b in zip(members, members[1:]):
+                room = (cells[b, 0] - cells[a, 0]) * cell_px - LABEL_GAP_PX
+                if (width(a) + width(b)) / 2 <= room:
+                    continue
+                # the wider one that can still be shortened, one form shorter
+                for i in sorted((a, b), key=lambda i: -width(i)):
+                    if at[i] + 1 < len(forms[i]):
+                        at[i] += 1
+                        changed = True
+                        break
+    return [f[k] for f, k in zip(forms, at)]
 
 
 class TaskMarks:

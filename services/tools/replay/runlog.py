@@ -37,7 +37,7 @@ class RunLog:
         self.per_step = per_step
         fields = log_static(rr_rec, base, label, color, dataset, per_step=per_step,
                             several=several)
-        self.series = EpisodeSeries(rr_rec, base, stride, exploit)
+        self.series = EpisodeSeries(rr_rec, base, stride, exploit, tasks=len(fields))
         self.paths = EpisodePaths(rr_rec, base, stride)
         self.policy = PolicyPanel(rr_rec, base, fields, len(fields))
         self.paths.on_episode = self.policy.add
@@ -84,7 +84,8 @@ class RunLog:
     def score(self, msg) -> None:
         """An EpisodeScore (the evaluator's)."""
         self.series.score(msg, self.first_steps.get((msg.episode, msg.greedy), 0))
-        self.policy.score(msg.episode, msg.greedy, msg.tasks_completed, msg.total_steps)
+        self.policy.score(msg.episode, msg.greedy, msg.tasks_completed, msg.total_steps,
+                          msg.optimal_steps)
 
     def learner(self, msg) -> None:
         """A LearnerEpisode (the trainer's)."""

@@ -12,6 +12,7 @@ from asmq.services.tools.replay.layout import (
     ACTION_COLORS,
     ACTION_NAMES,
     ACTIONS,
+    ALL_TASKS_SERIES,
     BAND,
     BAR,
     DECADE_LINES,
@@ -38,6 +39,7 @@ from asmq.services.tools.replay.layout import (
     TASK_COLOR,
     baseline,
 )
+from asmq.services.tools.replay.maps import fitted_labels
 
 UAV_COLOR = (216, 27, 96)
 LANE_COLORS = [(90, 90, 90), (52, 168, 83), (251, 140, 0), (66, 133, 244), (31, 119, 180),
@@ -87,6 +89,11 @@ def log_static(rr_rec, base: str, label: str, color, dataset: dict | None,
             names=prefix + names.get(name, "learning"),
             widths=2.0 if name == "optimal_steps" else 1.0, aggregation_policy="MinMax"),
             static=True)
+    tasks = len(dataset_fields(dataset))
+    if tasks:  # the task count's line beside the tasks done
+        log(f"{base}/episodes/{ALL_TASKS_SERIES[0]}", rr.SeriesLines(
+            colors=(150, 150, 150), names=prefix + ALL_TASKS_SERIES[1].format(tasks),
+            widths=1.0), static=True)
     greedy_color = tuple(int(c * 0.55) for c in color)  # a darker shade of the run's colour
     for name in GREEDY_SERIES:
         log(f"{base}/greedy/{name}",
@@ -131,10 +138,16 @@ def _log_map(rr_rec, base: str, dataset: dict | None) -> None:
                                               radii=0.0, colors=(0, 0, 0)), static=True)
     fields = dataset_fields(dataset)
     if len(fields):
+        # each cell: a dot whose hover lists all its tasks, and a label with as many of
+        # them as fit beside its neighbours' (`1,16,+3`): full lists ran into grey blobs
         cells, labels = cell_labels(fields)
         log(f"{base}/map/fields", rr.Points2D(cells, labels=labels, colors=FIELD_COLOR,
                                               radii=rr.Radius.ui_points(6.0), draw_order=0.5,
-                                              show_labels=True), static=True)
+                                              show_labels=False), static=True)
+        shown = fitted_labels(cells, [[int(k) for k in label.split(",")] for label in labels])
+        log(f"{base}/map/field_labels", rr.Points2D(
+            cells, labels=shown, radii=0.0, colors=FIELD_COLOR, draw_order=0.6,
+            show_labels=True), static=True)
 
 
 def _log_step_styles(rr_rec, base: str) -> None:

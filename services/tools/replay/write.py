@@ -84,6 +84,9 @@ def data_ranges(rec: Recording) -> dict[str, tuple[float, float]]:
         for name in ("history_nodes", "guided_steps", "random_steps"):
             values["episodes"].setdefault(name, []).append(float(getattr(e, name)))
     values["episodes"]["exploit"] = [0.0, 1.0]
+    tasks = len((rec.dataset() or {}).get("tasks") or [])
+    if tasks:  # tasks done reads 0 to the task count (the `all_tasks` line)
+        values["episodes"]["all_tasks"] = [0.0, float(tasks)]
     out = {}
     for title, pairs, _ in EPISODE_VIEWS:
         seen = [v for sub, name in pairs for v in values[sub].get(name, [])]
