@@ -130,3 +130,29 @@ def test_map_task_numbers_fit_beside_each_other_and_hover_lists_them_all(tmp_pat
 
 def test_the_map_entities_are_listed():
     assert "map/field_labels" in layout.MAP_ENTITIES
+
+
+def test_the_numbers_at_a_step_read_as_numbers():
+    """Q, T1, T2 with two significant digits (the actions at 0 said once), Π*, the action
+    taken and E(s, a): what the bars' log scale gives only as a decade."""
+    from asmq.services.tools.replay.numbers import number, step_texts
+
+    assert [number(v) for v in (0.0, 0.25, 12.0, 999.0, 1.0, -0.001234, 5e-21)] == [
+        "0", "0.25", "12", "1e3", "1", "-1.2e-3", "5e-21"]
+    q = np.zeros((3, 6), np.float32)
+    q[1] = [0.81, 0.12, 0, -1e-10, 1e-3, 1]
+    t1 = np.full((3, 6), np.nan, np.float32)
+    t1[0] = [1.2e-3, 0, -4.1e-9, 3.3e-2, 0, 1]
+    t2 = t1.copy()
+    t2[0] = 0
+    texts = step_texts(q, t1, t2, np.array([0b010001, -1, 0]), np.array([1, 4, 5]),
+                       np.array([-1.0, np.nan, -50.0]))
+    assert texts[0].splitlines() == [
+        "T1      f 1.2e-3 · l -4.1e-9 · r 0.033 · e 1 · others 0",
+        "T2      0",
+        "Π*      f p · taken b · E(s,a) -1"]
+    assert texts[1].splitlines() == [
+        "Q(s,·)  f 0.81 · b 0.12 · r -1e-10 · p 1e-3 · e 1 · others 0",
+        "Π*      not scored · taken p"]
+    assert texts[2].splitlines() == ["no table at this step",
+                                     "Π*      none · taken e · E(s,a) -50"]

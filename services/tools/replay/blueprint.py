@@ -8,7 +8,8 @@ random steps, the exploration schedule). Then one column per run (tabs beyond th
 runs): the field map and the action-value panel (Q, T1, T2 over f b l r p e on one log
 scale, the action taken and Π*), the policy-formation panel (greedy episodes' paths side by
 side), and per step the lanes of flags with E(s, a) and the similar sets' sizes in a window
-around the time cursor. The time panel opens paused on `episode`, the episode worth a look
+around the time cursor, and the numbers at the cursor (Q, T1, T2, Π*, the action taken,
+as text). The time panel opens paused on `episode`, the episode worth a look
 (`write.key_episode`) selected: Rerun 0.41's blueprint cannot place the cursor.
 
 A replay knows its data before the blueprint is written, so the curves' y axes are set to
@@ -145,24 +146,30 @@ def _run_column(run: RunView, max_steps: int, policy_bounds, note: str | None = 
     values = rrb.Spatial2DView(
         name=f"Q · T1 · T2 (log scale) · {run.label}", origin=f"/{base}",
         contents=[f"+ {state}", f"+ /{base}/steps/q", f"+ /{base}/values/**"],
+        # below the bands, room for the marks' two lines of legend
         visual_bounds=rrb.VisualBounds2D(
-            x_range=[-2.0, 6.6], y_range=[MARK_ROW - 1.0, len(TABLES) * BAND + 0.5]),
+            x_range=[-2.0, 6.6], y_range=[MARK_ROW - 1.0, len(TABLES) * BAND + 2.0]),
         overrides={state: [rr.Arrows2D.from_fields().visualizer(),
                            rr.Boxes2D.from_fields().visualizer()]})
     policy = rrb.Spatial2DView(
         name=f"policy forming: greedy episodes · {run.label}" + (f" · {note}" if note else ""),
         origin=f"/{base}/policy",
         visual_bounds=rrb.VisualBounds2D(x_range=policy_bounds[0], y_range=policy_bounds[1]))
+    # each lane named with its height in the title (the y axis numbers them): a legend
+    # lists the entity's hidden series too, and was cut after four of the lanes
     flags = rrb.TimeSeriesView(
-        name=f"flags, E (lanes: {', '.join(n for n, _ in FLAG_LANES)}) · {run.label}",
-        **series([True] * lanes + [False] * len(SET_SERIES)))
-    # (no legend: it would list the hidden lanes too)
+        name="lanes " + " · ".join(f"{h} {n}" for n, h in FLAG_LANES) + f" · {run.label}",
+        **series([True] * lanes + [False] * len(SET_SERIES), False))
     sets = rrb.TimeSeriesView(name=f"|S_ene| (teal), |S_pos| (pink) · {run.label}",
                               **series([False] * lanes + [True] * len(SET_SERIES), False))
+    numbers = rrb.TextDocumentView(
+        name=f"Q · T1 · T2 · Π* at the cursor · {run.label}", origin=state,
+        contents=[f"+ {state}"],
+        format_options=rrb.archetypes.TextDocumentFormat(monospace=True, word_wrap=True))
     return rrb.Vertical(
         rrb.Horizontal(the_map, values, column_shares=[3, 2]),
         policy,
-        rrb.Horizontal(flags, sets, column_shares=[3, 2]),
+        rrb.Horizontal(flags, sets, numbers, column_shares=[4, 3, 4]),
         row_shares=[4, 4, 2], name=run.label)
 
 

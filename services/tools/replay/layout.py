@@ -36,8 +36,9 @@ Entity tree, per run (`runs/{run}`; see `run_names`):
   steps/state      one row per step: the UAV (Points2D; drawn by the map), the lanes
                    (Scalars: greedy, guided, random, tabled, E(s, a), then |S_ene|, |S_pos|;
                    each plot shows its own), T1 and T2 (Arrows2D, twelve bars on the shared
-                   log scale, none where untabled) and a mark per action (Boxes2D, class:
-                   in Π*, taken, or both)
+                   log scale, none where untabled), a mark per action (Boxes2D, class:
+                   in Π*, taken, or both) and all of it as numbers (TextDocument:
+                   `numbers.step_texts`)
   steps/q          Arrows2D where Q(s, .) changes (none where s is not guided)
   values/*         static: the action-value panel's axes, decades and labels
   policy/*         static: the policy-formation panel, the paths of some greedy episodes

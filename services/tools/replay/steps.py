@@ -1,6 +1,6 @@
 """Per-step rows: the UAV, the lanes of flags with E(s, a), the similar sets' sizes, T1 and
-T2, the marks of the action taken and of Π* (all in one row per step: `steps/state`), and
-Q(s, .) where it changes (`steps/q`).
+T2, the marks of the action taken and of Π*, and all of these values as numbers (`numbers`;
+all in one row per step: `steps/state`), and Q(s, .) where it changes (`steps/q`).
 
 Rows cost: the writer and the viewer pay per entity row (its row id and its times), so
 what every step has shares one entity, and each view draws the part it is for (the
@@ -26,6 +26,7 @@ from asmq.services.tools.replay.layout import (
     LOG_STEPS,
     MARK_CLASSES,
 )
+from asmq.services.tools.replay.numbers import step_texts
 from asmq.services.tools.replay.rows import Rows
 from asmq.services.tools.replay.source import Block
 
@@ -73,7 +74,8 @@ class StepPanels:
                     *rr.Scalars.columns(scalars=np.zeros(0)).partition(lengths),
                     *rr.Arrows2D.columns(vectors=np.zeros((0, 2), np.float32)).partition(lengths),
                     *rr.Boxes2D.columns(half_sizes=np.zeros((0, 2), np.float32)
-                                        ).partition(lengths)]
+                                        ).partition(lengths),
+                    *rr.TextDocument.columns(text=np.zeros(0, dtype=str)).partition(lengths)]
             self._send(f"steps/{name}", times, columns)
             parts.clear()
         self.pending_rows = 0
@@ -106,13 +108,16 @@ class StepPanels:
     def _state(self, rows: Rows) -> None:
         import rerun as rr
 
+        action = rows.column("action").astype(np.int64)
+        t1 = np.ascontiguousarray(rows.column("t1"), dtype=np.float32)
+        t2 = np.ascontiguousarray(rows.column("t2"), dtype=np.float32)
+        score, mask = rows.optional("score"), rows.optimal_mask()
         positions, scalars, arrow_lengths, vectors, boxes = kernels.state_rows(
-            rows.column("x"), rows.column("y"), rows.column("action").astype(np.int64),
-            rows.greedy, rows.column("guided"), rows.column("random"),
-            np.ascontiguousarray(rows.column("t1"), dtype=np.float32),
-            np.ascontiguousarray(rows.column("t2"), dtype=np.float32),
-            rows.optional("score"), rows.optimal_mask(), rows.column("ene_size"),
+            rows.column("x"), rows.column("y"), action,
+            rows.greedy, rows.column("guided"), rows.column("random"), t1, t2,
+            score, mask, rows.column("ene_size"),
             rows.column("pos_size"), LANE_Y, FLAG_HEIGHT, E_KEYS, E_Y, *SCALE, CLASSES)
+        texts = step_texts(rows.column("q"), t1, t2, mask, action, score)
         columns = [
             *rr.Points2D.columns(positions=positions),
             *col.scalars(scalars, scalars.shape[1]),
@@ -121,5 +126,7 @@ class StepPanels:
             # that where the state has no row (the `episode` timeline) no mark is drawn
             *rr.Boxes2D.columns(class_ids=boxes, half_sizes=np.broadcast_to(
                 MARK_SIZE, (rows.n * 6, 2))).partition(np.full(rows.n, 6)),
+            # the numbers behind the bars and marks (`numbers`), for the text view
+            *rr.TextDocument.columns(text=texts),
         ]
         self._send("steps/state", rows.times(), columns)

@@ -208,6 +208,8 @@ def _log_value_axes(rr_rec, base: str) -> None:
             radii=0.0, colors=(90, 90, 90)), static=True)
     log(f"{base}/values/marks", rr.Points2D(
         [[-1.3, MARK_ROW], [2.5, len(TABLES) * BAND - 0.15]],
-        labels=["a, Π*", "marks: green a ∈ Π*, red a ∉ Π*, amber Π*; bars down: < 0"],
+        # two short lines: one line of it ran past a narrow panel's edges
+        labels=["a, Π*", "marks: green taken ∈ Π*, red taken ∉ Π*,\n"
+                         "amber other Π*; a bar down: < 0"],
         radii=0.0, colors=(60, 60, 60)), static=True)
 
