@@ -197,13 +197,16 @@ def test_rows_match_the_recording(alpha_rrd, runs):
     masks = np.concatenate([np.array(e.optimal_mask) for e in evals])
     k = ((masks[:, None] >> np.arange(6)) & 1) + 2 * (records["action"][:, None] == np.arange(6))
     assert np.array_equal(marks, np.array(layout.MARK_CLASSES)[k])
-    # ... and the same as numbers, a text per step: T1 and T2 where tabled, Π*, the action
+    # ... and the tables as numbers, a text per step: T1 and T2 where tabled
     texts = [r for b in state for r in b.column("TextDocument:text").to_pylist()]
     texts = [texts[i][0] for i in order]
     assert len(texts) == total
     assert [("T1 " in t and "T2 " in t) for t in texts] == tabled.tolist()
-    names = np.array(layout.ACTIONS)
-    assert [t.rsplit("taken ", 1)[1][0] for t in texts] == names[records["action"]].tolist()
+    from asmq.services.tools.replay.numbers import table_line
+
+    for i in np.flatnonzero(tabled)[::97]:  # the step's own values
+        assert texts[i].splitlines()[-2:] == [table_line("T1", records["t1"][i]),
+                                              table_line("T2", records["t2"][i])]
 
     # per episode: one row per scored learning episode, on the episode timeline
     learning = [s for s in rec.scores if not s.greedy]
@@ -268,7 +271,7 @@ def test_the_blueprint_names_the_views(alpha_rrd):
                 names += [v for row in batch.column(field).to_pylist() for v in (row or [])]
     for view in ("total score E", "history tree nodes", "map · alpha",
                  "Q · T1 · T2 (log scale) · alpha", "policy forming: greedy episodes · alpha",
-                 "Q · T1 · T2 · Π* at the cursor · alpha",
+                 "Q · T1 · T2 at the cursor · alpha",
                  "lanes 4 greedy · 3 guided · 2 random · 1 tabled · 0 E(s,a) · alpha",
                  "exploration: P(greedy choice)"):
         assert view in names, (view, names)

@@ -133,8 +133,8 @@ def test_the_map_entities_are_listed():
 
 
 def test_the_numbers_at_a_step_read_as_numbers():
-    """Q, T1, T2 with two significant digits (the actions at 0 said once), Π*, the action
-    taken and E(s, a): what the bars' log scale gives only as a decade."""
+    """Q, T1, T2 with two significant digits (the actions at 0 said once): what the bars'
+    log scale gives only as a decade."""
     from asmq.services.tools.replay.numbers import number, step_texts
 
     assert [number(v) for v in (0.0, 0.25, 12.0, 999.0, 1.0, -0.001234, 5e-21)] == [
@@ -145,14 +145,21 @@ def test_the_numbers_at_a_step_read_as_numbers():
     t1[0] = [1.2e-3, 0, -4.1e-9, 3.3e-2, 0, 1]
     t2 = t1.copy()
     t2[0] = 0
-    texts = step_texts(q, t1, t2, np.array([0b010001, -1, 0]), np.array([1, 4, 5]),
-                       np.array([-1.0, np.nan, -50.0]))
+    texts = step_texts(q, t1, t2)
     assert texts[0].splitlines() == [
-        "T1      f 1.2e-3 · l -4.1e-9 · r 0.033 · e 1 · others 0",
-        "T2      0",
-        "Π*      f p · taken b · E(s,a) -1"]
-    assert texts[1].splitlines() == [
-        "Q(s,·)  f 0.81 · b 0.12 · r -1e-10 · p 1e-3 · e 1 · others 0",
-        "Π*      not scored · taken p"]
-    assert texts[2].splitlines() == ["no table at this step",
-                                     "Π*      none · taken e · E(s,a) -50"]
+        "T1      f 1.2e-3 · l -4.1e-9 · r 0.033 · e 1 · others 0", "T2      0"]
+    assert texts[1] == "Q(s,·)  f 0.81 · b 0.12 · r -1e-10 · p 1e-3 · e 1 · others 0"
+    assert texts[2] == "no table at this step"
+
+
+def test_the_marks_say_pi_star_and_the_action_taken_in_words(tmp_path):
+    """Each mark's class has a short label the view shows below it (Π*, a, a Π*), the
+    empty mark none: Π* and the action taken read as words, logged once."""
+    rows = recorded(tmp_path / "marks.rrd",
+                    lambda rec: log_static(rec, "runs/r", "r", (0, 0, 255), paper_dataset()))
+    (context,) = first(rows["/runs/r"], "AnnotationContext:context")
+    labels = {c["class_id"]: c["class_description"]["info"]["label"] for c in context}
+    assert (labels[layout.OPTIMAL_CLASS], labels[layout.TAKEN_CLASS],
+            labels[layout.TAKEN_OPTIMAL_CLASS], labels[layout.EMPTY_CLASS]) == (
+        "Π*", "a", "a Π*", None)
+    assert first(rows["/runs/r/steps/state"], "Boxes2D:show_labels") in (True, [True])

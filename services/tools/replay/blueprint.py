@@ -8,9 +8,9 @@ random steps, the exploration schedule). Then one column per run (tabs beyond th
 runs): the field map and the action-value panel (Q, T1, T2 over f b l r p e on one log
 scale, the action taken and Π*), the policy-formation panel (greedy episodes' paths side by
 side), and per step the lanes of flags with E(s, a) and the similar sets' sizes in a window
-around the time cursor, and the numbers at the cursor (Q, T1, T2, Π*, the action taken,
-as text). The time panel opens paused on `episode`, the episode worth a look
-(`write.key_episode`) selected: Rerun 0.41's blueprint cannot place the cursor.
+around the time cursor, and Q, T1 and T2 at the cursor as numbers. The time panel opens
+paused on `episode`, the episode worth a look (`write.key_episode`) selected: Rerun 0.41's
+blueprint cannot place the cursor.
 
 A replay knows its data before the blueprint is written, so the curves' y axes are set to
 the data's real range (a plot of 0s and one 1 reads 0 to 1; tasks done 0 to the task
@@ -148,7 +148,7 @@ def _run_column(run: RunView, max_steps: int, policy_bounds, note: str | None = 
         contents=[f"+ {state}", f"+ /{base}/steps/q", f"+ /{base}/values/**"],
         # below the bands, room for the marks' two lines of legend
         visual_bounds=rrb.VisualBounds2D(
-            x_range=[-2.0, 6.6], y_range=[MARK_ROW - 1.0, len(TABLES) * BAND + 2.0]),
+            x_range=[-2.0, 6.6], y_range=[MARK_ROW - 0.7, len(TABLES) * BAND + 2.0]),
         overrides={state: [rr.Arrows2D.from_fields().visualizer(),
                            rr.Boxes2D.from_fields().visualizer()]})
     policy = rrb.Spatial2DView(
@@ -163,7 +163,7 @@ def _run_column(run: RunView, max_steps: int, policy_bounds, note: str | None = 
     sets = rrb.TimeSeriesView(name=f"|S_ene| (teal), |S_pos| (pink) · {run.label}",
                               **series([False] * lanes + [True] * len(SET_SERIES), False))
     numbers = rrb.TextDocumentView(
-        name=f"Q · T1 · T2 · Π* at the cursor · {run.label}", origin=state,
+        name=f"Q · T1 · T2 at the cursor · {run.label}", origin=state,
         contents=[f"+ {state}"],
         format_options=rrb.archetypes.TextDocumentFormat(monospace=True, word_wrap=True))
     return rrb.Vertical(

@@ -37,8 +37,8 @@ Entity tree, per run (`runs/{run}`; see `run_names`):
                    (Scalars: greedy, guided, random, tabled, E(s, a), then |S_ene|, |S_pos|;
                    each plot shows its own), T1 and T2 (Arrows2D, twelve bars on the shared
                    log scale, none where untabled), a mark per action (Boxes2D, class:
-                   in Π*, taken, or both) and all of it as numbers (TextDocument:
-                   `numbers.step_texts`)
+                   in Π*, taken, or both: its label says so) and the step's Q, T1 and
+                   T2 as numbers (TextDocument: `numbers.step_texts`)
   steps/q          Arrows2D where Q(s, .) changes (none where s is not guided)
   values/*         static: the action-value panel's axes, decades and labels
   policy/*         static: the policy-formation panel, the paths of some greedy episodes
@@ -116,7 +116,7 @@ BAR = 1.5  # the longest bar (|value| >= 10^LOG_MAX)
 LOG_MIN, LOG_MAX = -20, 0
 LOG_STEPS = 50  # bar lengths are rounded to BAR / LOG_STEPS (0.4 of a decade)
 DECADE_LINES = (0, -5, -10, -15)  # the decades drawn (and labelled) across each band
-MARK_ROW = -0.7  # y of the row of marks above the bands
+MARK_ROW = -1.1  # y of the row of marks above the bands (their labels below them)
 
 PER_EPISODE = [f"episodes/{name}" for _, name, _ in SCORE_SERIES + LEARNER_SERIES] + [
     f"episodes/{EXPLOIT_SERIES[0]}", f"episodes/{ALL_TASKS_SERIES[0]}"]

@@ -1,15 +1,15 @@
-"""The action-value panel's numbers: per step, Q(s, ·), T1, T2, Π*, the action taken and
-E(s, a) as a few lines of text (`steps/state`'s TextDocument, in a view beside the lanes: a
-bar's length on the log scale tells the decade, not the value).
+"""The action-value panel's numbers: per step, Q(s, ·), T1 and T2 as a few lines of text
+(`steps/state`'s TextDocument, in a view beside the lanes: a bar's length on the log scale
+tells the decade, not the value).
 
     T1      p 5.6e-5 · r -4.1e-9 · others 0
     T2      0
-    Π*      b r · taken p · E(s,a) -1
 
 A table's actions with a value other than 0, each with its value (two significant
 digits); only the tables the step has (Q(s,·) on a guided state, T1 and T2 on a tabled
-one). In the per-step rows the view already has (no row of its own): about 17 bytes a
-step in the .rrd (a column per action, every value written out, took 23).
+one). In the per-step rows the view already has (no row of its own): about 9 bytes a step
+in the .rrd. Π* and the action taken are the marks' labels (`styles`, static): a line of
+them here took 8 bytes a step more, a column per action with every value written out 23.
 """
 
 from __future__ import annotations
@@ -17,8 +17,6 @@ from __future__ import annotations
 import numpy as np
 
 from asmq.services.tools.replay.layout import ACTIONS
-
-WIDTH = 8  # characters a number's column
 
 
 def number(v: float) -> str:
@@ -40,15 +38,13 @@ def table_line(title: str, values) -> str:
     return title.ljust(8) + " · ".join(shown) + rest
 
 
-def step_texts(q: np.ndarray, t1: np.ndarray, t2: np.ndarray, mask: np.ndarray,
-               action: np.ndarray, score: np.ndarray) -> list[str]:
+def step_texts(q: np.ndarray, t1: np.ndarray, t2: np.ndarray) -> list[str]:
     """One text per step. `q` (n, 6): all 0 where s is not guided; `t1`, `t2` (n, 6): NaN
-    where untabled; `mask`: Π* as bits (-1: not scored); `score`: E(s, a) (NaN: not
-    scored)."""
+    where untabled."""
     out = []
     guided = np.any(q != 0, axis=1)
     tabled = ~np.isnan(t1[:, 0])
-    for i in range(len(action)):
+    for i in range(len(q)):
         lines = []
         if guided[i]:
             lines.append(table_line("Q(s,·)", q[i]))
@@ -56,12 +52,5 @@ def step_texts(q: np.ndarray, t1: np.ndarray, t2: np.ndarray, mask: np.ndarray,
             lines += [table_line("T1", t1[i]), table_line("T2", t2[i])]
         if not lines:
             lines.append("no table at this step")
-        bits = int(mask[i])
-        optimal = (" ".join(ACTIONS[a] for a in range(6) if (bits >> a) & 1) or "none"
-                   ) if bits >= 0 else "not scored"
-        last = f"{'Π*'.ljust(8)}{optimal} · taken {ACTIONS[int(action[i])]}"
-        if not np.isnan(score[i]):
-            last += f" · E(s,a) {number(float(score[i]))}"
-        lines.append(last)
         out.append("\n".join(lines))
     return out

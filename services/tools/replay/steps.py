@@ -1,6 +1,6 @@
 """Per-step rows: the UAV, the lanes of flags with E(s, a), the similar sets' sizes, T1 and
-T2, the marks of the action taken and of Π*, and all of these values as numbers (`numbers`;
-all in one row per step: `steps/state`), and Q(s, .) where it changes (`steps/q`).
+T2, the marks of the action taken and of Π*, and Q, T1 and T2 as numbers (`numbers`; all
+in one row per step: `steps/state`), and Q(s, .) where it changes (`steps/q`).
 
 Rows cost: the writer and the viewer pay per entity row (its row id and its times), so
 what every step has shares one entity, and each view draws the part it is for (the
@@ -117,7 +117,7 @@ class StepPanels:
             rows.greedy, rows.column("guided"), rows.column("random"), t1, t2,
             score, mask, rows.column("ene_size"),
             rows.column("pos_size"), LANE_Y, FLAG_HEIGHT, E_KEYS, E_Y, *SCALE, CLASSES)
-        texts = step_texts(rows.column("q"), t1, t2, mask, action, score)
+        texts = step_texts(rows.column("q"), t1, t2)
         columns = [
             *rr.Points2D.columns(positions=positions),
             *col.scalars(scalars, scalars.shape[1]),
@@ -126,7 +126,7 @@ class StepPanels:
             # that where the state has no row (the `episode` timeline) no mark is drawn
             *rr.Boxes2D.columns(class_ids=boxes, half_sizes=np.broadcast_to(
                 MARK_SIZE, (rows.n * 6, 2))).partition(np.full(rows.n, 6)),
-            # the numbers behind the bars and marks (`numbers`), for the text view
+            # the numbers behind the bars (`numbers`), for the text view
             *rr.TextDocument.columns(text=texts),
         ]
         self._send("steps/state", rows.times(), columns)

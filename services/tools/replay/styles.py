@@ -99,14 +99,16 @@ def log_static(rr_rec, base: str, label: str, color, dataset: dict | None,
         log(f"{base}/greedy/{name}",
             rr.SeriesPoints(colors=greedy_color, markers="diamond", marker_sizes=4.0,
                             names=f"{prefix}greedy"), static=True)
-    # the actions, by class id: the UAV, the marks of the action taken; Π*; an empty mark
+    # the actions, by class id: the UAV, the marks of the action taken; Π*; an empty mark.
+    # A mark shows its class's label below it: Π* and the action taken read as words at
+    # no cost per step (the labels are here, once), short enough for a column of the panel
     log(base, rr.AnnotationContext([
         rr.ClassDescription(info=(k, name, c))
         for k, (name, c) in enumerate(zip(ACTION_NAMES, ACTION_COLORS))
-    ] + [rr.ClassDescription(info=(OPTIMAL_CLASS, "in Π*", OPTIMAL_COLOR)),
-         rr.ClassDescription(info=(EMPTY_CLASS, "", (236, 239, 241))),
-         rr.ClassDescription(info=(TAKEN_CLASS, "taken, not in Π*", (211, 47, 47))),
-         rr.ClassDescription(info=(TAKEN_OPTIMAL_CLASS, "taken, in Π*", (46, 125, 50)))]),
+    ] + [rr.ClassDescription(info=(OPTIMAL_CLASS, "Π*", OPTIMAL_COLOR)),
+         rr.ClassDescription(info=rr.AnnotationInfo(id=EMPTY_CLASS, color=(236, 239, 241))),
+         rr.ClassDescription(info=(TAKEN_CLASS, "a", (211, 47, 47))),
+         rr.ClassDescription(info=(TAKEN_OPTIMAL_CLASS, "a Π*", (46, 125, 50)))]),
         static=True)
     _log_map(rr_rec, base, dataset)
     if per_step:
@@ -167,7 +169,7 @@ def _log_step_styles(rr_rec, base: str) -> None:
                                  colors=[TABLE_COLORS[t] for t in ("t1", "t2") for _ in x],
                                  radii=0.12).as_component_batches(),
         *rr.Boxes2D.from_fields(centers=centers, radii=0.12,
-                                show_labels=False).as_component_batches(),
+                                show_labels=True).as_component_batches(),
         *rr.SeriesLines.from_fields(
             colors=LANE_COLORS, names=[name for name, _ in FLAG_LANES] + list(SET_SERIES)
         ).as_component_batches()], static=True)
@@ -209,7 +211,7 @@ def _log_value_axes(rr_rec, base: str) -> None:
     log(f"{base}/values/marks", rr.Points2D(
         [[-1.3, MARK_ROW], [2.5, len(TABLES) * BAND - 0.15]],
         # two short lines: one line of it ran past a narrow panel's edges
-        labels=["a, Π*", "marks: green taken ∈ Π*, red taken ∉ Π*,\n"
+        labels=["a, Π*", "marks: green a (taken) ∈ Π*, red a ∉ Π*,\n"
                          "amber other Π*; a bar down: < 0"],
         radii=0.0, colors=(60, 60, 60)), static=True)
 
