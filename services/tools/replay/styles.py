@@ -42,6 +42,7 @@ from asmq.services.tools.replay.layout import (
 from asmq.services.tools.replay.maps import fitted_labels
 
 UAV_COLOR = (216, 27, 96)
+FIELD_LABEL_COLOR = (84, 110, 122)  # the task numbers: darker than the dots, to read
 LANE_COLORS = [(90, 90, 90), (52, 168, 83), (251, 140, 0), (66, 133, 244), (31, 119, 180),
                (0, 121, 107), (194, 24, 91)]
 
@@ -148,7 +149,7 @@ def _log_map(rr_rec, base: str, dataset: dict | None) -> None:
                                               show_labels=False), static=True)
         shown = fitted_labels(cells, [[int(k) for k in label.split(",")] for label in labels])
         log(f"{base}/map/field_labels", rr.Points2D(
-            cells, labels=shown, radii=0.0, colors=FIELD_COLOR, draw_order=0.6,
+            cells, labels=shown, radii=0.0, colors=FIELD_LABEL_COLOR, draw_order=0.6,
             show_labels=True), static=True)
 
 
