@@ -12,6 +12,7 @@ from asmq.services.tools.replay.layout import (
     ACTION_COLORS,
     ACTION_NAMES,
     ACTIONS,
+    ALL_TASKS_SERIES,
     BAND,
     BAR,
     DECADE_LINES,
@@ -38,8 +39,10 @@ from asmq.services.tools.replay.layout import (
     TASK_COLOR,
     baseline,
 )
+from asmq.services.tools.replay.maps import fitted_labels
 
 UAV_COLOR = (216, 27, 96)
+FIELD_LABEL_COLOR = (84, 110, 122)  # the task numbers: darker than the dots, to read
 LANE_COLORS = [(90, 90, 90), (52, 168, 83), (251, 140, 0), (66, 133, 244), (31, 119, 180),
                (0, 121, 107), (194, 24, 91)]
 
@@ -87,19 +90,26 @@ def log_static(rr_rec, base: str, label: str, color, dataset: dict | None,
             names=prefix + names.get(name, "learning"),
             widths=2.0 if name == "optimal_steps" else 1.0, aggregation_policy="MinMax"),
             static=True)
+    tasks = len(dataset_fields(dataset))
+    if tasks:  # the task count's line beside the tasks done
+        log(f"{base}/episodes/{ALL_TASKS_SERIES[0]}", rr.SeriesLines(
+            colors=(150, 150, 150), names=prefix + ALL_TASKS_SERIES[1].format(tasks),
+            widths=1.0), static=True)
     greedy_color = tuple(int(c * 0.55) for c in color)  # a darker shade of the run's colour
     for name in GREEDY_SERIES:
         log(f"{base}/greedy/{name}",
             rr.SeriesPoints(colors=greedy_color, markers="diamond", marker_sizes=4.0,
                             names=f"{prefix}greedy"), static=True)
-    # the actions, by class id: the UAV, the marks of the action taken; Π*; an empty mark
+    # the actions, by class id: the UAV, the marks of the action taken; Π*; an empty mark.
+    # A mark shows its class's label below it: Π* and the action taken read as words at
+    # no cost per step (the labels are here, once), short enough for a column of the panel
     log(base, rr.AnnotationContext([
         rr.ClassDescription(info=(k, name, c))
         for k, (name, c) in enumerate(zip(ACTION_NAMES, ACTION_COLORS))
-    ] + [rr.ClassDescription(info=(OPTIMAL_CLASS, "in Π*", OPTIMAL_COLOR)),
-         rr.ClassDescription(info=(EMPTY_CLASS, "", (236, 239, 241))),
-         rr.ClassDescription(info=(TAKEN_CLASS, "taken, not in Π*", (211, 47, 47))),
-         rr.ClassDescription(info=(TAKEN_OPTIMAL_CLASS, "taken, in Π*", (46, 125, 50)))]),
+    ] + [rr.ClassDescription(info=(OPTIMAL_CLASS, "Π*", OPTIMAL_COLOR)),
+         rr.ClassDescription(info=rr.AnnotationInfo(id=EMPTY_CLASS, color=(236, 239, 241))),
+         rr.ClassDescription(info=(TAKEN_CLASS, "a", (211, 47, 47))),
+         rr.ClassDescription(info=(TAKEN_OPTIMAL_CLASS, "a Π*", (46, 125, 50)))]),
         static=True)
     _log_map(rr_rec, base, dataset)
     if per_step:
@@ -131,10 +141,16 @@ def _log_map(rr_rec, base: str, dataset: dict | None) -> None:
                                               radii=0.0, colors=(0, 0, 0)), static=True)
     fields = dataset_fields(dataset)
     if len(fields):
+        # each cell: a dot whose hover lists all its tasks, and a label with as many of
+        # them as fit beside its neighbours' (`1,16,+3`): full lists ran into grey blobs
         cells, labels = cell_labels(fields)
         log(f"{base}/map/fields", rr.Points2D(cells, labels=labels, colors=FIELD_COLOR,
                                               radii=rr.Radius.ui_points(6.0), draw_order=0.5,
-                                              show_labels=True), static=True)
+                                              show_labels=False), static=True)
+        shown = fitted_labels(cells, [[int(k) for k in label.split(",")] for label in labels])
+        log(f"{base}/map/field_labels", rr.Points2D(
+            cells, labels=shown, radii=0.0, colors=FIELD_LABEL_COLOR, draw_order=0.6,
+            show_labels=True), static=True)
 
 
 def _log_step_styles(rr_rec, base: str) -> None:
@@ -154,7 +170,7 @@ def _log_step_styles(rr_rec, base: str) -> None:
                                  colors=[TABLE_COLORS[t] for t in ("t1", "t2") for _ in x],
                                  radii=0.12).as_component_batches(),
         *rr.Boxes2D.from_fields(centers=centers, radii=0.12,
-                                show_labels=False).as_component_batches(),
+                                show_labels=True).as_component_batches(),
         *rr.SeriesLines.from_fields(
             colors=LANE_COLORS, names=[name for name, _ in FLAG_LANES] + list(SET_SERIES)
         ).as_component_batches()], static=True)
@@ -195,6 +211,8 @@ def _log_value_axes(rr_rec, base: str) -> None:
             radii=0.0, colors=(90, 90, 90)), static=True)
     log(f"{base}/values/marks", rr.Points2D(
         [[-1.3, MARK_ROW], [2.5, len(TABLES) * BAND - 0.15]],
-        labels=["a, Π*", "marks: green a ∈ Π*, red a ∉ Π*, amber Π*; bars down: < 0"],
+        # two short lines: one line of it ran past a narrow panel's edges
+        labels=["a, Π*", "marks: green a (taken) ∈ Π*, red a ∉ Π*,\n"
+                         "amber other Π*; a bar down: < 0"],
         radii=0.0, colors=(60, 60, 60)), static=True)
 
