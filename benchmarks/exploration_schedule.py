@@ -154,7 +154,7 @@ def cmd_report(args) -> int:
     runs = {}
     for reading in READINGS:
         for ramp in RAMPS:
-            for world in WORLDS:
+            for world in args.worlds:
                 path = out / f"{run_name(reading, ramp, world)}.json"
                 if path.exists():
                     runs[(reading, ramp, world)] = analyse(path)
@@ -181,13 +181,13 @@ def cmd_report(args) -> int:
               f"{fmt(r['tasks_last'], '.1f')} | "
               f"{fmt(r['last_greedy'], '.3f')} | {fmt(r['best_greedy'], '.3f')} |")
     if args.pooled:
-        pooled(runs)
+        pooled(runs, args.worlds)
     if args.figures:
         figures(runs, Path(args.figures))
     return 0
 
 
-def pooled(runs: dict) -> None:
+def pooled(runs: dict, worlds=WORLDS) -> None:
     """One row per reading and ramp: each figure's range over the worlds (min-max)."""
 
     def span(values, spec=""):
@@ -210,7 +210,7 @@ def pooled(runs: dict) -> None:
     print("|" + " --- |" * 12)
     for reading in READINGS:
         for ramp in RAMPS:
-            mine = [runs[(reading, ramp, w)] for w in WORLDS if (reading, ramp, w) in runs]
+            mine = [runs[(reading, ramp, w)] for w in worlds if (reading, ramp, w) in runs]
             if not mine:
                 continue
             ratio = [r["drop"] / ramp if r["drop"] is not None and ramp else None for r in mine]
@@ -327,6 +327,8 @@ def main(argv=None) -> int:
     rep.add_argument("--out", required=True)
     rep.add_argument("--figures", help="folder for the PNGs")
     rep.add_argument("--pooled", action="store_true", help="also one row per reading and ramp")
+    rep.add_argument("--worlds", type=int, nargs="+", default=list(WORLDS),
+                     help="the worlds to report (the figures draw worlds 0-2)")
     args = parser.parse_args(argv)
     os.environ.setdefault("PYTHONHASHSEED", "0")
     return cmd_run(args) if args.cmd == "run" else cmd_report(args)

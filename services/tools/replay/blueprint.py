@@ -166,10 +166,11 @@ def _run_column(run: RunView, max_steps: int, policy_bounds, note: str | None = 
         name=f"Q · T1 · T2 at the cursor · {run.label}", origin=state,
         contents=[f"+ {state}"],
         format_options=rrb.archetypes.TextDocumentFormat(monospace=True, word_wrap=True))
+    # the lanes wide enough for their title, which names all five
     return rrb.Vertical(
         rrb.Horizontal(the_map, values, column_shares=[3, 2]),
         policy,
-        rrb.Horizontal(flags, sets, numbers, column_shares=[4, 3, 4]),
+        rrb.Horizontal(flags, sets, numbers, column_shares=[5, 2, 3]),
         row_shares=[4, 4, 2], name=run.label)
 
 
