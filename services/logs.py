@@ -44,8 +44,12 @@ class _Stderr(logging.Handler):
 def process_logger(name: str) -> logging.Logger:
     """The logger of one process kind (`trainer`, ...; `asmq` for shared code)."""
     log = logging.getLogger("asmq" if name == "asmq" else f"asmq.{name}")
-    if not any(isinstance(h, _Stderr) for h in log.handlers):
-        log.addHandler(_Stderr())
+    # one handler, by a mark rather than its class: this module imported again (a test
+    # that reloads, a second import path) is a second class
+    if not any(getattr(h, "asmq_stderr", False) for h in log.handlers):
+        handler = _Stderr()
+        handler.asmq_stderr = True
+        log.addHandler(handler)
         log.setLevel(logging.INFO)
         log.propagate = False  # an embedding application's root handlers would print twice
     return log

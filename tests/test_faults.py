@@ -79,13 +79,16 @@ class Attacker:
     def put(self, topic: str, payload: bytes) -> None:
         self.session.put(transport.run_key("asmq", self.run_id, topic), payload)
 
+    def forge_ends(self) -> None:
+        self.put("end", pb.RunEnd(run_id=self.run_id, blocks=0, episodes=0).SerializeToString())
+        self.put("eval/end", pb.EvalEnd(blocks=0).SerializeToString())
+
     def attack(self) -> None:
         garbage = os.urandom(300)
         for topic in (*(t.key for t in TOPICS), "ack/evaluator"):
             self.put(topic, garbage)
             self.put(topic, b"\x08\x01\x12")  # decodes as some message, means nothing
-        self.put("end", pb.RunEnd(run_id=self.run_id, blocks=0, episodes=0).SerializeToString())
-        self.put("eval/end", pb.EvalEnd(blocks=0).SerializeToString())
+        self.forge_ends()
         for topic in ("eval/end", "eval/episodes", "ack/recorder", "progress/recorder"):
             self.put(topic, b"")  # an empty payload is no message of the run
         for topic in ("ack/recorder", "progress/recorder"):
@@ -133,6 +136,11 @@ def test_garbage_forged_and_replayed_messages_are_dropped_and_counted(tmp_path):
     try:
         wait_for(lambda: attacker.blocks and attacker.evals, 60, "the first blocks")
         attacker.attack()
+        # the forged ends once more: on a loaded machine the first ones can go out before
+        # the attacker's session knows the consumers' end subscribers (Zenoh drops a put
+        # with no known subscriber at its source), and the run is still going ~2.5 s
+        time.sleep(0.5)
+        attacker.forge_ends()
         codes = [p.wait(120) for p in (trainer, evaluator, recorder)]
         logs = {name: p.stderr.read() for name, p in
                 (("trainer", trainer), ("evaluator", evaluator), ("recorder", recorder))}

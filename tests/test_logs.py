@@ -40,4 +40,5 @@ def test_the_run_log_gets_the_time_and_the_pid_and_the_terminal_gets_them_off(mo
 
 def test_one_handler_however_often_a_module_asks(monkeypatch):
     first, again = process_logger("evaluator"), process_logger("evaluator")
-    assert first is again and len(first.handlers) == 1 and not first.propagate
+    ours = [h for h in first.handlers if getattr(h, "asmq_stderr", False)]  # (pytest adds
+    assert first is again and len(ours) == 1 and not first.propagate       # its own too)
