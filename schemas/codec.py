@@ -396,9 +396,8 @@ def decode_step_block(payload: bytes, fields=None) -> tuple[BlockHeader, np.ndar
     decode."""
     try:
         return _decode_fast(payload, fields)
-    except ValueError:
-        pass
-    return _decode_checked_protobuf(payload)
+    except ValueError as fast:  # protobuf decides; its refusal keeps the fast path's why
+        return _decode_checked_protobuf(payload, fast)
 
 
 def decode_step_columns(payload: bytes, names: tuple[str, ...]) -> tuple[BlockHeader,
@@ -409,9 +408,8 @@ def decode_step_columns(payload: bytes, names: tuple[str, ...]) -> tuple[BlockHe
     dtype = columns_dtype(names)
     try:
         return _decode_fast(payload, names, dtype)
-    except ValueError:
-        pass
-    header, full = _decode_checked_protobuf(payload)
+    except ValueError as fast:
+        header, full = _decode_checked_protobuf(payload, fast)
     records = np.zeros(len(full), dtype=dtype)
     for name in names:
         records[name] = full[name]
@@ -424,10 +422,12 @@ def columns_dtype(names: tuple[str, ...]) -> np.dtype:
     return np.dtype([(name, STEP_DTYPE.fields[name][0]) for name in names])
 
 
-def _decode_checked_protobuf(payload: bytes) -> tuple[BlockHeader, np.ndarray]:
+def _decode_checked_protobuf(payload: bytes, fast: ValueError) -> tuple[BlockHeader, np.ndarray]:
+    """The protobuf library's decoding, after the fast path refused `payload` (`fast`):
+    what it finds wrong, with the fast path's reason beside it."""
     try:
         return _decode_protobuf(payload)
     except ValueError:
         raise
     except Exception as exc:  # google.protobuf.message.DecodeError
-        raise ValueError(f"a step block does not decode ({exc})") from None
+        raise ValueError(f"a step block does not decode ({exc}; {fast})") from None

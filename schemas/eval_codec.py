@@ -60,15 +60,15 @@ def check_eval_columns(payload: bytes) -> BlockHeader:
                 _EVAL_LOW, _EVAL_HIGH, np.empty((header.steps, 0), dtype=np.uint8),
                 _EVAL_NONE, _EVAL_NONE) < 0:
             return header
-    except ValueError:
-        pass
-    e = _by_protobuf(payload)
+        fast = None  # the wire reader's columns are not what it expects: protobuf decides
+    except ValueError as exc:
+        fast = exc
+    e = _by_protobuf(payload, fast)
     for name in ("score", "optimal_mask", "remaining"):
         if len(getattr(e, name)) != e.steps:
             raise ValueError(f"column {name} has {len(getattr(e, name))} values for "
                              f"{e.steps} steps")
-    return BlockHeader(e.seq, e.episode, e.greedy, e.first_step, e.steps,
-                       first_unix_ns=e.first_unix_ns, last_unix_ns=e.last_unix_ns)
+    return _header(e)
 
 
 # the eval columns' values: sint32, uint32, uint32; checked, not kept
@@ -86,13 +86,11 @@ def decode_eval_columns(payload: bytes) -> tuple[BlockHeader, np.ndarray, np.nda
         n = header.steps
         return (header, w.ints(_EVAL_FIELDS["score"], n, zigzag=True),
                 w.ints(_EVAL_FIELDS["optimal_mask"], n))
-    except ValueError:
-        pass
-    e = _by_protobuf(payload)
+    except ValueError as fast:
+        e = _by_protobuf(payload, fast)
     if len(e.score) != e.steps or len(e.optimal_mask) != e.steps:
         raise ValueError(f"eval block {e.seq}: its columns do not hold {e.steps} steps")
-    header = BlockHeader(e.seq, e.episode, e.greedy, e.first_step, e.steps)
-    return (header, np.array(e.score, dtype=np.int64),
+    return (_header(e), np.array(e.score, dtype=np.int64),
             np.array(e.optimal_mask, dtype=np.int64))
 
 
@@ -107,20 +105,25 @@ def decode_eval_steps(payload: bytes) -> tuple[BlockHeader, np.ndarray, np.ndarr
         n = header.steps
         return (header, w.ints(_EVAL_FIELDS["score"], n, zigzag=True),
                 w.ints(_EVAL_FIELDS["optimal_mask"], n), w.ints(_EVAL_FIELDS["remaining"], n))
-    except ValueError:
-        pass
-    e = _by_protobuf(payload)
+    except ValueError as fast:
+        e = _by_protobuf(payload, fast)
     if not len(e.score) == len(e.optimal_mask) == len(e.remaining) == e.steps:
         raise ValueError(f"eval block {e.seq}: its columns do not hold {e.steps} steps")
-    header = BlockHeader(e.seq, e.episode, e.greedy, e.first_step, e.steps)
-    return (header, np.array(e.score, dtype=np.int64),
+    return (_header(e), np.array(e.score, dtype=np.int64),
             np.array(e.optimal_mask, dtype=np.int64), np.array(e.remaining, dtype=np.int64))
 
 
-def _by_protobuf(payload: bytes) -> pb.EvalStepBlock:
-    """The fallback for what the wire reader does not expect; ValueError if it does not
-    decode."""
+def _by_protobuf(payload: bytes, fast: ValueError | None) -> pb.EvalStepBlock:
+    """The fallback for what the wire reader does not expect (`fast`: why it did not);
+    ValueError with both reasons if it does not decode."""
     try:
         return pb.EvalStepBlock.FromString(payload)
     except Exception as exc:
-        raise ValueError(f"an eval block does not decode ({exc})") from None
+        why = f"{exc}; {fast}" if fast is not None else str(exc)
+        raise ValueError(f"an eval block does not decode ({why})") from None
+
+
+def _header(e: pb.EvalStepBlock) -> BlockHeader:
+    """The header of a block the protobuf library decoded, its times included."""
+    return BlockHeader(e.seq, e.episode, e.greedy, e.first_step, e.steps,
+                       first_unix_ns=e.first_unix_ns, last_unix_ns=e.last_unix_ns)

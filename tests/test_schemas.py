@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
@@ -473,6 +474,26 @@ def test_the_recorders_eval_block_check_reads_the_wire_as_protobuf_does():
                                         np.array([3, 0, 32]), np.array([9, 300, 0]), 5, 6)
     assert tuple(check_eval_columns(block())) == (4, 2, True, 100, 3, False, 5, 6)
     assert tuple(check_eval_columns(block(packed=False))) == (4, 2, True, 100, 3, False, 5, 6)
+    from asmq.schemas.eval_codec import decode_eval_columns, decode_eval_steps
+
+    for decode in (decode_eval_columns, decode_eval_steps):  # by protobuf: the times kept
+        unpacked, packed = decode(block(packed=False)), decode(block())
+        assert tuple(unpacked[0]) == tuple(packed[0]) == (4, 2, True, 100, 3, False, 5, 6)
+        assert all((u == p).all() for u, p in zip(unpacked[1:], packed[1:]))
     for bad in (block(remaining=(9, 300)), block()[:-1] + b"\x80", b"\xff\xff"):
         with pytest.raises(ValueError):
             check_eval_columns(bad)
+
+
+@pytest.mark.parametrize("payload", [b"\x08", b"\x0a\xff", bytes(range(40))])
+def test_a_block_no_reader_decodes_says_why_from_both(payload):
+    """The fast path's reason survives the protobuf library's refusal (the one-line error
+    a consumer logs names both)."""
+    from asmq.schemas.codec import decode_step_block, decode_step_columns
+
+    for decode in (decode_step_block, lambda p: decode_step_columns(p, ("task",))):
+        with pytest.raises(ValueError) as refused:
+            decode(payload)
+        said = str(refused.value)
+        assert said.startswith("a step block does not decode (Error parsing"), said
+        assert "truncated field or varint" in said, said  # the fast path's why
