@@ -408,20 +408,23 @@ def report_end(args, sup: Supervisor, progress, ckpt_dir: Path) -> int:
     if report is not None:
         state = report.state  # complete, incomplete, resumable, or the problems
         print(f"recording: {recording}: {report.summary()}: {state}")
-    if report is not None and report.ok and codes["trainer"] == EXIT_OK:
+    # the recording verifies complete and the trainer finished: a consumer that stopped
+    # after its part was on disk (a SIGTERM while paused at the end, say) cost nothing
+    whole = report is not None and report.ok and codes["trainer"] == EXIT_OK
+    if whole:
         early = [n for n in early if codes[n] != 0]  # it left after the end went out
     lost = lost_line(log_path)
     if lost:
         print(f"run {run_id}: {lost}")
     for name in early:
-        print(f"the {name} exited (status {codes[name]}) before the trainer: a fault")
+        print(f"the {name} exited (status {codes[name]}) before the trainer: "
+              + ("its part was on disk already; nothing to resume" if whole else "a fault"))
     if any(codes.values()) or early:
         print(f"the services' own messages are in {log_path}")
     if stop:
         print(f"run {run_id}: stopped by {stop.name}; {next_step(args, run_id, ckpt_dir)}")
         return stop.exit_code
-    fine = all(c == 0 for c in codes.values()) and not early
-    if fine and report is not None and report.ok:
+    if whole:
         return EXIT_OK
     print(next_step(args, run_id, ckpt_dir))
     return EXIT_FAULT
