@@ -267,8 +267,7 @@ def figures(runs: dict, folder: Path) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     readings = sorted({k[0] for k in runs}, key=list(READINGS).index)
     for reading in readings:
-        fig, grid = plt.subplots(2, 2, figsize=(13, 8.5))
-        axes = grid.ravel()
+        fig, axes = paper_axes()
         for (name, ramp, world), r in runs.items():
             if name == reading:
                 _curves(axes, r, color=COLOURS.get(ramp, "k"), lw=0.9 if world == 0 else 0.5,
@@ -277,16 +276,11 @@ def figures(runs: dict, folder: Path) -> None:
                 if ramp and world == 0:
                     for ax in axes:
                         ax.axvline(ramp, color=COLOURS.get(ramp, "k"), ls=":", lw=0.8)
-        _paper_landmarks(axes)
-        axes[1].legend(fontsize=7, loc="upper right")
-        axes[3].legend(fontsize=7, loc="lower right")
-        fig.suptitle(f"{reading}: exploit 0.0 -> 0.9 over the ramp (dotted line: its end); "
-                     f"world 0 solid, 1 and 2 faint; mean of {FIGURE_WINDOW} episodes",
-                     fontsize=11)
-        fig.tight_layout()
-        _save(fig, folder / f"{run_name(reading, 0, 0).split('__')[0]}.png")
-    fig, grid = plt.subplots(2, 2, figsize=(13, 8.5))
-    axes = grid.ravel()
+        finish(fig, axes, f"{reading}: exploit 0.0 -> 0.9 over the ramp (dotted line: its end); "
+               f"world 0 solid, 1 and 2 faint; mean of {FIGURE_WINDOW} episodes",
+               folder / f"{run_name(reading, 0, 0).split('__')[0]}.png",
+               {1: "upper right", 3: "lower right"})
+    fig, axes = paper_axes()
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, reading in enumerate(readings):
         for world in WORLDS:
@@ -296,17 +290,32 @@ def figures(runs: dict, folder: Path) -> None:
                         alpha=0.9 if world == 0 else 0.35, label=reading if world == 0 else None)
     for ax in axes:
         ax.axvline(HEADLINE_RAMP, color="k", ls=":", lw=0.8)
-    _paper_landmarks(axes)
-    axes[1].legend(fontsize=7, loc="upper right")
-    fig.suptitle(f"every reading, exploit 0.0 -> 0.9 over {HEADLINE_RAMP:,} episodes (dotted); "
-                 f"worlds 0 (solid), 1, 2 (faint); mean of {FIGURE_WINDOW} episodes", fontsize=11)
-    fig.tight_layout()
-    _save(fig, folder / f"readings_ramp{HEADLINE_RAMP}.png")
+    finish(fig, axes, f"every reading, exploit 0.0 -> 0.9 over {HEADLINE_RAMP:,} episodes "
+           f"(dotted); worlds 0 (solid), 1, 2 (faint); mean of {FIGURE_WINDOW} episodes",
+           folder / f"readings_ramp{HEADLINE_RAMP}.png", {1: "upper right"})
 
 
-def _save(fig, path: Path) -> None:
+def paper_axes():
+    """A figure of the four panels `_curves` draws: (figure, its axes in order)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    fig, grid = plt.subplots(2, 2, figsize=(13, 8.5))
+    return fig, grid.ravel()
+
+
+def finish(fig, axes, title: str, path: Path, legends: dict[int, str]) -> None:
+    """The paper's landmarks, a legend in each panel of `legends` (panel -> its corner),
+    the title; written to `path`."""
+    import matplotlib.pyplot as plt
+
+    _paper_landmarks(axes)
+    for panel, corner in legends.items():
+        axes[panel].legend(fontsize=7, loc=corner)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)
     print(f"wrote {path}")

@@ -24,28 +24,31 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
-from exploration_schedule import (
-    FIGURE_WINDOW,
-    READINGS,
-    _curves,
-    _paper_landmarks,
-    _save,
-    analyse,
-    fmt,
-)
+from exploration_schedule import FIGURE_WINDOW, READINGS, _curves, analyse, finish, fmt, paper_axes
 
 LEARNERS = {"asm-bootstrap": "boot t1 untried=t2", "asm": "asm"}  # our name -> the study's
 SWITCHES = (1500, 2750, 5000)
 RAMP = 5300  # the exploration study's headline ramp, for comparison
 WORLDS = (0, 1, 2, 5, 11)
-COLOURS = {1500: "tab:blue", 2750: "tab:red", 5000: "tab:green", f"ramp {RAMP}": "tab:gray"}
+COLOURS = {1500: "tab:blue", 2750: "tab:red", 5000: "tab:green"}
 
 
-def schedules() -> dict[str, str]:
-    """Each schedule's name -> its `--set` value."""
-    out = {f"switch {s}": f"learner.exploit_schedule=[[0,0.1],[{s},0.9,step]]" for s in SWITCHES}
-    out[f"ramp {RAMP}"] = f"learner.exploit_schedule=[[0,0.0],[{RAMP},0.9]]"
+class Schedule(NamedTuple):
+    setting: str  # the `--set` value
+    end: int  # the episode of the switch, or the ramp's end ("S" in the report)
+    switch: bool
+    label: str  # in the figures' legends
+    colour: str
+
+
+def schedules() -> dict[str, Schedule]:
+    """Each schedule by its name in the report and the summaries' file names."""
+    out = {f"switch {s}": Schedule(f"learner.exploit_schedule=[[0,0.1],[{s},0.9,step]]", s,
+                                   True, f"ε 0.9 -> 0.1 at {s}", COLOURS[s]) for s in SWITCHES}
+    out[f"ramp {RAMP}"] = Schedule(f"learner.exploit_schedule=[[0,0.0],[{RAMP},0.9]]", RAMP,
+                                   False, f"linear ramp ε 1.0 -> 0.1 over {RAMP:,}", "tab:gray")
     return out
 
 
@@ -58,11 +61,11 @@ def cmd_run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     for world in args.worlds:
         for learner in args.learners:
-            for schedule, setting in schedules().items():
+            for schedule, plan in schedules().items():
                 summary = summary_path(out, learner, schedule, world)
                 if summary.exists():
                     continue
-                cmd = ["asmq", "train", *READINGS[LEARNERS[learner]], "--set", setting,
+                cmd = ["asmq", "train", *READINGS[LEARNERS[learner]], "--set", plan.setting,
                        "--episodes", str(args.episodes), "--seed", str(world),
                        "--set", f"dataset_seed={world}", "--greedy-every", "100",
                        "--quiet", "--summary", str(summary)]
@@ -105,7 +108,7 @@ def cmd_report(args) -> int:
           "avg score 5,000-5,500 | avg score last 500 | last greedy steps / T* |")
     print("|" + " --- |" * 13)
     for (learner, schedule, world), r in runs.items():
-        switch = int(schedule.split()[-1])
+        switch = schedules()[schedule].end
         print(f"| {learner} | {schedule} | {world} | {r['t_star']} | "
               f"{fmt(r['below_cap'])} ({fmt(since(r['below_cap'], switch), '+d')}) | "
               f"{fmt(r['jump'], ',.0f')} | {fmt(r['drop'])} ({fmt(since(r['drop'], switch), '+d')}) | "
@@ -121,34 +124,21 @@ def cmd_report(args) -> int:
 def figures(runs: dict, folder: Path) -> None:
     """Per learner, the paper's axes with one colour per schedule (world 0 solid, the others
     faint), the switch as a dotted line."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     folder.mkdir(parents=True, exist_ok=True)
     for learner in [name for name in LEARNERS if any(k[0] == name for k in runs)]:
-        fig, grid = plt.subplots(2, 2, figsize=(13, 8.5))
-        axes = grid.ravel()
+        fig, axes = paper_axes()
         for (name, schedule, world), r in runs.items():
             if name != learner:
                 continue
-            colour = COLOURS.get(schedule, COLOURS.get(int(schedule.split()[-1]), "k"))
-            _curves(axes, r, color=colour, lw=0.9 if world == 0 else 0.5,
-                    alpha=0.95 if world == 0 else 0.25,
-                    label=(("ε 0.9 -> 0.1 at " + schedule.split()[-1]) if "switch" in schedule
-                           else f"linear ramp ε 1.0 -> 0.1 over {RAMP:,}") if world == 0 else None)
-            if "switch" in schedule and world == 0:
+            plan = schedules()[schedule]
+            _curves(axes, r, color=plan.colour, lw=0.9 if world == 0 else 0.5,
+                    alpha=0.95 if world == 0 else 0.25, label=plan.label if world == 0 else None)
+            if plan.switch and world == 0:
                 for ax in axes:
-                    ax.axvline(int(schedule.split()[-1]), color=colour, ls=":", lw=0.8)
-        _paper_landmarks(axes)
-        axes[1].legend(fontsize=7, loc="center right")
-        axes[3].legend(fontsize=7, loc="best")
-        fig.suptitle(f"{learner}: the paper's ε read literally (a switch, dotted) against a linear "
-                     f"ramp; world 0 solid, 1, 2, 5, 11 faint; mean of {FIGURE_WINDOW} episodes",
-                     fontsize=11)
-        fig.tight_layout()
-        _save(fig, folder / f"literal_{learner}.png")
+                    ax.axvline(plan.end, color=plan.colour, ls=":", lw=0.8)
+        finish(fig, axes, f"{learner}: the paper's ε read literally (a switch, dotted) against a "
+               f"linear ramp; world 0 solid, 1, 2, 5, 11 faint; mean of {FIGURE_WINDOW} episodes",
+               folder / f"literal_{learner}.png", {1: "center right", 3: "best"})
 
 
 def main(argv=None) -> int:
