@@ -69,6 +69,7 @@ from asmq.services.tools.replay.layout import (
 )
 from asmq.services.tools.replay.runlog import RunLog
 from asmq.services.tools.replay.source import decode_block
+from asmq.services.tools.replay.styles import task_count
 
 WAIT_FOR_EVAL = 256  # step blocks held for their eval block, at most
 FLUSH_SECONDS = 1.0  # the shortest time between two sends to the viewer
@@ -219,7 +220,7 @@ class LiveRun:
         dataset = json.loads(config.dataset_json) if config.dataset_json else None
         max_steps = max_steps_of(config.config_json)
         stride = stride_for(max_steps)
-        tasks = len((dataset or {}).get("tasks") or [])
+        tasks = task_count(dataset)
         known = {"tasks done": (0.0, float(tasks))} if tasks else {}  # the others fit
         self.connect_sink(build_blueprint([RunView(label, base, dataset, known)],
                                           max_steps=max_steps, live=True,

@@ -52,6 +52,11 @@ LANE_COLORS = [(90, 90, 90), (52, 168, 83), (251, 140, 0), (66, 133, 244), (31, 
 LABELLED_DECADES = ((0, 1), (-10, 1))
 
 
+def task_count(dataset: dict | None) -> int:
+    """How many tasks the run's dataset has (0 without one)."""
+    return len((dataset or {}).get("tasks") or [])
+
+
 def dataset_fields(dataset: dict | None) -> np.ndarray:
     """Each task's field as a map position (right, -forward)."""
     tasks = (dataset or {}).get("tasks") or []
@@ -59,14 +64,14 @@ def dataset_fields(dataset: dict | None) -> np.ndarray:
                     dtype=np.float32).reshape(-1, 2)
 
 
-def cell_labels(fields: np.ndarray) -> tuple[np.ndarray, list[str]]:
-    """The distinct cells of the fields, each labelled with its tasks' numbers (several
-    tasks can share a cell: `3,17,45`)."""
+def cell_tasks(fields: np.ndarray) -> tuple[np.ndarray, list[list[int]]]:
+    """The distinct cells of the fields and each one's task numbers (several tasks can
+    share a cell: 3, 17 and 45)."""
     cells: dict[tuple[float, float], list[int]] = {}
     for k, (x, y) in enumerate(fields.tolist()):
         cells.setdefault((x, y), []).append(k)
     positions = np.array(list(cells), dtype=np.float32).reshape(-1, 2)
-    return positions, [",".join(map(str, ks)) for ks in cells.values()]
+    return positions, list(cells.values())
 
 
 def log_static(rr_rec, base: str, label: str, color, dataset: dict | None,
@@ -143,11 +148,11 @@ def _log_map(rr_rec, base: str, dataset: dict | None) -> None:
     if len(fields):
         # each cell: a dot whose hover lists all its tasks, and a label with as many of
         # them as fit beside its neighbours' (`1,16,+3`): full lists ran into grey blobs
-        cells, labels = cell_labels(fields)
-        log(f"{base}/map/fields", rr.Points2D(cells, labels=labels, colors=FIELD_COLOR,
-                                              radii=rr.Radius.ui_points(6.0), draw_order=0.5,
-                                              show_labels=False), static=True)
-        shown = fitted_labels(cells, [[int(k) for k in label.split(",")] for label in labels])
+        cells, tasks = cell_tasks(fields)
+        log(f"{base}/map/fields", rr.Points2D(
+            cells, labels=[",".join(map(str, t)) for t in tasks], colors=FIELD_COLOR,
+            radii=rr.Radius.ui_points(6.0), draw_order=0.5, show_labels=False), static=True)
+        shown = fitted_labels(cells, tasks)
         log(f"{base}/map/field_labels", rr.Points2D(
             cells, labels=shown, radii=0.0, colors=FIELD_LABEL_COLOR, draw_order=0.6,
             show_labels=True), static=True)

@@ -30,6 +30,7 @@ from asmq.services.tools.replay.layout import (
 )
 from asmq.services.tools.replay.runlog import RunLog
 from asmq.services.tools.replay.source import EpisodeRange, RunReader
+from asmq.services.tools.replay.styles import task_count
 
 FLUSH_STEPS = 1 << 20  # per-step rows sent between two waits for the sink
 __all__ = ["STEP_MODES", "Stats", "log_runs", "new_stream", "replay"]
@@ -84,7 +85,7 @@ def data_ranges(rec: Recording) -> dict[str, tuple[float, float]]:
         for name in ("history_nodes", "guided_steps", "random_steps"):
             values["episodes"].setdefault(name, []).append(float(getattr(e, name)))
     values["episodes"]["exploit"] = [0.0, 1.0]
-    tasks = len((rec.dataset() or {}).get("tasks") or [])
+    tasks = task_count(rec.dataset())
     if tasks:  # tasks done reads 0 to the task count (the `all_tasks` line)
         values["episodes"]["all_tasks"] = [0.0, float(tasks)]
     out = {}
@@ -98,7 +99,7 @@ def data_ranges(rec: Recording) -> dict[str, tuple[float, float]]:
 def key_episode(rec: Recording) -> tuple[int, str] | None:
     """The episode worth opening at, and what it is: the first learning episode that does
     every task, else the last greedy episode, else the last episode."""
-    tasks = len((rec.dataset() or {}).get("tasks") or [])
+    tasks = task_count(rec.dataset())
     learning = sorted(s.episode for s in rec.scores
                       if not s.greedy and s.tasks_completed >= tasks > 0)
     if learning:
@@ -144,7 +145,7 @@ def log_runs(rr_rec, recordings: list[Recording], steps: str = "auto",
                 zip(readers, names, labels, bases, datasets)):
             stats.runs.append(name)
             stats.truncated += reader.rec.truncated
-            tasks = len((dataset or {}).get("tasks") or [])
+            tasks = task_count(dataset)
             choice = choose_steps(steps, reader, tasks)
             stats.modes[name] = choice.describe()
             config = reader.rec.configs[0].config_json if reader.rec.configs else None
