@@ -51,7 +51,12 @@ from asmq.services.flags import (
 from asmq.services.lock import RunLock, holder
 from asmq.services.logs import message_of
 from asmq.services.processes import checkpoint
-from asmq.services.processes.supervisor import RunPlan, Supervisor, TrainerNeverListened
+from asmq.services.processes.supervisor import (
+    RunPlan,
+    Supervisor,
+    TrainerNeverListened,
+    stop_child,
+)
 from asmq.services.recording.reader import read_recording
 from asmq.services.recording.segments import segment_file_name, segment_paths
 from asmq.services.recording.verify import check
@@ -273,8 +278,8 @@ def lost_line(log_path: Path) -> str:
 
     try:
         with open(log_path, errors="replace") as log:
-            found = next((message_of(line) for line in log
-                          if message_of(line).startswith(LOST_LINE)), "")
+            found = next((said for said in map(message_of, log)
+                          if said.startswith(LOST_LINE)), "")
     except OSError:
         return ""
     return found.strip()[len("trainer: "):][:300]
@@ -445,12 +450,7 @@ def _end_viewer(viewer: subprocess.Popen, mode: str, stop: Signals) -> None:
         if stop.count > seen or (mode == "web" and stop):
             break
         stop.wait(0.2)
-    if viewer.poll() is None:
-        viewer.send_signal(signal.SIGTERM)
-        try:
-            viewer.wait(STOP_DEADLINE_S)
-        except subprocess.TimeoutExpired:
-            viewer.kill()
+    stop_child(viewer)
 
 
 def add_arguments(p) -> None:

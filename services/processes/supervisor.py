@@ -57,6 +57,17 @@ def describe_exit(code: int) -> str:
     return f"status {code}"
 
 
+def stop_child(proc: subprocess.Popen) -> int:
+    """SIGTERM, and SIGKILL if it is still there `STOP_DEADLINE_S` later; its exit status."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        return proc.wait(STOP_DEADLINE_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()
+
+
 class TrainerNeverListened(Exception):
     """The trainer exited (or was stopped) before its run file said where it listens."""
 
@@ -128,13 +139,7 @@ class Supervisor:
                 accept=lambda info: info.pids.get("trainer") == group,
                 patience=Patience(lambda: [group]))
         except RunFileError:
-            if self.trainer.poll() is None:
-                self.trainer.send_signal(signal.SIGTERM)
-            try:
-                code = self.trainer.wait(STOP_DEADLINE_S)
-            except subprocess.TimeoutExpired:
-                self.trainer.kill()
-                code = self.trainer.wait()
+            code = stop_child(self.trainer)
             self.log.close()
             raise TrainerNeverListened(code) from None
 
@@ -193,11 +198,7 @@ class Supervisor:
             try:
                 proc.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(STOP_DEADLINE_S)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+                stop_child(proc)
 
     def kill_all(self) -> None:
         """Every child still running, now (a stop that overran its deadline)."""
