@@ -72,12 +72,18 @@ class Patience:
         return f" (and {starved:.0f} s more while starved of CPU)" if starved >= 1 else ""
 
 
+def launcher_pid() -> int | None:
+    """The pid of the `asmq run` this process is a child of; None when it is not one."""
+    run_pid = os.environ.get(RUN_PID_ENV)
+    return int(run_pid) if run_pid and run_pid == str(os.getppid()) else None
+
+
 def supervised_pids(*roles: str, launcher: bool = True) -> Callable[[], list[int]]:
     """The pids of `roles` (and with `launcher` of `asmq run` itself, which starts them)
     when this process is a child of `asmq run`, read afresh from the run file at each call
     (a consumer started again has a new pid); nothing otherwise."""
-    run_pid, path = os.environ.get(RUN_PID_ENV), os.environ.get(RUN_FILE_ENV)
-    if not path or not run_pid or run_pid != str(os.getppid()):
+    run_pid, path = launcher_pid(), os.environ.get(RUN_FILE_ENV)
+    if not path or run_pid is None:
         return list
 
     def pids() -> list[int]:
@@ -86,6 +92,6 @@ def supervised_pids(*roles: str, launcher: bool = True) -> Callable[[], list[int
                 known = json.load(file).get("pids", {})
         except (OSError, ValueError, AttributeError):
             known = {}
-        return [int(run_pid)] * launcher + [int(known[role]) for role in roles
-                                 if isinstance(known.get(role), int)]
+        return [run_pid] * launcher + [int(known[role]) for role in roles
+                                       if isinstance(known.get(role), int)]
     return pids

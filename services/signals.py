@@ -119,8 +119,8 @@ class _Watchdog:
         if self.done.wait(self.deadline):
             return
         log.warning(f"{self.who}: still stopping {self.deadline:g} s after "
-                 f"{signal.Signals(signum).name}; exiting now "
-                 "(what was saved stays; a resume continues from the last checkpoint)")
+                    f"{signal.Signals(signum).name}; exiting now "
+                    "(what was saved stays; a resume continues from the last checkpoint)")
         if self.on_deadline is not None:
             try:
                 self.on_deadline()
@@ -176,9 +176,9 @@ def die_with_parent(sig: int = signal.SIGKILL, unblock: bool = False) -> Callabl
 
 def _supervised() -> bool:
     """A child of `asmq run`: its supervisor reads its exit status."""
-    from asmq.services.patience import RUN_PID_ENV
+    from asmq.services.patience import launcher_pid
 
-    return os.environ.get(RUN_PID_ENV) == str(os.getppid())
+    return launcher_pid() is not None
 
 
 def _die_of(signum: int) -> None:

@@ -422,7 +422,7 @@ class Scoring:
                 gone_since = now
             elif now - max(gone_since, heard) > self.options.timeout:
                 log.warning(f"evaluator: no trainer for run {self.run_id} for "
-                         f"{self.options.timeout:g} s; stopping")
+                            f"{self.options.timeout:g} s; stopping")
                 return EXIT_FAULT
         if self.stop:
             log.info(f"evaluator: stopped by {self.stop.name}")

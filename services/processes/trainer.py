@@ -341,7 +341,7 @@ class TrainerService:
         """A consumer is lost: say so at once (the end and its wait come after), False."""
         self.lost = why
         log.warning(f"{LOST_LINE}: the {why}; the run stops here, resumable (--resume --run "
-                 f"{self.progress.run_id})")
+                    f"{self.progress.run_id})")
         return False
 
     def stuck_consumer(self) -> str | None:
@@ -367,7 +367,7 @@ class TrainerService:
             return
         for role in sorted(self.linked - roles):
             log.warning(f"trainer: the {role}'s link went (paused, restarted or starved); keeping "
-                     f"its blocks for up to {self.consumer_timeout:g} s of silence")
+                        f"its blocks for up to {self.consumer_timeout:g} s of silence")
         for role in sorted(roles - self.linked):
             log.info(f"trainer: the {role} is back; it catches up from the kept blocks")
         self.linked = roles
@@ -385,7 +385,7 @@ class TrainerService:
         except checkpoint.CheckpointError as exc:
             if not self.save_failed:  # once, not at every episode
                 log.warning(f"trainer: {exc}; training on (a resume starts from the last "
-                         "checkpoint)")
+                            "checkpoint)")
             self.save_failed = True
             return
         self.save_failed = False
@@ -417,7 +417,7 @@ class TrainerService:
             if (now - heard > self.consumer_timeout
                     and self.quiet[RECORDER].elapsed() > self.consumer_timeout):
                 log.warning(f"trainer: no word from the recorder for {self.consumer_timeout:g} s "
-                         "after the end; not waiting for its acknowledgement")
+                            "after the end; not waiting for its acknowledgement")
                 break
             self.retention.release(min(self.recorded, self.scored))
             self.watch_links()
