@@ -8,7 +8,7 @@ switch at S = 1,500, 2,750 and 5,000, on five worlds (seed k in world k: the pai
 and the fresh 5 and 11), beside the exploration study's linear ramp of 5,300 episodes
 (0.0 -> 0.9) on the same worlds; one `asmq train --summary` per run:
 
-    python benchmarks/literal_epsilon.py run --out /tmp/asmq-literal          # ~25 min here
+    python benchmarks/literal_epsilon.py run --out /tmp/asmq-literal          # ~12 min here
     python benchmarks/literal_epsilon.py report --out /tmp/asmq-literal \\
         --figures docs/figures/exploration                                   # tables + PNGs
 
